@@ -1,0 +1,229 @@
+"""CSV tables in and out: numeric columns with row-numbered errors, atomic writes.
+
+Every hipcal CSV (datasets, trajectories, ik/fk input and output) goes through
+here so that a bad cell is always reported the same way: file, data row
+(1-based, as a spreadsheet user counts rows below the header), column, reason.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import sys
+import tempfile
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hipcal.errors import InputError
+
+__all__ = ["Table", "read_table", "write_table", "atomic_write_text",
+           "atomic_write_bytes", "format_number"]
+
+
+@dataclass(frozen=True)
+class Table:
+    """A CSV table as read: header, text cells, and where it came from.
+
+    Attributes
+    ----------
+    path : str
+        File name as given ("<stdin>" for standard input).
+    header : tuple of str
+        Column names, stripped of surrounding blanks.
+    rows : tuple of tuple of str
+        Text cells, one tuple per data row, same length as ``header``.
+    """
+
+    path: str
+    header: tuple[str, ...]
+    rows: tuple[tuple[str, ...], ...] = field(repr=False)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def has(self, name: str) -> bool:
+        return name in self.header
+
+    def require(self, names: Iterable[str]) -> None:
+        """Raise :class:`InputError` naming the first missing column."""
+        missing = [n for n in names if n not in self.header]
+        if missing:
+            raise InputError(
+                f"missing column(s) {', '.join(missing)}; the header has {', '.join(self.header)}",
+                file=self.path,
+            )
+
+    def text(self, name: str) -> list[str]:
+        """The raw text cells of one column."""
+        k = self.header.index(name)
+        return [r[k] for r in self.rows]
+
+    def column(self, name: str, *, allow_empty: bool = False) -> np.ndarray:
+        """A numeric column as float array, shape (N,).
+
+        Empty cells become NaN when ``allow_empty``; otherwise they are errors, as
+        are non-numeric cells and non-finite numbers ("nan", "inf").
+        """
+        k = self.header.index(name)
+        out = np.empty(len(self.rows))
+        for i, r in enumerate(self.rows):
+            cell = r[k]
+            if cell == "":
+                if allow_empty:
+                    out[i] = np.nan
+                    continue
+                raise InputError("empty cell, a number is required", file=self.path, row=i + 1,
+                                 column=name)
+            try:
+                v = float(cell)
+            except ValueError:
+                raise InputError(f"expected a number, got {cell!r}", file=self.path, row=i + 1,
+                                 column=name) from None
+            if not math.isfinite(v):
+                raise InputError(f"expected a finite number, got {cell!r}", file=self.path,
+                                 row=i + 1, column=name)
+            out[i] = v
+        return out
+
+    def integer_column(self, name: str, default: int | None = None) -> np.ndarray:
+        """An integer column, shape (N,); empty cells take ``default`` (error if None)."""
+        k = self.header.index(name)
+        out = np.empty(len(self.rows), dtype=int)
+        for i, r in enumerate(self.rows):
+            cell = r[k]
+            if cell == "" and default is not None:
+                out[i] = default
+                continue
+            try:
+                v = float(cell)
+            except ValueError:
+                v = math.nan
+            if not math.isfinite(v) or v != round(v):
+                raise InputError(f"expected an integer, got {cell!r}", file=self.path, row=i + 1,
+                                 column=name)
+            out[i] = int(round(v))
+        return out
+
+
+def read_table(path: str | os.PathLike[str], *, text: str | None = None) -> Table:
+    """Read a CSV file with a header row.
+
+    Parameters
+    ----------
+    path : path-like
+        File to read; ``"-"`` reads standard input.
+    text : str, optional
+        Use this text instead of reading ``path`` (``path`` still names it in errors).
+
+    Raises
+    ------
+    InputError
+        File missing or unreadable, empty, no data rows, duplicate or empty
+        column names, or a row with the wrong number of cells.
+    """
+    name = "<stdin>" if str(path) == "-" else str(path)
+    if text is None:
+        try:
+            if str(path) == "-":
+                text = sys.stdin.read()
+            else:
+                text = Path(path).read_text(encoding="utf-8-sig")
+        except FileNotFoundError:
+            raise InputError("no such file", file=name) from None
+        except IsADirectoryError:
+            raise InputError("is a directory, expected a CSV file", file=name) from None
+        except UnicodeDecodeError:
+            raise InputError("not a text (UTF-8) file", file=name) from None
+        except OSError as exc:
+            raise InputError(f"cannot read: {exc.strerror}", file=name) from None
+    lines = [ln for ln in csv.reader(io.StringIO(text))]
+    # Blank lines carry nothing; keep their numbering out of the way by dropping them.
+    numbered = [(i, [c.strip() for c in ln]) for i, ln in enumerate(lines)
+                if any(c.strip() for c in ln)]
+    if not numbered:
+        raise InputError("empty file, expected a header row and data rows", file=name)
+    _, header = numbered[0]
+    if any(h == "" for h in header):
+        raise InputError("empty column name in the header", file=name)
+    dup = sorted({h for h in header if header.count(h) > 1})
+    if dup:
+        raise InputError(f"duplicate column(s) {', '.join(dup)} in the header", file=name)
+    if _is_number(header[0]):
+        raise InputError(f"the first line must be a header, got the number {header[0]!r}",
+                         file=name)
+    rows = []
+    for k, (_, cells) in enumerate(numbered[1:]):
+        if len(cells) != len(header):
+            raise InputError(f"{len(cells)} cells, the header has {len(header)}", file=name,
+                             row=k + 1)
+        rows.append(tuple(cells))
+    if not rows:
+        raise InputError("no data rows below the header", file=name)
+    return Table(name, tuple(header), tuple(rows))
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def format_number(v: float, digits: int = 10) -> str:
+    """Format a float for CSV: fixed number of decimals, no '-0'."""
+    s = f"{v:.{digits}f}"
+    if s.startswith("-") and float(s) == 0.0:
+        s = s[1:]
+    return s
+
+
+def _table_text(header: Sequence[str], columns: Sequence[Sequence[object]], digits: int) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    n = len(columns[0]) if columns else 0
+    for i in range(n):
+        w.writerow([format_number(float(c[i]), digits) if isinstance(c[i], float | np.floating)
+                    else c[i] for c in columns])
+    return buf.getvalue()
+
+
+def write_table(path: str | os.PathLike[str] | None, header: Sequence[str],
+                columns: Sequence[Sequence[object]], *, digits: int = 10) -> None:
+    """Write columns under a header; ``None`` or ``"-"`` writes to standard output.
+
+    Files are written atomically: a failure leaves any earlier file untouched.
+    """
+    text = _table_text(header, columns, digits)
+    if path is None or str(path) == "-":
+        sys.stdout.write(text)
+    else:
+        atomic_write_text(path, text)
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and rename."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and rename."""
+    p = Path(path)
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError("folder does not exist", file=str(parent))
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", dir=parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, p)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
