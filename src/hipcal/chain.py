@@ -1,0 +1,399 @@
+"""Leg chains of SPEC §3: constants, forward chain, joint Jacobian, loop residual.
+
+The functions marked *kernel* are written once in plain arithmetic on scalars
+or equal-shape arrays: numpy runs them vectorised over all (pose, leg) pairs,
+and numba compiles the same source for its per-leg loops
+(:mod:`hipcal.kinematics`). Rotations are 9-tuples in row-major order,
+vectors 3-tuples. Lengths in mm, angles in rad.
+
+A leg is described by a row of :data:`N_CONST` constants (see
+:func:`leg_constants`), computed once from the machine and the error vector.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hipcal.machine import Machine
+from hipcal.params import LEG_PARAMETERS, ErrorParameters
+
+try:  # numba compiles the kernels when it is there; without it they stay plain Python.
+    from numba.extending import register_jitable as kernel
+except ImportError:  # pragma: no cover - exercised only on machines without numba
+    def kernel(f):  # type: ignore[no-redef]
+        return f
+
+__all__ = ["N_CONST", "leg_constants", "leg_frames", "loop_residual", "joint_blocks",
+           "solve_newton_step", "slider_wrench", "ideal_start", "euler_matrix", "euler_rates",
+           "LEG_INDEX"]
+
+_P = {p: k for k, p in enumerate(LEG_PARAMETERS)}
+
+# Layout of a row of leg constants.
+_B0 = 0        # 3: frame-0 origin at zero slider reading (includes dL and drb)
+_R0 = 3        # 9: frame-0 rotation, Rz(beta_o + dd - pi/2) Rx(pi/2) Rz(pi/2) Ry(-pi/6)
+_CA = 12       # 6: cos of the D-H twists alpha_1..alpha_6
+_SA = 18       # 6: sin of the twists
+_A = 24        # 5: D-H offsets a_1..a_5
+_D3 = 29       # 1: lever length l + dl
+_RE = 30       # 9: rotation of T_6o (frame 6 -> platform frame)
+_TE = 39       # 3: translation of T_6o in platform-frame coordinates
+_OP = 42       # 3: platform centre o_j in the base frame
+_SL = 45       # 3: S-joint centre in platform coordinates (for the closed-form start)
+_SIGN = 48     # 1: -1 when the slider is below its S joint, +1 when above
+N_CONST = 49
+
+#: Leg order within a platform-pose row: (module index 0..2).
+LEG_INDEX = (0, 1, 2)
+
+
+def _rot_z(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _rot_x(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _rot_y(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def platform_centres(machine: Machine, errors: ErrorParameters) -> np.ndarray:
+    """Platform centres with errors (SPEC §3, Eq. 14), shape (n_platforms, 3), mm.
+
+    Platform 2's centre error is carried into platform 1 through the ball spline shaft.
+    """
+    off = errors.platform_offsets()
+    cen = np.array([[0.0, 0.0, h] for h in machine.h])
+    if machine.n_platforms == 2:
+        cen[0] += off[0] + off[1]
+        cen[1] += off[1]
+    else:
+        cen[0] += off[0]
+    return cen
+
+
+def leg_constants(machine: Machine, errors: ErrorParameters, platform: int) -> np.ndarray:
+    """Constants of the three legs of ``platform`` (1-based), shape (3, N_CONST).
+
+    Implements the constant factors of the chain of SPEC §3:
+    T_Om (Eq. 10), T_h0 (Eq. 12), the D-H table (Table I) and T_6o (Eq. 13).
+    """
+    blocks = errors.leg_blocks()[platform - 1]
+    dd = errors.module_angles()
+    centre = platform_centres(machine, errors)[platform - 1]
+    t_h0 = _rot_x(math.pi / 2) @ _rot_z(math.pi / 2) @ _rot_y(-math.pi / 6)
+    out = np.zeros((3, N_CONST))
+    for i in range(3):
+        e = blocks[i]
+        beta = machine.beta_o[i] + dd[i]
+        alpha = machine.alpha_o[i] + e[_P["db"]]
+        k = out[i]
+        k[_B0:_B0 + 3] = (machine.rb * math.cos(beta) + e[_P["drb_x"]],
+                          machine.rb * math.sin(beta) + e[_P["drb_y"]],
+                          e[_P["drb_z"]] + e[_P["dL"]])
+        k[_R0:_R0 + 9] = (_rot_z(beta - math.pi / 2) @ t_h0).ravel()
+        twists = (-math.pi / 2 + e[_P["dal1"]], -math.pi / 2 + e[_P["dal2"]], e[_P["dal3"]],
+                  math.pi / 2 + e[_P["dal4"]], math.pi / 2 + e[_P["dal5"]], -7 * math.pi / 18)
+        k[_CA:_CA + 6] = np.cos(twists)
+        k[_SA:_SA + 6] = np.sin(twists)
+        k[_A:_A + 5] = [e[_P[f"da{n}"]] for n in range(1, 6)]
+        k[_D3] = machine.l + e[_P["dl"]]
+        k[_RE:_RE + 9] = (_rot_y(math.pi) @ _rot_z(math.pi / 2 - alpha)).ravel()
+        k[_TE:_TE + 3] = (-machine.ra * math.cos(alpha) - e[_P["dra_x"]],
+                          -machine.ra * math.sin(alpha) - e[_P["dra_y"]],
+                          -e[_P["dra_z"]])
+        k[_OP:_OP + 3] = centre
+        k[_SL:_SL + 3] = -k[_TE:_TE + 3]
+        k[_SIGN] = -1.0 if machine.slider_below else 1.0
+    return out
+
+
+# ----------------------------------------------------------------------------------------
+# kernels: small 3-D algebra on tuples
+
+
+@kernel
+def _rz_right(r, c, s):
+    # R @ Rz(theta)
+    return (r[0] * c + r[1] * s, r[1] * c - r[0] * s, r[2],
+            r[3] * c + r[4] * s, r[4] * c - r[3] * s, r[5],
+            r[6] * c + r[7] * s, r[7] * c - r[6] * s, r[8])
+
+
+@kernel
+def _rx_right(r, c, s):
+    # R @ Rx(alpha)
+    return (r[0], r[1] * c + r[2] * s, r[2] * c - r[1] * s,
+            r[3], r[4] * c + r[5] * s, r[5] * c - r[4] * s,
+            r[6], r[7] * c + r[8] * s, r[8] * c - r[7] * s)
+
+
+@kernel
+def _matmul(a, b):
+    return (a[0] * b[0] + a[1] * b[3] + a[2] * b[6], a[0] * b[1] + a[1] * b[4] + a[2] * b[7],
+            a[0] * b[2] + a[1] * b[5] + a[2] * b[8],
+            a[3] * b[0] + a[4] * b[3] + a[5] * b[6], a[3] * b[1] + a[4] * b[4] + a[5] * b[7],
+            a[3] * b[2] + a[4] * b[5] + a[5] * b[8],
+            a[6] * b[0] + a[7] * b[3] + a[8] * b[6], a[6] * b[1] + a[7] * b[4] + a[8] * b[7],
+            a[6] * b[2] + a[7] * b[5] + a[8] * b[8])
+
+
+@kernel
+def _matvec(a, v):
+    return (a[0] * v[0] + a[1] * v[1] + a[2] * v[2],
+            a[3] * v[0] + a[4] * v[1] + a[5] * v[2],
+            a[6] * v[0] + a[7] * v[1] + a[8] * v[2])
+
+
+@kernel
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@kernel
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@kernel
+def _sub(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+@kernel
+def _axpy(s, x, y):
+    # s * x + y
+    return (s * x[0] + y[0], s * x[1] + y[1], s * x[2] + y[2])
+
+
+@kernel
+def _col(r, k):
+    return (r[k], r[3 + k], r[6 + k])
+
+
+@kernel
+def _inv_rows(c1, c2, c3):
+    """Rows of the inverse of the matrix with columns c1, c2, c3 (cross-product form)."""
+    n1 = _cross(c2, c3)
+    n2 = _cross(c3, c1)
+    n3 = _cross(c1, c2)
+    inv_det = 1.0 / _dot(c1, n1)
+    return ((n1[0] * inv_det, n1[1] * inv_det, n1[2] * inv_det),
+            (n2[0] * inv_det, n2[1] * inv_det, n2[2] * inv_det),
+            (n3[0] * inv_det, n3[1] * inv_det, n3[2] * inv_det))
+
+
+@kernel
+def euler_matrix(a, b, g):
+    """R = Rz(g) Ry(b) Rx(a) (SPEC §2, Eq. 14) as a row-major 9-tuple. *kernel*"""
+    ca, sa = np.cos(a), np.sin(a)
+    cb, sb = np.cos(b), np.sin(b)
+    cg, sg = np.cos(g), np.sin(g)
+    return (cg * cb, cg * sb * sa - sg * ca, cg * sb * ca + sg * sa,
+            sg * cb, sg * sb * sa + cg * ca, sg * sb * ca - cg * sa,
+            -sb, cb * sa, cb * ca)
+
+
+@kernel
+def euler_rates(a, b, g):
+    """Angular-velocity columns of (alpha, beta, gamma): omega = E @ dtheta. *kernel*
+
+    Returns the three columns Rz(g) Ry(b) X, Rz(g) Y, Z as 3-tuples (base frame).
+    """
+    cb, sb = np.cos(b), np.sin(b)
+    cg, sg = np.cos(g), np.sin(g)
+    zero = 0.0 * cb
+    return ((cg * cb, sg * cb, -sb), (-sg, cg, zero), (zero, zero, zero + 1.0))
+
+
+# ----------------------------------------------------------------------------------------
+# kernels: the leg chain
+
+
+@kernel
+def leg_frames(K, L, t1, t2, t4, t5, t6):
+    """Frames of the leg chain of SPEC §3 at joint values q. *kernel*
+
+    Parameters
+    ----------
+    K : leg constants (rows of :func:`leg_constants`, indexed ``K[k]``)
+    L : slider displacement of this leg, mm
+    t1, t2, t4, t5, t6 : passive joint angles, rad
+
+    Returns
+    -------
+    origins : tuple of 7 3-tuples
+        Origins of frames 0..6 in the base frame (frame 6 = S-joint centre).
+    rots : tuple of 7 9-tuples
+        Rotations of frames 0..6.
+    p_end, r_end :
+        Position and rotation of the chain end (the platform frame, after T_6o).
+    """
+    o0 = (K[0], K[1], K[2] + L)
+    r0 = (K[3], K[4], K[5], K[6], K[7], K[8], K[9], K[10], K[11])
+    # D(theta, d, a, alpha) = Rz(theta) Tz(d) Tx(a) Rx(alpha); x_k is unchanged by Rx.
+    rt = _rz_right(r0, np.cos(t1), np.sin(t1))
+    o1 = _axpy(K[24], _col(rt, 0), o0)
+    r1 = _rx_right(rt, K[12], K[18])
+    rt = _rz_right(r1, np.cos(t2), np.sin(t2))
+    o2 = _axpy(K[25], _col(rt, 0), o1)
+    r2 = _rx_right(rt, K[13], K[19])
+    o3 = _axpy(K[26], _col(r2, 0), _axpy(K[29], _col(r2, 2), o2))
+    r3 = _rx_right(r2, K[14], K[20])
+    rt = _rz_right(r3, np.cos(t4), np.sin(t4))
+    o4 = _axpy(K[27], _col(rt, 0), o3)
+    r4 = _rx_right(rt, K[15], K[21])
+    rt = _rz_right(r4, np.cos(t5), np.sin(t5))
+    o5 = _axpy(K[28], _col(rt, 0), o4)
+    r5 = _rx_right(rt, K[16], K[22])
+    rt = _rz_right(r5, np.cos(t6), np.sin(t6))
+    r6 = _rx_right(rt, K[17], K[23])
+    re = (K[30], K[31], K[32], K[33], K[34], K[35], K[36], K[37], K[38])
+    r_end = _matmul(r6, re)
+    p_end = _axpy(1.0, _matvec(r_end, (K[39], K[40], K[41])), o5)
+    return (o0, o1, o2, o3, o4, o5, o5), (r0, r1, r2, r3, r4, r5, r6), p_end, r_end
+
+
+@kernel
+def loop_residual(K, p_end, r_end, rp):
+    """Loop-closure residual of SPEC §3 (Eq. 15). *kernel*
+
+    Position error of the chain end against the platform centre, and the
+    skew part of R_chain R_platform^T (vanishes exactly at closure).
+    """
+    dp = (p_end[0] - K[42], p_end[1] - K[43], p_end[2] - K[44])
+    # M = R_end @ Rp^T; only the skew part is needed.
+    m01 = r_end[0] * rp[3] + r_end[1] * rp[4] + r_end[2] * rp[5]
+    m02 = r_end[0] * rp[6] + r_end[1] * rp[7] + r_end[2] * rp[8]
+    m10 = r_end[3] * rp[0] + r_end[4] * rp[1] + r_end[5] * rp[2]
+    m12 = r_end[3] * rp[6] + r_end[4] * rp[7] + r_end[5] * rp[8]
+    m20 = r_end[6] * rp[0] + r_end[7] * rp[1] + r_end[8] * rp[2]
+    m21 = r_end[6] * rp[3] + r_end[7] * rp[4] + r_end[8] * rp[5]
+    do = (0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01))
+    return dp, do
+
+
+@kernel
+def joint_blocks(origins, rots, p_end):
+    """Blocks of the 6x6 joint Jacobian dr/dq, q = (L, t1, t2, t4, t5, t6). *kernel*
+
+    J = [[A, B], [C, D]]: rows (position, orientation), columns (L, t1, t2 | t4, t5, t6).
+    Each block is returned as three column 3-tuples. The L column is the base Z axis;
+    a revolute joint about axis z at point o contributes (z x (p_end - o), z).
+    """
+    z0 = _col(rots[0], 2)
+    z1 = _col(rots[1], 2)
+    z3 = _col(rots[3], 2)
+    z4 = _col(rots[4], 2)
+    z5 = _col(rots[5], 2)
+    zero = 0.0 * z0[0]
+    ez = (zero, zero, zero + 1.0)
+    a = (ez, _cross(z0, _sub(p_end, origins[0])), _cross(z1, _sub(p_end, origins[1])))
+    b = (_cross(z3, _sub(p_end, origins[3])), _cross(z4, _sub(p_end, origins[4])),
+         _cross(z5, _sub(p_end, origins[5])))
+    c = ((zero, zero, zero), z0, z1)
+    d = (z3, z4, z5)
+    return a, b, c, d
+
+
+@kernel
+def _apply_rows(rows, v):
+    return (_dot(rows[0], v), _dot(rows[1], v), _dot(rows[2], v))
+
+
+@kernel
+def solve_newton_step(a, b, c, d, dp, do):
+    """Solve J dq = -r by block elimination on the orientation block D. *kernel*
+
+    D holds the three S-joint axes, which stay far from coplanar on the working
+    branch, so D^-1 is safe; the Schur complement S = A - B D^-1 C is the
+    position problem of (L, t1, t2). Returns dq as a 6-tuple.
+    """
+    dinv = _inv_rows(d[0], d[1], d[2])
+    g0 = _apply_rows(dinv, c[0])
+    g1 = _apply_rows(dinv, c[1])
+    g2 = _apply_rows(dinv, c[2])
+    h = _apply_rows(dinv, do)
+    # S = A - B G (columns), rhs = dp - B h
+    s0 = _sub(a[0], _bmul(b, g0))
+    s1 = _sub(a[1], _bmul(b, g1))
+    s2 = _sub(a[2], _bmul(b, g2))
+    rhs = _sub(dp, _bmul(b, h))
+    u = _apply_rows(_inv_rows(s0, s1, s2), rhs)
+    w = (h[0] - g0[0] * u[0] - g1[0] * u[1] - g2[0] * u[2],
+         h[1] - g0[1] * u[0] - g1[1] * u[1] - g2[1] * u[2],
+         h[2] - g0[2] * u[0] - g1[2] * u[1] - g2[2] * u[2])
+    return (-u[0], -u[1], -u[2], -w[0], -w[1], -w[2])
+
+
+@kernel
+def _bmul(b, g):
+    # B @ g for B given by columns
+    return (b[0][0] * g[0] + b[1][0] * g[1] + b[2][0] * g[2],
+            b[0][1] * g[0] + b[1][1] * g[1] + b[2][1] * g[2],
+            b[0][2] * g[0] + b[1][2] * g[1] + b[2][2] * g[2])
+
+
+@kernel
+def slider_wrench(a, b, c, d):
+    """First row of J^-1 as y = (y_p, y_o): the solution of J^T y = e_1. *kernel*
+
+    For any residual column (v_p, v_o) = dr/dx, the slider moves by
+    dL/dx = -(y_p . v_p + y_o . v_o) (SPEC §5, implicit function theorem).
+    """
+    dinv = _inv_rows(d[0], d[1], d[2])
+    s0 = _sub(a[0], _bmul(b, _apply_rows(dinv, c[0])))
+    s1 = _sub(a[1], _bmul(b, _apply_rows(dinv, c[1])))
+    s2 = _sub(a[2], _bmul(b, _apply_rows(dinv, c[2])))
+    srows = _inv_rows(s0, s1, s2)
+    yp = srows[0]
+    # y_o = -D^-T B^T y_p
+    beta = (_dot(b[0], yp), _dot(b[1], yp), _dot(b[2], yp))
+    yo = (-(dinv[0][0] * beta[0] + dinv[1][0] * beta[1] + dinv[2][0] * beta[2]),
+          -(dinv[0][1] * beta[0] + dinv[1][1] * beta[1] + dinv[2][1] * beta[2]),
+          -(dinv[0][2] * beta[0] + dinv[1][2] * beta[1] + dinv[2][2] * beta[2]))
+    return yp, yo
+
+
+@kernel
+def ideal_start(K, rp):
+    """Closed-form start of SPEC §2 with the perturbed joint centres. *kernel*
+
+    Returns (L, t1, t2, t4, t5, t6, disc): the slider reading and passive angles
+    on the working branch (sin t2 < 0, sin t5 > 0) of the ideal chain, and the
+    reach discriminant ``disc`` (< 0: the S joint is out of the lever's reach).
+    """
+    sl = (K[45], K[46], K[47])
+    s = _axpy(1.0, _matvec(rp, sl), (K[42], K[43], K[44]))
+    dx = s[0] - K[0]
+    dy = s[1] - K[1]
+    disc = K[29] * K[29] - dx * dx - dy * dy
+    bz = s[2] + K[48] * np.sqrt(np.abs(disc))
+    L = bz - K[2]
+    # Lever direction in frame-0 coordinates: (-s2 c1, -s2 s1, -c2), SPEC §3 twists.
+    u = ((s[0] - K[0]) / K[29], (s[1] - K[1]) / K[29], (s[2] - bz) / K[29])
+    v = (K[3] * u[0] + K[6] * u[1] + K[9] * u[2],
+         K[4] * u[0] + K[7] * u[1] + K[10] * u[2],
+         K[5] * u[0] + K[8] * u[1] + K[11] * u[2])
+    t1 = np.arctan2(v[1], v[0])
+    t2 = np.arctan2(-np.sqrt(v[0] * v[0] + v[1] * v[1]), -v[2])
+    r0 = (K[3], K[4], K[5], K[6], K[7], K[8], K[9], K[10], K[11])
+    r2 = _rz_right(_rx_right(_rz_right(r0, np.cos(t1), np.sin(t1)), K[12], K[18]),
+                   np.cos(t2), np.sin(t2))
+    r3 = _rx_right(_rx_right(r2, K[13], K[19]), K[14], K[20])
+    # Frame 6 = platform frame @ RE^T; V = R3^T R6 Rx(-alpha_6) = Rz(t4)Rx(90)Rz(t5)Rx(90)Rz(t6)
+    re_t = (K[30], K[33], K[36], K[31], K[34], K[37], K[32], K[35], K[38])
+    r6 = _matmul(rp, re_t)
+    r3_t = (r3[0], r3[3], r3[6], r3[1], r3[4], r3[7], r3[2], r3[5], r3[8])
+    v6 = _rx_right(_matmul(r3_t, r6), K[17], -K[23])
+    t4 = np.arctan2(v6[5], v6[2])
+    t5 = np.arctan2(np.sqrt(v6[2] * v6[2] + v6[5] * v6[5]), -v6[8])
+    t6 = np.arctan2(-v6[7], v6[6])
+    return L, t1, t2, t4, t5, t6, disc

@@ -1,0 +1,603 @@
+"""Inverse and forward kinematics with errors, and their exact derivatives (SPEC §5).
+
+All functions are batched over poses (leading axis N) and take the machine and
+an error vector; nothing is cached between calls. Two backends run the same
+kernels of :mod:`hipcal.chain`: ``"numba"`` (compiled per-leg loops, the
+default when numba is installed) and ``"numpy"`` (vectorised over all poses);
+the tests check that they agree.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from hipcal.chain import (
+    N_CONST,
+    euler_matrix,
+    euler_rates,
+    ideal_start,
+    joint_blocks,
+    leg_constants,
+    leg_frames,
+    loop_residual,
+    slider_wrench,
+    solve_newton_step,
+)
+from hipcal.errors import InputError
+from hipcal.machine import Machine
+from hipcal.params import ErrorParameters
+
+try:
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
+
+log = logging.getLogger(__name__)
+
+__all__ = ["IKResult", "FKResult", "inverse_kinematics", "forward_kinematics",
+           "ik_jacobians", "fk_jacobian", "STATUS_MESSAGES", "OK", "UNREACHABLE",
+           "NOT_CONVERGED", "WRONG_BRANCH", "default_backend", "check_attitudes"]
+
+#: Per-pose status codes, as in ``scipy.optimize`` results.
+OK, UNREACHABLE, NOT_CONVERGED, WRONG_BRANCH = 0, 1, 2, 3
+STATUS_MESSAGES = {
+    OK: "converged",
+    UNREACHABLE: "unreachable: an S joint is farther than the lever length from its U joint",
+    NOT_CONVERGED: "Newton iteration did not converge",
+    WRONG_BRANCH: "solution left the working assembly branch (sin t2 < 0, sin t5 > 0)",
+}
+
+# Convergence of the leg loop (SPEC §5).
+TOL_POSITION_MM = 1e-9
+TOL_ORIENTATION_RAD = 1e-12
+TOL_SLIDER_MM = 1e-9
+MAX_ITER = 30
+MAX_ITER_FK = 40
+
+
+def default_backend() -> str:
+    return "numba" if numba is not None else "numpy"
+
+
+def _backend(backend: str | None) -> str:
+    b = backend or default_backend()
+    if b not in ("numba", "numpy"):
+        raise ValueError(f"backend must be 'numba' or 'numpy', got {b!r}")
+    if b == "numba" and numba is None:
+        raise ValueError("backend 'numba' requested but numba is not installed")
+    return b
+
+
+def check_attitudes(attitudes: np.ndarray, name: str = "attitudes") -> np.ndarray:
+    """Validate attitudes, shape (N, 3) rad, finite, |beta| < 90 deg; returns a float array."""
+    a = np.atleast_2d(np.asarray(attitudes, dtype=float))
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise InputError(f"{name}: expected shape (N, 3), got {np.shape(attitudes)}")
+    bad = ~np.isfinite(a).all(axis=1)
+    if bad.any():
+        raise InputError(f"{name}: pose {int(np.argmax(bad)) + 1} is not finite")
+    big = np.abs(a[:, 1]) >= np.pi / 2
+    if big.any():
+        raise InputError(f"{name}: pose {int(np.argmax(big)) + 1} has |beta| >= 90 deg")
+    return a
+
+
+def _check_modules(modules: np.ndarray) -> np.ndarray:
+    m = np.atleast_2d(np.asarray(modules, dtype=float))
+    if m.ndim != 2 or m.shape[1] != 3:
+        raise InputError(f"module displacements: expected shape (N, 3), got {np.shape(modules)}")
+    bad = ~np.isfinite(m).all(axis=1)
+    if bad.any():
+        raise InputError(f"module displacements: pose {int(np.argmax(bad)) + 1} is not finite")
+    return m
+
+
+def _platform(machine: Machine, platform: int) -> int:
+    if platform not in range(1, machine.n_platforms + 1):
+        raise InputError(f"platform must be 1..{machine.n_platforms}, got {platform!r}")
+    return platform
+
+
+def _errors(machine: Machine, errors: ErrorParameters | None) -> ErrorParameters:
+    if errors is None:
+        return ErrorParameters.zeros(machine.n_platforms)
+    if errors.n_platforms != machine.n_platforms:
+        raise InputError(f"error vector is for {errors.n_platforms} platform(s), the machine has "
+                         f"{machine.n_platforms}")
+    return errors
+
+
+def _rot_tuple(att: np.ndarray) -> tuple[np.ndarray, ...]:
+    return euler_matrix(att[:, 0], att[:, 1], att[:, 2])
+
+
+# ----------------------------------------------------------------------------------------
+# numpy backend: the kernels vectorised over all (pose, leg) pairs
+
+
+def _legs_numpy(K: np.ndarray, rp: tuple, q: np.ndarray | None, max_iter: int):
+    """Newton on the loop of every (pose, leg) column.
+
+    K : (N_CONST, M) constants, rp : 9-tuple of (M,) platform rotations,
+    q : (6, M) start or None for the closed-form start. Returns q (6, M), status (M,).
+    """
+    m = K.shape[1]
+    status = np.zeros(m, dtype=np.int64)
+    if q is None:
+        *q0, disc = ideal_start(K, rp)
+        q = np.array(q0)
+        status[disc <= 0.0] = UNREACHABLE
+    else:
+        q = np.array(q, dtype=float)
+    todo = status == OK
+    for _ in range(max_iter + 1):
+        idx = np.flatnonzero(todo)
+        if idx.size == 0:
+            break
+        k = K[:, idx]
+        r = tuple(c[idx] for c in rp)
+        qi = q[:, idx]
+        origins, rots, p_end, r_end = leg_frames(k, *qi)
+        dp, do = loop_residual(k, p_end, r_end, r)
+        ep = np.sqrt(dp[0] ** 2 + dp[1] ** 2 + dp[2] ** 2)
+        eo = np.sqrt(do[0] ** 2 + do[1] ** 2 + do[2] ** 2)
+        done = (ep < TOL_POSITION_MM) & (eo < TOL_ORIENTATION_RAD)
+        todo[idx[done]] = False
+        go = ~done
+        if not go.any():
+            break
+        blocks = joint_blocks(origins, rots, p_end)
+        step = np.array(solve_newton_step(*blocks, dp, do))
+        q[:, idx[go]] = qi[:, go] + step[:, go]
+    status[todo] = NOT_CONVERGED
+    ok = status == OK
+    bad_branch = ok & ((np.sin(q[2]) >= 0) | (np.sin(q[4]) <= 0))
+    status[bad_branch] = WRONG_BRANCH
+    return q, status
+
+
+def _wrench_numpy(K: np.ndarray, q: np.ndarray):
+    origins, rots, p_end, r_end = leg_frames(K, *q)
+    yp, yo = slider_wrench(*joint_blocks(origins, rots, p_end))
+    return np.array(yp), np.array(yo), (origins, rots, p_end, r_end)
+
+
+def _ik_numpy(K3: np.ndarray, att: np.ndarray, max_iter: int):
+    n = att.shape[0]
+    K = np.repeat(K3[None, :, :], n, axis=0).reshape(n * 3, N_CONST).T
+    rp = tuple(np.repeat(c, 3) for c in _rot_tuple(att))
+    q, status = _legs_numpy(K, rp, None, max_iter)
+    return q.T.reshape(n, 3, 6), status.reshape(n, 3)
+
+
+def _fk_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_iter: int):
+    n = sliders.shape[0]
+    K = np.repeat(K3[None, :, :], n, axis=0).reshape(n * 3, N_CONST).T
+    theta = guess.copy()
+    status = np.full(n, NOT_CONVERGED, dtype=np.int64)
+    q = None
+    iters = np.zeros(n, dtype=np.int64)
+    active = np.ones(n, dtype=bool)
+    for it in range(max_iter + 1):
+        rp = tuple(np.repeat(c, 3) for c in _rot_tuple(theta))
+        q, leg_status = _legs_numpy(K, rp, q, MAX_ITER)
+        leg_status = leg_status.reshape(n, 3)
+        failed = active & (leg_status != OK).any(axis=1)
+        status[failed] = leg_status.max(axis=1)[failed]
+        active &= ~failed
+        resid = q[0].reshape(n, 3) - sliders
+        conv = active & (np.abs(resid).max(axis=1) < TOL_SLIDER_MM)
+        status[conv] = OK
+        iters[conv] = it
+        active &= ~conv
+        if not active.any() or it == max_iter:
+            break
+        # Rows of dL/dtheta: y_o . E (SPEC §5).
+        _, yo, _ = _wrench_numpy(K, q)
+        e = euler_rates(theta[:, 0], theta[:, 1], theta[:, 2])
+        yo = yo.reshape(3, n, 3)
+        jac = np.stack([np.stack([sum(yo[c][:, i] * e[k][c] for c in range(3))
+                                  for k in range(3)], axis=-1) for i in range(3)], axis=1)
+        step = np.zeros_like(theta)
+        step[active] = -np.linalg.solve(jac[active], resid[active][..., None])[..., 0]
+        theta = theta + step
+        # Keep a failed Newton step from restarting leg solves far from the last point.
+        q = np.where(np.repeat(active, 3)[None, :], q, q)
+    return theta, status, iters, q.T.reshape(n, 3, 6)
+
+
+# ----------------------------------------------------------------------------------------
+# numba backend: the same kernels in compiled per-leg loops
+
+if numba is not None:
+    _njit = numba.njit(cache=True, nogil=True)
+
+    @_njit
+    def _newton_leg(k, rp, q, max_iter):
+        for it in range(max_iter + 1):
+            origins, rots, p_end, r_end = leg_frames(k, q[0], q[1], q[2], q[3], q[4], q[5])
+            dp, do = loop_residual(k, p_end, r_end, rp)
+            ep = dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2]
+            eo = do[0] * do[0] + do[1] * do[1] + do[2] * do[2]
+            if ep < TOL_POSITION_MM**2 and eo < TOL_ORIENTATION_RAD**2:
+                if np.sin(q[2]) >= 0.0 or np.sin(q[4]) <= 0.0:
+                    return q, WRONG_BRANCH
+                return q, OK
+            if it == max_iter:
+                break
+            a, b, c, d = joint_blocks(origins, rots, p_end)
+            s = solve_newton_step(a, b, c, d, dp, do)
+            q = (q[0] + s[0], q[1] + s[1], q[2] + s[2], q[3] + s[3], q[4] + s[4], q[5] + s[5])
+        return q, NOT_CONVERGED
+
+    @_njit
+    def _rot9(a, b, g):
+        return euler_matrix(a, b, g)
+
+    @_njit
+    def _start_leg(k, rp):
+        L, t1, t2, t4, t5, t6, disc = ideal_start(k, rp)
+        return (L, t1, t2, t4, t5, t6), disc
+
+    @_njit
+    def _ik_numba(K3, att, q_out, status, max_iter):
+        for n in range(att.shape[0]):
+            rp = _rot9(att[n, 0], att[n, 1], att[n, 2])
+            for i in range(3):
+                k = K3[i]
+                q, disc = _start_leg(k, rp)
+                if disc <= 0.0:
+                    status[n, i] = UNREACHABLE
+                    continue
+                q, st = _newton_leg(k, rp, q, max_iter)
+                status[n, i] = st
+                for c in range(6):
+                    q_out[n, i, c] = q[c]
+
+    @_njit
+    def _fk_numba(K3, sliders, theta_out, status, iters, q_out, max_iter):
+        jac = np.empty((3, 3))
+        res = np.empty(3)
+        for n in range(sliders.shape[0]):
+            th0, th1, th2 = theta_out[n, 0], theta_out[n, 1], theta_out[n, 2]
+            st = NOT_CONVERGED
+            warm = False
+            for it in range(max_iter + 1):
+                rp = _rot9(th0, th1, th2)
+                e = euler_rates(th0, th1, th2)
+                worst = 0.0
+                leg_fail = OK
+                for i in range(3):
+                    k = K3[i]
+                    if warm:
+                        q = (q_out[n, i, 0], q_out[n, i, 1], q_out[n, i, 2], q_out[n, i, 3],
+                             q_out[n, i, 4], q_out[n, i, 5])
+                    else:
+                        q, disc = _start_leg(k, rp)
+                        if disc <= 0.0:
+                            leg_fail = UNREACHABLE
+                            break
+                    q, lst = _newton_leg(k, rp, q, MAX_ITER)
+                    if lst != OK:
+                        leg_fail = lst
+                        break
+                    for c in range(6):
+                        q_out[n, i, c] = q[c]
+                    res[i] = q[0] - sliders[n, i]
+                    worst = max(worst, abs(res[i]))
+                    origins, rots, p_end, r_end = leg_frames(k, q[0], q[1], q[2], q[3], q[4],
+                                                             q[5])
+                    a, b, c_, d = joint_blocks(origins, rots, p_end)
+                    yp, yo = slider_wrench(a, b, c_, d)
+                    for m in range(3):
+                        jac[i, m] = yo[0] * e[m][0] + yo[1] * e[m][1] + yo[2] * e[m][2]
+                if leg_fail != OK:
+                    st = leg_fail
+                    break
+                warm = True
+                if worst < TOL_SLIDER_MM:
+                    st = OK
+                    iters[n] = it
+                    break
+                if it == max_iter:
+                    break
+                step = np.linalg.solve(jac, res)
+                th0 -= step[0]
+                th1 -= step[1]
+                th2 -= step[2]
+            theta_out[n, 0], theta_out[n, 1], theta_out[n, 2] = th0, th1, th2
+            status[n] = st
+
+
+# ----------------------------------------------------------------------------------------
+# public API
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Result of :func:`inverse_kinematics`.
+
+    Attributes
+    ----------
+    modules : ndarray, shape (N, 3)
+        Module displacements L1..L3 in mm (platform-1 slider positions; for
+        platform 2 its slider positions plus the slider spacing). NaN where the
+        pose failed.
+    sliders : ndarray, shape (N, 3)
+        This platform's slider displacements, mm (NaN where failed).
+    q : ndarray, shape (N, 3, 6)
+        Joint values per leg: (L mm, t1, t2, t4, t5, t6 rad); NaN where failed.
+    leg_status : ndarray, shape (N, 3)
+        Status code per leg (:data:`STATUS_MESSAGES`).
+    status : ndarray, shape (N,)
+        Worst leg status per pose.
+    platform : int
+    """
+
+    modules: np.ndarray
+    sliders: np.ndarray
+    q: np.ndarray
+    leg_status: np.ndarray
+    status: np.ndarray
+    platform: int
+
+    @property
+    def success(self) -> bool:
+        return bool(np.all(self.status == OK))
+
+    def failures(self) -> list[tuple[int, int, str]]:
+        """(pose index, leg number 1..3, message) for every failed leg."""
+        out = []
+        for n, i in zip(*np.nonzero(self.leg_status != OK), strict=True):
+            out.append((int(n), int(i) + 1, STATUS_MESSAGES[int(self.leg_status[n, i])]))
+        return out
+
+    def raise_on_failure(self, what: str = "pose") -> None:
+        """Raise :class:`InputError` naming the first failed pose and leg."""
+        f = self.failures()
+        if f:
+            n, i, msg = f[0]
+            more = f" ({len({x[0] for x in f})} poses failed)" if len(f) > 1 else ""
+            raise InputError(f"{what} {n + 1}: leg {self.platform}{i}: {msg}{more}")
+
+
+@dataclass(frozen=True)
+class FKResult:
+    """Result of :func:`forward_kinematics`.
+
+    Attributes
+    ----------
+    attitudes : ndarray, shape (N, 3)
+        (alpha, beta, gamma) in rad; NaN where the pose failed.
+    status : ndarray, shape (N,)
+        Status code per pose (:data:`STATUS_MESSAGES`).
+    iterations : ndarray, shape (N,)
+        Newton iterations on the attitude.
+    q : ndarray, shape (N, 3, 6)
+        Joint values of the three legs at the solution.
+    platform : int
+    """
+
+    attitudes: np.ndarray
+    status: np.ndarray
+    iterations: np.ndarray
+    q: np.ndarray
+    platform: int
+
+    @property
+    def success(self) -> bool:
+        return bool(np.all(self.status == OK))
+
+    def raise_on_failure(self, what: str = "pose") -> None:
+        bad = np.flatnonzero(self.status != OK)
+        if bad.size:
+            n = int(bad[0])
+            more = f" ({bad.size} poses failed)" if bad.size > 1 else ""
+            raise InputError(f"{what} {n + 1}: platform {self.platform}: "
+                             f"{STATUS_MESSAGES[int(self.status[n])]}{more}")
+
+
+def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
+                       *, platform: int = 1, backend: str | None = None,
+                       max_iter: int = MAX_ITER) -> IKResult:
+    """Slider displacements that put ``platform`` at ``attitudes`` (SPEC §5).
+
+    Newton's method on the six loop equations of each leg, started from the
+    closed-form ideal solution with the perturbed joint centres.
+
+    Parameters
+    ----------
+    machine : Machine
+    errors : ErrorParameters or None
+        Error vector (mm, rad); None = nominal.
+    attitudes : array-like, shape (N, 3) or (3,)
+        (alpha, beta, gamma) rotations about X, Y, Z in rad.
+    platform : int
+        1 (upper) or 2 (lower).
+    backend : {"numba", "numpy"}, optional
+
+    Returns
+    -------
+    IKResult
+        Failed poses are flagged in ``status`` and hold NaN, never numbers.
+    """
+    errors = _errors(machine, errors)
+    platform = _platform(machine, platform)
+    att = check_attitudes(attitudes)
+    K3 = leg_constants(machine, errors, platform)
+    if _backend(backend) == "numba":
+        n = att.shape[0]
+        q = np.full((n, 3, 6), np.nan)
+        leg_status = np.zeros((n, 3), dtype=np.int64)
+        _ik_numba(K3, att, q, leg_status, max_iter)
+    else:
+        q, leg_status = _ik_numpy(K3, att, max_iter)
+    q = np.where((leg_status == OK)[..., None], q, np.nan)
+    sliders = q[..., 0]
+    status = leg_status.max(axis=1)
+    return IKResult(sliders + machine.slider_offset(platform), sliders, q, leg_status, status,
+                    platform)
+
+
+def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules: np.ndarray,
+                       *, platform: int = 1, guess: np.ndarray | None = None,
+                       backend: str | None = None, max_iter: int = MAX_ITER_FK) -> FKResult:
+    """Attitude of ``platform`` for given module displacements (SPEC §5).
+
+    Newton on theta with the exact dL/dtheta of the implicit function theorem;
+    converged when every slider matches to 1e-9 mm.
+
+    Parameters
+    ----------
+    modules : array-like, shape (N, 3) or (3,)
+        Module displacements L1..L3, mm (platform-1 slider positions).
+    guess : array-like, shape (N, 3) or (3,), optional
+        Starting attitudes, rad. Default: the home attitude (0, 0, 0).
+    """
+    errors = _errors(machine, errors)
+    platform = _platform(machine, platform)
+    mod = _check_modules(modules)
+    n = mod.shape[0]
+    sliders = mod - machine.slider_offset(platform)
+    if guess is None:
+        theta0 = np.zeros((n, 3))
+    else:
+        theta0 = np.broadcast_to(check_attitudes(guess, "guess"), (n, 3)).copy()
+    K3 = leg_constants(machine, errors, platform)
+    if _backend(backend) == "numba":
+        theta = theta0.copy()
+        status = np.zeros(n, dtype=np.int64)
+        iters = np.zeros(n, dtype=np.int64)
+        q = np.full((n, 3, 6), np.nan)
+        _fk_numba(K3, sliders, theta, status, iters, q, max_iter)
+    else:
+        theta, status, iters, q = _fk_numpy(K3, sliders, theta0, max_iter)
+    bad = status != OK
+    theta = np.where(bad[:, None], np.nan, theta)
+    q = np.where(bad[:, None, None], np.nan, q)
+    return FKResult(theta, status, iters, q, platform)
+
+
+# ----------------------------------------------------------------------------------------
+# exact derivatives
+
+
+def _param_columns(machine: Machine, errors: ErrorParameters, platform: int,
+                   frames: tuple, n_poses: int) -> tuple[np.ndarray, np.ndarray]:
+    """Residual columns dr/d(eps) of every leg, shape (n_poses, 3, 6, P) (SPEC §5).
+
+    Each column is an elementary twist of the chain end, taken at the chain end
+    point p: a translation t gives (t, 0); a rotation about unit axis w
+    through point o gives (w x (p - o), w). Platform-centre errors move the
+    target, so they enter with a minus sign.
+    """
+    origins, rots, p_end, r_end = frames
+    names = errors.names
+    P = len(names)
+    m = n_poses * 3
+
+    def arr(v):
+        return np.stack([np.broadcast_to(np.asarray(c, dtype=float), (m,)) for c in v], axis=-1)
+
+    p = arr(p_end)
+    o = [arr(x) for x in origins]
+    R = [np.stack([arr(r[0:3]), arr(r[3:6]), arr(r[6:9])], axis=1) for r in rots]  # (m,3,3)
+    Re = np.stack([arr(r_end[0:3]), arr(r_end[3:6]), arr(r_end[6:9])], axis=1)
+    X, Y, Z = np.eye(3)
+    zero = np.zeros((m, 3))
+    cols = np.zeros((m, 6, P))
+    leg = np.tile(np.arange(3), n_poses)
+    idx = {n: k for k, n in enumerate(names)}
+
+    def put(name_of_leg, v, w):
+        for i in range(3):
+            sel = leg == i
+            k = idx[name_of_leg(i)]
+            cols[sel, :3, k] = v[sel] if np.ndim(v) == 2 else v
+            cols[sel, 3:, k] = w[sel] if np.ndim(w) == 2 else w
+
+    j = platform
+    put(lambda i: f"dL_{j}{i + 1}", Z, 0.0)
+    put(lambda i: f"dl_{j}{i + 1}", R[2][:, :, 2], 0.0)
+    for c, ax in enumerate("xyz"):
+        put(lambda i, ax=ax: f"dra_{ax}_{j}{i + 1}", -Re[:, :, c], 0.0)
+        put(lambda i, ax=ax: f"drb_{ax}_{j}{i + 1}", np.eye(3)[c], 0.0)
+    for k in range(1, 6):
+        xk = R[k][:, :, 0]
+        put(lambda i, k=k: f"da{k}_{j}{i + 1}", xk, 0.0)
+        put(lambda i, k=k: f"dal{k}_{j}{i + 1}", np.cross(xk, p - o[k]), xk)
+    # db: rotation -z_end about the S centre (frame 6 origin) plus the change of the
+    # S-joint offset in platform coordinates, d/d(db) (-ra cos, -ra sin, 0) = (ra sin, -ra cos, 0).
+    alpha = np.array(machine.alpha_o) + np.array([errors[f"db_{j}{i + 1}"] for i in range(3)])
+    dt = np.stack([machine.ra * np.sin(alpha), -machine.ra * np.cos(alpha), np.zeros(3)], -1)
+    w_db = -Re[:, :, 2]
+    v_db = np.cross(w_db, p - o[6]) + np.einsum("mab,mb->ma", Re, dt[leg])
+    put(lambda i: f"db_{j}{i + 1}", v_db, w_db)
+    # dd_i: rotation about Z through (drb_x, drb_y) of module i, shared by both sliders.
+    drb = np.array([[errors[f"drb_x_{j}{i + 1}"], errors[f"drb_y_{j}{i + 1}"], 0.0]
+                    for i in range(3)])
+    put(lambda i: f"dd_{i + 1}", np.cross(Z, p - drb[leg]), Z)
+    # Platform centre errors (Eq. 14): platform 2's carry into platform 1.
+    carriers = [1, 2] if (j == 1 and machine.n_platforms == 2) else [j]
+    for jj in carriers:
+        for c, ax in enumerate("XYZ"):
+            k = idx[f"d{ax}_o{jj}"]
+            cols[:, :3, k] = -np.eye(3)[c]
+    del zero, X, Y
+    return cols.reshape(n_poses, 3, 6, P), leg
+
+
+def ik_jacobians(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
+                 *, platform: int = 1, backend: str | None = None
+                 ) -> tuple[IKResult, np.ndarray, np.ndarray]:
+    """IK and its exact Jacobians dL/dtheta and dL/deps (SPEC §5).
+
+    Returns
+    -------
+    ik : IKResult
+    dl_dtheta : ndarray, shape (N, 3, 3)
+        d(slider i)/d(alpha, beta, gamma), mm/rad.
+    dl_deps : ndarray, shape (N, 3, P)
+        d(slider i)/d(parameter), mm/mm and mm/rad, P = len(errors.names).
+    """
+    errors = _errors(machine, errors)
+    ik = inverse_kinematics(machine, errors, attitudes, platform=platform, backend=backend)
+    ik.raise_on_failure()
+    att = check_attitudes(attitudes)
+    n = att.shape[0]
+    K3 = leg_constants(machine, errors, platform)
+    K = np.repeat(K3[None], n, axis=0).reshape(n * 3, N_CONST).T
+    q = ik.q.reshape(n * 3, 6).T
+    yp, yo, frames = _wrench_numpy(K, q)
+    yp = yp.T.reshape(n, 3, 3)
+    yo = yo.T.reshape(n, 3, 3)
+    e = np.stack([np.stack(c, axis=-1) for c in euler_rates(att[:, 0], att[:, 1], att[:, 2])],
+                 axis=-1)  # (n, 3 xyz, 3 angle)
+    dl_dtheta = np.einsum("nic,nca->nia", yo, e)
+    cols, _ = _param_columns(machine, errors, platform, frames, n)
+    dl_deps = -(np.einsum("nic,nicp->nip", yp, cols[:, :, :3])
+                + np.einsum("nic,nicp->nip", yo, cols[:, :, 3:]))
+    return ik, dl_dtheta, dl_deps
+
+
+def fk_jacobian(machine: Machine, errors: ErrorParameters | None, modules: np.ndarray,
+                *, platform: int = 1, guess: np.ndarray | None = None,
+                backend: str | None = None) -> tuple[FKResult, np.ndarray]:
+    """FK and its exact Jacobian dtheta/deps = -(dL/dtheta)^-1 dL/deps (SPEC §5).
+
+    Returns
+    -------
+    fk : FKResult
+    dtheta_deps : ndarray, shape (N, 3, P)
+        rad/mm and rad/rad.
+    """
+    errors = _errors(machine, errors)
+    fk = forward_kinematics(machine, errors, modules, platform=platform, guess=guess,
+                            backend=backend)
+    fk.raise_on_failure()
+    _, dl_dtheta, dl_deps = ik_jacobians(machine, errors, fk.attitudes, platform=platform,
+                                         backend=backend)
+    return fk, -np.linalg.solve(dl_dtheta, dl_deps)
