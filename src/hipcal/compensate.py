@@ -1,0 +1,164 @@
+"""Compensated slider commands (SPEC §7.6).
+
+With an identified error vector, the module displacements that make the model
+reach the desired attitudes. The two platforms share the three module inputs,
+so only one can in general be corrected exactly: ``platform=1`` or ``2`` solves
+that platform's IK, ``"both"`` minimises both platforms' attitude errors in the
+least-squares sense. The attitude each platform then actually reaches (in the
+model) is returned, so the residual of the platform not fully corrected can be
+reported.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from hipcal.chain import euler_matrix, euler_rates
+from hipcal.errors import InputError
+from hipcal.kinematics import (
+    check_attitudes,
+    forward_kinematics,
+    ik_jacobians,
+    inverse_kinematics,
+)
+from hipcal.machine import Machine
+from hipcal.params import ErrorParameters
+
+__all__ = ["Commands", "command_modules", "attitude_error"]
+
+
+@dataclass(frozen=True)
+class Commands:
+    """Module commands and what they achieve in the model.
+
+    Attributes
+    ----------
+    modules : ndarray, shape (N, 3)
+        Module displacements L1..L3 to command, mm.
+    reached : ndarray, shape (N, P, 3)
+        Attitudes each platform reaches with these commands in the model, rad
+        (NaN for a platform whose FK failed).
+    desired : ndarray, shape (N, P, 3)
+        Desired attitudes, rad (NaN where no target was given).
+    platform : int or str
+        1, 2 or "both": which platform the commands correct.
+    """
+
+    modules: np.ndarray
+    reached: np.ndarray
+    desired: np.ndarray
+    platform: int | str
+
+    def residual_deg(self) -> np.ndarray:
+        """Reached minus desired attitudes, shape (N, P, 3), deg."""
+        return np.rad2deg(self.reached - self.desired)
+
+
+def attitude_error(desired: np.ndarray, actual: np.ndarray) -> np.ndarray:
+    """Rotation vector log(R_desired^T R_actual), shape (..., 3), rad (SPEC §7.2)."""
+    d = np.asarray(desired, dtype=float).reshape(-1, 3)
+    a = np.asarray(actual, dtype=float).reshape(-1, 3)
+    rd = Rotation.from_euler("ZYX", d[:, ::-1])
+    ra = Rotation.from_euler("ZYX", a[:, ::-1])
+    return (rd.inv() * ra).as_rotvec().reshape(np.shape(desired))
+
+
+def _reach(machine: Machine, errors: ErrorParameters, modules: np.ndarray,
+           guess: np.ndarray) -> np.ndarray:
+    out = np.full((modules.shape[0], machine.n_platforms, 3), np.nan)
+    for j in range(1, machine.n_platforms + 1):
+        fk = forward_kinematics(machine, errors, modules, platform=j, guess=guess[:, j - 1])
+        out[:, j - 1] = fk.attitudes
+    return out
+
+
+def command_modules(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
+                    *, platform: int | str = 1, attitudes2: np.ndarray | None = None,
+                    max_iter: int = 20) -> Commands:
+    """Module displacements that make the model reach the desired attitudes (SPEC §7.6).
+
+    Parameters
+    ----------
+    machine, errors :
+        The (identified) machine; ``errors=None`` is the nominal machine.
+    attitudes : array-like, shape (N, 3)
+        Desired attitude of the corrected platform (``platform`` 1 or 2), or of
+        platform 1 when ``platform="both"``; rad.
+    platform : {1, 2, "both"}
+    attitudes2 : array-like, shape (N, 3), optional
+        Desired attitude of platform 2 for ``platform="both"`` (default: the same
+        as ``attitudes``, the machine's normal use: both hips move alike).
+
+    Raises
+    ------
+    InputError
+        A pose that the model cannot reach, naming the pose.
+    """
+    errors = errors if errors is not None else ErrorParameters.zeros(machine.n_platforms)
+    att = check_attitudes(attitudes)
+    n = att.shape[0]
+    P = machine.n_platforms
+    desired = np.full((n, P, 3), np.nan)
+    if platform == "both":
+        if P != 2:
+            raise InputError("--platform both needs a two-platform machine")
+        att2 = att if attitudes2 is None else check_attitudes(attitudes2, "platform-2 attitudes")
+        if att2.shape != att.shape:
+            raise InputError("platform-1 and platform-2 attitudes differ in length")
+        desired[:, 0], desired[:, 1] = att, att2
+        modules = _both(machine, errors, att, att2, max_iter)
+    elif platform in (1, 2) and platform <= P:
+        # Both hips normally follow the same gait: the other platform's target is the same
+        # attitude, so its residual error can be reported.
+        desired[:] = att[:, None]
+        ik = inverse_kinematics(machine, errors, att, platform=platform)
+        ik.raise_on_failure()
+        modules = ik.modules
+    else:
+        raise InputError(f"platform must be 1, 2 or both (machine has {P}), got {platform!r}")
+    return Commands(modules, _reach(machine, errors, modules, desired), desired, platform)
+
+
+def _both(machine: Machine, errors: ErrorParameters, att1: np.ndarray, att2: np.ndarray,
+          max_iter: int) -> np.ndarray:
+    """Gauss-Newton over the 3 module inputs on both platforms' rotation errors."""
+    starts = []
+    for j, target in ((1, att1), (2, att2)):
+        ik = inverse_kinematics(machine, errors, target, platform=j)
+        ik.raise_on_failure()
+        starts.append(ik.modules)
+    modules = 0.5 * (starts[0] + starts[1])
+    theta = np.stack([att1, att2], axis=1)
+    for _ in range(max_iter):
+        resid, jac = [], []
+        for j, target in ((1, att1), (2, att2)):
+            fk = forward_kinematics(machine, errors, modules, platform=j, guess=theta[:, j - 1])
+            fk.raise_on_failure()
+            theta[:, j - 1] = fk.attitudes
+            _, dl_dth, _ = ik_jacobians(machine, errors, fk.attitudes, platform=j)
+            resid.append(attitude_error(target, fk.attitudes))
+            # d(rotation error)/d(modules) = (body rate matrix) (dL/dtheta)^-1
+            jac.append(_rotvec_rate(fk.attitudes) @ np.linalg.inv(dl_dth))
+        r = np.concatenate(resid, axis=1)                   # (N, 6)
+        J = np.concatenate(jac, axis=1)                     # (N, 6, 3)
+        step = np.linalg.solve(np.einsum("nka,nkb->nab", J, J),
+                               np.einsum("nka,nk->na", J, r)[..., None])[..., 0]
+        modules = modules - step
+        if np.abs(step).max() < 1e-10:
+            break
+    return modules
+
+
+def _rotvec_rate(att: np.ndarray) -> np.ndarray:
+    """d(rotation vector of R_target^T R(theta))/d(theta) near the target, (N, 3, 3).
+
+    To first order that is R_target^T E(theta) with E the spatial rate matrix; near
+    the target R^T E, the body-frame rate matrix.
+    """
+    e = np.stack([np.stack(c, axis=-1) for c in euler_rates(att[:, 0], att[:, 1], att[:, 2])],
+                 axis=-1)
+    r = np.stack(euler_matrix(att[:, 0], att[:, 1], att[:, 2]), axis=-1).reshape(-1, 3, 3)
+    return np.einsum("nba,nbc->nac", r, e)
