@@ -174,11 +174,14 @@ class Model:
     errors : ErrorParameters
     calibration : dict or None
         Provenance of a calibrated model (method, dataset sha256, rank, metrics).
+    simulation : dict or None
+        For a truth model written by ``hipcal simulate``: how the data were made.
     """
 
     machine: Machine
     errors: ErrorParameters
     calibration: dict | None = None
+    simulation: dict | None = None
 
     @classmethod
     def nominal(cls, machine: Machine | None = None) -> Model:
@@ -190,6 +193,8 @@ class Model:
              "errors": self.errors.to_file_dict(), "units": {"length": "mm", "angle": "deg"}}
         if self.calibration is not None:
             d["calibration"] = self.calibration
+        if self.simulation is not None:
+            d["simulation"] = self.simulation
         return d
 
 
@@ -206,17 +211,18 @@ def model_from_dict(d: object, source: str | None = None) -> Model:
     if units != {"length": "mm", "angle": "deg"}:
         raise InputError(f'"units" must be {{"length": "mm", "angle": "deg"}}, got {units!r}',
                          file=source)
-    unknown = sorted(set(d) - {"format", "version", "machine", "errors", "units", "calibration"})
+    unknown = sorted(set(d) - {"format", "version", "machine", "errors", "units", "calibration",
+                               "simulation"})
     if unknown:
         raise InputError(f"unknown field(s) {', '.join(unknown)}", file=source)
     machine = machine_from_dict(d["machine"], source) if "machine" in d else default_machine()
     if "errors" not in d:
         raise InputError('missing "errors"', file=source)
     errors = ErrorParameters.from_file_dict(d["errors"], machine.n_platforms, source)
-    cal = d.get("calibration")
-    if cal is not None and not isinstance(cal, dict):
-        raise InputError('"calibration" must be an object', file=source)
-    return Model(machine, errors, cal)
+    for key in ("calibration", "simulation"):
+        if d.get(key) is not None and not isinstance(d[key], dict):
+            raise InputError(f'"{key}" must be an object', file=source)
+    return Model(machine, errors, d.get("calibration"), d.get("simulation"))
 
 
 def read_model(path: str | Path) -> Model:

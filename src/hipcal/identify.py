@@ -1,0 +1,468 @@
+"""Identifiability analysis and estimation of the error parameters (SPEC §7.2–§7.4).
+
+The measurement model: for each group k and each platform j that carries a
+sensor, the measured attitude is the model's FK attitude at the measured module
+displacements. The residual is the rotation vector
+``e = log(R_measured^T R(FK(L; eps)))`` divided by the attitude noise of the
+group mean (SPEC §7.2). Its Jacobian is exact: the right-Jacobian inverse of
+the rotation log, the body-rate matrix of the Euler angles and dtheta/deps of
+:func:`hipcal.kinematics.fk_jacobian`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from hipcal.chain import euler_matrix, euler_rates
+from hipcal.data import Dataset
+from hipcal.errors import InputError, SolveError
+from hipcal.kinematics import fk_jacobian, forward_kinematics
+from hipcal.machine import Machine
+from hipcal.params import ErrorParameters, parameter_names, prior_std
+
+log = logging.getLogger(__name__)
+
+__all__ = ["DEFAULT_NOISE_DEG", "METHODS", "Residuals", "attitude_residuals", "Identifiability",
+           "identifiability", "identifiability_from_jacobian", "Estimate", "estimate",
+           "group_sigma", "rotation_log"]
+
+DEFAULT_NOISE_DEG = 0.003
+METHODS = ("map", "base", "paper")
+#: Condition number of the identifiable part above which `base` amplifies noise.
+BASE_CONDITION_WARNING = 1e5
+
+
+def group_sigma(dataset: Dataset, noise: float) -> np.ndarray:
+    """Std of each group-mean attitude, shape (K, P), rad (row std / sqrt(rows))."""
+    row = np.where(np.isnan(dataset.sigma), noise, dataset.sigma)
+    return row[:, None] / np.sqrt(np.maximum(dataset.counts, 1))
+
+
+def rotation_log(measured: np.ndarray, model: np.ndarray) -> np.ndarray:
+    """log(R_measured^T R_model) as rotation vectors, (M, 3), rad; inputs Euler (M, 3)."""
+    rm = Rotation.from_euler("ZYX", measured[:, ::-1])
+    rp = Rotation.from_euler("ZYX", model[:, ::-1])
+    return (rm.inv() * rp).as_rotvec()
+
+
+def _right_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
+    """J_r^-1 of SO(3) at rotation vectors phi (M, 3): log(exp(phi) exp(d)) ~ phi + J_r^-1 d."""
+    t = np.linalg.norm(phi, axis=1)
+    k = np.zeros((phi.shape[0], 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -phi[:, 2], phi[:, 1], -phi[:, 0]
+    k -= k.transpose(0, 2, 1)
+    small = t < 1e-4
+    ts = np.where(small, 1.0, t)
+    c = np.where(small, 1.0 / 12.0 + t**2 / 720.0,
+                 1.0 / ts**2 - (1.0 + np.cos(ts)) / (2.0 * ts * np.sin(ts)))
+    return np.eye(3) + 0.5 * k + c[:, None, None] * (k @ k)
+
+
+def _body_rates(att: np.ndarray) -> np.ndarray:
+    """R(theta)^T E(theta): body angular velocity per Euler-angle rate, (M, 3, 3)."""
+    e = np.stack([np.stack(c, axis=-1) for c in euler_rates(att[:, 0], att[:, 1], att[:, 2])],
+                 axis=-1)
+    r = np.stack(np.broadcast_arrays(*euler_matrix(att[:, 0], att[:, 1], att[:, 2])),
+                 axis=-1).reshape(-1, 3, 3)
+    return np.einsum("mba,mbc->mac", r, e)
+
+
+@dataclass(frozen=True)
+class Residuals:
+    """Whitened attitude residuals of a dataset under a model (SPEC §7.2).
+
+    Attributes
+    ----------
+    r : ndarray, shape (M,)
+        Rotation-vector residuals divided by their std; M = 3 x measured (group, platform).
+    jac : ndarray, shape (M, P) or None
+        dr/deps (per mm, per rad).
+    predicted : ndarray, shape (K, P, 3)
+        Model attitudes (FK) at the measured module displacements, rad; NaN where
+        the platform is not measured.
+    rows : ndarray, shape (M, 3)
+        (group index, platform index, rotation-vector axis) of every residual.
+    """
+
+    r: np.ndarray
+    jac: np.ndarray | None
+    predicted: np.ndarray
+    rows: np.ndarray
+
+
+def attitude_residuals(machine: Machine, errors: ErrorParameters, dataset: Dataset, *,
+                       noise: float = math.radians(DEFAULT_NOISE_DEG), jacobian: bool = True,
+                       guess: np.ndarray | None = None) -> Residuals:
+    """Residuals and exact Jacobian of the attitude measurements (SPEC §7.2).
+
+    Parameters
+    ----------
+    machine, errors :
+        The model under test.
+    dataset : Dataset
+    noise : float
+        Attitude std of one row where the dataset gives none, rad.
+    guess : ndarray, shape (K, P, 3), optional
+        FK starting attitudes (e.g. the previous prediction); default the measurements.
+    """
+    sig = group_sigma(dataset, noise)
+    K, P = dataset.n_groups, dataset.n_platforms
+    names = errors.names
+    predicted = np.full((K, P, 3), np.nan)
+    r_parts, j_parts, row_parts = [], [], []
+    for j in range(P):
+        sel = np.flatnonzero(dataset.measured[:, j])
+        if sel.size == 0:
+            continue
+        meas = dataset.attitudes[sel, j]
+        start = meas if guess is None else np.where(np.isfinite(guess[sel, j]), guess[sel, j],
+                                                    meas)
+        if jacobian:
+            fk, dth = fk_jacobian(machine, errors, dataset.modules_mm[sel], platform=j + 1,
+                                  guess=start)
+        else:
+            fk = forward_kinematics(machine, errors, dataset.modules_mm[sel], platform=j + 1,
+                                    guess=start)
+            if not fk.success:
+                bad = int(sel[np.flatnonzero(~(fk.status == 0))[0]])
+                raise SolveError(f"group {dataset.group[bad]}: the model cannot reach the "
+                                 f"measured module displacements (platform {j + 1})",
+                                 file=dataset.source)
+        th = fk.attitudes
+        predicted[sel, j] = th
+        e = rotation_log(meas, th)
+        s = sig[sel, j][:, None]
+        r_parts.append((e / s).ravel())
+        if jacobian:
+            d = _right_jacobian_inverse(e) @ _body_rates(th) @ dth
+            j_parts.append((d / s[:, :, None]).reshape(-1, len(names)))
+        row_parts.append(np.stack(np.broadcast_arrays(sel[:, None], j, np.arange(3)), axis=-1)
+                         .reshape(-1, 3))
+    if not r_parts:
+        raise InputError("the dataset has no measured attitude", file=dataset.source)
+    return Residuals(np.concatenate(r_parts), np.concatenate(j_parts) if jacobian else None,
+                     predicted, np.concatenate(row_parts))
+
+
+# ----------------------------------------------------------------------------------------
+# identifiability (SPEC §7.3)
+
+IDENTIFIABLE, COMBINED, NOT_OBSERVABLE = "identifiable", "combined with", "not observable"
+
+
+@dataclass(frozen=True)
+class Identifiability:
+    """What the data can determine (SPEC §7.3).
+
+    Attributes
+    ----------
+    names : tuple of str
+        Parameter names.
+    singular_values : ndarray
+        Spectrum of the prior-scaled Jacobian, descending.
+    rank : int
+        Numerical rank at ``rtol`` of the largest singular value.
+    condition : float
+        Condition number of the identifiable part, s_max / s_rank.
+    base : tuple of str
+        Base parameter set (QR with column pivoting), ``rank`` names.
+    classes : tuple of str
+        Per parameter: "identifiable", "combined with" or "not observable".
+    combined_with : tuple of tuple of str
+        For "combined with": the parameters it cannot be told apart from.
+    n_residuals : int
+        Scalar measurements (rows of the Jacobian).
+    rtol : float
+    """
+
+    names: tuple[str, ...]
+    singular_values: np.ndarray
+    rank: int
+    condition: float
+    base: tuple[str, ...]
+    classes: tuple[str, ...]
+    combined_with: tuple[tuple[str, ...], ...]
+    n_residuals: int
+    rtol: float
+
+    def count(self, cls: str) -> int:
+        return sum(c == cls for c in self.classes)
+
+    def summary(self) -> str:
+        """A plain statement of what the data determine."""
+        n = len(self.names)
+        return (f"{self.n_residuals} scalar measurements determine {self.rank} independent "
+                f"combinations of the {n} error parameters (condition number "
+                f"{self.condition:.3g}): {self.count(IDENTIFIABLE)} parameters individually, "
+                f"{self.count(COMBINED)} only in combination with others, "
+                f"{self.count(NOT_OBSERVABLE)} not at all.")
+
+
+def identifiability_from_jacobian(jac_scaled: np.ndarray, names: tuple[str, ...],
+                                  rtol: float = 1e-7) -> Identifiability:
+    """Identifiability classes from a prior-scaled Jacobian, shape (M, P)."""
+    m, p = jac_scaled.shape
+    _, s, vt = np.linalg.svd(jac_scaled, full_matrices=True)
+    s_full = np.zeros(p)
+    s_full[: s.size] = s
+    smax = s_full[0] if s_full.size else 0.0
+    rank = int(np.sum(s_full > rtol * smax)) if smax > 0 else 0
+    cond = float(smax / s_full[rank - 1]) if rank else math.inf
+    _, _, piv = scipy.linalg.qr(jac_scaled, mode="economic", pivoting=True)
+    base = tuple(names[k] for k in piv[:rank])
+    null = vt[rank:].T                                    # (P, P - rank)
+    col_norm = np.linalg.norm(jac_scaled, axis=0)
+    proj = null @ null.T                                   # projector on the null space
+    tol = 1e-6
+    classes, combined = [], []
+    for k in range(p):
+        if col_norm[k] <= rtol * max(smax, 1e-300):
+            classes.append(NOT_OBSERVABLE)
+            combined.append(())
+        elif proj[k, k] < tol:
+            classes.append(IDENTIFIABLE)
+            combined.append(())
+        else:
+            partners = [names[i] for i in np.argsort(-np.abs(proj[k]))
+                        if i != k and abs(proj[k, i]) > 1e-3 * proj[k, k]
+                        and col_norm[i] > rtol * smax]
+            classes.append(COMBINED)
+            combined.append(tuple(partners))
+    return Identifiability(tuple(names), s_full, rank, cond, base, tuple(classes),
+                           tuple(combined), m, rtol)
+
+
+def identifiability(machine: Machine, dataset: Dataset, errors: ErrorParameters | None = None,
+                    *, noise: float = math.radians(DEFAULT_NOISE_DEG),
+                    rtol: float = 1e-7) -> Identifiability:
+    """Identifiability of the error parameters from ``dataset`` at ``errors`` (default nominal).
+
+    Stacks d e/d eps over the dataset with columns scaled by the prior std
+    (SPEC §7.3): SVD rank, condition number, spectrum, QR-pivoted base set and
+    a class for every parameter.
+    """
+    errors = errors or ErrorParameters.zeros(machine.n_platforms)
+    res = attitude_residuals(machine, errors, dataset, noise=noise)
+    return identifiability_from_jacobian(res.jac * prior_std(machine, errors.names),
+                                         errors.names, rtol)
+
+
+# ----------------------------------------------------------------------------------------
+# estimation (SPEC §7.4)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Result of :func:`estimate`, in the manner of ``scipy.optimize.OptimizeResult``.
+
+    Attributes
+    ----------
+    errors : ErrorParameters
+        Estimated error vector (mm, rad); parameters a method does not estimate are 0.
+    std : ndarray, shape (P,)
+        Posterior std (Gauss-Newton covariance), mm / rad; 0 for fixed parameters.
+    method : str
+    estimated : ndarray of bool, shape (P,)
+        Parameters the method adjusted.
+    identifiability : Identifiability
+        At the nominal machine, on this dataset.
+    success : bool
+    status : int
+        ``scipy.optimize.least_squares`` status (the paper method: 1 = ran its iterations).
+    message : str
+    iterations : int
+        Jacobian evaluations (Gauss-Newton iterations).
+    nfev : int
+    cost : float
+        Half the sum of squared whitened residuals (data part only).
+    prior_cost : float
+        Half the sum of squared prior residuals (map only, else 0).
+    n_residuals : int
+    noise : float
+        Attitude std of one row used for whitening, rad.
+    warnings : tuple of str
+    """
+
+    errors: ErrorParameters
+    std: np.ndarray
+    method: str
+    estimated: np.ndarray
+    identifiability: Identifiability
+    success: bool
+    status: int
+    message: str
+    iterations: int
+    nfev: int
+    cost: float
+    prior_cost: float
+    n_residuals: int
+    noise: float
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.errors.names
+
+
+class _Problem:
+    """Residuals in scaled variables x = eps / sigma_prior, one FK per distinct x."""
+
+    def __init__(self, machine: Machine, dataset: Dataset, free: np.ndarray, noise: float,
+                 prior: bool, x_fixed: np.ndarray) -> None:
+        self.machine, self.dataset, self.free, self.noise = machine, dataset, free, noise
+        self.prior = prior
+        self.names = parameter_names(machine.n_platforms)
+        self.sp = prior_std(machine, self.names)
+        self.x_full = x_fixed.copy()
+        self._key: bytes | None = None
+        self._guess: np.ndarray | None = None
+        self._failure: InputError | None = None
+        self.njev = 0
+
+    def errors(self, x: np.ndarray) -> ErrorParameters:
+        full = self.x_full.copy()
+        full[self.free] = x
+        return ErrorParameters(self.names, full * self.sp)
+
+    def _eval(self, x: np.ndarray) -> Residuals:
+        key = x.tobytes()
+        if key != self._key:
+            try:
+                self._res = attitude_residuals(self.machine, self.errors(x), self.dataset,
+                                               noise=self.noise, guess=self._guess)
+                self._guess = self._res.predicted
+            except InputError as exc:
+                # A trial step so large that the model cannot be assembled: a huge
+                # residual makes the trust-region solver reject the step and shrink.
+                m = 3 * int(self.dataset.measured.sum())
+                self._res = Residuals(np.full(m, 1e6), None, np.full_like(
+                    self.dataset.attitudes, np.nan), np.zeros((m, 3), dtype=int))
+                self._failure = exc
+            self._key = key
+        return self._res
+
+    def fun(self, x: np.ndarray) -> np.ndarray:
+        r = self._eval(x).r
+        return np.concatenate([r, x]) if self.prior else r
+
+    def jac(self, x: np.ndarray) -> np.ndarray:
+        self.njev += 1
+        res = self._eval(x)
+        if res.jac is None:
+            raise SolveError(f"the model cannot be evaluated at the estimate: "
+                             f"{self._failure.reason}", file=self.dataset.source)
+        j = res.jac[:, self.free] * self.sp[self.free]
+        return np.vstack([j, np.eye(x.size)]) if self.prior else j
+
+
+def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
+             noise_deg: float = DEFAULT_NOISE_DEG, start: ErrorParameters | None = None,
+             paper_iterations: int = 7, paper_lambda: float = 1e-3, max_nfev: int = 200,
+             ident: Identifiability | None = None) -> Estimate:
+    """Estimate the error parameters from attitude measurements (SPEC §7.4).
+
+    Parameters
+    ----------
+    machine : Machine
+        Nominal geometry and priors.
+    dataset : Dataset
+    method : {"map", "base", "paper"}
+        ``map``: all parameters with Gaussian priors appended as residuals
+        eps / sigma_p. ``base``: only the base parameter set, others held at 0,
+        no prior. ``paper``: the paper's damped Gauss-Newton (Eq. 20) over all
+        parameters, ``paper_iterations`` steps with damping ``paper_lambda``
+        (in prior-scaled variables and whitened residuals).
+    noise_deg : float
+        Attitude std of one measurement row, deg, where the dataset gives none.
+    start : ErrorParameters, optional
+        Starting point (default nominal, as the paper's eps_0 = 0).
+    ident : Identifiability, optional
+        A precomputed analysis of this dataset at the nominal machine.
+
+    Raises
+    ------
+    InputError
+        Unknown method, a degenerate request (``base`` with fewer residuals than
+        base parameters, or a rank of 0), or a solve that does not converge.
+    """
+    if method not in METHODS:
+        raise InputError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+    if not (math.isfinite(noise_deg) and noise_deg > 0):
+        raise InputError(f"--noise-deg must be > 0, got {noise_deg}")
+    if paper_iterations < 1 or not paper_lambda >= 0:
+        raise InputError("the paper method needs iterations >= 1 and lambda >= 0")
+    if dataset.n_platforms != machine.n_platforms:
+        raise InputError(f"the dataset has {dataset.n_platforms} platform(s), the machine "
+                         f"{machine.n_platforms}", file=dataset.source)
+    noise = math.radians(noise_deg)
+    names = parameter_names(machine.n_platforms)
+    sp = prior_std(machine, names)
+    ident = ident or identifiability(machine, dataset, noise=noise)
+    if ident.rank == 0:
+        raise InputError("the data determine none of the parameters (rank 0)",
+                         file=dataset.source)
+    x0 = np.zeros(len(names)) if start is None else start.values / sp
+    warnings: list[str] = []
+    if method == "base":
+        free = np.isin(names, ident.base)
+        if ident.n_residuals < free.sum():
+            raise InputError(f"--method base needs at least {int(free.sum())} scalar "
+                             f"measurements for its {int(free.sum())} base parameters; the "
+                             f"data have {ident.n_residuals}", file=dataset.source)
+        x0 = np.where(free, x0, 0.0)
+        if ident.condition > BASE_CONDITION_WARNING:
+            warnings.append(
+                f"the base parameter set is badly conditioned on this data (condition number "
+                f"{ident.condition:.2g}): measurement noise is amplified by up to that factor "
+                "in the estimate; prefer --method map, or measure better-spread poses")
+    else:
+        free = np.ones(len(names), dtype=bool)
+    prob = _Problem(machine, dataset, free, noise, prior=(method == "map"), x_fixed=x0)
+    if method == "paper":
+        x = x0[free].copy()
+        try:
+            for _ in range(paper_iterations):
+                r = prob.fun(x)
+                e = prob.jac(x)
+                x = x - np.linalg.solve(e.T @ e + paper_lambda * np.eye(x.size), e.T @ r)
+        except SolveError as exc:
+            raise SolveError(f"paper method diverged: {exc.reason}", file=dataset.source) \
+                from None
+        status, message, nfev, success = 1, f"ran {paper_iterations} iterations", \
+            paper_iterations, True
+        e = prob.jac(x)
+        a = np.linalg.inv(e.T @ e + paper_lambda * np.eye(x.size))
+        cov = a @ (e.T @ e) @ a
+    else:
+        try:
+            # `base` has no prior: on ill-conditioned data the cost keeps creeping down
+            # along nearly-null directions by fitting noise through the model's curvature
+            # while the parameters run off. Stop once a step changes the cost by less than
+            # 1 % (the fit matches the data to within the noise); `map` converges tightly.
+            ftol = 1e-2 if method == "base" else 1e-10
+            sol = least_squares(prob.fun, x0[free], jac=prob.jac, method="lm", xtol=1e-10,
+                                ftol=ftol, gtol=1e-10, max_nfev=max_nfev)
+        except SolveError as exc:
+            raise SolveError(f"estimation failed: {exc.reason}", file=dataset.source) from None
+        if sol.status <= 0:
+            raise SolveError(f"estimation ({method}) did not converge: {sol.message}",
+                             file=dataset.source)
+        x, status, message, nfev, success = sol.x, sol.status, sol.message, sol.nfev, True
+        e = prob.jac(x)
+        cov = np.linalg.pinv(e.T @ e)
+    r = prob._eval(x).r
+    std = np.zeros(len(names))
+    std[free] = np.sqrt(np.clip(np.diag(cov), 0.0, None)) * sp[free]
+    return Estimate(
+        errors=prob.errors(x), std=std, method=method, estimated=free, identifiability=ident,
+        success=success, status=int(status), message=str(message), iterations=prob.njev,
+        nfev=int(nfev), cost=float(0.5 * r @ r),
+        prior_cost=float(0.5 * x @ x) if method == "map" else 0.0,
+        n_residuals=int(r.size), noise=noise, warnings=tuple(warnings))

@@ -1,0 +1,195 @@
+"""Validation: before/after accuracy in-sample and held-out (SPEC §7.5).
+
+Errors are model prediction minus measurement. Per platform and axis: the
+absolute maximum and absolute mean of the Euler-angle errors (the paper's
+Table V) and their RMS; plus the geodesic angle between the two rotations.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from hipcal.data import Dataset
+from hipcal.errors import SolveError
+from hipcal.identify import DEFAULT_NOISE_DEG, Estimate, estimate, rotation_log
+from hipcal.kinematics import forward_kinematics
+from hipcal.machine import Machine
+from hipcal.params import ErrorParameters
+
+log = logging.getLogger(__name__)
+
+__all__ = ["AttitudeMetrics", "attitude_metrics", "predict_attitudes", "Validation", "validate",
+           "leave_one_group_out"]
+
+
+@dataclass(frozen=True)
+class AttitudeMetrics:
+    """Attitude error statistics per platform, degrees.
+
+    Attributes
+    ----------
+    abs_max, abs_mean, rms : ndarray, shape (P, 3)
+        Over the measured groups, per platform and Euler angle (alpha, beta, gamma).
+    geodesic_max, geodesic_mean, geodesic_rms : ndarray, shape (P,)
+        Angle of R_measured^T R_predicted.
+    n : ndarray of int, shape (P,)
+        Groups that entered each platform's statistics.
+    """
+
+    abs_max: np.ndarray
+    abs_mean: np.ndarray
+    rms: np.ndarray
+    geodesic_max: np.ndarray
+    geodesic_mean: np.ndarray
+    geodesic_rms: np.ndarray
+    n: np.ndarray
+
+    def as_dict(self) -> dict:
+        """JSON-ready: per platform, per axis (deg)."""
+        out = {}
+        for j in range(self.n.size):
+            out[f"platform{j + 1}"] = {
+                "n": int(self.n[j]),
+                **{f"{stat}_deg": dict(zip(("alpha", "beta", "gamma"),
+                                           map(float, getattr(self, stat)[j]), strict=True))
+                   for stat in ("abs_max", "abs_mean", "rms")},
+                "geodesic_max_deg": float(self.geodesic_max[j]),
+                "geodesic_mean_deg": float(self.geodesic_mean[j]),
+                "geodesic_rms_deg": float(self.geodesic_rms[j]),
+            }
+        return out
+
+
+def attitude_metrics(predicted: np.ndarray, measured: np.ndarray) -> AttitudeMetrics:
+    """Error statistics of predicted vs measured attitudes, both (K, P, 3) rad, NaN = absent."""
+    P = measured.shape[1]
+    stats = {k: np.full((P, 3), np.nan) for k in ("abs_max", "abs_mean", "rms")}
+    geo = {k: np.full(P, np.nan) for k in ("max", "mean", "rms")}
+    n = np.zeros(P, dtype=int)
+    for j in range(P):
+        ok = np.isfinite(measured[:, j]).all(axis=1) & np.isfinite(predicted[:, j]).all(axis=1)
+        n[j] = int(ok.sum())
+        if not n[j]:
+            continue
+        d = np.rad2deg((predicted[ok, j] - measured[ok, j] + np.pi) % (2 * np.pi) - np.pi)
+        stats["abs_max"][j] = np.abs(d).max(axis=0)
+        stats["abs_mean"][j] = np.abs(d).mean(axis=0)
+        stats["rms"][j] = np.sqrt((d**2).mean(axis=0))
+        g = np.rad2deg(np.linalg.norm(rotation_log(measured[ok, j], predicted[ok, j]), axis=1))
+        geo["max"][j], geo["mean"][j], geo["rms"][j] = g.max(), g.mean(), np.sqrt((g**2).mean())
+    return AttitudeMetrics(stats["abs_max"], stats["abs_mean"], stats["rms"], geo["max"],
+                           geo["mean"], geo["rms"], n)
+
+
+def predict_attitudes(machine: Machine, errors: ErrorParameters | None,
+                      dataset: Dataset) -> np.ndarray:
+    """FK attitudes of every measured (group, platform) of ``dataset``, (K, P, 3) rad."""
+    K, P = dataset.n_groups, dataset.n_platforms
+    out = np.full((K, P, 3), np.nan)
+    for j in range(P):
+        sel = dataset.measured[:, j]
+        if not sel.any():
+            continue
+        fk = forward_kinematics(machine, errors, dataset.modules_mm[sel], platform=j + 1,
+                                guess=dataset.attitudes[sel, j])
+        if not fk.success:
+            k = int(np.flatnonzero(sel)[np.flatnonzero(fk.status != 0)[0]])
+            raise SolveError(f"group {dataset.group[k]}: the model cannot reach the measured "
+                             f"module displacements (platform {j + 1})", file=dataset.source)
+        out[sel, j] = fk.attitudes
+    return out
+
+
+def leave_one_group_out(machine: Machine, dataset: Dataset, full: Estimate, *,
+                        noise_deg: float = DEFAULT_NOISE_DEG,
+                        progress: Callable[[int, int], None] | None = None,
+                        **options: object) -> np.ndarray:
+    """Held-out predictions by leave-one-group-out cross-validation, (K, P, 3) rad.
+
+    Each group is predicted by a model estimated (same method, started from the
+    full-data estimate) on all other groups.
+    """
+    K = dataset.n_groups
+    out = np.full((K, dataset.n_platforms, 3), np.nan)
+    for k in range(K):
+        keep = np.ones(K, dtype=bool)
+        keep[k] = False
+        train = dataset.subset(keep)
+        # The paper's fixed-iteration method restarts from zero, as the paper would.
+        start = None if full.method == "paper" else full.errors
+        ident = full.identifiability if full.method == "map" else None
+        est = estimate(machine, train, full.method, noise_deg=noise_deg, start=start,
+                       ident=ident, **options)
+        out[k] = predict_attitudes(machine, est.errors, dataset.subset([k]))[0]
+        if progress is not None:
+            progress(k + 1, K)
+    return out
+
+
+@dataclass(frozen=True)
+class Validation:
+    """Before/after metrics in-sample and held-out (SPEC §7.5).
+
+    Attributes
+    ----------
+    in_before, in_after : AttitudeMetrics
+        On the calibration groups: nominal model, identified model.
+    out_before, out_after : AttitudeMetrics
+        On held-out groups.
+    heldout : str
+        "validation set <file>" or "leave-one-group-out".
+    predicted_nominal, predicted_in : ndarray, shape (K, P, 3)
+        FK predictions on the calibration groups (nominal, identified), rad.
+    predicted_out_nominal, predicted_out : ndarray, shape (Kv, P, 3)
+        Held-out predictions (nominal, identified), rad.
+    heldout_measured : ndarray, shape (Kv, P, 3)
+        The held-out measurements, rad.
+    """
+
+    in_before: AttitudeMetrics
+    in_after: AttitudeMetrics
+    out_before: AttitudeMetrics
+    out_after: AttitudeMetrics
+    heldout: str
+    predicted_nominal: np.ndarray
+    predicted_in: np.ndarray
+    predicted_out_nominal: np.ndarray
+    predicted_out: np.ndarray
+    heldout_measured: np.ndarray
+
+    def as_dict(self) -> dict:
+        return {"heldout": self.heldout,
+                "in_sample": {"before": self.in_before.as_dict(),
+                              "after": self.in_after.as_dict()},
+                "held_out": {"before": self.out_before.as_dict(),
+                             "after": self.out_after.as_dict()}}
+
+
+def validate(machine: Machine, dataset: Dataset, est: Estimate, *,
+             validation: Dataset | None = None, noise_deg: float = DEFAULT_NOISE_DEG,
+             progress: Callable[[int, int], None] | None = None,
+             **options: object) -> Validation:
+    """Before/after accuracy of ``est`` on its data and on held-out data (SPEC §7.5)."""
+    nominal = predict_attitudes(machine, None, dataset)
+    after = predict_attitudes(machine, est.errors, dataset)
+    if validation is not None:
+        heldout = f"validation set {validation.source}"
+        out_meas = validation.attitudes
+        out_nom = predict_attitudes(machine, None, validation)
+        out_after = predict_attitudes(machine, est.errors, validation)
+    else:
+        heldout = "leave-one-group-out"
+        out_meas = dataset.attitudes
+        out_nom = nominal
+        out_after = leave_one_group_out(machine, dataset, est, noise_deg=noise_deg,
+                                        progress=progress, **options)
+    return Validation(
+        attitude_metrics(nominal, dataset.attitudes), attitude_metrics(after, dataset.attitudes),
+        attitude_metrics(out_nom, out_meas), attitude_metrics(out_after, out_meas), heldout,
+        nominal, after, out_nom, out_after, out_meas)
+
+
