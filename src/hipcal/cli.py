@@ -1,0 +1,412 @@
+"""The ``hipcal`` command line (SPEC §11): parse, call the library, format.
+
+``main(argv)`` returns the exit code: 0 on success, 2 on bad input (one line
+``hipcal: error: <file>, row <n>, column <c>: <reason>`` on stderr), 1 on an
+internal error (set ``HIPCAL_DEBUG=1`` to see the traceback). Output files are
+written atomically and only after every row succeeded, so a failed run leaves
+no output and any earlier file untouched.
+
+Adding a sub-command
+--------------------
+Write two small functions and add one line to :data:`COMMANDS`::
+
+    def _configure_show(p: argparse.ArgumentParser) -> None:
+        add_model_options(p)            # --model / --machine, if the command needs a machine
+        add_output_option(p)            # -o FILE, if it writes one table
+        p.add_argument(...)             # state units (mm, deg) in every help text
+
+    def _run_show(args: argparse.Namespace) -> int:
+        model = load_model(args)        # the machine and error vector
+        ...                             # call one library function; raise InputError on bad input
+        write_output(args.output, header, columns)
+        return 0
+
+    COMMANDS["show"] = Command("show", "one-line help", DESCRIPTION, _configure_show, _run_show)
+
+No science here: anything beyond parsing and formatting belongs in the library.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import sys
+import traceback
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+import hipcal
+from hipcal.csvio import Table, read_table, write_table
+from hipcal.errors import InputError
+from hipcal.machine import Machine, default_machine, read_machine
+from hipcal.params import Model, read_model
+
+__all__ = ["main", "run", "Command", "COMMANDS", "add_model_options", "add_output_option",
+           "load_model", "write_output"]
+
+#: Column names of SPEC §10.4.
+MODULE_COLUMNS = ("L1_mm", "L2_mm", "L3_mm")
+ATTITUDE_COLUMNS = ("alpha_deg", "beta_deg", "gamma_deg")
+
+
+def _platform_columns(j: int) -> tuple[str, str, str]:
+    return tuple(f"p{j}_{c}" for c in ATTITUDE_COLUMNS)
+
+
+# ----------------------------------------------------------------------------------------
+# shared options and helpers
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit 2), like every other hipcal error."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"hipcal: error: {message} (see '{self.prog} --help')\n")
+
+
+def add_model_options(p: argparse.ArgumentParser) -> None:
+    """``--model`` and ``--machine``: which machine the command works on."""
+    g = p.add_argument_group("machine")
+    g.add_argument("--model", metavar="MODEL.json",
+                   help="calibrated model (SPEC §10.3: machine and errors in mm, deg); "
+                        "default: the nominal machine")
+    g.add_argument("--machine", metavar="M.toml",
+                   help="machine file (SPEC §10.1: lengths in mm, angles in deg) for the "
+                        "nominal machine; default: the bundled machine. Not with --model, "
+                        "whose file names its machine")
+
+
+def add_output_option(p: argparse.ArgumentParser) -> None:
+    """``-o FILE``: where the output table goes (default standard output)."""
+    p.add_argument("-o", "--output", metavar="FILE", default="-",
+                   help="output CSV ('-' = standard output, the default); written only if "
+                        "every row succeeds")
+
+
+def _add_platform_option(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--platform", choices=("1", "2", "both"), default="1",
+                   help=f"platform whose attitudes {what} (default 1); 'both' = least "
+                        "squares over both platforms (SPEC §7.6)")
+
+
+def load_model(args: argparse.Namespace) -> Model:
+    """The machine and error vector that ``--model`` / ``--machine`` select."""
+    if args.model is not None and args.machine is not None:
+        raise InputError("--machine cannot be combined with --model: the model file names its "
+                         "machine (or means the bundled one)")
+    if args.model is not None:
+        return read_model(args.model)
+    machine = read_machine(args.machine) if args.machine is not None else default_machine()
+    return Model.nominal(machine)
+
+
+def _platform_arg(text: str) -> int | str:
+    return "both" if text == "both" else int(text)
+
+
+def _check_output_path(path: str | None) -> None:
+    """Fail before any work is written if ``path`` cannot be a file."""
+    if path is None or path == "-":
+        return
+    p = Path(path)
+    if p.is_dir():
+        raise InputError("is a directory, expected a file name", file=path)
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError("folder does not exist", file=str(parent))
+
+
+def write_output(path: str, header: Sequence[str], columns: Sequence[Sequence[object]]) -> None:
+    """Write one table (atomically for a file; ``-`` = standard output)."""
+    _check_output_path(path)
+    write_table(path, header, columns)
+
+
+def _refuse_columns(have: Sequence[str], adding: Sequence[str], file: str) -> None:
+    clash = [c for c in adding if c in have]
+    if clash:
+        raise InputError(f"the input already has output column(s) {', '.join(clash)}; "
+                         "remove or rename them", file=file)
+
+
+def _attitudes(table: Table, columns: Sequence[str]) -> np.ndarray:
+    """Attitude columns (deg) of ``table`` as rad, shape (N, 3), |beta| < 90 deg checked."""
+    deg = np.column_stack([table.column(c) for c in columns])
+    big = np.flatnonzero(np.abs(deg[:, 1]) >= 90.0)
+    if big.size:
+        k = int(big[0])
+        raise InputError(f"|beta| must be < 90 deg, got {table.text(columns[1])[k]}",
+                         file=table.path, row=k + 1, column=columns[1])
+    return np.deg2rad(deg)
+
+
+_POSE = re.compile(r"^(?:(?P<what>[^:]+): )?pose (?P<n>\d+)(?P<sep>:\s*|\s+)(?P<rest>.*)$",
+                   re.DOTALL)
+
+
+def _at_row(exc: InputError, file: str) -> InputError:
+    """Re-address a library error about "pose k" to row k of ``file``."""
+    if exc.file is not None:
+        return exc
+    m = _POSE.match(exc.reason)
+    if m is None:
+        return InputError(exc.reason, file=file, row=exc.row, column=exc.column)
+    # "(k poses failed)" counts poses; kinematics also says it when one pose fails on 3 legs.
+    rest = re.sub(r" \((\d+) poses failed\)",
+                  lambda c: "" if c[1] == "1" else f" ({c[1]} rows failed)", m["rest"])
+    if m["what"] and not m["sep"].startswith(":"):
+        rest = f"{m['what']} {rest}"           # "attitudes: pose 3 is not finite"
+    return InputError(rest, file=file, row=int(m["n"]), column=exc.column)
+
+
+def _check_stroke(machine: Machine, modules: np.ndarray, file: str) -> None:
+    """Reject a row whose module command lies outside the machine's stroke."""
+    lo, hi = machine.limits.stroke_mm
+    bad = np.argwhere((modules < lo) | (modules > hi))
+    if bad.size:
+        n, i = (int(x) for x in bad[0])
+        rows = len({int(r) for r in bad[:, 0]})
+        more = f" ({rows} rows failed)" if rows > 1 else ""
+        raise InputError(f"module {i + 1} would need {modules[n, i]:.3f} mm, outside the stroke "
+                         f"{lo:g}..{hi:g} mm (limits.stroke_mm of the machine){more}",
+                         file=file, row=n + 1)
+
+
+def _commands(model: Model, attitudes: np.ndarray, platform: int | str, file: str,
+              attitudes2: np.ndarray | None = None) -> np.ndarray:
+    """Compensated module commands (N, 3) mm for the model, errors addressed to ``file``."""
+    from hipcal.compensate import command_modules
+
+    try:
+        cmd = command_modules(model.machine, model.errors, attitudes, platform=platform,
+                              attitudes2=attitudes2)
+    except InputError as exc:
+        raise _at_row(exc, file) from None
+    _check_stroke(model.machine, cmd.modules, file)
+    return cmd.modules
+
+
+# ----------------------------------------------------------------------------------------
+# sub-commands
+
+_IK_DESCRIPTION = """\
+Module displacements (slider commands) that put a platform at given attitudes.
+
+Input CSV (header required, columns in any order, extra columns carried through):
+  --platform 1 or 2:  alpha_deg,beta_deg,gamma_deg      rotations about X, Y, Z in deg
+  --platform both:    p1_alpha_deg,...,p2_gamma_deg     both platforms' targets in deg
+Output: the input columns, then L1_mm,L2_mm,L3_mm, the module displacements in mm
+(platform-1 slider positions; the platform-2 sliders sit at L - slider_spacing).
+With --model the output is the compensated command (SPEC §7.6).
+"""
+
+
+def _configure_ik(p: argparse.ArgumentParser) -> None:
+    p.add_argument("input", nargs="?", default="-", metavar="INPUT",
+                   help="attitudes CSV in deg ('-' = standard input, the default)")
+    _add_platform_option(p, "the input gives")
+    add_model_options(p)
+    add_output_option(p)
+
+
+def _run_ik(args: argparse.Namespace) -> int:
+    model = load_model(args)
+    table = read_table(args.input)
+    platform = _platform_arg(args.platform)
+    if platform == "both":
+        targets = (_platform_columns(1), _platform_columns(2))
+    else:
+        targets = (ATTITUDE_COLUMNS,)
+    table.require([c for cols in targets for c in cols])
+    _refuse_columns(table.header, MODULE_COLUMNS, table.path)
+    att = [_attitudes(table, cols) for cols in targets]
+    modules = _commands(model, att[0], platform, table.path,
+                        attitudes2=att[1] if len(att) > 1 else None)
+    header = [*table.header, *MODULE_COLUMNS]
+    columns = [table.text(h) for h in table.header] + list(modules.T)
+    write_output(args.output, header, columns)
+    return 0
+
+
+_FK_DESCRIPTION = """\
+Platform attitudes for given module displacements.
+
+Input CSV (header required, columns in any order, extra columns carried through):
+  L1_mm,L2_mm,L3_mm      module displacements in mm (platform-1 slider positions)
+Output: the input columns, then p1_alpha_deg,p1_beta_deg,p1_gamma_deg (rotations
+about X, Y, Z in deg) and, for a two-platform machine, p2_alpha_deg,...,p2_gamma_deg.
+"""
+
+
+def _configure_fk(p: argparse.ArgumentParser) -> None:
+    p.add_argument("input", nargs="?", default="-", metavar="INPUT",
+                   help="module displacements CSV in mm ('-' = standard input, the default)")
+    add_model_options(p)
+    add_output_option(p)
+
+
+def _run_fk(args: argparse.Namespace) -> int:
+    from hipcal.kinematics import forward_kinematics
+
+    model = load_model(args)
+    table = read_table(args.input)
+    table.require(MODULE_COLUMNS)
+    platforms = range(1, model.machine.n_platforms + 1)
+    added = [c for j in platforms for c in _platform_columns(j)]
+    _refuse_columns(table.header, added, table.path)
+    modules = np.column_stack([table.column(c) for c in MODULE_COLUMNS])
+    columns = [table.text(h) for h in table.header]
+    for j in platforms:
+        fk = forward_kinematics(model.machine, model.errors, modules, platform=j)
+        try:
+            fk.raise_on_failure()
+        except InputError as exc:
+            raise _at_row(exc, table.path) from None
+        columns += list(np.rad2deg(fk.attitudes).T)
+    write_output(args.output, [*table.header, *added], columns)
+    return 0
+
+
+_TRAJECTORY_DESCRIPTION = """\
+Module displacement curves of a trajectory (SPEC §6, the paper's Fig. 4).
+
+--trajectory is a gait law (iso14242-paper: Eq. 22; paper-table-iv: the law of the
+paper's Table IV) sampled at --rate-hz for --cycles cycles at --frequency-hz, or a
+CSV t_s,alpha_deg,beta_deg,gamma_deg (s, deg; its rows give the times).
+Output: t_s (s), L1_mm,L2_mm,L3_mm (module displacements, mm), then the commanded
+attitudes in deg: alpha_deg,beta_deg,gamma_deg for --platform 1 or 2, or
+p1_alpha_deg,...,p2_gamma_deg for both (the same attitude for both platforms),
+then any extra columns of a trajectory CSV. With --model, compensated commands.
+"""
+
+
+def _configure_trajectory(p: argparse.ArgumentParser) -> None:
+    from hipcal.motion import GAIT_LAWS
+
+    p.add_argument("--trajectory", default=GAIT_LAWS[0], metavar="LAW|FILE",
+                   help=f"gait law ({', '.join(GAIT_LAWS)}) or trajectory CSV "
+                        "(t_s in s, attitudes in deg; '-' = standard input); "
+                        "default %(default)s")
+    p.add_argument("--rate-hz", type=float, default=100.0, metavar="HZ",
+                   help="sample rate of a gait law in Hz (default %(default)g)")
+    p.add_argument("--cycles", type=float, default=1.0, metavar="N",
+                   help="number of gait cycles (default %(default)g)")
+    p.add_argument("--frequency-hz", type=float, default=1.0, metavar="HZ",
+                   help="gait frequency in Hz (default %(default)g)")
+    _add_platform_option(p, "follow the trajectory")
+    p.add_argument("--plot", metavar="FILE.png",
+                   help="also write Fig. 4 (attitudes in deg and module displacements in mm "
+                        "against time in s) as a PNG")
+    add_model_options(p)
+    add_output_option(p)
+
+
+def _run_trajectory(args: argparse.Namespace) -> int:
+    from hipcal.motion import trajectory
+
+    model = load_model(args)
+    tr = trajectory(args.trajectory, rate_hz=args.rate_hz, cycles=args.cycles,
+                    frequency_hz=args.frequency_hz)
+    platform = _platform_arg(args.platform)
+    modules = _commands(model, tr.attitudes, platform, tr.name)
+    att_deg = list(np.rad2deg(tr.attitudes).T)
+    if platform == "both":
+        att_header = [*_platform_columns(1), *_platform_columns(2)]
+        att_deg = att_deg * 2
+    else:
+        att_header = list(ATTITUDE_COLUMNS)
+    header = ["t_s", *MODULE_COLUMNS, *att_header]
+    _refuse_columns(header, list(tr.extra), tr.name)
+    header += list(tr.extra)
+    columns = [tr.t_s, *modules.T, *att_deg, *tr.extra.values()]
+    _check_output_path(args.output)
+    if args.plot is not None:
+        from hipcal.figures import plot_trajectory
+
+        _check_output_path(args.plot)
+        title = f"{tr.name}, platform {platform}" + (
+            ", compensated" if args.model is not None else "")
+        plot_trajectory(args.plot, tr.t_s, tr.attitudes, modules, title=title)
+    write_output(args.output, header, columns)
+    return 0
+
+
+@dataclass(frozen=True)
+class Command:
+    """One sub-command: its name, help texts, option set-up and action."""
+
+    name: str
+    help: str
+    description: str
+    configure: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+#: The sub-commands, in the order ``hipcal --help`` lists them.
+COMMANDS: dict[str, Command] = {
+    c.name: c for c in (
+        Command("ik", "attitudes (deg) -> module displacements (mm)", _IK_DESCRIPTION,
+                _configure_ik, _run_ik),
+        Command("fk", "module displacements (mm) -> attitudes (deg)", _FK_DESCRIPTION,
+                _configure_fk, _run_fk),
+        Command("trajectory", "module displacement curves (mm) of a gait or trajectory",
+                _TRAJECTORY_DESCRIPTION, _configure_trajectory, _run_trajectory),
+    )
+}
+
+
+# ----------------------------------------------------------------------------------------
+# entry points
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="hipcal", formatter_class=argparse.RawDescriptionHelpFormatter,
+                description="Kinematics, calibration and compensation of 2(3HUS+S) hip "
+                            "simulators. Files use mm and deg.")
+    p.add_argument("--version", action="version", version=f"hipcal {hipcal.__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for c in COMMANDS.values():
+        sp = sub.add_parser(c.name, help=c.help, description=c.description,
+                            formatter_class=argparse.RawDescriptionHelpFormatter)
+        c.configure(sp)
+        sp.set_defaults(_run=c.run)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``hipcal`` with ``argv`` (default ``sys.argv[1:]``); return the exit code."""
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as exc:        # --help, --version, usage errors
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    try:
+        code = args._run(args)
+        sys.stdout.flush()      # a closed pipe shows up here, not at interpreter exit
+        return code
+    except InputError as exc:
+        print(f"hipcal: error: {exc.message}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:
+        # The reader went away (`hipcal trajectory | head`): stop quietly.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 1
+    except KeyboardInterrupt:
+        print("hipcal: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # the CLI edge: one line, the traceback only when debugging
+        if os.environ.get("HIPCAL_DEBUG"):
+            traceback.print_exc()
+        text = " ".join(str(exc).split())
+        print(f"hipcal: {type(exc).__name__}: {text} (internal error; please report)",
+              file=sys.stderr)
+        return 1
+
+
+def run() -> None:
+    """Console-script entry point."""
+    sys.exit(main())

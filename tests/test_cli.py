@@ -1,0 +1,411 @@
+"""Tests of the command line (SPEC §11): ``main([...])`` called directly."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+
+import hipcal
+from hipcal.cli import COMMANDS, main
+from hipcal.csvio import read_table
+from hipcal.machine import Limits, default_machine, write_machine
+from hipcal.motion import gait_attitudes, random_attitudes
+from hipcal.params import ErrorParameters, Model, prior_std, write_model
+
+ATT = ("alpha_deg", "beta_deg", "gamma_deg")
+MOD = ("L1_mm", "L2_mm", "L3_mm")
+
+
+def _p(j: int) -> list[str]:
+    return [f"p{j}_{c}" for c in ATT]
+
+
+def _write_csv(path: Path, header: list[str], rows: list[list[object]]) -> Path:
+    lines = [",".join(header)] + [",".join(str(c) for c in r) for r in rows]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def _attitudes_deg() -> np.ndarray:
+    """Gait samples and random workspace attitudes, deg, shape (12, 3)."""
+    att = np.vstack([gait_attitudes(np.arange(6) / 6), random_attitudes(6, seed=3)])
+    return np.rad2deg(att)
+
+
+def _attitude_file(tmp_path: Path, columns: list[str] | tuple[str, ...] = ATT) -> Path:
+    deg = _attitudes_deg()
+    rows = [[f"pose{k}", *(f"{v:.12f}" for v in row)] for k, row in enumerate(deg)]
+    return _write_csv(tmp_path / "att.csv", ["name", *columns], rows)
+
+
+def _numbers(table, names) -> np.ndarray:
+    return np.column_stack([table.column(c) for c in names])
+
+
+@pytest.fixture(scope="module")
+def random_model(tmp_path_factory) -> Path:
+    """A model JSON with a full random error vector drawn from the priors."""
+    machine = default_machine()
+    rng = np.random.default_rng(20240611)
+    errors = ErrorParameters.zeros(machine.n_platforms)
+    errors = errors.with_values(rng.normal(size=len(errors.names)) * prior_std(machine))
+    path = tmp_path_factory.mktemp("model") / "model.json"
+    write_model(path, Model(machine, errors))
+    return path
+
+
+@pytest.fixture()
+def model_args(request, random_model) -> list[str]:
+    return ["--model", str(random_model)] if request.param else []
+
+
+# ----------------------------------------------------------------------------------------
+# ik and fk
+
+
+@pytest.mark.parametrize("model_args", [False, True], ids=["nominal", "model"], indirect=True)
+@pytest.mark.parametrize("platform", [1, 2])
+def test_ik_fk_round_trip(tmp_path, platform, model_args, capsys):
+    src = _attitude_file(tmp_path)
+    ik_out, fk_out = tmp_path / "ik.csv", tmp_path / "fk.csv"
+    assert main(["ik", str(src), "--platform", str(platform), "-o", str(ik_out),
+                 *model_args]) == 0
+    assert main(["fk", str(ik_out), "-o", str(fk_out), *model_args]) == 0
+    assert capsys.readouterr() == ("", "")
+
+    ik = read_table(ik_out)
+    assert ik.header == ("name", *ATT, *MOD)
+    src_table = read_table(src)
+    for h in src_table.header:                      # carried through as text, unchanged
+        assert ik.text(h) == src_table.text(h)
+    fk = read_table(fk_out)
+    assert fk.header == ("name", *ATT, *MOD, *_p(1), *_p(2))
+    assert fk.text("L1_mm") == ik.text("L1_mm")
+    back = _numbers(fk, _p(platform))
+    np.testing.assert_allclose(back, _attitudes_deg(), rtol=0, atol=1e-7)
+
+
+def test_model_changes_the_command(tmp_path, random_model):
+    src = _attitude_file(tmp_path)
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    assert main(["ik", str(src), "-o", str(a)]) == 0
+    assert main(["ik", str(src), "-o", str(b), "--model", str(random_model)]) == 0
+    diff = _numbers(read_table(a), MOD) - _numbers(read_table(b), MOD)
+    assert np.abs(diff).max() > 1e-2
+
+
+def test_ik_platform_both_columns_and_carry_through(tmp_path, capsys):
+    deg = _attitudes_deg()
+    header = ["id", *_p(1), "note", *_p(2), "tail"]
+    rows = [[k, *(f"{v:.12f}" for v in row), f"n {k}", *(f"{v:.12f}" for v in row), "x"]
+            for k, row in enumerate(deg)]
+    src = _write_csv(tmp_path / "both.csv", header, rows)
+    assert main(["ik", str(src), "--platform", "both"]) == 0
+    out = capsys.readouterr().out
+    table = read_table("both-out.csv", text=out)
+    assert table.header == (*header, *MOD)
+    assert table.text("note") == [f"n {k}" for k in range(len(deg))]
+    assert table.text("tail") == ["x"] * len(deg)
+    assert table.text("id") == [str(k) for k in range(len(deg))]
+    # Same target for both platforms at the nominal machine: both are reached.
+    fk_in = tmp_path / "modules.csv"
+    fk_in.write_text(out, encoding="utf-8")
+    assert main(["fk", str(fk_in)]) == 2                # fk refuses to overwrite p1_*/p2_*
+    assert "already has output column" in capsys.readouterr().err
+
+
+def test_ik_platform_both_reaches_common_target(tmp_path, capsys):
+    deg = _attitudes_deg()
+    rows = [[*(f"{v:.12f}" for v in row)] * 2 for row in deg]
+    src = _write_csv(tmp_path / "both.csv", [*_p(1), *_p(2)], rows)
+    ik_out = tmp_path / "ik.csv"
+    assert main(["ik", str(src), "--platform", "both", "-o", str(ik_out)]) == 0
+    modules = _numbers(read_table(ik_out), MOD)
+    _write_csv(tmp_path / "m.csv", list(MOD), [[f"{v:.10f}" for v in r] for r in modules])
+    assert main(["fk", str(tmp_path / "m.csv")]) == 0
+    fk = read_table("out", text=capsys.readouterr().out)
+    np.testing.assert_allclose(_numbers(fk, _p(1)), deg, atol=1e-7)
+    np.testing.assert_allclose(_numbers(fk, _p(2)), deg, atol=1e-7)
+
+
+def test_ik_reads_stdin_writes_stdout(monkeypatch, capsys):
+    monkeypatch.setattr(sys, "stdin", io.StringIO("alpha_deg,beta_deg,gamma_deg\n0,0,0\n"))
+    assert main(["ik"]) == 0
+    out, err = capsys.readouterr()
+    assert err == ""
+    table = read_table("out", text=out)
+    assert table.header == (*ATT, *MOD)
+    # Home pose of the nominal machine (ideal vector model, SPEC §2).
+    np.testing.assert_allclose(_numbers(table, MOD), 611.3925264934, atol=1e-9)
+
+
+def test_one_platform_machine_fk_writes_only_p1(tmp_path, capsys):
+    m = default_machine().with_changes(h=(899.0,))
+    toml = tmp_path / "one.toml"
+    write_machine(toml, m)
+    src = _write_csv(tmp_path / "m.csv", list(MOD), [[611.3925264934] * 3])
+    assert main(["fk", str(src), "--machine", str(toml)]) == 0
+    table = read_table("out", text=capsys.readouterr().out)
+    assert table.header == (*MOD, *_p(1))
+    assert main(["ik", str(_attitude_file(tmp_path)), "--platform", "2",
+                 "--machine", str(toml)]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+
+
+# ----------------------------------------------------------------------------------------
+# trajectory
+
+
+def test_trajectory_default(tmp_path, capsys):
+    out = tmp_path / "traj.csv"
+    assert main(["trajectory", "-o", str(out)]) == 0
+    assert capsys.readouterr() == ("", "")
+    table = read_table(out)
+    assert table.header == ("t_s", *MOD, *ATT)
+    assert len(table) == 100
+    np.testing.assert_allclose(table.column("t_s"), np.arange(100) / 100, atol=1e-12)
+    np.testing.assert_allclose(_numbers(table, ATT),
+                               np.rad2deg(gait_attitudes(np.arange(100) / 100)), atol=1e-9)
+    # The module commands reproduce the attitudes (fk of the written commands).
+    assert main(["fk", str(out)]) == 0
+    fk = read_table("fk", text=capsys.readouterr().out)
+    np.testing.assert_allclose(_numbers(fk, _p(1)), _numbers(table, ATT), atol=1e-7)
+
+
+def test_trajectory_stdout_options_and_both(capsys):
+    assert main(["trajectory", "--trajectory", "paper-table-iv", "--rate-hz", "10",
+                 "--cycles", "2", "--frequency-hz", "2", "--platform", "both"]) == 0
+    table = read_table("out", text=capsys.readouterr().out)
+    assert table.header == ("t_s", *MOD, *_p(1), *_p(2))
+    assert len(table) == 10
+    np.testing.assert_array_equal(_numbers(table, _p(1)), _numbers(table, _p(2)))
+
+
+def test_trajectory_from_file_with_model(tmp_path, random_model, capsys):
+    t = np.arange(5) / 5
+    deg = np.rad2deg(gait_attitudes(t))
+    src = _write_csv(tmp_path / "t.csv", ["t_s", *ATT, "label"],
+                     [[f"{tk:.3f}", *(f"{v:.12f}" for v in d), f"s{k}"]
+                      for k, (tk, d) in enumerate(zip(t, deg, strict=True))])
+    out = tmp_path / "cmd.csv"
+    assert main(["trajectory", "--trajectory", str(src), "--platform", "2",
+                 "--model", str(random_model), "-o", str(out)]) == 0
+    table = read_table(out)
+    assert table.header == ("t_s", *MOD, *ATT, "label")
+    assert table.text("label") == [f"s{k}" for k in range(5)]
+    assert main(["fk", str(out), "--model", str(random_model)]) == 0
+    fk = read_table("fk", text=capsys.readouterr().out)
+    np.testing.assert_allclose(_numbers(fk, _p(2)), deg, atol=1e-7)
+
+
+def test_trajectory_plot(tmp_path, capsys):
+    png, out = tmp_path / "fig4.png", tmp_path / "t.csv"
+    assert main(["trajectory", "--plot", str(png), "-o", str(out)]) == 0
+    assert png.stat().st_size > 0
+    img = imread(png)
+    assert img.shape[:2] == (480, 1200)
+    assert img.std() > 0                         # not a blank canvas
+    assert len(read_table(out)) == 100
+
+
+def test_trajectory_bad_plot_folder_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "t.csv"
+    code = main(["trajectory", "--plot", str(tmp_path / "no" / "f.png"), "-o", str(out)])
+    assert code == 2
+    assert "folder does not exist" in capsys.readouterr().err
+    assert not out.exists()
+
+
+# ----------------------------------------------------------------------------------------
+# bad input: exit 2, one line naming file (and row), no output
+
+
+def _bad_att(tmp_path: Path, cells: list[list[object]], header=ATT) -> tuple[list[str], str]:
+    rows = [[0, 0, 0], [5, -3, 20], *cells]
+    path = _write_csv(tmp_path / "att.csv", list(header), rows)
+    return ["ik", str(path)], "att.csv"
+
+
+def _case(name: str, tmp_path: Path) -> tuple[list[str], str, str | None]:
+    """(argv, file that the message must name, 'row N' or None)."""
+    if name == "unreachable-alpha-80":
+        argv, f = _bad_att(tmp_path, [[80, 0, 0]])
+        return argv, f, "row 3"
+    if name == "unreachable-gamma-90":
+        argv, f = _bad_att(tmp_path, [[0, 0, 0], [0, 0, 90]])
+        return argv, f, "row 4"
+    if name == "beta-90":
+        argv, f = _bad_att(tmp_path, [[0, 95, 0]])
+        return argv, f, "row 3"
+    if name == "nan-cell":
+        argv, f = _bad_att(tmp_path, [[0, "nan", 0]])
+        return argv, f, "row 3"
+    if name == "non-numeric-cell":
+        argv, f = _bad_att(tmp_path, [["abc", 0, 0]])
+        return argv, f, "row 3"
+    if name == "missing-column":
+        argv, f = _bad_att(tmp_path, [], header=("alpha_deg", "beta_deg", "gamma"))
+        return argv, f, None
+    if name == "both-missing-column":
+        argv, f = _bad_att(tmp_path, [])
+        return [*argv, "--platform", "both"], f, None
+    if name == "no-such-input":
+        return ["ik", str(tmp_path / "nope.csv")], "nope.csv", None
+    if name == "fk-not-converged":
+        path = _write_csv(tmp_path / "m.csv", list(MOD),
+                          [[611.39, 611.39, 611.39], [611, 611, 2000]])
+        return ["fk", str(path)], "m.csv", "row 2"
+    if name == "trajectory-file-row":
+        path = _write_csv(tmp_path / "t.csv", ["t_s", *ATT], [[0, 0, 0, 0], [0.1, 0, 0, 90]])
+        return ["trajectory", "--trajectory", str(path)], "t.csv", "row 2"
+    src = _write_csv(tmp_path / "att.csv", list(ATT), [[0, 0, 0]])
+    if name == "malformed-model-json":
+        (tmp_path / "model.json").write_text('{"format": "hipcal-model", "version": 1,,}')
+        return ["ik", str(src), "--model", str(tmp_path / "model.json")], "model.json", None
+    if name in ("model-missing-name", "model-unknown-name"):
+        d = Model.nominal().to_dict()
+        if name == "model-missing-name":
+            del d["errors"]["dl_23"]
+        else:
+            d["errors"]["dq_11"] = 0.0
+        (tmp_path / "model.json").write_text(json.dumps(d))
+        return ["ik", str(src), "--model", str(tmp_path / "model.json")], "model.json", None
+    if name == "malformed-machine-toml":
+        (tmp_path / "m.toml").write_text("[geometry]\nl_mm = = 3\n")
+        return ["ik", str(src), "--machine", str(tmp_path / "m.toml")], "m.toml", None
+    if name == "machine-unknown-key":
+        (tmp_path / "m.toml").write_text("[geometry]\nlever_mm = 300\n")
+        return ["fk", str(src), "--machine", str(tmp_path / "m.toml")], "m.toml", None
+    raise AssertionError(name)
+
+
+BAD_CASES = ["unreachable-alpha-80", "unreachable-gamma-90", "beta-90", "nan-cell",
+             "non-numeric-cell", "missing-column", "both-missing-column", "no-such-input",
+             "fk-not-converged", "trajectory-file-row", "malformed-model-json",
+             "model-missing-name", "model-unknown-name", "malformed-machine-toml",
+             "machine-unknown-key"]
+
+
+@pytest.mark.parametrize("existing", [False, True], ids=["new", "existing"])
+@pytest.mark.parametrize("case", BAD_CASES)
+def test_bad_input_exit_2_one_line_no_output(tmp_path, capsys, case, existing):
+    argv, file, row = _case(case, tmp_path)
+    out = tmp_path / "out.csv"
+    if existing:
+        out.write_text("keep me\n")
+    assert main([*argv, "-o", str(out)]) == 2
+    stdout, stderr = capsys.readouterr()
+    assert stdout == ""
+    assert stderr.count("\n") == 1 and stderr.endswith("\n")
+    assert stderr.startswith("hipcal: error: ")
+    assert file in stderr
+    if row is not None:
+        assert f", {row}" in stderr
+    assert "Traceback" not in stderr
+    if existing:
+        assert out.read_text() == "keep me\n"
+    else:
+        assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
+
+
+def test_alpha_80_is_rejected_by_the_stroke(tmp_path, capsys):
+    """alpha = 80 deg is assembled by the IK but needs module 2 beyond its 800 mm stroke."""
+    argv, _ = _bad_att(tmp_path, [[80, 0, 0]])
+    assert main(argv) == 2
+    assert "outside the stroke 450..800 mm" in capsys.readouterr().err
+    wide = tmp_path / "wide.toml"
+    write_machine(wide, default_machine().with_changes(limits=Limits(stroke_mm=(400.0, 900.0))))
+    assert main([*argv, "--machine", str(wide)]) == 0
+    table = read_table("out", text=capsys.readouterr().out)
+    assert table.column("L2_mm")[2] > 800.0
+
+
+def test_unreachable_message_names_leg_and_reason(tmp_path, capsys):
+    argv, _ = _bad_att(tmp_path, [[0, 0, 90]])
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hipcal: error: ")
+    assert "att.csv, row 3: leg 1" in err and "unreachable" in err
+    assert "failed" not in err                     # one row failed (on all three legs)
+    argv, _ = _bad_att(tmp_path, [[0, 0, 90], [0, 0, 95]])
+    assert main(argv) == 2
+    assert "att.csv, row 3: " in (err := capsys.readouterr().err) and "(2 rows failed)" in err
+
+
+def test_model_and_machine_together_is_an_error(tmp_path, random_model, capsys):
+    src = _write_csv(tmp_path / "att.csv", list(ATT), [[0, 0, 0]])
+    toml = tmp_path / "m.toml"
+    write_machine(toml, default_machine())
+    assert main(["ik", str(src), "--model", str(random_model), "--machine", str(toml)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--machine" in err
+
+
+@pytest.mark.parametrize("argv", [
+    ["ik", "--platform", "3"],
+    ["trajectory", "--rate-hz", "abc"],
+    ["nosuch"],
+    [],
+    ["trajectory", "--rate-hz", "-5"],
+    ["trajectory", "--trajectory", "no-such-law"],
+])
+def test_usage_errors_exit_2_one_line(argv, capsys):
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert err.count("\n") == 1 and err.startswith("hipcal: error: ")
+
+
+# ----------------------------------------------------------------------------------------
+# version, help, internal errors, console script
+
+
+def test_version(capsys):
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"hipcal {hipcal.__version__}"
+
+
+@pytest.mark.parametrize("command", list(COMMANDS))
+def test_help_states_units(command, capsys):
+    assert main([command, "--help"]) == 0
+    text = capsys.readouterr().out
+    assert "mm" in text and "deg" in text
+
+
+def _boom(args):
+    raise RuntimeError("kaboom\nsecond line")
+
+
+@pytest.mark.parametrize("debug", [False, True])
+def test_internal_error_exit_1(tmp_path, monkeypatch, capsys, debug):
+    monkeypatch.setitem(COMMANDS, "ik", dataclasses.replace(COMMANDS["ik"], run=_boom))
+    if debug:
+        monkeypatch.setenv("HIPCAL_DEBUG", "1")
+    else:
+        monkeypatch.delenv("HIPCAL_DEBUG", raising=False)
+    assert main(["ik"]) == 1
+    err = capsys.readouterr().err
+    assert "internal error; please report" in err
+    assert ("Traceback" in err) is debug
+    if not debug:
+        assert err.count("\n") == 1
+
+
+def test_console_script_entry(tmp_path):
+    src = _write_csv(tmp_path / "att.csv", list(ATT), [[0, 0, 0], [0, 0, 90]])
+    cmd = [sys.executable, "-c", "from hipcal.cli import run; run()"]
+    ok = subprocess.run([*cmd, "trajectory", "--rate-hz", "4"], capture_output=True, text=True)
+    assert ok.returncode == 0 and ok.stderr == ""
+    assert len(ok.stdout.splitlines()) == 5
+    bad = subprocess.run([*cmd, "ik", str(src)], capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stdout == ""
+    assert bad.stderr.count("\n") == 1 and "att.csv, row 2" in bad.stderr
