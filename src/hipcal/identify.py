@@ -364,8 +364,9 @@ class _Problem:
 
 def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
              noise_deg: float = DEFAULT_NOISE_DEG, start: ErrorParameters | None = None,
-             paper_iterations: int = 7, paper_lambda: float = 1e-3, max_nfev: int = 200,
-             ident: Identifiability | None = None) -> Estimate:
+             paper_iterations: int = 7, paper_lambda: float = 1.0, max_nfev: int = 200,
+             ident: Identifiability | None = None, tol: float = 1e-10,
+             covariance: bool = True) -> Estimate:
     """Estimate the error parameters from attitude measurements (SPEC §7.4).
 
     Parameters
@@ -378,13 +379,18 @@ def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
         eps / sigma_p. ``base``: only the base parameter set, others held at 0,
         no prior. ``paper``: the paper's damped Gauss-Newton (Eq. 20) over all
         parameters, ``paper_iterations`` steps with damping ``paper_lambda``
-        (in prior-scaled variables and whitened residuals).
+        (in prior-scaled variables and whitened residuals, so lambda = 1 weighs
+        each step like one prior variance; the paper does not give its lambda).
     noise_deg : float
         Attitude std of one measurement row, deg, where the dataset gives none.
     start : ErrorParameters, optional
         Starting point (default nominal, as the paper's eps_0 = 0).
     ident : Identifiability, optional
         A precomputed analysis of this dataset at the nominal machine.
+    tol : float
+        ``xtol``, ``ftol`` and ``gtol`` of ``least_squares`` (map and base).
+    covariance : bool
+        Compute the posterior std (one more Jacobian); False leaves ``std`` NaN.
 
     Raises
     ------
@@ -446,20 +452,20 @@ def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
             # along nearly-null directions by fitting noise through the model's curvature
             # while the parameters run off. Stop once a step changes the cost by less than
             # 1 % (the fit matches the data to within the noise); `map` converges tightly.
-            ftol = 1e-2 if method == "base" else 1e-10
-            sol = least_squares(prob.fun, x0[free], jac=prob.jac, method="lm", xtol=1e-10,
-                                ftol=ftol, gtol=1e-10, max_nfev=max_nfev)
+            ftol = 1e-2 if method == "base" else tol
+            sol = least_squares(prob.fun, x0[free], jac=prob.jac, method="lm", xtol=tol,
+                                ftol=ftol, gtol=tol, max_nfev=max_nfev)
         except SolveError as exc:
             raise SolveError(f"estimation failed: {exc.reason}", file=dataset.source) from None
         if sol.status <= 0:
             raise SolveError(f"estimation ({method}) did not converge: {sol.message}",
                              file=dataset.source)
         x, status, message, nfev, success = sol.x, sol.status, sol.message, sol.nfev, True
-        e = prob.jac(x)
-        cov = np.linalg.pinv(e.T @ e)
+        cov = np.linalg.pinv(sol.jac.T @ sol.jac) if covariance else None
     r = prob._eval(x).r
     std = np.zeros(len(names))
-    std[free] = np.sqrt(np.clip(np.diag(cov), 0.0, None)) * sp[free]
+    std[free] = (np.sqrt(np.clip(np.diag(cov), 0.0, None)) * sp[free] if cov is not None
+                 else np.nan)
     return Estimate(
         errors=prob.errors(x), std=std, method=method, estimated=free, identifiability=ident,
         success=success, status=int(status), message=str(message), iterations=prob.njev,

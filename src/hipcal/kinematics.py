@@ -28,7 +28,7 @@ from hipcal.chain import (
 )
 from hipcal.errors import InputError
 from hipcal.machine import Machine
-from hipcal.params import ErrorParameters
+from hipcal.params import LEG_PARAMETERS, ErrorParameters
 
 try:
     import numba
@@ -485,69 +485,67 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
 # exact derivatives
 
 
-def _param_columns(machine: Machine, errors: ErrorParameters, platform: int,
-                   frames: tuple, n_poses: int) -> tuple[np.ndarray, np.ndarray]:
-    """Residual columns dr/d(eps) of every leg, shape (n_poses, 3, 6, P) (SPEC §5).
+def _dl_deps(machine: Machine, errors: ErrorParameters, platform: int, frames: tuple,
+             yp: np.ndarray, yo: np.ndarray) -> np.ndarray:
+    """dL/deps of every leg row, shape (M, P), from the slider wrench y (SPEC §5).
 
-    Each column is an elementary twist of the chain end, taken at the chain end
-    point p: a translation t gives (t, 0); a rotation about unit axis w
-    through point o gives (w x (p - o), w). Platform-centre errors move the
-    target, so they enter with a minus sign.
+    Each column of dr/deps is an elementary twist of the chain end taken at the
+    chain end point p: a translation t gives (t, 0); a rotation about unit axis w
+    through point o gives (w x (p - o), w); then dL/deps = -(y_p . v + y_o . w).
+    Platform-centre errors move the target, so they enter with a minus sign.
+    yp, yo : (M, 3) with rows ordered (pose, leg).
     """
     origins, rots, p_end, r_end = frames
+    m = yp.shape[0]
     names = errors.names
-    P = len(names)
-    m = n_poses * 3
-
-    def arr(v):
-        return np.stack([np.broadcast_to(np.asarray(c, dtype=float), (m,)) for c in v], axis=-1)
-
-    p = arr(p_end)
-    o = [arr(x) for x in origins]
-    R = [np.stack([arr(r[0:3]), arr(r[3:6]), arr(r[6:9])], axis=1) for r in rots]  # (m,3,3)
-    Re = np.stack([arr(r_end[0:3]), arr(r_end[3:6]), arr(r_end[6:9])], axis=1)
-    X, Y, Z = np.eye(3)
-    zero = np.zeros((m, 3))
-    cols = np.zeros((m, 6, P))
-    leg = np.tile(np.arange(3), n_poses)
     idx = {n: k for k, n in enumerate(names)}
 
-    def put(name_of_leg, v, w):
-        for i in range(3):
-            sel = leg == i
-            k = idx[name_of_leg(i)]
-            cols[sel, :3, k] = v[sel] if np.ndim(v) == 2 else v
-            cols[sel, 3:, k] = w[sel] if np.ndim(w) == 2 else w
+    def vec(v):
+        return np.stack([np.broadcast_to(np.asarray(c, dtype=float), (m,)) for c in v], -1)
 
+    def dot(a, b):
+        return np.einsum("ma,ma->m", a, b)
+
+    def rotation(w, o):
+        return -(dot(yp, np.cross(w, p - o)) + dot(yo, w))
+
+    p = vec(p_end)
+    col = [[vec(r[k::3]) for k in range(3)] for r in rots]   # col[frame][axis] (M, 3)
+    r_end_cols = [vec(r_end[k::3]) for k in range(3)]
+    leg = np.tile(np.arange(3), m // 3)
     j = platform
-    put(lambda i: f"dL_{j}{i + 1}", Z, 0.0)
-    put(lambda i: f"dl_{j}{i + 1}", R[2][:, :, 2], 0.0)
-    for c, ax in enumerate("xyz"):
-        put(lambda i, ax=ax: f"dra_{ax}_{j}{i + 1}", -Re[:, :, c], 0.0)
-        put(lambda i, ax=ax: f"drb_{ax}_{j}{i + 1}", np.eye(3)[c], 0.0)
-    for k in range(1, 6):
-        xk = R[k][:, :, 0]
-        put(lambda i, k=k: f"da{k}_{j}{i + 1}", xk, 0.0)
-        put(lambda i, k=k: f"dal{k}_{j}{i + 1}", np.cross(xk, p - o[k]), xk)
-    # db: rotation -z_end about the S centre (frame 6 origin) plus the change of the
-    # S-joint offset in platform coordinates, d/d(db) (-ra cos, -ra sin, 0) = (ra sin, -ra cos, 0).
+    loc = np.empty((m, len(LEG_PARAMETERS)))
+    loc[:, 0] = -yp[:, 2]                                    # dL: along base Z
+    loc[:, 1] = -dot(yp, col[2][2])                          # dl: along z_2
+    for c in range(3):
+        loc[:, 2 + c] = dot(yp, r_end_cols[c])               # dra: along -axes of the end
+        loc[:, 5 + c] = -yp[:, c]                            # drb: along base axes
+    # db: rotation -z_end about the S centre plus the change of the S-joint offset in
+    # platform coordinates, d/d(db) (-ra cos, -ra sin, 0) = (ra sin, -ra cos, 0).
     alpha = np.array(machine.alpha_o) + np.array([errors[f"db_{j}{i + 1}"] for i in range(3)])
     dt = np.stack([machine.ra * np.sin(alpha), -machine.ra * np.cos(alpha), np.zeros(3)], -1)
-    w_db = -Re[:, :, 2]
-    v_db = np.cross(w_db, p - o[6]) + np.einsum("mab,mb->ma", Re, dt[leg])
-    put(lambda i: f"db_{j}{i + 1}", v_db, w_db)
+    w_db = -r_end_cols[2]
+    shift = sum(r_end_cols[c] * dt[leg, c][:, None] for c in range(3))
+    loc[:, 8] = rotation(w_db, vec(origins[6])) - dot(yp, shift)
+    for k in range(1, 6):
+        xk = col[k][0]
+        loc[:, 8 + k] = -dot(yp, xk)                         # da_k: along x_k
+        loc[:, 13 + k] = rotation(xk, vec(origins[k]))       # dal_k: about x_k at o_k
+    out = np.zeros((m, len(names)))
+    gidx = np.array([[idx[f"{q}_{j}{i + 1}"] for q in LEG_PARAMETERS] for i in range(3)])
+    out[np.arange(m)[:, None], gidx[leg]] = loc
     # dd_i: rotation about Z through (drb_x, drb_y) of module i, shared by both sliders.
     drb = np.array([[errors[f"drb_x_{j}{i + 1}"], errors[f"drb_y_{j}{i + 1}"], 0.0]
                     for i in range(3)])
-    put(lambda i: f"dd_{i + 1}", np.cross(Z, p - drb[leg]), Z)
+    ez = np.broadcast_to([0.0, 0.0, 1.0], (m, 3))
+    dd_idx = np.array([idx[f"dd_{i + 1}"] for i in range(3)])
+    out[np.arange(m), dd_idx[leg]] = rotation(ez, drb[leg])
     # Platform centre errors (Eq. 14): platform 2's carry into platform 1.
     carriers = [1, 2] if (j == 1 and machine.n_platforms == 2) else [j]
     for jj in carriers:
         for c, ax in enumerate("XYZ"):
-            k = idx[f"d{ax}_o{jj}"]
-            cols[:, :3, k] = -np.eye(3)[c]
-    del zero, X, Y
-    return cols.reshape(n_poses, 3, 6, P), leg
+            out[:, idx[f"d{ax}_o{jj}"]] = yp[:, c]
+    return out
 
 
 def ik_jacobians(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
@@ -577,9 +575,8 @@ def ik_jacobians(machine: Machine, errors: ErrorParameters | None, attitudes: np
     e = np.stack([np.stack(c, axis=-1) for c in euler_rates(att[:, 0], att[:, 1], att[:, 2])],
                  axis=-1)  # (n, 3 xyz, 3 angle)
     dl_dtheta = np.einsum("nic,nca->nia", yo, e)
-    cols, _ = _param_columns(machine, errors, platform, frames, n)
-    dl_deps = -(np.einsum("nic,nicp->nip", yp, cols[:, :, :3])
-                + np.einsum("nic,nicp->nip", yo, cols[:, :, 3:]))
+    dl_deps = _dl_deps(machine, errors, platform, frames, yp.reshape(n * 3, 3),
+                       yo.reshape(n * 3, 3)).reshape(n, 3, -1)
     return ik, dl_dtheta, dl_deps
 
 

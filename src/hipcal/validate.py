@@ -122,8 +122,9 @@ def leave_one_group_out(machine: Machine, dataset: Dataset, full: Estimate, *,
         # The paper's fixed-iteration method restarts from zero, as the paper would.
         start = None if full.method == "paper" else full.errors
         ident = full.identifiability if full.method == "map" else None
+        # Predictions need ~1e-6 deg, not the full fit's tolerance; no covariance needed.
         est = estimate(machine, train, full.method, noise_deg=noise_deg, start=start,
-                       ident=ident, **options)
+                       ident=ident, tol=1e-8, covariance=False, **options)
         out[k] = predict_attitudes(machine, est.errors, dataset.subset([k]))[0]
         if progress is not None:
             progress(k + 1, K)

@@ -1,0 +1,193 @@
+"""The calibration pipeline: identifiability -> estimation -> validation (SPEC §7, §11).
+
+:func:`calibrate` is what ``hipcal calibrate`` runs, as one library call that a
+notebook user can make directly. It returns a :class:`Calibration` holding every
+number the report shows; writing files is :mod:`hipcal.report`'s job.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hipcal import __version__
+from hipcal.data import Dataset
+from hipcal.errors import InputError
+from hipcal.identify import (
+    DEFAULT_NOISE_DEG,
+    METHODS,
+    Estimate,
+    Identifiability,
+    estimate,
+    identifiability,
+)
+from hipcal.machine import Machine
+from hipcal.params import Model
+from hipcal.validate import Validation, validate
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Calibration", "calibrate"]
+
+
+@dataclass(frozen=True, eq=False)
+class Calibration:
+    """Everything one calibration run determined.
+
+    Attributes
+    ----------
+    machine : Machine
+        Nominal machine (geometry and priors).
+    dataset : Dataset
+        Calibration data.
+    identifiability : Identifiability
+        At the nominal machine on the calibration data.
+    estimate : Estimate
+        Result of the chosen method.
+    validation : Validation
+        Before/after metrics, in-sample and held-out.
+    model : Model
+        The calibrated model, with provenance in ``model.calibration``.
+    comparison : dict
+        Other methods run for comparison: method -> (Estimate, Validation).
+    validation_dataset : Dataset or None
+    timings : dict
+        Wall time of each stage, s.
+    notes : tuple of str
+        Plain statements the report must carry (warnings, data limits).
+    """
+
+    machine: Machine
+    dataset: Dataset
+    identifiability: Identifiability
+    estimate: Estimate
+    validation: Validation
+    model: Model
+    comparison: dict[str, tuple[Estimate, Validation]] = field(default_factory=dict)
+    validation_dataset: Dataset | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+
+    @property
+    def method(self) -> str:
+        return self.estimate.method
+
+    def summary_lines(self) -> list[str]:
+        """A short plain-text summary (what ``hipcal calibrate`` prints)."""
+        idn, v = self.identifiability, self.validation
+        lines = [
+            f"data: {self.dataset.source}: {self.dataset.n_groups} groups, "
+            f"{idn.n_residuals} scalar attitude measurements",
+            f"identifiability: rank {idn.rank} of {len(idn.names)} parameters, condition "
+            f"number {idn.condition:.3g}",
+            f"method: {self.method} ({self.estimate.message}; {self.estimate.iterations} "
+            "Jacobian evaluations)",
+        ]
+        def fmt(m, j):
+            return " / ".join(f"{x:.4f}" for x in m.rms[j])
+
+        for j in range(self.dataset.n_platforms):
+            lines.append(f"platform {j + 1} RMS error alpha/beta/gamma (deg): in-sample "
+                         f"{fmt(v.in_before, j)} -> {fmt(v.in_after, j)}; held-out ({v.heldout}) "
+                         f"{fmt(v.out_before, j)} -> {fmt(v.out_after, j)}")
+        for name, (_, val) in self.comparison.items():
+            rms = "; ".join(f"p{j + 1} " + " / ".join(f"{x:.4f}" for x in val.out_after.rms[j])
+                            for j in range(self.dataset.n_platforms))
+            lines.append(f"for comparison, method {name}: held-out RMS (deg) {rms}")
+        lines += [f"note: {n}" for n in self.notes]
+        return lines
+
+
+def _provenance(dataset: Dataset, idn: Identifiability, est: Estimate,
+                val: Validation) -> dict:
+    return {
+        "method": est.method,
+        "hipcal_version": __version__,
+        "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "dataset": dataset.source,
+        "dataset_sha256": dataset.sha256,
+        "groups": dataset.n_groups,
+        "scalar_measurements": idn.n_residuals,
+        "rank": idn.rank,
+        "condition_number": idn.condition,
+        "base_parameters": list(idn.base),
+        "noise_deg": float(np.rad2deg(est.noise)),
+        "iterations": est.iterations,
+        "cost": est.cost,
+        "status": est.message,
+        "std": dict(zip(est.names, [float(np.rad2deg(s)) if n.startswith(("db", "dal", "dd"))
+                                    else float(s) for n, s in zip(est.names, est.std,
+                                                                  strict=True)], strict=True)),
+        "metrics": val.as_dict(),
+    }
+
+
+def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
+              validation: Dataset | None = None, noise_deg: float = DEFAULT_NOISE_DEG,
+              compare: tuple[str, ...] = ("paper",),
+              progress: Callable[[str, int, int], None] | None = None,
+              **options: object) -> Calibration:
+    """Calibrate ``machine`` on ``dataset`` (SPEC §7).
+
+    Parameters
+    ----------
+    machine : Machine
+    dataset : Dataset
+        Calibration groups.
+    method : {"map", "base", "paper"}
+    validation : Dataset, optional
+        Held-out groups; without it, leave-one-group-out cross-validation.
+    noise_deg : float
+        Attitude std of one measurement row, deg (where the data give none).
+    compare : tuple of str
+        Further methods to run and validate for comparison (e.g. the paper's).
+    progress : callable(stage, done, total), optional
+        Called during cross-validation.
+    options :
+        Passed to :func:`hipcal.identify.estimate` (``paper_iterations``, ``paper_lambda``).
+    """
+    if method not in METHODS:
+        raise InputError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+    if validation is not None and validation.n_platforms != dataset.n_platforms:
+        raise InputError("the validation set has a different number of platforms",
+                         file=validation.source)
+    if validation is None and dataset.n_groups < 2:
+        raise InputError("leave-one-group-out validation needs at least 2 groups "
+                         "(or give --validate)", file=dataset.source)
+    timings = {}
+    t0 = time.perf_counter()
+    idn = identifiability(machine, dataset, noise=np.deg2rad(noise_deg))
+    timings["identifiability"] = time.perf_counter() - t0
+
+    def run(m: str) -> tuple[Estimate, Validation]:
+        t = time.perf_counter()
+        est = estimate(machine, dataset, m, noise_deg=noise_deg, ident=idn, **options)
+        timings[f"estimate_{m}"] = time.perf_counter() - t
+        t = time.perf_counter()
+        cb = None if progress is None else (lambda k, n: progress(f"cross-validation ({m})",
+                                                                   k, n))
+        val = validate(machine, dataset, est, validation=validation, noise_deg=noise_deg,
+                       progress=cb, **options)
+        timings[f"validate_{m}"] = time.perf_counter() - t
+        return est, val
+
+    est, val = run(method)
+    comparison = {m: run(m) for m in compare if m != method}
+    notes = list(est.warnings)
+    n_det = idn.rank
+    notes.append(
+        f"the data determine {n_det} independent combinations of the {len(idn.names)} error "
+        f"parameters; the other {len(idn.names) - n_det} directions have no effect on the "
+        "measured attitudes and are not identified"
+        + (" (the map estimate keeps them at their prior mean 0)" if method == "map" else ""))
+    if idn.n_residuals < len(idn.names):
+        notes.append(f"only {idn.n_residuals} scalar measurements exist for "
+                     f"{len(idn.names)} parameters")
+    model = Model(machine, est.errors, _provenance(dataset, idn, est, val))
+    return Calibration(machine, dataset, idn, est, val, model, comparison, validation, timings,
+                       tuple(notes))
