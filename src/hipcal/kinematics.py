@@ -360,7 +360,8 @@ class IKResult:
         f = self.failures()
         if f:
             n, i, msg = f[0]
-            more = f" ({len({x[0] for x in f})} poses failed)" if len(f) > 1 else ""
+            poses = len({x[0] for x in f})
+            more = f" ({poses} poses failed)" if poses > 1 else ""
             raise InputError(f"{what} {n + 1}: leg {self.platform}{i}: {msg}{more}")
 
 
