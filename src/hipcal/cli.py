@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 import hipcal
+from hipcal.cli_calibrate import CALIBRATE, IDENTIFIABILITY, SIMULATE
 from hipcal.csvio import Table, read_table, write_table
 from hipcal.errors import InputError
 from hipcal.machine import Machine, default_machine, read_machine
@@ -355,6 +356,9 @@ COMMANDS: dict[str, Command] = {
                 _configure_fk, _run_fk),
         Command("trajectory", "module displacement curves (mm) of a gait or trajectory",
                 _TRAJECTORY_DESCRIPTION, _configure_trajectory, _run_trajectory),
+        Command(*CALIBRATE),
+        Command(*SIMULATE),
+        Command(*IDENTIFIABILITY),
     )
 }
 

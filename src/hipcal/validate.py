@@ -121,7 +121,8 @@ def leave_one_group_out(machine: Machine, dataset: Dataset, full: Estimate, *,
         train = dataset.subset(keep)
         # The paper's fixed-iteration method restarts from zero, as the paper would.
         start = None if full.method == "paper" else full.errors
-        ident = full.identifiability if full.method == "map" else None
+        # Only `base` needs the analysis of the training set itself (its base set).
+        ident = None if full.method == "base" else full.identifiability
         # Predictions need ~1e-6 deg, not the full fit's tolerance; no covariance needed.
         est = estimate(machine, train, full.method, noise_deg=noise_deg, start=start,
                        ident=ident, tol=1e-8, covariance=False, **options)

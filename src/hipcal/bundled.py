@@ -1,0 +1,83 @@
+"""Bundled example datasets (what ``hipcal calibrate`` runs on without arguments).
+
+``gait``: a simulated machine (errors drawn from the priors, seed 2024) measured
+on the ``iso14242-paper`` gait at t = 0, 0.1, ..., 0.9 s, both platforms,
+5 repeats, the default noise (0.003 deg, 0.001 mm). Its truth is bundled too.
+
+``paper``: the paper's own measurements: Table IV groups 1-5, measured attitudes
+of both platforms, with the module displacements of the nominal IK of the
+Table IV theoretical attitudes (what the controller commanded). Only 30 scalar
+measurements exist there.
+
+Regenerate the files with ``python -m hipcal.bundled``; a test checks that the
+bundled files equal what this module makes.
+"""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from hipcal.data import write_dataset
+from hipcal.errors import InputError
+from hipcal.kinematics import inverse_kinematics
+from hipcal.machine import default_machine
+from hipcal.motion import poses_from_spec
+from hipcal.simulate import Simulation, random_errors, simulate, write_simulation
+
+__all__ = ["EXAMPLES", "example_path", "make_gait_example", "paper_rows", "write_examples"]
+
+#: Example name -> (dataset file, description).
+EXAMPLES = {
+    "gait": ("example_gait.csv", "simulated machine, iso14242-paper gait, 10 groups, "
+                                 "both platforms, 5 repeats"),
+    "paper": ("paper_table_iv.csv", "the paper's Table IV measurements, groups 1-5, both "
+                                    "platforms (30 scalar measurements)"),
+}
+GAIT_TRUTH = "example_gait_truth.json"
+GAIT_SEED = 2024
+PAPER_NOTE = ("this is the paper's own data: Table IV prints groups 1-5 only, so just 30 "
+              "scalar attitude measurements (5 groups x 2 platforms x 3 angles) exist for "
+              "123 parameters; module displacements are the nominal IK of the Table IV "
+              "theoretical attitudes")
+
+
+def example_path(name: str) -> Path:
+    """Path of a bundled example dataset (``gait`` or ``paper``)."""
+    if name not in EXAMPLES:
+        raise InputError(f"--example must be one of {', '.join(EXAMPLES)}, got {name!r}")
+    return Path(str(resources.files("hipcal").joinpath("examples", EXAMPLES[name][0])))
+
+
+def make_gait_example() -> Simulation:
+    """The simulated ``gait`` example (deterministic)."""
+    m = default_machine()
+    return simulate(m, random_errors(m, GAIT_SEED), poses_from_spec("gait:10"), repeats=5,
+                    seed=GAIT_SEED)
+
+
+def paper_rows() -> dict:
+    """Rows of the ``paper`` example, the arguments of :func:`hipcal.data.write_dataset`."""
+    text = resources.files("hipcal").joinpath("examples/paper_tables.json").read_text("utf-8")
+    t4 = json.loads(text)["table_iv"]
+    theo = np.deg2rad(np.array(t4["platform_1"]["theoretical"], dtype=float))
+    ik = inverse_kinematics(default_machine(), None, theo, platform=1)
+    ik.raise_on_failure("Table IV group")
+    att = np.stack([np.deg2rad(np.array(t4[f"platform_{j}"]["actual"], dtype=float))
+                    for j in (1, 2)], axis=1)
+    return {"modules_mm": ik.modules, "attitudes": att, "group": np.array(t4["groups"]),
+            "t_s": np.array(t4["t_s_inferred"], dtype=float)}
+
+
+def write_examples(folder: Path) -> None:
+    """Write the example files into ``folder``."""
+    write_simulation(make_gait_example(), str(folder / EXAMPLES["gait"][0]),
+                     str(folder / GAIT_TRUTH))
+    write_dataset(folder / EXAMPLES["paper"][0], **paper_rows())
+
+
+if __name__ == "__main__":  # pragma: no cover
+    write_examples(Path(__file__).parent / "examples")

@@ -1,0 +1,324 @@
+"""Sub-commands of the calibration workflow: ``calibrate``, ``simulate``, ``identifiability``.
+
+Kept apart from :mod:`hipcal.cli` (which registers them) so each file stays
+small; the same rules hold: parse, call the library, format.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import shutil
+import sys
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from hipcal.bundled import EXAMPLES, PAPER_NOTE, example_path
+from hipcal.csvio import atomic_write_text
+from hipcal.data import Dataset, read_dataset, write_dataset
+from hipcal.errors import InputError
+from hipcal.identify import DEFAULT_NOISE_DEG, METHODS, Identifiability, identifiability
+from hipcal.machine import Machine, default_machine, read_machine
+from hipcal.motion import GAIT_LAWS, poses_from_spec
+from hipcal.params import Model, model_json, read_model
+
+__all__ = ["CALIBRATE", "SIMULATE", "IDENTIFIABILITY"]
+
+
+def _machine(path: str | None) -> Machine:
+    return read_machine(path) if path is not None else default_machine()
+
+
+def _progress(stage: str, done: int, total: int) -> None:
+    if sys.stderr.isatty():
+        end = "\n" if done == total else ""
+        print(f"\r{stage}: {done}/{total}", end=end, file=sys.stderr, flush=True)
+
+
+# ----------------------------------------------------------------------------------------
+# calibrate
+
+CALIBRATE_DESCRIPTION = """\
+Calibrate the machine from measured attitudes (SPEC §7): identifiability analysis,
+estimation, validation in-sample and held-out, and a report.
+
+With no DATASET, runs on the bundled example (--example gait: a simulated machine
+on the iso14242-paper gait, 10 groups, both platforms, 5 repeats; --example paper:
+the paper's Table IV measurements). Writes DIR/model.json (the calibrated model,
+errors in mm and deg), DIR/report.md, DIR/report.html and PNG figures. The folder
+is written whole or not at all; an existing hipcal output folder is replaced.
+"""
+
+
+def _configure_calibrate(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dataset", nargs="?", metavar="DATASET.csv",
+                   help="measured dataset (SPEC §10.2: L1_mm..L3_mm, p1_alpha_deg.., deg)")
+    p.add_argument("--example", choices=tuple(EXAMPLES), default=None,
+                   help="bundled example to run when no DATASET is given (default gait)")
+    p.add_argument("--machine", metavar="M.toml",
+                   help="nominal machine file (mm, deg); default: the bundled machine")
+    p.add_argument("--method", choices=METHODS, default="map",
+                   help="map (default: all parameters with priors), base (base set only), "
+                        "paper (the paper's damped Gauss-Newton, Eq. 20)")
+    p.add_argument("--validate", metavar="V.csv",
+                   help="held-out dataset; default: leave-one-group-out cross-validation")
+    p.add_argument("--out", metavar="DIR", default="hipcal-out",
+                   help="output folder (default hipcal-out)")
+    p.add_argument("--noise-deg", type=float, default=DEFAULT_NOISE_DEG,
+                   help=f"attitude std of one measurement row, deg (default "
+                        f"{DEFAULT_NOISE_DEG}), where the dataset has no sigma_deg")
+    p.add_argument("--compare", default="paper",
+                   help="comma-separated methods also run and validated for comparison "
+                        "(default paper; 'none' for none)")
+    p.add_argument("--paper-iterations", type=int, default=7,
+                   help="iterations of the paper method (default 7, as the paper)")
+    p.add_argument("--paper-lambda", type=float, default=1.0,
+                   help="damping of the paper method in prior-scaled units (default 1)")
+
+
+def _compare(text: str, method: str) -> tuple[str, ...]:
+    if text.strip().lower() == "none":
+        return ()
+    out = tuple(m.strip() for m in text.split(",") if m.strip())
+    bad = [m for m in out if m not in METHODS]
+    if bad:
+        raise InputError(f"--compare: unknown method(s) {', '.join(bad)}; known: "
+                         f"{', '.join(METHODS)}")
+    return tuple(m for m in out if m != method)
+
+
+def _check_out_dir(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise InputError("exists and is not a folder", file=str(out))
+    if out.is_dir() and any(out.iterdir()) and not (out / "report.md").exists():
+        raise InputError("exists, is not empty and is not a hipcal output folder "
+                         "(no report.md); choose another --out", file=str(out))
+    parent = out.resolve().parent
+    if not parent.is_dir():
+        raise InputError("folder does not exist", file=str(parent))
+
+
+def write_folder(out: Path, write: Callable[[Path], None]) -> None:
+    """Run ``write(tmp_dir)`` and put the result at ``out`` in one rename.
+
+    A failure leaves no partial folder and any earlier ``out`` untouched.
+    """
+    parent = out.resolve().parent
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
+    try:
+        write(tmp)
+        old = None
+        if out.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
+            os.replace(out, old / out.name)
+        os.replace(tmp, out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _run_calibrate(args: argparse.Namespace) -> int:
+    from hipcal.calibrate import calibrate
+    from hipcal.report import write_report
+
+    if args.dataset is not None and args.example is not None:
+        raise InputError("give a DATASET or --example, not both")
+    machine = _machine(args.machine)
+    name = args.example or "gait"
+    path = Path(args.dataset) if args.dataset is not None else example_path(name)
+    dataset = read_dataset(path, machine.n_platforms)
+    validation = read_dataset(args.validate, machine.n_platforms) if args.validate else None
+    out = Path(args.out)
+    _check_out_dir(out)
+    cal = calibrate(machine, dataset, method=args.method, validation=validation,
+                    noise_deg=args.noise_deg, compare=_compare(args.compare, args.method),
+                    progress=_progress, paper_iterations=args.paper_iterations,
+                    paper_lambda=args.paper_lambda)
+    if args.dataset is None and name == "paper":
+        import dataclasses
+
+        cal = dataclasses.replace(cal, notes=(PAPER_NOTE,) + cal.notes)
+
+    def write(tmp: Path) -> None:
+        atomic_write_text(tmp / "model.json", model_json(cal.model))
+        write_report(cal, tmp)
+
+    write_folder(out, write)
+    print("\n".join(cal.summary_lines()))
+    print(f"wrote {out}/model.json, {out}/report.md, {out}/report.html and figures")
+    return 0
+
+
+# ----------------------------------------------------------------------------------------
+# simulate
+
+SIMULATE_DESCRIPTION = """\
+Simulate a measured dataset from a known machine (SPEC §8) and write it with its
+truth model. The controller commands the nominal IK of the target attitudes; the
+true machine reaches the attitudes its FK gives; every repeat adds attitude noise
+(deg) and displacement noise (mm).
+
+Pose sets: gait:K (the gait law at t = 0, 1/K, ..., (K-1)/K s), random:K (uniform in
+the workspace box), or a trajectory CSV (t_s, alpha_deg, beta_deg, gamma_deg).
+"""
+
+
+def _configure_simulate(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--machine", metavar="M.toml",
+                   help="nominal machine file (mm, deg); default: the bundled machine")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--errors", metavar="MODEL.json",
+                     help="true error vector: a model file (SPEC §10.3, mm and deg)")
+    src.add_argument("--random-errors", action="store_true",
+                     help="draw the true errors from the priors (0.5 mm, 0.2 deg by default)")
+    p.add_argument("--poses", default="gait:10",
+                   help="pose set: gait:K, random:K or FILE.csv (default gait:10)")
+    p.add_argument("--law", choices=GAIT_LAWS, default="iso14242-paper",
+                   help="gait law for gait:K (default iso14242-paper)")
+    p.add_argument("--noise-deg", type=float, default=0.003,
+                   help="attitude noise std per angle and row, deg (default 0.003)")
+    p.add_argument("--noise-mm", type=float, default=0.001,
+                   help="displacement noise std per module and row, mm (default 0.001)")
+    p.add_argument("--repeats", type=int, default=1, help="rows per group (default 1)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the random errors, random poses and noise (default 0)")
+    p.add_argument("--platforms", default=None,
+                   help="platforms carrying a sensor, e.g. 1 or 1,2 (default all)")
+    p.add_argument("-o", "--output", metavar="DATA.csv", required=True,
+                   help="dataset to write (SPEC §10.2)")
+    p.add_argument("--truth", metavar="TRUTH.json",
+                   help="truth model to write (default: DATA-truth.json beside the dataset)")
+
+
+def _platform_list(text: str | None, machine: Machine) -> tuple[int, ...] | None:
+    if text is None:
+        return None
+    try:
+        out = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise InputError(f"--platforms: expected e.g. 1 or 1,2, got {text!r}") from None
+    if not out or any(j not in range(1, machine.n_platforms + 1) for j in out):
+        raise InputError(f"--platforms: the machine has platforms 1..{machine.n_platforms}, "
+                         f"got {text!r}")
+    return out
+
+
+def _run_simulate(args: argparse.Namespace) -> int:
+    from hipcal.simulate import random_errors, simulate
+
+    if args.errors is not None:
+        if args.machine is not None:
+            raise InputError("--machine cannot be combined with --errors: the model file names "
+                             "its machine (or means the bundled one)")
+        truth = read_model(args.errors)
+        machine, errors = truth.machine, truth.errors
+    else:
+        machine = _machine(args.machine)
+        errors = random_errors(machine, args.seed)
+    out = Path(args.output)
+    truth_path = Path(args.truth) if args.truth else out.with_name(out.stem + "-truth.json")
+    for p in (out, truth_path):
+        if p.is_dir() or not p.resolve().parent.is_dir():
+            raise InputError("not a writable file path", file=str(p))
+    targets = poses_from_spec(args.poses, law=args.law, seed=args.seed)
+    sim = simulate(machine, errors, targets, noise_deg=args.noise_deg, noise_mm=args.noise_mm,
+                   repeats=args.repeats, seed=args.seed,
+                   platforms=_platform_list(args.platforms, machine))
+    settings = dict(sim.settings, poses=args.poses, law=args.law,
+                    errors=args.errors or "random from the priors")
+    # Both files or neither: the dataset goes first through a temporary name.
+    tmp = out.with_name(f".{out.name}.tmp")
+    try:
+        write_dataset(tmp, **sim.rows)
+        atomic_write_text(truth_path, model_json(Model(machine, errors, simulation=settings)))
+        os.replace(tmp, out)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    ds = sim.dataset
+    print(f"wrote {out}: {ds.n_groups} groups x {args.repeats} repeats, "
+          f"{machine.n_platforms} platform(s); truth in {truth_path}")
+    return 0
+
+
+# ----------------------------------------------------------------------------------------
+# identifiability
+
+IDENTIFIABILITY_DESCRIPTION = """\
+What a dataset or a planned pose set can determine (SPEC §7.3): rank of the
+prior-scaled attitude Jacobian at the nominal machine, condition number, singular
+value spectrum, base parameter set (QR with column pivoting) and a class for every
+parameter (identifiable / combined with / not observable).
+"""
+
+
+def _configure_identifiability(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dataset", nargs="?", metavar="DATASET.csv",
+                   help="measured dataset (SPEC §10.2); or use --poses")
+    p.add_argument("--poses", help="planned pose set instead: gait:K, random:K or FILE.csv")
+    p.add_argument("--law", choices=GAIT_LAWS, default="iso14242-paper",
+                   help="gait law for gait:K (default iso14242-paper)")
+    p.add_argument("--seed", type=int, default=0, help="seed for random:K (default 0)")
+    p.add_argument("--machine", metavar="M.toml",
+                   help="nominal machine file (mm, deg); default: the bundled machine")
+    p.add_argument("--rtol", type=float, default=1e-7,
+                   help="rank threshold relative to the largest singular value (default 1e-7)")
+    p.add_argument("--noise-deg", type=float, default=DEFAULT_NOISE_DEG,
+                   help="attitude std of one row, deg (scales the Jacobian; default 0.003)")
+    p.add_argument("--all", action="store_true", help="list the class of every parameter")
+
+
+def pose_dataset(machine: Machine, spec: str, law: str, seed: int) -> Dataset:
+    """A noise-free dataset of a planned pose set at the nominal machine (both platforms)."""
+    from hipcal.params import ErrorParameters
+    from hipcal.simulate import simulate
+
+    sim = simulate(machine, ErrorParameters.zeros(machine.n_platforms),
+                   poses_from_spec(spec, law=law, seed=seed), noise_deg=0.0, noise_mm=0.0)
+    return sim.dataset
+
+
+def format_identifiability(idn: Identifiability, *, every: bool = False) -> list[str]:
+    s = idn.singular_values
+    lines = [idn.summary(),
+             f"rank {idn.rank} of {len(idn.names)} (threshold {idn.rtol:g} x largest singular "
+             f"value), condition number of the identifiable part {idn.condition:.4g}",
+             "singular values (largest 5, around the rank, smallest nonzero): "
+             + ", ".join(f"{x:.3g}" for x in s[:5]) + " ... "
+             + ", ".join(f"{x:.3g}" for x in s[max(idn.rank - 3, 0):idn.rank + 2]),
+             "base parameter set: " + ", ".join(idn.base)]
+    if every:
+        lines.append("class of every parameter:")
+        for n, c, w in zip(idn.names, idn.classes, idn.combined_with, strict=True):
+            extra = f" {', '.join(w[:6])}{' ...' if len(w) > 6 else ''}" if w else ""
+            lines.append(f"  {n:10s} {c}{extra}")
+    return lines
+
+
+def _run_identifiability(args: argparse.Namespace) -> int:
+    machine = _machine(args.machine)
+    if (args.dataset is None) == (args.poses is None):
+        raise InputError("give a DATASET or --poses (not both)")
+    if not (math.isfinite(args.rtol) and 0 < args.rtol < 1):
+        raise InputError(f"--rtol must be in (0, 1), got {args.rtol}")
+    ds = (read_dataset(args.dataset, machine.n_platforms) if args.dataset is not None
+          else pose_dataset(machine, args.poses, args.law, args.seed))
+    idn = identifiability(machine, ds, noise=np.deg2rad(args.noise_deg), rtol=args.rtol)
+    print("\n".join(format_identifiability(idn, every=args.all)))
+    return 0
+
+
+#: (name, help, description, configure, run) for :data:`hipcal.cli.COMMANDS`.
+CALIBRATE = ("calibrate", "calibrate from measured attitudes and write a report",
+             CALIBRATE_DESCRIPTION, _configure_calibrate, _run_calibrate)
+SIMULATE = ("simulate", "simulate a measured dataset from a known machine",
+            SIMULATE_DESCRIPTION, _configure_simulate, _run_simulate)
+IDENTIFIABILITY = ("identifiability", "what a dataset or pose set can determine",
+                   IDENTIFIABILITY_DESCRIPTION, _configure_identifiability,
+                   _run_identifiability)
