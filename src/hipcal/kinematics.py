@@ -204,8 +204,6 @@ def _fk_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_iter: 
         step = np.zeros_like(theta)
         step[active] = -np.linalg.solve(jac[active], resid[active][..., None])[..., 0]
         theta = theta + step
-        # Keep a failed Newton step from restarting leg solves far from the last point.
-        q = np.where(np.repeat(active, 3)[None, :], q, q)
     return theta, status, iters, q.T.reshape(n, 3, 6)
 
 

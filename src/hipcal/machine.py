@@ -128,8 +128,10 @@ class Machine:
         if self.n_platforms == 2 and not self.h[0] > self.h[1]:
             raise bad("platform 1 is the upper platform: h_mm[0] must exceed h_mm[1]", "h_mm")
         for key, v in (("beta_o_deg", self.beta_o), ("alpha_o_deg", self.alpha_o)):
-            if len(v) != 3 or not all(math.isfinite(x) for x in v):
-                raise bad(f"needs 3 finite angles, got {len(v)}", key)
+            if len(v) != 3:
+                raise bad(f"needs 3 angles, got {len(v)}", key)
+            if not all(math.isfinite(x) for x in v):
+                raise bad(f"angles must be finite, got {[math.degrees(x) for x in v]}", key)
         if not 0 < self.s_joint_limit < math.pi / 2:
             raise bad("must be between 0 and 90 deg", "s_joint_limit_deg")
         for key, v in (("length_mm", self.prior_length), ("angle_deg", self.prior_angle)):
@@ -166,12 +168,12 @@ class Machine:
         if lim.socket_axes is not None:
             limits["socket_axes"] = [list(a) for a in lim.socket_axes]
         priors: dict = {"length_mm": self.prior_length,
-                        "angle_deg": math.degrees(self.prior_angle)}
+                        "angle_deg": _deg(self.prior_angle)}
         if self.prior_overrides:
             from hipcal.params import is_angle_name
 
             priors["overrides"] = {
-                k: (math.degrees(v) if is_angle_name(k) else v)
+                k: (_deg(v) if is_angle_name(k) else v)
                 for k, v in self.prior_overrides.items()}
         return {
             "geometry": {
@@ -187,8 +189,8 @@ class Machine:
 
 
 def _deg(a: float) -> float:
-    # Round-trip degrees without 59.99999999999999 noise in files.
-    return float(round(math.degrees(a), 12))
+    # Round-trip degrees without 59.99999999999999 noise in files (15 significant digits).
+    return float(f"{math.degrees(a):.15g}")
 
 
 _GEOMETRY_KEYS = {"l_mm", "ra_mm", "rb_mm", "h_mm", "beta_o_deg", "alpha_o_deg",
@@ -240,7 +242,14 @@ def machine_from_dict(d: dict, source: str | None = None) -> Machine:
                              column=f"{where}.{key}")
         return tuple(float(x) for x in v)
 
-    rad = math.radians
+    def rad(x: float) -> float:
+        return math.radians(x)
+
+    def angles(key: str, default: tuple) -> tuple:
+        if key not in g:
+            return tuple(default)
+        return tuple(rad(x) for x in nums(g, key, (), "geometry", 3))
+
     below = g.get("slider_below", True)
     if not isinstance(below, bool):
         raise InputError(f"expected true or false, got {below!r}", file=source,
@@ -290,17 +299,15 @@ def machine_from_dict(d: dict, source: str | None = None) -> Machine:
         ra=num(g, "ra_mm", base.ra, "geometry"),
         rb=num(g, "rb_mm", base.rb, "geometry"),
         h=nums(g, "h_mm", base.h, "geometry", None),
-        beta_o=tuple(rad(x) for x in nums(g, "beta_o_deg", tuple(map(math.degrees, base.beta_o)),
-                                          "geometry", 3)),
-        alpha_o=tuple(rad(x) for x in nums(g, "alpha_o_deg",
-                                           tuple(map(math.degrees, base.alpha_o)),
-                                           "geometry", 3)),
+        beta_o=angles("beta_o_deg", base.beta_o),
+        alpha_o=angles("alpha_o_deg", base.alpha_o),
         slider_spacing=num(g, "slider_spacing_mm", base.slider_spacing, "geometry"),
         slider_below=below,
-        s_joint_limit=rad(num(g, "s_joint_limit_deg", math.degrees(base.s_joint_limit),
-                              "geometry")),
+        s_joint_limit=(rad(num(g, "s_joint_limit_deg", 0.0, "geometry"))
+                       if "s_joint_limit_deg" in g else base.s_joint_limit),
         prior_length=num(p, "length_mm", base.prior_length, "priors"),
-        prior_angle=rad(num(p, "angle_deg", math.degrees(base.prior_angle), "priors")),
+        prior_angle=(rad(num(p, "angle_deg", 0.0, "priors")) if "angle_deg" in p
+                     else base.prior_angle),
         prior_overrides=overrides,
         limits=limits,
     )

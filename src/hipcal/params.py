@@ -56,7 +56,7 @@ def prior_std(machine: Machine, names: tuple[str, ...] | None = None) -> np.ndar
         n, machine.prior_angle if is_angle_name(n) else machine.prior_length) for n in names])
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ErrorParameters:
     """A named error vector (SPEC §4): values in mm and rad.
 
@@ -77,6 +77,14 @@ class ErrorParameters:
             raise ValueError(f"expected {len(self.names)} values, got shape {v.shape}")
         v.setflags(write=False)
         object.__setattr__(self, "values", v)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, ErrorParameters):
+            return NotImplemented
+        return self.names == other.names and bool(np.array_equal(self.values, other.values))
+
+    def __hash__(self) -> int:
+        return hash((self.names, self.values.tobytes()))
 
     @classmethod
     def zeros(cls, n_platforms: int = 2) -> ErrorParameters:
