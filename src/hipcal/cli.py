@@ -36,6 +36,7 @@ import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -45,6 +46,10 @@ from hipcal.csvio import Table, read_table, write_table
 from hipcal.errors import InputError
 from hipcal.machine import Machine, default_machine, read_machine
 from hipcal.params import Model, read_model
+
+if TYPE_CHECKING:
+    from hipcal.limits import CheckResult
+    from hipcal.motion import Trajectory
 
 __all__ = ["main", "run", "Command", "COMMANDS", "add_model_options", "add_output_option",
            "load_model", "write_output"]
@@ -178,8 +183,11 @@ def _check_stroke(machine: Machine, modules: np.ndarray, file: str) -> None:
 
 
 def _commands(model: Model, attitudes: np.ndarray, platform: int | str, file: str,
-              attitudes2: np.ndarray | None = None) -> np.ndarray:
-    """Compensated module commands (N, 3) mm for the model, errors addressed to ``file``."""
+              attitudes2: np.ndarray | None = None, check_stroke: bool = True) -> np.ndarray:
+    """Compensated module commands (N, 3) mm for the model, errors addressed to ``file``.
+
+    ``check_stroke=False`` leaves the stroke to the caller (``trajectory`` checks every
+    limit with :func:`hipcal.limits.check_trajectory`)."""
     from hipcal.compensate import command_modules
 
     try:
@@ -187,7 +195,8 @@ def _commands(model: Model, attitudes: np.ndarray, platform: int | str, file: st
                               attitudes2=attitudes2)
     except InputError as exc:
         raise _at_row(exc, file) from None
-    _check_stroke(model.machine, cmd.modules, file)
+    if check_stroke:
+        _check_stroke(model.machine, cmd.modules, file)
     return cmd.modules
 
 
@@ -282,6 +291,12 @@ Output: t_s (s), L1_mm,L2_mm,L3_mm (module displacements, mm), then the commande
 attitudes in deg: alpha_deg,beta_deg,gamma_deg for --platform 1 or 2, or
 p1_alpha_deg,...,p2_gamma_deg for both (the same attitude for both platforms),
 then any extra columns of a trajectory CSV. With --model, compensated commands.
+
+The commands are checked against the machine's limits first, as `hipcal check`
+does (reachability, S- and U-joint angles, stroke, module velocity and
+acceleration at --frequency-hz, conditioning; both platforms): commands that
+exceed a limit are not written (exit 3, one line per exceeded limit on stderr)
+unless --force is given, which writes them with a warning.
 """
 
 
@@ -299,6 +314,9 @@ def _configure_trajectory(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frequency-hz", type=float, default=1.0, metavar="HZ",
                    help="gait frequency in Hz (default %(default)g)")
     _add_platform_option(p, "follow the trajectory")
+    p.add_argument("--force", action="store_true",
+                   help="write the commands even if they exceed a limit of the machine "
+                        "(warns on stderr)")
     p.add_argument("--plot", metavar="FILE.png",
                    help="also write Fig. 4 (attitudes in deg and module displacements in mm "
                         "against time in s) as a PNG")
@@ -313,7 +331,15 @@ def _run_trajectory(args: argparse.Namespace) -> int:
     tr = trajectory(args.trajectory, rate_hz=args.rate_hz, cycles=args.cycles,
                     frequency_hz=args.frequency_hz)
     platform = _platform_arg(args.platform)
-    modules = _commands(model, tr.attitudes, platform, tr.name)
+    modules = _commands(model, tr.attitudes, platform, tr.name, check_stroke=False)
+    check = _limits_check(model, tr, args, modules=modules)
+    if not check.ok:
+        _print_violations(check, "warning: " if args.force else "")
+        if not args.force:
+            print("hipcal: refusing to write commands that exceed the machine's limits "
+                  "(--force writes them anyway; 'hipcal check' prints the margins)",
+                  file=sys.stderr)
+            return EXIT_LIMIT
     att_deg = list(np.rad2deg(tr.attitudes).T)
     if platform == "both":
         att_header = [*_platform_columns(1), *_platform_columns(2)]
@@ -334,6 +360,231 @@ def _run_trajectory(args: argparse.Namespace) -> int:
         plot_trajectory(args.plot, tr.t_s, tr.attitudes, modules, title=title)
     write_output(args.output, header, columns)
     return 0
+
+# ----------------------------------------------------------------------------------------
+# check, show, animate (limits and drawings of the machine)
+
+#: Exit code of ``check`` (and ``trajectory`` without --force) when a limit is exceeded.
+EXIT_LIMIT = 3
+
+
+def _trajectory_period(tr: Trajectory, args: argparse.Namespace) -> float | None:
+    """Period of a gait law sampled over whole cycles (velocity wraps there), else None."""
+    from hipcal.motion import GAIT_LAWS
+
+    cycles = getattr(args, "cycles", 1.0)
+    if tr.name in GAIT_LAWS and abs(cycles - round(cycles)) < 1e-9:
+        return cycles / args.frequency_hz
+    return None
+
+
+def _limits_check(model: Model, tr: Trajectory, args: argparse.Namespace,
+                  modules: np.ndarray | None = None) -> CheckResult:
+    """:func:`hipcal.limits.check_trajectory` of trajectory ``tr`` for the model."""
+    from hipcal.limits import check_trajectory
+
+    return check_trajectory(model.machine, model.errors, tr.t_s, tr.attitudes,
+                            modules=modules, period_s=_trajectory_period(tr, args))
+
+
+def _print_violations(check: CheckResult, prefix: str = "") -> None:
+    """One stderr line per exceeded limit: its first violation (time, sample, leg)."""
+    for v in check.first_violations():
+        n = check.margin(v.limit).exceeded
+        more = f" [{n} cases]" if n > 1 else ""
+        print(f"hipcal: {prefix}{v.message()}{more}", file=sys.stderr)
+
+
+_CHECK_DESCRIPTION = """\
+Check a trajectory against the machine's limits, sample by sample, before it runs.
+
+TRAJECTORY (or --trajectory) is a gait law (iso14242-paper, paper-table-iv) sampled
+at --rate-hz for --cycles cycles at --frequency-hz, or a CSV t_s,alpha_deg,beta_deg,
+gamma_deg (s, deg). Module commands are the platform-1 IK with the model; platform 2
+is checked at the attitude it reaches with the same module displacements.
+
+Checked per sample (definitions in hipcal.limits):
+  reachability        IK status of every leg; margin = lever reach margin (mm)
+  S-joint rotation    lever direction (S->U, platform frame) against the socket axis
+                      (limits.socket_axes, default the lever direction at the mean
+                      attitude of iso14242-paper); <= s_joint_limit_deg (deg)
+  U-joint deflection  lever direction (U->S, base frame) against its direction at
+                      that mean attitude; <= limits.u_joint_limit_deg if set (deg);
+                      the U angles theta1, theta2 are reported (deg)
+  stroke              module displacement within limits.stroke_mm (mm)
+  velocity, accel.    of the module displacement curves at the given times, against
+                      limits.velocity_mm_s, limits.acceleration_mm_s2 if set
+  conditioning        1/cond(dL/dtheta) per platform >= limits.min_condition_inverse
+Prints a table of the worst margin of each limit, with the time (s) and leg where
+it occurs. Exit 0 when every sample is within every limit; 3 when a limit is
+exceeded (one line per exceeded limit on stderr, naming the first violating
+sample's time, the leg and the limit; the table still goes to stdout); 2 on bad
+input.
+"""
+
+
+def _configure_check(p: argparse.ArgumentParser) -> None:
+    from hipcal.motion import GAIT_LAWS
+
+    p.add_argument("source", nargs="?", default=None, metavar="TRAJECTORY",
+                   help=f"gait law ({', '.join(GAIT_LAWS)}) or trajectory CSV (t_s in s, "
+                        f"attitudes in deg); default {GAIT_LAWS[0]}")
+    p.add_argument("--trajectory", default=None, metavar="LAW|FILE",
+                   help="the same as TRAJECTORY (give one of them)")
+    p.add_argument("--rate-hz", type=float, default=100.0, metavar="HZ",
+                   help="sample rate of a gait law in Hz (default %(default)g)")
+    p.add_argument("--cycles", type=float, default=1.0, metavar="N",
+                   help="number of gait cycles (default %(default)g)")
+    p.add_argument("--frequency-hz", type=float, default=1.0, metavar="HZ",
+                   help="gait frequency in Hz (default %(default)g): sets the module "
+                        "velocities (mm/s) and accelerations (mm/s^2)")
+    add_model_options(p)
+
+
+def _run_check(args: argparse.Namespace) -> int:
+    from hipcal.motion import GAIT_LAWS, trajectory
+
+    if args.source is not None and args.trajectory is not None:
+        raise InputError("give the trajectory either as TRAJECTORY or as --trajectory, "
+                         "not both")
+    source = args.source or args.trajectory or GAIT_LAWS[0]
+    model = load_model(args)
+    tr = trajectory(source, rate_hz=args.rate_hz, cycles=args.cycles,
+                    frequency_hz=args.frequency_hz)
+    check = _limits_check(model, tr, args)
+    _print_violations(check)
+    verdict = "within all limits" if check.ok else "LIMITS EXCEEDED"
+    print(f"# {tr.name}: {len(tr)} samples, {tr.t_s[0]:g}..{tr.t_s[-1]:g} s; "
+          f"platforms {', '.join(str(j) for j in check.usage)}; {verdict}")
+    sys.stdout.write(check.table())
+    return 0 if check.ok else EXIT_LIMIT
+
+
+def _attitude_option(text: str) -> np.ndarray:
+    """``A,B,G`` in deg -> attitude (3,) rad, or InputError naming --attitude."""
+    parts = text.split(",")
+    try:
+        deg = np.array([float(x) for x in parts])
+    except ValueError:
+        deg = np.array([])
+    if deg.shape != (3,) or not np.all(np.isfinite(deg)):
+        raise InputError(f"--attitude must be three numbers alpha,beta,gamma in deg, got "
+                         f"{text!r}")
+    if abs(deg[1]) >= 90.0:
+        raise InputError(f"--attitude: |beta| must be < 90 deg, got {parts[1].strip()}")
+    return np.deg2rad(deg)
+
+
+def _exaggerate_option(k: float) -> float:
+    if not (np.isfinite(k) and k >= 0):
+        raise InputError(f"--exaggerate must be a number >= 0, got {k:g}")
+    return float(k)
+
+
+_SHOW_DESCRIPTION = """\
+Draw the whole machine at one pose (PNG): a 3-D view and a top view (XY) of the
+base, the three linear modules with both sliders, the six legs (U joint on the
+slider to S joint on the platform), both platforms with their x, y, z frames,
+modules 1-3 and legs 11-23 labelled (SPEC §2-§4). Lengths in mm.
+
+With --model the drawing uses the identified geometry; --exaggerate K scales the
+error vector by K first, so that errors of a few tenths of a mm become visible.
+"""
+
+
+def _configure_show(p: argparse.ArgumentParser) -> None:
+    add_model_options(p)
+    p.add_argument("--attitude", default="0,0,0", metavar="A,B,G",
+                   help="platform-1 attitude alpha,beta,gamma in deg (rotations about X, Y, Z; "
+                        "default %(default)s); write --attitude=-5,0,10 for a leading minus")
+    p.add_argument("--exaggerate", type=float, default=1.0, metavar="K",
+                   help="scale the model's errors (mm, deg) by K before drawing "
+                        "(default %(default)g)")
+    p.add_argument("-o", "--output", default="machine.png", metavar="FILE.png",
+                   help="output PNG (default %(default)s)")
+
+
+def _run_show(args: argparse.Namespace) -> int:
+    from hipcal.drawing import draw_machine
+
+    model = load_model(args)
+    attitude = _attitude_option(args.attitude)
+    k = _exaggerate_option(args.exaggerate)
+    _check_output_path(args.output)
+    draw_machine(args.output, model.machine, model.errors, attitude, exaggerate=k)
+    return 0
+
+
+_ANIMATE_DESCRIPTION = """\
+Animate the machine through a trajectory (GIF, or MP4 when ffmpeg is installed),
+beside the attitude curves (deg) and module displacements (mm) with a moving
+cursor. Frames are taken every 1/--fps s of the trajectory's time, so the file
+plays in real time: a gait law is sampled at --fps for --cycles cycles at
+--frequency-hz, a trajectory CSV (t_s,alpha_deg,beta_deg,gamma_deg in s, deg) is
+interpolated. Progress goes to stderr.
+"""
+
+
+def _configure_animate(p: argparse.ArgumentParser) -> None:
+    from hipcal.motion import GAIT_LAWS
+
+    p.add_argument("--trajectory", default=GAIT_LAWS[0], metavar="LAW|FILE",
+                   help=f"gait law ({', '.join(GAIT_LAWS)}) or trajectory CSV (t_s in s, "
+                        "attitudes in deg); default %(default)s")
+    p.add_argument("--fps", type=float, default=25.0, metavar="N",
+                   help="frames per second (default %(default)g)")
+    p.add_argument("--cycles", type=float, default=1.0, metavar="N",
+                   help="number of gait cycles of a gait law (default %(default)g)")
+    p.add_argument("--frequency-hz", type=float, default=1.0, metavar="HZ",
+                   help="gait frequency in Hz (default %(default)g)")
+    p.add_argument("--exaggerate", type=float, default=1.0, metavar="K",
+                   help="scale the model's errors by K before drawing (default %(default)g)")
+    add_model_options(p)
+    p.add_argument("-o", "--output", default="gait.gif", metavar="FILE.gif|FILE.mp4",
+                   help="output animation (default %(default)s)")
+
+
+def _frame_trajectory(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray]:
+    """Frame times (s) and attitudes (rad) at 1/fps intervals of the trajectory."""
+    from hipcal.motion import GAIT_LAWS, gait_attitudes, sample_times, trajectory
+
+    fps = args.fps
+    if not (np.isfinite(fps) and fps > 0):
+        raise InputError(f"--fps must be > 0, got {fps:g}")
+    if args.trajectory in GAIT_LAWS:
+        t = sample_times(fps, args.cycles, args.frequency_hz)
+        return t, gait_attitudes(t, args.trajectory, args.frequency_hz)
+    tr = trajectory(args.trajectory)
+    span = tr.t_s[-1] - tr.t_s[0]
+    n = int(np.floor(span * fps + 1e-9)) + 1
+    if n > 100_000:
+        raise InputError(f"{n} frames at --fps {fps:g}: too many", file=tr.name)
+    t = tr.t_s[0] + np.arange(n) / fps
+    att = np.column_stack([np.interp(t, tr.t_s, tr.attitudes[:, k]) for k in range(3)])
+    return t, att
+
+
+def _run_animate(args: argparse.Namespace) -> int:
+    from hipcal.drawing import animate
+
+    model = load_model(args)
+    k = _exaggerate_option(args.exaggerate)
+    t, att = _frame_trajectory(args)
+    _check_output_path(args.output)
+    tty = sys.stderr.isatty()
+
+    def progress(frame: int, total: int) -> None:
+        if tty:
+            end = "\n" if frame == total else ""
+            print(f"\rhipcal animate: frame {frame}/{total}", end=end, file=sys.stderr,
+                  flush=True)
+        elif frame == total or frame == 1 or frame % max(1, total // 10) == 0:
+            print(f"hipcal animate: frame {frame}/{total}", file=sys.stderr, flush=True)
+
+    animate(args.output, model.machine, model.errors, t, att, fps=args.fps, progress=progress,
+            exaggerate=k)
+    return 0
+
 
 
 @dataclass(frozen=True)
@@ -359,6 +610,12 @@ COMMANDS: dict[str, Command] = {
         Command(*CALIBRATE),
         Command(*SIMULATE),
         Command(*IDENTIFIABILITY),
+        Command("check", "check a trajectory against the machine's limits (exit 3 if exceeded)",
+                _CHECK_DESCRIPTION, _configure_check, _run_check),
+        Command("show", "draw the machine at a pose (PNG)", _SHOW_DESCRIPTION,
+                _configure_show, _run_show),
+        Command("animate", "animate the machine through a trajectory (GIF/MP4)",
+                _ANIMATE_DESCRIPTION, _configure_animate, _run_animate),
     )
 }
 

@@ -1,0 +1,698 @@
+"""Joint usage and trajectory checks against the machine's limits (SPEC §2, §10.1).
+
+Before a trajectory is sent to a simulator, every sample is checked against
+the limits of the machine file. The quantities and their definitions:
+
+S-joint rotation (leg (j, i))
+    The angle between the lever direction -- the unit vector from the S-joint
+    centre towards the U-joint centre (chain frame 6 origin to frame 0 origin),
+    expressed in the platform frame -- and the platform-fixed socket axis of
+    that S joint. The socket axes are ``machine.limits.socket_axes`` (three unit
+    vectors in platform coordinates, one per module, the same for both
+    platforms) or, when that is ``None``, the lever direction (S -> U, platform
+    frame) of the *nominal* machine (the given geometry, all errors zero) at the
+    mean attitude of the ``iso14242-paper`` gait: the mean of the law's Euler
+    angles over one cycle, (1.5, -4, 3.5) deg, computed, not hard-coded
+    (:func:`socket_axes`). Limit: ``machine.s_joint_limit`` (30 deg by default).
+U-joint deflection (leg (j, i))
+    The angle between the lever direction (U -> S, base frame) and the U
+    joint's neutral axis, the nominal lever direction (U -> S, base frame) at
+    the same mean gait attitude (:func:`u_neutral_axes`). Limit:
+    ``machine.limits.u_joint_limit_deg`` when set, else reported only. The U
+    angles theta1, theta2 (joint values ``q[..., 1]``, ``q[..., 2]``, SPEC §3)
+    are reported too.
+Stroke (module i)
+    The module displacement L_i (platform-1 slider position) within
+    ``machine.limits.stroke_mm``.
+Velocity, acceleration (module i)
+    First and second time derivatives of the module displacement curves along
+    the trajectory, at the times given (so at the trajectory's frequency):
+    :func:`numpy.gradient` with the sample times (second order inside); a
+    periodic trajectory (``period_s`` given) wraps around its ends. Limits:
+    ``velocity_mm_s`` and ``acceleration_mm_s2`` when set, else reported only.
+Conditioning (platform j)
+    The reciprocal 2-norm condition number 1/cond(dL/dtheta) of the IK Jacobian
+    of the platform (SPEC §5; 1 = isotropic, 0 = singular). Limit:
+    ``machine.limits.min_condition_inverse`` (a lower bound).
+Reachability (leg (j, i))
+    The IK status of each leg (SPEC §5): unreachable, not converged or off the
+    working branch is a violation. Its margin is the lever reach margin, the
+    lever length minus the horizontal distance from the U-joint column to the
+    S-joint centre, in mm (the leg cannot close when it is negative).
+
+Both platforms are checked, since both move: module commands are computed for
+platform 1 by IK with the model (or given, e.g. compensated commands), platform
+2 sits at the attitude that forward kinematics gives for the same module
+displacements (:func:`check_trajectory`).
+
+Everything is vectorised over the samples; :func:`joint_usage` is the kernel
+shared with pose planning and takes ~ms for thousands of poses.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from hipcal.chain import (
+    N_CONST,
+    euler_matrix,
+    euler_rates,
+    joint_blocks,
+    leg_constants,
+    leg_frames,
+    slider_wrench,
+)
+from hipcal.errors import InputError
+from hipcal.kinematics import (
+    NOT_CONVERGED,
+    OK,
+    STATUS_MESSAGES,
+    check_attitudes,
+    forward_kinematics,
+    inverse_kinematics,
+)
+from hipcal.machine import Machine
+from hipcal.params import ErrorParameters
+
+__all__ = ["JointUsage", "LimitMargin", "Violation", "CheckResult", "mean_gait_attitude",
+           "socket_axes", "u_neutral_axes", "joint_usage", "check_trajectory",
+           "module_rates", "LIMIT_NAMES"]
+
+#: Names of the rows of :attr:`CheckResult.margins`, in order.
+LIMIT_NAMES: tuple[str, ...] = (
+    "reachability", "S-joint rotation", "U-joint deflection", "U-joint theta1",
+    "U-joint theta2", "stroke", "velocity", "acceleration", "conditioning",
+)
+
+#: Samples of one cycle used to average the gait law for the mean attitude.
+_MEAN_SAMPLES = 3600
+
+
+def mean_gait_attitude(law: str = "iso14242-paper") -> np.ndarray:
+    """Mean of the gait law's Euler angles over one cycle, shape (3,), rad.
+
+    For ``iso14242-paper`` this is (1.5, -4, 3.5) deg: the offsets of Eq. 22.
+    """
+    from hipcal.motion import gait_attitudes
+
+    t = np.arange(_MEAN_SAMPLES) / _MEAN_SAMPLES
+    return gait_attitudes(t, law).mean(axis=0)
+
+
+def _errors(machine: Machine, errors: ErrorParameters | None) -> ErrorParameters:
+    if errors is None:
+        return ErrorParameters.zeros(machine.n_platforms)
+    if errors.n_platforms != machine.n_platforms:
+        raise InputError(f"error vector is for {errors.n_platforms} platform(s), the machine has "
+                         f"{machine.n_platforms}")
+    return errors
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+@dataclass(frozen=True)
+class _Frames:
+    """Leg geometry at IK solutions, arrays (N, 3, ...), NaN where a leg failed."""
+
+    u_centre: np.ndarray        # (N, 3, 3) frame-0 origin, base frame, mm
+    s_centre: np.ndarray        # (N, 3, 3) frame-6 origin, base frame, mm
+    rot: np.ndarray             # (N, 3, 3) platform rotation matrices
+    dl_dtheta: np.ndarray       # (N, 3, 3) mm/rad
+    reach: np.ndarray           # (N, 3) lever reach margin, mm
+
+
+def _leg_geometry(machine: Machine, errors: ErrorParameters, att: np.ndarray, platform: int,
+                  q: np.ndarray) -> _Frames:
+    """Frames 0 and 6, dL/dtheta and reach margin of every leg, vectorised over poses."""
+    n = att.shape[0]
+    K3 = leg_constants(machine, errors, platform)
+    K = np.repeat(K3[None], n, axis=0).reshape(n * 3, N_CONST).T
+    qq = q.reshape(n * 3, 6).T
+    with np.errstate(invalid="ignore", divide="ignore"):
+        origins, rots, p_end, _ = leg_frames(K, *qq)
+        _, yo = slider_wrench(*joint_blocks(origins, rots, p_end))
+    u_centre = np.stack(origins[0], axis=-1).reshape(n, 3, 3)
+    s_centre = np.stack(origins[6], axis=-1).reshape(n, 3, 3)
+    yo = np.stack(yo, axis=-1).reshape(n, 3, 3)
+    e = np.stack([np.stack(c, axis=-1) for c in euler_rates(att[:, 0], att[:, 1], att[:, 2])],
+                 axis=-1)                                  # (n, 3 xyz, 3 angle)
+    dl_dtheta = np.einsum("nic,nca->nia", yo, e)
+    rot = np.stack(euler_matrix(att[:, 0], att[:, 1], att[:, 2]), axis=-1).reshape(n, 3, 3)
+    # Reach: S centre from the platform pose (valid even where the IK failed).
+    s_plat = K3[:, 42:45][None] + np.einsum("nab,ib->nia", rot, K3[:, 45:48])
+    reach = K3[:, 29][None] - np.hypot(s_plat[..., 0] - K3[:, 0], s_plat[..., 1] - K3[:, 1])
+    return _Frames(u_centre, s_centre, rot, dl_dtheta, reach)
+
+
+def _nominal_levers(machine: Machine, platform: int) -> tuple[np.ndarray, np.ndarray]:
+    """Nominal lever directions at the mean gait attitude: (S->U platform frame, U->S base)."""
+    att = mean_gait_attitude()[None]
+    errors = ErrorParameters.zeros(machine.n_platforms)
+    ik = inverse_kinematics(machine, errors, att, platform=platform)
+    if not ik.success:
+        n, i, msg = ik.failures()[0]
+        raise InputError(f"cannot define the joint axes: at the mean gait attitude "
+                         f"(1.5, -4, 3.5) deg, leg {platform}{i}: {msg}")
+    fr = _leg_geometry(machine, errors, att, platform, ik.q)
+    u_to_s = _unit(fr.s_centre[0] - fr.u_centre[0])              # (3 legs, 3) base frame
+    s_to_u_plat = -u_to_s @ fr.rot[0]                            # R^T v, row-wise
+    return s_to_u_plat, u_to_s
+
+
+def socket_axes(machine: Machine) -> np.ndarray:
+    """Platform-fixed socket axis of each S joint, shape (3, 3): row i for module i.
+
+    Unit vectors in platform coordinates, the same for both platforms:
+    ``machine.limits.socket_axes`` when the machine file gives them, otherwise the
+    lever direction (unit vector from the S-joint centre towards the U-joint
+    centre, platform frame) of the nominal machine (this geometry, all errors
+    zero) at the mean attitude of the ``iso14242-paper`` gait,
+    :func:`mean_gait_attitude` = (1.5, -4, 3.5) deg.
+
+    Raises
+    ------
+    InputError
+        The mean gait attitude is unreachable for the nominal machine.
+    """
+    if machine.limits.socket_axes is not None:
+        return _unit(np.asarray(machine.limits.socket_axes, dtype=float))
+    return _nominal_levers(machine, 1)[0]
+
+
+def u_neutral_axes(machine: Machine, platform: int = 1) -> np.ndarray:
+    """Neutral axis of each U joint of ``platform``, shape (3, 3), base frame.
+
+    The nominal lever direction (unit vector from the U-joint centre to the
+    S-joint centre, base frame) at the mean attitude of the ``iso14242-paper``
+    gait; the U-joint deflection is measured from it.
+    """
+    return _nominal_levers(machine, platform)[1]
+
+
+@dataclass(frozen=True)
+class JointUsage:
+    """Joint usage of one platform's legs at a set of attitudes (:func:`joint_usage`).
+
+    All arrays are NaN where the IK of that leg (or, for ``inv_condition``, of any
+    leg of the pose) failed. Angles in rad, lengths in mm (library units).
+
+    Attributes
+    ----------
+    attitudes : ndarray, shape (N, 3)
+        Platform attitudes (alpha, beta, gamma), rad.
+    s_angle : ndarray, shape (N, 3)
+        S-joint rotation per leg: angle between the lever direction (S -> U,
+        platform frame) and the socket axis (:func:`socket_axes`), rad.
+    u_deflection : ndarray, shape (N, 3)
+        U-joint deflection: angle between the lever direction (U -> S, base
+        frame) and the U joint's neutral axis (:func:`u_neutral_axes`), rad.
+    theta1, theta2 : ndarray, shape (N, 3)
+        U-joint angles (q[..., 1], q[..., 2] of SPEC §3), rad.
+    modules : ndarray, shape (N, 3)
+        Module displacements L1..L3, mm (this platform's slider positions plus
+        its slider offset).
+    inv_condition : ndarray, shape (N,)
+        1 / cond_2(dL/dtheta) per pose.
+    status : ndarray of int, shape (N, 3)
+        IK status per leg (:data:`hipcal.kinematics.STATUS_MESSAGES`; 0 = OK).
+    reach_margin : ndarray, shape (N, 3)
+        Lever length minus the horizontal distance from the U-joint column to the
+        S-joint centre, mm (negative: the leg cannot close). Defined for all legs.
+    platform : int
+    """
+
+    attitudes: np.ndarray
+    s_angle: np.ndarray
+    u_deflection: np.ndarray
+    theta1: np.ndarray
+    theta2: np.ndarray
+    modules: np.ndarray
+    inv_condition: np.ndarray
+    status: np.ndarray
+    reach_margin: np.ndarray
+    platform: int
+
+    def __len__(self) -> int:
+        return int(self.attitudes.shape[0])
+
+
+def _angle_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Angle between unit vectors along the last axis, accurate at small angles."""
+    return 2.0 * np.arctan2(np.linalg.norm(u - v, axis=-1), np.linalg.norm(u + v, axis=-1))
+
+
+def joint_usage(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray, *,
+                platform: int = 1, axes: tuple[np.ndarray, np.ndarray] | None = None
+                ) -> JointUsage:
+    """S-joint rotation, U-joint deflection and angles, stroke, conditioning, IK status.
+
+    Vectorised over poses (IK by :func:`hipcal.kinematics.inverse_kinematics`,
+    then the leg frames for all legs at once); thousands of poses take
+    milliseconds. Definitions: see the module docstring.
+
+    Parameters
+    ----------
+    machine : Machine
+    errors : ErrorParameters or None
+        Error vector (mm, rad); None = nominal. The joint axes are always those of
+        the nominal machine (:func:`socket_axes`, :func:`u_neutral_axes`).
+    attitudes : array-like, shape (N, 3)
+        Attitudes of ``platform``, rad.
+    platform : int
+        1 or 2.
+    axes : (socket axes (3, 3), U neutral axes (3, 3)), optional
+        Precomputed joint axes (to save their IK in a loop); default computed.
+
+    Returns
+    -------
+    JointUsage
+        Failed legs are flagged in ``status`` and hold NaN.
+    """
+    errors = _errors(machine, errors)
+    att = check_attitudes(attitudes)
+    ik = inverse_kinematics(machine, errors, att, platform=platform)
+    if axes is None:
+        axes = (socket_axes(machine), u_neutral_axes(machine, platform))
+    sock, neutral = (np.asarray(a, dtype=float) for a in axes)
+    fr = _leg_geometry(machine, errors, att, platform, np.nan_to_num(ik.q, nan=0.0))
+    leg_ok = ik.leg_status == OK
+    with np.errstate(invalid="ignore"):
+        u_to_s = _unit(fr.s_centre - fr.u_centre)                          # (N, 3, 3)
+        s_to_u_plat = -np.einsum("nba,nib->nia", fr.rot, u_to_s)           # R^T (U - S)
+        s_angle = _angle_between(s_to_u_plat, sock[None])
+        u_defl = _angle_between(u_to_s, neutral[None])
+    pose_ok = leg_ok.all(axis=1)
+    jac = np.where(pose_ok[:, None, None], fr.dl_dtheta, np.eye(3)[None])
+    sv = np.linalg.svd(jac, compute_uv=False)
+    inv_cond = np.where(pose_ok, sv[:, -1] / sv[:, 0], np.nan)
+
+    def masked(a: np.ndarray) -> np.ndarray:
+        return np.where(leg_ok, a, np.nan)
+
+    return JointUsage(
+        attitudes=att, s_angle=masked(s_angle), u_deflection=masked(u_defl),
+        theta1=masked(ik.q[..., 1]), theta2=masked(ik.q[..., 2]), modules=ik.modules,
+        inv_condition=inv_cond, status=ik.leg_status.copy(), reach_margin=fr.reach,
+        platform=platform)
+
+
+def module_rates(t_s: np.ndarray, modules: np.ndarray, period_s: float | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity and acceleration of the module displacement curves, (N, 3) each.
+
+    :func:`numpy.gradient` against the sample times (second-order accurate,
+    uneven spacing allowed), applied twice. With ``period_s`` the curves are
+    periodic with that period (e.g. whole gait cycles) and the derivative wraps
+    around the ends; otherwise one-sided differences are used at the ends.
+
+    Parameters
+    ----------
+    t_s : array-like, shape (N,)
+        Strictly increasing times, s.
+    modules : array-like, shape (N, 3)
+        Module displacements, mm.
+    period_s : float, optional
+        Period of the trajectory, s (> t_s[-1] - t_s[0]).
+
+    Returns
+    -------
+    velocity : ndarray, shape (N, 3), mm/s
+    acceleration : ndarray, shape (N, 3), mm/s^2
+    """
+    t = np.asarray(t_s, dtype=float)
+    y = np.asarray(modules, dtype=float)
+    n = t.size
+    if n < 2:
+        return np.zeros_like(y), np.zeros_like(y)
+    if period_s is not None and not period_s > t[-1] - t[0]:
+        raise InputError(f"period {period_s} s must exceed the trajectory's duration "
+                         f"{t[-1] - t[0]} s")
+
+    def diff(v: np.ndarray) -> np.ndarray:
+        if period_s is not None:
+            te = np.concatenate([[t[-1] - period_s], t, [t[0] + period_s]])
+            ve = np.concatenate([v[-1:], v, v[:1]])
+            return np.gradient(ve, te, axis=0)[1:-1]
+        return np.gradient(v, t, axis=0, edge_order=2 if n >= 3 else 1)
+
+    vel = diff(y)
+    return vel, diff(vel)
+
+
+@dataclass(frozen=True)
+class LimitMargin:
+    """The worst case of one limit along a trajectory (a row of the check table).
+
+    Values are in display units (``unit``: deg, mm, mm/s, mm/s^2 or 1).
+
+    Attributes
+    ----------
+    name : str
+        One of :data:`LIMIT_NAMES`.
+    unit : str
+    lower, upper : float or None
+        Allowed range; both None = reported only (no limit set).
+    minimum, maximum : float
+        Range of the quantity along the trajectory (NaN if never computed).
+    margin : float or None
+        Smallest distance inside the allowed range over all samples and legs
+        (negative = exceeded); None when reported only.
+    sample : int or None
+        0-based sample index where the margin is smallest (or, reported only, where
+        the largest magnitude occurs).
+    t_s : float or None
+        Time of that sample, s.
+    where : str
+        Leg ("leg 12"), module ("module 2") or platform ("platform 1") of that case.
+    exceeded : int
+        Number of (sample, leg/module/platform) cases outside the range.
+    """
+
+    name: str
+    unit: str
+    lower: float | None
+    upper: float | None
+    minimum: float
+    maximum: float
+    margin: float | None
+    sample: int | None
+    t_s: float | None
+    where: str
+    exceeded: int
+
+    @property
+    def limited(self) -> bool:
+        return self.lower is not None or self.upper is not None
+
+    def allowed(self) -> str:
+        """The allowed range as text ("<= 30", ">= 0.02", "450..800", "-")."""
+        if self.lower is not None and self.upper is not None:
+            return f"{self.lower:g}..{self.upper:g}"
+        if self.upper is not None:
+            return f"<= {self.upper:g}"
+        if self.lower is not None:
+            return f">= {self.lower:g}"
+        return "-"
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One sample where one leg (module, platform) exceeds one limit.
+
+    Attributes
+    ----------
+    sample : int
+        0-based sample index.
+    t_s : float
+        Its time, s.
+    leg : str
+        "leg 12", "module 2" or "platform 1".
+    limit : str
+        Limit name (:data:`LIMIT_NAMES`).
+    value : float
+        The quantity there, display units (for reachability the reach margin, mm).
+    allowed : str
+        The allowed range, display units (:meth:`LimitMargin.allowed`).
+    unit : str
+    note : str
+        Extra text (the IK status message for reachability), else "".
+    """
+
+    sample: int
+    t_s: float
+    leg: str
+    limit: str
+    value: float
+    allowed: str
+    unit: str
+    note: str = ""
+
+    def message(self) -> str:
+        """One line: limit, time and sample, leg, value against the allowed range."""
+        text = (f"{self.limit} exceeded at t = {self.t_s:.4g} s (sample {self.sample + 1}), "
+                f"{self.leg}: {self.value:.4g} {self.unit}, allowed {self.allowed} {self.unit}")
+        return f"{text} ({self.note})" if self.note else text
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """Result of :func:`check_trajectory`.
+
+    Attributes
+    ----------
+    t_s : ndarray, shape (N,)
+        Sample times, s.
+    modules : ndarray, shape (N, 3)
+        Module displacement commands, mm.
+    velocity, acceleration : ndarray, shape (N, 3)
+        Module velocity (mm/s) and acceleration (mm/s^2), :func:`module_rates`.
+    usage : dict of int to JointUsage
+        Joint usage of each checked platform at the attitude it reaches.
+    margins : tuple of LimitMargin
+        One row per limit, in :data:`LIMIT_NAMES` order.
+    violations : tuple of Violation
+        Every (sample, leg, limit) outside its range, sorted by sample.
+    machine : Machine
+        The machine whose limits were checked.
+    """
+
+    t_s: np.ndarray
+    modules: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    usage: dict[int, JointUsage]
+    margins: tuple[LimitMargin, ...]
+    violations: tuple[Violation, ...]
+    machine: Machine
+
+    @property
+    def ok(self) -> bool:
+        """True when every sample is within every limit."""
+        return not self.violations
+
+    def margin(self, name: str) -> LimitMargin:
+        """The row of limit ``name``."""
+        for m in self.margins:
+            if m.name == name:
+                return m
+        raise KeyError(name)
+
+    def first_violations(self) -> list[Violation]:
+        """The earliest violation of each exceeded limit, in :data:`LIMIT_NAMES` order."""
+        out = []
+        for name in LIMIT_NAMES:
+            v = [x for x in self.violations if x.limit == name]
+            if v:
+                out.append(v[0])
+        return out
+
+    def table(self) -> str:
+        """The margins as a fixed-width text table (one row per limit)."""
+        head = ("limit", "unit", "min", "max", "allowed", "worst margin", "t_s", "where",
+                "status")
+        rows = [head]
+        for m in self.margins:
+            if m.limited:
+                status = "EXCEEDED" if m.exceeded else "ok"
+                if m.exceeded:
+                    status += f" ({m.exceeded}x)"
+            else:
+                status = "reported"
+            rows.append((m.name, m.unit, _fmt(m.minimum), _fmt(m.maximum), m.allowed(),
+                         "-" if m.margin is None else _fmt(m.margin),
+                         "-" if m.t_s is None else f"{m.t_s:.4g}", m.where or "-", status))
+        widths = [max(len(r[k]) for r in rows) for k in range(len(head))]
+        lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip()
+                 for r in rows]
+        return "\n".join(lines) + "\n"
+
+
+def _fmt(v: float) -> str:
+    return "nan" if not math.isfinite(v) else f"{v:.4g}"
+
+
+def _legs(platforms: Sequence[int]) -> list[str]:
+    return [f"leg {j}{i}" for j in platforms for i in (1, 2, 3)]
+
+
+def _row(name: str, unit: str, values: np.ndarray, labels: Sequence[str], t: np.ndarray,
+         lower: float | None, upper: float | None, *, magnitude: bool = False,
+         extra_bad: np.ndarray | None = None, notes: np.ndarray | None = None
+         ) -> tuple[LimitMargin, list[Violation]]:
+    """Margin row and violations of ``values`` (N, K) with column labels ``labels``.
+
+    ``magnitude``: the limit applies to |value| (velocity, acceleration).
+    ``extra_bad``: (N, K) cases that violate whatever the value (IK failures).
+    """
+    v = np.asarray(values, dtype=float)
+    finite = np.isfinite(v)
+    a = np.abs(v) if magnitude else v
+    if finite.any():
+        vmin, vmax = float(np.nanmin(v)), float(np.nanmax(v))
+    else:
+        vmin = vmax = math.nan
+    m = np.full(v.shape, np.inf)
+    if lower is not None:
+        m = np.minimum(m, np.where(finite, a - lower, np.inf))
+    if upper is not None:
+        m = np.minimum(m, np.where(finite, upper - a, np.inf))
+    if extra_bad is not None:
+        m = np.where(extra_bad, np.minimum(m, 0.0), m)
+        bad = (m < 0) | extra_bad
+    else:
+        bad = m < 0
+    limited = lower is not None or upper is not None
+    k: tuple[int, ...] | None
+    margin: float | None
+    if limited and np.isfinite(m).any():
+        k = tuple(int(x) for x in np.unravel_index(int(np.argmin(m)), m.shape))
+        margin = float(m[k])
+    elif limited:
+        k, margin = None, math.nan
+    elif finite.any():
+        mag = np.where(finite, np.abs(v), -np.inf)
+        k = tuple(int(x) for x in np.unravel_index(int(np.argmax(mag)), v.shape))
+        margin = None
+    else:
+        k, margin = None, None
+    shown = LimitMargin(name=name, unit=unit, lower=lower, upper=upper, minimum=vmin,
+                        maximum=vmax, margin=margin,
+                        sample=None if k is None else int(k[0]),
+                        t_s=None if k is None else float(t[k[0]]),
+                        where="" if k is None else labels[int(k[1])],
+                        exceeded=int(bad.sum()))
+    allowed = shown.allowed()
+    viol = [Violation(int(n), float(t[n]), labels[int(c)], name, float(v[n, c]), allowed, unit,
+                      "" if notes is None else str(notes[n, c]))
+            for n, c in np.argwhere(bad)]
+    return shown, viol
+
+
+def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.ndarray,
+                     attitudes: np.ndarray, *, modules: np.ndarray | None = None,
+                     platforms: Sequence[int] | None = None, period_s: float | None = None
+                     ) -> CheckResult:
+    """Check every sample of a trajectory against the machine's limits.
+
+    Module commands are the platform-1 IK of ``attitudes`` with the model (or
+    ``modules`` when given, e.g. compensated commands); every checked platform is
+    then evaluated at the attitude forward kinematics gives for these module
+    displacements (platform 1 at ``attitudes`` itself when the commands come from
+    its IK). Definitions of every quantity: see the module docstring.
+
+    Parameters
+    ----------
+    machine : Machine
+    errors : ErrorParameters or None
+        Error vector (mm, rad); None = nominal.
+    t_s : array-like, shape (N,)
+        Sample times in s at the speed the trajectory will run (the gait
+        frequency is in these times); strictly increasing.
+    attitudes : array-like, shape (N, 3)
+        Desired attitudes, rad (platform 1, or the start guess of the FK of each
+        platform when ``modules`` is given).
+    modules : array-like, shape (N, 3), optional
+        Module displacement commands, mm.
+    platforms : sequence of int, optional
+        Platforms to check; default all of the machine's.
+    period_s : float, optional
+        Period of a periodic trajectory (whole gait cycles), s: velocity and
+        acceleration wrap around its ends.
+
+    Returns
+    -------
+    CheckResult
+        Unreachable samples are reported as reachability violations, not raised.
+    """
+    errors = _errors(machine, errors)
+    att = check_attitudes(attitudes)
+    t = np.asarray(t_s, dtype=float).reshape(-1)
+    if t.size != att.shape[0]:
+        raise InputError(f"{t.size} times for {att.shape[0]} attitudes")
+    if t.size > 1 and not np.all(np.diff(t) > 0):
+        raise InputError("times must be strictly increasing")
+    plats = tuple(range(1, machine.n_platforms + 1)) if platforms is None else tuple(platforms)
+    for j in plats:
+        if j not in range(1, machine.n_platforms + 1):
+            raise InputError(f"platform must be 1..{machine.n_platforms}, got {j!r}")
+    sock = socket_axes(machine)
+    usage: dict[int, JointUsage] = {}
+    if modules is None:
+        ik1 = joint_usage(machine, errors, att, platform=1, axes=(sock, u_neutral_axes(machine)))
+        cmd = ik1.modules
+        if 1 in plats:
+            usage[1] = ik1
+    else:
+        cmd = np.asarray(modules, dtype=float)
+        if cmd.shape != att.shape:
+            raise InputError(f"modules: expected shape {att.shape}, got {cmd.shape}")
+    for j in plats:
+        if j in usage:
+            continue
+        reached = np.full_like(att, np.nan)
+        ok = np.isfinite(cmd).all(axis=1)
+        if ok.any():
+            fk = forward_kinematics(machine, errors, cmd[ok], platform=j, guess=att[ok])
+            reached[ok] = fk.attitudes
+        # Where FK failed, evaluate at the desired attitude: reachability flags the leg.
+        fk_ok = np.isfinite(reached).all(axis=1)
+        reached[~fk_ok] = att[~fk_ok]
+        usage[j] = joint_usage(machine, errors, reached, platform=j,
+                               axes=(sock, u_neutral_axes(machine, j)))
+        if (~fk_ok).any():
+            # The pose cannot be reached with these commands: not converged at least.
+            st = usage[j].status.copy()
+            st[~fk_ok] = np.maximum(st[~fk_ok], NOT_CONVERGED)
+            usage[j] = _replace_status(usage[j], st)
+
+    vel, acc = module_rates(t, cmd, period_s)
+    legs = _legs(plats)
+    u = [usage[j] for j in plats]
+
+    def legcat(attr: str) -> np.ndarray:
+        return np.concatenate([getattr(x, attr) for x in u], axis=1)
+
+    status = legcat("status")
+    notes = np.vectorize(lambda s: STATUS_MESSAGES.get(int(s), "?"))(status) if (
+        status != OK).any() else None
+    lim = machine.limits
+    deg = np.rad2deg
+    mods = ["module 1", "module 2", "module 3"]
+    results = [
+        _row("reachability", "mm", legcat("reach_margin"), legs, t, 0.0, None,
+             extra_bad=status != OK, notes=notes),
+        _row("S-joint rotation", "deg", deg(legcat("s_angle")), legs, t, None,
+             math.degrees(machine.s_joint_limit)),
+        _row("U-joint deflection", "deg", deg(legcat("u_deflection")), legs, t, None,
+             lim.u_joint_limit_deg),
+        _row("U-joint theta1", "deg", deg(legcat("theta1")), legs, t, None, None),
+        _row("U-joint theta2", "deg", deg(legcat("theta2")), legs, t, None, None),
+        _row("stroke", "mm", cmd, mods, t, lim.stroke_mm[0], lim.stroke_mm[1]),
+        _row("velocity", "mm/s", vel, mods, t, None, lim.velocity_mm_s, magnitude=True),
+        _row("acceleration", "mm/s^2", acc, mods, t, None, lim.acceleration_mm_s2,
+             magnitude=True),
+        _row("conditioning", "1", np.stack([x.inv_condition for x in u], axis=1),
+             [f"platform {j}" for j in plats], t, lim.min_condition_inverse, None),
+    ]
+    # Legs that failed have no joint values: only reachability speaks for them.
+    margins = tuple(r[0] for r in results)
+    violations = tuple(sorted((v for r in results for v in r[1]), key=lambda v: v.sample))
+    return CheckResult(t_s=t, modules=cmd, velocity=vel, acceleration=acc, usage=usage,
+                       margins=margins, violations=violations, machine=machine)
+
+
+def _replace_status(u: JointUsage, status: np.ndarray) -> JointUsage:
+    from dataclasses import replace
+
+    bad = status != OK
+    nan = np.nan
+    return replace(u, status=status, s_angle=np.where(bad, nan, u.s_angle),
+                   u_deflection=np.where(bad, nan, u.u_deflection),
+                   theta1=np.where(bad, nan, u.theta1), theta2=np.where(bad, nan, u.theta2),
+                   inv_condition=np.where(bad.any(axis=1), nan, u.inv_condition))
