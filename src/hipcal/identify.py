@@ -11,6 +11,7 @@ the rotation log, the body-rate matrix of the Euler angles and dtheta/deps of
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass
@@ -26,12 +27,13 @@ from hipcal.errors import InputError, SolveError
 from hipcal.kinematics import fk_jacobian, forward_kinematics
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters, parameter_names, prior_std
+from hipcal.sensor import SensorLayout, apply_sensor, sensor_layout
 
 log = logging.getLogger(__name__)
 
 __all__ = ["DEFAULT_NOISE_DEG", "METHODS", "Residuals", "attitude_residuals", "Identifiability",
            "identifiability", "identifiability_from_jacobian", "Estimate", "estimate",
-           "group_sigma", "rotation_log"]
+           "group_sigma", "rotation_log", "frame_uncertainty", "sensor_scale"]
 
 DEFAULT_NOISE_DEG = 0.003
 METHODS = ("map", "base", "paper")
@@ -89,18 +91,22 @@ class Residuals:
         the platform is not measured.
     rows : ndarray, shape (M, 3)
         (group index, platform index, rotation-vector axis) of every residual.
+    jac_sensor : ndarray, shape (M, Q) or None
+        dr/d(sensor parameters) (per rad, per rad/s), SPEC §7.7.
     """
 
     r: np.ndarray
     jac: np.ndarray | None
     predicted: np.ndarray
     rows: np.ndarray
+    jac_sensor: np.ndarray | None = None
 
 
 def attitude_residuals(machine: Machine, errors: ErrorParameters, dataset: Dataset, *,
                        noise: float = math.radians(DEFAULT_NOISE_DEG), jacobian: bool = True,
-                       guess: np.ndarray | None = None) -> Residuals:
-    """Residuals and exact Jacobian of the attitude measurements (SPEC §7.2).
+                       guess: np.ndarray | None = None, sensor: SensorLayout | None = None,
+                       sensor_values: np.ndarray | None = None) -> Residuals:
+    """Residuals and exact Jacobian of the attitude measurements (SPEC §7.2, §7.7).
 
     Parameters
     ----------
@@ -111,19 +117,29 @@ def attitude_residuals(machine: Machine, errors: ErrorParameters, dataset: Datas
         Attitude std of one row where the dataset gives none, rad.
     guess : ndarray, shape (K, P, 3), optional
         FK starting attitudes (e.g. the previous prediction); default the measurements.
+    sensor : SensorLayout, optional
+        Attitude sensor model; None = ideal sensors (the paper's assumption).
+    sensor_values : ndarray, shape (Q,), optional
+        Sensor parameter values (rad, rad/s); default zeros.
     """
     sig = group_sigma(dataset, noise)
     K, P = dataset.n_groups, dataset.n_platforms
     names = errors.names
+    use_sensor = sensor is not None and sensor.size > 0
+    if use_sensor:
+        sv = np.zeros(sensor.size) if sensor_values is None else np.asarray(sensor_values)
     predicted = np.full((K, P, 3), np.nan)
-    r_parts, j_parts, row_parts = [], [], []
+    r_parts, j_parts, js_parts, row_parts = [], [], [], []
     for j in range(P):
         sel = np.flatnonzero(dataset.measured[:, j])
         if sel.size == 0:
             continue
         meas = dataset.attitudes[sel, j]
-        start = meas if guess is None else np.where(np.isfinite(guess[sel, j]), guess[sel, j],
-                                                    meas)
+        # IMU readings can be far from the platform attitude (a heading per run), so
+        # with a sensor model FK starts from home unless a previous prediction is given.
+        fallback = np.zeros_like(meas) if use_sensor else meas
+        start = fallback if guess is None else np.where(np.isfinite(guess[sel, j]),
+                                                        guess[sel, j], fallback)
         if jacobian:
             fk, dth = fk_jacobian(machine, errors, dataset.modules_mm[sel], platform=j + 1,
                                   guess=start)
@@ -137,18 +153,67 @@ def attitude_residuals(machine: Machine, errors: ErrorParameters, dataset: Datas
                                  file=dataset.source)
         th = fk.attitudes
         predicted[sel, j] = th
-        e = rotation_log(meas, th)
+        rm = Rotation.from_euler("ZYX", meas[:, ::-1])
+        if use_sensor:
+            model, parts = apply_sensor(sensor, sv, Rotation.from_euler(
+                "ZYX", th[:, ::-1]).as_matrix(), sel, j)
+            e = (rm.inv() * Rotation.from_matrix(model)).as_rotvec()
+        else:
+            e = rotation_log(meas, th)
         s = sig[sel, j][:, None]
         r_parts.append((e / s).ravel())
         if jacobian:
-            d = _right_jacobian_inverse(e) @ _body_rates(th) @ dth
+            jr = _right_jacobian_inverse(e)
+            body = _body_rates(th)
+            if use_sensor:
+                # The IMU sees the platform through its mount: body rates map by M^T
+                # (reference rows have no mount).
+                mt = np.where(parts["ref"][:, None, None], np.eye(3), parts["mount"].T)
+                body = mt @ body
+                js_parts.append((_sensor_columns(sensor, parts, jr, model, sel, j)
+                                 / s[:, :, None]).reshape(-1, sensor.size))
+            d = jr @ body @ dth
             j_parts.append((d / s[:, :, None]).reshape(-1, len(names)))
         row_parts.append(np.stack(np.broadcast_arrays(sel[:, None], j, np.arange(3)), axis=-1)
                          .reshape(-1, 3))
     if not r_parts:
         raise InputError("the dataset has no measured attitude", file=dataset.source)
     return Residuals(np.concatenate(r_parts), np.concatenate(j_parts) if jacobian else None,
-                     predicted, np.concatenate(row_parts))
+                     predicted, np.concatenate(row_parts),
+                     np.concatenate(js_parts) if (jacobian and use_sensor) else None)
+
+
+def _sensor_columns(layout: SensorLayout, parts: dict, jr: np.ndarray, model: np.ndarray,
+                    groups: np.ndarray, platform: int) -> np.ndarray:
+    """d(rotation-vector residual)/d(sensor parameters), (M, 3, Q) (SPEC §7.7).
+
+    Perturbations are taken on the right of the modelled measurement R = Rz Lev R_j M:
+    mount: M exp(B_M dm); heading: exp(Z dpsi) R = R exp(R^T Z dpsi);
+    tilt: Lev -> exp(w) Lev with w = Ry X dt_x + Y dt_y, so R exp(R^T Rz w).
+    """
+    m = model.shape[0]
+    out = np.zeros((m, 3, layout.size))
+    imu = ~parts["ref"]
+    mi = layout.mount[platform]
+    if mi[0] >= 0:
+        bm = _body_rates(parts["mount_angles"][None, :])[0]
+        out[np.ix_(np.flatnonzero(imu), np.arange(3), mi)] = (jr[imu] @ bm)
+    z_body = np.einsum("mba,b->ma", model, np.array([0.0, 0.0, 1.0]))     # R^T Z
+    col = np.einsum("mab,mb->ma", jr, z_body)
+    rows = np.flatnonzero(imu)
+    out[rows, :, parts["heading_idx"][imu]] = col[imu]
+    d_idx = parts["drift_idx"]
+    has_d = imu & (d_idx >= 0)
+    if has_d.any():
+        out[np.flatnonzero(has_d), :, d_idx[has_d]] = col[has_d] * \
+            layout.t_s[groups][has_d][:, None]
+    if layout.tilt[0] >= 0:
+        ry = parts["ry"]
+        for k, w in enumerate((ry @ np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))):
+            hw = parts["heading_rot"] @ w                                    # Rz w
+            c = np.einsum("mab,mb->ma", jr, np.einsum("mba,mb->ma", model, hw))
+            out[rows, :, layout.tilt[k]] = c[imu]
+    return out
 
 
 # ----------------------------------------------------------------------------------------
@@ -180,6 +245,12 @@ class Identifiability:
     n_residuals : int
         Scalar measurements (rows of the Jacobian).
     rtol : float
+    sensor : str
+        Sensor model the analysis assumed (SPEC §7.7).
+    rank_ideal : int or None
+        With a sensor model: the rank the same data would have with ideal sensors.
+    sensor_notes : tuple of str
+        What the sensor parameters make indistinguishable (computed).
     """
 
     names: tuple[str, ...]
@@ -191,6 +262,9 @@ class Identifiability:
     combined_with: tuple[tuple[str, ...], ...]
     n_residuals: int
     rtol: float
+    sensor: str = "ideal"
+    rank_ideal: int | None = None
+    sensor_notes: tuple[str, ...] = ()
 
     def count(self, cls: str) -> int:
         return sum(c == cls for c in self.classes)
@@ -240,18 +314,67 @@ def identifiability_from_jacobian(jac_scaled: np.ndarray, names: tuple[str, ...]
 
 
 def identifiability(machine: Machine, dataset: Dataset, errors: ErrorParameters | None = None,
-                    *, noise: float = math.radians(DEFAULT_NOISE_DEG),
-                    rtol: float = 1e-7) -> Identifiability:
+                    *, noise: float = math.radians(DEFAULT_NOISE_DEG), rtol: float = 1e-7,
+                    sensor: str = "ideal") -> Identifiability:
     """Identifiability of the error parameters from ``dataset`` at ``errors`` (default nominal).
 
     Stacks d e/d eps over the dataset with columns scaled by the prior std
     (SPEC §7.3): SVD rank, condition number, spectrum, QR-pivoted base set and
-    a class for every parameter.
+    a class for every parameter. With a sensor model (SPEC §7.7) the sensor
+    parameters are free in the data, so the machine Jacobian is projected on the
+    complement of their columns first, and what they make indistinguishable is
+    stated in ``sensor_notes``.
     """
     errors = errors or ErrorParameters.zeros(machine.n_platforms)
-    res = attitude_residuals(machine, errors, dataset, noise=noise)
-    return identifiability_from_jacobian(res.jac * prior_std(machine, errors.names),
-                                         errors.names, rtol)
+    layout = sensor_layout(sensor, dataset)
+    res = attitude_residuals(machine, errors, dataset, noise=noise, sensor=layout)
+    j_eps = res.jac * prior_std(machine, errors.names)
+    if res.jac_sensor is None:
+        return identifiability_from_jacobian(j_eps, errors.names, rtol)
+    j_n = res.jac_sensor * sensor_scale(layout)
+    u, sv, _ = np.linalg.svd(j_n, full_matrices=False)
+    basis = u[:, sv > rtol * sv[0]]
+    projected = j_eps - basis @ (basis.T @ j_eps)
+    ideal = identifiability_from_jacobian(j_eps, errors.names, rtol)
+    out = identifiability_from_jacobian(projected, errors.names, rtol)
+    notes = _sensor_confusions(j_eps, j_n, layout, errors.names, ideal.rank, out.rank)
+    return dataclasses.replace(out, sensor=sensor, rank_ideal=ideal.rank, sensor_notes=notes)
+
+
+def sensor_scale(layout: SensorLayout) -> np.ndarray:
+    """Scale of the sensor parameters in the estimation: the prior std, or 1 deg (1 deg/s)."""
+    return np.where(np.isfinite(layout.prior), layout.prior, math.radians(1.0))
+
+
+def _sensor_confusions(j_eps: np.ndarray, j_n: np.ndarray, layout: SensorLayout,
+                       names: tuple[str, ...], rank_ideal: int, rank: int) -> tuple[str, ...]:
+    """Which machine parameters each block of sensor parameters can imitate (computed)."""
+    blocks: dict[str, list[int]] = {}
+    for k, n in enumerate(layout.names):
+        key = n.rsplit("_", 1)[0] if n.startswith(("mount", "tilt")) else n
+        key = key.replace("mount_x", "mount").replace("mount_y", "mount").replace(
+            "mount_z", "mount")
+        if n.startswith("mount"):
+            key = f"mount of the IMU on platform {n[-1]}"
+        elif n.startswith("tilt"):
+            key = "base tilt"
+        blocks.setdefault(key, []).append(k)
+    notes = [f"the sensor model ({layout.kind}) lowers the rank of the machine parameters from "
+             f"{rank_ideal} to {rank}: {rank_ideal - rank} machine directions can no longer be "
+             "told apart from sensor errors"]
+    for key, cols in blocks.items():
+        target = j_n[:, cols]
+        coef, *_ = np.linalg.lstsq(j_eps, target, rcond=None)
+        rel = np.linalg.norm(j_eps @ coef - target) / max(np.linalg.norm(target), 1e-300)
+        weight = np.linalg.norm(coef, axis=1)
+        top = [names[i] for i in np.argsort(-weight)[:6] if weight[i] > 0.05 * weight.max()]
+        if rel < 1e-6:
+            notes.append(f"{key}: exactly imitated by machine errors (fit residual {rel:.1e}), "
+                         f"mainly {', '.join(top)}")
+        else:
+            notes.append(f"{key}: partly imitated by machine errors (fit residual {rel:.2g} "
+                         f"of its effect), mainly {', '.join(top)}")
+    return tuple(notes)
 
 
 # ----------------------------------------------------------------------------------------
@@ -288,6 +411,13 @@ class Estimate:
     noise : float
         Attitude std of one row used for whitening, rad.
     warnings : tuple of str
+    sensor : SensorLayout or None
+        The sensor model's parameter layout (SPEC §7.7).
+    sensor_values, sensor_std : ndarray, shape (Q,) or None
+        Estimated sensor parameters and their posterior std (rad, rad/s); nuisance
+        parameters, never used for compensation.
+    covariance : ndarray, shape (P, P) or None
+        Posterior covariance of the machine parameters (mm, rad).
     """
 
     errors: ErrorParameters
@@ -305,6 +435,10 @@ class Estimate:
     n_residuals: int
     noise: float
     warnings: tuple[str, ...] = ()
+    sensor: SensorLayout | None = None
+    sensor_values: np.ndarray | None = None
+    sensor_std: np.ndarray | None = None
+    covariance: np.ndarray | None = None
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -312,15 +446,24 @@ class Estimate:
 
 
 class _Problem:
-    """Residuals in scaled variables x = eps / sigma_prior, one FK per distinct x."""
+    """Residuals in scaled variables, one FK per distinct x.
+
+    x = [eps_free / sigma_prior, sensor / sensor_scale]; prior residuals are x
+    itself (map) and the sensor parameters that have a finite prior.
+    """
 
     def __init__(self, machine: Machine, dataset: Dataset, free: np.ndarray, noise: float,
-                 prior: bool, x_fixed: np.ndarray) -> None:
+                 prior: bool, x_fixed: np.ndarray, layout: SensorLayout | None = None) -> None:
         self.machine, self.dataset, self.free, self.noise = machine, dataset, free, noise
         self.prior = prior
         self.names = parameter_names(machine.n_platforms)
         self.sp = prior_std(machine, self.names)
         self.x_full = x_fixed.copy()
+        self.layout = layout if (layout is not None and layout.size) else None
+        self.nq = self.layout.size if self.layout else 0
+        self.sn = sensor_scale(self.layout) if self.layout else np.zeros(0)
+        self.sensor_prior = np.isfinite(self.layout.prior) if self.layout else np.zeros(0, bool)
+        self.nf = int(free.sum())
         self._key: bytes | None = None
         self._guess: np.ndarray | None = None
         self._failure: InputError | None = None
@@ -328,15 +471,19 @@ class _Problem:
 
     def errors(self, x: np.ndarray) -> ErrorParameters:
         full = self.x_full.copy()
-        full[self.free] = x
+        full[self.free] = x[: self.nf]
         return ErrorParameters(self.names, full * self.sp)
+
+    def sensor_values(self, x: np.ndarray) -> np.ndarray:
+        return x[self.nf:] * self.sn
 
     def _eval(self, x: np.ndarray) -> Residuals:
         key = x.tobytes()
         if key != self._key:
             try:
-                self._res = attitude_residuals(self.machine, self.errors(x), self.dataset,
-                                               noise=self.noise, guess=self._guess)
+                self._res = attitude_residuals(
+                    self.machine, self.errors(x), self.dataset, noise=self.noise,
+                    guess=self._guess, sensor=self.layout, sensor_values=self.sensor_values(x))
                 self._guess = self._res.predicted
             except InputError as exc:
                 # A trial step so large that the model cannot be assembled: a huge
@@ -349,8 +496,12 @@ class _Problem:
         return self._res
 
     def fun(self, x: np.ndarray) -> np.ndarray:
-        r = self._eval(x).r
-        return np.concatenate([r, x]) if self.prior else r
+        parts = [self._eval(x).r]
+        if self.prior:
+            parts.append(x[: self.nf])
+        if self.nq:
+            parts.append(x[self.nf:][self.sensor_prior])
+        return np.concatenate(parts)
 
     def jac(self, x: np.ndarray) -> np.ndarray:
         self.njev += 1
@@ -358,15 +509,41 @@ class _Problem:
         if res.jac is None:
             raise SolveError(f"the model cannot be evaluated at the estimate: "
                              f"{self._failure.reason}", file=self.dataset.source)
-        j = res.jac[:, self.free] * self.sp[self.free]
-        return np.vstack([j, np.eye(x.size)]) if self.prior else j
+        blocks = [res.jac[:, self.free] * self.sp[self.free]]
+        if self.nq:
+            blocks.append(res.jac_sensor * self.sn)
+        rows = [np.hstack(blocks)]
+        n = x.size
+        if self.prior:
+            rows.append(np.eye(self.nf, n))
+        if self.nq:
+            rows.append(np.eye(n)[self.nf:][self.sensor_prior])
+        return np.vstack(rows)
+
+
+def _initial_headings(machine: Machine, dataset: Dataset, layout: SensorLayout,
+                      start: ErrorParameters) -> np.ndarray:
+    """Start values of the headings: Rz(psi) R(a, b, g) = R(a, b, g + psi), so the mean gamma
+    offset of each (run, IMU) between measurement and the starting model."""
+    from hipcal.validate import predict_attitudes
+
+    values = np.zeros(layout.size)
+    if not any(n.startswith("heading") for n in layout.names):
+        return values
+    pred = predict_attitudes(machine, start, dataset)
+    d = (dataset.attitudes[..., 2] - pred[..., 2] + np.pi) % (2 * np.pi) - np.pi
+    for k, n in enumerate(layout.names):
+        if n.startswith("heading"):
+            sel = layout.heading == k
+            values[k] = float(np.angle(np.mean(np.exp(1j * d[sel]))))
+    return values
 
 
 def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
              noise_deg: float = DEFAULT_NOISE_DEG, start: ErrorParameters | None = None,
              paper_iterations: int = 7, paper_lambda: float = 1.0, max_nfev: int = 200,
              ident: Identifiability | None = None, tol: float = 1e-10,
-             covariance: bool = True) -> Estimate:
+             covariance: bool = True, sensor: str = "ideal") -> Estimate:
     """Estimate the error parameters from attitude measurements (SPEC §7.4).
 
     Parameters
@@ -391,6 +568,10 @@ def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
         ``xtol``, ``ftol`` and ``gtol`` of ``least_squares`` (map and base).
     covariance : bool
         Compute the posterior std (one more Jacobian); False leaves ``std`` NaN.
+    sensor : {"ideal", "imu", "imu+drift", "imu+tilt"}
+        Attitude sensor model (SPEC §7.7); other than ideal needs ``method="map"``.
+        The sensor parameters are estimated with the machine and returned in
+        ``sensor_values``; they are never part of ``errors``.
 
     Raises
     ------
@@ -410,7 +591,11 @@ def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
     noise = math.radians(noise_deg)
     names = parameter_names(machine.n_platforms)
     sp = prior_std(machine, names)
-    ident = ident or identifiability(machine, dataset, noise=noise)
+    layout = sensor_layout(sensor, dataset)
+    if layout.size and method != "map":
+        raise InputError(f"--sensor {sensor} needs --method map: the sensor parameters are "
+                         "only determined together with the priors")
+    ident = ident or identifiability(machine, dataset, noise=noise, sensor=sensor)
     if ident.rank == 0:
         raise InputError("the data determine none of the parameters (rank 0)",
                          file=dataset.source)
@@ -430,7 +615,10 @@ def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
                 "in the estimate; prefer --method map, or measure better-spread poses")
     else:
         free = np.ones(len(names), dtype=bool)
-    prob = _Problem(machine, dataset, free, noise, prior=(method == "map"), x_fixed=x0)
+    prob = _Problem(machine, dataset, free, noise, prior=(method == "map"), x_fixed=x0,
+                    layout=layout)
+    s0 = (_initial_headings(machine, dataset, layout, ErrorParameters(names, x0 * sp))
+          / sensor_scale(layout)) if layout.size else np.zeros(0)
     if method == "paper":
         x = x0[free].copy()
         try:
@@ -453,7 +641,8 @@ def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
             # while the parameters run off. Stop once a step changes the cost by less than
             # 1 % (the fit matches the data to within the noise); `map` converges tightly.
             ftol = 1e-2 if method == "base" else tol
-            sol = least_squares(prob.fun, x0[free], jac=prob.jac, method="lm", xtol=tol,
+            sol = least_squares(prob.fun, np.concatenate([x0[free], s0]), jac=prob.jac,
+                                method="lm", xtol=tol,
                                 ftol=ftol, gtol=tol, max_nfev=max_nfev)
         except SolveError as exc:
             raise SolveError(f"estimation failed: {exc.reason}", file=dataset.source) from None
@@ -464,11 +653,47 @@ def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
         cov = np.linalg.pinv(sol.jac.T @ sol.jac) if covariance else None
     r = prob._eval(x).r
     std = np.zeros(len(names))
-    std[free] = (np.sqrt(np.clip(np.diag(cov), 0.0, None)) * sp[free] if cov is not None
-                 else np.nan)
+    nf = int(free.sum())
+    scale = np.concatenate([sp[free], sensor_scale(layout) if layout.size else np.zeros(0)])
+    if cov is not None:
+        full_std = np.sqrt(np.clip(np.diag(cov), 0.0, None)) * scale
+        std[free] = full_std[:nf]
+        cov_eps = np.zeros((len(names), len(names)))
+        cov_eps[np.ix_(free, free)] = cov[:nf, :nf] * np.outer(sp[free], sp[free])
+    else:
+        full_std = np.full(scale.size, np.nan)
+        std[free] = np.nan
+        cov_eps = None
     return Estimate(
         errors=prob.errors(x), std=std, method=method, estimated=free, identifiability=ident,
         success=success, status=int(status), message=str(message), iterations=prob.njev,
         nfev=int(nfev), cost=float(0.5 * r @ r),
-        prior_cost=float(0.5 * x @ x) if method == "map" else 0.0,
-        n_residuals=int(r.size), noise=noise, warnings=tuple(warnings))
+        prior_cost=float(0.5 * x[:nf] @ x[:nf]) if method == "map" else 0.0,
+        n_residuals=int(r.size), noise=noise, warnings=tuple(warnings),
+        sensor=layout, sensor_values=prob.sensor_values(x), sensor_std=full_std[nf:],
+        covariance=cov_eps)
+
+
+def frame_uncertainty(machine: Machine, est: Estimate,
+                      attitude: np.ndarray | None = None) -> np.ndarray:
+    """Posterior std of each platform's attitude as the model predicts it, (P, 3) rad.
+
+    Evaluated at the module displacements of the nominal IK of ``attitude``
+    (default home): the uncertainty of the absolute platform frame that remains
+    after calibration (SPEC §7.7), propagated from the posterior covariance.
+    """
+    if est.covariance is None:
+        raise ValueError("the estimate has no covariance (estimate(..., covariance=True))")
+    att = np.zeros((1, 3)) if attitude is None else np.atleast_2d(attitude)
+    from hipcal.kinematics import inverse_kinematics
+
+    modules = inverse_kinematics(machine, None, att, platform=1).modules
+    out = np.zeros((machine.n_platforms, 3))
+    for j in range(machine.n_platforms):
+        try:
+            _, g = fk_jacobian(machine, est.errors, modules, platform=j + 1)
+        except InputError:      # an estimate so far off that FK fails: nothing to say
+            out[j] = np.nan
+            continue
+        out[j] = np.sqrt(np.clip(np.diag(g[0] @ est.covariance @ g[0].T), 0.0, None))
+    return out

@@ -454,7 +454,8 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
     modules : array-like, shape (N, 3) or (3,)
         Module displacements L1..L3, mm (platform-1 slider positions).
     guess : array-like, shape (N, 3) or (3,), optional
-        Starting attitudes, rad. Default: the home attitude (0, 0, 0).
+        Starting attitudes, rad. Default: the home attitude (0, 0, 0). Poses that
+        fail from the guess are solved again from home.
     """
     errors = _errors(machine, errors)
     platform = _platform(machine, platform)
@@ -474,6 +475,14 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
         _fk_numba(K3, sliders, theta, status, iters, q, max_iter)
     else:
         theta, status, iters, q = _fk_numpy(K3, sliders, theta0, max_iter)
+    retry = (status != OK) & (np.abs(theta0).max(axis=1) > 0)
+    if guess is not None and retry.any():
+        # A poor guess (e.g. an IMU reading with a heading offset): start again from home.
+        again = forward_kinematics(machine, errors, mod[retry], platform=platform,
+                                   backend=backend, max_iter=max_iter)
+        theta[retry], status[retry], iters[retry] = again.attitudes, again.status, \
+            again.iterations
+        q[retry] = again.q
     bad = status != OK
     theta = np.where(bad[:, None], np.nan, theta)
     q = np.where(bad[:, None, None], np.nan, q)

@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from hipcal.data import Dataset, dataset_from_arrays, write_dataset
 from hipcal.errors import InputError, SolveError
@@ -64,8 +65,11 @@ class Simulation:
 
 def simulate(machine: Machine, errors: ErrorParameters, targets: np.ndarray, *,
              noise_deg: float = 0.003, noise_mm: float = 0.001, repeats: int = 1,
-             seed: int = 0, platforms: tuple[int, ...] | None = None) -> Simulation:
-    """Simulate measurements of the true machine ``(machine, errors)`` (SPEC §8).
+             seed: int = 0, platforms: tuple[int, ...] | None = None,
+             imu_mount_deg: float = 0.0, runs: int | None = None,
+             drift_deg_per_s: float = 0.0, base_tilt_deg: float = 0.0,
+             reference: str | None = None, reference_sigma_deg: float = 0.01) -> Simulation:
+    """Simulate measurements of the true machine ``(machine, errors)`` (SPEC §8, §7.7).
 
     Parameters
     ----------
@@ -78,41 +82,136 @@ def simulate(machine: Machine, errors: ErrorParameters, targets: np.ndarray, *,
         Rows per group (the paper: 5).
     platforms : tuple of int, optional
         Platforms carrying a sensor (default all).
+    imu_mount_deg : float
+        Std of each mount angle of each IMU (drawn once per IMU), deg.
+    runs : int, optional
+        Split the groups into this many runs (contiguous blocks), each with its own
+        random heading per IMU (uniform in -180..180 deg); None = no ``run`` column.
+    drift_deg_per_s : float
+        Std of the linear heading drift per run and IMU, deg/s (adds ``t_s``: a group
+        every 10 s, a repeat every 1 s, from the start of its run).
+    base_tilt_deg : float
+        Std of the two base tilt angles, deg.
+    reference : {"home"}, optional
+        Add one reference row per platform at the home pose (absolute attitude,
+        no sensor errors) with std ``reference_sigma_deg``.
     """
-    for name, v in (("--noise-deg", noise_deg), ("--noise-mm", noise_mm)):
+    for name, v in (("--noise-deg", noise_deg), ("--noise-mm", noise_mm),
+                    ("--imu-mount-deg", imu_mount_deg), ("--drift-deg-per-s", drift_deg_per_s),
+                    ("--base-tilt-deg", base_tilt_deg)):
         if not (math.isfinite(v) and v >= 0):
             raise InputError(f"{name} must be >= 0, got {v}")
     if int(repeats) != repeats or repeats < 1:
         raise InputError(f"--repeats must be a positive integer, got {repeats}")
+    if reference not in (None, "home"):
+        raise InputError(f"--reference must be 'home', got {reference!r}")
+    if not (math.isfinite(reference_sigma_deg) and reference_sigma_deg > 0):
+        raise InputError(f"--reference-sigma-deg must be > 0, got {reference_sigma_deg}")
     P = machine.n_platforms
     platforms = platforms or tuple(range(1, P + 1))
     targets = np.atleast_2d(np.asarray(targets, dtype=float))
-    ik = inverse_kinematics(machine, None, targets, platform=1)
+    K = targets.shape[0]
+    if runs is not None and not (int(runs) == runs and 1 <= runs <= K):
+        raise InputError(f"--runs must be an integer from 1 to the number of poses ({K}), "
+                         f"got {runs}")
+    ref_targets = np.zeros((P, 3)) if reference == "home" else np.zeros((0, 3))
+    all_targets = np.vstack([targets, ref_targets])
+    ik = inverse_kinematics(machine, None, all_targets, platform=1)
     ik.raise_on_failure("target pose")
     commanded = ik.modules
-    K = commanded.shape[0]
-    true_att = np.full((K, P, 3), np.nan)
+    true_att = np.full((all_targets.shape[0], P, 3), np.nan)
     for j in range(1, P + 1):
-        fk = forward_kinematics(machine, errors, commanded, platform=j, guess=targets)
+        fk = forward_kinematics(machine, errors, commanded, platform=j, guess=all_targets)
         if not fk.success:
             bad = int(np.flatnonzero(fk.status != 0)[0])
             raise SolveError(f"target pose {bad + 1}: the true machine cannot reach the "
                              f"commanded displacements (platform {j})")
         true_att[:, j - 1] = fk.attitudes
     rng = np.random.default_rng(seed)
+    # Sensor truth (SPEC §7.7), drawn before the noise so the noise stream is unchanged
+    # when no sensor errors are simulated.
+    sensor_truth: dict[str, float] = {}
+    run_of_group = (np.arange(K) * (runs or 1)) // K + 1
+    mounts = np.zeros((P, 3))
+    if imu_mount_deg > 0:
+        mounts = np.deg2rad(imu_mount_deg) * rng.standard_normal((P, 3))
+    n_runs = runs or 1
+    headings = np.zeros((n_runs, P))
+    if runs is not None:
+        headings = rng.uniform(-np.pi, np.pi, (n_runs, P))
+    drifts = np.deg2rad(drift_deg_per_s) * rng.standard_normal((n_runs, P)) \
+        if drift_deg_per_s > 0 else np.zeros((n_runs, P))
+    tilt = np.deg2rad(base_tilt_deg) * rng.standard_normal(2) if base_tilt_deg > 0 \
+        else np.zeros(2)
+    for j in range(P):
+        if j + 1 not in platforms:
+            continue
+        for a, ax in enumerate("xyz"):
+            if imu_mount_deg > 0:
+                sensor_truth[f"mount_{ax}_p{j + 1}"] = float(np.rad2deg(mounts[j, a]))
+        for r in range(n_runs):
+            if runs is not None:
+                sensor_truth[f"heading_p{j + 1}_run{r + 1}"] = float(np.rad2deg(headings[r, j]))
+            if drift_deg_per_s > 0:
+                sensor_truth[f"drift_p{j + 1}_run{r + 1}"] = float(np.rad2deg(drifts[r, j]))
+    if base_tilt_deg > 0:
+        sensor_truth["tilt_x"], sensor_truth["tilt_y"] = (float(x) for x in np.rad2deg(tilt))
+
     n = K * repeats
     group = np.repeat(np.arange(1, K + 1), repeats)
     repeat = np.tile(np.arange(1, repeats + 1), K)
-    modules = np.repeat(commanded, repeats, axis=0) + noise_mm * rng.standard_normal((n, 3))
-    att = np.repeat(true_att, repeats, axis=0) + math.radians(noise_deg) * \
-        rng.standard_normal((n, P, 3))
+    run = np.repeat(run_of_group, repeats)
+    first = np.array([np.flatnonzero(run_of_group == r)[0] for r in range(1, n_runs + 1)])
+    t_s = (10.0 * (np.repeat(np.arange(K) - first[run_of_group - 1], repeats))
+           + (repeat - 1).astype(float))
+    modules = np.repeat(commanded[:K], repeats, axis=0) + noise_mm * rng.standard_normal((n, 3))
+    rot = Rotation.from_euler("ZYX", np.repeat(true_att[:K], repeats, axis=0)
+                              .reshape(-1, 3)[:, ::-1]).as_matrix().reshape(n, P, 3, 3)
+    ct, st = np.cos(tilt), np.sin(tilt)
+    lev = np.array([[ct[1], 0, st[1]], [0, 1, 0], [-st[1], 0, ct[1]]]) @ \
+        np.array([[1, 0, 0], [0, ct[0], -st[0]], [0, st[0], ct[0]]])
+    att = np.repeat(true_att[:K], repeats, axis=0)
+    sensor_errors = bool(mounts.any() or headings.any() or drifts.any() or tilt.any())
+    for j in range(P if sensor_errors else 0):
+        psi = headings[run - 1, j] + drifts[run - 1, j] * t_s
+        mnt = Rotation.from_euler("ZYX", mounts[j, ::-1]).as_matrix()
+        meas = Rotation.from_euler("z", psi[:, None]).as_matrix() @ lev @ rot[:, j] @ mnt
+        att[:, j] = Rotation.from_matrix(meas).as_euler("ZYX")[:, ::-1]
+    att += math.radians(noise_deg) * rng.standard_normal((n, P, 3))
     for j in range(1, P + 1):
         if j not in platforms:
             att[:, j - 1] = np.nan
     rows = {"modules_mm": modules, "attitudes": att, "group": group, "repeat": repeat}
+    sigma = None
+    if reference == "home":
+        ref_att = np.full((P, P, 3), np.nan)
+        for j in range(P):
+            ref_att[j, j] = true_att[K + j, j] + math.radians(reference_sigma_deg) * \
+                rng.standard_normal(3)
+        rows = {"modules_mm": np.vstack([modules, commanded[K:]]),
+                "attitudes": np.concatenate([att, ref_att]),
+                "group": np.concatenate([group, K + 1 + np.arange(P)]),
+                "repeat": np.concatenate([repeat, np.ones(P, dtype=int)])}
+        sigma = np.concatenate([np.full(n, np.nan), np.full(P, math.radians(reference_sigma_deg))])
+        rows["reference"] = np.concatenate([np.zeros(n, dtype=int), np.ones(P, dtype=int)])
+        rows["sigma"] = sigma
+        run = np.concatenate([run, np.ones(P, dtype=int)])
+        t_s = np.concatenate([t_s, np.zeros(P)])
+    if runs is not None or reference is not None:
+        rows["run"] = run
+    if drift_deg_per_s > 0:
+        rows["t_s"] = t_s
     settings = {"seed": seed, "noise_deg": noise_deg, "noise_mm": noise_mm,
                 "repeats": int(repeats), "groups": K, "platforms": list(platforms)}
-    return Simulation(Model(machine, errors), targets, commanded, true_att, rows,
+    if sensor_truth or reference:
+        settings["sensor"] = sensor_truth
+        settings["imu_mount_deg"] = imu_mount_deg
+        settings["runs"] = runs
+        settings["drift_deg_per_s"] = drift_deg_per_s
+        settings["base_tilt_deg"] = base_tilt_deg
+        settings["reference"] = reference
+        settings["reference_sigma_deg"] = reference_sigma_deg if reference else None
+    return Simulation(Model(machine, errors), targets, commanded[:K], true_att[:K], rows,
                       dataset_from_arrays(**rows, source="<simulation>"), settings)
 
 
