@@ -24,10 +24,12 @@ from hipcal.identify import (
     Estimate,
     Identifiability,
     estimate,
+    frame_uncertainty,
     identifiability,
 )
 from hipcal.machine import Machine
 from hipcal.params import Model
+from hipcal.sensor import default_sensor
 from hipcal.validate import Validation, validate
 
 log = logging.getLogger(__name__)
@@ -60,6 +62,9 @@ class Calibration:
         Wall time of each stage, s.
     notes : tuple of str
         Plain statements the report must carry (warnings, data limits).
+    frame_uncertainty_deg : ndarray, shape (P, 3) or None
+        Posterior std of each platform's absolute attitude at home (alpha, beta,
+        gamma), deg (SPEC §7.7); None when not computed (paper/base methods).
     """
 
     machine: Machine
@@ -72,6 +77,11 @@ class Calibration:
     validation_dataset: Dataset | None = None
     timings: dict[str, float] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
+    frame_uncertainty_deg: np.ndarray | None = None
+
+    @property
+    def sensor(self) -> str:
+        return self.estimate.sensor_kind
 
     @property
     def method(self) -> str:
@@ -86,7 +96,7 @@ class Calibration:
             f"identifiability: rank {idn.rank} of {len(idn.names)} parameters, condition "
             f"number {idn.condition:.3g}",
             f"method: {self.method} ({self.estimate.message}; {self.estimate.iterations} "
-            "Jacobian evaluations)",
+            f"Jacobian evaluations); attitude sensors: {self.sensor}",
         ]
         def fmt(m, j):
             return " / ".join(f"{x:.4f}" for x in m.rms[j])
@@ -99,13 +109,27 @@ class Calibration:
             rms = "; ".join(f"p{j + 1} " + " / ".join(f"{x:.4f}" for x in val.out_after.rms[j])
                             for j in range(self.dataset.n_platforms))
             lines.append(f"for comparison, method {name}: held-out RMS (deg) {rms}")
+        if self.frame_uncertainty_deg is not None:
+            qualifier = " if the sensors are ideal" if self.sensor == "ideal" else ""
+            for j, u in enumerate(self.frame_uncertainty_deg):
+                lines.append(f"platform {j + 1} absolute frame uncertainty alpha/beta/gamma "
+                             f"(deg, 1 sigma{qualifier}): " + " / ".join(f"{x:.4f}" for x in u))
         lines += [f"note: {n}" for n in self.notes]
         return lines
 
 
 def _provenance(dataset: Dataset, idn: Identifiability, est: Estimate,
-                val: Validation) -> dict:
+                val: Validation, frame: np.ndarray | None) -> dict:
+    sensor = {"model": est.sensor_kind}
+    if est.sensor is not None and est.sensor.size:
+        sensor["parameters_deg"] = {n: float(np.rad2deg(v)) for n, v in est.sensor_dict().items()}
+        sensor["std_deg"] = dict(zip(est.sensor.names, map(float, np.rad2deg(est.sensor_std)),
+                                     strict=True))
+    if frame is not None:
+        sensor["frame_uncertainty_deg"] = {f"platform{j + 1}": [float(x) for x in u]
+                                           for j, u in enumerate(frame)}
     return {
+        "sensor": sensor,
         "method": est.method,
         "hipcal_version": __version__,
         "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
@@ -127,9 +151,45 @@ def _provenance(dataset: Dataset, idn: Identifiability, est: Estimate,
     }
 
 
+IDEAL_SENSOR_NOTE = (
+    "attitude sensors are assumed ideal (the paper's assumption): IMU mounting errors are "
+    "assumed zero and cannot be seen in the data. A mount rotation is exactly "
+    "indistinguishable from a rotation of the platform's S-joint triangle, so a 1 deg mount "
+    "error ignored puts about 1 deg of error into every compensated command while the fit "
+    "residuals look perfect. Record a run column and reference rows and use --sensor imu to "
+    "model the sensors (SPEC §7.7)")
+
+
+def _sensor_notes(dataset: Dataset, sensor: str, idn: Identifiability,
+                  frame: np.ndarray | None) -> list[str]:
+    if sensor == "ideal":
+        notes = [IDEAL_SENSOR_NOTE]
+        if default_sensor(dataset) != "ideal":
+            notes.append("the dataset has run and/or reference information but --sensor ideal "
+                         "was chosen: per-run IMU headings and mount rotations are being "
+                         "explained as machine errors, which corrupts the model")
+        return notes
+    notes = list(idn.sensor_notes)
+    if frame is not None:
+        for j in range(dataset.n_platforms):
+            u = " / ".join(f"{x:.3f}" for x in frame[j])
+            has_ref = bool((dataset.reference & dataset.measured[:, j]).any())
+            if has_ref:
+                notes.append(f"platform {j + 1}: reference rows fix the absolute platform frame "
+                             f"to {u} deg (alpha / beta / gamma, 1 sigma)")
+            else:
+                notes.append(
+                    f"platform {j + 1}: IMU data alone cannot fix the absolute platform frame: "
+                    f"it stays uncertain by {u} deg (alpha / beta / gamma, 1 sigma, from the "
+                    "posterior), and every compensated command inherits that. One reference "
+                    "row for this platform at the home pose (a fixture pins one platform at a "
+                    "time; reference = 1, sigma_deg 0.01) would remove it")
+    return notes
+
+
 def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
               validation: Dataset | None = None, noise_deg: float = DEFAULT_NOISE_DEG,
-              compare: tuple[str, ...] = ("paper",),
+              compare: tuple[str, ...] = ("paper",), sensor: str | None = None,
               progress: Callable[[str, int, int], None] | None = None,
               **options: object) -> Calibration:
     """Calibrate ``machine`` on ``dataset`` (SPEC §7).
@@ -145,7 +205,11 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     noise_deg : float
         Attitude std of one measurement row, deg (where the data give none).
     compare : tuple of str
-        Further methods to run and validate for comparison (e.g. the paper's).
+        Further methods to run and validate for comparison (e.g. the paper's); only
+        with ideal sensors, as the other methods have no sensor model.
+    sensor : {"ideal", "imu", "imu+drift", "imu+tilt"}, optional
+        Attitude sensor model (SPEC §7.7). Default: ``imu`` when the dataset has a
+        run column or reference rows, else ``ideal``.
     progress : callable(stage, done, total), optional
         Called during cross-validation.
     options :
@@ -159,14 +223,16 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     if validation is None and dataset.n_groups < 2:
         raise InputError("leave-one-group-out validation needs at least 2 groups "
                          "(or give --validate)", file=dataset.source)
+    sensor = sensor or default_sensor(dataset)
     timings = {}
     t0 = time.perf_counter()
-    idn = identifiability(machine, dataset, noise=np.deg2rad(noise_deg))
+    idn = identifiability(machine, dataset, noise=np.deg2rad(noise_deg), sensor=sensor)
     timings["identifiability"] = time.perf_counter() - t0
 
     def run(m: str) -> tuple[Estimate, Validation]:
         t = time.perf_counter()
-        est = estimate(machine, dataset, m, noise_deg=noise_deg, ident=idn, **options)
+        est = estimate(machine, dataset, m, noise_deg=noise_deg, ident=idn, sensor=sensor,
+                       **options)
         timings[f"estimate_{m}"] = time.perf_counter() - t
         t = time.perf_counter()
         cb = None if progress is None else (lambda k, n: progress(f"cross-validation ({m})",
@@ -177,8 +243,27 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
         return est, val
 
     est, val = run(method)
-    comparison = {m: run(m) for m in compare if m != method}
-    notes = list(est.warnings)
+    skipped = [m for m in compare if m != method] if sensor != "ideal" else []
+    comparison = {}
+    failed = []
+    for m in compare:
+        if m == method or sensor != "ideal":
+            continue
+        try:
+            comparison[m] = run(m)
+        except InputError as exc:   # a comparison must not sink the calibration itself
+            failed.append(f"comparison method {m} failed on this data: {exc.reason}")
+    frame = (np.rad2deg(frame_uncertainty(machine, est)) if est.covariance is not None
+             else None)
+    notes = list(est.warnings) + _sensor_notes(dataset, sensor, idn, frame) + failed
+    unpredicted = int((dataset.measured & ~np.isfinite(val.predicted_out).all(axis=2)).sum())
+    if validation is None and unpredicted:
+        notes.append(f"{unpredicted} held-out (group, platform) predictions failed: the model "
+                     "refitted without that group cannot reach it; the held-out metrics "
+                     "leave them out, which flatters them")
+    if skipped:
+        notes.append(f"comparison method(s) {', '.join(skipped)} not run: they have no sensor "
+                     "model")
     n_det = idn.rank
     notes.append(
         f"the data determine {n_det} independent combinations of the {len(idn.names)} error "
@@ -188,6 +273,6 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     if idn.n_residuals < len(idn.names):
         notes.append(f"only {idn.n_residuals} scalar measurements exist for "
                      f"{len(idn.names)} parameters")
-    model = Model(machine, est.errors, _provenance(dataset, idn, est, val))
+    model = Model(machine, est.errors, _provenance(dataset, idn, est, val, frame))
     return Calibration(machine, dataset, idn, est, val, model, comparison, validation, timings,
-                       tuple(notes))
+                       tuple(notes), frame)

@@ -25,6 +25,7 @@ from hipcal.identify import DEFAULT_NOISE_DEG, METHODS, Identifiability, identif
 from hipcal.machine import Machine, default_machine, read_machine
 from hipcal.motion import GAIT_LAWS, poses_from_spec
 from hipcal.params import Model, model_json, read_model
+from hipcal.sensor import SENSOR_MODELS, default_sensor
 
 __all__ = ["CALIBRATE", "SIMULATE", "IDENTIFIABILITY"]
 
@@ -78,6 +79,16 @@ def _configure_calibrate(p: argparse.ArgumentParser) -> None:
                    help="iterations of the paper method (default 7, as the paper)")
     p.add_argument("--paper-lambda", type=float, default=1.0,
                    help="damping of the paper method in prior-scaled units (default 1)")
+    _add_sensor_option(p)
+
+
+def _add_sensor_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--sensor", choices=SENSOR_MODELS, default=None,
+                   help="attitude sensor model (SPEC §7.7): ideal (the paper's assumption), "
+                        "imu (mount rotation per IMU, heading per run), imu+drift (also a "
+                        "heading drift per run, needs t_s), imu+tilt (also a base tilt). "
+                        "Default: imu when the dataset has a run column or reference rows, "
+                        "else ideal")
 
 
 def _compare(text: str, method: str) -> tuple[str, ...]:
@@ -139,7 +150,7 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     cal = calibrate(machine, dataset, method=args.method, validation=validation,
                     noise_deg=args.noise_deg, compare=_compare(args.compare, args.method),
                     progress=_progress, paper_iterations=args.paper_iterations,
-                    paper_lambda=args.paper_lambda)
+                    paper_lambda=args.paper_lambda, sensor=args.sensor)
     if args.dataset is None and name == "paper":
         import dataclasses
 
@@ -190,6 +201,21 @@ def _configure_simulate(p: argparse.ArgumentParser) -> None:
                    help="seed of the random errors, random poses and noise (default 0)")
     p.add_argument("--platforms", default=None,
                    help="platforms carrying a sensor, e.g. 1 or 1,2 (default all)")
+    g = p.add_argument_group("attitude sensors (SPEC §7.7)")
+    g.add_argument("--imu-mount-deg", type=float, default=0.0,
+                   help="std of each IMU mount angle, drawn once per IMU, deg (default 0)")
+    g.add_argument("--runs", type=int, default=None,
+                   help="split the groups into N runs, each with a random IMU heading "
+                        "(writes a run column)")
+    g.add_argument("--drift-deg-per-s", type=float, default=0.0,
+                   help="std of the heading drift per run and IMU, deg/s (writes t_s)")
+    g.add_argument("--base-tilt-deg", type=float, default=0.0,
+                   help="std of the two base tilt angles, deg")
+    g.add_argument("--reference", choices=("home",), default=None,
+                   help="add one reference row per platform at the home pose (absolute "
+                        "attitude, e.g. from a fixture)")
+    g.add_argument("--reference-sigma-deg", type=float, default=0.01,
+                   help="attitude std of the reference rows, deg (default 0.01)")
     p.add_argument("-o", "--output", metavar="DATA.csv", required=True,
                    help="dataset to write (SPEC §10.2)")
     p.add_argument("--truth", metavar="TRUTH.json",
@@ -229,7 +255,10 @@ def _run_simulate(args: argparse.Namespace) -> int:
     targets = poses_from_spec(args.poses, law=args.law, seed=args.seed)
     sim = simulate(machine, errors, targets, noise_deg=args.noise_deg, noise_mm=args.noise_mm,
                    repeats=args.repeats, seed=args.seed,
-                   platforms=_platform_list(args.platforms, machine))
+                   platforms=_platform_list(args.platforms, machine),
+                   imu_mount_deg=args.imu_mount_deg, runs=args.runs,
+                   drift_deg_per_s=args.drift_deg_per_s, base_tilt_deg=args.base_tilt_deg,
+                   reference=args.reference, reference_sigma_deg=args.reference_sigma_deg)
     settings = dict(sim.settings, poses=args.poses, law=args.law,
                     errors=args.errors or "random from the priors")
     # Both files or neither: the dataset goes first through a temporary name.
@@ -272,6 +301,7 @@ def _configure_identifiability(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise-deg", type=float, default=DEFAULT_NOISE_DEG,
                    help="attitude std of one row, deg (scales the Jacobian; default 0.003)")
     p.add_argument("--all", action="store_true", help="list the class of every parameter")
+    _add_sensor_option(p)
 
 
 def pose_dataset(machine: Machine, spec: str, law: str, seed: int) -> Dataset:
@@ -293,6 +323,9 @@ def format_identifiability(idn: Identifiability, *, every: bool = False) -> list
              + ", ".join(f"{x:.3g}" for x in s[:5]) + " ... "
              + ", ".join(f"{x:.3g}" for x in s[max(idn.rank - 3, 0):idn.rank + 2]),
              "base parameter set: " + ", ".join(idn.base)]
+    if idn.sensor != "ideal":
+        lines.append(f"sensor model {idn.sensor}:")
+        lines += [f"  {n}" for n in idn.sensor_notes]
     if every:
         lines.append("class of every parameter:")
         for n, c, w in zip(idn.names, idn.classes, idn.combined_with, strict=True):
@@ -309,7 +342,9 @@ def _run_identifiability(args: argparse.Namespace) -> int:
         raise InputError(f"--rtol must be in (0, 1), got {args.rtol}")
     ds = (read_dataset(args.dataset, machine.n_platforms) if args.dataset is not None
           else pose_dataset(machine, args.poses, args.law, args.seed))
-    idn = identifiability(machine, ds, noise=np.deg2rad(args.noise_deg), rtol=args.rtol)
+    sensor = args.sensor or default_sensor(ds)
+    idn = identifiability(machine, ds, noise=np.deg2rad(args.noise_deg), rtol=args.rtol,
+                          sensor=sensor)
     print("\n".join(format_identifiability(idn, every=args.all)))
     return 0
 

@@ -12,6 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from hipcal.data import Dataset
 from hipcal.errors import SolveError
@@ -19,6 +20,7 @@ from hipcal.identify import DEFAULT_NOISE_DEG, Estimate, estimate, rotation_log
 from hipcal.kinematics import forward_kinematics
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters
+from hipcal.sensor import apply_sensor, sensor_layout
 
 log = logging.getLogger(__name__)
 
@@ -85,22 +87,43 @@ def attitude_metrics(predicted: np.ndarray, measured: np.ndarray) -> AttitudeMet
                            geo["mean"], geo["rms"], n)
 
 
-def predict_attitudes(machine: Machine, errors: ErrorParameters | None,
-                      dataset: Dataset) -> np.ndarray:
-    """FK attitudes of every measured (group, platform) of ``dataset``, (K, P, 3) rad."""
+def predict_attitudes(machine: Machine, errors: ErrorParameters | None, dataset: Dataset, *,
+                      sensor: str = "ideal", sensor_values: dict[str, float] | None = None,
+                      on_failure: str = "raise") -> np.ndarray:
+    """Predicted measurements of every measured (group, platform), (K, P, 3) rad.
+
+    With ideal sensors these are the FK attitudes. With a sensor model (SPEC §7.7)
+    they are what the IMUs would read (mount, heading, drift, tilt applied; reference
+    rows stay absolute); a sensor parameter missing from ``sensor_values`` (a run
+    seen only in held-out data) leaves those rows NaN. A group the model cannot
+    reach raises :class:`SolveError`, or is left NaN with ``on_failure="nan"``.
+    """
     K, P = dataset.n_groups, dataset.n_platforms
     out = np.full((K, P, 3), np.nan)
+    layout = sensor_layout(sensor, dataset)
+    values = np.array([(sensor_values or {}).get(n, np.nan) for n in layout.names])
     for j in range(P):
         sel = dataset.measured[:, j]
         if not sel.any():
             continue
         fk = forward_kinematics(machine, errors, dataset.modules_mm[sel], platform=j + 1,
-                                guess=dataset.attitudes[sel, j])
-        if not fk.success:
+                                guess=None if layout.size else dataset.attitudes[sel, j])
+        if not fk.success and on_failure != "nan":
             k = int(np.flatnonzero(sel)[np.flatnonzero(fk.status != 0)[0]])
             raise SolveError(f"group {dataset.group[k]}: the model cannot reach the measured "
                              f"module displacements (platform {j + 1})", file=dataset.source)
-        out[sel, j] = fk.attitudes
+        att = fk.attitudes
+        if layout.size:
+            groups = np.flatnonzero(sel)
+            rot = Rotation.from_euler("ZYX", np.nan_to_num(att)[:, ::-1]).as_matrix()
+            model, parts = apply_sensor(layout, np.nan_to_num(values), rot, groups, j)
+            att = Rotation.from_matrix(model).as_euler("ZYX")[:, ::-1]
+            used = [parts["heading_idx"], parts["drift_idx"]]
+            missing = np.zeros(groups.size, dtype=bool)
+            for idx in used:
+                missing |= (idx >= 0) & np.isnan(values[np.maximum(idx, 0)])
+            att[missing | ~np.isfinite(fk.attitudes).all(axis=1)] = np.nan
+        out[sel, j] = att
     return out
 
 
@@ -125,8 +148,13 @@ def leave_one_group_out(machine: Machine, dataset: Dataset, full: Estimate, *,
         ident = None if full.method == "base" else full.identifiability
         # Predictions need ~1e-6 deg, not the full fit's tolerance; no covariance needed.
         est = estimate(machine, train, full.method, noise_deg=noise_deg, start=start,
-                       ident=ident, tol=1e-8, covariance=False, **options)
-        out[k] = predict_attitudes(machine, est.errors, dataset.subset([k]))[0]
+                       ident=ident, tol=1e-8, covariance=False, sensor=full.sensor_kind,
+                       **options)
+        # A refit that cannot reach the held-out group leaves it NaN: the metrics count
+        # only predicted groups (AttitudeMetrics.n) and the report says how many.
+        out[k] = predict_attitudes(machine, est.errors, dataset.subset([k]),
+                                   sensor=full.sensor_kind, sensor_values=est.sensor_dict(),
+                                   on_failure="nan")[0]
         if progress is not None:
             progress(k + 1, K)
     return out
@@ -175,14 +203,30 @@ def validate(machine: Machine, dataset: Dataset, est: Estimate, *,
              validation: Dataset | None = None, noise_deg: float = DEFAULT_NOISE_DEG,
              progress: Callable[[int, int], None] | None = None,
              **options: object) -> Validation:
-    """Before/after accuracy of ``est`` on its data and on held-out data (SPEC §7.5)."""
-    nominal = predict_attitudes(machine, None, dataset)
-    after = predict_attitudes(machine, est.errors, dataset)
+    """Before/after accuracy of ``est`` on its data and on held-out data (SPEC §7.5).
+
+    With a sensor model the comparison is in measurement space: predicted IMU
+    readings against measured ones. "Before" is then the nominal machine with the
+    sensor parameters fitted to it (on all calibration data), so that a heading
+    offset is not counted as machine error.
+    """
+    kind = est.sensor_kind
+    nominal_sensor: dict[str, float] = {}
+    if kind != "ideal":
+        nominal_sensor = estimate(machine, dataset, "map", noise_deg=noise_deg,
+                                  ident=est.identifiability, sensor=kind, fix_machine=True,
+                                  covariance=False).sensor_dict()
+    nominal = predict_attitudes(machine, None, dataset, sensor=kind,
+                                sensor_values=nominal_sensor)
+    after = predict_attitudes(machine, est.errors, dataset, sensor=kind,
+                              sensor_values=est.sensor_dict())
     if validation is not None:
         heldout = f"validation set {validation.source}"
         out_meas = validation.attitudes
-        out_nom = predict_attitudes(machine, None, validation)
-        out_after = predict_attitudes(machine, est.errors, validation)
+        out_nom = predict_attitudes(machine, None, validation, sensor=kind,
+                                    sensor_values=nominal_sensor)
+        out_after = predict_attitudes(machine, est.errors, validation, sensor=kind,
+                                      sensor_values=est.sensor_dict())
     else:
         heldout = "leave-one-group-out"
         out_meas = dataset.attitudes
