@@ -22,7 +22,7 @@ from matplotlib.figure import Figure
 
 from hipcal.csvio import atomic_write_bytes
 
-__all__ = ["plot_trajectory", "DPI"]
+__all__ = ["plot_trajectory", "plot_errors", "plot_attitude_errors", "plot_spectrum", "DPI"]
 
 #: Resolution of every PNG, dots per inch.
 DPI = 120
@@ -62,7 +62,8 @@ def _save_png(fig: Figure, path: str | os.PathLike[str]) -> None:
 
 
 def plot_trajectory(path: str | os.PathLike[str], t_s: np.ndarray, attitudes_rad: np.ndarray,
-                    modules_mm: np.ndarray, title: str | None = None) -> None:
+                    modules_mm: np.ndarray, title: str | None = None, *,
+                    compensated_mm: np.ndarray | None = None) -> None:
     """Write the paper's Fig. 4: platform attitudes and module displacements against time.
 
     Parameters
@@ -78,6 +79,11 @@ def plot_trajectory(path: str | os.PathLike[str], t_s: np.ndarray, attitudes_rad
         Module displacements L1..L3 in mm.
     title : str, optional
         Figure title.
+    compensated_mm : array-like, shape (N, 3), optional
+        Compensated module commands (SPEC §7.6), mm. When given they are drawn
+        dashed over the nominal ``modules_mm`` and a third panel shows the
+        correction, compensated minus nominal; the image is then 15 x 4 in
+        (1800 x 480 pixels).
 
     Raises
     ------
@@ -89,21 +95,295 @@ def plot_trajectory(path: str | os.PathLike[str], t_s: np.ndarray, attitudes_rad
     t = _check_series("t_s", t_s, None, None)
     att = np.rad2deg(_check_series("attitudes_rad", attitudes_rad, t.size, 3))
     mod = _check_series("modules_mm", modules_mm, t.size, 3)
+    comp = None if compensated_mm is None else _check_series("compensated_mm", compensated_mm,
+                                                             t.size, 3)
 
-    fig = _new_figure((10.0, 4.0))
-    ax_att, ax_mod = fig.subplots(1, 2)
+    if comp is None:
+        fig = _new_figure((10.0, 4.0))
+        ax_att, ax_mod = fig.subplots(1, 2)
+        axes = (ax_att, ax_mod)
+    else:
+        fig = _new_figure((15.0, 4.0))
+        ax_att, ax_mod, ax_cor = fig.subplots(1, 3)
+        axes = (ax_att, ax_mod, ax_cor)
     for k, label in enumerate(_ATTITUDE_LABELS):
         ax_att.plot(t, att[:, k], label=label)
     ax_att.set(xlabel="time t (s)", ylabel="attitude (deg)", title="(a) platform attitudes")
     for i in range(3):
-        ax_mod.plot(t, mod[:, i], label=f"$L_{i + 1}$")
+        line, = ax_mod.plot(t, mod[:, i],
+                            label=f"$L_{i + 1}$" + ("" if comp is None else " nominal"))
+        if comp is not None:
+            ax_mod.plot(t, comp[:, i], color=line.get_color(), linestyle="--",
+                        label=f"$L_{i + 1}$ compensated")
+            ax_cor.plot(t, comp[:, i] - mod[:, i], color=line.get_color(),
+                        label=f"$\\Delta L_{i + 1}$")
     ax_mod.set(xlabel="time t (s)", ylabel="module displacement (mm)",
                title="(b) module displacements")
-    for ax in (ax_att, ax_mod):
+    if comp is not None:
+        ax_cor.axhline(0.0, color="0.5", linewidth=0.8)
+        ax_cor.set(xlabel="time t (s)", ylabel="compensated $-$ nominal (mm)",
+                   title="(c) compensation of the module commands")
+    for ax in axes:
         ax.grid(True, alpha=0.4)
-        ax.legend(loc="best", fontsize="small")
+        ax.legend(loc="best", fontsize="small" if comp is None or ax is not ax_mod else "x-small",
+                  ncols=1 if comp is None or ax is not ax_mod else 3)
         if t.size > 1:
             ax.set_xlim(t[0], t[-1])
     if title:
         fig.suptitle(title)
+    _save_png(fig, path)
+
+
+#: Bar colours of the identifiability classes (SPEC §7.3).
+_CLASS_COLOURS = {"identifiable": "tab:blue", "combined with": "tab:orange",
+                  "not observable": "0.6"}
+_CLASS_LABELS = {"identifiable": "identifiable", "combined with": "only in combination",
+                 "not observable": "not observable"}
+
+
+def _leg_key(name: str) -> str:
+    """The group a parameter belongs to for plotting: its leg (``"11"``) or ``"platform"``."""
+    base, _, suffix = name.rpartition("_")
+    return suffix if base and len(suffix) == 2 and suffix.isdigit() else "machine"
+
+
+def _error_panel(ax: object, names: list[str], values: np.ndarray, std: np.ndarray,
+                 classes: list[str], unit: str) -> None:
+    x = np.arange(len(names))
+    colours = [_CLASS_COLOURS.get(c, "tab:red") for c in classes]
+    ax.bar(x, values, width=0.75, color=colours, yerr=std, ecolor="0.2",
+           error_kw={"elinewidth": 0.7, "capsize": 1.5, "capthick": 0.7})
+    # A zero-height bar is invisible: mark it so that its class colour still shows.
+    flat = np.abs(values) <= 1e-12 * max(float(np.abs(values).max(initial=0.0)), 1e-300)
+    if flat.any():
+        ax.scatter(x[flat], np.zeros(int(flat.sum())), s=14, marker="D", zorder=3,
+                   c=[colours[k] for k in np.flatnonzero(flat)], edgecolors="0.2",
+                   linewidths=0.4)
+    ax.axhline(0.0, color="0.3", linewidth=0.6)
+    ax.set_xticks(x, names, rotation=90, fontsize=6)
+    ax.set_xlim(-0.7, len(names) - 0.3)
+    ax.set_ylabel(f"identified error ({unit})")
+    ax.grid(True, axis="y", alpha=0.4)
+    # Light separators and labels between the legs.
+    keys = [_leg_key(n) for n in names]
+    start = 0
+    for k in range(1, len(keys) + 1):
+        if k == len(keys) or keys[k] != keys[start]:
+            if k < len(keys):
+                ax.axvline(k - 0.5, color="0.75", linewidth=0.8, zorder=0)
+            label = f"leg {keys[start]}" if keys[start] != "machine" else "platforms / modules"
+            ax.text((start + k - 1) / 2, 1.0, label, transform=ax.get_xaxis_transform(),
+                    ha="center", va="bottom", fontsize=7, color="0.3")
+            start = k
+
+
+def plot_errors(path: str | os.PathLike[str], names: list[str] | tuple[str, ...],
+                values: np.ndarray, std: np.ndarray,
+                classes: list[str] | tuple[str, ...]) -> None:
+    """Write the paper's Fig. 6: identified errors with posterior-std error bars.
+
+    Two panels: (a) the length parameters in mm, (b) the angle parameters in deg,
+    each in the order given (SPEC order), bars coloured by identifiability class.
+
+    Parameters
+    ----------
+    path : path-like
+        Output PNG file, written atomically; 14 x 8 in at :data:`DPI`
+        (1680 x 960 pixels).
+    names : sequence of str, length P
+        Parameter names (SPEC §4); angle parameters are told by name.
+    values, std : array-like, shape (P,)
+        Identified values and posterior std in mm / rad (angles plotted in deg).
+    classes : sequence of str, length P
+        "identifiable", "combined with" or "not observable".
+
+    Raises
+    ------
+    ValueError
+        Inputs of inconsistent length.
+    hipcal.errors.InputError
+        The output folder does not exist.
+    """
+    from matplotlib.patches import Patch
+
+    from hipcal.params import is_angle_name
+
+    names = list(names)
+    classes = list(classes)
+    v = _check_series("values", values, len(names), None)
+    s = _check_series("std", std, len(names), None)
+    if len(classes) != len(names):
+        raise ValueError(f"classes: expected {len(names)} entries, got {len(classes)}")
+    angle = np.array([is_angle_name(n) for n in names], dtype=bool)
+    scale = np.where(angle, 180.0 / np.pi, 1.0)
+    v, s = v * scale, np.nan_to_num(s * scale)
+
+    fig = _new_figure((14.0, 8.0))
+    ax_len, ax_ang = fig.subplots(2, 1)
+    for ax, sel, unit, title in ((ax_len, ~angle, "mm", "(a) length errors"),
+                                 (ax_ang, angle, "deg", "(b) angle errors")):
+        idx = np.flatnonzero(sel)
+        if idx.size:
+            _error_panel(ax, [names[k] for k in idx], v[idx], s[idx],
+                         [classes[k] for k in idx], unit)
+        ax.set_title(title, loc="left", fontsize="medium", pad=14)
+    handles = [Patch(color=c, label=_CLASS_LABELS[k]) for k, c in _CLASS_COLOURS.items()]
+    fig.legend(handles=handles, loc="outside upper right", fontsize="small", ncols=3,
+               title="bar: identified value (diamond: exactly 0); error bar: posterior std",
+               title_fontsize="small")
+    _save_png(fig, path)
+
+
+_AXIS_SYMBOLS = (r"$\delta\alpha$", r"$\delta\beta$", r"$\delta\gamma$")
+_AXIS_COLOURS = ("tab:blue", "tab:orange", "tab:green")
+
+
+def plot_attitude_errors(path: str | os.PathLike[str], groups: np.ndarray,
+                         before_rad: np.ndarray, after_rad: np.ndarray,
+                         heldout_rad: np.ndarray | None = None,
+                         heldout_groups: np.ndarray | None = None, *,
+                         heldout_label: str = "held-out") -> None:
+    """Write the paper's Fig. 7: attitude errors per group before and after calibration.
+
+    One row per platform; columns (a) before calibration (nominal model),
+    (b) after calibration, in-sample (solid) and held-out (dashed), on its own
+    scale, (c) the same on the scale of (a), as the paper's Fig. 7(e), (f).
+    Errors are model prediction minus measurement.
+
+    Parameters
+    ----------
+    path : path-like
+        Output PNG file, written atomically; 15 x 3.6 P in at :data:`DPI`
+        (1800 x 432 P pixels).
+    groups : array-like, shape (K,)
+        Group ids of the calibration groups (the x axis).
+    before_rad, after_rad : array-like, shape (K, P, 3)
+        Errors of the nominal and of the identified model, rad (NaN = not measured).
+    heldout_rad : array-like, shape (Kv, P, 3), optional
+        Held-out errors of the identified model, rad.
+    heldout_groups : array-like, shape (Kv,), optional
+        Their group ids (default ``groups``).
+    heldout_label : str
+        Legend text of the held-out curves.
+
+    Raises
+    ------
+    ValueError
+        Arrays of inconsistent shape.
+    hipcal.errors.InputError
+        The output folder does not exist.
+    """
+    from matplotlib.lines import Line2D
+
+    g = _check_series("groups", groups, None, None)
+    before = np.rad2deg(np.asarray(before_rad, dtype=float))
+    after = np.rad2deg(np.asarray(after_rad, dtype=float))
+    if before.ndim != 3 or before.shape[0] != g.size or before.shape[2] != 3:
+        raise ValueError(f"before_rad: expected shape ({g.size}, P, 3), got {before.shape}")
+    if after.shape != before.shape:
+        raise ValueError(f"after_rad: expected shape {before.shape}, got {after.shape}")
+    P = before.shape[1]
+    held = gh = None
+    if heldout_rad is not None:
+        gh = g if heldout_groups is None else _check_series("heldout_groups", heldout_groups,
+                                                             None, None)
+        held = np.rad2deg(np.asarray(heldout_rad, dtype=float))
+        if held.shape != (gh.size, P, 3):
+            raise ValueError(f"heldout_rad: expected shape ({gh.size}, {P}, 3), got "
+                             f"{held.shape}")
+
+    fig = _new_figure((15.0, 3.6 * P))
+    axes = np.asarray(fig.subplots(P, 3, squeeze=False))
+    for j in range(P):
+        ax_b, ax_a, ax_s = axes[j]
+        for k in range(3):
+            ax_b.plot(g, before[:, j, k], marker="o", markersize=4, color=_AXIS_COLOURS[k])
+            for ax in (ax_a, ax_s):
+                ax.plot(g, after[:, j, k], marker="o", markersize=4, color=_AXIS_COLOURS[k])
+                if held is not None:
+                    ax.plot(gh, held[:, j, k], marker="x", markersize=5, linestyle="--",
+                            color=_AXIS_COLOURS[k])
+        p = f"platform {j + 1}"
+        ax_b.set_title(f"({chr(97 + 3 * j)}) {p}, before calibration (nominal model)",
+                       fontsize="medium")
+        ax_a.set_title(f"({chr(98 + 3 * j)}) {p}, after calibration", fontsize="medium")
+        ax_s.set_title(f"({chr(99 + 3 * j)}) {p}, after, on the scale of "
+                       f"({chr(97 + 3 * j)})", fontsize="medium")
+        for ax in (ax_b, ax_a, ax_s):
+            ax.axhline(0.0, color="0.4", linewidth=0.7)
+            ax.grid(True, alpha=0.4)
+            ax.set(xlabel="group", ylabel="attitude error (deg)")
+            if g.size and np.all(g == np.round(g)) and g.size <= 30:
+                ax.set_xticks(np.unique(np.concatenate([g] if gh is None else [g, gh])))
+        ax_s.set_ylim(*ax_b.get_ylim())
+    handles = [Line2D([], [], color=c, linewidth=6, label=lab)
+               for c, lab in zip(_AXIS_COLOURS, _AXIS_SYMBOLS, strict=True)]
+    handles.append(Line2D([], [], color="0.3", marker="o", markersize=4,
+                          label="nominal (before) / identified model in-sample (after)"))
+    if held is not None:
+        handles.append(Line2D([], [], color="0.3", marker="x", markersize=5, linestyle="--",
+                              label=f"identified model, {heldout_label}"))
+    fig.legend(handles=handles, loc="outside upper center", ncols=len(handles),
+               fontsize="small")
+    _save_png(fig, path)
+
+
+def plot_spectrum(path: str | os.PathLike[str], singular_values: np.ndarray, rank: int,
+                  rtol: float) -> None:
+    """Write the singular-value spectrum of the prior-scaled Jacobian (SPEC §7.3).
+
+    Singular values on a log scale against their index, the rank threshold
+    ``rtol * s_max`` as a horizontal line and the rank annotated; exact zeros
+    are drawn at the bottom of the axis as open markers.
+
+    Parameters
+    ----------
+    path : path-like
+        Output PNG file, written atomically; 8 x 4 in at :data:`DPI` (960 x 480 pixels).
+    singular_values : array-like, shape (P,)
+        Descending, >= 0 (zeros are allowed).
+    rank : int
+        Numerical rank.
+    rtol : float
+        Relative rank threshold.
+
+    Raises
+    ------
+    ValueError
+        Not a 1-D array.
+    hipcal.errors.InputError
+        The output folder does not exist.
+    """
+    s = _check_series("singular_values", singular_values, None, None)
+    n = s.size
+    idx = np.arange(1, n + 1)
+    smax = float(s.max()) if n and np.isfinite(s).all() and s.max() > 0 else 1.0
+    thr = rtol * smax
+    positive = s[s > 0]
+    floor = min(float(positive.min()) if positive.size else thr, thr) / 100.0
+    fig = _new_figure((8.0, 4.0))
+    ax = fig.subplots()
+    above = s > thr
+    ax.semilogy(idx[above], s[above], "o", markersize=3.5, color="tab:blue",
+                label="above threshold (determined)")
+    low = (~above) & (s > 0)
+    if low.any():
+        ax.semilogy(idx[low], s[low], "o", markersize=3.5, color="0.55",
+                    label="below threshold (null space)")
+    zero = s <= 0
+    if zero.any():
+        ax.semilogy(idx[zero], np.full(zero.sum(), floor), "o", markersize=3.5,
+                    markerfacecolor="none", color="0.55", label="exactly 0 (drawn at axis floor)")
+    ax.axhline(thr, color="tab:red", linestyle="--", linewidth=1.0,
+               label=f"threshold {rtol:g} $\\times s_{{max}}$")
+    if 0 < rank <= n:
+        ax.axvline(rank + 0.5, color="tab:red", linestyle=":", linewidth=1.0)
+        ax.annotate(f"rank {rank} of {n}", xy=(rank + 0.5, thr), xytext=(8, 12),
+                    textcoords="offset points", color="tab:red", fontsize="medium")
+    ax.set_ylim(bottom=floor / 3.0)
+    ax.set(xlabel="index", ylabel="singular value (prior-scaled, whitened)",
+           title="Singular values of the prior-scaled attitude Jacobian")
+    ax.set_xlim(0, n + 1)
+    ax.grid(True, which="major", alpha=0.4)
+    ax.legend(loc="upper right", fontsize="small")
     _save_png(fig, path)

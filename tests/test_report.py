@@ -1,0 +1,200 @@
+"""Tests of hipcal.report: the files, their content, self-containment and a browser render."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+
+from hipcal.calibrate import calibrate
+from hipcal.errors import InputError
+from hipcal.figures import DPI, plot_attitude_errors, plot_errors, plot_spectrum
+from hipcal.identify import COMBINED, IDENTIFIABLE, NOT_OBSERVABLE
+from hipcal.machine import default_machine
+from hipcal.motion import poses_from_spec
+from hipcal.params import parameter_names
+from hipcal.report import FIGURE_FILES, compact_names, write_report
+from hipcal.simulate import random_errors, simulate
+
+#: Expected (height, width) in pixels of each figure for the two-platform machine.
+_SIZES = {"fig4_trajectory.png": (4 * DPI, 15 * DPI), "fig6_errors.png": (8 * DPI, 14 * DPI),
+          "fig7_attitude_errors.png": (round(2 * 3.6 * DPI), 15 * DPI),
+          "spectrum.png": (4 * DPI, 8 * DPI)}
+
+
+@pytest.fixture(scope="module")
+def cal():
+    m = default_machine()
+    sim = simulate(m, random_errors(m, 3), poses_from_spec("gait:6"), repeats=2)
+    return calibrate(m, sim.dataset, compare=())
+
+
+@pytest.fixture(scope="module")
+def report_dir(cal, tmp_path_factory):
+    out = tmp_path_factory.mktemp("report")
+    files = write_report(cal, out)
+    return out, files
+
+
+def test_all_files_written(report_dir):
+    out, files = report_dir
+    names = ["report.md", "report.html", *FIGURE_FILES.values()]
+    assert [p.name for p in files] == names
+    assert sorted(p.name for p in out.iterdir()) == sorted(names)   # no temporary leftovers
+    for p in files:
+        assert p.stat().st_size > 0
+
+
+@pytest.mark.parametrize("name", list(_SIZES))
+def test_figure_sizes(report_dir, name):
+    out, _ = report_dir
+    img = imread(out / name)
+    assert img.shape[:2] == _SIZES[name]
+    assert img[..., :3].std() > 0.01
+
+
+def test_markdown_content(cal, report_dir):
+    out, _ = report_dir
+    md = (out / "report.md").read_text(encoding="utf-8")
+    idn = cal.identifiability
+    n = len(idn.names)
+    assert f"rank {idn.rank} of {n}" in md
+    assert f"The data determine {idn.rank} independent combinations of the {n}" in md
+    assert f"{idn.count(NOT_OBSERVABLE)} not at all" in md
+    assert f"{idn.count(IDENTIFIABLE)} are determined individually" in md
+    assert f"{idn.count(COMBINED)} only in combination" in md
+    assert "da2–da4, dal1–dal5 of every leg" in md         # not observable, compactly
+    assert "cannot hold" in md and "123" in md and "60 scalar measurements" in md
+    for head in ("## Table III", "## Table IV", "## Table V", "## Identifiability",
+                 "## Timings"):
+        assert head in md
+    # the statement comes first after the header table
+    assert md.index("What the data determine") < md.index("Table III")
+    for note in cal.notes:
+        assert f"> **Note:** {note}" in md or f"> **WARNING:** {note}" in md
+    # every parameter has a Table III row, with its unit
+    for name in cal.estimate.names:
+        assert re.search(rf"^\| {name} \| -?\d+\.\d{{4}} \| .* \| (mm|deg) \|", md, re.M), name
+    # Table IV: 4 decimals in degrees, held-out column for LOGO
+    assert "held-out α (deg)" in md and "nominal γ (deg)" in md
+    g = np.rad2deg(cal.dataset.attitudes[0, 0, 2])
+    assert f"{g:.4f}" in md
+    # Table V carries in-sample and held-out rows and the geodesic
+    assert "p1 geodesic (deg)" in md and "p2 δγ (deg)" in md
+    assert md.count("| held-out (LOGO) | after (map) |") == 3
+    rms = cal.validation.out_after.rms[1, 2]
+    assert f"{rms:.4f}" in md
+    for f in FIGURE_FILES.values():
+        assert f"]({f})" in md
+
+
+def test_html_self_contained(report_dir):
+    out, _ = report_dir
+    text = (out / "report.html").read_text(encoding="utf-8")
+    assert text.startswith("<!DOCTYPE html>")
+    refs = re.findall(r"""(?:src|href)\s*=\s*["']?([^"' >]+)""", text, re.I)
+    assert refs
+    for ref in refs:
+        assert not re.match(r"(https?:)?//", ref, re.I), ref
+        assert ref.startswith(("data:image/png;base64,", "#")), ref[:40]
+    assert not re.search(r"url\(\s*['\"]?(https?:)?//", text)
+    assert "<script" not in text.lower() and "@import" not in text
+    assert text.count('src="data:image/png;base64,') == len(FIGURE_FILES)
+    assert "Table III" in text and "Table IV" in text and "Table V" in text
+    assert 'class="warning' in text
+
+
+def test_html_statement_matches_markdown(cal, report_dir):
+    out, _ = report_dir
+    html_text = (out / "report.html").read_text(encoding="utf-8")
+    idn = cal.identifiability
+    assert f"rank {idn.rank} of {len(idn.names)}" in html_text
+
+
+def test_base_method_condition_warning_is_prominent(cal, tmp_path):
+    # A `base` run on badly conditioned data, as identify.estimate reports it.
+    warning = ("the base parameter set is badly conditioned on this data (condition number "
+               "3e+06): measurement noise is amplified by up to that factor in the estimate")
+    idn = cal.identifiability
+    est = dataclasses.replace(cal.estimate, method="base", warnings=(warning,),
+                              estimated=np.isin(cal.estimate.names, idn.base))
+    c = dataclasses.replace(cal, estimate=est, notes=(warning, *cal.notes),
+                            identifiability=dataclasses.replace(idn, condition=3e6))
+    write_report(c, tmp_path)
+    md = (tmp_path / "report.md").read_text(encoding="utf-8")
+    html_text = (tmp_path / "report.html").read_text(encoding="utf-8")
+    assert f"> **WARNING:** {warning}" in md
+    assert md.index("What the data determine") < md.index(warning) < md.index("Not observable (")
+    assert md.count(warning) == 1                      # notes and warnings not duplicated
+    assert 'class="warning severe"' in html_text
+    assert html_text.index("warning severe") < html_text.index('<h2 id="table3"')
+    assert "fixed at 0" in md                           # parameters outside the base set
+
+
+def test_missing_folder_and_bad_law(cal, tmp_path):
+    with pytest.raises(InputError, match="folder does not exist"):
+        write_report(cal, tmp_path / "nope")
+    with pytest.raises(InputError, match="unknown gait law"):
+        write_report(cal, tmp_path, trajectory_law="moonwalk")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_compact_names():
+    names = parameter_names(2)
+    sel = [n for n in names if n.split("_")[0] in {"da2", "da3", "da4", "dal1", "dal2", "dal3",
+                                                  "dal4", "dal5"}]
+    assert compact_names(sel, names) == "da2–da4, dal1–dal5 of every leg"
+    assert compact_names([], names) == "none"
+    assert compact_names(["dL_11", "dl_11", "dd_2"], names) == "leg 11: dL, dl; dd_2"
+    one = parameter_names(1)
+    assert compact_names([n for n in one if n.startswith("db_")], one) == "db of every leg"
+
+
+def test_plot_helpers_standalone(tmp_path):
+    names = parameter_names(1)
+    v = np.linspace(-1e-3, 1e-3, len(names))
+    classes = [IDENTIFIABLE, COMBINED, NOT_OBSERVABLE] * (len(names) // 3)
+    plot_errors(tmp_path / "e.png", names, v, np.abs(v), classes)
+    assert imread(tmp_path / "e.png").shape[:2] == (8 * DPI, 14 * DPI)
+    err = np.deg2rad(np.random.default_rng(0).normal(0, 0.1, (5, 1, 3)))
+    plot_attitude_errors(tmp_path / "a.png", np.arange(1, 6), err, err / 10, err / 5)
+    assert imread(tmp_path / "a.png").shape[:2] == (round(3.6 * DPI), 15 * DPI)
+    plot_spectrum(tmp_path / "s.png", np.r_[np.logspace(3, -2, 10), 1e-12, 0.0], 10, 1e-7)
+    assert imread(tmp_path / "s.png").shape[:2] == (4 * DPI, 8 * DPI)
+    with pytest.raises(ValueError, match="classes"):
+        plot_errors(tmp_path / "x.png", names, v, v, classes[:-1])
+    assert not (tmp_path / "x.png").exists()
+
+
+def _chromium() -> str | None:
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        if path := shutil.which(name):
+            return path
+    return None
+
+
+def test_html_renders_in_chromium(report_dir, tmp_path):
+    exe = _chromium()
+    if exe is None:
+        pytest.skip("chromium not installed: the HTML render test needs a headless browser "
+                    "(apt-get install chromium; .ci/run installs it)")
+    out, _ = report_dir
+    shot = tmp_path / "shot.png"
+    cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+           "--no-first-run", "--disable-background-networking", "--disable-component-update",
+           "--disable-sync", "--hide-scrollbars", f"--user-data-dir={tmp_path / 'profile'}",
+           f"--screenshot={shot}", "--window-size=1200,2000",
+           (out / "report.html").resolve().as_uri()]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    except subprocess.TimeoutExpired:
+        pytest.fail("chromium did not finish rendering report.html within 120 s")
+    assert shot.exists(), f"no screenshot; chromium exit {proc.returncode}: {proc.stderr[-2000:]}"
+    img = imread(shot)
+    assert img.shape[:2] == (2000, 1200)
+    assert img[..., :3].var() > 0
