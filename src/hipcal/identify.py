@@ -444,6 +444,16 @@ class Estimate:
     def names(self) -> tuple[str, ...]:
         return self.errors.names
 
+    def sensor_dict(self) -> dict[str, float]:
+        """Estimated sensor parameters by name (rad, rad/s); empty for ideal sensors."""
+        if self.sensor is None or self.sensor_values is None:
+            return {}
+        return dict(zip(self.sensor.names, map(float, self.sensor_values), strict=True))
+
+    @property
+    def sensor_kind(self) -> str:
+        return self.sensor.kind if self.sensor is not None else "ideal"
+
 
 class _Problem:
     """Residuals in scaled variables, one FK per distinct x.
@@ -543,7 +553,8 @@ def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
              noise_deg: float = DEFAULT_NOISE_DEG, start: ErrorParameters | None = None,
              paper_iterations: int = 7, paper_lambda: float = 1.0, max_nfev: int = 200,
              ident: Identifiability | None = None, tol: float = 1e-10,
-             covariance: bool = True, sensor: str = "ideal") -> Estimate:
+             covariance: bool = True, sensor: str = "ideal",
+             fix_machine: bool = False) -> Estimate:
     """Estimate the error parameters from attitude measurements (SPEC §7.4).
 
     Parameters
@@ -572,6 +583,9 @@ def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
         Attitude sensor model (SPEC §7.7); other than ideal needs ``method="map"``.
         The sensor parameters are estimated with the machine and returned in
         ``sensor_values``; they are never part of ``errors``.
+    fix_machine : bool
+        Hold the machine at ``start`` and estimate the sensor parameters only (what
+        the nominal machine looks like once the sensors' unknowns are accounted for).
 
     Raises
     ------
@@ -614,7 +628,7 @@ def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
                 f"{ident.condition:.2g}): measurement noise is amplified by up to that factor "
                 "in the estimate; prefer --method map, or measure better-spread poses")
     else:
-        free = np.ones(len(names), dtype=bool)
+        free = np.full(len(names), not fix_machine)
     prob = _Problem(machine, dataset, free, noise, prior=(method == "map"), x_fixed=x0,
                     layout=layout)
     s0 = (_initial_headings(machine, dataset, layout, ErrorParameters(names, x0 * sp))
