@@ -258,9 +258,9 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     notes = list(est.warnings) + _sensor_notes(dataset, sensor, idn, frame) + failed
     unpredicted = int((dataset.measured & ~np.isfinite(val.predicted_out).all(axis=2)).sum())
     if validation is None and unpredicted:
-        notes.append(f"{unpredicted} held-out (group, platform) predictions failed: the model "
-                     "refitted without that group cannot reach it; the held-out metrics "
-                     "leave them out, which flatters them")
+        notes.append(f"{unpredicted} held-out (group, platform) predictions failed: the refit "
+                     "without that group did not converge or cannot reach it; the held-out "
+                     "metrics leave them out, which flatters them")
     if skipped:
         notes.append(f"comparison method(s) {', '.join(skipped)} not run: they have no sensor "
                      "model")

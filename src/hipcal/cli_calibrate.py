@@ -121,6 +121,9 @@ def write_folder(out: Path, write: Callable[[Path], None]) -> None:
     parent = out.resolve().parent
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
     try:
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o777 & ~mask)   # mkdtemp makes 0700; give the usual mode
         write(tmp)
         old = None
         if out.exists():

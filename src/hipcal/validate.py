@@ -15,7 +15,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hipcal.data import Dataset
-from hipcal.errors import SolveError
+from hipcal.errors import InputError, SolveError
 from hipcal.identify import DEFAULT_NOISE_DEG, Estimate, estimate, rotation_log
 from hipcal.kinematics import forward_kinematics
 from hipcal.machine import Machine
@@ -147,9 +147,16 @@ def leave_one_group_out(machine: Machine, dataset: Dataset, full: Estimate, *,
         # Only `base` needs the analysis of the training set itself (its base set).
         ident = None if full.method == "base" else full.identifiability
         # Predictions need ~1e-6 deg, not the full fit's tolerance; no covariance needed.
-        est = estimate(machine, train, full.method, noise_deg=noise_deg, start=start,
-                       ident=ident, tol=1e-8, covariance=False, sensor=full.sensor_kind,
-                       **options)
+        try:
+            est = estimate(machine, train, full.method, noise_deg=noise_deg, start=start,
+                           ident=ident, tol=1e-8, covariance=False, sensor=full.sensor_kind,
+                           **options)
+        except InputError as exc:
+            # The refit itself failed (e.g. `base` on too few groups): that group has no
+            # held-out prediction; the calibration notes count such groups.
+            log.info("leave-one-group-out: refit without group %s failed: %s",
+                     dataset.group[k], exc)
+            continue
         # A refit that cannot reach the held-out group leaves it NaN: the metrics count
         # only predicted groups (AttitudeMetrics.n) and the report says how many.
         out[k] = predict_attitudes(machine, est.errors, dataset.subset([k]),
