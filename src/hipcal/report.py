@@ -427,6 +427,53 @@ def _identifiability(cal: Calibration) -> list[_Block]:
                     f"{len(idn.names)} (dotted).")]
 
 
+def _sensors(cal: Calibration) -> list[_Block]:
+    """Attitude sensor model (SPEC §7.7): what was assumed, estimated and what remains."""
+    est, P = cal.estimate, cal.dataset.n_platforms
+    blocks: list[_Block] = [_Heading(2, "Attitude sensors", "sensors")]
+    if cal.sensor == "ideal":
+        blocks.append(_Para(
+            "Sensor model: **ideal** (the paper's assumption). The IMU readings are taken as "
+            "the platforms' true attitudes: mounting errors are assumed zero and cannot be "
+            "seen in the data, and any mount rotation goes straight into the compensated "
+            "commands. The absolute-frame uncertainty below holds only under that assumption."))
+    else:
+        blocks.append(_Para(
+            f"Sensor model: **{cal.sensor}**. Per IMU a mount rotation (prior std 2 deg per "
+            "angle) and a heading per run (flat prior) are estimated with the machine as "
+            "nuisance parameters; they are reported here and never used for compensation. "
+            "Reference rows enter as absolute attitudes with their own sigma."))
+        rows = [[n, _f(_deg(v)), _f(_deg(sd)), "deg/s" if n.startswith("drift") else "deg"]
+                for n, v, sd in zip(est.sensor.names, est.sensor_values, est.sensor_std,
+                                    strict=True)]
+        blocks.append(_Table("Estimated sensor parameters (posterior std).",
+                             ["parameter", "value", "posterior std", "unit"], rows,
+                             ["l", "r", "r", "l"]))
+        idn = cal.identifiability
+        if idn.rank_ideal is not None:
+            blocks.append(_Para(f"With ideal sensors these data would determine "
+                                f"{idn.rank_ideal} combinations of the machine parameters; "
+                                f"with this sensor model they determine {idn.rank}."))
+    if cal.frame_uncertainty_deg is not None:
+        refs = [int((cal.dataset.reference & cal.dataset.measured[:, j]).sum())
+                for j in range(P)]
+        rows = [[f"platform {j + 1}", *(_f(x) for x in cal.frame_uncertainty_deg[j]),
+                 str(refs[j])] for j in range(P)]
+        blocks.append(_Table(
+            "Uncertainty of the absolute platform frame after calibration (1 sigma at home, "
+            "propagated from the posterior covariance).",
+            ["platform", "α (deg)", "β (deg)", "γ (deg)", "reference rows"], rows,
+            ["l", "r", "r", "r", "r"]))
+        if cal.sensor != "ideal" and not all(refs):
+            blocks.append(_Warning(
+                "IMU data alone cannot fix the absolute platform frame (a mount rotation is "
+                "indistinguishable from a rotation of the S-joint triangle, a per-run heading "
+                "from a common rotation about Z). One reference row per platform at the home "
+                "pose (a fixture pins one platform at a time; reference = 1, sigma_deg 0.01) "
+                "removes this uncertainty.", severe=True))
+    return blocks
+
+
 def _timings(cal: Calibration) -> list[_Block]:
     rows = [[k, f"{v:.3f}"] for k, v in cal.timings.items()]
     rows.append(["total", f"{sum(cal.timings.values()):.3f}"])
@@ -665,6 +712,7 @@ def write_report(cal: Calibration, out_dir: str | Path, *,
     blocks += _table_iii(cal)
     blocks += _table_iv(cal)
     blocks += _table_v(cal)
+    blocks += _sensors(cal)
     blocks += _identifiability(cal)
     blocks += fig_blocks
     blocks += _timings(cal)
