@@ -578,7 +578,7 @@ def _run_animate(args: argparse.Namespace) -> int:
             end = "\n" if frame == total else ""
             print(f"\rhipcal animate: frame {frame}/{total}", end=end, file=sys.stderr,
                   flush=True)
-        elif frame == total or frame == 1 or frame % max(1, total // 10) == 0:
+        elif frame == total or frame * 10 // total != (frame - 1) * 10 // total:
             print(f"hipcal animate: frame {frame}/{total}", file=sys.stderr, flush=True)
 
     animate(args.output, model.machine, model.errors, t, att, fps=args.fps, progress=progress,

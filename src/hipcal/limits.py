@@ -372,6 +372,8 @@ class LimitMargin:
         Leg ("leg 12"), module ("module 2") or platform ("platform 1") of that case.
     exceeded : int
         Number of (sample, leg/module/platform) cases outside the range.
+    magnitude : bool
+        The range applies to the absolute value (velocity, acceleration).
     """
 
     name: str
@@ -385,13 +387,16 @@ class LimitMargin:
     t_s: float | None
     where: str
     exceeded: int
+    magnitude: bool = False
 
     @property
     def limited(self) -> bool:
         return self.lower is not None or self.upper is not None
 
     def allowed(self) -> str:
-        """The allowed range as text ("<= 30", ">= 0.02", "450..800", "-")."""
+        """The allowed range as text ("<= 30", ">= 0.02", "450..800", "|value| <= 200", "-")."""
+        if self.magnitude and self.upper is not None:
+            return f"|value| <= {self.upper:g}"
         if self.lower is not None and self.upper is not None:
             return f"{self.lower:g}..{self.upper:g}"
         if self.upper is not None:
@@ -566,7 +571,7 @@ def _row(name: str, unit: str, values: np.ndarray, labels: Sequence[str], t: np.
                         sample=None if k is None else int(k[0]),
                         t_s=None if k is None else float(t[k[0]]),
                         where="" if k is None else labels[int(k[1])],
-                        exceeded=int(bad.sum()))
+                        exceeded=int(bad.sum()), magnitude=magnitude)
     allowed = shown.allowed()
     viol = [Violation(int(n), float(t[n]), labels[int(c)], name, float(v[n, c]), allowed, unit,
                       "" if notes is None else str(notes[n, c]))
@@ -668,7 +673,7 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
         _row("reachability", "mm", legcat("reach_margin"), legs, t, 0.0, None,
              extra_bad=status != OK, notes=notes),
         _row("S-joint rotation", "deg", deg(legcat("s_angle")), legs, t, None,
-             math.degrees(machine.s_joint_limit)),
+             round(math.degrees(machine.s_joint_limit), 12)),
         _row("U-joint deflection", "deg", deg(legcat("u_deflection")), legs, t, None,
              lim.u_joint_limit_deg),
         _row("U-joint theta1", "deg", deg(legcat("theta1")), legs, t, None, None),

@@ -1,0 +1,449 @@
+"""Tests of hipcal.limits and of `hipcal check` / `hipcal trajectory --force`."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hipcal.chain import euler_matrix
+from hipcal.cli import main
+from hipcal.csvio import read_table
+from hipcal.errors import InputError
+from hipcal.kinematics import OK, inverse_kinematics
+from hipcal.limits import (
+    LIMIT_NAMES,
+    check_trajectory,
+    joint_usage,
+    mean_gait_attitude,
+    module_rates,
+    socket_axes,
+    u_neutral_axes,
+)
+from hipcal.machine import default_machine, machine_to_toml, write_machine
+from hipcal.motion import gait_attitudes, random_attitudes, sample_times, trajectory
+from hipcal.params import ErrorParameters, Model, prior_std, write_model
+
+MOD = ("L1_mm", "L2_mm", "L3_mm")
+
+
+def _gait(law: str = "iso14242-paper", rate: float = 100.0, f: float = 1.0):
+    t = sample_times(rate, 1.0, f)
+    return t, gait_attitudes(t, law, f)
+
+
+def _machine(**limits):
+    m = default_machine()
+    return m.with_changes(limits=dataclasses.replace(m.limits, **limits))
+
+
+def _random_errors(seed: int = 7, scale: float = 1.0) -> ErrorParameters:
+    m = default_machine()
+    z = ErrorParameters.zeros(2)
+    rng = np.random.default_rng(seed)
+    return z.with_values(scale * rng.normal(size=len(z.names)) * prior_std(m))
+
+
+# ----------------------------------------------------------------------------------------
+# definitions
+
+
+def test_mean_gait_attitude_is_the_law_offsets():
+    np.testing.assert_allclose(np.rad2deg(mean_gait_attitude()), [1.5, -4.0, 3.5], atol=1e-12)
+
+
+def test_axes_are_the_levers_at_the_mean_attitude():
+    """At the mean gait attitude the S rotation and U deflection vanish by definition."""
+    m = default_machine()
+    sock = socket_axes(m)
+    np.testing.assert_allclose(np.linalg.norm(sock, axis=1), 1.0, atol=1e-12)
+    for j in (1, 2):
+        np.testing.assert_allclose(u_neutral_axes(m, j), u_neutral_axes(m, 1), atol=1e-12)
+        u = joint_usage(m, None, mean_gait_attitude()[None], platform=j)
+        np.testing.assert_allclose(u.s_angle, 0.0, atol=1e-7)
+        np.testing.assert_allclose(u.u_deflection, 0.0, atol=1e-7)
+    # Levers point down from the S joint to its U joint (slider below).
+    assert np.all(sock[:, 2] < -0.5)
+
+
+def _ideal_levers(m, att):
+    """S->U unit vectors in the platform frame, ideal vector model of SPEC §2 (oracle)."""
+    n = att.shape[0]
+    R = np.stack(euler_matrix(att[:, 0], att[:, 1], att[:, 2]), axis=-1).reshape(n, 3, 3)
+    out = np.empty((n, 3, 3))
+    for i in range(3):
+        p = np.array([m.ra * math.cos(m.alpha_o[i]), m.ra * math.sin(m.alpha_o[i]), 0.0])
+        a = np.array([0.0, 0.0, m.h[0]]) + R @ p
+        bx, by = m.rb * math.cos(m.beta_o[i]), m.rb * math.sin(m.beta_o[i])
+        bz = a[:, 2] - np.sqrt(m.l**2 - (a[:, 0] - bx) ** 2 - (a[:, 1] - by) ** 2)
+        b = np.column_stack([np.full(n, bx), np.full(n, by), bz])
+        out[:, i] = np.einsum("nba,nb->na", R, (b - a) / m.l)
+    return out
+
+
+def test_s_angle_matches_the_ideal_vector_model():
+    m = default_machine()
+    att = np.vstack([_gait()[1], random_attitudes(50, seed=4)])
+    u = joint_usage(m, None, att)
+    lev = _ideal_levers(m, att)
+    sock = _ideal_levers(m, mean_gait_attitude()[None])[0]
+    expect = np.arccos(np.clip(np.einsum("nia,ia->ni", lev, sock), -1, 1))
+    np.testing.assert_allclose(u.s_angle, expect, atol=1e-7)
+    np.testing.assert_allclose(socket_axes(m), sock, atol=1e-12)
+
+
+def test_joint_usage_along_the_paper_gait():
+    """SPEC §2: S-joint cone half-angle <= 24 deg, cond(dL/dtheta) 1.1-3.9 along the gait."""
+    m = default_machine()
+    t, att = _gait()
+    for j in (1, 2):
+        u = joint_usage(m, None, att, platform=j)
+        assert (u.status == OK).all()
+        s_max = np.rad2deg(u.s_angle.max())
+        assert 20.0 < s_max <= 24.0 < math.degrees(m.s_joint_limit)
+        cond = 1.0 / u.inv_condition
+        assert 1.05 < cond.min() < 1.2 and 3.7 < cond.max() < 3.95
+        ik = inverse_kinematics(m, None, att, platform=j)
+        np.testing.assert_array_equal(u.theta1, ik.q[..., 1])
+        np.testing.assert_array_equal(u.theta2, ik.q[..., 2])
+        np.testing.assert_allclose(u.modules, ik.modules, atol=0)
+        assert np.all(u.u_deflection < np.deg2rad(15)) and np.all(u.reach_margin > 100)
+
+
+def test_joint_usage_is_vectorised_and_fast():
+    m = default_machine()
+    errors = _random_errors()
+    att = random_attitudes(2000, seed=11)
+    joint_usage(m, errors, att[:3])                       # warm-up (numba cache)
+    t0 = time.perf_counter()
+    u = joint_usage(m, errors, att)
+    elapsed = time.perf_counter() - t0
+    assert elapsed < 1.0, f"joint_usage of 2000 poses took {elapsed:.3f} s"
+    for k in (0, 777, 1999):
+        one = joint_usage(m, errors, att[k:k + 1])
+        np.testing.assert_allclose(one.s_angle[0], u.s_angle[k], atol=1e-12)
+        np.testing.assert_allclose(one.inv_condition[0], u.inv_condition[k], atol=1e-12)
+
+
+def test_errors_change_the_usage_but_not_the_axes():
+    m = default_machine()
+    att = _gait()[1]
+    nominal = joint_usage(m, None, att)
+    model = joint_usage(m, _random_errors(), att)
+    diff = np.abs(model.s_angle - nominal.s_angle).max()
+    assert 1e-5 < diff < np.deg2rad(1.0)
+
+
+def test_unreachable_pose_is_flagged_not_raised():
+    m = default_machine()
+    att = np.deg2rad([[0.0, 0.0, 0.0], [0.0, 0.0, 90.0]])
+    u = joint_usage(m, None, att)
+    assert (u.status[0] == OK).all() and (u.status[1] != OK).all()
+    assert np.isnan(u.s_angle[1]).all() and np.isnan(u.inv_condition[1])
+    assert (u.reach_margin[1] < 0).any()
+
+
+def test_socket_axes_from_the_machine_file(tmp_path):
+    m = _machine(socket_axes=((0.0, 0.0, -1.0),) * 3)
+    np.testing.assert_array_equal(socket_axes(m), [[0, 0, -1]] * 3)
+    path = tmp_path / "m.toml"
+    write_machine(path, m)
+    assert "socket_axes" in path.read_text()
+    u = joint_usage(m, None, mean_gait_attitude()[None])
+    lev = socket_axes(default_machine())
+    np.testing.assert_allclose(u.s_angle[0], np.arccos(-lev[:, 2]), atol=1e-9)
+
+
+def test_module_rates_against_analytic_derivatives():
+    f, n = 1.3, 200
+    period = 1.0 / f
+    t = np.arange(n) * period / n
+    w = 2 * np.pi * f
+    y = np.column_stack([50 * np.sin(w * t + k) for k in range(3)])
+    v, a = module_rates(t, y, period)
+    dv = np.column_stack([50 * w * np.cos(w * t + k) for k in range(3)])
+    da = np.column_stack([-50 * w**2 * np.sin(w * t + k) for k in range(3)])
+    np.testing.assert_allclose(v, dv, atol=1e-3 * np.abs(dv).max())
+    np.testing.assert_allclose(a, da, atol=2e-3 * np.abs(da).max())
+    # Without wrap the ends are one-sided (second order): still close, but not exact.
+    v2, _ = module_rates(t, y)
+    np.testing.assert_allclose(v2, dv, atol=5e-3 * np.abs(dv).max())
+    assert np.abs(v2[0] - v[0]).max() > 0
+    with pytest.raises(InputError):
+        module_rates(t, y, period_s=0.5 * period)
+
+
+# ----------------------------------------------------------------------------------------
+# check_trajectory
+
+
+def test_check_paper_gait_passes_with_margins():
+    m = default_machine()
+    t, att = _gait()
+    r = check_trajectory(m, None, t, att, period_s=1.0)
+    assert r.ok and r.violations == ()
+    assert [x.name for x in r.margins] == list(LIMIT_NAMES)
+    s = r.margin("S-joint rotation")
+    assert s.upper == 30.0 and 6.0 < s.margin < 10.0 and s.where.startswith("leg ")
+    assert s.t_s == t[s.sample]
+    assert r.margin("stroke").margin > 100 and r.margin("conditioning").margin > 0.2
+    assert r.margin("velocity").margin is None            # no limit set: reported only
+    assert set(r.usage) == {1, 2}
+    np.testing.assert_allclose(r.usage[2].attitudes, att, atol=1e-9)
+    text = r.table()
+    for name in LIMIT_NAMES:
+        assert name in text
+
+
+def test_velocity_scales_with_frequency():
+    m = default_machine()
+    r1 = check_trajectory(m, None, *_gait(f=1.0), period_s=1.0)
+    r2 = check_trajectory(m, None, *_gait(rate=200.0, f=2.0), period_s=0.5)
+    np.testing.assert_allclose(r2.velocity, 2 * r1.velocity, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(r2.acceleration, 4 * r1.acceleration, rtol=1e-9, atol=1e-6)
+
+
+@pytest.mark.parametrize("limit, value, name", [
+    ("velocity_mm_s", 200.0, "velocity"),
+    ("acceleration_mm_s2", 1500.0, "acceleration"),
+])
+def test_velocity_and_acceleration_limits_trigger(limit, value, name):
+    t, att = _gait()
+    r = check_trajectory(_machine(**{limit: value}), None, t, att, period_s=1.0)
+    assert not r.ok
+    assert {v.limit for v in r.violations} == {name}
+    row = r.margin(name)
+    assert row.margin < 0 and row.exceeded > 0 and row.where.startswith("module ")
+    first = r.first_violations()[0]
+    assert abs(first.value) > value and first.leg.startswith("module ")
+    # A generous limit passes.
+    assert check_trajectory(_machine(**{limit: 10 * value}), None, t, att, period_s=1.0).ok
+
+
+def test_s_joint_limit_triggers_with_sample_time_and_leg():
+    m = default_machine().with_changes(s_joint_limit=math.radians(10.0))
+    t, att = _gait()
+    r = check_trajectory(m, None, t, att, period_s=1.0)
+    assert not r.ok
+    v = r.first_violations()[0]
+    assert v.limit == "S-joint rotation" and v.value > 10.0
+    assert re.fullmatch(r"leg [12][123]", v.leg)
+    assert v.t_s == t[v.sample]
+    assert "t = " in v.message() and v.leg in v.message()
+    u = r.usage[int(v.leg[4])]
+    assert np.rad2deg(u.s_angle[v.sample, int(v.leg[5]) - 1]) == pytest.approx(v.value)
+
+
+def test_conditioning_and_stroke_limits_trigger():
+    t, att = _gait()
+    r = check_trajectory(_machine(min_condition_inverse=0.5), None, t, att, period_s=1.0)
+    assert {v.limit for v in r.violations} == {"conditioning"}
+    assert r.first_violations()[0].leg in ("platform 1", "platform 2")
+    r = check_trajectory(_machine(stroke_mm=(600.0, 800.0)), None, t, att, period_s=1.0)
+    assert {v.limit for v in r.violations} == {"stroke"}
+    assert r.margin("stroke").minimum < 600.0
+
+
+def test_u_joint_limit():
+    t, att = _gait()
+    assert check_trajectory(_machine(u_joint_limit_deg=15.0), None, t, att).ok
+    r = check_trajectory(_machine(u_joint_limit_deg=5.0), None, t, att)
+    assert {v.limit for v in r.violations} == {"U-joint deflection"}
+
+
+def test_unreachable_sample_is_a_reachability_violation():
+    m = default_machine()
+    att = np.deg2rad([[0.0, 0.0, 0.0], [0.0, 0.0, 90.0], [0.0, 0.0, 5.0]])
+    r = check_trajectory(m, None, np.arange(3) * 0.1, att)
+    assert not r.ok
+    first = r.first_violations()[0]
+    assert first.limit == "reachability" and first.sample == 1
+    assert "unreachable" in first.note
+
+
+def test_platform_2_is_checked_where_it_goes():
+    """With errors, platform 2 does not reach platform 1's attitude: FK places it."""
+    m = default_machine()
+    errors = _random_errors(scale=3.0)
+    t, att = _gait(rate=20.0)
+    r = check_trajectory(m, errors, t, att, period_s=1.0)
+    np.testing.assert_allclose(r.usage[1].attitudes, att, atol=0)
+    gap = np.abs(r.usage[2].attitudes - att).max()
+    assert gap > 1e-4
+    # The commands that platform 2 sees are the same module displacements.
+    np.testing.assert_allclose(r.usage[2].modules, r.modules, atol=1e-7)
+    # Given commands: the same result.
+    r2 = check_trajectory(m, errors, t, att, modules=r.modules, period_s=1.0)
+    np.testing.assert_allclose(r2.usage[1].s_angle, r.usage[1].s_angle, atol=1e-9)
+    np.testing.assert_allclose(r2.usage[2].s_angle, r.usage[2].s_angle, atol=1e-9)
+
+
+def test_one_platform_machine():
+    m = default_machine().with_changes(h=(899.0,))
+    t, att = _gait(rate=20.0)
+    r = check_trajectory(m, None, t, att, period_s=1.0)
+    assert r.ok and set(r.usage) == {1}
+    assert "leg 2" not in r.table()
+
+
+def test_bad_check_input():
+    m = default_machine()
+    t, att = _gait(rate=10.0)
+    with pytest.raises(InputError):
+        check_trajectory(m, None, t[:-1], att)
+    with pytest.raises(InputError):
+        check_trajectory(m, None, t[::-1], att)
+    with pytest.raises(InputError):
+        check_trajectory(m, None, t, att, platforms=(3,))
+
+
+# ----------------------------------------------------------------------------------------
+# CLI: hipcal check
+
+
+def test_cli_check_paper_gait_passes(capsys):
+    assert main(["check"]) == 0
+    out, err = capsys.readouterr()
+    assert err == ""
+    assert "within all limits" in out
+    for name in LIMIT_NAMES:
+        assert name in out
+    row = next(line for line in out.splitlines() if line.startswith("S-joint rotation"))
+    assert "<= 30" in row and " ok" in row
+    assert main(["check", "--trajectory", "paper-table-iv", "--frequency-hz", "1.2"]) == 0
+    assert main(["check", "paper-table-iv", "--rate-hz", "50"]) == 0
+
+
+def _flipped_toml(tmp_path: Path, module: int) -> Path:
+    text = machine_to_toml(default_machine())
+    beta = [-60.0, 60.0, 180.0]
+    old = f"beta_o_deg = {beta!r}"
+    assert old in text
+    beta[module - 1] += 180.0
+    path = tmp_path / f"flip{module}.toml"
+    path.write_text(text.replace(old, f"beta_o_deg = {beta!r}"), encoding="utf-8")
+    return path
+
+
+@pytest.mark.parametrize("module", [1, 2, 3])
+def test_cli_check_flipped_module_azimuth_is_rejected(tmp_path, capsys, module):
+    """A module azimuth flipped by 180 deg: the home pose is out of the levers' reach."""
+    path = _flipped_toml(tmp_path, module)
+    assert main(["check", "--machine", str(path)]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1
+    assert path.name in err and f"leg 1{module}" in err and "unreachable" in err
+
+
+def test_cli_check_small_geometry_error_exceeds_a_limit(tmp_path, capsys):
+    """A socket axis 25 deg off loads fine but exceeds the S-joint limit: exit 3."""
+    sock = socket_axes(default_machine())
+    c, s = math.cos(math.radians(25.0)), math.sin(math.radians(25.0))
+    tilt = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    axes = [list(a) for a in sock]
+    axes[1] = list(tilt @ sock[1])
+    m = _machine(socket_axes=tuple(tuple(a) for a in axes))
+    path = tmp_path / "sock.toml"
+    write_machine(path, m)
+    assert main(["check", "--machine", str(path)]) == 3
+    out, err = capsys.readouterr()
+    lines = err.splitlines()
+    assert len(lines) == 1
+    hit = re.search(r"S-joint rotation exceeded at t = ([0-9.]+) s \(sample (\d+)\), "
+                    r"leg (\d\d): ([0-9.]+) deg, allowed <= 30 deg", lines[0])
+    assert hit, lines[0]
+    assert hit[3] in ("12", "22")
+    t = float(hit[1])
+    assert t == pytest.approx((int(hit[2]) - 1) / 100)
+    assert "LIMITS EXCEEDED" in out and "EXCEEDED (" in out
+
+
+def test_cli_check_s_limit_10_deg(tmp_path, capsys):
+    path = tmp_path / "s10.toml"
+    write_machine(path, default_machine().with_changes(s_joint_limit=math.radians(10.0)))
+    assert main(["check", "--machine", str(path)]) == 3
+    out, err = capsys.readouterr()
+    assert err.startswith("hipcal: S-joint rotation exceeded at t = 0 s (sample 1), leg 11")
+    assert "S-joint rotation" in out
+
+
+def test_cli_check_velocity_limits_from_the_machine_file(tmp_path, capsys):
+    path = tmp_path / "v.toml"
+    write_machine(path, _machine(velocity_mm_s=250.0, acceleration_mm_s2=2000.0))
+    assert main(["check", "--machine", str(path)]) == 3
+    err = capsys.readouterr().err.splitlines()
+    assert [e.split(" exceeded")[0] for e in err] == ["hipcal: velocity", "hipcal: acceleration"]
+    assert all("module " in e and "t = " in e for e in err)
+    # Half the frequency: a quarter of the acceleration, half the velocity: within limits.
+    assert main(["check", "--machine", str(path), "--frequency-hz", "0.5"]) == 0
+
+
+def test_cli_check_trajectory_file_and_model(tmp_path, capsys):
+    t = np.arange(20) / 20
+    deg = np.rad2deg(gait_attitudes(t))
+    src = tmp_path / "t.csv"
+    src.write_text("t_s,alpha_deg,beta_deg,gamma_deg\n" + "".join(
+        f"{tk},{a},{b},{g}\n" for tk, (a, b, g) in zip(t, deg, strict=True)))
+    model = tmp_path / "model.json"
+    write_model(model, Model(default_machine(), _random_errors()))
+    assert main(["check", str(src), "--model", str(model)]) == 0
+    assert "t.csv: 20 samples" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["check", "paper-table-iv", "--trajectory", "iso14242-paper"], "not both"),
+    (["check", "nope.csv"], "nope.csv"),
+    (["check", "--frequency-hz", "0"], "--frequency-hz"),
+])
+def test_cli_check_bad_input_exit_2(argv, text, capsys):
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1 and text in err
+
+
+# ----------------------------------------------------------------------------------------
+# CLI: hipcal trajectory refuses commands that exceed a limit
+
+
+def test_cli_trajectory_refuses_without_force(tmp_path, capsys):
+    path = tmp_path / "s10.toml"
+    write_machine(path, default_machine().with_changes(s_joint_limit=math.radians(10.0)))
+    out = tmp_path / "cmd.csv"
+    out.write_text("keep me\n")
+    assert main(["trajectory", "--machine", str(path), "-o", str(out)]) == 3
+    stdout, err = capsys.readouterr()
+    assert stdout == ""
+    assert "S-joint rotation exceeded at t = " in err and "--force" in err
+    assert out.read_text() == "keep me\n"
+    # --force writes them, with a warning.
+    assert main(["trajectory", "--machine", str(path), "-o", str(out), "--force"]) == 0
+    stdout, err = capsys.readouterr()
+    assert "warning: S-joint rotation exceeded" in err
+    table = read_table(out)
+    assert len(table) == 100 and table.header[:4] == ("t_s", *MOD)
+
+
+def test_cli_trajectory_stroke_is_checked_by_the_limits(tmp_path, capsys):
+    path = tmp_path / "narrow.toml"
+    write_machine(path, _machine(stroke_mm=(600.0, 800.0)))
+    assert main(["trajectory", "--machine", str(path), "-o", str(tmp_path / "x.csv")]) == 3
+    assert "stroke exceeded" in capsys.readouterr().err
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_cli_trajectory_checks_compensated_commands(tmp_path, capsys):
+    """--platform both: the written commands are what the check saw (both platforms)."""
+    assert main(["trajectory", "--platform", "both", "--rate-hz", "10"]) == 0
+    out, err = capsys.readouterr()
+    assert err == ""
+    table = read_table("t", text=out)
+    modules = np.column_stack([table.column(c) for c in MOD])
+    tr = trajectory("iso14242-paper", rate_hz=10)
+    r = check_trajectory(default_machine(), None, tr.t_s, tr.attitudes, modules=modules,
+                         period_s=1.0)
+    assert r.ok
