@@ -256,8 +256,9 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     frame = (np.rad2deg(frame_uncertainty(machine, est)) if est.covariance is not None
              else None)
     notes = list(est.warnings) + _sensor_notes(dataset, sensor, idn, frame) + failed
-    unpredicted = int((dataset.measured & ~np.isfinite(val.predicted_out).all(axis=2)).sum())
-    if validation is None and unpredicted:
+    held_measured = np.isfinite(val.heldout_measured).all(axis=2)
+    unpredicted = int((held_measured & ~np.isfinite(val.predicted_out).all(axis=2)).sum())
+    if unpredicted:
         notes.append(f"{unpredicted} held-out (group, platform) predictions failed: the refit "
                      "without that group did not converge or cannot reach it; the held-out "
                      "metrics leave them out, which flatters them")
