@@ -1,0 +1,315 @@
+"""``hipcal calibrate``, ``hipcal simulate`` and ``hipcal identifiability`` (SPEC §11).
+
+Called through ``hipcal.cli.main([...])`` in a temporary working directory.
+``hipcal calibrate`` needs :mod:`hipcal.report`; the tests that run it skip (with
+that reason) only while that module does not exist yet.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hipcal.bundled import example_path
+from hipcal.cli import main
+from hipcal.data import read_dataset
+from hipcal.machine import default_machine
+from hipcal.params import read_model
+from hipcal.simulate import random_errors
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def _report():
+    pytest.importorskip("hipcal.report", reason="hipcal.report (the report writer) is not "
+                                                "written yet; hipcal calibrate needs it")
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file()}
+
+
+def _run(capsys, argv):
+    code = main(argv)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+# ----------------------------------------------------------------------------------------
+# successful runs
+
+
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory):
+    """``hipcal calibrate`` with no arguments, run once for the module."""
+    _report()
+    import contextlib
+    import io
+    import os
+
+    cwd = tmp_path_factory.mktemp("calibrate-default")
+    old = os.getcwd()
+    out, err = io.StringIO(), io.StringIO()
+    try:
+        os.chdir(cwd)
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = main(["calibrate"])
+    finally:
+        os.chdir(old)
+    return code, out.getvalue(), err.getvalue(), cwd
+
+
+def test_calibrate_without_arguments_writes_hipcal_out(default_run):
+    code, out, err, cwd = default_run
+    assert code == 0, err
+    folder = cwd / "hipcal-out"
+    assert folder.is_dir()
+    for name in ("model.json", "report.md", "report.html"):
+        assert (folder / name).is_file() and (folder / name).stat().st_size > 0, name
+    pngs = sorted(folder.glob("*.png"))
+    # Fig. 4, Fig. 6, Fig. 7 and the singular-value spectrum (SPEC §9)
+    assert len(pngs) >= 4, [p.name for p in pngs]
+    for p in pngs:
+        assert p.read_bytes()[:8] == PNG, p.name
+    # nothing else left behind in the working directory (no temporary folders)
+    assert sorted(p.name for p in cwd.iterdir()) == ["hipcal-out"]
+
+
+def test_calibrate_without_arguments_model_and_summary(default_run):
+    code, out, err, cwd = default_run
+    model = read_model(cwd / "hipcal-out" / "model.json")
+    assert model.calibration["method"] == "map"
+    assert model.calibration["rank"] == 54
+    assert model.calibration["groups"] == 10
+    assert len(model.errors.names) == 123
+    # the summary: rank, method, before -> after in-sample and held-out
+    assert "rank 54" in out
+    assert "method: map" in out
+    assert "in-sample" in out and "held-out" in out and "->" in out
+    for j in (1, 2):
+        assert f"platform {j}" in out
+    # the calibrated model is far better than the nominal one on the bundled data
+    m = model.calibration["metrics"]
+    for j in (1, 2):
+        before = m["in_sample"]["before"][f"platform{j}"]["rms_deg"]
+        after = m["in_sample"]["after"][f"platform{j}"]["rms_deg"]
+        assert max(after.values()) < 0.01 < max(before.values())
+    report = (cwd / "hipcal-out" / "report.md").read_text(encoding="utf-8")
+    assert "54" in report and "123" in report
+    html = (cwd / "hipcal-out" / "report.html").read_text(encoding="utf-8")
+    assert "data:image/png;base64," in html
+    # self-contained: nothing loaded from the network
+    assert re.search(r"""src\s*=\s*["']https?:""", html) is None
+    assert re.search(r"""<link[^>]+href\s*=\s*["']https?:""", html) is None
+
+
+def test_calibrate_paper_example_says_30_measurements(capsys, tmp_path, monkeypatch):
+    _report()
+    monkeypatch.chdir(tmp_path)
+    code, out, err = _run(capsys, ["calibrate", "--example", "paper", "--compare", "none"])
+    assert code == 0, err
+    assert "30 scalar" in out
+    report = (tmp_path / "hipcal-out" / "report.md").read_text(encoding="utf-8")
+    assert "30 scalar" in report
+    model = read_model(tmp_path / "hipcal-out" / "model.json")
+    assert model.calibration["scalar_measurements"] == 30
+    assert model.calibration["groups"] == 5
+
+
+def test_calibrate_replaces_an_earlier_hipcal_output(capsys, tmp_path, monkeypatch):
+    _report()
+    monkeypatch.chdir(tmp_path)
+    old = tmp_path / "hipcal-out"
+    old.mkdir()
+    (old / "report.md").write_text("old report\n")
+    (old / "stale.png").write_bytes(b"stale")
+    code, out, err = _run(capsys, ["calibrate", "--example", "paper", "--compare", "none"])
+    assert code == 0, err
+    assert (old / "report.md").read_text() != "old report\n"
+    assert not (old / "stale.png").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["hipcal-out"]
+
+
+def test_simulate_writes_dataset_and_truth(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, out, err = _run(capsys, ["simulate", "--random-errors", "--seed", "4", "--poses",
+                                   "gait:6", "--repeats", "3", "-o", "sim.csv"])
+    assert code == 0, err
+    assert "sim.csv" in out
+    ds = read_dataset(tmp_path / "sim.csv", 2)
+    assert ds.n_groups == 6 and ds.n_rows == 18
+    np.testing.assert_array_equal(ds.repeats, 3)
+    truth = read_model(tmp_path / "sim-truth.json")
+    m = default_machine()
+    np.testing.assert_allclose(truth.errors.values, random_errors(m, 4).values, rtol=1e-12,
+                               atol=1e-15)
+    assert truth.simulation["poses"] == "gait:6"
+    assert truth.simulation["seed"] == 4
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sim-truth.json", "sim.csv"]
+    # ... and the simulated dataset round-trips into a calibration-ready dataset
+    code, out, err = _run(capsys, ["identifiability", "sim.csv"])
+    assert code == 0, err
+    assert "rank" in out
+
+
+def test_simulate_with_errors_file_and_one_platform(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert _run(capsys, ["simulate", "--random-errors", "--seed", "1", "--poses", "gait:2",
+                         "-o", "a.csv", "--truth", "t.json"])[0] == 0
+    code, out, err = _run(capsys, ["simulate", "--errors", "t.json", "--poses", "gait:3",
+                                   "--platforms", "1", "--noise-deg", "0", "--noise-mm", "0",
+                                   "-o", "b.csv"])
+    assert code == 0, err
+    ds = read_dataset(tmp_path / "b.csv", 2)
+    assert ds.measured[:, 0].all() and not ds.measured[:, 1].any()
+    truth = read_model(tmp_path / "b-truth.json")
+    np.testing.assert_allclose(truth.errors.values, read_model(tmp_path / "t.json").errors.values)
+
+
+def test_identifiability_random50_prints_rank_54(capsys):
+    code, out, err = _run(capsys, ["identifiability", "--poses", "random:50"])
+    assert code == 0, err
+    assert "rank 54 of 123" in out
+    assert "300 scalar measurements" in out
+    code, out, err = _run(capsys, ["identifiability", "--poses", "gait:10", "--all"])
+    assert code == 0, err
+    assert "rank 54 of 123" in out
+    assert "dal1_11" in out and "not observable" in out
+
+
+# ----------------------------------------------------------------------------------------
+# bad input: exit 2, one line on stderr, no output folder, an earlier one untouched
+
+GAIT_ROWS = list(csv.reader(example_path("gait").read_text(encoding="utf-8").splitlines()))
+HEADER = GAIT_ROWS[0]
+
+
+def _write(path: Path, rows: list[list[str]]) -> Path:
+    path.write_text("\n".join(",".join(r) for r in rows) + "\n", encoding="utf-8")
+    return path
+
+
+def _bad_empty(d: Path) -> tuple[Path, tuple[str, ...]]:
+    p = d / "empty.csv"
+    p.write_text("")
+    return p, ("empty.csv",)
+
+
+def _bad_missing_columns(d: Path):
+    keep = [i for i, h in enumerate(HEADER) if h != "L3_mm"]
+    return _write(d / "missing.csv", [[r[i] for i in keep] for r in GAIT_ROWS]), \
+        ("missing.csv", "L3_mm")
+
+
+def _bad_non_numeric(d: Path):
+    rows = [list(r) for r in GAIT_ROWS]
+    rows[7][HEADER.index("p2_beta_deg")] = "12.5deg"
+    return _write(d / "text.csv", rows), ("text.csv", "row 7", "p2_beta_deg")
+
+
+def _bad_no_attitude(d: Path):
+    rows = [list(r) for r in GAIT_ROWS]
+    for c in [h for h in HEADER if h.startswith(("p1_", "p2_"))]:
+        rows[12][HEADER.index(c)] = ""
+    return _write(d / "noatt.csv", rows), ("noatt.csv", "row 12", "p1_alpha_deg")
+
+
+def _bad_base_underdetermined(d: Path):
+    """3 groups (18 scalar measurements) with --method base: the machine has 54."""
+    rows = [GAIT_ROWS[0]] + [r for r in GAIT_ROWS[1:] if int(r[0]) <= 3]
+    return _write(d / "three.csv", rows), ("three.csv", "base")
+
+
+def _bad_inconsistent(d: Path):
+    """Measured attitudes wildly inconsistent with any machine: no solve can fit them."""
+    rng = np.random.default_rng(1)
+    rows = [list(r) for r in GAIT_ROWS]
+    for r in rows[1:]:
+        for c in HEADER:
+            if c.startswith(("p1_", "p2_")) and "beta" not in c:
+                r[HEADER.index(c)] = f"{rng.uniform(-80, 80):.6f}"
+    return _write(d / "wild.csv", rows), ("wild.csv",)
+
+
+BAD = {
+    "empty-file": (_bad_empty, ()),
+    "missing-columns": (_bad_missing_columns, ()),
+    "non-numeric-cell": (_bad_non_numeric, ()),
+    "row-without-attitude": (_bad_no_attitude, ()),
+    "base-fewer-residuals-than-base-parameters": (_bad_base_underdetermined,
+                                                  ("--method", "base")),
+    "non-converging-solve": (_bad_inconsistent, ()),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_calibrate_bad_input(case, capsys, tmp_path, monkeypatch):
+    _report()
+    make, extra = BAD[case]
+    data_dir = tmp_path / "data"
+    data_dir.mkdir()
+    path, words = make(data_dir)
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    # an earlier hipcal output must survive a failed run untouched
+    earlier = work / "hipcal-out"
+    earlier.mkdir()
+    (earlier / "report.md").write_text("earlier report\n")
+    (earlier / "model.json").write_text("{}\n")
+    before = _snapshot(earlier)
+    code, out, err = _run(capsys, ["calibrate", str(path), "--compare", "none", *extra])
+    assert code == 2, (code, out, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("hipcal: error: ")
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    assert _snapshot(earlier) == before
+    assert sorted(p.name for p in work.iterdir()) == ["hipcal-out"]
+    # and with a fresh --out: no folder at all
+    code, out, err = _run(capsys, ["calibrate", str(path), "--compare", "none", "--out",
+                                   "fresh", *extra])
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert not (work / "fresh").exists()
+    assert sorted(p.name for p in work.iterdir()) == ["hipcal-out"]
+
+
+def test_calibrate_refuses_a_foreign_out_folder(capsys, tmp_path, monkeypatch):
+    _report()
+    monkeypatch.chdir(tmp_path)
+    foreign = tmp_path / "thesis"
+    foreign.mkdir()
+    (foreign / "chapter1.tex").write_text("precious\n")
+    code, out, err = _run(capsys, ["calibrate", "--example", "paper", "--out", "thesis"])
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "thesis" in lines[0]
+    assert _snapshot(foreign) == {"chapter1.tex": b"precious\n"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["thesis"]
+
+
+def test_simulate_and_identifiability_bad_input(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, out, err = _run(capsys, ["simulate", "--random-errors", "--poses", "gait:0", "-o",
+                                   "x.csv"])
+    assert code == 2 and "gait:0" in err and len(err.strip().splitlines()) == 1
+    code, out, err = _run(capsys, ["simulate", "--random-errors", "--noise-deg", "-1", "-o",
+                                   "x.csv"])
+    assert code == 2 and "--noise-deg" in err
+    assert list(tmp_path.iterdir()) == []
+    (tmp_path / "bad.json").write_text(json.dumps({"format": "nope"}))
+    code, out, err = _run(capsys, ["simulate", "--errors", "bad.json", "-o", "x.csv"])
+    assert code == 2 and "bad.json" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json"]
+    code, out, err = _run(capsys, ["identifiability"])
+    assert code == 2 and "--poses" in err
+    (tmp_path / "empty.csv").write_text("")
+    code, out, err = _run(capsys, ["identifiability", "empty.csv"])
+    assert code == 2 and "empty.csv" in err
