@@ -65,6 +65,8 @@ class Calibration:
     frame_uncertainty_deg : ndarray, shape (P, 3) or None
         Posterior std of each platform's absolute attitude at home (alpha, beta,
         gamma), deg (SPEC §7.7); None when not computed (paper/base methods).
+    severe : tuple of str
+        The notes that put the result itself in doubt (shown as warnings).
     """
 
     machine: Machine
@@ -78,6 +80,7 @@ class Calibration:
     timings: dict[str, float] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
     frame_uncertainty_deg: np.ndarray | None = None
+    severe: tuple[str, ...] = ()
 
     @property
     def sensor(self) -> str:
@@ -161,15 +164,18 @@ IDEAL_SENSOR_NOTE = (
 
 
 def _sensor_notes(dataset: Dataset, sensor: str, idn: Identifiability,
-                  frame: np.ndarray | None) -> list[str]:
+                  frame: np.ndarray | None) -> tuple[list[str], list[str]]:
+    """(notes, the severe ones among them) about the attitude sensors."""
     if sensor == "ideal":
         notes = [IDEAL_SENSOR_NOTE]
         if default_sensor(dataset) != "ideal":
             notes.append("the dataset has run and/or reference information but --sensor ideal "
                          "was chosen: per-run IMU headings and mount rotations are being "
                          "explained as machine errors, which corrupts the model")
-        return notes
+            return notes, notes[1:]
+        return notes, []
     notes = list(idn.sensor_notes)
+    severe = []
     if frame is not None:
         for j in range(dataset.n_platforms):
             u = " / ".join(f"{x:.3f}" for x in frame[j])
@@ -184,7 +190,8 @@ def _sensor_notes(dataset: Dataset, sensor: str, idn: Identifiability,
                     "posterior), and every compensated command inherits that. One reference "
                     "row for this platform at the home pose (a fixture pins one platform at a "
                     "time; reference = 1, sigma_deg 0.01) would remove it")
-    return notes
+                severe.append(notes[-1])
+    return notes, severe
 
 
 def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
@@ -255,13 +262,20 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
             failed.append(f"comparison method {m} failed on this data: {exc.reason}")
     frame = (np.rad2deg(frame_uncertainty(machine, est)) if est.covariance is not None
              else None)
-    notes = list(est.warnings) + _sensor_notes(dataset, sensor, idn, frame) + failed
+    sensor_notes, sensor_severe = _sensor_notes(dataset, sensor, idn, frame)
+    notes = list(est.warnings) + sensor_notes + failed
+    severe = list(est.warnings) + sensor_severe
+    fit = _fit_warning(est)
+    if fit:
+        notes.insert(0, fit)
+        severe.append(fit)
     held_measured = np.isfinite(val.heldout_measured).all(axis=2)
     unpredicted = int((held_measured & ~np.isfinite(val.predicted_out).all(axis=2)).sum())
     if unpredicted:
         notes.append(f"{unpredicted} held-out (group, platform) predictions failed: the refit "
                      "without that group did not converge or cannot reach it; the held-out "
                      "metrics leave them out, which flatters them")
+        severe.append(notes[-1])
     if skipped:
         notes.append(f"comparison method(s) {', '.join(skipped)} not run: they have no sensor "
                      "model")
@@ -276,4 +290,20 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
                      f"{len(idn.names)} parameters")
     model = Model(machine, est.errors, _provenance(dataset, idn, est, val, frame))
     return Calibration(machine, dataset, idn, est, val, model, comparison, validation, timings,
-                       tuple(notes), frame)
+                       tuple(notes), frame, tuple(severe))
+
+
+#: In-sample residual RMS (in units of the attitude noise) above which the model does not
+#: explain the data.
+POOR_FIT_FACTOR = 10.0
+
+
+def _fit_warning(est: Estimate) -> str | None:
+    rms = float(np.sqrt(2.0 * est.cost / max(est.n_residuals, 1)))
+    if rms <= POOR_FIT_FACTOR:
+        return None
+    return (f"the calibrated model does not fit the data: the in-sample attitude residual RMS "
+            f"is {rms * np.rad2deg(est.noise):.3g} deg, {rms:.0f} times the assumed noise of "
+            f"{np.rad2deg(est.noise):.3g} deg. The data are inconsistent with this machine and "
+            "sensor model (wrong units or columns, a wrong machine file, IMU headings or mounts "
+            "with --sensor ideal, or a larger noise than assumed); do not use this model")

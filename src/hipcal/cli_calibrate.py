@@ -79,6 +79,9 @@ def _configure_calibrate(p: argparse.ArgumentParser) -> None:
                    help="iterations of the paper method (default 7, as the paper)")
     p.add_argument("--paper-lambda", type=float, default=1.0,
                    help="damping of the paper method in prior-scaled units (default 1)")
+    p.add_argument("--max-nfev", type=int, default=200,
+                   help="most residual evaluations the least-squares solver may use "
+                        "(default 200); a solve that needs more is an error")
     _add_sensor_option(p)
 
 
@@ -143,6 +146,8 @@ def _run_calibrate(args: argparse.Namespace) -> int:
 
     if args.dataset is not None and args.example is not None:
         raise InputError("give a DATASET or --example, not both")
+    if args.max_nfev < 1:
+        raise InputError(f"--max-nfev must be >= 1, got {args.max_nfev}")
     machine = _machine(args.machine)
     name = args.example or "gait"
     path = Path(args.dataset) if args.dataset is not None else example_path(name)
@@ -153,7 +158,8 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     cal = calibrate(machine, dataset, method=args.method, validation=validation,
                     noise_deg=args.noise_deg, compare=_compare(args.compare, args.method),
                     progress=_progress, paper_iterations=args.paper_iterations,
-                    paper_lambda=args.paper_lambda, sensor=args.sensor)
+                    paper_lambda=args.paper_lambda, sensor=args.sensor,
+                    max_nfev=args.max_nfev)
     if args.dataset is None and name == "paper":
         import dataclasses
 

@@ -12,6 +12,7 @@ the rotation log, the body-rate matrix of the Euler angles and dtheta/deps of
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 from dataclasses import dataclass
@@ -311,6 +312,18 @@ def identifiability_from_jacobian(jac_scaled: np.ndarray, names: tuple[str, ...]
             combined.append(tuple(partners))
     return Identifiability(tuple(names), s_full, rank, cond, base, tuple(classes),
                            tuple(combined), m, rtol)
+
+
+@functools.lru_cache(maxsize=8)
+def structural_rank(machine: Machine) -> int:
+    """Number of base parameters of ``machine``: the rank of its attitude Jacobian on a rich
+    pose set (60 random workspace poses, every platform measured, nominal machine)."""
+    from hipcal.motion import random_attitudes
+    from hipcal.simulate import simulate
+
+    sim = simulate(machine, ErrorParameters.zeros(machine.n_platforms), random_attitudes(60, 7),
+                   noise_deg=0.0, noise_mm=0.0)
+    return identifiability(machine, sim.dataset).rank
 
 
 def identifiability(machine: Machine, dataset: Dataset, errors: ErrorParameters | None = None,
@@ -617,10 +630,16 @@ def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
     warnings: list[str] = []
     if method == "base":
         free = np.isin(names, ident.base)
-        if ident.n_residuals < free.sum():
-            raise InputError(f"--method base needs at least {int(free.sum())} scalar "
-                             f"measurements for its {int(free.sum())} base parameters; the "
-                             f"data have {ident.n_residuals}", file=dataset.source)
+        n_base = structural_rank(machine)
+        if ident.n_residuals < n_base:
+            raise InputError(f"--method base needs at least {n_base} scalar measurements, one "
+                             f"per base parameter of this machine; the data have "
+                             f"{ident.n_residuals}", file=dataset.source)
+        if ident.rank < n_base:
+            raise InputError(f"--method base: the data determine only {ident.rank} of the "
+                             f"machine's {n_base} base parameters (the others would be fixed "
+                             "at 0 silently); measure more varied poses or use --method map",
+                             file=dataset.source)
         x0 = np.where(free, x0, 0.0)
         if ident.condition > BASE_CONDITION_WARNING:
             warnings.append(
@@ -646,6 +665,7 @@ def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
         status, message, nfev, success = 1, f"ran {paper_iterations} iterations", \
             paper_iterations, True
         e = prob.jac(x)
+        prob.njev -= 1          # the covariance Jacobian is not an iteration
         a = np.linalg.inv(e.T @ e + paper_lambda * np.eye(x.size))
         cov = a @ (e.T @ e) @ a
     else:
