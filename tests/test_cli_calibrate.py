@@ -226,15 +226,20 @@ def _bad_base_underdetermined(d: Path):
     return _write(d / "three.csv", rows), ("three.csv", "base")
 
 
+def _good_gait(d: Path):
+    """Good data, but a solver allowed too few evaluations to converge."""
+    return _write(d / "gait.csv", [list(r) for r in GAIT_ROWS]), ("gait.csv", "converge")
+
+
 def _bad_inconsistent(d: Path):
-    """Measured attitudes wildly inconsistent with any machine: no solve can fit them."""
+    """Measured attitudes wildly inconsistent with any machine: no model can fit them."""
     rng = np.random.default_rng(1)
     rows = [list(r) for r in GAIT_ROWS]
     for r in rows[1:]:
         for c in HEADER:
             if c.startswith(("p1_", "p2_")) and "beta" not in c:
                 r[HEADER.index(c)] = f"{rng.uniform(-80, 80):.6f}"
-    return _write(d / "wild.csv", rows), ("wild.csv",)
+    return _write(d / "wild.csv", rows), ("wild.csv", "does not fit")
 
 
 BAD = {
@@ -244,7 +249,10 @@ BAD = {
     "row-without-attitude": (_bad_no_attitude, ()),
     "base-fewer-residuals-than-base-parameters": (_bad_base_underdetermined,
                                                   ("--method", "base")),
-    "non-converging-solve": (_bad_inconsistent, ()),
+    # Measured attitudes no machine can explain: the solve converges, but the model misses
+    # the data by orders of magnitude, so nothing is written (--force would).
+    "data-inconsistent-with-any-machine": (_bad_inconsistent, ()),
+    "non-converging-solve": (_good_gait, ("--max-nfev", "2")),
 }
 
 

@@ -34,7 +34,7 @@ from hipcal.validate import Validation, validate
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Calibration", "calibrate"]
+__all__ = ["Calibration", "calibrate", "fit_ratio", "POOR_FIT_FACTOR", "UNUSABLE_FIT_FACTOR"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,6 +87,12 @@ class Calibration:
         return self.estimate.sensor_kind
 
     @property
+    def usable(self) -> bool:
+        """False when the model misses the data by far more than the noise
+        (:data:`UNUSABLE_FIT_FACTOR`): it must not drive a machine."""
+        return fit_ratio(self.estimate) <= UNUSABLE_FIT_FACTOR
+
+    @property
     def method(self) -> str:
         return self.estimate.method
 
@@ -132,6 +138,8 @@ def _provenance(dataset: Dataset, idn: Identifiability, est: Estimate,
         sensor["frame_uncertainty_deg"] = {f"platform{j + 1}": [float(x) for x in u]
                                            for j, u in enumerate(frame)}
     return {
+        "fit_ratio": fit_ratio(est),
+        "usable": fit_ratio(est) <= UNUSABLE_FIT_FACTOR,
         "sensor": sensor,
         "method": est.method,
         "hipcal_version": __version__,
@@ -294,12 +302,19 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
 
 
 #: In-sample residual RMS (in units of the attitude noise) above which the model does not
-#: explain the data.
+#: explain the data (a severe note) ...
 POOR_FIT_FACTOR = 10.0
+#: ... and above which the model must not be used at all (the CLI withholds model.json).
+UNUSABLE_FIT_FACTOR = 100.0
+
+
+def fit_ratio(est: Estimate) -> float:
+    """In-sample whitened residual RMS: 1 when the model explains the data to the noise."""
+    return float(np.sqrt(2.0 * est.cost / max(est.n_residuals, 1)))
 
 
 def _fit_warning(est: Estimate) -> str | None:
-    rms = float(np.sqrt(2.0 * est.cost / max(est.n_residuals, 1)))
+    rms = fit_ratio(est)
     if rms <= POOR_FIT_FACTOR:
         return None
     return (f"the calibrated model does not fit the data: the in-sample attitude residual RMS "

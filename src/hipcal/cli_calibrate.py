@@ -79,6 +79,9 @@ def _configure_calibrate(p: argparse.ArgumentParser) -> None:
                    help="iterations of the paper method (default 7, as the paper)")
     p.add_argument("--paper-lambda", type=float, default=1.0,
                    help="damping of the paper method in prior-scaled units (default 1)")
+    p.add_argument("--force", action="store_true",
+                   help="write the folder even when the model does not fit the data at all "
+                        "(residual RMS over 100 times the noise), for diagnosis")
     p.add_argument("--max-nfev", type=int, default=200,
                    help="most residual evaluations the least-squares solver may use "
                         "(default 200); a solve that needs more is an error")
@@ -141,7 +144,7 @@ def write_folder(out: Path, write: Callable[[Path], None]) -> None:
 
 
 def _run_calibrate(args: argparse.Namespace) -> int:
-    from hipcal.calibrate import calibrate
+    from hipcal.calibrate import calibrate, fit_ratio
     from hipcal.report import write_report
 
     if args.dataset is not None and args.example is not None:
@@ -165,12 +168,24 @@ def _run_calibrate(args: argparse.Namespace) -> int:
 
         cal = dataclasses.replace(cal, notes=(PAPER_NOTE,) + cal.notes)
 
+    if not cal.usable and not args.force:
+        # A model that misses its own data by orders of magnitude must never reach a
+        # controller by accident: nothing is written unless the user insists.
+        raise InputError(f"the calibrated model does not fit the data (in-sample residual RMS "
+                         f"{fit_ratio(cal.estimate):.0f} times the noise): wrong units or "
+                         "columns, a wrong machine file, or IMU headings/mounts with --sensor "
+                         "ideal? Nothing written; --force writes the report for diagnosis",
+                         file=str(path))
+
     def write(tmp: Path) -> None:
         atomic_write_text(tmp / "model.json", model_json(cal.model))
         write_report(cal, tmp)
 
     write_folder(out, write)
     print("\n".join(cal.summary_lines()))
+    if not cal.usable:
+        print(f"hipcal: warning: the model does not fit the data; {out}/model.json is for "
+              "diagnosis only, do not load it into a controller", file=sys.stderr)
     print(f"wrote {out}/model.json, {out}/report.md, {out}/report.html and figures")
     return 0
 

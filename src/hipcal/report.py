@@ -41,7 +41,8 @@ __all__ = ["write_report", "compact_names", "FIGURE_FILES", "PAPER_PARAMETERS",
 
 #: Figure files of the report, in the order they appear.
 FIGURE_FILES = {"fig4": "fig4_trajectory.png", "fig6": "fig6_errors.png",
-                "fig7": "fig7_attitude_errors.png", "spectrum": "spectrum.png"}
+                "fig7": "fig7_attitude_errors.png", "spectrum": "spectrum.png",
+                "joints": "joint_usage.png"}
 
 #: The paper identifies this many parameters ...
 PAPER_PARAMETERS = 123
@@ -511,6 +512,24 @@ def _figures(cal: Calibration, out: Path, law: str) -> tuple[list[_Block], list[
                           f"platform 2, on the same modules, is then predicted to miss the "
                           f"gait by up to {np.nanmax(np.abs(res)):.4f} deg (largest Euler-angle "
                           "error).")
+    # Joint usage of the compensated gait (issue 5): every limit along the cycle.
+    from hipcal.drawing import plot_joint_usage
+    from hipcal.limits import check_trajectory
+
+    commands = comp.modules if comp is not None else nominal.modules
+    check = check_trajectory(machine, est.errors, t, att, modules=commands,
+                             period_s=1.0 / _LAW_FREQUENCY_HZ)
+    plot_joint_usage(out / FIGURE_FILES["joints"], check, machine=machine,
+                     title=f"joint usage, {law}, commands compensated with the identified model")
+    worst = "; ".join(f"{mg.name} {_f(mg.minimum, 3)}..{_f(mg.maximum, 3)} {mg.unit}"
+                      for mg in check.margins)
+    if check.violations:
+        first = check.violations[0]
+        warnings.append(f"the compensated {law} commands exceed a limit: {first.limit} of "
+                        f"{first.leg} at t = {first.t_s:.3f} s ({len(check.violations)} "
+                        "violations); run `hipcal check` before sending them to the machine")
+    joints_text = (" Ranges along the cycle: " + worst + "." if worst else "") + (
+        " Every limit holds." if not check.violations else " Some limits are EXCEEDED.")
     # Fig. 6
     plot_errors(out / FIGURE_FILES["fig6"], est.names, est.errors.values,
                 np.where(est.estimated, est.std, 0.0),
@@ -545,6 +564,11 @@ def _figures(cal: Calibration, out: Path, law: str) -> tuple[list[_Block], list[
                 "Fig. 7. Attitude errors (model − measurement) per group: before calibration "
                 "(nominal model), after calibration in-sample (solid) and held-out "
                 f"({v.heldout}, dashed), and after on the before-scale."),
+        _Figure(FIGURE_FILES["joints"],
+                f"Joint usage along the compensated `{law}` gait (identified model): S-joint "
+                "rotation against its socket axis, U-joint deflection and angles, module "
+                "stroke, velocity and acceleration at 1 Hz, and 1/cond(dL/dθ); limits as "
+                "lines (definitions in the README)." + joints_text),
     ]
     return blocks, warnings
 
