@@ -79,7 +79,14 @@ def test_ik_fk_round_trip(tmp_path, platform, model_args, capsys):
     assert main(["ik", str(src), "--platform", str(platform), "-o", str(ik_out),
                  *model_args]) == 0
     assert main(["fk", str(ik_out), "-o", str(fk_out), *model_args]) == 0
-    assert capsys.readouterr() == ("", "")
+    out, err = capsys.readouterr()
+    assert out == ""
+    if model_args:
+        # SPEC §7.6: the other platform's predicted miss is reported, on one line.
+        other = 3 - platform
+        assert err.count("\n") == 1 and f"platform {other} is predicted to miss" in err
+    else:
+        assert err == ""       # the nominal platforms move alike: nothing to report
 
     ik = read_table(ik_out)
     assert ik.header == ("name", *ATT, *MOD)

@@ -197,7 +197,24 @@ def _commands(model: Model, attitudes: np.ndarray, platform: int | str, file: st
         raise _at_row(exc, file) from None
     if check_stroke:
         _check_stroke(model.machine, cmd.modules, file)
+    _report_other_platform(cmd)
     return cmd.modules
+
+
+def _report_other_platform(cmd) -> None:
+    """SPEC §7.6: say how far the platform that is not fully corrected will be off."""
+    res = cmd.residual_deg()
+    if res.shape[1] < 2 or not np.isfinite(res).any():
+        return
+    for j in range(res.shape[1]):
+        if cmd.platform == j + 1 or not np.isfinite(res[:, j]).any():
+            continue
+        worst = np.nanmax(np.abs(res[:, j]), axis=0)
+        if worst.max() < 1e-6:
+            continue
+        print(f"hipcal: note: with these commands platform {j + 1} is predicted to miss the "
+              f"same attitudes by up to {worst[0]:.4f} / {worst[1]:.4f} / {worst[2]:.4f} deg "
+              "(alpha / beta / gamma; SPEC §7.6)", file=sys.stderr)
 
 
 # ----------------------------------------------------------------------------------------
