@@ -22,7 +22,7 @@ import numpy as np
 from hipcal.errors import InputError
 
 __all__ = ["Table", "read_table", "write_table", "atomic_write_text",
-           "atomic_write_bytes", "format_number"]
+           "atomic_write_bytes", "format_number", "read_text_file"]
 
 
 @dataclass(frozen=True)
@@ -165,6 +165,20 @@ def read_table(path: str | os.PathLike[str], *, text: str | None = None) -> Tabl
     if not rows:
         raise InputError("no data rows below the header", file=name)
     return Table(name, tuple(header), tuple(rows))
+
+
+def read_text_file(path: str | os.PathLike[str]) -> str:
+    """The text of a UTF-8 file, with an :class:`InputError` naming the file if unreadable."""
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError("no such file", file=str(path)) from None
+    except IsADirectoryError:
+        raise InputError("is a directory, expected a file", file=str(path)) from None
+    except UnicodeDecodeError:
+        raise InputError("not a text (UTF-8) file", file=str(path)) from None
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror}", file=str(path)) from None
 
 
 def _is_number(text: str) -> bool:

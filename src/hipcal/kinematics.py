@@ -39,7 +39,8 @@ log = logging.getLogger(__name__)
 
 __all__ = ["IKResult", "FKResult", "inverse_kinematics", "forward_kinematics",
            "ik_jacobians", "fk_jacobian", "STATUS_MESSAGES", "OK", "UNREACHABLE",
-           "NOT_CONVERGED", "WRONG_BRANCH", "default_backend", "check_attitudes"]
+           "NOT_CONVERGED", "WRONG_BRANCH", "default_backend", "check_attitudes",
+           "check_errors"]
 
 #: Per-pose status codes, as in ``scipy.optimize`` results.
 OK, UNREACHABLE, NOT_CONVERGED, WRONG_BRANCH = 0, 1, 2, 3
@@ -101,7 +102,8 @@ def _platform(machine: Machine, platform: int) -> int:
     return platform
 
 
-def _errors(machine: Machine, errors: ErrorParameters | None) -> ErrorParameters:
+def check_errors(machine: Machine, errors: ErrorParameters | None) -> ErrorParameters:
+    """The error vector for ``machine`` (zeros for None), checked to match its platforms."""
     if errors is None:
         return ErrorParameters.zeros(machine.n_platforms)
     if errors.n_platforms != machine.n_platforms:
@@ -423,7 +425,7 @@ def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitud
     IKResult
         Failed poses are flagged in ``status`` and hold NaN, never numbers.
     """
-    errors = _errors(machine, errors)
+    errors = check_errors(machine, errors)
     platform = _platform(machine, platform)
     att = check_attitudes(attitudes)
     K3 = leg_constants(machine, errors, platform)
@@ -457,7 +459,7 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
         Starting attitudes, rad. Default: the home attitude (0, 0, 0). Poses that
         fail from the guess are solved again from home.
     """
-    errors = _errors(machine, errors)
+    errors = check_errors(machine, errors)
     platform = _platform(machine, platform)
     mod = _check_modules(modules)
     n = mod.shape[0]
@@ -569,7 +571,7 @@ def ik_jacobians(machine: Machine, errors: ErrorParameters | None, attitudes: np
     dl_deps : ndarray, shape (N, 3, P)
         d(slider i)/d(parameter), mm/mm and mm/rad, P = len(errors.names).
     """
-    errors = _errors(machine, errors)
+    errors = check_errors(machine, errors)
     ik = inverse_kinematics(machine, errors, attitudes, platform=platform, backend=backend)
     ik.raise_on_failure()
     att = check_attitudes(attitudes)
@@ -599,7 +601,7 @@ def fk_jacobian(machine: Machine, errors: ErrorParameters | None, modules: np.nd
     dtheta_deps : ndarray, shape (N, 3, P)
         rad/mm and rad/rad.
     """
-    errors = _errors(machine, errors)
+    errors = check_errors(machine, errors)
     fk = forward_kinematics(machine, errors, modules, platform=platform, guess=guess,
                             backend=backend)
     fk.raise_on_failure()

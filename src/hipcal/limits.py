@@ -72,6 +72,7 @@ from hipcal.kinematics import (
     OK,
     STATUS_MESSAGES,
     check_attitudes,
+    check_errors,
     forward_kinematics,
     inverse_kinematics,
 )
@@ -103,13 +104,7 @@ def mean_gait_attitude(law: str = "iso14242-paper") -> np.ndarray:
     return gait_attitudes(t, law).mean(axis=0)
 
 
-def _errors(machine: Machine, errors: ErrorParameters | None) -> ErrorParameters:
-    if errors is None:
-        return ErrorParameters.zeros(machine.n_platforms)
-    if errors.n_platforms != machine.n_platforms:
-        raise InputError(f"error vector is for {errors.n_platforms} platform(s), the machine has "
-                         f"{machine.n_platforms}")
-    return errors
+_errors = check_errors
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

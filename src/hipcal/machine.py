@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hipcal.csvio import atomic_write_text
+from hipcal.csvio import atomic_write_text, read_text_file
 from hipcal.errors import InputError
 
 __all__ = ["Machine", "Limits", "default_machine", "read_machine", "write_machine",
@@ -333,12 +333,7 @@ def default_machine() -> Machine:
 
 def read_machine(path: str | Path) -> Machine:
     """Read and validate a machine TOML file (SPEC §10.1)."""
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError("no such file", file=str(path)) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read: {exc}", file=str(path)) from None
+    text = read_text_file(path)
     try:
         d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

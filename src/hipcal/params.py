@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hipcal.csvio import atomic_write_text
+from hipcal.csvio import atomic_write_text, read_text_file
 from hipcal.errors import InputError
 from hipcal.machine import Machine, default_machine, machine_from_dict
 
@@ -235,12 +235,7 @@ def model_from_dict(d: object, source: str | None = None) -> Model:
 
 def read_model(path: str | Path) -> Model:
     """Read a model JSON file (SPEC §10.3)."""
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError("no such file", file=str(path)) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read: {exc}", file=str(path)) from None
+    text = read_text_file(path)
     try:
         d = json.loads(text)
     except json.JSONDecodeError as exc:
