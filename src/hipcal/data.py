@@ -115,6 +115,9 @@ class Dataset:
     counts : ndarray of int, shape (K, P)
         Rows averaged into ``attitudes[k, j]`` (0 where unmeasured). Derived from
         ``repeats`` and ``attitudes`` when not given.
+    has_run : bool
+        The data came with a ``run`` column (then the IMU sensor model is the
+        default, SPEC §7.7).
     """
 
     group: np.ndarray
@@ -132,6 +135,7 @@ class Dataset:
     n_rows: int
     ignored_columns: tuple[str, ...] = ()
     counts: np.ndarray | None = None
+    has_run: bool = False
 
     def __post_init__(self) -> None:
         k = self.group.shape[0]
@@ -573,6 +577,7 @@ def dataset_from_arrays(
         n_rows=int(n),
         ignored_columns=tuple(ignored_columns),
         counts=counts,
+        has_run=run is not None,
     )
 
 

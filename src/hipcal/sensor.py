@@ -33,7 +33,7 @@ TILT_PRIOR_DEG = 1.0
 
 def default_sensor(dataset: Dataset) -> str:
     """``imu`` when the dataset has a ``run`` column or reference rows, else ``ideal``."""
-    has_run = "run" in getattr(dataset, "columns", ()) or len(np.unique(dataset.run)) > 1
+    has_run = dataset.has_run or len(np.unique(dataset.run)) > 1
     return "imu" if (has_run or bool(dataset.reference.any())) else "ideal"
 
 
