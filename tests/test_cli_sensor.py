@@ -107,21 +107,21 @@ def test_calibrate_default_sensor_is_imu_and_prints_frame_uncertainty(capsys, tm
 
 def test_calibrate_sensor_ideal_warns(capsys, tmp_path, data):
     """``--sensor ideal`` on IMU data with headings of tens of degrees: the ideal model
-    cannot fit (residual RMS ~1e4 times the noise). hipcal may either write the folder
-    with the ideal-sensor warning, or refuse to write a model that must not drive a
-    machine (exit 2, one line naming --sensor ideal) and write it only with --force;
-    either way the printed summary and the report carry the ideal-sensor warning."""
+    cannot fit (residual RMS ~1e4 times the noise), so hipcal refuses to write a model
+    that must not drive a machine (exit 2, one line naming --sensor ideal) and writes it
+    only with --force; then the printed summary and the report carry the ideal-sensor
+    warning."""
     _report()
     out_dir = tmp_path / "out2"
     argv = ["calibrate", str(data), "--sensor", "ideal", "--out", str(out_dir)]
     code, out, err = _run(capsys, argv)
-    if code == 2:
-        lines = err.strip().splitlines()
-        assert len(lines) == 1 and lines[0].startswith("hipcal: error: "), err
-        assert "--sensor ideal" in lines[0] and "d.csv" in lines[0]
-        assert not out_dir.exists()
-        code, out, err = _run(capsys, argv + ["--force"])
-        assert "do not load it into a controller" in err
+    assert code == 2, (code, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hipcal: error: "), err
+    assert "--sensor ideal" in lines[0] and "d.csv" in lines[0]
+    assert not out_dir.exists()
+    code, out, err = _run(capsys, argv + ["--force"])
+    assert "do not load it into a controller" in err
     assert code == 0, err
     assert "attitude sensors: ideal" in out
     assert f"note: {IDEAL_SENSOR_NOTE}" in out
