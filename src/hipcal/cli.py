@@ -42,6 +42,7 @@ import numpy as np
 
 import hipcal
 from hipcal.cli_calibrate import CALIBRATE, IDENTIFIABILITY, SIMULATE
+from hipcal.cli_plan import PLAN
 from hipcal.csvio import Table, read_table, write_table
 from hipcal.errors import InputError
 from hipcal.machine import Machine, default_machine, read_machine
@@ -627,6 +628,7 @@ COMMANDS: dict[str, Command] = {
         Command(*CALIBRATE),
         Command(*SIMULATE),
         Command(*IDENTIFIABILITY),
+        Command(*PLAN),
         Command("check", "check a trajectory against the machine's limits (exit 3 if exceeded)",
                 _CHECK_DESCRIPTION, _configure_check, _run_check),
         Command("show", "draw the machine at a pose (PNG)", _SHOW_DESCRIPTION,

@@ -133,6 +133,8 @@ _TIE = 1e-9
 #: units of the 1-deg scale of those parameters (std 1000 deg).
 _FLAT = 1e-6
 _CHUNK = 256
+#: A Monte-Carlo fit whose whitened residual RMS exceeds this is a failed fit.
+_MC_MAX_FIT_RMS = 5.0
 
 Progress = Callable[[str, int, int], None]
 
@@ -457,11 +459,17 @@ def pose_information(machine: Machine, pool: Pool, *, noise_deg: float = DEFAULT
     fixed_s = bs[n:].reshape(n_fixed, bs.shape[2])
     live = np.abs(fixed).sum(axis=1) + np.abs(fixed_s).sum(axis=1) > 0
     fixed, fixed_s = fixed[live], fixed_s[live]
-    rows = np.vstack([blocks.reshape(-1, b.shape[2]), fixed])
-    _, s, vt = np.linalg.svd(rows, full_matrices=False)
-    r = int(np.sum(s > _RTOL * s[0])) if s.size and s[0] > 0 else 0
+    # Row space from the Gram matrix (a 123 x 123 eigenproblem: an SVD of the stacked
+    # (3P N) x 123 rows costs ~20x more). Structurally null directions come out near
+    # 1e-8 of the largest singular value, identifiable ones above 1e-6 for these pools.
+    rows = blocks.reshape(-1, b.shape[2])
+    gram = np.einsum("kra,krb->ab", blocks, blocks) + fixed.T @ fixed
+    w, vec = np.linalg.eigh(gram)
+    sv = np.sqrt(np.clip(w[::-1], 0.0, None))
+    vec = vec[:, ::-1]
+    r = int(np.sum(sv > _RTOL * sv[0])) if rows.size and sv[0] > 0 else 0
     return Information(blocks=blocks, sensor_blocks=sblocks, fixed=fixed, fixed_sensor=fixed_s,
-                       sensor_names=snames, sensor_prior=sprior, basis=vt[:r].T,
+                       sensor_names=snames, sensor_prior=sprior, basis=vec[:, :r],
                        names=parameter_names(machine.n_platforms), noise_deg=noise_deg,
                        repeats=repeats, sensor=sensor, reference=reference)
 
@@ -491,7 +499,7 @@ class _Engine:
         self.criterion = criterion
         v = info.basis
         self.r = r = v.shape[1]
-        self.q = q = info.sensor_blocks.shape[2]
+        self.q = info.sensor_blocks.shape[2]
         self.n_params = len(info.names)
         be = info.blocks @ v
         self.rows_e = be                                          # (N, R, r)
@@ -521,6 +529,7 @@ class _Engine:
             return self._keys_o(base_sel, cand)
         r, q = self.r, self.q
         sig = _sym_inv(base)
+        sig_s = _sym_inv(base[r:, r:]) if (c == "d" and q) else None
         out = []
         for k in range(0, cand.size, _CHUNK):
             b = self.B[cand[k:k + _CHUNK]]                    # (m, R, n)
@@ -528,8 +537,7 @@ class _Engine:
             m = np.eye(b.shape[1]) + bs @ np.swapaxes(b, 1, 2)
             if c == "d":
                 g = _slogdet(m)
-                if q:
-                    sig_s = _sym_inv(base[r:, r:])
+                if sig_s is not None:
                     bq = b[:, :, r:]
                     g = g - _slogdet(np.eye(b.shape[1]) + bq @ sig_s @ np.swapaxes(bq, 1, 2))
                 out.append(g[:, None])
@@ -1279,7 +1287,6 @@ def _heldout(machine: Machine, ds: Dataset, noise_deg: float, sensor: str) -> Po
     b, bs, _, _, sprior = _scaled_rows(machine, ds, noise, sensor)
     K, R, p = b.shape
     a = np.concatenate([b, bs], axis=2)                           # (K, R, n)
-    n = a.shape[2]
     info = np.einsum("kra,krb->ab", a, a) + np.diag(
         np.concatenate([np.ones(p), sprior.astype(float)]))
     sig = _sym_inv(info)
@@ -1304,11 +1311,12 @@ def _heldout(machine: Machine, ds: Dataset, noise_deg: float, sensor: str) -> Po
         cov = w_inv @ cov @ np.swapaxes(w_inv, 1, 2)
         var[sel, j] = np.diagonal(cov, axis1=1, axis2=2) + (sigma[sel, j] ** 2)[:, None]
     std = np.rad2deg(np.sqrt(var))
-    rms = np.sqrt(np.nanmean(std**2, axis=0))
+    rms = np.full((ds.n_platforms, 3), np.nan)
     p95 = np.full_like(rms, np.nan)
     for j in range(ds.n_platforms):
         sel = ds.measured[:, j]
         if sel.any():
+            rms[j] = np.sqrt((std[sel, j] ** 2).mean(axis=0))
             p95[j] = _abs_quantile(std[sel, j])
     return PoseSetAccuracy(name="leave-one-group-out", attitudes=ds.attitudes[:, 0], std_deg=std,
                            rms_deg=rms, p95_deg=p95, compensated_rms_deg=rms[0].copy(),
@@ -1332,8 +1340,16 @@ class MonteCarloAccuracy:
     per_machine_compensated_rms_deg : dict of str to ndarray, shape (M, 3)
         Per evaluation set, the compensated RMS of each simulated machine.
     seeds : ndarray of int, shape (M, 2)
-        Seeds of each machine's errors and of its measurement noise.
+        Seeds of each machine's errors and of its measurement noise (all drawn).
     n_machines : int
+        Calibrations that entered the statistics.
+    failed : tuple of str
+        Machines left out, with the reason (a true machine that cannot reach the
+        design's commands, an estimate that fails, or a fit stuck in a local minimum:
+        whitened residual RMS above 5, where the noise gives about 1); at most half.
+    unreached : dict of str to int
+        Per evaluation set, (machine, pose) cases left out because a model cannot
+        reach the pose.
     time_s : float
     """
 
@@ -1341,6 +1357,8 @@ class MonteCarloAccuracy:
     per_machine_compensated_rms_deg: dict[str, np.ndarray]
     seeds: np.ndarray
     n_machines: int
+    failed: tuple[str, ...]
+    unreached: dict[str, int]
     time_s: float
 
     def __getitem__(self, name: str) -> PoseSetAccuracy:
@@ -1406,25 +1424,40 @@ def monte_carlo_accuracy(machine: Machine, poses_or_modules: Plan | np.ndarray, 
     names = parameter_names(machine.n_platforms)
     sp = prior_std(machine, names)
     P = machine.n_platforms
-    pred_err = {name: [] for name, _ in pools}
-    comp_err = {name: [] for name, _ in pools}
+    pred_err: dict[str, list[np.ndarray]] = {name: [] for name, _ in pools}
+    unreached: dict[str, int] = {}
+    comp_err: dict[str, list[np.ndarray]] = {name: [] for name, _ in pools}
     seeds = np.array([np.random.SeedSequence([int(seed), m]).generate_state(2) for m in
                       range(int(n_machines))], dtype=np.int64)
     ident = None
+    failed: list[str] = []
     for m in range(int(n_machines)):
         truth = ErrorParameters(names, sp * np.random.default_rng(int(seeds[m, 0]))
                                 .standard_normal(len(names)))
         imu = sensor != "ideal"
-        sim = simulate(machine, truth, att, noise_deg=noise_deg, noise_mm=noise_mm,
-                       repeats=repeats, seed=int(seeds[m, 1]),
-                       imu_mount_deg=MOUNT_PRIOR_DEG if imu else 0.0, runs=1 if imu else None,
-                       base_tilt_deg=TILT_PRIOR_DEG if sensor == "imu+tilt" else 0.0,
-                       reference=reference, reference_sigma_deg=REFERENCE_SIGMA_DEG)
-        if ident is None:
-            ident = identifiability(machine, sim.dataset, noise=math.radians(noise_deg),
-                                    sensor=sensor)
-        est = estimate(machine, sim.dataset, "map", noise_deg=noise_deg, sensor=sensor,
-                       ident=ident, covariance=False, tol=1e-10)
+        try:
+            sim = simulate(machine, truth, att, noise_deg=noise_deg, noise_mm=noise_mm,
+                           repeats=repeats, seed=int(seeds[m, 1]),
+                           imu_mount_deg=MOUNT_PRIOR_DEG if imu else 0.0,
+                           runs=1 if imu else None,
+                           base_tilt_deg=TILT_PRIOR_DEG if sensor == "imu+tilt" else 0.0,
+                           reference=reference, reference_sigma_deg=REFERENCE_SIGMA_DEG)
+            if ident is None:
+                ident = identifiability(machine, sim.dataset, noise=math.radians(noise_deg),
+                                        sensor=sensor)
+            est = estimate(machine, sim.dataset, "map", noise_deg=noise_deg, sensor=sensor,
+                           ident=ident, covariance=False, tol=1e-10)
+        except InputError as exc:   # e.g. a true machine that cannot reach the commands
+            failed.append(f"machine {m + 1}: {exc.reason}")
+            _say(progress, "Monte-Carlo calibrations", m + 1, int(n_machines))
+            continue
+        rms = math.sqrt(2.0 * est.cost / max(est.n_residuals, 1))
+        if rms > _MC_MAX_FIT_RMS:
+            # A local minimum a lab would see in the fit: not what the prediction describes.
+            failed.append(f"machine {m + 1}: the fit stopped at a whitened residual RMS of "
+                          f"{rms:.3g} (noise level 1): a local minimum")
+            _say(progress, "Monte-Carlo calibrations", m + 1, int(n_machines))
+            continue
         for name, pool in pools:
             e = np.zeros((len(pool), P, 3))
             for j in range(1, P + 1):
@@ -1434,25 +1467,33 @@ def monte_carlo_accuracy(machine: Machine, poses_or_modules: Plan | np.ndarray, 
                                           guess=guess)
                 e[:, j - 1] = _wrap(fk_e.attitudes - fk_t.attitudes)
             pred_err[name].append(e)
-            cmd = command_modules(machine, est.errors, pool.attitudes, platform=1).modules
-            reached = forward_kinematics(machine, truth, cmd, platform=1, guess=pool.attitudes)
-            comp_err[name].append(_wrap(reached.attitudes - pool.attitudes))
+            ik = inverse_kinematics(machine, est.errors, pool.attitudes, platform=1)
+            cmd = command_modules(machine, est.errors, pool.attitudes[ik.status == OK],
+                                  platform=1).modules
+            reached = np.full_like(pool.attitudes, np.nan)
+            reached[ik.status == OK] = forward_kinematics(
+                machine, truth, cmd, platform=1, guess=pool.attitudes[ik.status == OK]).attitudes
+            comp_err[name].append(_wrap(reached - pool.attitudes))
         _say(progress, "Monte-Carlo calibrations", m + 1, int(n_machines))
+    if len(failed) * 2 > int(n_machines):
+        raise SolveError(f"{len(failed)} of {n_machines} simulated calibrations failed; "
+                         f"first: {failed[0]}")
     evals = []
     per_machine = {}
     for name, pool in pools:
         pe = np.rad2deg(np.stack(pred_err[name]))                 # (M, N, P, 3)
         ce = np.rad2deg(np.stack(comp_err[name]))                 # (M, N, 3)
-        if not (np.isfinite(pe).all() and np.isfinite(ce).all()):
-            raise SolveError(f"{name}: a simulated machine cannot reach some evaluation poses")
         evals.append(PoseSetAccuracy(
             name=name, attitudes=pool.attitudes, std_deg=None,
-            rms_deg=np.sqrt((pe**2).mean(axis=(0, 1))),
-            p95_deg=np.quantile(np.abs(pe).reshape(-1, P, 3), 0.95, axis=0),
-            compensated_rms_deg=np.sqrt((ce**2).mean(axis=(0, 1))),
-            compensated_p95_deg=np.quantile(np.abs(ce).reshape(-1, 3), 0.95, axis=0),
+            rms_deg=np.sqrt(np.nanmean(pe**2, axis=(0, 1))),
+            p95_deg=np.nanquantile(np.abs(pe).reshape(-1, P, 3), 0.95, axis=0),
+            compensated_rms_deg=np.sqrt(np.nanmean(ce**2, axis=(0, 1))),
+            compensated_p95_deg=np.nanquantile(np.abs(ce).reshape(-1, 3), 0.95, axis=0),
             n=len(pool)))
-        per_machine[name] = np.sqrt((ce**2).mean(axis=1))
+        per_machine[name] = np.sqrt(np.nanmean(ce**2, axis=1))
+        unreached[name] = int((~np.isfinite(pe).all(axis=-1)).any(axis=-1).sum()
+                              + (~np.isfinite(ce).all(axis=-1)).sum())
     return MonteCarloAccuracy(evaluations=tuple(evals), per_machine_compensated_rms_deg=per_machine,
-                              seeds=seeds, n_machines=int(n_machines),
+                              seeds=seeds, n_machines=int(n_machines) - len(failed),
+                              failed=tuple(failed), unreached=unreached,
                               time_s=time.perf_counter() - t0)
