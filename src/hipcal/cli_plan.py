@@ -121,7 +121,8 @@ def _report(plan, pred, pred_paper, mc, mc_paper, machine: Machine) -> list[str]
         plan.pool.summary(),
         f"plan: {plan.groups} groups by criterion {sel.criterion} ({CRITERION_NAMES[sel.criterion]}"
         f"): {sel.value:.6g} (greedy {sel.greedy_value:.6g}, {sel.swaps} exchange(s) in "
-        f"{sel.passes} pass(es), {'converged' if sel.converged else 'pass limit reached'}), "
+        f"{sel.passes} pass(es) over {sel.starts} start(s), "
+        f"{'converged' if sel.converged else 'pass limit reached'}), "
         f"{plan.time_s:.2f} s",
     ]
     if plan.reference == "home":

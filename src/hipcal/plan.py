@@ -49,8 +49,10 @@ Selection
     matrix determinant lemma, the trace by Sherman-Morrison-Woodbury), then
     Fedorov exchange passes: each chosen pose in turn is replaced by the best pool
     pose when that strictly improves the criterion, until a whole pass changes
-    nothing. Ties are broken by a seeded random priority, so a plan is
-    deterministic for a given seed.
+    nothing. Exchange finds a local optimum, so for ``d`` and ``a`` (cheap) it is
+    also run from 4 seeded random designs and the best result kept. Ties are
+    broken by a seeded random priority, so a plan is deterministic for a given
+    seed.
 
 Predicted accuracy
     After calibration by ``map`` the remaining model error is the posterior
@@ -133,6 +135,8 @@ _TIE = 1e-9
 #: units of the 1-deg scale of those parameters (std 1000 deg).
 _FLAT = 1e-6
 _CHUNK = 256
+#: Random exchange starts besides the greedy one, for the cheap criteria d and a.
+_RESTARTS = 4
 #: A Monte-Carlo fit whose whitened residual RMS exceeds this is a failed fit.
 _MC_MAX_FIT_RMS = 5.0
 
@@ -692,13 +696,15 @@ class Selection:
         The criterion value of the final design (``DesignScores.value``).
     greedy_value : float
         After the greedy stage.
+    starts : int
+        Exchange starts (the greedy design and random ones); the best is kept.
     scores : DesignScores
     swaps : int
-        Exchanges made.
+        Exchanges made, over all starts.
     passes : int
-        Exchange passes run (the last changed nothing when ``converged``).
+        Exchange passes run, over all starts.
     converged : bool
-        A whole pass found no improving swap.
+        For the kept design, a whole pass found no improving swap.
     seed : int
     time_s : float
     """
@@ -713,15 +719,19 @@ class Selection:
     converged: bool
     seed: int
     time_s: float
+    starts: int = 1
 
 
 def select_poses(info: Information, groups: int, criterion: str = "d", *, seed: int = 0,
-                 max_passes: int = 100, progress: Progress | None = None) -> Selection:
+                 max_passes: int = 100, restarts: int | None = None,
+                 progress: Progress | None = None) -> Selection:
     """Choose ``groups`` pool poses maximising an information criterion.
 
     Greedy forward selection, then Fedorov exchange passes until no swap of a
-    chosen pose for a pool pose improves the criterion (or ``max_passes``). See
-    the module docstring for the criteria.
+    chosen pose for a pool pose improves the criterion (or ``max_passes``); the
+    exchange is also run from ``restarts`` seeded random designs and the best
+    result is kept (exchange finds local optima). See the module docstring for
+    the criteria.
 
     Parameters
     ----------
@@ -732,6 +742,10 @@ def select_poses(info: Information, groups: int, criterion: str = "d", *, seed: 
     seed : int
         Seed of the tie-breaking priority.
     max_passes : int
+        Exchange passes at most, per start.
+    restarts : int, optional
+        Random starts besides the greedy one; default 4 for ``d`` and ``a`` (cheap),
+        0 for ``e``, ``o1``, ``o3`` (a start costs seconds on 2000 poses).
     progress : callable(stage, done, total), optional
 
     Raises
@@ -749,8 +763,13 @@ def select_poses(info: Information, groups: int, criterion: str = "d", *, seed: 
     groups = int(groups)
     if groups > n:
         raise InputError(f"--groups {groups} exceeds the {n} feasible poses of the pool")
+    if restarts is None:
+        restarts = _RESTARTS if crit in ("d", "a") else 0
+    if isinstance(restarts, bool) or int(restarts) != restarts or restarts < 0:
+        raise InputError(f"restarts must be an integer >= 0, got {restarts}")
     eng = _Engine(info, crit)
-    priority = np.random.default_rng(seed).permutation(n)
+    rng = np.random.default_rng(seed)
+    priority = rng.permutation(n)
     sel: list[int] = []
     base = eng.info0.copy()
     for step in range(groups):
@@ -761,13 +780,42 @@ def select_poses(info: Information, groups: int, criterion: str = "d", *, seed: 
         base = base + eng.gram(c)
         _say(progress, "greedy selection", step + 1, groups)
     greedy = _scores(eng, sel).value(crit)
+    starts = [sel] + [rng.choice(n, groups, replace=False).tolist()
+                      for _ in range(int(restarts) if groups < n else 0)]
+    best: tuple[list[int], DesignScores, bool] | None = None
     swaps = passes = 0
-    converged = False
+    for k, start in enumerate(starts):
+        stage = "exchange passes" if k == 0 else f"exchange passes (restart {k})"
+        found, nswap, npass, conv = _exchange(eng, list(start), priority, max_passes,
+                                              progress, stage)
+        swaps, passes = swaps + nswap, passes + npass
+        sc = _scores(eng, found)
+        if best is None or _better(_design_key(sc, crit), _design_key(best[1], crit)):
+            best = (found, sc, conv)
+    assert best is not None
+    sel, scores, converged = best
+    return Selection(indices=np.array(sel, dtype=int), criterion=crit, value=scores.value(crit),
+                     greedy_value=greedy, scores=scores, swaps=swaps, passes=passes,
+                     converged=converged, seed=int(seed), time_s=time.perf_counter() - t0,
+                     starts=len(starts))
+
+
+def _design_key(sc: DesignScores, crit: str) -> np.ndarray:
+    """Comparable key of a whole design (larger is better)."""
+    return np.array({"d": (sc.log_det,), "a": (-sc.a_trace,), "e": (sc.e_min,),
+                     "o1": (sc.rank, sc.o1), "o3": (sc.rank, sc.o3)}[crit], dtype=float)
+
+
+def _exchange(eng: _Engine, sel: list[int], priority: np.ndarray, max_passes: int,
+              progress: Progress | None, stage: str) -> tuple[list[int], int, int, bool]:
+    """Fedorov exchange passes from ``sel``: (design, swaps, passes, converged)."""
+    n = priority.size
+    swaps = passes = 0
     while passes < max_passes:
         passes += 1
         changed = 0
         info_sel = eng.information(sel)        # from scratch each pass: no update drift
-        for p in range(groups):
+        for p in range(len(sel)):
             i = sel[p]
             rest = sel[:p] + sel[p + 1:]
             base = info_sel - eng.gram(i)
@@ -780,14 +828,10 @@ def select_poses(info: Information, groups: int, criterion: str = "d", *, seed: 
                 info_sel = base + eng.gram(c)
                 changed += 1
         swaps += changed
-        _say(progress, "exchange passes", passes, max_passes if changed else passes)
+        _say(progress, stage, passes, max_passes if changed else passes)
         if not changed:
-            converged = True
-            break
-    scores = _scores(eng, sel)
-    return Selection(indices=np.array(sel, dtype=int), criterion=crit, value=scores.value(crit),
-                     greedy_value=greedy, scores=scores, swaps=swaps, passes=passes,
-                     converged=converged, seed=int(seed), time_s=time.perf_counter() - t0)
+            return sel, swaps, passes, True
+    return sel, swaps, passes, False
 
 
 # ----------------------------------------------------------------------------------------
