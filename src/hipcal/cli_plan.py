@@ -192,11 +192,13 @@ def _run_plan(args: argparse.Namespace) -> int:
     mc = mc_paper = None
     if args.monte_carlo:
         mc = monte_carlo_accuracy(machine, plan, n_machines=args.monte_carlo, seed=args.seed,
-                                  progress=progress)
+                                  progress=lambda s, d, t: progress(f"{s} (this plan)", d, t))
         mc_paper = monte_carlo_accuracy(machine, paper, n_machines=args.monte_carlo,
                                         seed=args.seed, noise_deg=plan.noise_deg,
                                         repeats=plan.repeats, sensor=plan.sensor,
-                                        reference=plan.reference, progress=progress)
+                                        reference=plan.reference,
+                                        progress=lambda s, d, t: progress(
+                                            f"{s} (paper {PAPER_PLAN})", d, t))
     header, cols = plan.table(machine)
     write_table(args.output, header, cols, digits=6)
     out = sys.stderr if args.output == "-" else sys.stdout
