@@ -65,6 +65,13 @@ Predicted accuracy
     evaluation poses (the root of the mean variance) and the 95th percentile of
     the absolute error (of the Gaussian mixture over the poses), separately for
     workspace poses (``random:500``) and the gait (``gait:100``).
+
+    Limitation: the linearisation takes the measured poses at their targets, but
+    they are where the *uncalibrated* machine goes (up to ~1 deg away). A design
+    badly conditioned off its own poses feels that: for the paper's ``gait:10``
+    the compensated accuracy along the gait comes out 1.3-2x worse in Monte Carlo
+    (:func:`monte_carlo_accuracy`) than predicted; for well-spread (D-optimal)
+    designs prediction and simulation agree within ~10 %.
 """
 
 from __future__ import annotations
