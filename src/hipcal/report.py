@@ -278,7 +278,8 @@ def _statement(cal: Calibration, extra_warnings: list[str]) -> list[_Block]:
             seen.append(w)
     # Warnings right after the statement, the severe ones (a badly conditioned `base`
     # estimate, failed computations) first.
-    flagged = [(w, w in cal.severe or w in extra_warnings) for w in seen]
+    flagged = [(w, w in cal.severe or w in cal.estimate.warnings or w in extra_warnings)
+               for w in seen]
     flagged.sort(key=lambda item: not item[1])
     blocks += [_Warning(w, severe=severe) for w, severe in flagged]
     blocks.append(_Para(f"**Not observable ({n_no}):** "
