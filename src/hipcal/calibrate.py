@@ -67,6 +67,9 @@ class Calibration:
         gamma), deg (SPEC §7.7); None when not computed (paper/base methods).
     severe : tuple of str
         The notes that put the result itself in doubt (shown as warnings).
+    prediction : hipcal.plan.Prediction or None
+        Accuracy predicted for this dataset from the linearised posterior, before
+        looking at the measured attitudes (issue 4): set beside the achieved one.
     """
 
     machine: Machine
@@ -81,6 +84,7 @@ class Calibration:
     notes: tuple[str, ...] = ()
     frame_uncertainty_deg: np.ndarray | None = None
     severe: tuple[str, ...] = ()
+    prediction: object | None = None
 
     @property
     def sensor(self) -> str:
@@ -114,6 +118,14 @@ class Calibration:
             lines.append(f"platform {j + 1} RMS error alpha/beta/gamma (deg): in-sample "
                          f"{fmt(v.in_before, j)} -> {fmt(v.in_after, j)}; held-out ({v.heldout}) "
                          f"{fmt(v.out_before, j)} -> {fmt(v.out_after, j)}")
+        if self.prediction is not None and self.prediction.heldout is not None:
+            for j in range(self.dataset.n_platforms):
+                pr = " / ".join(f"{x:.4f}" for x in self.prediction.heldout.rms_deg[j])
+                lines.append(f"platform {j + 1} predicted held-out RMS (deg, from the design "
+                             f"alone): {pr}; achieved {fmt(v.out_after, j)}")
+            ws = self.prediction.evaluations[0]
+            lines.append(f"predicted compensated RMS over the workspace ({ws.name}, deg): "
+                         + " / ".join(f"{x:.4f}" for x in ws.compensated_rms_deg))
         for name, (_, val) in self.comparison.items():
             rms = "; ".join(f"p{j + 1} " + " / ".join(f"{x:.4f}" for x in val.out_after.rms[j])
                             for j in range(self.dataset.n_platforms))
@@ -296,9 +308,20 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     if idn.n_residuals < len(idn.names):
         notes.append(f"only {idn.n_residuals} scalar measurements exist for "
                      f"{len(idn.names)} parameters")
+    prediction = None
+    if method == "map":
+        from hipcal.plan import predicted_for_dataset
+
+        t = time.perf_counter()
+        try:
+            prediction = predicted_for_dataset(machine, dataset, noise_deg=noise_deg,
+                                               sensor=sensor)
+        except InputError as exc:
+            notes.append(f"the accuracy of this design could not be predicted: {exc.reason}")
+        timings["prediction"] = time.perf_counter() - t
     model = Model(machine, est.errors, _provenance(dataset, idn, est, val, frame))
     return Calibration(machine, dataset, idn, est, val, model, comparison, validation, timings,
-                       tuple(notes), frame, tuple(severe))
+                       tuple(notes), frame, tuple(severe), prediction)
 
 
 #: In-sample residual RMS (in units of the attitude noise) above which the model does not

@@ -428,6 +428,36 @@ def _identifiability(cal: Calibration) -> list[_Block]:
                     f"{len(idn.names)} (dotted).")]
 
 
+def _prediction(cal: Calibration) -> list[_Block]:
+    """Predicted (from the design alone) beside achieved accuracy (issue 4)."""
+    pr = cal.prediction
+    if pr is None:
+        return []
+    P = cal.dataset.n_platforms
+    header = ["quantity", "platform"] + [f"{a} (deg)" for a in _AXES]
+    rows = []
+    if pr.heldout is not None:
+        for j in range(P):
+            rows.append([f"held-out RMS ({pr.heldout.name}), predicted", str(j + 1),
+                         *(_f(x) for x in pr.heldout.rms_deg[j])])
+            rows.append([f"held-out RMS ({cal.validation.heldout}), achieved", str(j + 1),
+                         *(_f(x) for x in cal.validation.out_after.rms[j])])
+    for ev in pr.evaluations:
+        for j in range(P):
+            rows.append([f"model error RMS over {ev.name}, predicted", str(j + 1),
+                         *(_f(x) for x in ev.rms_deg[j])])
+        rows.append([f"compensated error RMS over {ev.name}, predicted", "1",
+                     *(_f(x) for x in ev.compensated_rms_deg)])
+    return [_Heading(2, "Predicted accuracy of this design", "prediction"),
+            _Para("What this pose set can achieve, predicted from the linearised posterior "
+                  "covariance of the map estimate (the design, noise and priors only, not the "
+                  "measured attitudes), beside what was achieved. The workspace figures are "
+                  "what matters for commands away from the calibration poses; "
+                  "`hipcal plan` designs pose sets that do better."),
+            _Table("Predicted and achieved attitude accuracy.", header, rows,
+                   ["l", "r", "r", "r", "r"])]
+
+
 def _sensors(cal: Calibration) -> list[_Block]:
     """Attitude sensor model (SPEC §7.7): what was assumed, estimated and what remains."""
     est, P = cal.estimate, cal.dataset.n_platforms
@@ -736,6 +766,7 @@ def write_report(cal: Calibration, out_dir: str | Path, *,
     blocks += _table_iii(cal)
     blocks += _table_iv(cal)
     blocks += _table_v(cal)
+    blocks += _prediction(cal)
     blocks += _sensors(cal)
     blocks += _identifiability(cal)
     blocks += fig_blocks
