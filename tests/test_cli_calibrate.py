@@ -147,8 +147,10 @@ def test_simulate_writes_dataset_and_truth(capsys, tmp_path, monkeypatch):
     np.testing.assert_array_equal(ds.repeats, 3)
     truth = read_model(tmp_path / "sim-truth.json")
     m = default_machine()
-    np.testing.assert_allclose(truth.errors.values, random_errors(m, 4).values, rtol=1e-12,
-                               atol=1e-15)
+    # --seed 4 seeds three independent streams (errors, poses, noise); the errors use the first
+    error_seed = np.random.SeedSequence(4).spawn(3)[0]
+    np.testing.assert_allclose(truth.errors.values, random_errors(m, error_seed).values,
+                               rtol=1e-12, atol=1e-15)
     assert truth.simulation["poses"] == "gait:6"
     assert truth.simulation["seed"] == 4
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sim-truth.json", "sim.csv"]

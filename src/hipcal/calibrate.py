@@ -289,6 +289,12 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     if fit:
         notes.insert(0, fit)
         severe.append(fit)
+    missed = int((dataset.measured & ~np.isfinite(val.predicted_in).all(axis=2)).sum())
+    if missed:
+        notes.append(f"the calibrated model cannot reach {missed} of the measured "
+                     "(group, platform) configurations at their measured module displacements; "
+                     "the in-sample metrics leave them out")
+        severe.append(notes[-1])
     held_measured = np.isfinite(val.heldout_measured).all(axis=2)
     unpredicted = int((held_measured & ~np.isfinite(val.predicted_out).all(axis=2)).sum())
     if unpredicted:

@@ -222,7 +222,8 @@ def _configure_simulate(p: argparse.ArgumentParser) -> None:
                    help="displacement noise std per module and row, mm (default 0.001)")
     p.add_argument("--repeats", type=int, default=1, help="rows per group (default 1)")
     p.add_argument("--seed", type=int, default=0,
-                   help="seed of the random errors, random poses and noise (default 0)")
+                   help="seed of the random errors, random poses and noise; three independent "
+                        "streams are derived from it (numpy SeedSequence.spawn; default 0)")
     p.add_argument("--platforms", default=None,
                    help="platforms carrying a sensor, e.g. 1 or 1,2 (default all)")
     g = p.add_argument_group("attitude sensors (SPEC §7.7)")
@@ -262,6 +263,9 @@ def _platform_list(text: str | None, machine: Machine) -> tuple[int, ...] | None
 def _run_simulate(args: argparse.Namespace) -> int:
     from hipcal.simulate import random_errors, simulate
 
+    # Independent streams for the true errors, the random poses and the noise, all from
+    # --seed (one seed for all three would correlate them).
+    error_seed, pose_seed, noise_seed = np.random.SeedSequence(args.seed).spawn(3)
     if args.errors is not None:
         if args.machine is not None:
             raise InputError("--machine cannot be combined with --errors: the model file names "
@@ -270,20 +274,20 @@ def _run_simulate(args: argparse.Namespace) -> int:
         machine, errors = truth.machine, truth.errors
     else:
         machine = _machine(args.machine)
-        errors = random_errors(machine, args.seed)
+        errors = random_errors(machine, error_seed)
     out = Path(args.output)
     truth_path = Path(args.truth) if args.truth else out.with_name(out.stem + "-truth.json")
     for p in (out, truth_path):
         if p.is_dir() or not p.resolve().parent.is_dir():
             raise InputError("not a writable file path", file=str(p))
-    targets = poses_from_spec(args.poses, law=args.law, seed=args.seed)
+    targets = poses_from_spec(args.poses, law=args.law, seed=pose_seed)
     sim = simulate(machine, errors, targets, noise_deg=args.noise_deg, noise_mm=args.noise_mm,
-                   repeats=args.repeats, seed=args.seed,
+                   repeats=args.repeats, seed=noise_seed,
                    platforms=_platform_list(args.platforms, machine),
                    imu_mount_deg=args.imu_mount_deg, runs=args.runs,
                    drift_deg_per_s=args.drift_deg_per_s, base_tilt_deg=args.base_tilt_deg,
                    reference=args.reference, reference_sigma_deg=args.reference_sigma_deg)
-    settings = dict(sim.settings, poses=args.poses, law=args.law,
+    settings = dict(sim.settings, seed=args.seed, poses=args.poses, law=args.law,
                     errors=args.errors or "random from the priors")
     # Both files or neither: the dataset goes first through a temporary name.
     tmp = out.with_name(f".{out.name}.tmp")

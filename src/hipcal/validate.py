@@ -215,7 +215,8 @@ def validate(machine: Machine, dataset: Dataset, est: Estimate, *,
     With a sensor model the comparison is in measurement space: predicted IMU
     readings against measured ones. "Before" is then the nominal machine with the
     sensor parameters fitted to it (on all calibration data), so that a heading
-    offset is not counted as machine error.
+    offset is not counted as machine error. Groups a model cannot reach are left NaN
+    (the metrics count only predicted groups; see ``AttitudeMetrics.n``).
     """
     kind = est.sensor_kind
     nominal_sensor: dict[str, float] = {}
@@ -224,16 +225,16 @@ def validate(machine: Machine, dataset: Dataset, est: Estimate, *,
                                   ident=est.identifiability, sensor=kind, fix_machine=True,
                                   covariance=False).sensor_dict()
     nominal = predict_attitudes(machine, None, dataset, sensor=kind,
-                                sensor_values=nominal_sensor)
+                                sensor_values=nominal_sensor, on_failure="nan")
     after = predict_attitudes(machine, est.errors, dataset, sensor=kind,
-                              sensor_values=est.sensor_dict())
+                              sensor_values=est.sensor_dict(), on_failure="nan")
     if validation is not None:
         heldout = f"validation set {validation.source}"
         out_meas = validation.attitudes
         out_nom = predict_attitudes(machine, None, validation, sensor=kind,
-                                    sensor_values=nominal_sensor)
+                                    sensor_values=nominal_sensor, on_failure="nan")
         out_after = predict_attitudes(machine, est.errors, validation, sensor=kind,
-                                      sensor_values=est.sensor_dict())
+                                      sensor_values=est.sensor_dict(), on_failure="nan")
     else:
         heldout = "leave-one-group-out"
         out_meas = dataset.attitudes
