@@ -35,7 +35,6 @@ import sys
 import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -43,7 +42,7 @@ import numpy as np
 import hipcal
 from hipcal.cli_calibrate import CALIBRATE, IDENTIFIABILITY, SIMULATE
 from hipcal.cli_plan import PLAN
-from hipcal.csvio import Table, read_table, write_table
+from hipcal.csvio import Table, check_writable, read_table, write_table
 from hipcal.errors import InputError
 from hipcal.machine import Machine, default_machine, read_machine
 from hipcal.params import Model, read_model
@@ -115,16 +114,7 @@ def _platform_arg(text: str) -> int | str:
     return "both" if text == "both" else int(text)
 
 
-def _check_output_path(path: str | None) -> None:
-    """Fail before any work is written if ``path`` cannot be a file."""
-    if path is None or path == "-":
-        return
-    p = Path(path)
-    if p.is_dir():
-        raise InputError("is a directory, expected a file name", file=path)
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise InputError("folder does not exist", file=str(parent))
+_check_output_path = check_writable
 
 
 def write_output(path: str, header: Sequence[str], columns: Sequence[Sequence[object]]) -> None:

@@ -22,7 +22,7 @@ from hipcal.csvio import atomic_write_text
 from hipcal.data import Dataset, read_dataset, write_dataset
 from hipcal.errors import InputError
 from hipcal.identify import DEFAULT_NOISE_DEG, METHODS, Identifiability, identifiability
-from hipcal.machine import Machine, default_machine, read_machine
+from hipcal.machine import Machine, machine_or_default
 from hipcal.motion import GAIT_LAWS, poses_from_spec
 from hipcal.params import Model, model_json, read_model
 from hipcal.sensor import SENSOR_MODELS, default_sensor
@@ -31,7 +31,7 @@ __all__ = ["CALIBRATE", "SIMULATE", "IDENTIFIABILITY"]
 
 
 def _machine(path: str | None) -> Machine:
-    return read_machine(path) if path is not None else default_machine()
+    return machine_or_default(path)
 
 
 def _progress(stage: str, done: int, total: int) -> None:

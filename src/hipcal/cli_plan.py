@@ -9,14 +9,13 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-from hipcal.csvio import write_table
+from hipcal.csvio import check_writable, write_table
 from hipcal.errors import InputError
 from hipcal.identify import DEFAULT_NOISE_DEG
-from hipcal.machine import Machine, default_machine, read_machine
+from hipcal.machine import Machine, machine_or_default
 from hipcal.motion import GAIT_LAWS
 
 __all__ = ["PLAN"]
@@ -79,18 +78,10 @@ def _configure_plan(p: argparse.ArgumentParser) -> None:
 
 
 def _machine(path: str | None) -> Machine:
-    return read_machine(path) if path is not None else default_machine()
+    return machine_or_default(path)
 
 
-def _check_output(path: str) -> None:
-    if path == "-":
-        return
-    p = Path(path)
-    if p.is_dir():
-        raise InputError("is a directory, expected a file name", file=path)
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise InputError("folder does not exist", file=str(parent))
+_check_output = check_writable
 
 
 class _Progress:

@@ -22,7 +22,8 @@ import numpy as np
 from hipcal.errors import InputError
 
 __all__ = ["Table", "read_table", "write_table", "atomic_write_text",
-           "atomic_write_bytes", "format_number", "read_text_file"]
+           "atomic_write_bytes", "format_number", "read_text_file",
+           "check_writable"]
 
 
 @dataclass(frozen=True)
@@ -195,6 +196,19 @@ def format_number(v: float, digits: int = 10) -> str:
     if s.startswith("-") and float(s) == 0.0:
         s = s[1:]
     return s
+
+
+def check_writable(path: str | os.PathLike[str] | None) -> None:
+    """Raise :class:`InputError` before any work if ``path`` cannot become a file
+    (``None`` and ``"-"`` mean standard output and always pass)."""
+    if path is None or str(path) == "-":
+        return
+    p = Path(path)
+    if p.is_dir():
+        raise InputError("is a directory, expected a file name", file=str(path))
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError("folder does not exist", file=str(parent))
 
 
 def _table_text(header: Sequence[str], columns: Sequence[Sequence[object]], digits: int) -> str:

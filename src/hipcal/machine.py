@@ -18,7 +18,7 @@ from hipcal.csvio import atomic_write_text, read_text_file
 from hipcal.errors import InputError
 
 __all__ = ["Machine", "Limits", "default_machine", "read_machine", "write_machine",
-           "machine_from_dict"]
+           "machine_from_dict", "machine_or_default"]
 
 
 @dataclass(frozen=True)
@@ -339,6 +339,11 @@ def read_machine(path: str | Path) -> Machine:
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"not valid TOML: {exc}", file=str(path)) from None
     return machine_from_dict(d, str(path))
+
+
+def machine_or_default(path: str | Path | None) -> Machine:
+    """The machine file at ``path``, or the bundled default machine for None."""
+    return read_machine(path) if path is not None else default_machine()
 
 
 def _toml_value(v: object) -> str:
