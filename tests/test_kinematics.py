@@ -543,3 +543,30 @@ def test_one_platform_machine(machine):
         inverse_kinematics(one, errors, att, platform=2)
     _, _, jac = ik_jacobians(one, errors, att[:3])
     assert jac.shape == (3, 3, 63)
+
+
+def test_fk_joint_newton_agrees_with_the_nested_scheme():
+    """The default numba FK (one Newton step per leg per attitude step) and its fallback,
+    the nested scheme (every leg closed at every attitude step), find the same attitudes."""
+    from hipcal.chain import leg_constants
+    from hipcal.kinematics import OK, _fk_numba
+
+    m = default_machine()
+    rng = np.random.default_rng(41)
+    errors = ErrorParameters.from_array(
+        np.where(ErrorParameters.zeros().is_angle, np.deg2rad(0.2), 0.5)
+        * rng.standard_normal(123))
+    att = random_attitudes(300, seed=42)
+    for platform in (1, 2):
+        modules = inverse_kinematics(m, errors, att, platform=platform).modules
+        fk = forward_kinematics(m, errors, modules, platform=platform)
+        assert fk.success
+        sliders = modules - m.slider_offset(platform)
+        theta = np.zeros((300, 3))
+        status = np.zeros(300, dtype=np.int64)
+        iters = np.zeros(300, dtype=np.int64)
+        q = np.full((300, 3, 6), np.nan)
+        _fk_numba(leg_constants(m, errors, platform), sliders, theta, status, iters, q, 40)
+        assert np.all(status == OK)
+        np.testing.assert_allclose(fk.attitudes, theta, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(fk.attitudes, att, rtol=0, atol=1e-10)

@@ -312,6 +312,94 @@ if numba is not None:
             status[n] = st
 
 
+    @_njit
+    def _fk_leg_linearisation(k, q, rp, e, target):
+        """One leg's part of the joint Newton step of FK (all 18 loop equations at once).
+
+        Returns the leg's row of A dtheta = b, the blocks and residual for its own step,
+        and its convergence flags. With the slider fixed at ``target`` the first row of
+        J_q^-1 (the wrench y) gives (y_o . E) dtheta = target - L + y_p . r_p + y_o . r_o.
+        """
+        origins, rots, p_end, r_end = leg_frames(k, q[0], q[1], q[2], q[3], q[4], q[5])
+        dp, do = loop_residual(k, p_end, r_end, rp)
+        a, b, c, d = joint_blocks(origins, rots, p_end)
+        yp, yo = slider_wrench(a, b, c, d)
+        row = (yo[0] * e[0][0] + yo[1] * e[0][1] + yo[2] * e[0][2],
+               yo[0] * e[1][0] + yo[1] * e[1][1] + yo[2] * e[1][2],
+               yo[0] * e[2][0] + yo[1] * e[2][1] + yo[2] * e[2][2])
+        rhs = (target - q[0] + yp[0] * dp[0] + yp[1] * dp[1] + yp[2] * dp[2]
+               + yo[0] * do[0] + yo[1] * do[1] + yo[2] * do[2])
+        closed = (dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2] < TOL_POSITION_MM**2
+                  and do[0] * do[0] + do[1] * do[1] + do[2] * do[2] < TOL_ORIENTATION_RAD**2
+                  and abs(q[0] - target) < TOL_SLIDER_MM)
+        return row, rhs, (a, b, c, d), dp, do, closed
+
+    @_njit
+    def _fk_leg_step(q, blocks, dp, do, e, dth):
+        # J dq = -(r + dr/dtheta dtheta), dr/dtheta = (0, -E): orientation part do - E dth
+        w = (e[0][0] * dth[0] + e[1][0] * dth[1] + e[2][0] * dth[2],
+             e[0][1] * dth[0] + e[1][1] * dth[1] + e[2][1] * dth[2],
+             e[0][2] * dth[0] + e[1][2] * dth[1] + e[2][2] * dth[2])
+        a, b, c, d = blocks
+        s = solve_newton_step(a, b, c, d, dp, (do[0] - w[0], do[1] - w[1], do[2] - w[2]))
+        return (q[0] + s[0], q[1] + s[1], q[2] + s[2], q[3] + s[3], q[4] + s[4], q[5] + s[5])
+
+    @_njit
+    def _fk_joint_numba(K3, sliders, theta_out, status, iters, q_out, max_iter):
+        """FK by Newton on all 18 loop equations of the three legs at once.
+
+        One iteration costs one Newton step per leg (the nested scheme of
+        :func:`_fk_numba` solves every leg to closure at every attitude step), with
+        the attitude step from the slider rows of the legs' wrenches. Poses that do
+        not converge are left NOT_CONVERGED for the caller to retry with the nested
+        scheme.
+        """
+        A = np.empty((3, 3))
+        bv = np.empty(3)
+        for n in range(sliders.shape[0]):
+            th0, th1, th2 = theta_out[n, 0], theta_out[n, 1], theta_out[n, 2]
+            rp = _rot9(th0, th1, th2)
+            q0, d0 = _start_leg(K3[0], rp)
+            q1, d1 = _start_leg(K3[1], rp)
+            q2, d2 = _start_leg(K3[2], rp)
+            st = NOT_CONVERGED
+            if d0 <= 0.0 or d1 <= 0.0 or d2 <= 0.0:
+                status[n] = UNREACHABLE
+                continue
+            for it in range(max_iter + 1):
+                rp = _rot9(th0, th1, th2)
+                e = euler_rates(th0, th1, th2)
+                r0, b0, bl0, dp0, do0, c0 = _fk_leg_linearisation(K3[0], q0, rp, e, sliders[n, 0])
+                r1, b1, bl1, dp1, do1, c1 = _fk_leg_linearisation(K3[1], q1, rp, e, sliders[n, 1])
+                r2, b2, bl2, dp2, do2, c2 = _fk_leg_linearisation(K3[2], q2, rp, e, sliders[n, 2])
+                if c0 and c1 and c2:
+                    st = OK
+                    iters[n] = it
+                    break
+                if it == max_iter:
+                    break
+                for m in range(3):
+                    A[0, m], A[1, m], A[2, m] = r0[m], r1[m], r2[m]
+                bv[0], bv[1], bv[2] = b0, b1, b2
+                dth = np.linalg.solve(A, bv)
+                dt = (dth[0], dth[1], dth[2])
+                q0 = _fk_leg_step(q0, bl0, dp0, do0, e, dt)
+                q1 = _fk_leg_step(q1, bl1, dp1, do1, e, dt)
+                q2 = _fk_leg_step(q2, bl2, dp2, do2, e, dt)
+                th0 += dt[0]
+                th1 += dt[1]
+                th2 += dt[2]
+            if st == OK and (np.sin(q0[2]) >= 0.0 or np.sin(q0[4]) <= 0.0
+                             or np.sin(q1[2]) >= 0.0 or np.sin(q1[4]) <= 0.0
+                             or np.sin(q2[2]) >= 0.0 or np.sin(q2[4]) <= 0.0):
+                st = WRONG_BRANCH
+            status[n] = st
+            if st == OK:
+                theta_out[n, 0], theta_out[n, 1], theta_out[n, 2] = th0, th1, th2
+                for c in range(6):
+                    q_out[n, 0, c], q_out[n, 1, c], q_out[n, 2, c] = q0[c], q1[c], q2[c]
+
+
 # ----------------------------------------------------------------------------------------
 # public API
 
@@ -474,7 +562,17 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
         status = np.zeros(n, dtype=np.int64)
         iters = np.zeros(n, dtype=np.int64)
         q = np.full((n, 3, 6), np.nan)
-        _fk_numba(K3, sliders, theta, status, iters, q, max_iter)
+        _fk_joint_numba(K3, sliders, theta, status, iters, q, max_iter)
+        again = np.flatnonzero(status != OK)
+        if again.size:
+            # The nested scheme (legs closed at every attitude step) is slower but more
+            # forgiving far from the solution: it gets the last word on hard poses.
+            th = theta0[again].copy()
+            st = np.zeros(again.size, dtype=np.int64)
+            it = np.zeros(again.size, dtype=np.int64)
+            qq = np.full((again.size, 3, 6), np.nan)
+            _fk_numba(K3, np.ascontiguousarray(sliders[again]), th, st, it, qq, max_iter)
+            theta[again], status[again], iters[again], q[again] = th, st, it, qq
     else:
         theta, status, iters, q = _fk_numpy(K3, sliders, theta0, max_iter)
     retry = (status != OK) & (np.abs(theta0).max(axis=1) > 0)
