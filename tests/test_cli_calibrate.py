@@ -1,8 +1,6 @@
 """``hipcal calibrate``, ``hipcal simulate`` and ``hipcal identifiability`` (SPEC §11).
 
 Called through ``hipcal.cli.main([...])`` in a temporary working directory.
-``hipcal calibrate`` needs :mod:`hipcal.report`; the tests that run it skip (with
-that reason) only while that module does not exist yet.
 """
 
 from __future__ import annotations
@@ -26,8 +24,7 @@ PNG = b"\x89PNG\r\n\x1a\n"
 
 
 def _report():
-    pytest.importorskip("hipcal.report", reason="hipcal.report (the report writer) is not "
-                                                "written yet; hipcal calibrate needs it")
+    import hipcal.report  # noqa: F401  (hipcal calibrate writes its report; fail if broken)
 
 
 def _snapshot(folder: Path) -> dict[str, bytes]:

@@ -30,8 +30,7 @@ def _run(capsys, argv):
 
 
 def _report():
-    pytest.importorskip("hipcal.report", reason="hipcal.report (the report writer) is not "
-                                                "written yet; hipcal calibrate needs it")
+    import hipcal.report  # noqa: F401  (hipcal calibrate writes its report; fail if broken)
 
 
 @pytest.fixture(scope="module")
