@@ -48,7 +48,8 @@ STATUS_MESSAGES = {
     OK: "converged",
     UNREACHABLE: "unreachable: an S joint is farther than the lever length from its U joint",
     NOT_CONVERGED: "Newton iteration did not converge",
-    WRONG_BRANCH: "solution left the working assembly branch (sin t2 < 0, sin t5 > 0)",
+    WRONG_BRANCH: "solution left the working assembly branch (sin t2 < 0, sin t5 > 0, "
+                  "|beta| < 90 deg)",
 }
 
 # Convergence of the leg loop (SPEC §5).
@@ -389,6 +390,8 @@ if numba is not None:
                 th0 += dt[0]
                 th1 += dt[1]
                 th2 += dt[2]
+            if st == OK and abs(th1) >= 0.5 * np.pi:
+                st = NOT_CONVERGED        # |beta| < 90 deg always (SPEC §2): not this one
             if st == OK and (np.sin(q0[2]) >= 0.0 or np.sin(q0[4]) <= 0.0
                              or np.sin(q1[2]) >= 0.0 or np.sin(q1[4]) <= 0.0
                              or np.sin(q2[2]) >= 0.0 or np.sin(q2[4]) <= 0.0):
@@ -575,6 +578,8 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
             theta[again], status[again], iters[again], q[again] = th, st, it, qq
     else:
         theta, status, iters, q = _fk_numpy(K3, sliders, theta0, max_iter)
+    # An attitude with |beta| >= 90 deg is not one of this machine's (SPEC §2).
+    status[(status == OK) & (np.abs(theta[:, 1]) >= 0.5 * np.pi)] = WRONG_BRANCH
     retry = (status != OK) & (np.abs(theta0).max(axis=1) > 0)
     if guess is not None and retry.any():
         # A poor guess (e.g. an IMU reading with a heading offset): start again from home.

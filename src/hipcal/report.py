@@ -548,10 +548,21 @@ def _figures(cal: Calibration, out: Path, law: str) -> tuple[list[_Block], list[
     from hipcal.limits import check_trajectory
 
     commands = comp.modules if comp is not None else nominal.modules
-    check = check_trajectory(machine, est.errors, t, att, modules=commands,
-                             period_s=1.0 / _LAW_FREQUENCY_HZ)
+    try:
+        check = check_trajectory(machine, est.errors, t, att, modules=commands,
+                                 period_s=1.0 / _LAW_FREQUENCY_HZ)
+    except InputError as exc:
+        # A model so far off that its joint usage cannot even be evaluated: say so and
+        # show the nominal machine's usage instead.
+        warnings.append(f"the joint usage of the compensated {law} commands could not be "
+                        f"evaluated with the identified model: {exc}")
+        check = check_trajectory(machine, None, t, att, modules=nominal.modules,
+                                 period_s=1.0 / _LAW_FREQUENCY_HZ)
+        comp = None
     plot_joint_usage(out / FIGURE_FILES["joints"], check, machine=machine,
-                     title=f"joint usage, {law}, commands compensated with the identified model")
+                     title=f"joint usage, {law}, " + ("commands compensated with the identified "
+                                                      "model" if comp is not None else
+                                                      "nominal machine and commands"))
     worst = "; ".join(f"{mg.name} {_f(mg.minimum, 3)}..{_f(mg.maximum, 3)} {mg.unit}"
                       for mg in check.margins)
     if check.violations:
