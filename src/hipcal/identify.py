@@ -25,7 +25,12 @@ from scipy.spatial.transform import Rotation
 from hipcal.chain import euler_matrix, euler_rates
 from hipcal.data import Dataset
 from hipcal.errors import InputError, SolveError
-from hipcal.kinematics import fk_jacobian, forward_kinematics
+from hipcal.kinematics import (
+    STATUS_MESSAGES,
+    fk_jacobian,
+    forward_kinematics,
+    ik_jacobians,
+)
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters, parameter_names, prior_std
 from hipcal.sensor import SensorLayout, apply_sensor, sensor_layout
@@ -141,18 +146,22 @@ def attitude_residuals(machine: Machine, errors: ErrorParameters, dataset: Datas
         fallback = np.zeros_like(meas) if use_sensor else meas
         start = fallback if guess is None else np.where(np.isfinite(guess[sel, j]),
                                                         guess[sel, j], fallback)
-        if jacobian:
-            fk, dth = fk_jacobian(machine, errors, dataset.modules_mm[sel], platform=j + 1,
-                                  guess=start)
-        else:
-            fk = forward_kinematics(machine, errors, dataset.modules_mm[sel], platform=j + 1,
-                                    guess=start)
-            if not fk.success:
-                bad = int(sel[np.flatnonzero(~(fk.status == 0))[0]])
-                raise SolveError(f"group {dataset.group[bad]}: the model cannot reach the "
-                                 f"measured module displacements (platform {j + 1})",
-                                 file=dataset.source)
+        fk = forward_kinematics(machine, errors, dataset.modules_mm[sel], platform=j + 1,
+                                guess=start)
+        if not fk.success:
+            failed = sel[np.flatnonzero(fk.status != 0)]
+            more = f" (and {failed.size - 1} more groups)" if failed.size > 1 else ""
+            raise SolveError(
+                f"group {dataset.group[failed[0]]}{more}: the model cannot reach the measured "
+                f"module displacements {np.round(dataset.modules_mm[failed[0]], 3).tolist()} "
+                f"mm (platform {j + 1}: {STATUS_MESSAGES[int(fk.status[failed[0] == sel][0])]}"
+                "); module displacements in mm and the right machine file?",
+                file=dataset.source)
         th = fk.attitudes
+        if jacobian:
+            # dtheta/deps = -(dL/dtheta)^-1 dL/deps at the FK solution (SPEC §5)
+            _, dl_dth, dl_de = ik_jacobians(machine, errors, th, platform=j + 1)
+            dth = -np.linalg.solve(dl_dth, dl_de)
         predicted[sel, j] = th
         rm = Rotation.from_euler("ZYX", meas[:, ::-1])
         if use_sensor:
