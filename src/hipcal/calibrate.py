@@ -296,6 +296,8 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
                      "the in-sample metrics leave them out")
         severe.append(notes[-1])
     held_measured = np.isfinite(val.heldout_measured).all(axis=2)
+    if validation is None:      # leave-one-group-out never holds out reference rows
+        held_measured &= ~dataset.reference[:, None]
     unpredicted = int((held_measured & ~np.isfinite(val.predicted_out).all(axis=2)).sum())
     if unpredicted:
         notes.append(f"{unpredicted} held-out (group, platform) predictions failed: the refit "

@@ -1365,7 +1365,8 @@ def _heldout(machine: Machine, ds: Dataset, noise_deg: float, sensor: str) -> Po
     rms = np.full((ds.n_platforms, 3), np.nan)
     p95 = np.full_like(rms, np.nan)
     for j in range(ds.n_platforms):
-        sel = ds.measured[:, j]
+        # Leave-one-group-out never holds out reference rows (hipcal.validate).
+        sel = ds.measured[:, j] & ~ds.reference
         if sel.any():
             rms[j] = np.sqrt((std[sel, j] ** 2).mean(axis=0))
             p95[j] = _abs_quantile(std[sel, j])

@@ -134,11 +134,16 @@ def leave_one_group_out(machine: Machine, dataset: Dataset, full: Estimate, *,
     """Held-out predictions by leave-one-group-out cross-validation, (K, P, 3) rad.
 
     Each group is predicted by a model estimated (same method, started from the
-    full-data estimate) on all other groups.
+    full-data estimate) on all other groups. Reference rows are never held out (they
+    stay NaN here): they fix the absolute frame in every fold.
     """
     K = dataset.n_groups
     out = np.full((K, dataset.n_platforms, 3), np.nan)
-    for k in range(K):
+    # Reference rows fix the absolute frame (SPEC §7.7): a fold without its platform's only
+    # reference would measure the frame uncertainty, not the model, so they stay in every
+    # fold and are not held out themselves.
+    held = np.flatnonzero(~dataset.reference)
+    for n_done, k in enumerate(held):
         keep = np.ones(K, dtype=bool)
         keep[k] = False
         train = dataset.subset(keep)
@@ -163,7 +168,7 @@ def leave_one_group_out(machine: Machine, dataset: Dataset, full: Estimate, *,
                                    sensor=full.sensor_kind, sensor_values=est.sensor_dict(),
                                    on_failure="nan")[0]
         if progress is not None:
-            progress(k + 1, K)
+            progress(n_done + 1, held.size)
     return out
 
 
