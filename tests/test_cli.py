@@ -331,7 +331,12 @@ def test_alpha_80_is_rejected_by_the_stroke(tmp_path, capsys):
     assert "outside the stroke 450..800 mm" in capsys.readouterr().err
     wide = tmp_path / "wide.toml"
     write_machine(wide, default_machine().with_changes(limits=Limits(stroke_mm=(400.0, 900.0))))
-    assert main([*argv, "--machine", str(wide)]) == 0
+    # Within a wider stroke, alpha = 80 deg still turns the S joints far past 30 deg: exit 3,
+    # nothing written, unless --force (issue 5: no command beyond a limit by accident).
+    assert main([*argv, "--machine", str(wide)]) == 3
+    out, err = capsys.readouterr()
+    assert out == "" and "S-joint rotation exceeded" in err and "sample 3" in err
+    assert main([*argv, "--machine", str(wide), "--force"]) == 0
     table = read_table("out", text=capsys.readouterr().out)
     assert table.column("L2_mm")[2] > 800.0
 

@@ -229,6 +229,11 @@ def _configure_ik(p: argparse.ArgumentParser) -> None:
     _add_platform_option(p, "the input gives")
     add_model_options(p)
     add_output_option(p)
+    p.add_argument("--force", action="store_true",
+                   help="write the commands even when a pose exceeds a joint limit (S-joint "
+                        "rotation, U-joint deflection, stroke, conditioning); they are checked "
+                        "as by 'hipcal check' (rows are poses, not a timed trajectory: "
+                        "velocity and acceleration are not checked)")
 
 
 def _run_ik(args: argparse.Namespace) -> int:
@@ -244,6 +249,13 @@ def _run_ik(args: argparse.Namespace) -> int:
     att = [_attitudes(table, cols) for cols in targets]
     modules = _commands(model, att[0], platform, table.path,
                         attitudes2=att[1] if len(att) > 1 else None)
+    check = _pose_limits_check(model, att[0], modules)
+    if not check.ok:
+        _print_violations(check, "warning: " if args.force else "")
+        if not args.force:
+            print(f"hipcal: {table.path}: refusing to write commands that exceed the machine's "
+                  "limits (sample k = data row k; --force writes them anyway)", file=sys.stderr)
+            return EXIT_LIMIT
     header = [*table.header, *MODULE_COLUMNS]
     columns = [table.text(h) for h in table.header] + list(modules.T)
     write_output(args.output, header, columns)
@@ -393,6 +405,22 @@ def _limits_check(model: Model, tr: Trajectory, args: argparse.Namespace,
 
     return check_trajectory(model.machine, model.errors, tr.t_s, tr.attitudes,
                             modules=modules, period_s=_trajectory_period(tr, args))
+
+
+def _pose_limits_check(model: Model, attitudes: np.ndarray, modules: np.ndarray
+                       ) -> CheckResult:
+    """Joint limits of independent poses (rows of ``hipcal ik``): every limit of
+    :func:`hipcal.limits.check_trajectory` except velocity and acceleration, which need
+    a timed trajectory."""
+    from dataclasses import replace
+
+    from hipcal.limits import check_trajectory
+
+    machine = model.machine
+    static = replace(machine, limits=replace(machine.limits, velocity_mm_s=None,
+                                             acceleration_mm_s2=None))
+    return check_trajectory(static, model.errors, np.arange(len(modules), dtype=float),
+                            attitudes, modules=modules)
 
 
 def _print_violations(check: CheckResult, prefix: str = "") -> None:
