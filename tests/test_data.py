@@ -241,10 +241,13 @@ def test_platform_inference_and_ignored_columns(tmp_path: Path) -> None:
     assert read_dataset(_write(tmp_path, HEADER1 + "\n1,0,0,0,1,2,3\n", "one.csv")).n_platforms == 1
 
 
-def test_n_platforms_two_requires_p2_columns(tmp_path: Path) -> None:
+def test_n_platforms_two_without_p2_columns_means_platform_2_unmeasured(tmp_path: Path) -> None:
+    # A lab with one IMU on a two-platform machine (SPEC §10.2: empty = not measured).
     p = _write(tmp_path, HEADER1 + "\n1,0,0,0,1,2,3\n")
-    with pytest.raises(InputError, match=r"d\.csv.*missing column\(s\) p2_alpha_deg"):
-        read_dataset(p, n_platforms=2)
+    ds = read_dataset(p, n_platforms=2)
+    assert ds.n_platforms == 2
+    assert ds.measured.tolist() == [[True, False]]
+    np.testing.assert_allclose(np.rad2deg(ds.attitudes[0, 0]), [1, 2, 3])
 
 
 def test_partial_platform_column_set(tmp_path: Path) -> None:

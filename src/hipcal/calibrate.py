@@ -116,16 +116,20 @@ class Calibration:
 
         for j in range(self.dataset.n_platforms):
             lines.append(f"platform {j + 1} RMS error alpha/beta/gamma (deg): in-sample "
-                         f"{fmt(v.in_before, j)} -> {fmt(v.in_after, j)}; held-out ({v.heldout}) "
+                         f"{fmt(v.in_before, j)} -> {fmt(v.in_after, j)}; held-out at the "
+                         f"measured poses ({v.heldout}) "
                          f"{fmt(v.out_before, j)} -> {fmt(v.out_after, j)}")
         if self.prediction is not None and self.prediction.heldout is not None:
             for j in range(self.dataset.n_platforms):
                 pr = " / ".join(f"{x:.4f}" for x in self.prediction.heldout.rms_deg[j])
-                lines.append(f"platform {j + 1} predicted held-out RMS (deg, from the design "
-                             f"alone): {pr}; achieved {fmt(v.out_after, j)}")
+                lines.append(f"platform {j + 1} predicted held-out RMS at the measured poses "
+                             f"(deg, from the design alone): {pr}; achieved {fmt(v.out_after, j)}")
             ws = self.prediction.evaluations[0]
-            lines.append(f"predicted compensated RMS over the workspace ({ws.name}, deg): "
-                         + " / ".join(f"{x:.4f}" for x in ws.compensated_rms_deg))
+            lines.append(f"predicted compensated RMS away from the measured poses, over the "
+                         f"{ws.name} (deg): "
+                         + " / ".join(f"{x:.4f}" for x in ws.compensated_rms_deg)
+                         + " (what to expect for other commands; hipcal plan designs better "
+                         "pose sets)")
         for name, (_, val) in self.comparison.items():
             rms = "; ".join(f"p{j + 1} " + " / ".join(f"{x:.4f}" for x in val.out_after.rms[j])
                             for j in range(self.dataset.n_platforms))

@@ -155,6 +155,10 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     name = args.example or "gait"
     path = Path(args.dataset) if args.dataset is not None else example_path(name)
     dataset = read_dataset(path, machine.n_platforms)
+    dropped = [c for c in dataset.ignored_columns if c.startswith("p2_")]
+    if dropped:
+        print(f"hipcal: note: {path}: the machine has one platform; ignoring "
+              f"{', '.join(dropped)}", file=sys.stderr)
     validation = read_dataset(args.validate, machine.n_platforms) if args.validate else None
     out = Path(args.out)
     _check_out_dir(out)

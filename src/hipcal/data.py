@@ -225,8 +225,9 @@ def read_dataset(path: str | os.PathLike[str], n_platforms: int | None = None) -
         CSV file; ``"-"`` reads standard input.
     n_platforms : {1, 2}, optional
         Platforms of the machine. None infers it from the header: 2 when any
-        ``p2_*`` column exists, else 1. When given, the attitude columns of
-        every platform must exist; with 1, ``p2_*`` columns are ignored.
+        ``p2_*`` column exists, else 1. When given as 2, absent ``p2_*`` columns
+        mean platform 2 is not measured; with 1, ``p2_*`` columns are ignored (and
+        listed in ``ignored_columns``).
 
     Returns
     -------
@@ -259,8 +260,11 @@ def read_dataset(path: str | os.PathLike[str], n_platforms: int | None = None) -
 
     group = table.integer_column("group")
     modules = np.column_stack([table.column(c) for c in MODULE_COLUMNS])
+    # A platform without its columns (a lab with one IMU on a two-platform machine) is
+    # simply not measured (SPEC §10.2: empty means not measured).
     att_deg = np.stack(
-        [np.column_stack([table.column(c, allow_empty=True) for c in attitude_columns(j)])
+        [np.column_stack([table.column(c, allow_empty=True) if table.has(c)
+                          else np.full(len(table), np.nan) for c in attitude_columns(j)])
          for j in range(1, p + 1)],
         axis=1,
     )
@@ -316,7 +320,8 @@ def _platforms_in_header(table: Table, n_platforms: int | None) -> int:
                 f"{', '.join(missing)}; give all three or none",
                 file=table.path, column=missing[0],
             )
-        table.require(cols)
+        if j == 1 or present:
+            table.require(cols)
     return n_platforms
 
 
