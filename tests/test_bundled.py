@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from hipcal.bundled import EXAMPLES, GAIT_SEED, GAIT_TRUTH, example_path, write_examples
+from hipcal.csvio import read_table
 from hipcal.data import read_dataset
 from hipcal.errors import InputError
 from hipcal.machine import default_machine
@@ -31,8 +32,14 @@ def _bundled(name: str) -> Path:
 def test_committed_dataset_equals_regenerated(example, regenerated):
     name = EXAMPLES[example][0]
     assert example_path(example) == _bundled(name)
-    assert example_path(example).read_bytes() == (regenerated / name).read_bytes(), (
-        f"{name} is stale: run python -m hipcal.bundled")
+    committed, fresh = read_table(example_path(example)), read_table(regenerated / name)
+    assert committed.header == fresh.header
+    # The FK solver's last bits may change (it stops at 1e-9 mm): equal to 1e-8 in the
+    # file's units (mm, deg), far below any noise in the data, else the file is stale.
+    for col in committed.header:
+        np.testing.assert_allclose(committed.column(col, allow_empty=True),
+                                   fresh.column(col, allow_empty=True), rtol=0, atol=1e-8,
+                                   err_msg=f"{name} is stale: run python -m hipcal.bundled")
 
 
 def test_committed_truth_equals_regenerated(regenerated):

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from hipcal.bundled import EXAMPLES, PAPER_NOTE, example_path
-from hipcal.csvio import atomic_write_text
+from hipcal.csvio import atomic_write_text, umask
 from hipcal.data import Dataset, read_dataset, write_dataset
 from hipcal.errors import InputError
 from hipcal.identify import DEFAULT_NOISE_DEG, METHODS, Identifiability, identifiability
@@ -127,9 +127,7 @@ def write_folder(out: Path, write: Callable[[Path], None]) -> None:
     parent = out.resolve().parent
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
     try:
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o777 & ~mask)   # mkdtemp makes 0700; give the usual mode
+        os.chmod(tmp, 0o777 & ~umask())   # mkdtemp makes 0700; give the usual mode
         write(tmp)
         old = None
         if out.exists():

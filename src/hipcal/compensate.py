@@ -14,15 +14,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from hipcal.chain import euler_matrix, euler_rates
-from hipcal.errors import InputError
+from hipcal.errors import InputError, SolveError
 from hipcal.kinematics import (
+    body_rates,
     check_attitudes,
     forward_kinematics,
     ik_jacobians,
     inverse_kinematics,
+    rotation_log,
 )
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters
@@ -57,13 +57,8 @@ class Commands:
         return np.rad2deg(self.reached - self.desired)
 
 
-def attitude_error(desired: np.ndarray, actual: np.ndarray) -> np.ndarray:
-    """Rotation vector log(R_desired^T R_actual), shape (..., 3), rad (SPEC §7.2)."""
-    d = np.asarray(desired, dtype=float).reshape(-1, 3)
-    a = np.asarray(actual, dtype=float).reshape(-1, 3)
-    rd = Rotation.from_euler("ZYX", d[:, ::-1])
-    ra = Rotation.from_euler("ZYX", a[:, ::-1])
-    return (rd.inv() * ra).as_rotvec().reshape(np.shape(desired))
+#: log(R_desired^T R_actual) as rotation vectors (SPEC §7.2); see kinematics.rotation_log.
+attitude_error = rotation_log
 
 
 def _reach(machine: Machine, errors: ErrorParameters, modules: np.ndarray,
@@ -141,24 +136,15 @@ def _both(machine: Machine, errors: ErrorParameters, att1: np.ndarray, att2: np.
             _, dl_dth, _ = ik_jacobians(machine, errors, fk.attitudes, platform=j)
             resid.append(attitude_error(target, fk.attitudes))
             # d(rotation error)/d(modules) = (body rate matrix) (dL/dtheta)^-1
-            jac.append(_rotvec_rate(fk.attitudes) @ np.linalg.inv(dl_dth))
+            jac.append(body_rates(fk.attitudes) @ np.linalg.inv(dl_dth))
         r = np.concatenate(resid, axis=1)                   # (N, 6)
         J = np.concatenate(jac, axis=1)                     # (N, 6, 3)
         step = np.linalg.solve(np.einsum("nka,nkb->nab", J, J),
                                np.einsum("nka,nk->na", J, r)[..., None])[..., 0]
         modules = modules - step
         if np.abs(step).max() < 1e-10:
-            break
-    return modules
-
-
-def _rotvec_rate(att: np.ndarray) -> np.ndarray:
-    """d(rotation vector of R_target^T R(theta))/d(theta) near the target, (N, 3, 3).
-
-    To first order that is R_target^T E(theta) with E the spatial rate matrix; near
-    the target R^T E, the body-frame rate matrix.
-    """
-    e = np.stack([np.stack(c, axis=-1) for c in euler_rates(att[:, 0], att[:, 1], att[:, 2])],
-                 axis=-1)
-    r = np.stack(euler_matrix(att[:, 0], att[:, 1], att[:, 2]), axis=-1).reshape(-1, 3, 3)
-    return np.einsum("nba,nbc->nac", r, e)
+            return modules
+    worst = np.abs(step).max(axis=1)
+    n = int(np.argmax(worst))
+    raise SolveError(f"pose {n + 1}: the least-squares commands for both platforms did not "
+                     f"converge in {max_iter} iterations (last step {worst[n]:.2g} mm)")

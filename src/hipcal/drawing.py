@@ -35,7 +35,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from hipcal.chain import N_CONST, euler_matrix, leg_constants, leg_frames, platform_centres
-from hipcal.csvio import atomic_write_bytes
+from hipcal.csvio import atomic_write_bytes, umask
 from hipcal.errors import InputError
 from hipcal.figures import DPI
 from hipcal.kinematics import check_attitudes, forward_kinematics, inverse_kinematics
@@ -557,6 +557,7 @@ def animate(path: str | os.PathLike[str], machine: Machine, errors: ErrorParamet
                 writer.grab_frame()
                 if progress is not None:
                     progress(k + 1, n)
+        os.chmod(tmp, 0o666 & ~umask())    # mkstemp makes 0600; give the usual mode
         os.replace(tmp, p)
     finally:
         if os.path.exists(tmp):

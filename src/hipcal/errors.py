@@ -46,10 +46,6 @@ class InputError(ValueError):
             where.append(f"column {self.column!r}")
         return (": ".join([", ".join(where), self.reason])) if where else self.reason
 
-    def with_file(self, file: str) -> InputError:
-        """Return a copy that names ``file`` (used when the caller knows the file)."""
-        return InputError(self.reason, file=file, row=self.row, column=self.column)
-
 
 class SolveError(InputError):
     """A kinematic or estimation solve that failed for the given input

@@ -22,14 +22,15 @@ import scipy.linalg
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from hipcal.chain import euler_matrix, euler_rates
 from hipcal.data import Dataset
 from hipcal.errors import InputError, SolveError
 from hipcal.kinematics import (
     STATUS_MESSAGES,
+    body_rates,
     fk_jacobian,
     forward_kinematics,
     ik_jacobians,
+    rotation_log,
 )
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters, parameter_names, prior_std
@@ -53,13 +54,6 @@ def group_sigma(dataset: Dataset, noise: float) -> np.ndarray:
     return row[:, None] / np.sqrt(np.maximum(dataset.counts, 1))
 
 
-def rotation_log(measured: np.ndarray, model: np.ndarray) -> np.ndarray:
-    """log(R_measured^T R_model) as rotation vectors, (M, 3), rad; inputs Euler (M, 3)."""
-    rm = Rotation.from_euler("ZYX", measured[:, ::-1])
-    rp = Rotation.from_euler("ZYX", model[:, ::-1])
-    return (rm.inv() * rp).as_rotvec()
-
-
 def _right_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
     """J_r^-1 of SO(3) at rotation vectors phi (M, 3): log(exp(phi) exp(d)) ~ phi + J_r^-1 d."""
     t = np.linalg.norm(phi, axis=1)
@@ -73,13 +67,7 @@ def _right_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
     return np.eye(3) + 0.5 * k + c[:, None, None] * (k @ k)
 
 
-def _body_rates(att: np.ndarray) -> np.ndarray:
-    """R(theta)^T E(theta): body angular velocity per Euler-angle rate, (M, 3, 3)."""
-    e = np.stack([np.stack(c, axis=-1) for c in euler_rates(att[:, 0], att[:, 1], att[:, 2])],
-                 axis=-1)
-    r = np.stack(np.broadcast_arrays(*euler_matrix(att[:, 0], att[:, 1], att[:, 2])),
-                 axis=-1).reshape(-1, 3, 3)
-    return np.einsum("mba,mbc->mac", r, e)
+_body_rates = body_rates
 
 
 @dataclass(frozen=True)

@@ -73,13 +73,6 @@ class SensorLayout:
     def size(self) -> int:
         return len(self.names)
 
-    def is_rate(self, k: int) -> bool:
-        return self.names[k].startswith("drift")
-
-    def to_degrees(self, values: np.ndarray) -> np.ndarray:
-        """Values in deg (deg/s for drift) from rad (rad/s)."""
-        return np.rad2deg(values)
-
 
 def sensor_layout(kind: str, dataset: Dataset) -> SensorLayout:
     """Parameter layout of sensor model ``kind`` on ``dataset``."""
