@@ -122,7 +122,7 @@ def test_validation_negative_length():
 
 def test_validation_wrong_list_length():
     _bad({"geometry": {"beta_o_deg": [-60.0, 60.0]}},
-         r"geometry\.beta_o_deg.*expected 3 entries, got 2")
+         r"\[geometry\] beta_o_deg.*expected 3 entries, got 2")
     _bad({"geometry": {"alpha_o_deg": [0.0, 1.0, 2.0, 3.0]}},
          r"alpha_o_deg.*expected 3 entries, got 4")
     _bad({"geometry": {"h_mm": []}}, r"h_mm.*one or two entries")
@@ -139,11 +139,11 @@ def test_validation_unknown_key_and_table():
 
 
 def test_validation_non_number():
-    _bad({"geometry": {"l_mm": "abc"}}, r"geometry\.l_mm.*expected a number, got 'abc'")
-    _bad({"geometry": {"l_mm": True}}, r"geometry\.l_mm.*expected a number")
-    _bad({"geometry": {"h_mm": [899.0, "x"]}}, r"geometry\.h_mm.*list of numbers")
+    _bad({"geometry": {"l_mm": "abc"}}, r"\[geometry\] l_mm.*expected a number, got 'abc'")
+    _bad({"geometry": {"l_mm": True}}, r"\[geometry\] l_mm.*expected a number")
+    _bad({"geometry": {"h_mm": [899.0, "x"]}}, r"\[geometry\] h_mm.*list of numbers")
     _bad({"geometry": {"slider_below": 1}}, r"slider_below.*true or false")
-    _bad({"priors": {"angle_deg": "0.2"}}, r"priors\.angle_deg.*expected a number")
+    _bad({"priors": {"angle_deg": "0.2"}}, r"\[priors\] angle_deg.*expected a number")
 
 
 def test_validation_geometry():
@@ -152,7 +152,7 @@ def test_validation_geometry():
     _bad({"geometry": {"s_joint_limit_deg": 95.0}}, r"s_joint_limit_deg")
     _bad({"geometry": {"beta_o_deg": [float("inf"), 60.0, 180.0]}}, r"beta_o_deg.*finite")
     _bad({"limits": {"stroke_mm": [800.0, 450.0]}}, r"stroke_mm.*min < max")
-    _bad({"priors": {"length_mm": 0.0}}, r"priors\.length_mm.*positive")
+    _bad({"priors": {"length_mm": 0.0}}, r"\[priors\] length_mm.*positive")
     _bad({"priors": {"overrides": {"dQ_11": 0.1}}}, r"unknown parameter name 'dQ_11'")
     _bad({"priors": {"overrides": {"dl_11": -0.1}}}, r"dl_11.*positive")
     _bad({"geometry": {"h_mm": [899.0]}, "priors": {"overrides": {"dl_21": 0.1}}},

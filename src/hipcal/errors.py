@@ -18,7 +18,9 @@ class InputError(ValueError):
         1-based data row, counted as the
         user sees it in a spreadsheet: the first data row is row 1.
     column : str, optional
-        Column or field name.
+        Column or field name (CSV, JSON).
+    key : str, optional
+        Key of a TOML file, as ``[table] name``.
     """
 
     def __init__(
@@ -28,11 +30,13 @@ class InputError(ValueError):
         file: str | None = None,
         row: int | None = None,
         column: str | None = None,
+        key: str | None = None,
     ) -> None:
         self.reason = reason
         self.file = file
         self.row = row
         self.column = column
+        self.key = key
         super().__init__(self.message)
 
     @property
@@ -44,6 +48,8 @@ class InputError(ValueError):
             where.append(f"row {self.row}")
         if self.column is not None:
             where.append(f"column {self.column!r}")
+        if self.key is not None:
+            where.append(f"key {self.key}")
         return (": ".join([", ".join(where), self.reason])) if where else self.reason
 
 

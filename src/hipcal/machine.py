@@ -114,7 +114,8 @@ class Machine:
         """Raise :class:`InputError` if the geometry is not a working machine."""
 
         def bad(reason: str, key: str) -> InputError:
-            return InputError(reason, file=source, column=key)
+            where = key if key.startswith("[") else f"[geometry] {key}"
+            return InputError(reason, file=source, key=where)
 
         for key, v in (("l_mm", self.l), ("ra_mm", self.ra), ("rb_mm", self.rb),
                        ("slider_spacing_mm", self.slider_spacing)):
@@ -137,11 +138,11 @@ class Machine:
         for key, v in (("length_mm", self.prior_length), ("angle_deg", self.prior_angle)):
             if not (math.isfinite(v) and v > 0):
                 raise InputError(f"prior std must be positive, got {v}", file=source,
-                                 column=f"priors.{key}")
+                                 key=f"[priors] {key}")
         lo, hi = self.limits.stroke_mm
         if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
             raise bad(f"stroke must be [min, max] with min < max, got {[lo, hi]}",
-                      "limits.stroke_mm")
+                      "[limits] stroke_mm")
         # Home pose reachable: every leg's S joint within one lever length horizontally.
         for j, hj in enumerate(self.h):
             for i in range(3):
@@ -228,7 +229,7 @@ def machine_from_dict(d: dict, source: str | None = None) -> Machine:
         v = table.get(key, default)
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise InputError(f"expected a number, got {v!r}", file=source,
-                             column=f"{where}.{key}")
+                             key=f"[{where}] {key}")
         return float(v)
 
     def nums(table: dict, key: str, default: tuple, where: str, n: int | None) -> tuple:
@@ -236,10 +237,10 @@ def machine_from_dict(d: dict, source: str | None = None) -> Machine:
         if not isinstance(v, list | tuple) or not all(
                 isinstance(x, int | float) and not isinstance(x, bool) for x in v):
             raise InputError(f"expected a list of numbers, got {v!r}", file=source,
-                             column=f"{where}.{key}")
+                             key=f"[{where}] {key}")
         if n is not None and len(v) != n:
             raise InputError(f"expected {n} entries, got {len(v)}", file=source,
-                             column=f"{where}.{key}")
+                             key=f"[{where}] {key}")
         return tuple(float(x) for x in v)
 
     def rad(x: float) -> float:
@@ -253,7 +254,7 @@ def machine_from_dict(d: dict, source: str | None = None) -> Machine:
     below = g.get("slider_below", True)
     if not isinstance(below, bool):
         raise InputError(f"expected true or false, got {below!r}", file=source,
-                         column="geometry.slider_below")
+                         key="[geometry] slider_below")
     overrides_in = p.get("overrides", {})
     if not isinstance(overrides_in, dict):
         raise InputError("[priors.overrides] must be a table of name = std", file=source)
@@ -266,19 +267,19 @@ def machine_from_dict(d: dict, source: str | None = None) -> Machine:
         v = num(overrides_in, k, 0.0, "priors.overrides")
         if not v > 0:
             raise InputError(f"prior std must be positive, got {v}", file=source,
-                             column=f"priors.overrides.{k}")
+                             key=f"[priors.overrides] {k}")
         overrides[k] = rad(v) if is_angle_name(k) else v
     axes = lim.get("socket_axes")
     if axes is not None:
         if not (isinstance(axes, list) and all(isinstance(a, list) and len(a) == 3
                                                for a in axes) and len(axes) == 3):
             raise InputError("expected 3 axes of 3 numbers each", file=source,
-                             column="limits.socket_axes")
+                             key="[limits] socket_axes")
         arr = np.asarray(axes, dtype=float)
         norms = np.linalg.norm(arr, axis=1)
         if not np.all(norms > 0):
             raise InputError("socket axes must be non-zero", file=source,
-                             column="limits.socket_axes")
+                             key="[limits] socket_axes")
         axes = tuple(tuple(float(x) for x in a / n) for a, n in zip(arr, norms, strict=True))
     optional = {}
     for key in ("velocity_mm_s", "acceleration_mm_s2", "u_joint_limit_deg"):
@@ -286,7 +287,7 @@ def machine_from_dict(d: dict, source: str | None = None) -> Machine:
             optional[key] = num(lim, key, 0.0, "limits")
             if not optional[key] > 0:
                 raise InputError(f"must be positive, got {optional[key]}", file=source,
-                                 column=f"limits.{key}")
+                                 key=f"[limits] {key}")
     limits = Limits(
         stroke_mm=nums(lim, "stroke_mm", base.limits.stroke_mm, "limits", 2),
         socket_axes=axes,

@@ -35,6 +35,7 @@ __all__ = [
     "trajectory",
     "random_attitudes",
     "poses_from_spec",
+    "read_pose_csv",
 ]
 
 GAIT_LAWS: tuple[str, ...] = ("iso14242-paper", "paper-table-iv")
@@ -333,7 +334,8 @@ def poses_from_spec(
     spec : str or path-like
         ``"gait:K"``: the gait ``law`` at t = 0, 1/K, …, (K−1)/K s (one 1 Hz cycle);
         ``"random:K"``: :func:`random_attitudes` (K, ``seed``);
-        anything else: a trajectory CSV path (its attitudes).
+        anything else: a CSV of poses (``alpha_deg,beta_deg,gamma_deg``, deg; a
+        trajectory file qualifies, its ``t_s`` is not needed).
     law : str
         Gait law for ``gait:K``.
     seed : int
@@ -359,4 +361,21 @@ def poses_from_spec(
             return random_attitudes(_spec_count(spec, "random", rest), seed)
     if str(spec) != "-" and not Path(spec).exists():
         raise InputError("not a pose set (gait:K, random:K) and no such file", file=str(spec))
-    return read_trajectory_csv(spec).attitudes
+    return read_pose_csv(spec)
+
+
+def read_pose_csv(path: str | os.PathLike[str]) -> np.ndarray:
+    """Attitudes of a pose-set CSV, shape (K, 3) rad: ``alpha_deg,beta_deg,gamma_deg``.
+
+    Unlike a trajectory, a pose set needs no ``t_s`` (the poses need not be in time
+    order); other columns are ignored. |beta| must be below 90 deg.
+    """
+    table = read_table(path)
+    table.require(("alpha_deg", "beta_deg", "gamma_deg"))
+    att = np.column_stack([table.column(c) for c in ("alpha_deg", "beta_deg", "gamma_deg")])
+    bad = np.abs(att[:, 1]) >= 90.0
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise InputError(f"|beta| must be below 90 deg, got {att[k, 1]:g}", file=table.path,
+                         row=k + 1, column="beta_deg")
+    return np.deg2rad(att)
