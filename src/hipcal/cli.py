@@ -110,8 +110,12 @@ def load_model(args: argparse.Namespace) -> Model:
     return Model.nominal(machine)
 
 
-def _platform_arg(text: str) -> int | str:
-    return "both" if text == "both" else int(text)
+def _platform_arg(text: str, machine: Machine) -> int | str:
+    """``--platform`` checked against the machine (an option error, not a file error)."""
+    platform = "both" if text == "both" else int(text)
+    if machine.n_platforms == 1 and platform != 1:
+        raise InputError(f"--platform {text}: the machine has one platform (use --platform 1)")
+    return platform
 
 
 _check_output_path = check_writable
@@ -238,8 +242,8 @@ def _configure_ik(p: argparse.ArgumentParser) -> None:
 
 def _run_ik(args: argparse.Namespace) -> int:
     model = load_model(args)
+    platform = _platform_arg(args.platform, model.machine)
     table = read_table(args.input)
-    platform = _platform_arg(args.platform)
     if platform == "both":
         targets = (_platform_columns(1), _platform_columns(2))
     else:
@@ -348,9 +352,9 @@ def _run_trajectory(args: argparse.Namespace) -> int:
     from hipcal.motion import trajectory
 
     model = load_model(args)
+    platform = _platform_arg(args.platform, model.machine)
     tr = trajectory(args.trajectory, rate_hz=args.rate_hz, cycles=args.cycles,
                     frequency_hz=args.frequency_hz)
-    platform = _platform_arg(args.platform)
     modules = _commands(model, tr.attitudes, platform, tr.name, check_stroke=False)
     check = _limits_check(model, tr, args, modules=modules)
     if not check.ok:
