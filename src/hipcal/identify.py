@@ -541,21 +541,52 @@ class _Problem:
         return np.vstack(rows)
 
 
-def _initial_headings(machine: Machine, dataset: Dataset, layout: SensorLayout,
-                      start: ErrorParameters) -> np.ndarray:
-    """Start values of the headings: Rz(psi) R(a, b, g) = R(a, b, g + psi), so the mean gamma
-    offset of each (run, IMU) between measurement and the starting model."""
-    from hipcal.validate import predict_attitudes
+def _initial_sensor(machine: Machine, dataset: Dataset, layout: SensorLayout,
+                    start: ErrorParameters) -> np.ndarray:
+    """Start values of the sensor parameters by rotation averaging (SPEC §7.7).
 
+    With the starting machine's platform rotations R_k, each IMU reads
+    R_meas,k = Rz(psi_r) R_k M. Alternate: the heading of each run is the planar
+    rotation that best maps R_k M onto R_meas,k; the mount is the chordal mean of
+    R_k^T Rz(psi_r)^T R_meas,k. A few rounds put mounts of several degrees and any
+    heading within reach of the least-squares solve, which a zero start does not.
+    Tilt and drift start at zero.
+    """
     values = np.zeros(layout.size)
-    if not any(n.startswith("heading") for n in layout.names):
+    if not layout.size:
         return values
-    pred = predict_attitudes(machine, start, dataset)
-    d = (dataset.attitudes[..., 2] - pred[..., 2] + np.pi) % (2 * np.pi) - np.pi
-    for k, n in enumerate(layout.names):
-        if n.startswith("heading"):
-            sel = layout.heading == k
-            values[k] = float(np.angle(np.mean(np.exp(1j * d[sel]))))
+    # FK from home, not from the IMU readings: a reading with a heading offset is a
+    # guess from which Newton can land on another assembly of the machine.
+    pred = np.full(dataset.attitudes.shape, np.nan)
+    for j in range(dataset.n_platforms):
+        sel = dataset.measured[:, j]
+        if sel.any():
+            pred[sel, j] = forward_kinematics(machine, start, dataset.modules_mm[sel],
+                                              platform=j + 1).attitudes
+    for j in range(dataset.n_platforms):
+        rows = np.flatnonzero((layout.heading[:, j] >= 0) & np.isfinite(pred[:, j]).all(axis=1))
+        if rows.size == 0:
+            continue
+        rp = Rotation.from_euler("ZYX", pred[rows, j, ::-1]).as_matrix()
+        rm = Rotation.from_euler("ZYX", dataset.attitudes[rows, j, ::-1]).as_matrix()
+        h_idx = layout.heading[rows, j]
+        mount = np.eye(3)
+        psi = np.zeros(rows.size)
+        for _ in range(8):
+            a = rm @ mount.T @ np.swapaxes(rp, 1, 2)             # ~ Rz(psi)
+            for k in np.unique(h_idx):
+                sel = h_idx == k
+                values[k] = math.atan2(float(np.sum(a[sel, 1, 0] - a[sel, 0, 1])),
+                                       float(np.sum(a[sel, 0, 0] + a[sel, 1, 1])))
+                psi[sel] = values[k]
+            c, s_ = np.cos(psi), np.sin(psi)
+            rz_t = np.zeros((rows.size, 3, 3))
+            rz_t[:, 0, 0], rz_t[:, 0, 1], rz_t[:, 1, 0], rz_t[:, 1, 1] = c, s_, -s_, c
+            rz_t[:, 2, 2] = 1.0
+            u, _, vt = np.linalg.svd((np.swapaxes(rp, 1, 2) @ rz_t @ rm).sum(axis=0))
+            mount = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+        if layout.mount[j, 0] >= 0:
+            values[layout.mount[j]] = Rotation.from_matrix(mount).as_euler("ZYX")[::-1]
     return values
 
 
@@ -647,7 +678,7 @@ def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
         free = np.full(len(names), not fix_machine)
     prob = _Problem(machine, dataset, free, noise, prior=(method == "map"), x_fixed=x0,
                     layout=layout)
-    s0 = (_initial_headings(machine, dataset, layout, ErrorParameters(names, x0 * sp))
+    s0 = (_initial_sensor(machine, dataset, layout, ErrorParameters(names, x0 * sp))
           / sensor_scale(layout)) if layout.size else np.zeros(0)
     if method == "paper":
         x = x0[free].copy()
