@@ -594,3 +594,27 @@ def test_simulation_rejects_bad_sensor_options(machine):
                {"drift_deg_per_s": math.nan}, {"base_tilt_deg": -0.1}):
         with pytest.raises(InputError):
             simulate(machine, e, t, **kw)
+
+
+@pytest.mark.parametrize("k", [22, 25])
+def test_large_mounts_do_not_trap_the_estimate(k):
+    """Regression: IMU mounts of 2-sigma size (4-5 deg) and headings far from zero used to
+    leave `map` in a local minimum (fit 200-5000x the noise). The sensor parameters now
+    start from rotation averaging against FK at home."""
+    from hipcal.calibrate import fit_ratio
+    from hipcal.params import ErrorParameters, parameter_names
+
+    m = default_machine()
+    names = parameter_names(2)
+    s0, s1 = np.random.SeedSequence([2, k]).generate_state(2)
+    truth = ErrorParameters(names, prior_std(m, names)
+                            * np.random.default_rng(int(s0)).standard_normal(len(names)))
+    sim = simulate(m, truth, poses_from_spec("gait:10"), imu_mount_deg=2.0, runs=1,
+                   reference="home", seed=int(s1))
+    est = estimate(m, sim.dataset, "map", sensor="imu")
+    assert fit_ratio(est) < 3.0
+    got = est.sensor_dict()
+    for name, true_deg in sim.settings["sensor"].items():
+        k_ = est.sensor.names.index(name)
+        z = (np.rad2deg(got[name]) - true_deg) / np.rad2deg(est.sensor_std[k_])
+        assert abs(z) < 4.0, (name, true_deg, np.rad2deg(got[name]))
