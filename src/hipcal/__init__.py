@@ -1,6 +1,51 @@
-"""hipcal: kinematics, error modelling, calibration and compensation of 2(3HUS+S) hip simulators."""
+"""hipcal: kinematics, error modelling, calibration and compensation of 2(3HUS+S) hip simulators.
+
+The public API, by stage of the data flow (each name lives in the module shown;
+they are imported on first use, so ``import hipcal`` stays light):
+
+- machine: ``Machine``, ``default_machine``, ``read_machine``, ``write_machine``
+- params: ``ErrorParameters``, ``Model``, ``read_model``, ``write_model``, ``parameter_names``
+- kinematics: ``inverse_kinematics``, ``forward_kinematics``, ``ik_jacobians``, ``fk_jacobian``
+- motion: ``gait_attitudes``, ``sample_times``, ``trajectory``, ``poses_from_spec``
+- data / simulate: ``read_dataset``, ``write_dataset``, ``simulate``, ``random_errors``
+- identify / validate / calibrate: ``identifiability``, ``estimate``, ``validate``, ``calibrate``
+- compensate: ``command_modules``
+- limits / plan: ``joint_usage``, ``check_trajectory``, ``candidate_pool``, ``plan_poses``,
+  ``predict_accuracy``
+- report: ``write_report``
+"""
+
+from __future__ import annotations
+
+import importlib
 
 from hipcal.errors import InputError, SolveError
 
-__all__ = ["InputError", "SolveError"]
 __version__ = "0.1.0"
+
+_WHERE = {
+    "Machine": "machine", "default_machine": "machine", "read_machine": "machine",
+    "write_machine": "machine",
+    "ErrorParameters": "params", "Model": "params", "read_model": "params",
+    "write_model": "params", "parameter_names": "params",
+    "inverse_kinematics": "kinematics", "forward_kinematics": "kinematics",
+    "ik_jacobians": "kinematics", "fk_jacobian": "kinematics",
+    "gait_attitudes": "motion", "sample_times": "motion", "trajectory": "motion",
+    "poses_from_spec": "motion",
+    "read_dataset": "data", "write_dataset": "data",
+    "simulate": "simulate", "random_errors": "simulate",
+    "identifiability": "identify", "estimate": "identify",
+    "validate": "validate", "calibrate": "calibrate",
+    "command_modules": "compensate",
+    "joint_usage": "limits", "check_trajectory": "limits",
+    "candidate_pool": "plan", "plan_poses": "plan", "predict_accuracy": "plan",
+    "write_report": "report",
+}
+
+__all__ = ["InputError", "SolveError", "__version__", *_WHERE]
+
+
+def __getattr__(name: str) -> object:
+    if name in _WHERE:
+        return getattr(importlib.import_module(f"hipcal.{_WHERE[name]}"), name)
+    raise AttributeError(f"module 'hipcal' has no attribute {name!r}")
