@@ -7,8 +7,12 @@ they are imported on first use, so ``import hipcal`` stays light):
 - params: ``ErrorParameters``, ``Model``, ``read_model``, ``write_model``, ``parameter_names``
 - kinematics: ``inverse_kinematics``, ``forward_kinematics``, ``ik_jacobians``, ``fk_jacobian``
 - motion: ``gait_attitudes``, ``sample_times``, ``trajectory``, ``poses_from_spec``
-- data / simulate: ``read_dataset``, ``write_dataset``, ``simulate``, ``random_errors``
-- identify / validate / calibrate: ``identifiability``, ``estimate``, ``validate``, ``calibrate``
+- data / simulate: ``read_dataset``, ``write_dataset``, ``random_errors``
+- identify: ``identifiability``, ``estimate``
+
+``simulate``, ``validate`` and ``calibrate`` share their module's name, so they are
+called as ``hipcal.simulate.simulate``, ``hipcal.validate.validate`` and
+``hipcal.calibrate.calibrate``.
 - compensate: ``command_modules``
 - limits / plan: ``joint_usage``, ``check_trajectory``, ``candidate_pool``, ``plan_poses``,
   ``predict_accuracy``
@@ -33,9 +37,8 @@ _WHERE = {
     "gait_attitudes": "motion", "sample_times": "motion", "trajectory": "motion",
     "poses_from_spec": "motion",
     "read_dataset": "data", "write_dataset": "data",
-    "simulate": "simulate", "random_errors": "simulate",
+    "random_errors": "simulate",
     "identifiability": "identify", "estimate": "identify",
-    "validate": "validate", "calibrate": "calibrate",
     "command_modules": "compensate",
     "joint_usage": "limits", "check_trajectory": "limits",
     "candidate_pool": "plan", "plan_poses": "plan", "predict_accuracy": "plan",
