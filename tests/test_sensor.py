@@ -428,8 +428,10 @@ def test_sensor_notes_say_the_mount_is_imitated(idn_pair):
         assert "exactly imitated by machine errors" in n_noref
         # ... by a rotation of the S-joint triangle: the dra (S-joint position) errors
         assert f"dra_z_{j}" in n_noref
-        (n_ref,) = [n for n in ref.sensor_notes if n.startswith(key)]
-        assert "exactly" not in n_ref and "partly imitated" in n_ref
+        # with the home reference rows the data separate the mount from the machine
+        assert not [n for n in ref.sensor_notes if n.startswith(key)]
+        (partly,) = [n for n in ref.sensor_notes if n.startswith("only partly imitated")]
+        assert key in partly
 
 
 def test_identifiability_ideal_has_no_sensor_fields(machine, idn_pair):

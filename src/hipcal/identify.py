@@ -372,6 +372,7 @@ def _sensor_confusions(j_eps: np.ndarray, j_n: np.ndarray, layout: SensorLayout,
     notes = [f"the sensor model ({layout.kind}) lowers the rank of the machine parameters from "
              f"{rank_ideal} to {rank}: {rank_ideal - rank} machine directions can no longer be "
              "told apart from sensor errors"]
+    partly = []
     for key, cols in blocks.items():
         target = j_n[:, cols]
         coef, *_ = np.linalg.lstsq(j_eps, target, rcond=None)
@@ -380,10 +381,12 @@ def _sensor_confusions(j_eps: np.ndarray, j_n: np.ndarray, layout: SensorLayout,
         top = [names[i] for i in np.argsort(-weight)[:6] if weight[i] > 0.05 * weight.max()]
         if rel < 1e-6:
             notes.append(f"{key}: exactly imitated by machine errors (fit residual {rel:.1e}), "
-                         f"mainly {', '.join(top)}")
+                         f"mainly {', '.join(top)}: the data cannot tell them apart")
         else:
-            notes.append(f"{key}: partly imitated by machine errors (fit residual {rel:.2g} "
-                         f"of its effect), mainly {', '.join(top)}")
+            partly.append(f"{key} ({rel:.2g})")
+    if partly:
+        notes.append("only partly imitated by machine errors, so the data separate them "
+                     "(relative fit residual): " + ", ".join(partly))
     return tuple(notes)
 
 
