@@ -1217,6 +1217,23 @@ def _design_arrays(machine: Machine, poses_or_modules: object, modules: bool
     return att, mod, plat
 
 
+def _design_settings(poses_or_modules: object, noise_deg: float | None, repeats: int | None,
+                     sensor: str | None, reference: str | None
+                     ) -> tuple[float, int, str, str | None]:
+    """Noise, repeats, sensor and reference: the arguments given, else the plan's, else the
+    defaults; checked."""
+    plan = poses_or_modules if isinstance(poses_or_modules, Plan) else None
+    noise_deg = noise_deg if noise_deg is not None else (
+        plan.noise_deg if plan else DEFAULT_NOISE_DEG)
+    repeats = repeats if repeats is not None else (plan.repeats if plan else 1)
+    sensor = sensor if sensor is not None else (plan.sensor if plan else "ideal")
+    if reference is None and plan is not None:
+        reference = plan.reference
+    noise_deg, repeats = _check_noise(noise_deg, repeats)
+    _check_sensor(sensor, reference)
+    return noise_deg, repeats, sensor, reference
+
+
 def predict_accuracy(machine: Machine, poses_or_modules: Plan | np.ndarray, *,
                      modules: bool = False, noise_deg: float | None = None,
                      repeats: int | None = None,
@@ -1254,15 +1271,8 @@ def predict_accuracy(machine: Machine, poses_or_modules: Plan | np.ndarray, *,
     law : str
         Gait law of ``gait:N`` sets.
     """
-    plan = poses_or_modules if isinstance(poses_or_modules, Plan) else None
-    noise_deg = noise_deg if noise_deg is not None else (
-        plan.noise_deg if plan else DEFAULT_NOISE_DEG)
-    repeats = repeats if repeats is not None else (plan.repeats if plan else 1)
-    sensor = sensor if sensor is not None else (plan.sensor if plan else "ideal")
-    if reference is None and plan is not None:
-        reference = plan.reference
-    noise_deg, repeats = _check_noise(noise_deg, repeats)
-    _check_sensor(sensor, reference)
+    noise_deg, repeats, sensor, reference = _design_settings(poses_or_modules, noise_deg,
+                                                             repeats, sensor, reference)
     _, mod, plat = _design_arrays(machine, poses_or_modules, modules)
     ds = _design_dataset(machine, mod, plat, reference, sensor)
     pred, _ = _prediction(machine, ds, noise_deg=noise_deg, repeats=repeats, sensor=sensor,
@@ -1460,15 +1470,8 @@ def monte_carlo_accuracy(machine: Machine, poses_or_modules: Plan | np.ndarray, 
     from hipcal.simulate import simulate
 
     t0 = time.perf_counter()
-    plan = poses_or_modules if isinstance(poses_or_modules, Plan) else None
-    noise_deg = noise_deg if noise_deg is not None else (
-        plan.noise_deg if plan else DEFAULT_NOISE_DEG)
-    repeats = repeats if repeats is not None else (plan.repeats if plan else 1)
-    sensor = sensor if sensor is not None else (plan.sensor if plan else "ideal")
-    if reference is None and plan is not None:
-        reference = plan.reference
-    noise_deg, repeats = _check_noise(noise_deg, repeats)
-    _check_sensor(sensor, reference)
+    noise_deg, repeats, sensor, reference = _design_settings(poses_or_modules, noise_deg,
+                                                             repeats, sensor, reference)
     if isinstance(n_machines, bool) or int(n_machines) != n_machines or n_machines < 1:
         raise InputError(f"the number of Monte-Carlo machines must be >= 1, got {n_machines}")
     att, _, _ = _design_arrays(machine, poses_or_modules, modules)
