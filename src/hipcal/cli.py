@@ -44,7 +44,7 @@ from hipcal.cli_calibrate import CALIBRATE, IDENTIFIABILITY, SIMULATE
 from hipcal.cli_plan import PLAN
 from hipcal.csvio import Table, check_writable, read_table, write_table
 from hipcal.errors import InputError
-from hipcal.machine import Machine, default_machine, read_machine
+from hipcal.machine import Machine, machine_or_default
 from hipcal.params import Model, read_model
 
 if TYPE_CHECKING:
@@ -106,7 +106,7 @@ def load_model(args: argparse.Namespace) -> Model:
                          "machine (or means the bundled one)")
     if args.model is not None:
         return read_model(args.model)
-    machine = read_machine(args.machine) if args.machine is not None else default_machine()
+    machine = machine_or_default(args.machine)
     return Model.nominal(machine)
 
 
@@ -118,12 +118,9 @@ def _platform_arg(text: str, machine: Machine) -> int | str:
     return platform
 
 
-_check_output_path = check_writable
-
-
 def write_output(path: str, header: Sequence[str], columns: Sequence[Sequence[object]]) -> None:
     """Write one table (atomically for a file; ``-`` = standard output)."""
-    _check_output_path(path)
+    check_writable(path)
     write_table(path, header, columns)
 
 
@@ -374,11 +371,11 @@ def _run_trajectory(args: argparse.Namespace) -> int:
     _refuse_columns(header, list(tr.extra), tr.name)
     header += list(tr.extra)
     columns = [tr.t_s, *modules.T, *att_deg, *tr.extra.values()]
-    _check_output_path(args.output)
+    check_writable(args.output)
     if args.plot is not None:
         from hipcal.figures import plot_trajectory
 
-        _check_output_path(args.plot)
+        check_writable(args.plot)
         title = f"{tr.name}, platform {platform}" + (
             ", compensated" if args.model is not None else "")
         plot_trajectory(args.plot, tr.t_s, tr.attitudes, modules, title=title)
@@ -550,7 +547,7 @@ def _run_show(args: argparse.Namespace) -> int:
     model = load_model(args)
     attitude = _attitude_option(args.attitude)
     k = _exaggerate_option(args.exaggerate)
-    _check_output_path(args.output)
+    check_writable(args.output)
     draw_machine(args.output, model.machine, model.errors, attitude, exaggerate=k)
     return 0
 
@@ -610,7 +607,7 @@ def _run_animate(args: argparse.Namespace) -> int:
     model = load_model(args)
     k = _exaggerate_option(args.exaggerate)
     t, att = _frame_trajectory(args)
-    _check_output_path(args.output)
+    check_writable(args.output)
     tty = sys.stderr.isatty()
 
     def progress(frame: int, total: int) -> None:

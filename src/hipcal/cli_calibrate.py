@@ -30,10 +30,6 @@ from hipcal.sensor import SENSOR_MODELS, default_sensor
 __all__ = ["CALIBRATE", "SIMULATE", "IDENTIFIABILITY"]
 
 
-def _machine(path: str | None) -> Machine:
-    return machine_or_default(path)
-
-
 def _progress(stage: str, done: int, total: int) -> None:
     if sys.stderr.isatty():
         end = "\n" if done == total else ""
@@ -149,7 +145,7 @@ def _run_calibrate(args: argparse.Namespace) -> int:
         raise InputError("give a DATASET or --example, not both")
     if args.max_nfev < 1:
         raise InputError(f"--max-nfev must be >= 1, got {args.max_nfev}")
-    machine = _machine(args.machine)
+    machine = machine_or_default(args.machine)
     name = args.example or "gait"
     path = Path(args.dataset) if args.dataset is not None else example_path(name)
     dataset = read_dataset(path, machine.n_platforms)
@@ -275,7 +271,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
         truth = read_model(args.errors)
         machine, errors = truth.machine, truth.errors
     else:
-        machine = _machine(args.machine)
+        machine = machine_or_default(args.machine)
         errors = random_errors(machine, error_seed)
     out = Path(args.output)
     truth_path = Path(args.truth) if args.truth else out.with_name(out.stem + "-truth.json")
@@ -365,7 +361,7 @@ def format_identifiability(idn: Identifiability, *, every: bool = False) -> list
 
 
 def _run_identifiability(args: argparse.Namespace) -> int:
-    machine = _machine(args.machine)
+    machine = machine_or_default(args.machine)
     if (args.dataset is None) == (args.poses is None):
         raise InputError("give a DATASET or --poses (not both)")
     if not (math.isfinite(args.rtol) and 0 < args.rtol < 1):

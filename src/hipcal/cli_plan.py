@@ -77,13 +77,6 @@ def _configure_plan(p: argparse.ArgumentParser) -> None:
                    help="plan CSV to write ('-' = standard output, the default)")
 
 
-def _machine(path: str | None) -> Machine:
-    return machine_or_default(path)
-
-
-_check_output = check_writable
-
-
 class _Progress:
     """Progress on standard error: live on a terminal, else Monte-Carlo lines at 10 % steps."""
 
@@ -165,8 +158,8 @@ def _run_plan(args: argparse.Namespace) -> int:
         predict_accuracy,
     )
 
-    machine = _machine(args.machine)
-    _check_output(args.output)
+    machine = machine_or_default(args.machine)
+    check_writable(args.output)
     if args.monte_carlo < 0:
         raise InputError(f"--monte-carlo must be >= 0, got {args.monte_carlo}")
     progress = _Progress()

@@ -35,7 +35,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from hipcal.chain import N_CONST, euler_matrix, leg_constants, leg_frames, platform_centres
-from hipcal.csvio import atomic_write_bytes, umask
+from hipcal.csvio import atomic_write_bytes, check_writable, umask
 from hipcal.errors import InputError
 from hipcal.figures import DPI
 from hipcal.kinematics import check_attitudes, forward_kinematics, inverse_kinematics
@@ -184,14 +184,6 @@ def _save_png(fig: Figure, path: str | os.PathLike[str], dpi: float) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def _check_folder(path: str | os.PathLike[str]) -> Path:
-    p = Path(path)
-    if p.is_dir():
-        raise InputError("is a directory, expected a file name", file=str(p))
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise InputError("folder does not exist", file=str(parent))
-    return p
 
 
 # ----------------------------------------------------------------------------------------
@@ -428,7 +420,7 @@ def draw_machine(path: str | os.PathLike[str], machine: Machine, errors: ErrorPa
     InputError
         Unreachable pose, bad ``exaggerate``, or the output folder does not exist.
     """
-    _check_folder(path)
+    check_writable(path)
     att = np.asarray(attitude, dtype=float).reshape(1, 3)
     poses = machine_poses(machine, errors, att, exaggerate=exaggerate)
     fig = _new_figure(MACHINE_FIGSIZE, DPI)
@@ -491,7 +483,8 @@ def animate(path: str | os.PathLike[str], machine: Machine, errors: ErrorParamet
     """
     from matplotlib import animation
 
-    p = _check_folder(path)
+    check_writable(path)
+    p = Path(path)
     suffix = p.suffix.lower()
     if suffix not in (".gif", ".mp4"):
         raise InputError("the animation must be a .gif or .mp4 file", file=str(p))
@@ -606,7 +599,7 @@ def plot_joint_usage(path: str | os.PathLike[str],
     """
     from hipcal.limits import module_rates
 
-    _check_folder(path)
+    check_writable(path)
     if isinstance(result, CheckResult):
         usages = list(result.usage.values())
         t = result.t_s

@@ -67,9 +67,6 @@ def _right_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
     return np.eye(3) + 0.5 * k + c[:, None, None] * (k @ k)
 
 
-_body_rates = body_rates
-
-
 @dataclass(frozen=True)
 class Residuals:
     """Whitened attitude residuals of a dataset under a model (SPEC §7.2).
@@ -162,7 +159,7 @@ def attitude_residuals(machine: Machine, errors: ErrorParameters, dataset: Datas
         r_parts.append((e / s).ravel())
         if jacobian:
             jr = _right_jacobian_inverse(e)
-            body = _body_rates(th)
+            body = body_rates(th)
             if use_sensor:
                 # The IMU sees the platform through its mount: body rates map by M^T
                 # (reference rows have no mount).
@@ -194,7 +191,7 @@ def _sensor_columns(layout: SensorLayout, parts: dict, jr: np.ndarray, model: np
     imu = ~parts["ref"]
     mi = layout.mount[platform]
     if mi[0] >= 0:
-        bm = _body_rates(parts["mount_angles"][None, :])[0]
+        bm = body_rates(parts["mount_angles"][None, :])[0]
         out[np.ix_(np.flatnonzero(imu), np.arange(3), mi)] = (jr[imu] @ bm)
     z_body = np.einsum("mba,b->ma", model, np.array([0.0, 0.0, 1.0]))     # R^T Z
     col = np.einsum("mab,mb->ma", jr, z_body)

@@ -104,7 +104,6 @@ def mean_gait_attitude(law: str = "iso14242-paper") -> np.ndarray:
     return gait_attitudes(t, law).mean(axis=0)
 
 
-_errors = check_errors
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -269,7 +268,7 @@ def joint_usage(machine: Machine, errors: ErrorParameters | None, attitudes: np.
     JointUsage
         Failed legs are flagged in ``status`` and hold NaN.
     """
-    errors = _errors(machine, errors)
+    errors = check_errors(machine, errors)
     att = check_attitudes(attitudes)
     ik = inverse_kinematics(machine, errors, att, platform=platform)
     if axes is None:
@@ -610,7 +609,7 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
     CheckResult
         Unreachable samples are reported as reachability violations, not raised.
     """
-    errors = _errors(machine, errors)
+    errors = check_errors(machine, errors)
     att = check_attitudes(attitudes)
     t = np.asarray(t_s, dtype=float).reshape(-1)
     if t.size != att.shape[0]:

@@ -1358,7 +1358,8 @@ def _heldout(machine: Machine, ds: Dataset, noise_deg: float, sensor: str) -> Po
     sig_k = sig[None] + u @ np.linalg.solve(d, np.swapaxes(u, 1, 2))
     # Predicted whitened residual covariance a Sigma_-k a^T, back to rad by the group std,
     # then to Euler angles through the body-rate matrix (rows are body-frame rotations).
-    from hipcal.identify import _body_rates, group_sigma
+    from hipcal.identify import group_sigma
+    from hipcal.kinematics import body_rates
 
     sigma = group_sigma(ds, noise)                                 # (K, P)
     var = np.full((K, ds.n_platforms, 3), np.nan)
@@ -1368,7 +1369,7 @@ def _heldout(machine: Machine, ds: Dataset, noise_deg: float, sensor: str) -> Po
             continue
         rows = a[sel][:, 3 * j:3 * j + 3]                          # (k, 3, n)
         cov = rows @ sig_k[sel] @ np.swapaxes(rows, 1, 2) * (sigma[sel, j] ** 2)[:, None, None]
-        w_inv = np.linalg.inv(_body_rates(ds.attitudes[sel, j]))
+        w_inv = np.linalg.inv(body_rates(ds.attitudes[sel, j]))
         cov = w_inv @ cov @ np.swapaxes(w_inv, 1, 2)
         var[sel, j] = np.diagonal(cov, axis1=1, axis2=2) + (sigma[sel, j] ** 2)[:, None]
     std = np.rad2deg(np.sqrt(var))
