@@ -13,7 +13,7 @@ from hipcal.csvio import read_table
 from hipcal.data import read_dataset
 from hipcal.errors import InputError
 from hipcal.machine import default_machine
-from hipcal.params import read_model
+from hipcal.model import read_model
 from hipcal.simulate import random_errors
 
 

@@ -17,8 +17,9 @@ import hipcal
 from hipcal.cli import COMMANDS, main
 from hipcal.csvio import read_table
 from hipcal.machine import Limits, default_machine, write_machine
+from hipcal.model import Model, write_model
 from hipcal.motion import gait_attitudes, random_attitudes
-from hipcal.params import ErrorParameters, Model, prior_std, write_model
+from hipcal.params import ErrorParameters, prior_std
 
 ATT = ("alpha_deg", "beta_deg", "gamma_deg")
 MOD = ("L1_mm", "L2_mm", "L3_mm")

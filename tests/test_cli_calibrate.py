@@ -17,7 +17,7 @@ from hipcal.bundled import example_path
 from hipcal.cli import main
 from hipcal.data import read_dataset
 from hipcal.machine import default_machine
-from hipcal.params import read_model
+from hipcal.model import read_model
 from hipcal.simulate import random_errors
 
 PNG = b"\x89PNG\r\n\x1a\n"

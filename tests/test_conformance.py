@@ -19,7 +19,8 @@ import pytest
 from hipcal.kinematics import OK, forward_kinematics, inverse_kinematics
 from hipcal.machine import default_machine
 from hipcal.motion import gait_attitudes
-from hipcal.params import ErrorParameters, parameter_names
+from hipcal.names import parameter_names
+from hipcal.params import ErrorParameters
 
 DATA = json.loads((Path(__file__).parent / "data" / "conformance_kinematics.json")
                   .read_text(encoding="utf-8"))

@@ -25,8 +25,9 @@ from hipcal.errors import InputError
 from hipcal.figures import DPI
 from hipcal.limits import check_trajectory, joint_usage
 from hipcal.machine import default_machine
+from hipcal.model import Model, write_model
 from hipcal.motion import gait_attitudes, sample_times
-from hipcal.params import ErrorParameters, Model, prior_std, write_model
+from hipcal.params import ErrorParameters, prior_std
 
 MACHINE_PX = (round(MACHINE_FIGSIZE[1] * DPI), round(MACHINE_FIGSIZE[0] * DPI))
 FRAME_PX = (round(ANIMATION_FIGSIZE[0] * ANIMATION_DPI),

@@ -22,7 +22,8 @@ from hipcal.identify import (
 )
 from hipcal.machine import default_machine
 from hipcal.motion import poses_from_spec, random_attitudes
-from hipcal.params import ErrorParameters, parameter_names, prior_std
+from hipcal.names import parameter_names
+from hipcal.params import ErrorParameters, prior_std
 from hipcal.simulate import random_errors, simulate
 from hipcal.validate import predict_attitudes
 

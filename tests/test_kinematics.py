@@ -26,7 +26,8 @@ from hipcal.kinematics import (
 )
 from hipcal.machine import default_machine
 from hipcal.motion import GAIT_LAWS, gait_attitudes, random_attitudes, sample_times
-from hipcal.params import LEG_PARAMETERS, ErrorParameters, parameter_names
+from hipcal.names import LEG_PARAMETERS, parameter_names
+from hipcal.params import ErrorParameters
 
 BACKENDS = ("numba", "numpy")
 PLATFORMS = (1, 2)

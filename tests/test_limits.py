@@ -26,8 +26,9 @@ from hipcal.limits import (
     u_neutral_axes,
 )
 from hipcal.machine import default_machine, machine_to_toml, write_machine
+from hipcal.model import Model, write_model
 from hipcal.motion import gait_attitudes, random_attitudes, sample_times, trajectory
-from hipcal.params import ErrorParameters, Model, prior_std, write_model
+from hipcal.params import ErrorParameters, prior_std
 
 MOD = ("L1_mm", "L2_mm", "L3_mm")
 

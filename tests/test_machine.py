@@ -18,7 +18,7 @@ from hipcal.machine import (
     read_machine,
     write_machine,
 )
-from hipcal.params import parameter_names
+from hipcal.names import parameter_names
 
 
 def test_default_machine_is_spec_table_ii():

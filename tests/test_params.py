@@ -12,20 +12,10 @@ import pytest
 from hipcal.errors import InputError
 from hipcal.kinematics import forward_kinematics, inverse_kinematics
 from hipcal.machine import default_machine
+from hipcal.model import Model, model_from_dict, model_json, read_model, write_model
 from hipcal.motion import random_attitudes
-from hipcal.params import (
-    ALL_NAMES,
-    LEG_PARAMETERS,
-    ErrorParameters,
-    Model,
-    is_angle_name,
-    model_from_dict,
-    model_json,
-    parameter_names,
-    prior_std,
-    read_model,
-    write_model,
-)
+from hipcal.names import ALL_NAMES, LEG_PARAMETERS, is_angle_name, parameter_names
+from hipcal.params import ErrorParameters, prior_std
 
 # SPEC §4 table, written out.
 BLOCK = ("dL", "dl", "dra_x", "dra_y", "dra_z", "drb_x", "drb_y", "drb_z", "db",

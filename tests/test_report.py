@@ -17,7 +17,7 @@ from hipcal.figures import DPI, plot_attitude_errors, plot_errors, plot_spectrum
 from hipcal.identify import COMBINED, IDENTIFIABLE, NOT_OBSERVABLE
 from hipcal.machine import default_machine
 from hipcal.motion import poses_from_spec
-from hipcal.params import parameter_names
+from hipcal.names import parameter_names
 from hipcal.report import FIGURE_FILES, compact_names, write_report
 from hipcal.simulate import random_errors, simulate
 

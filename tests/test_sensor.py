@@ -604,7 +604,8 @@ def test_large_mounts_do_not_trap_the_estimate(k):
     leave `map` in a local minimum (fit 200-5000x the noise). The sensor parameters now
     start from rotation averaging against FK at home."""
     from hipcal.calibrate import fit_ratio
-    from hipcal.params import ErrorParameters, parameter_names
+    from hipcal.names import parameter_names
+    from hipcal.params import ErrorParameters
 
     m = default_machine()
     names = parameter_names(2)

@@ -11,8 +11,9 @@ from hipcal.data import read_dataset
 from hipcal.errors import InputError
 from hipcal.kinematics import forward_kinematics, inverse_kinematics
 from hipcal.machine import default_machine
+from hipcal.model import read_model
 from hipcal.motion import poses_from_spec, random_attitudes
-from hipcal.params import ErrorParameters, prior_std, read_model
+from hipcal.params import ErrorParameters, prior_std
 from hipcal.simulate import random_errors, simulate, write_simulation
 
 

@@ -4,7 +4,9 @@ The public API, by stage of the data flow (each name lives in the module shown;
 they are imported on first use, so ``import hipcal`` stays light):
 
 - machine: ``Machine``, ``default_machine``, ``read_machine``, ``write_machine``
-- params: ``ErrorParameters``, ``Model``, ``read_model``, ``write_model``, ``parameter_names``
+- names / params / model: ``parameter_names``, ``ErrorParameters``, ``Model``, ``read_model``,
+  ``write_model``
+- transforms: ``matrices_from_euler``, ``euler_from_matrices``, ``rotation_log``, ``body_rates``
 - kinematics: ``inverse_kinematics``, ``forward_kinematics``, ``ik_jacobians``, ``fk_jacobian``
 - motion: ``gait_attitudes``, ``sample_times``, ``trajectory``, ``poses_from_spec``
 - data / simulate: ``read_dataset``, ``write_dataset``, ``random_errors``
@@ -30,8 +32,10 @@ __version__ = "0.1.0"
 _WHERE = {
     "Machine": "machine", "default_machine": "machine", "read_machine": "machine",
     "write_machine": "machine",
-    "ErrorParameters": "params", "Model": "params", "read_model": "params",
-    "write_model": "params", "parameter_names": "params",
+    "ErrorParameters": "params", "Model": "model", "read_model": "model",
+    "write_model": "model", "parameter_names": "names",
+    "matrices_from_euler": "transforms", "euler_from_matrices": "transforms",
+    "rotation_log": "transforms", "body_rates": "transforms",
     "inverse_kinematics": "kinematics", "forward_kinematics": "kinematics",
     "ik_jacobians": "kinematics", "fk_jacobian": "kinematics",
     "gait_attitudes": "motion", "sample_times": "motion", "trajectory": "motion",

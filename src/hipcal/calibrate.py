@@ -28,7 +28,7 @@ from hipcal.identify import (
     identifiability,
 )
 from hipcal.machine import Machine
-from hipcal.params import Model
+from hipcal.model import Model
 from hipcal.sensor import default_sensor
 from hipcal.validate import Validation, validate
 

@@ -17,7 +17,8 @@ import math
 import numpy as np
 
 from hipcal.machine import Machine
-from hipcal.params import LEG_PARAMETERS, ErrorParameters
+from hipcal.names import LEG_PARAMETERS
+from hipcal.params import ErrorParameters
 
 try:  # numba compiles the kernels when it is there; without it they stay plain Python.
     from numba.extending import register_jitable as kernel

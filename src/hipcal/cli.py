@@ -45,7 +45,7 @@ from hipcal.cli_plan import PLAN
 from hipcal.csvio import Table, check_writable, read_table, write_table
 from hipcal.errors import InputError
 from hipcal.machine import Machine, machine_or_default
-from hipcal.params import Model, read_model
+from hipcal.model import Model, read_model
 
 if TYPE_CHECKING:
     from hipcal.limits import CheckResult

@@ -23,8 +23,8 @@ from hipcal.data import Dataset, read_dataset, write_dataset
 from hipcal.errors import InputError
 from hipcal.identify import DEFAULT_NOISE_DEG, METHODS, Identifiability, identifiability
 from hipcal.machine import Machine, machine_or_default
+from hipcal.model import Model, model_json, read_model
 from hipcal.motion import GAIT_LAWS, poses_from_spec
-from hipcal.params import Model, model_json, read_model
 from hipcal.sensor import SENSOR_MODELS, default_sensor
 
 __all__ = ["CALIBRATE", "SIMULATE", "IDENTIFIABILITY"]

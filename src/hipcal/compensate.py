@@ -17,15 +17,14 @@ import numpy as np
 
 from hipcal.errors import InputError, SolveError
 from hipcal.kinematics import (
-    body_rates,
     check_attitudes,
     forward_kinematics,
     ik_jacobians,
     inverse_kinematics,
-    rotation_log,
 )
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters
+from hipcal.transforms import body_rates, rotation_log
 
 __all__ = ["Commands", "command_modules", "attitude_error"]
 
@@ -57,7 +56,7 @@ class Commands:
         return np.rad2deg(self.reached - self.desired)
 
 
-#: log(R_desired^T R_actual) as rotation vectors (SPEC §7.2); see kinematics.rotation_log.
+#: log(R_desired^T R_actual) as rotation vectors (SPEC §7.2); see transforms.rotation_log.
 attitude_error = rotation_log
 
 

@@ -35,6 +35,7 @@ from numpy.typing import ArrayLike
 
 from hipcal.csvio import Table, format_number, read_table, write_table
 from hipcal.errors import InputError
+from hipcal.transforms import wrap_angle
 
 __all__ = [
     "Dataset",
@@ -64,11 +65,6 @@ _TWO_PI = 2.0 * math.pi
 def attitude_columns(platform: int) -> tuple[str, str, str]:
     """Attitude column names of platform ``platform`` (1-based), e.g. ``p1_alpha_deg``."""
     return tuple(f"p{platform}_{a}_deg" for a in ANGLE_NAMES)  # type: ignore[return-value]
-
-
-def _wrap(x: np.ndarray) -> np.ndarray:
-    """Wrap angles (rad) to [-pi, pi)."""
-    return (x + math.pi) % _TWO_PI - math.pi
 
 
 @dataclass(frozen=True, eq=False)
@@ -547,7 +543,7 @@ def dataset_from_arrays(
         x0 = att[first_j[have], j, :]  # (K', 3) reference per measured group
         x0_full = np.zeros((k, 3))
         x0_full[have] = x0
-        d = _wrap(att[rows, j, :] - x0_full[g])  # (M, 3)
+        d = wrap_angle(att[rows, j, :] - x0_full[g])  # (M, 3)
         dsum = np.column_stack([np.bincount(g, weights=d[:, a], minlength=k) for a in range(3)])
         dmin = np.full((k, 3), np.inf)
         dmax = np.full((k, 3), -np.inf)

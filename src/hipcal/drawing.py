@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from hipcal.chain import N_CONST, euler_matrix, leg_constants, leg_frames, platform_centres
+from hipcal.chain import N_CONST, leg_constants, leg_frames, platform_centres
 from hipcal.csvio import atomic_write_bytes, check_writable, umask
 from hipcal.errors import InputError
 from hipcal.figures import DPI
@@ -42,6 +42,7 @@ from hipcal.kinematics import check_attitudes, forward_kinematics, inverse_kinem
 from hipcal.limits import CheckResult, JointUsage
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters
+from hipcal.transforms import matrices_from_euler
 
 __all__ = ["MachinePoses", "machine_poses", "draw_machine", "animate", "plot_joint_usage",
            "ANIMATION_DPI", "MACHINE_FIGSIZE", "ANIMATION_FIGSIZE", "JOINT_USAGE_FIGSIZE"]
@@ -159,8 +160,7 @@ def machine_poses(machine: Machine, errors: ErrorParameters | None, attitudes: n
         u[:, j - 1] = np.stack(origins[0], axis=-1).reshape(n, 3, 3)
         s[:, j - 1] = np.stack(origins[6], axis=-1).reshape(n, 3, 3)
         a = atts[:, j - 1]
-        rot[:, j - 1] = np.stack(euler_matrix(a[:, 0], a[:, 1], a[:, 2]),
-                                 axis=-1).reshape(n, 3, 3)
+        rot[:, j - 1] = matrices_from_euler(a)
     return MachinePoses(attitudes=atts, modules=modules, u_centres=u, s_centres=s,
                         centres=platform_centres(machine, err), rotations=rot,
                         columns=u[0, 0, :, :2].copy(), platform2_follows=follows)

@@ -206,7 +206,7 @@ def plot_errors(path: str | os.PathLike[str], names: list[str] | tuple[str, ...]
     """
     from matplotlib.patches import Patch
 
-    from hipcal.params import is_angle_name
+    from hipcal.names import is_angle_name
 
     names = list(names)
     classes = list(classes)

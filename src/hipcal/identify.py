@@ -26,21 +26,26 @@ from hipcal.data import Dataset
 from hipcal.errors import InputError, SolveError
 from hipcal.kinematics import (
     STATUS_MESSAGES,
-    body_rates,
     fk_jacobian,
     forward_kinematics,
     ik_jacobians,
-    rotation_log,
 )
 from hipcal.machine import Machine
-from hipcal.params import ErrorParameters, parameter_names, prior_std
+from hipcal.names import parameter_names
+from hipcal.params import ErrorParameters, prior_std
 from hipcal.sensor import SensorLayout, apply_sensor, sensor_layout
+from hipcal.transforms import (
+    body_rates,
+    euler_from_matrices,
+    rotation_log,
+    rotations_from_euler,
+)
 
 log = logging.getLogger(__name__)
 
 __all__ = ["DEFAULT_NOISE_DEG", "METHODS", "Residuals", "attitude_residuals", "Identifiability",
            "identifiability", "identifiability_from_jacobian", "Estimate", "estimate",
-           "group_sigma", "rotation_log", "frame_uncertainty", "sensor_scale"]
+           "group_sigma", "frame_uncertainty", "sensor_scale"]
 
 DEFAULT_NOISE_DEG = 0.003
 METHODS = ("map", "base", "paper")
@@ -148,10 +153,10 @@ def attitude_residuals(machine: Machine, errors: ErrorParameters, dataset: Datas
             _, dl_dth, dl_de = ik_jacobians(machine, errors, th, platform=j + 1)
             dth = -np.linalg.solve(dl_dth, dl_de)
         predicted[sel, j] = th
-        rm = Rotation.from_euler("ZYX", meas[:, ::-1])
+        rm = rotations_from_euler(meas)
         if use_sensor:
-            model, parts = apply_sensor(sensor, sv, Rotation.from_euler(
-                "ZYX", th[:, ::-1]).as_matrix(), sel, j)
+            model, parts = apply_sensor(sensor, sv, rotations_from_euler(th).as_matrix(),
+                                        sel, j)
             e = (rm.inv() * Rotation.from_matrix(model)).as_rotvec()
         else:
             e = rotation_log(meas, th)
@@ -567,8 +572,8 @@ def _initial_sensor(machine: Machine, dataset: Dataset, layout: SensorLayout,
         rows = np.flatnonzero((layout.heading[:, j] >= 0) & np.isfinite(pred[:, j]).all(axis=1))
         if rows.size == 0:
             continue
-        rp = Rotation.from_euler("ZYX", pred[rows, j, ::-1]).as_matrix()
-        rm = Rotation.from_euler("ZYX", dataset.attitudes[rows, j, ::-1]).as_matrix()
+        rp = rotations_from_euler(pred[rows, j]).as_matrix()
+        rm = rotations_from_euler(dataset.attitudes[rows, j]).as_matrix()
         h_idx = layout.heading[rows, j]
         mount = np.eye(3)
         psi = np.zeros(rows.size)
@@ -586,7 +591,7 @@ def _initial_sensor(machine: Machine, dataset: Dataset, layout: SensorLayout,
             u, _, vt = np.linalg.svd((np.swapaxes(rp, 1, 2) @ rz_t @ rm).sum(axis=0))
             mount = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
         if layout.mount[j, 0] >= 0:
-            values[layout.mount[j]] = Rotation.from_matrix(mount).as_euler("ZYX")[::-1]
+            values[layout.mount[j]] = euler_from_matrices(mount)
     return values
 
 

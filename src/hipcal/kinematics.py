@@ -13,7 +13,6 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from hipcal.chain import (
     N_CONST,
@@ -29,7 +28,8 @@ from hipcal.chain import (
 )
 from hipcal.errors import InputError
 from hipcal.machine import Machine
-from hipcal.params import LEG_PARAMETERS, ErrorParameters
+from hipcal.names import LEG_PARAMETERS
+from hipcal.params import ErrorParameters
 
 try:
     import numba
@@ -41,7 +41,7 @@ log = logging.getLogger(__name__)
 __all__ = ["IKResult", "FKResult", "inverse_kinematics", "forward_kinematics",
            "ik_jacobians", "fk_jacobian", "STATUS_MESSAGES", "OK", "UNREACHABLE",
            "NOT_CONVERGED", "WRONG_BRANCH", "default_backend", "check_attitudes",
-           "check_errors", "rotation_log", "body_rates"]
+           "check_errors"]
 
 #: Per-pose status codes, as in ``scipy.optimize`` results.
 OK, UNREACHABLE, NOT_CONVERGED, WRONG_BRANCH = 0, 1, 2, 3
@@ -112,28 +112,6 @@ def check_errors(machine: Machine, errors: ErrorParameters | None) -> ErrorParam
         raise InputError(f"error vector is for {errors.n_platforms} platform(s), the machine has "
                          f"{machine.n_platforms}")
     return errors
-
-
-def rotation_log(measured: np.ndarray, model: np.ndarray) -> np.ndarray:
-    """log(R_measured^T R_model) as rotation vectors, (M, 3), rad; inputs Euler (M, 3) rad.
-
-    The attitude error of SPEC §7.2 (its norm is the geodesic angle).
-    """
-    rm = Rotation.from_euler("ZYX", np.asarray(measured, dtype=float)[:, ::-1])
-    rp = Rotation.from_euler("ZYX", np.asarray(model, dtype=float)[:, ::-1])
-    return (rm.inv() * rp).as_rotvec()
-
-
-def body_rates(att: np.ndarray) -> np.ndarray:
-    """R(theta)^T E(theta): body angular velocity per Euler-angle rate, (M, 3, 3).
-
-    R(theta + d) = R(theta) exp([B d]x) to first order, B = body_rates(theta).
-    """
-    e = np.stack([np.stack(c, axis=-1) for c in euler_rates(att[:, 0], att[:, 1], att[:, 2])],
-                 axis=-1)
-    r = np.stack(np.broadcast_arrays(*euler_matrix(att[:, 0], att[:, 1], att[:, 2])),
-                 axis=-1).reshape(-1, 3, 3)
-    return np.einsum("mba,mbc->mac", r, e)
 
 
 def _rot_tuple(att: np.ndarray) -> tuple[np.ndarray, ...]:

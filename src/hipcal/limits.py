@@ -59,7 +59,6 @@ import numpy as np
 
 from hipcal.chain import (
     N_CONST,
-    euler_matrix,
     euler_rates,
     joint_blocks,
     leg_constants,
@@ -78,6 +77,7 @@ from hipcal.kinematics import (
 )
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters
+from hipcal.transforms import matrices_from_euler
 
 __all__ = ["JointUsage", "LimitMargin", "Violation", "CheckResult", "mean_gait_attitude",
            "socket_axes", "u_neutral_axes", "joint_usage", "check_trajectory",
@@ -137,7 +137,7 @@ def _leg_geometry(machine: Machine, errors: ErrorParameters, att: np.ndarray, pl
     e = np.stack([np.stack(c, axis=-1) for c in euler_rates(att[:, 0], att[:, 1], att[:, 2])],
                  axis=-1)                                  # (n, 3 xyz, 3 angle)
     dl_dtheta = np.einsum("nic,nca->nia", yo, e)
-    rot = np.stack(euler_matrix(att[:, 0], att[:, 1], att[:, 2]), axis=-1).reshape(n, 3, 3)
+    rot = matrices_from_euler(att)
     # Reach: S centre from the platform pose (valid even where the IK failed).
     s_plat = K3[:, 42:45][None] + np.einsum("nab,ib->nia", rot, K3[:, 45:48])
     reach = K3[:, 29][None] - np.hypot(s_plat[..., 0] - K3[:, 0], s_plat[..., 1] - K3[:, 1])

@@ -16,6 +16,7 @@ import numpy as np
 
 from hipcal.csvio import atomic_write_text, read_text_file
 from hipcal.errors import InputError
+from hipcal.names import ALL_NAMES, is_angle_name, parameter_names
 
 __all__ = ["Machine", "Limits", "default_machine", "read_machine", "write_machine",
            "machine_from_dict", "machine_or_default"]
@@ -171,8 +172,6 @@ class Machine:
         priors: dict = {"length_mm": self.prior_length,
                         "angle_deg": _deg(self.prior_angle)}
         if self.prior_overrides:
-            from hipcal.params import is_angle_name
-
             priors["overrides"] = {
                 k: (_deg(v) if is_angle_name(k) else v)
                 for k, v in self.prior_overrides.items()}
@@ -258,8 +257,6 @@ def machine_from_dict(d: dict, source: str | None = None) -> Machine:
     overrides_in = p.get("overrides", {})
     if not isinstance(overrides_in, dict):
         raise InputError("[priors.overrides] must be a table of name = std", file=source)
-    from hipcal.params import ALL_NAMES, is_angle_name
-
     overrides = {}
     for k, v in overrides_in.items():
         if k not in ALL_NAMES:
@@ -321,8 +318,6 @@ def machine_from_dict(d: dict, source: str | None = None) -> Machine:
 
 
 def _names_for(m: Machine) -> tuple[str, ...]:
-    from hipcal.params import parameter_names
-
     return parameter_names(m.n_platforms)
 
 

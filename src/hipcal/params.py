@@ -1,53 +1,22 @@
-"""The 123 named geometric error parameters and the model file (SPEC §4, §10.3).
+"""The named geometric error vector (SPEC §4) and its priors (SPEC §7.4).
 
-Values are held in mm and rad; files use mm and deg. The order is the SPEC
-order: six leg blocks of 19 in the order (1,1), (1,2), (1,3), (2,1), (2,2),
-(2,3), then the platform centre errors and the module azimuth errors.
+Values are held in mm and rad; files use mm and deg. Names and their order
+live in :mod:`hipcal.names`; the model file (machine plus errors) in
+:mod:`hipcal.model`.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from hipcal.csvio import atomic_write_text, read_text_file
 from hipcal.errors import InputError
-from hipcal.machine import Machine, default_machine, machine_from_dict
+from hipcal.machine import Machine
+from hipcal.names import ALL_NAMES, LEG_PARAMETERS, is_angle_name, parameter_names
 
-__all__ = ["LEG_PARAMETERS", "ALL_NAMES", "parameter_names", "is_angle_name", "ErrorParameters",
-           "Model", "read_model", "write_model", "prior_std", "model_from_dict", "model_json",
-           "sha256_file"]
-
-#: Per-leg block of 19 (SPEC §4), in order.
-LEG_PARAMETERS: tuple[str, ...] = (
-    "dL", "dl", "dra_x", "dra_y", "dra_z", "drb_x", "drb_y", "drb_z", "db",
-    "da1", "da2", "da3", "da4", "da5", "dal1", "dal2", "dal3", "dal4", "dal5",
-)
-_ANGLE_BASES = {"db", "dal1", "dal2", "dal3", "dal4", "dal5", "dd"}
-
-
-def parameter_names(n_platforms: int = 2) -> tuple[str, ...]:
-    """All parameter names of a machine with ``n_platforms`` platforms (123 or 63)."""
-    names = [f"{p}_{j}{i}" for j in range(1, n_platforms + 1) for i in (1, 2, 3)
-             for p in LEG_PARAMETERS]
-    for j in range(1, n_platforms + 1):
-        names += [f"dX_o{j}", f"dY_o{j}", f"dZ_o{j}"]
-    names += ["dd_1", "dd_2", "dd_3"]
-    return tuple(names)
-
-
-ALL_NAMES: frozenset[str] = frozenset(parameter_names(2))
-
-
-def is_angle_name(name: str) -> bool:
-    """True for parameters held in rad (deg in files)."""
-    return name.rsplit("_", 1)[0] in _ANGLE_BASES
-
+__all__ = ["ErrorParameters", "prior_std"]
 
 def prior_std(machine: Machine, names: tuple[str, ...] | None = None) -> np.ndarray:
     """Prior standard deviation of each parameter (mm or rad), SPEC §7.4."""
@@ -170,88 +139,3 @@ class ErrorParameters:
     def module_angles(self) -> np.ndarray:
         """Module azimuth errors dd_1..dd_3, shape (3,), rad."""
         return self.values[-3:]
-
-
-@dataclass(frozen=True)
-class Model:
-    """A machine with its error vector: what ``--model model.json`` selects (SPEC §10.3).
-
-    Attributes
-    ----------
-    machine : Machine
-    errors : ErrorParameters
-    calibration : dict or None
-        Provenance of a calibrated model (method, dataset sha256, rank, metrics).
-    simulation : dict or None
-        For a truth model written by ``hipcal simulate``: how the data were made.
-    """
-
-    machine: Machine
-    errors: ErrorParameters
-    calibration: dict | None = None
-    simulation: dict | None = None
-
-    @classmethod
-    def nominal(cls, machine: Machine | None = None) -> Model:
-        machine = machine or default_machine()
-        return cls(machine, ErrorParameters.zeros(machine.n_platforms))
-
-    def to_dict(self) -> dict:
-        d = {"format": "hipcal-model", "version": 1, "machine": self.machine.to_dict(),
-             "errors": self.errors.to_file_dict(), "units": {"length": "mm", "angle": "deg"}}
-        if self.calibration is not None:
-            d["calibration"] = self.calibration
-        if self.simulation is not None:
-            d["simulation"] = self.simulation
-        return d
-
-
-def model_from_dict(d: object, source: str | None = None) -> Model:
-    """Build a :class:`Model` from the SPEC §10.3 structure, with clear errors."""
-    if not isinstance(d, dict):
-        raise InputError("expected a JSON object", file=source)
-    if d.get("format") != "hipcal-model":
-        raise InputError(f'"format" must be "hipcal-model", got {d.get("format")!r}', file=source)
-    if d.get("version") != 1:
-        raise InputError(f'unsupported "version" {d.get("version")!r}; this hipcal reads 1',
-                         file=source)
-    units = d.get("units", {"length": "mm", "angle": "deg"})
-    if units != {"length": "mm", "angle": "deg"}:
-        raise InputError(f'"units" must be {{"length": "mm", "angle": "deg"}}, got {units!r}',
-                         file=source)
-    unknown = sorted(set(d) - {"format", "version", "machine", "errors", "units", "calibration",
-                               "simulation"})
-    if unknown:
-        raise InputError(f"unknown field(s) {', '.join(unknown)}", file=source)
-    machine = machine_from_dict(d["machine"], source) if "machine" in d else default_machine()
-    if "errors" not in d:
-        raise InputError('missing "errors"', file=source)
-    errors = ErrorParameters.from_file_dict(d["errors"], machine.n_platforms, source)
-    for key in ("calibration", "simulation"):
-        if d.get(key) is not None and not isinstance(d[key], dict):
-            raise InputError(f'"{key}" must be an object', file=source)
-    return Model(machine, errors, d.get("calibration"), d.get("simulation"))
-
-
-def read_model(path: str | Path) -> Model:
-    """Read a model JSON file (SPEC §10.3)."""
-    text = read_text_file(path)
-    try:
-        d = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"not valid JSON: {exc.msg} at line {exc.lineno}, column {exc.colno}",
-                         file=str(path)) from None
-    return model_from_dict(d, str(path))
-
-
-def model_json(model: Model) -> str:
-    return json.dumps(model.to_dict(), indent=2) + "\n"
-
-
-def write_model(path: str | Path, model: Model) -> None:
-    """Write a model JSON file (atomic)."""
-    atomic_write_text(path, model_json(model))
-
-
-def sha256_file(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()

@@ -98,8 +98,10 @@ from hipcal.kinematics import OK, forward_kinematics, ik_jacobians, inverse_kine
 from hipcal.limits import joint_usage, socket_axes, u_neutral_axes
 from hipcal.machine import Machine
 from hipcal.motion import poses_from_spec
-from hipcal.params import ErrorParameters, parameter_names, prior_std
+from hipcal.names import parameter_names
+from hipcal.params import ErrorParameters, prior_std
 from hipcal.sensor import MOUNT_PRIOR_DEG, SENSOR_MODELS, TILT_PRIOR_DEG, sensor_layout
+from hipcal.transforms import body_rates, wrap_angle
 
 __all__ = [
     "CRITERIA", "CRITERION_NAMES", "DEFAULT_POOL", "DEFAULT_EVALUATION", "PAPER_PLAN",
@@ -1359,7 +1361,6 @@ def _heldout(machine: Machine, ds: Dataset, noise_deg: float, sensor: str) -> Po
     # Predicted whitened residual covariance a Sigma_-k a^T, back to rad by the group std,
     # then to Euler angles through the body-rate matrix (rows are body-frame rotations).
     from hipcal.identify import group_sigma
-    from hipcal.kinematics import body_rates
 
     sigma = group_sigma(ds, noise)                                 # (K, P)
     var = np.full((K, ds.n_platforms, 3), np.nan)
@@ -1429,10 +1430,6 @@ class MonteCarloAccuracy:
             if name in (e.name, e.name.split(" ", 1)[-1]):
                 return e
         raise KeyError(name)
-
-
-def _wrap(x: np.ndarray) -> np.ndarray:
-    return (x + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def monte_carlo_accuracy(machine: Machine, poses_or_modules: Plan | np.ndarray, *,
@@ -1521,7 +1518,7 @@ def monte_carlo_accuracy(machine: Machine, poses_or_modules: Plan | np.ndarray, 
                 fk_t = forward_kinematics(machine, truth, pool.modules, platform=j, guess=guess)
                 fk_e = forward_kinematics(machine, est.errors, pool.modules, platform=j,
                                           guess=guess)
-                e[:, j - 1] = _wrap(fk_e.attitudes - fk_t.attitudes)
+                e[:, j - 1] = wrap_angle(fk_e.attitudes - fk_t.attitudes)
             pred_err[name].append(e)
             ik = inverse_kinematics(machine, est.errors, pool.attitudes, platform=1)
             cmd = command_modules(machine, est.errors, pool.attitudes[ik.status == OK],
@@ -1529,7 +1526,7 @@ def monte_carlo_accuracy(machine: Machine, poses_or_modules: Plan | np.ndarray, 
             reached = np.full_like(pool.attitudes, np.nan)
             reached[ik.status == OK] = forward_kinematics(
                 machine, truth, cmd, platform=1, guess=pool.attitudes[ik.status == OK]).attitudes
-            comp_err[name].append(_wrap(reached - pool.attitudes))
+            comp_err[name].append(wrap_angle(reached - pool.attitudes))
         _say(progress, "Monte-Carlo calibrations", m + 1, int(n_machines))
     if len(failed) * 2 > int(n_machines):
         raise SolveError(f"{len(failed)} of {n_machines} simulated calibrations failed; "

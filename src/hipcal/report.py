@@ -31,7 +31,8 @@ from hipcal.errors import InputError
 from hipcal.figures import plot_attitude_errors, plot_errors, plot_spectrum, plot_trajectory
 from hipcal.identify import COMBINED, IDENTIFIABLE, NOT_OBSERVABLE
 from hipcal.motion import gait_attitudes, sample_times
-from hipcal.params import LEG_PARAMETERS, is_angle_name
+from hipcal.names import LEG_PARAMETERS, is_angle_name
+from hipcal.transforms import wrap_angle
 from hipcal.validate import AttitudeMetrics
 
 log = logging.getLogger(__name__)
@@ -584,11 +585,8 @@ def _figures(cal: Calibration, out: Path, law: str) -> tuple[list[_Block], list[
     held_groups = ds.group if logo or cal.validation_dataset is None else \
         cal.validation_dataset.group
 
-    def wrap(d: np.ndarray) -> np.ndarray:
-        return (d + np.pi) % (2 * np.pi) - np.pi
-
-    plot_attitude_errors(out / FIGURE_FILES["fig7"], ds.group, wrap(before), wrap(after),
-                         wrap(held), held_groups,
+    plot_attitude_errors(out / FIGURE_FILES["fig7"], ds.group, wrap_angle(before),
+                         wrap_angle(after), wrap_angle(held), held_groups,
                          heldout_label="held-out (LOGO)" if logo else "held-out")
     # spectrum
     plot_spectrum(out / FIGURE_FILES["spectrum"], idn.singular_values, idn.rank, idn.rtol)

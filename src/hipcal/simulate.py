@@ -18,7 +18,9 @@ from hipcal.data import Dataset, dataset_from_arrays, write_dataset
 from hipcal.errors import InputError, SolveError
 from hipcal.kinematics import forward_kinematics, inverse_kinematics
 from hipcal.machine import Machine
-from hipcal.params import ErrorParameters, Model, parameter_names, prior_std, write_model
+from hipcal.model import Model, write_model
+from hipcal.names import parameter_names
+from hipcal.params import ErrorParameters, prior_std
 
 __all__ = ["random_errors", "Simulation", "simulate", "write_simulation"]
 

@@ -12,15 +12,15 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from hipcal.data import Dataset
 from hipcal.errors import InputError, SolveError
-from hipcal.identify import DEFAULT_NOISE_DEG, Estimate, estimate, rotation_log
+from hipcal.identify import DEFAULT_NOISE_DEG, Estimate, estimate
 from hipcal.kinematics import forward_kinematics
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters
 from hipcal.sensor import apply_sensor, sensor_layout
+from hipcal.transforms import euler_from_matrices, rotation_log, rotations_from_euler, wrap_angle
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +77,7 @@ def attitude_metrics(predicted: np.ndarray, measured: np.ndarray) -> AttitudeMet
         n[j] = int(ok.sum())
         if not n[j]:
             continue
-        d = np.rad2deg((predicted[ok, j] - measured[ok, j] + np.pi) % (2 * np.pi) - np.pi)
+        d = np.rad2deg(wrap_angle(predicted[ok, j] - measured[ok, j]))
         stats["abs_max"][j] = np.abs(d).max(axis=0)
         stats["abs_mean"][j] = np.abs(d).mean(axis=0)
         stats["rms"][j] = np.sqrt((d**2).mean(axis=0))
@@ -115,9 +115,9 @@ def predict_attitudes(machine: Machine, errors: ErrorParameters | None, dataset:
         att = fk.attitudes
         if layout.size:
             groups = np.flatnonzero(sel)
-            rot = Rotation.from_euler("ZYX", np.nan_to_num(att)[:, ::-1]).as_matrix()
+            rot = rotations_from_euler(np.nan_to_num(att)).as_matrix()
             model, parts = apply_sensor(layout, np.nan_to_num(values), rot, groups, j)
-            att = Rotation.from_matrix(model).as_euler("ZYX")[:, ::-1]
+            att = euler_from_matrices(model)
             used = [parts["heading_idx"], parts["drift_idx"]]
             missing = np.zeros(groups.size, dtype=bool)
             for idx in used:
