@@ -39,7 +39,8 @@ def test_round_trip_of_a_large_table(tmp_path) -> None:
     write_table(path, ["a", "b", "c"], cols)
     t = read_table(path)
     for name, c in zip("abc", cols, strict=True):
-        np.testing.assert_allclose(t.column(name), c, atol=5.01e-11, rtol=0)  # 10 decimals: half a unit
+        # 10 decimals are written: the error is at most half a unit of the last one
+        np.testing.assert_allclose(t.column(name), c, atol=5.01e-11, rtol=0)
 
 
 @pytest.mark.parametrize(("cell", "fragment"), [
