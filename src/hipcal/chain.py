@@ -26,13 +26,16 @@ except ImportError:  # pragma: no cover - exercised only on machines without num
     def kernel(f):  # type: ignore[no-redef]
         return f
 
-__all__ = ["N_CONST", "leg_constants", "leg_frames", "loop_residual", "joint_blocks",
-           "solve_newton_step", "slider_wrench", "ideal_start", "euler_matrix", "euler_rates",
-           "LEG_INDEX"]
+__all__ = ["N_CONST", "leg_constants", "leg_constants_batch", "platform_centres", "leg_frames",
+           "loop_residual", "joint_blocks", "solve_newton_step", "slider_wrench", "ideal_start",
+           "euler_matrix", "euler_rates", "LEG_INDEX", "K_FRAME0_ORIGIN", "K_FRAME0_ROTATION",
+           "K_COS_TWIST", "K_SIN_TWIST", "K_DH_OFFSETS", "K_LEVER", "K_END_ROTATION",
+           "K_END_TRANSLATION", "K_PLATFORM_CENTRE", "K_S_JOINT", "K_SIGN"]
 
 _P = {p: k for k, p in enumerate(LEG_PARAMETERS)}
 
-# Layout of a row of leg constants.
+# Layout of a row of leg constants: offset of each block. The kernels index single
+# entries from these offsets; array code takes the public slices below.
 _B0 = 0        # 3: frame-0 origin at zero slider reading (includes dL and drb)
 _R0 = 3        # 9: frame-0 rotation, Rz(beta_o + dd - pi/2) Rx(pi/2) Rz(pi/2) Ry(-pi/6)
 _CA = 12       # 6: cos of the D-H twists alpha_1..alpha_6
@@ -45,6 +48,28 @@ _OP = 42       # 3: platform centre o_j in the base frame
 _SL = 45       # 3: S-joint centre in platform coordinates (for the closed-form start)
 _SIGN = 48     # 1: -1 when the slider is below its S joint, +1 when above
 N_CONST = 49
+
+#: Blocks of a row of leg constants (index the last axis of :func:`leg_constants`).
+#: Frame-0 origin (the U-joint centre) at zero slider reading, base frame, mm (3).
+K_FRAME0_ORIGIN = slice(_B0, _B0 + 3)
+#: Frame-0 rotation, row-major (9).
+K_FRAME0_ROTATION = slice(_R0, _R0 + 9)
+#: cos and sin of the D-H twists alpha_1..alpha_6 (6 each).
+K_COS_TWIST = slice(_CA, _CA + 6)
+K_SIN_TWIST = slice(_SA, _SA + 6)
+#: D-H offsets a_1..a_5, mm (5).
+K_DH_OFFSETS = slice(_A, _A + 5)
+#: Lever length l + dl, mm (a single entry).
+K_LEVER = _D3
+#: Rotation (row-major, 9) and translation (platform frame, mm, 3) of T_6o.
+K_END_ROTATION = slice(_RE, _RE + 9)
+K_END_TRANSLATION = slice(_TE, _TE + 3)
+#: Platform centre o_j with its errors, base frame, mm (3).
+K_PLATFORM_CENTRE = slice(_OP, _OP + 3)
+#: S-joint centre in platform coordinates, mm (3).
+K_S_JOINT = slice(_SL, _SL + 3)
+#: -1 when the slider is below its S joint, +1 when above (a single entry).
+K_SIGN = _SIGN
 
 #: Leg order within a platform-pose row: (module index 0..2).
 LEG_INDEX = (0, 1, 2)
@@ -96,24 +121,34 @@ def leg_constants(machine: Machine, errors: ErrorParameters, platform: int) -> n
         beta = machine.beta_o[i] + dd[i]
         alpha = machine.alpha_o[i] + e[_P["db"]]
         k = out[i]
-        k[_B0:_B0 + 3] = (machine.rb * math.cos(beta) + e[_P["drb_x"]],
+        k[K_FRAME0_ORIGIN] = (machine.rb * math.cos(beta) + e[_P["drb_x"]],
                           machine.rb * math.sin(beta) + e[_P["drb_y"]],
                           e[_P["drb_z"]] + e[_P["dL"]])
-        k[_R0:_R0 + 9] = (_rot_z(beta - math.pi / 2) @ t_h0).ravel()
+        k[K_FRAME0_ROTATION] = (_rot_z(beta - math.pi / 2) @ t_h0).ravel()
         twists = (-math.pi / 2 + e[_P["dal1"]], -math.pi / 2 + e[_P["dal2"]], e[_P["dal3"]],
                   math.pi / 2 + e[_P["dal4"]], math.pi / 2 + e[_P["dal5"]], -7 * math.pi / 18)
-        k[_CA:_CA + 6] = np.cos(twists)
-        k[_SA:_SA + 6] = np.sin(twists)
-        k[_A:_A + 5] = [e[_P[f"da{n}"]] for n in range(1, 6)]
-        k[_D3] = machine.l + e[_P["dl"]]
-        k[_RE:_RE + 9] = (_rot_y(math.pi) @ _rot_z(math.pi / 2 - alpha)).ravel()
-        k[_TE:_TE + 3] = (-machine.ra * math.cos(alpha) - e[_P["dra_x"]],
+        k[K_COS_TWIST] = np.cos(twists)
+        k[K_SIN_TWIST] = np.sin(twists)
+        k[K_DH_OFFSETS] = [e[_P[f"da{n}"]] for n in range(1, 6)]
+        k[K_LEVER] = machine.l + e[_P["dl"]]
+        k[K_END_ROTATION] = (_rot_y(math.pi) @ _rot_z(math.pi / 2 - alpha)).ravel()
+        k[K_END_TRANSLATION] = (-machine.ra * math.cos(alpha) - e[_P["dra_x"]],
                           -machine.ra * math.sin(alpha) - e[_P["dra_y"]],
                           -e[_P["dra_z"]])
-        k[_OP:_OP + 3] = centre
-        k[_SL:_SL + 3] = -k[_TE:_TE + 3]
-        k[_SIGN] = -1.0 if machine.slider_below else 1.0
+        k[K_PLATFORM_CENTRE] = centre
+        k[K_S_JOINT] = -k[K_END_TRANSLATION]
+        k[K_SIGN] = -1.0 if machine.slider_below else 1.0
     return out
+
+
+def leg_constants_batch(K3: np.ndarray, n: int) -> np.ndarray:
+    """The constants of three legs repeated for ``n`` poses, shape (N_CONST, 3 n).
+
+    Column ``3 k + i`` is leg ``i`` at pose ``k``: the layout in which the numpy
+    backend runs the kernels over all (pose, leg) pairs at once (``K[k]`` is one
+    constant of every column).
+    """
+    return np.tile(np.asarray(K3, dtype=float).T, (1, n))
 
 
 # ----------------------------------------------------------------------------------------
@@ -180,6 +215,19 @@ def _col(r, k):
 
 
 @kernel
+def _vec3(K, o):
+    # entries o..o+2 of a leg-constant row
+    return (K[o], K[o + 1], K[o + 2])
+
+
+@kernel
+def _mat9(K, o):
+    # row-major 3x3 block at entries o..o+8 of a leg-constant row
+    return (K[o], K[o + 1], K[o + 2], K[o + 3], K[o + 4], K[o + 5], K[o + 6], K[o + 7],
+            K[o + 8])
+
+
+@kernel
 def _inv_rows(c1, c2, c3):
     """Rows of the inverse of the matrix with columns c1, c2, c3 (cross-product form)."""
     n1 = _cross(c2, c3)
@@ -237,28 +285,27 @@ def leg_frames(K, L, t1, t2, t4, t5, t6):
     p_end, r_end :
         Position and rotation of the chain end (the platform frame, after T_6o).
     """
-    o0 = (K[0], K[1], K[2] + L)
-    r0 = (K[3], K[4], K[5], K[6], K[7], K[8], K[9], K[10], K[11])
+    o0 = (K[_B0], K[_B0 + 1], K[_B0 + 2] + L)
+    r0 = _mat9(K, _R0)
     # D(theta, d, a, alpha) = Rz(theta) Tz(d) Tx(a) Rx(alpha); x_k is unchanged by Rx.
     rt = _rz_right(r0, np.cos(t1), np.sin(t1))
-    o1 = _axpy(K[24], _col(rt, 0), o0)
-    r1 = _rx_right(rt, K[12], K[18])
+    o1 = _axpy(K[_A], _col(rt, 0), o0)
+    r1 = _rx_right(rt, K[_CA], K[_SA])
     rt = _rz_right(r1, np.cos(t2), np.sin(t2))
-    o2 = _axpy(K[25], _col(rt, 0), o1)
-    r2 = _rx_right(rt, K[13], K[19])
-    o3 = _axpy(K[26], _col(r2, 0), _axpy(K[29], _col(r2, 2), o2))
-    r3 = _rx_right(r2, K[14], K[20])
+    o2 = _axpy(K[_A + 1], _col(rt, 0), o1)
+    r2 = _rx_right(rt, K[_CA + 1], K[_SA + 1])
+    o3 = _axpy(K[_A + 2], _col(r2, 0), _axpy(K[_D3], _col(r2, 2), o2))
+    r3 = _rx_right(r2, K[_CA + 2], K[_SA + 2])
     rt = _rz_right(r3, np.cos(t4), np.sin(t4))
-    o4 = _axpy(K[27], _col(rt, 0), o3)
-    r4 = _rx_right(rt, K[15], K[21])
+    o4 = _axpy(K[_A + 3], _col(rt, 0), o3)
+    r4 = _rx_right(rt, K[_CA + 3], K[_SA + 3])
     rt = _rz_right(r4, np.cos(t5), np.sin(t5))
-    o5 = _axpy(K[28], _col(rt, 0), o4)
-    r5 = _rx_right(rt, K[16], K[22])
+    o5 = _axpy(K[_A + 4], _col(rt, 0), o4)
+    r5 = _rx_right(rt, K[_CA + 4], K[_SA + 4])
     rt = _rz_right(r5, np.cos(t6), np.sin(t6))
-    r6 = _rx_right(rt, K[17], K[23])
-    re = (K[30], K[31], K[32], K[33], K[34], K[35], K[36], K[37], K[38])
-    r_end = _matmul(r6, re)
-    p_end = _axpy(1.0, _matvec(r_end, (K[39], K[40], K[41])), o5)
+    r6 = _rx_right(rt, K[_CA + 5], K[_SA + 5])
+    r_end = _matmul(r6, _mat9(K, _RE))
+    p_end = _axpy(1.0, _matvec(r_end, _vec3(K, _TE)), o5)
     return (o0, o1, o2, o3, o4, o5, o5), (r0, r1, r2, r3, r4, r5, r6), p_end, r_end
 
 
@@ -269,7 +316,7 @@ def loop_residual(K, p_end, r_end, rp):
     Position error of the chain end against the platform centre, and the
     skew part of R_chain R_platform^T (vanishes exactly at closure).
     """
-    dp = (p_end[0] - K[42], p_end[1] - K[43], p_end[2] - K[44])
+    dp = _sub(p_end, _vec3(K, _OP))
     # M = R_end @ Rp^T; only the skew part is needed.
     m01 = r_end[0] * rp[3] + r_end[1] * rp[4] + r_end[2] * rp[5]
     m02 = r_end[0] * rp[6] + r_end[1] * rp[7] + r_end[2] * rp[8]
@@ -371,29 +418,30 @@ def ideal_start(K, rp):
     on the working branch (sin t2 < 0, sin t5 > 0) of the ideal chain, and the
     reach discriminant ``disc`` (< 0: the S joint is out of the lever's reach).
     """
-    sl = (K[45], K[46], K[47])
-    s = _axpy(1.0, _matvec(rp, sl), (K[42], K[43], K[44]))
-    dx = s[0] - K[0]
-    dy = s[1] - K[1]
-    disc = K[29] * K[29] - dx * dx - dy * dy
-    bz = s[2] + K[48] * np.sqrt(np.abs(disc))
-    L = bz - K[2]
+    s = _axpy(1.0, _matvec(rp, _vec3(K, _SL)), _vec3(K, _OP))
+    dx = s[0] - K[_B0]
+    dy = s[1] - K[_B0 + 1]
+    lever = K[_D3]
+    disc = lever * lever - dx * dx - dy * dy
+    bz = s[2] + K[_SIGN] * np.sqrt(np.abs(disc))
+    L = bz - K[_B0 + 2]
     # Lever direction in frame-0 coordinates: (-s2 c1, -s2 s1, -c2), SPEC §3 twists.
-    u = ((s[0] - K[0]) / K[29], (s[1] - K[1]) / K[29], (s[2] - bz) / K[29])
-    v = (K[3] * u[0] + K[6] * u[1] + K[9] * u[2],
-         K[4] * u[0] + K[7] * u[1] + K[10] * u[2],
-         K[5] * u[0] + K[8] * u[1] + K[11] * u[2])
+    u = ((s[0] - K[_B0]) / lever, (s[1] - K[_B0 + 1]) / lever, (s[2] - bz) / lever)
+    r0 = _mat9(K, _R0)
+    v = (r0[0] * u[0] + r0[3] * u[1] + r0[6] * u[2],
+         r0[1] * u[0] + r0[4] * u[1] + r0[7] * u[2],
+         r0[2] * u[0] + r0[5] * u[1] + r0[8] * u[2])
     t1 = np.arctan2(v[1], v[0])
     t2 = np.arctan2(-np.sqrt(v[0] * v[0] + v[1] * v[1]), -v[2])
-    r0 = (K[3], K[4], K[5], K[6], K[7], K[8], K[9], K[10], K[11])
-    r2 = _rz_right(_rx_right(_rz_right(r0, np.cos(t1), np.sin(t1)), K[12], K[18]),
+    r2 = _rz_right(_rx_right(_rz_right(r0, np.cos(t1), np.sin(t1)), K[_CA], K[_SA]),
                    np.cos(t2), np.sin(t2))
-    r3 = _rx_right(_rx_right(r2, K[13], K[19]), K[14], K[20])
+    r3 = _rx_right(_rx_right(r2, K[_CA + 1], K[_SA + 1]), K[_CA + 2], K[_SA + 2])
     # Frame 6 = platform frame @ RE^T; V = R3^T R6 Rx(-alpha_6) = Rz(t4)Rx(90)Rz(t5)Rx(90)Rz(t6)
-    re_t = (K[30], K[33], K[36], K[31], K[34], K[37], K[32], K[35], K[38])
+    re = _mat9(K, _RE)
+    re_t = (re[0], re[3], re[6], re[1], re[4], re[7], re[2], re[5], re[8])
     r6 = _matmul(rp, re_t)
     r3_t = (r3[0], r3[3], r3[6], r3[1], r3[4], r3[7], r3[2], r3[5], r3[8])
-    v6 = _rx_right(_matmul(r3_t, r6), K[17], -K[23])
+    v6 = _rx_right(_matmul(r3_t, r6), K[_CA + 5], -K[_SA + 5])
     t4 = np.arctan2(v6[5], v6[2])
     t5 = np.arctan2(np.sqrt(v6[2] * v6[2] + v6[5] * v6[5]), -v6[8])
     t6 = np.arctan2(-v6[7], v6[6])

@@ -34,15 +34,15 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from hipcal.chain import N_CONST, leg_constants, leg_frames, platform_centres
+from hipcal.chain import platform_centres
 from hipcal.csvio import atomic_write_bytes, check_writable, umask
 from hipcal.errors import InputError
 from hipcal.figures import DPI
+from hipcal.geometry import leg_geometry
 from hipcal.kinematics import check_attitudes, forward_kinematics, inverse_kinematics
 from hipcal.limits import CheckResult, JointUsage
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters
-from hipcal.transforms import matrices_from_euler
 
 __all__ = ["MachinePoses", "machine_poses", "draw_machine", "animate", "plot_joint_usage",
            "ANIMATION_DPI", "MACHINE_FIGSIZE", "ANIMATION_FIGSIZE", "JOINT_USAGE_FIGSIZE"]
@@ -129,41 +129,44 @@ def machine_poses(machine: Machine, errors: ErrorParameters | None, attitudes: n
     """
     err = _scaled(machine, errors, exaggerate)
     att = check_attitudes(attitudes)
-    n, P = att.shape[0], machine.n_platforms
     ik1 = inverse_kinematics(machine, err, att, platform=1)
     ik1.raise_on_failure("cannot draw: attitude")
     modules = ik1.modules
-    atts = np.empty((n, P, 3))
-    qs = np.empty((n, P, 3, 6))
-    atts[:, 0], qs[:, 0] = att, ik1.q
+    solved = [(att, ik1.q)]
     follows = True
-    for j in range(2, P + 1):
-        fk = forward_kinematics(machine, err, modules, platform=j, guess=att)
-        if not fk.success and exaggerate != 1.0:
-            # Errors scaled up so far that platform 2 cannot follow the shared modules:
-            # draw it at platform 1's attitude on its own sliders (said in the title).
-            follows = False
-            reached = att
-        else:
-            fk.raise_on_failure("cannot draw: attitude")
-            reached = fk.attitudes
-        ik = inverse_kinematics(machine, err, reached, platform=j)
-        ik.raise_on_failure("cannot draw: attitude")
-        atts[:, j - 1], qs[:, j - 1] = reached, ik.q
-    u = np.empty((n, P, 3, 3))
-    s = np.empty((n, P, 3, 3))
-    rot = np.empty((n, P, 3, 3))
-    for j in range(1, P + 1):
-        K3 = leg_constants(machine, err, j)
-        K = np.repeat(K3[None], n, axis=0).reshape(n * 3, N_CONST).T
-        origins, _, _, _ = leg_frames(K, *qs[:, j - 1].reshape(n * 3, 6).T)
-        u[:, j - 1] = np.stack(origins[0], axis=-1).reshape(n, 3, 3)
-        s[:, j - 1] = np.stack(origins[6], axis=-1).reshape(n, 3, 3)
-        a = atts[:, j - 1]
-        rot[:, j - 1] = matrices_from_euler(a)
-    return MachinePoses(attitudes=atts, modules=modules, u_centres=u, s_centres=s,
-                        centres=platform_centres(machine, err), rotations=rot,
-                        columns=u[0, 0, :, :2].copy(), platform2_follows=follows)
+    for j in range(2, machine.n_platforms + 1):
+        reached, q, followed = _follow(machine, err, modules, att, j, exaggerate != 1.0)
+        solved.append((reached, q))
+        follows = follows and followed
+    geos = [leg_geometry(machine, err, a, q, platform=j) for j, (a, q) in enumerate(solved, 1)]
+
+    def stacked(name: str) -> np.ndarray:
+        return np.stack([getattr(g, name) for g in geos], axis=1)
+
+    u = stacked("u_centres")
+    return MachinePoses(attitudes=stacked("attitudes"), modules=modules, u_centres=u,
+                        s_centres=stacked("s_centres"), centres=platform_centres(machine, err),
+                        rotations=stacked("rotations"), columns=u[0, 0, :, :2].copy(),
+                        platform2_follows=follows)
+
+
+def _follow(machine: Machine, err: ErrorParameters, modules: np.ndarray, att: np.ndarray,
+            platform: int, exaggerated: bool) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Attitude, joint values and "followed" of ``platform`` on the shared ``modules``.
+
+    FK from the modules, then IK at the attitude reached. When exaggerated errors
+    make that FK fail, the platform is drawn at platform 1's attitude ``att`` on its
+    own IK sliders instead (followed = False).
+    """
+    fk = forward_kinematics(machine, err, modules, platform=platform, guess=att)
+    if not fk.success and exaggerated:
+        reached, followed = att, False
+    else:
+        fk.raise_on_failure("cannot draw: attitude")
+        reached, followed = fk.attitudes, True
+    ik = inverse_kinematics(machine, err, reached, platform=platform)
+    ik.raise_on_failure("cannot draw: attitude")
+    return reached, ik.q, followed
 
 
 # ----------------------------------------------------------------------------------------

@@ -15,20 +15,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from hipcal.chain import (
-    N_CONST,
     euler_matrix,
     euler_rates,
     ideal_start,
     joint_blocks,
     leg_constants,
+    leg_constants_batch,
     leg_frames,
     loop_residual,
     slider_wrench,
     solve_newton_step,
 )
 from hipcal.errors import InputError
+from hipcal.geometry import dl_deps, leg_geometry
 from hipcal.machine import Machine
-from hipcal.names import LEG_PARAMETERS
 from hipcal.params import ErrorParameters
 
 try:
@@ -114,8 +114,9 @@ def check_errors(machine: Machine, errors: ErrorParameters | None) -> ErrorParam
     return errors
 
 
-def _rot_tuple(att: np.ndarray) -> tuple[np.ndarray, ...]:
-    return euler_matrix(att[:, 0], att[:, 1], att[:, 2])
+def _leg_rotations(att: np.ndarray) -> tuple[np.ndarray, ...]:
+    # Platform rotations as a kernel 9-tuple, each entry repeated for the three legs.
+    return tuple(np.repeat(c, 3) for c in euler_matrix(att[:, 0], att[:, 1], att[:, 2]))
 
 
 # ----------------------------------------------------------------------------------------
@@ -163,31 +164,29 @@ def _legs_numpy(K: np.ndarray, rp: tuple, q: np.ndarray | None, max_iter: int):
     return q, status
 
 
-def _wrench_numpy(K: np.ndarray, q: np.ndarray):
-    origins, rots, p_end, r_end = leg_frames(K, *q)
+def _wrench_numpy(K: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # The slider wrench (y_p, y_o), (3, M) each, of every column at joint values q (6, M).
+    origins, rots, p_end, _ = leg_frames(K, *q)
     yp, yo = slider_wrench(*joint_blocks(origins, rots, p_end))
-    return np.array(yp), np.array(yo), (origins, rots, p_end, r_end)
+    return np.array(yp), np.array(yo)
 
 
 def _ik_numpy(K3: np.ndarray, att: np.ndarray, max_iter: int):
     n = att.shape[0]
-    K = np.repeat(K3[None, :, :], n, axis=0).reshape(n * 3, N_CONST).T
-    rp = tuple(np.repeat(c, 3) for c in _rot_tuple(att))
-    q, status = _legs_numpy(K, rp, None, max_iter)
+    q, status = _legs_numpy(leg_constants_batch(K3, n), _leg_rotations(att), None, max_iter)
     return q.T.reshape(n, 3, 6), status.reshape(n, 3)
 
 
 def _fk_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_iter: int):
     n = sliders.shape[0]
-    K = np.repeat(K3[None, :, :], n, axis=0).reshape(n * 3, N_CONST).T
+    K = leg_constants_batch(K3, n)
     theta = guess.copy()
     status = np.full(n, NOT_CONVERGED, dtype=np.int64)
     q = None
     iters = np.zeros(n, dtype=np.int64)
     active = np.ones(n, dtype=bool)
     for it in range(max_iter + 1):
-        rp = tuple(np.repeat(c, 3) for c in _rot_tuple(theta))
-        q, leg_status = _legs_numpy(K, rp, q, MAX_ITER)
+        q, leg_status = _legs_numpy(K, _leg_rotations(theta), q, MAX_ITER)
         leg_status = leg_status.reshape(n, 3)
         failed = active & (leg_status != OK).any(axis=1)
         status[failed] = leg_status.max(axis=1)[failed]
@@ -200,7 +199,7 @@ def _fk_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_iter: 
         if not active.any() or it == max_iter:
             break
         # Rows of dL/dtheta: y_o . E (SPEC §5).
-        _, yo, _ = _wrench_numpy(K, q)
+        _, yo = _wrench_numpy(K, q)
         e = euler_rates(theta[:, 0], theta[:, 1], theta[:, 2])
         yo = yo.reshape(3, n, 3)
         jac = np.stack([np.stack([sum(yo[c][:, i] * e[k][c] for c in range(3))
@@ -599,69 +598,6 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
 # exact derivatives
 
 
-def _dl_deps(machine: Machine, errors: ErrorParameters, platform: int, frames: tuple,
-             yp: np.ndarray, yo: np.ndarray) -> np.ndarray:
-    """dL/deps of every leg row, shape (M, P), from the slider wrench y (SPEC §5).
-
-    Each column of dr/deps is an elementary twist of the chain end taken at the
-    chain end point p: a translation t gives (t, 0); a rotation about unit axis w
-    through point o gives (w x (p - o), w); then dL/deps = -(y_p . v + y_o . w).
-    Platform-centre errors move the target, so they enter with a minus sign.
-    yp, yo : (M, 3) with rows ordered (pose, leg).
-    """
-    origins, rots, p_end, r_end = frames
-    m = yp.shape[0]
-    names = errors.names
-    idx = {n: k for k, n in enumerate(names)}
-
-    def vec(v):
-        return np.stack([np.broadcast_to(np.asarray(c, dtype=float), (m,)) for c in v], -1)
-
-    def dot(a, b):
-        return np.einsum("ma,ma->m", a, b)
-
-    def rotation(w, o):
-        return -(dot(yp, np.cross(w, p - o)) + dot(yo, w))
-
-    p = vec(p_end)
-    col = [[vec(r[k::3]) for k in range(3)] for r in rots]   # col[frame][axis] (M, 3)
-    r_end_cols = [vec(r_end[k::3]) for k in range(3)]
-    leg = np.tile(np.arange(3), m // 3)
-    j = platform
-    loc = np.empty((m, len(LEG_PARAMETERS)))
-    loc[:, 0] = -yp[:, 2]                                    # dL: along base Z
-    loc[:, 1] = -dot(yp, col[2][2])                          # dl: along z_2
-    for c in range(3):
-        loc[:, 2 + c] = dot(yp, r_end_cols[c])               # dra: along -axes of the end
-        loc[:, 5 + c] = -yp[:, c]                            # drb: along base axes
-    # db: rotation -z_end about the S centre plus the change of the S-joint offset in
-    # platform coordinates, d/d(db) (-ra cos, -ra sin, 0) = (ra sin, -ra cos, 0).
-    alpha = np.array(machine.alpha_o) + np.array([errors[f"db_{j}{i + 1}"] for i in range(3)])
-    dt = np.stack([machine.ra * np.sin(alpha), -machine.ra * np.cos(alpha), np.zeros(3)], -1)
-    w_db = -r_end_cols[2]
-    shift = sum(r_end_cols[c] * dt[leg, c][:, None] for c in range(3))
-    loc[:, 8] = rotation(w_db, vec(origins[6])) - dot(yp, shift)
-    for k in range(1, 6):
-        xk = col[k][0]
-        loc[:, 8 + k] = -dot(yp, xk)                         # da_k: along x_k
-        loc[:, 13 + k] = rotation(xk, vec(origins[k]))       # dal_k: about x_k at o_k
-    out = np.zeros((m, len(names)))
-    gidx = np.array([[idx[f"{q}_{j}{i + 1}"] for q in LEG_PARAMETERS] for i in range(3)])
-    out[np.arange(m)[:, None], gidx[leg]] = loc
-    # dd_i: rotation about Z through (drb_x, drb_y) of module i, shared by both sliders.
-    drb = np.array([[errors[f"drb_x_{j}{i + 1}"], errors[f"drb_y_{j}{i + 1}"], 0.0]
-                    for i in range(3)])
-    ez = np.broadcast_to([0.0, 0.0, 1.0], (m, 3))
-    dd_idx = np.array([idx[f"dd_{i + 1}"] for i in range(3)])
-    out[np.arange(m), dd_idx[leg]] = rotation(ez, drb[leg])
-    # Platform centre errors (Eq. 14): platform 2's carry into platform 1.
-    carriers = [1, 2] if (j == 1 and machine.n_platforms == 2) else [j]
-    for jj in carriers:
-        for c, ax in enumerate("XYZ"):
-            out[:, idx[f"d{ax}_o{jj}"]] = yp[:, c]
-    return out
-
-
 def ik_jacobians(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
                  *, platform: int = 1, backend: str | None = None
                  ) -> tuple[IKResult, np.ndarray, np.ndarray]:
@@ -678,20 +614,8 @@ def ik_jacobians(machine: Machine, errors: ErrorParameters | None, attitudes: np
     errors = check_errors(machine, errors)
     ik = inverse_kinematics(machine, errors, attitudes, platform=platform, backend=backend)
     ik.raise_on_failure()
-    att = check_attitudes(attitudes)
-    n = att.shape[0]
-    K3 = leg_constants(machine, errors, platform)
-    K = np.repeat(K3[None], n, axis=0).reshape(n * 3, N_CONST).T
-    q = ik.q.reshape(n * 3, 6).T
-    yp, yo, frames = _wrench_numpy(K, q)
-    yp = yp.T.reshape(n, 3, 3)
-    yo = yo.T.reshape(n, 3, 3)
-    e = np.stack([np.stack(c, axis=-1) for c in euler_rates(att[:, 0], att[:, 1], att[:, 2])],
-                 axis=-1)  # (n, 3 xyz, 3 angle)
-    dl_dtheta = np.einsum("nic,nca->nia", yo, e)
-    dl_deps = _dl_deps(machine, errors, platform, frames, yp.reshape(n * 3, 3),
-                       yo.reshape(n * 3, 3)).reshape(n, 3, -1)
-    return ik, dl_dtheta, dl_deps
+    geo = leg_geometry(machine, errors, check_attitudes(attitudes), ik.q, platform=platform)
+    return ik, geo.dl_dtheta, dl_deps(machine, errors, geo)
 
 
 def fk_jacobian(machine: Machine, errors: ErrorParameters | None, modules: np.ndarray,

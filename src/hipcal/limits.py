@@ -57,15 +57,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hipcal.chain import (
-    N_CONST,
-    euler_rates,
-    joint_blocks,
-    leg_constants,
-    leg_frames,
-    slider_wrench,
-)
 from hipcal.errors import InputError
+from hipcal.geometry import leg_geometry
 from hipcal.kinematics import (
     NOT_CONVERGED,
     OK,
@@ -77,7 +70,6 @@ from hipcal.kinematics import (
 )
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters
-from hipcal.transforms import matrices_from_euler
 
 __all__ = ["JointUsage", "LimitMargin", "Violation", "CheckResult", "mean_gait_attitude",
            "socket_axes", "u_neutral_axes", "joint_usage", "check_trajectory",
@@ -104,44 +96,8 @@ def mean_gait_attitude(law: str = "iso14242-paper") -> np.ndarray:
     return gait_attitudes(t, law).mean(axis=0)
 
 
-
-
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
-
-
-@dataclass(frozen=True)
-class _Frames:
-    """Leg geometry at IK solutions, arrays (N, 3, ...), NaN where a leg failed."""
-
-    u_centre: np.ndarray        # (N, 3, 3) frame-0 origin, base frame, mm
-    s_centre: np.ndarray        # (N, 3, 3) frame-6 origin, base frame, mm
-    rot: np.ndarray             # (N, 3, 3) platform rotation matrices
-    dl_dtheta: np.ndarray       # (N, 3, 3) mm/rad
-    reach: np.ndarray           # (N, 3) lever reach margin, mm
-
-
-def _leg_geometry(machine: Machine, errors: ErrorParameters, att: np.ndarray, platform: int,
-                  q: np.ndarray) -> _Frames:
-    """Frames 0 and 6, dL/dtheta and reach margin of every leg, vectorised over poses."""
-    n = att.shape[0]
-    K3 = leg_constants(machine, errors, platform)
-    K = np.repeat(K3[None], n, axis=0).reshape(n * 3, N_CONST).T
-    qq = q.reshape(n * 3, 6).T
-    with np.errstate(invalid="ignore", divide="ignore"):
-        origins, rots, p_end, _ = leg_frames(K, *qq)
-        _, yo = slider_wrench(*joint_blocks(origins, rots, p_end))
-    u_centre = np.stack(origins[0], axis=-1).reshape(n, 3, 3)
-    s_centre = np.stack(origins[6], axis=-1).reshape(n, 3, 3)
-    yo = np.stack(yo, axis=-1).reshape(n, 3, 3)
-    e = np.stack([np.stack(c, axis=-1) for c in euler_rates(att[:, 0], att[:, 1], att[:, 2])],
-                 axis=-1)                                  # (n, 3 xyz, 3 angle)
-    dl_dtheta = np.einsum("nic,nca->nia", yo, e)
-    rot = matrices_from_euler(att)
-    # Reach: S centre from the platform pose (valid even where the IK failed).
-    s_plat = K3[:, 42:45][None] + np.einsum("nab,ib->nia", rot, K3[:, 45:48])
-    reach = K3[:, 29][None] - np.hypot(s_plat[..., 0] - K3[:, 0], s_plat[..., 1] - K3[:, 1])
-    return _Frames(u_centre, s_centre, rot, dl_dtheta, reach)
 
 
 def _nominal_levers(machine: Machine, platform: int) -> tuple[np.ndarray, np.ndarray]:
@@ -153,9 +109,9 @@ def _nominal_levers(machine: Machine, platform: int) -> tuple[np.ndarray, np.nda
         n, i, msg = ik.failures()[0]
         raise InputError(f"cannot define the joint axes: at the mean gait attitude "
                          f"(1.5, -4, 3.5) deg, leg {platform}{i}: {msg}")
-    fr = _leg_geometry(machine, errors, att, platform, ik.q)
-    u_to_s = _unit(fr.s_centre[0] - fr.u_centre[0])              # (3 legs, 3) base frame
-    s_to_u_plat = -u_to_s @ fr.rot[0]                            # R^T v, row-wise
+    geo = leg_geometry(machine, errors, att, ik.q, platform=platform)
+    u_to_s = geo.levers[0]                                       # (3 legs, 3) base frame
+    s_to_u_plat = -u_to_s @ geo.rotations[0]                     # R^T v, row-wise
     return s_to_u_plat, u_to_s
 
 
@@ -174,9 +130,22 @@ def socket_axes(machine: Machine) -> np.ndarray:
     InputError
         The mean gait attitude is unreachable for the nominal machine.
     """
-    if machine.limits.socket_axes is not None:
-        return _unit(np.asarray(machine.limits.socket_axes, dtype=float))
-    return _nominal_levers(machine, 1)[0]
+    return _joint_axes(machine, ())[0]
+
+
+def _joint_axes(machine: Machine, platforms: Sequence[int]
+                ) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+    """:func:`socket_axes` and :func:`u_neutral_axes` of ``platforms``, each IK done once."""
+    levers: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def nominal(j: int) -> tuple[np.ndarray, np.ndarray]:
+        if j not in levers:
+            levers[j] = _nominal_levers(machine, j)
+        return levers[j]
+
+    given = machine.limits.socket_axes
+    sock = _unit(np.asarray(given, dtype=float)) if given is not None else nominal(1)[0]
+    return sock, {j: nominal(j)[1] for j in platforms}
 
 
 def u_neutral_axes(machine: Machine, platform: int = 1) -> np.ndarray:
@@ -272,17 +241,17 @@ def joint_usage(machine: Machine, errors: ErrorParameters | None, attitudes: np.
     att = check_attitudes(attitudes)
     ik = inverse_kinematics(machine, errors, att, platform=platform)
     if axes is None:
-        axes = (socket_axes(machine), u_neutral_axes(machine, platform))
+        sock, neutral_of = _joint_axes(machine, (platform,))
+        axes = (sock, neutral_of[platform])
     sock, neutral = (np.asarray(a, dtype=float) for a in axes)
-    fr = _leg_geometry(machine, errors, att, platform, np.nan_to_num(ik.q, nan=0.0))
+    geo = leg_geometry(machine, errors, att, ik.q, platform=platform)
     leg_ok = ik.leg_status == OK
     with np.errstate(invalid="ignore"):
-        u_to_s = _unit(fr.s_centre - fr.u_centre)                          # (N, 3, 3)
-        s_to_u_plat = -np.einsum("nba,nib->nia", fr.rot, u_to_s)           # R^T (U - S)
+        s_to_u_plat = -np.einsum("nba,nib->nia", geo.rotations, geo.levers)  # R^T (U - S)
         s_angle = _angle_between(s_to_u_plat, sock[None])
-        u_defl = _angle_between(u_to_s, neutral[None])
+        u_defl = _angle_between(geo.levers, neutral[None])
     pose_ok = leg_ok.all(axis=1)
-    jac = np.where(pose_ok[:, None, None], fr.dl_dtheta, np.eye(3)[None])
+    jac = np.where(pose_ok[:, None, None], geo.dl_dtheta, np.eye(3)[None])
     sv = np.linalg.svd(jac, compute_uv=False)
     inv_cond = np.where(pose_ok, sv[:, -1] / sv[:, 0], np.nan)
 
@@ -292,7 +261,7 @@ def joint_usage(machine: Machine, errors: ErrorParameters | None, attitudes: np.
     return JointUsage(
         attitudes=att, s_angle=masked(s_angle), u_deflection=masked(u_defl),
         theta1=masked(ik.q[..., 1]), theta2=masked(ik.q[..., 2]), modules=ik.modules,
-        inv_condition=inv_cond, status=ik.leg_status.copy(), reach_margin=fr.reach,
+        inv_condition=inv_cond, status=ik.leg_status.copy(), reach_margin=geo.reach,
         platform=platform)
 
 
@@ -620,10 +589,10 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
     for j in plats:
         if j not in range(1, machine.n_platforms + 1):
             raise InputError(f"platform must be 1..{machine.n_platforms}, got {j!r}")
-    sock = socket_axes(machine)
+    sock, neutral = _joint_axes(machine, sorted(set(plats) | ({1} if modules is None else set())))
     usage: dict[int, JointUsage] = {}
     if modules is None:
-        ik1 = joint_usage(machine, errors, att, platform=1, axes=(sock, u_neutral_axes(machine)))
+        ik1 = joint_usage(machine, errors, att, platform=1, axes=(sock, neutral[1]))
         cmd = ik1.modules
         if 1 in plats:
             usage[1] = ik1
@@ -642,8 +611,7 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
         # Where FK failed, evaluate at the desired attitude: reachability flags the leg.
         fk_ok = np.isfinite(reached).all(axis=1)
         reached[~fk_ok] = att[~fk_ok]
-        usage[j] = joint_usage(machine, errors, reached, platform=j,
-                               axes=(sock, u_neutral_axes(machine, j)))
+        usage[j] = joint_usage(machine, errors, reached, platform=j, axes=(sock, neutral[j]))
         if (~fk_ok).any():
             # The pose cannot be reached with these commands: not converged at least.
             st = usage[j].status.copy()

@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 from hipcal.chain import euler_matrix, euler_rates
 
 __all__ = ["matrices_from_euler", "euler_from_matrices", "rotation_log", "body_rates",
-           "wrap_angle", "rotations_from_euler"]
+           "euler_rate_matrices", "wrap_angle", "rotations_from_euler"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -52,15 +52,23 @@ def rotation_log(measured: np.ndarray, model: np.ndarray) -> np.ndarray:
     return (rotations_from_euler(measured).inv() * rotations_from_euler(model)).as_rotvec()
 
 
+def euler_rate_matrices(att: np.ndarray) -> np.ndarray:
+    """E(theta): base-frame angular velocity per Euler-angle rate, (M, 3 xyz, 3 angle).
+
+    omega = E(theta) dtheta for attitudes ``att`` (M, 3) rad.
+    """
+    att = np.asarray(att, dtype=float)
+    return np.stack([np.stack(c, axis=-1) for c in euler_rates(att[:, 0], att[:, 1], att[:, 2])],
+                    axis=-1)
+
+
 def body_rates(att: np.ndarray) -> np.ndarray:
     """R(theta)^T E(theta): body angular velocity per Euler-angle rate, (M, 3, 3).
 
     R(theta + d) = R(theta) exp([B d]x) to first order, B = body_rates(theta).
     """
     att = np.asarray(att, dtype=float)
-    e = np.stack([np.stack(c, axis=-1) for c in euler_rates(att[:, 0], att[:, 1], att[:, 2])],
-                 axis=-1)
-    return np.einsum("mba,mbc->mac", matrices_from_euler(att), e)
+    return np.einsum("mba,mbc->mac", matrices_from_euler(att), euler_rate_matrices(att))
 
 
 def wrap_angle(x: np.ndarray) -> np.ndarray:
