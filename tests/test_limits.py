@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hipcal.chain import euler_matrix
 from hipcal.cli import main
 from hipcal.csvio import read_table
 from hipcal.errors import InputError
@@ -29,6 +28,7 @@ from hipcal.machine import default_machine, machine_to_toml, write_machine
 from hipcal.model import Model, write_model
 from hipcal.motion import gait_attitudes, random_attitudes, sample_times, trajectory
 from hipcal.params import ErrorParameters, prior_std
+from hipcal.transforms import matrices_from_euler
 
 MOD = ("L1_mm", "L2_mm", "L3_mm")
 
@@ -75,7 +75,7 @@ def test_axes_are_the_levers_at_the_mean_attitude():
 def _ideal_levers(m, att):
     """S->U unit vectors in the platform frame, ideal vector model of SPEC §2 (oracle)."""
     n = att.shape[0]
-    R = np.stack(euler_matrix(att[:, 0], att[:, 1], att[:, 2]), axis=-1).reshape(n, 3, 3)
+    R = matrices_from_euler(att)
     out = np.empty((n, 3, 3))
     for i in range(3):
         p = np.array([m.ra * math.cos(m.alpha_o[i]), m.ra * math.sin(m.alpha_o[i]), 0.0])

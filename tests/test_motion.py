@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from importlib import resources
 from pathlib import Path
 
@@ -10,14 +11,19 @@ import numpy as np
 import pytest
 
 from hipcal.errors import InputError
+from hipcal.limits import mean_gait_attitude
 from hipcal.motion import (
+    GAIT_LAW_TABLE,
     GAIT_LAWS,
     WORKSPACE_BOX_DEG,
+    GaitAxis,
+    GaitLaw,
     Trajectory,
     gait_attitudes,
     poses_from_spec,
     random_attitudes,
     read_trajectory_csv,
+    register_gait_law,
     sample_times,
     trajectory,
 )
@@ -48,6 +54,85 @@ def _write(tmp_path: Path, text: str, name: str = "traj.csv") -> Path:
 
 def test_gait_laws_names():
     assert GAIT_LAWS == ("iso14242-paper", "paper-table-iv")
+    assert tuple(GAIT_LAW_TABLE)[:2] == GAIT_LAWS
+
+
+def _spec_eq22_deg(t, f, alpha_amp, alpha_off):
+    """SPEC §6 written out: Eq. 22 at the phase f t, degrees."""
+    ft = f * t
+    return np.column_stack([alpha_amp * np.cos(2 * np.pi * (ft - 0.21)) + alpha_off,
+                            6.0 * np.cos(2 * np.pi * ft + np.pi) - 4.0,
+                            21.5 * np.cos(2 * np.pi * ft) + 3.5])
+
+
+@pytest.mark.parametrize(("law", "alpha_amp", "alpha_off"),
+                         [("iso14242-paper", 5.5, 1.5), ("paper-table-iv", 6.0, 1.508)])
+@pytest.mark.parametrize("f", [1.0, 0.7, 2.3])
+def test_gait_table_reproduces_spec_formulas(law, alpha_amp, alpha_off, f):
+    t = np.linspace(-3.0, 5.0, 100001)
+    got = gait_attitudes(t, law, f)
+    np.testing.assert_allclose(np.rad2deg(got), _spec_eq22_deg(t, f, alpha_amp, alpha_off),
+                               rtol=0, atol=1e-12)
+    # Bit for bit the formula as hipcal evaluated it before the table (phase 2 pi f t).
+    phase = 2.0 * np.pi * f * t
+    old = np.column_stack([alpha_amp * np.cos(phase - 2.0 * np.pi * 0.21) + alpha_off,
+                           6.0 * np.cos(phase + np.pi) - 4.0,
+                           21.5 * np.cos(phase) + 3.5])
+    np.testing.assert_array_equal(got, np.deg2rad(old))
+
+
+@pytest.fixture
+def toy_law():
+    """A law registered for one test, removed afterwards."""
+    law = GaitLaw(alpha=GaitAxis(2.0, 1.0, 0.25), beta=GaitAxis(0.0, -3.0),
+                  gamma=GaitAxis(10.0, 5.0, 0.5), description="toy")
+    register_gait_law("toy-gait", law)
+    yield law
+    GAIT_LAW_TABLE.pop("toy-gait", None)
+
+
+def test_register_gait_law_is_used_everywhere(toy_law):
+    t = np.linspace(0.0, 2.0, 41)
+    expected = np.column_stack([2.0 * np.cos(2 * np.pi * (1.5 * t + 0.25)) + 1.0,
+                                np.full(t.size, -3.0),
+                                10.0 * np.cos(2 * np.pi * 1.5 * t + np.pi) + 5.0])
+    np.testing.assert_allclose(_deg(t, "toy-gait", 1.5), expected, atol=1e-12)
+    tr = trajectory("toy-gait", rate_hz=20.0, cycles=2.0, frequency_hz=1.5)
+    assert tr.name == "toy-gait"
+    np.testing.assert_array_equal(tr.attitudes, gait_attitudes(tr.t_s, "toy-gait", 1.5))
+    np.testing.assert_array_equal(poses_from_spec("gait:4", law="toy-gait"),
+                                  gait_attitudes(np.arange(4) / 4, "toy-gait"))
+    np.testing.assert_allclose(np.rad2deg(mean_gait_attitude("toy-gait")), [1.0, -3.0, 5.0],
+                               atol=1e-12)
+    assert "toy-gait" not in GAIT_LAWS          # the built-in names stay as they are
+
+
+def test_register_gait_law_checks(toy_law):
+    with pytest.raises(InputError, match="exists already"):
+        register_gait_law("toy-gait", toy_law)
+    other = GaitLaw(GaitAxis(1.0), GaitAxis(1.0), GaitAxis(1.0))
+    register_gait_law("toy-gait", other, replace=True)
+    assert GAIT_LAW_TABLE["toy-gait"] is other
+    with pytest.raises(InputError, match="non-empty name"):
+        register_gait_law(" ", other)
+    with pytest.raises(InputError, match="must be a GaitLaw"):
+        register_gait_law("x", (1.0, 2.0, 3.0))
+    with pytest.raises(InputError, match="unknown gait law 'iso'.*toy-gait"):
+        gait_attitudes([0.0], "iso")
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, "a", None, True])
+def test_gait_axis_checks(bad):
+    with pytest.raises(InputError, match="must be a finite number"):
+        GaitAxis(bad)
+    with pytest.raises(InputError, match="must be a finite number"):
+        GaitAxis(1.0, phase_cycles=bad)
+
+
+def test_gait_law_checks():
+    assert GaitAxis(np.float32(2.0), 1).offset_deg == 1.0
+    with pytest.raises(InputError, match="beta must be a GaitAxis"):
+        GaitLaw(GaitAxis(1.0), (1.0, 0.0, 0.0), GaitAxis(1.0))
 
 
 def test_paper_table_iv_reproduces_table_iv():

@@ -26,7 +26,7 @@ from hipcal.machine import Machine
 from hipcal.params import ErrorParameters
 from hipcal.transforms import body_rates, rotation_log
 
-__all__ = ["Commands", "command_modules", "attitude_error"]
+__all__ = ["Commands", "command_modules"]
 
 
 @dataclass(frozen=True)
@@ -54,10 +54,6 @@ class Commands:
     def residual_deg(self) -> np.ndarray:
         """Reached minus desired attitudes, shape (N, P, 3), deg."""
         return np.rad2deg(self.reached - self.desired)
-
-
-#: log(R_desired^T R_actual) as rotation vectors (SPEC §7.2); see transforms.rotation_log.
-attitude_error = rotation_log
 
 
 def _reach(machine: Machine, errors: ErrorParameters, modules: np.ndarray,
@@ -133,7 +129,8 @@ def _both(machine: Machine, errors: ErrorParameters, att1: np.ndarray, att2: np.
             fk.raise_on_failure()
             theta[:, j - 1] = fk.attitudes
             _, dl_dth, _ = ik_jacobians(machine, errors, fk.attitudes, platform=j)
-            resid.append(attitude_error(target, fk.attitudes))
+            # log(R_desired^T R_actual), SPEC §7.2
+            resid.append(rotation_log(target, fk.attitudes))
             # d(rotation error)/d(modules) = (body rate matrix) (dL/dtheta)^-1
             jac.append(body_rates(fk.attitudes) @ np.linalg.inv(dl_dth))
         r = np.concatenate(resid, axis=1)                   # (N, 6)

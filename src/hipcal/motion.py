@@ -4,7 +4,10 @@ Angles are radians in code and degrees in files. An attitude is
 θ = (α, β, γ), the rotations about X, Y and Z (SPEC §2): α abduction/adduction,
 β internal/external rotation, γ flexion/extension.
 
-Gait laws (t in s, degrees, evaluated at the phase f·t for a frequency f in Hz):
+Gait laws are entries of the table :data:`GAIT_LAW_TABLE`: per angle an
+amplitude, an offset and a phase of one cosine (:class:`GaitLaw`); a new law is
+one entry (:func:`register_gait_law`). The built-in laws (t in s, degrees,
+evaluated at the phase f·t for a frequency f in Hz):
 
 ``iso14242-paper`` (Eq. 22 as printed; ISO 14242-1 ranges AA −4…7°, IER −10…2°, FE −18…25°)
     α = 5.5 cos(2π(t − 0.21)) + 1.5,  β = 6 cos(2πt + π) − 4,  γ = 21.5 cos(2πt) + 3.5
@@ -27,6 +30,11 @@ from hipcal.errors import InputError
 
 __all__ = [
     "GAIT_LAWS",
+    "GAIT_LAW_TABLE",
+    "GaitAxis",
+    "GaitLaw",
+    "register_gait_law",
+    "gait_law",
     "WORKSPACE_BOX_DEG",
     "Trajectory",
     "gait_attitudes",
@@ -38,20 +46,97 @@ __all__ = [
     "read_pose_csv",
 ]
 
-GAIT_LAWS: tuple[str, ...] = ("iso14242-paper", "paper-table-iv")
-"""Names of the built-in gait laws (SPEC §6)."""
+
+@dataclass(frozen=True)
+class GaitAxis:
+    """One angle of a gait law: ``amplitude_deg · cos(2π(f·t + phase_cycles)) + offset_deg``.
+
+    Attributes
+    ----------
+    amplitude_deg : float
+        Amplitude, deg.
+    offset_deg : float
+        Mean value, deg.
+    phase_cycles : float
+        Phase added to f·t, in cycles (−0.21: the curve lags by 0.21 of a cycle;
+        0.5: a half-cycle shift, i.e. cos(2πt + π)).
+    """
+
+    amplitude_deg: float
+    offset_deg: float = 0.0
+    phase_cycles: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("amplitude_deg", "offset_deg", "phase_cycles"):
+            v = getattr(self, name)
+            try:
+                x = float(v)
+            except (TypeError, ValueError):
+                x = math.nan
+            if isinstance(v, bool) or not math.isfinite(x):
+                raise InputError(f"gait axis {name} must be a finite number, got {v!r}")
+            object.__setattr__(self, name, x)
+
+    def degrees(self, phase_rad: np.ndarray) -> np.ndarray:
+        """The angle in deg at the phases 2π f t (rad) of the gait, same shape."""
+        return self.amplitude_deg * np.cos(phase_rad + 2.0 * np.pi * self.phase_cycles) \
+            + self.offset_deg
+
+
+@dataclass(frozen=True)
+class GaitLaw:
+    """A periodic gait law (SPEC §6): one :class:`GaitAxis` per attitude angle.
+
+    Attributes
+    ----------
+    alpha, beta, gamma : GaitAxis
+        Rotations about X (abduction/adduction), Y (internal/external rotation)
+        and Z (flexion/extension).
+    description : str
+        One line on where the law comes from.
+    """
+
+    alpha: GaitAxis
+    beta: GaitAxis
+    gamma: GaitAxis
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("alpha", "beta", "gamma"):
+            if not isinstance(getattr(self, name), GaitAxis):
+                raise InputError(f"gait law {name} must be a GaitAxis, got "
+                                 f"{getattr(self, name)!r}")
+
+    def degrees(self, phase_rad: np.ndarray) -> np.ndarray:
+        """Attitudes (α, β, γ) in deg, shape (N, 3), at the gait phases 2π f t (N,) rad."""
+        out = np.empty((phase_rad.size, 3))
+        for k, axis in enumerate((self.alpha, self.beta, self.gamma)):
+            out[:, k] = axis.degrees(phase_rad)
+        return out
+
+
+# β and γ of Eq. 22, shared by the built-in laws.
+_BETA_EQ22 = GaitAxis(amplitude_deg=6.0, offset_deg=-4.0, phase_cycles=0.5)
+_GAMMA_EQ22 = GaitAxis(amplitude_deg=21.5, offset_deg=3.5)
+
+GAIT_LAW_TABLE: dict[str, GaitLaw] = {
+    "iso14242-paper": GaitLaw(
+        alpha=GaitAxis(amplitude_deg=5.5, offset_deg=1.5, phase_cycles=-0.21),
+        beta=_BETA_EQ22, gamma=_GAMMA_EQ22,
+        description="Eq. 22 as printed (ISO 14242-1 ranges AA -4..7, IER -10..2, "
+                    "FE -18..25 deg)"),
+    "paper-table-iv": GaitLaw(
+        alpha=GaitAxis(amplitude_deg=6.0, offset_deg=1.508, phase_cycles=-0.21),
+        beta=_BETA_EQ22, gamma=_GAMMA_EQ22,
+        description="the law that reproduces the paper's Table IV theoretical attitudes"),
+}
+"""The registry of gait laws by name (SPEC §6): add one with :func:`register_gait_law`."""
+
+GAIT_LAWS: tuple[str, ...] = tuple(GAIT_LAW_TABLE)
+"""Names of the built-in gait laws (SPEC §6), the first the default."""
 
 WORKSPACE_BOX_DEG: tuple[tuple[float, float], ...] = ((-4.5, 7.5), (-10.0, 2.0), (-18.0, 25.0))
 """Workspace box (lower, upper) in degrees for (α, β, γ): the ``paper-table-iv`` ranges."""
-
-#: Coefficients per law, degrees: (alpha amplitude, alpha offset).  β and γ are shared.
-_ALPHA_LAW_DEG: dict[str, tuple[float, float]] = {
-    "iso14242-paper": (5.5, 1.5),
-    "paper-table-iv": (6.0, 1.508),
-}
-_ALPHA_PHASE_LAG = 0.21  # cycles (Eq. 22)
-_BETA_AMP_DEG, _BETA_OFFSET_DEG = 6.0, -4.0
-_GAMMA_AMP_DEG, _GAMMA_OFFSET_DEG = 21.5, 3.5
 
 #: Upper bound on generated sample counts, to turn a typo into an error, not a MemoryError.
 _MAX_SAMPLES = 10_000_000
@@ -72,12 +157,41 @@ def _positive_finite(value: float, option: str) -> float:
     return v
 
 
-def _check_law(law: str) -> tuple[float, float]:
+def register_gait_law(name: str, law: GaitLaw, *, replace: bool = False) -> None:
+    """Add ``law`` to :data:`GAIT_LAW_TABLE` under ``name``.
+
+    Every function that takes a law name (:func:`gait_attitudes`,
+    :func:`trajectory`, :func:`poses_from_spec`, :func:`hipcal.limits.mean_gait_attitude`)
+    then knows it. The CLI's ``--law`` choices are the built-in :data:`GAIT_LAWS`.
+
+    Raises
+    ------
+    InputError
+        An empty name, a name already taken (unless ``replace``), or ``law`` not a
+        :class:`GaitLaw`.
+    """
+    if not isinstance(name, str) or not name.strip():
+        raise InputError(f"a gait law needs a non-empty name, got {name!r}")
+    if not isinstance(law, GaitLaw):
+        raise InputError(f"gait law {name!r} must be a GaitLaw, got {law!r}")
+    if name in GAIT_LAW_TABLE and not replace:
+        raise InputError(f"gait law {name!r} exists already (replace=True to redefine it)")
+    GAIT_LAW_TABLE[name] = law
+
+
+def gait_law(name: str) -> GaitLaw:
+    """The registered gait law ``name`` (:data:`GAIT_LAW_TABLE`).
+
+    Raises
+    ------
+    InputError
+        Unknown name, listing the known ones.
+    """
     try:
-        return _ALPHA_LAW_DEG[law]
+        return GAIT_LAW_TABLE[name]
     except (KeyError, TypeError):
         raise InputError(
-            f"unknown gait law {law!r}; known laws: {', '.join(GAIT_LAWS)}"
+            f"unknown gait law {name!r}; known laws: {', '.join(GAIT_LAW_TABLE)}"
         ) from None
 
 
@@ -93,7 +207,8 @@ def gait_attitudes(
     t_s : array_like, shape (N,) or scalar
         Times in s.
     law : str
-        One of :data:`GAIT_LAWS`.
+        A name in :data:`GAIT_LAW_TABLE` (the built-in :data:`GAIT_LAWS` or a
+        registered one).
     frequency_hz : float
         Gait frequency f in Hz: the law of Eq. 22 is evaluated at the phase f·t,
         so one cycle lasts 1/f s.
@@ -108,19 +223,14 @@ def gait_attitudes(
     InputError
         Unknown law, non-positive or non-finite frequency, non-finite times.
     """
-    alpha_amp, alpha_off = _check_law(law)
+    table_law = gait_law(law)
     f = _positive_finite(frequency_hz, "--frequency-hz")
     t = np.atleast_1d(np.asarray(t_s, dtype=float))
     if t.ndim != 1:
         raise InputError(f"times must be a 1-D array, got shape {t.shape}")
     if not np.all(np.isfinite(t)):
         raise InputError("times must be finite numbers")
-    phase = 2.0 * np.pi * f * t
-    out = np.empty((t.size, 3))
-    out[:, 0] = alpha_amp * np.cos(phase - 2.0 * np.pi * _ALPHA_PHASE_LAG) + alpha_off
-    out[:, 1] = _BETA_AMP_DEG * np.cos(phase + np.pi) + _BETA_OFFSET_DEG
-    out[:, 2] = _GAMMA_AMP_DEG * np.cos(phase) + _GAMMA_OFFSET_DEG
-    return np.deg2rad(out)
+    return np.deg2rad(table_law.degrees(2.0 * np.pi * f * t))
 
 
 def sample_times(rate_hz: float, cycles: float = 1.0, frequency_hz: float = 1.0) -> np.ndarray:
@@ -258,7 +368,7 @@ def trajectory(
     Parameters
     ----------
     source : str or path-like
-        A name in :data:`GAIT_LAWS`, or a CSV path (see :func:`read_trajectory_csv`).
+        A name in :data:`GAIT_LAW_TABLE`, or a CSV path (see :func:`read_trajectory_csv`).
     rate_hz, cycles, frequency_hz : float
         Sampling of a gait law (see :func:`sample_times`); ignored for a CSV,
         whose rows give the times.
@@ -272,12 +382,12 @@ def trajectory(
     InputError
         Bad options, or ``source`` neither a gait law nor a readable trajectory CSV.
     """
-    if isinstance(source, str) and source in GAIT_LAWS:
+    if isinstance(source, str) and source in GAIT_LAW_TABLE:
         t = sample_times(rate_hz, cycles, frequency_hz)
         return Trajectory(t_s=t, attitudes=gait_attitudes(t, source, frequency_hz), name=source)
     if str(source) != "-" and not Path(source).exists():
         raise InputError(
-            f"not a gait law ({', '.join(GAIT_LAWS)}) and no such file", file=str(source)
+            f"not a gait law ({', '.join(GAIT_LAW_TABLE)}) and no such file", file=str(source)
         )
     return read_trajectory_csv(source)
 
