@@ -7,8 +7,10 @@ they are imported on first use, so ``import hipcal`` stays light):
 - names / params / model: ``parameter_names``, ``ErrorParameters``, ``Model``, ``read_model``,
   ``write_model``
 - transforms: ``matrices_from_euler``, ``euler_from_matrices``, ``rotation_log``, ``body_rates``
-- kinematics: ``inverse_kinematics``, ``forward_kinematics``, ``ik_jacobians``, ``fk_jacobian``
-- motion: ``gait_attitudes``, ``sample_times``, ``trajectory``, ``poses_from_spec``
+- kinematics / geometry: ``inverse_kinematics``, ``forward_kinematics``, ``ik_jacobians``,
+  ``fk_jacobian``, ``leg_geometry``
+- motion: ``gait_attitudes``, ``sample_times``, ``trajectory``, ``poses_from_spec``,
+  ``register_gait_law``
 - data / simulate: ``read_dataset``, ``write_dataset``, ``random_errors``
 - identify: ``identifiability``, ``estimate``
 
@@ -37,9 +39,9 @@ _WHERE = {
     "matrices_from_euler": "transforms", "euler_from_matrices": "transforms",
     "rotation_log": "transforms", "body_rates": "transforms",
     "inverse_kinematics": "kinematics", "forward_kinematics": "kinematics",
-    "ik_jacobians": "kinematics", "fk_jacobian": "kinematics",
+    "ik_jacobians": "kinematics", "fk_jacobian": "kinematics", "leg_geometry": "geometry",
     "gait_attitudes": "motion", "sample_times": "motion", "trajectory": "motion",
-    "poses_from_spec": "motion",
+    "poses_from_spec": "motion", "register_gait_law": "motion",
     "read_dataset": "data", "write_dataset": "data",
     "random_errors": "simulate",
     "identifiability": "identify", "estimate": "identify",

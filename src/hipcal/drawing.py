@@ -135,9 +135,18 @@ def machine_poses(machine: Machine, errors: ErrorParameters | None, attitudes: n
     solved = [(att, ik1.q)]
     follows = True
     for j in range(2, machine.n_platforms + 1):
-        reached, q, followed = _follow(machine, err, modules, att, j, exaggerate != 1.0)
-        solved.append((reached, q))
-        follows = follows and followed
+        fk = forward_kinematics(machine, err, modules, platform=j, guess=att)
+        if not fk.success and exaggerate != 1.0:
+            # Errors scaled up so far that platform 2 cannot follow the shared modules:
+            # draw it at platform 1's attitude on its own sliders (said in the title).
+            follows = False
+            reached = att
+        else:
+            fk.raise_on_failure("cannot draw: attitude")
+            reached = fk.attitudes
+        ik = inverse_kinematics(machine, err, reached, platform=j)
+        ik.raise_on_failure("cannot draw: attitude")
+        solved.append((reached, ik.q))
     geos = [leg_geometry(machine, err, a, q, platform=j) for j, (a, q) in enumerate(solved, 1)]
 
     def stacked(name: str) -> np.ndarray:
@@ -148,25 +157,6 @@ def machine_poses(machine: Machine, errors: ErrorParameters | None, attitudes: n
                         s_centres=stacked("s_centres"), centres=platform_centres(machine, err),
                         rotations=stacked("rotations"), columns=u[0, 0, :, :2].copy(),
                         platform2_follows=follows)
-
-
-def _follow(machine: Machine, err: ErrorParameters, modules: np.ndarray, att: np.ndarray,
-            platform: int, exaggerated: bool) -> tuple[np.ndarray, np.ndarray, bool]:
-    """Attitude, joint values and "followed" of ``platform`` on the shared ``modules``.
-
-    FK from the modules, then IK at the attitude reached. When exaggerated errors
-    make that FK fail, the platform is drawn at platform 1's attitude ``att`` on its
-    own IK sliders instead (followed = False).
-    """
-    fk = forward_kinematics(machine, err, modules, platform=platform, guess=att)
-    if not fk.success and exaggerated:
-        reached, followed = att, False
-    else:
-        fk.raise_on_failure("cannot draw: attitude")
-        reached, followed = fk.attitudes, True
-    ik = inverse_kinematics(machine, err, reached, platform=platform)
-    ik.raise_on_failure("cannot draw: attitude")
-    return reached, ik.q, followed
 
 
 # ----------------------------------------------------------------------------------------

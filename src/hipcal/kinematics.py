@@ -603,6 +603,9 @@ def ik_jacobians(machine: Machine, errors: ErrorParameters | None, attitudes: np
                  ) -> tuple[IKResult, np.ndarray, np.ndarray]:
     """IK and its exact Jacobians dL/dtheta and dL/deps (SPEC §5).
 
+    Both come from the slider wrench of the leg geometry at the IK solution
+    (:func:`hipcal.geometry.leg_geometry`, :func:`hipcal.geometry.dl_deps`).
+
     Returns
     -------
     ik : IKResult
@@ -633,6 +636,6 @@ def fk_jacobian(machine: Machine, errors: ErrorParameters | None, modules: np.nd
     fk = forward_kinematics(machine, errors, modules, platform=platform, guess=guess,
                             backend=backend)
     fk.raise_on_failure()
-    _, dl_dtheta, dl_deps = ik_jacobians(machine, errors, fk.attitudes, platform=platform,
-                                         backend=backend)
-    return fk, -np.linalg.solve(dl_dtheta, dl_deps)
+    _, dl_dtheta, dl_de = ik_jacobians(machine, errors, fk.attitudes, platform=platform,
+                                       backend=backend)
+    return fk, -np.linalg.solve(dl_dtheta, dl_de)
