@@ -14,20 +14,19 @@ from hipcal.cli import main
 from hipcal.drawing import (
     ANIMATION_DPI,
     ANIMATION_FIGSIZE,
-    JOINT_USAGE_FIGSIZE,
     MACHINE_FIGSIZE,
     animate,
     draw_machine,
     machine_poses,
-    plot_joint_usage,
 )
 from hipcal.errors import InputError
-from hipcal.figures import DPI
 from hipcal.limits import check_trajectory, joint_usage
 from hipcal.machine import default_machine
 from hipcal.model import Model, write_model
 from hipcal.motion import gait_attitudes, sample_times
+from hipcal.mpl import DPI
 from hipcal.params import ErrorParameters, prior_std
+from hipcal.report.figures import JOINT_USAGE_FIGSIZE, plot_joint_usage
 
 MACHINE_PX = (round(MACHINE_FIGSIZE[1] * DPI), round(MACHINE_FIGSIZE[0] * DPI))
 FRAME_PX = (round(ANIMATION_FIGSIZE[0] * ANIMATION_DPI),

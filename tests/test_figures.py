@@ -7,7 +7,8 @@ import pytest
 from matplotlib.image import imread
 
 from hipcal.errors import InputError
-from hipcal.figures import DPI, plot_trajectory
+from hipcal.mpl import DPI
+from hipcal.report.figures import plot_trajectory
 
 
 def _series(n: int = 50):

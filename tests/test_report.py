@@ -13,12 +13,13 @@ from matplotlib.image import imread
 
 from hipcal.calibrate import calibrate
 from hipcal.errors import InputError
-from hipcal.figures import DPI, plot_attitude_errors, plot_errors, plot_spectrum
 from hipcal.identify import COMBINED, IDENTIFIABLE, NOT_OBSERVABLE
 from hipcal.machine import default_machine
 from hipcal.motion import poses_from_spec
+from hipcal.mpl import DPI
 from hipcal.names import parameter_names
 from hipcal.report import FIGURE_FILES, compact_names, write_report
+from hipcal.report.figures import plot_attitude_errors, plot_errors, plot_spectrum
 from hipcal.simulate import random_errors, simulate
 
 #: Expected (height, width) in pixels of each figure for the two-platform machine.

@@ -11,13 +11,14 @@ import datetime as _dt
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from hipcal import __version__
+from hipcal.compensate import command_modules
 from hipcal.data import Dataset
-from hipcal.errors import InputError
+from hipcal.errors import InputError, SolveError
 from hipcal.identify import (
     DEFAULT_NOISE_DEG,
     METHODS,
@@ -27,14 +28,19 @@ from hipcal.identify import (
     frame_uncertainty,
     identifiability,
 )
+from hipcal.limits import CheckResult, check_trajectory
 from hipcal.machine import Machine
 from hipcal.model import Model
+from hipcal.motion import gait_attitudes, sample_times
+from hipcal.params import ErrorParameters
 from hipcal.sensor import default_sensor
+from hipcal.transforms import wrap_angle
 from hipcal.validate import Validation, validate
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Calibration", "calibrate", "fit_ratio", "POOR_FIT_FACTOR", "UNUSABLE_FIT_FACTOR"]
+__all__ = ["Calibration", "calibrate", "fit_ratio", "POOR_FIT_FACTOR", "UNUSABLE_FIT_FACTOR",
+           "GaitCheck", "gait_check", "AttitudeErrors", "GAIT_LAW"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -70,6 +76,12 @@ class Calibration:
     prediction : hipcal.plan.Prediction or None
         Accuracy predicted for this dataset from the linearised posterior, before
         looking at the measured attitudes (issue 4): set beside the achieved one.
+    gait : GaitCheck or None
+        The identified model along one cycle of :data:`GAIT_LAW`: nominal and
+        compensated commands and their limit check, or why they could not be
+        computed (the report's Fig. 4 and joint usage). None: not computed.
+    attitude_errors : AttitudeErrors or None
+        Model − measurement attitude errors per group before and after (Fig. 7).
     """
 
     machine: Machine
@@ -85,6 +97,8 @@ class Calibration:
     frame_uncertainty_deg: np.ndarray | None = None
     severe: tuple[str, ...] = ()
     prediction: object | None = None
+    gait: GaitCheck | None = None
+    attitude_errors: AttitudeErrors | None = None
 
     @property
     def sensor(self) -> str:
@@ -141,6 +155,16 @@ class Calibration:
                              f"(deg, 1 sigma{qualifier}): " + " / ".join(f"{x:.4f}" for x in u))
         lines += [f"note: {n}" for n in self.notes]
         return lines
+
+    def with_gait_law(self, law: str) -> Calibration:
+        """This calibration with :attr:`gait` checked along another gait law.
+
+        Raises
+        ------
+        InputError
+            Unknown law.
+        """
+        return replace(self, gait=gait_check(self.machine, self.estimate.errors, law))
 
 
 def _provenance(dataset: Dataset, idn: Identifiability, est: Estimate,
@@ -332,8 +356,9 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
             notes.append(f"the accuracy of this design could not be predicted: {exc.reason}")
         timings["prediction"] = time.perf_counter() - t
     model = Model(machine, est.errors, _provenance(dataset, idn, est, val, frame))
+    gait, attitude_errors = _report_results(machine, dataset, est, val, validation)
     return Calibration(machine, dataset, idn, est, val, model, comparison, validation, timings,
-                       tuple(notes), frame, tuple(severe), prediction)
+                       tuple(notes), frame, tuple(severe), prediction, gait, attitude_errors)
 
 
 #: In-sample residual RMS (in units of the attitude noise) above which the model does not
@@ -357,3 +382,154 @@ def _fit_warning(est: Estimate) -> str | None:
             f"{np.rad2deg(est.noise):.3g} deg. The data are inconsistent with this machine and "
             "sensor model (wrong units or columns, a wrong machine file, IMU headings or mounts "
             "with --sensor ideal, or a larger noise than assumed); do not use this model")
+
+
+# ----------------------------------------------------------------------------------------
+# what the report shows beyond the estimate: the gait check (Fig. 4, joint usage), Fig. 7
+
+#: Gait law of the gait check: one cycle at :data:`GAIT_FREQUENCY_HZ`, sampled at
+#: :data:`GAIT_RATE_HZ`.
+GAIT_LAW = "iso14242-paper"
+GAIT_FREQUENCY_HZ = 1.0
+GAIT_RATE_HZ = 100.0
+
+
+@dataclass(frozen=True, eq=False)
+class GaitCheck:
+    """The identified model along one gait cycle: commands and their limit check (SPEC §7.6).
+
+    Every computation that can fail has its outcome here: a value, or the reason
+    it could not be made (``None`` and a ``*_failure`` message).
+
+    Attributes
+    ----------
+    law : str
+        Gait law (:data:`hipcal.motion.GAIT_LAWS`).
+    frequency_hz, rate_hz : float
+        Gait frequency and sample rate, Hz (one cycle).
+    t_s : ndarray, shape (N,)
+        Sample times, s.
+    attitudes : ndarray, shape (N, 3)
+        Desired platform attitudes (alpha, beta, gamma), rad.
+    nominal : ndarray, shape (N, 3) or None
+        Nominal module commands (IK of the nominal machine, platform 1), mm.
+    compensated : ndarray, shape (N, 3) or None
+        Commands compensated for platform 1 with the identified model, mm.
+    max_correction_mm : float or None
+        Largest ``|compensated - nominal|``, mm.
+    platform2_miss_deg : float or None
+        Two platforms: largest Euler-angle error of platform 2 on the compensated
+        commands (identified model), deg; None otherwise.
+    check : hipcal.limits.CheckResult or None
+        Every limit along the ``checked`` commands, with the identified model.
+    checked : str
+        "compensated", or "nominal" when the compensation failed; "" without commands.
+    nominal_failure, compensation_failure, check_failure : str or None
+        Why the nominal commands, the compensated commands or the check could not
+        be computed; None when they were.
+    """
+
+    law: str
+    frequency_hz: float
+    rate_hz: float
+    t_s: np.ndarray
+    attitudes: np.ndarray
+    nominal: np.ndarray | None
+    compensated: np.ndarray | None
+    max_correction_mm: float | None
+    platform2_miss_deg: float | None
+    check: CheckResult | None
+    checked: str
+    nominal_failure: str | None = None
+    compensation_failure: str | None = None
+    check_failure: str | None = None
+
+
+def gait_check(machine: Machine, errors: ErrorParameters | None, law: str = GAIT_LAW, *,
+               frequency_hz: float = GAIT_FREQUENCY_HZ,
+               rate_hz: float = GAIT_RATE_HZ) -> GaitCheck:
+    """Compensated commands along one cycle of a gait law and their limit check.
+
+    Platform 1 is compensated (:func:`hipcal.compensate.command_modules`); the
+    compensated commands, or the nominal ones when compensation fails, are checked
+    against every limit with the identified model
+    (:func:`hipcal.limits.check_trajectory`, periodic over the cycle). Failures are
+    recorded in the result, not raised.
+
+    Parameters
+    ----------
+    machine : Machine
+    errors : ErrorParameters or None
+        Identified error vector (mm, rad); None = nominal.
+    law : str
+        Gait law (:data:`hipcal.motion.GAIT_LAWS`).
+    frequency_hz, rate_hz : float
+        Gait frequency and sample rate, Hz.
+
+    Raises
+    ------
+    InputError
+        Unknown law or bad frequency / rate.
+    """
+    t = sample_times(rate_hz, 1.0, frequency_hz)
+    att = gait_attitudes(t, law, frequency_hz)
+    out = {"law": law, "frequency_hz": frequency_hz, "rate_hz": rate_hz, "t_s": t,
+           "attitudes": att, "nominal": None, "compensated": None, "max_correction_mm": None,
+           "platform2_miss_deg": None, "check": None, "checked": ""}
+    try:
+        nominal = command_modules(machine, None, att, platform=1).modules
+    except (InputError, SolveError) as exc:
+        return GaitCheck(**out, nominal_failure=str(exc))
+    out.update(nominal=nominal, checked="nominal")
+    try:
+        comp = command_modules(machine, errors, att, platform=1)
+    except (InputError, SolveError) as exc:
+        out["compensation_failure"] = str(exc)
+    else:
+        out.update(compensated=comp.modules, checked="compensated",
+                   max_correction_mm=float(np.abs(comp.modules - nominal).max()))
+        if machine.n_platforms == 2:
+            out["platform2_miss_deg"] = float(np.nanmax(np.abs(comp.residual_deg()[:, 1])))
+    commands = nominal if out["compensated"] is None else out["compensated"]
+    try:
+        out["check"] = check_trajectory(machine, errors, t, att, modules=commands,
+                                        period_s=1.0 / frequency_hz)
+    except (InputError, SolveError) as exc:
+        out["check_failure"] = str(exc)
+    return GaitCheck(**out)
+
+
+@dataclass(frozen=True, eq=False)
+class AttitudeErrors:
+    """Attitude errors (model prediction − measurement) per group, wrapped to [-pi, pi).
+
+    Attributes
+    ----------
+    groups : ndarray, shape (K,)
+        Calibration group ids.
+    before, after : ndarray, shape (K, P, 3)
+        Errors of the nominal and of the identified model, in-sample, rad (NaN =
+        not measured).
+    heldout : ndarray, shape (Kv, P, 3)
+        Held-out errors of the identified model, rad.
+    heldout_groups : ndarray, shape (Kv,)
+        Their group ids.
+    """
+
+    groups: np.ndarray
+    before: np.ndarray
+    after: np.ndarray
+    heldout: np.ndarray
+    heldout_groups: np.ndarray
+
+
+def _report_results(machine: Machine, dataset: Dataset, est: Estimate, val: Validation,
+                    validation: Dataset | None) -> tuple[GaitCheck, AttitudeErrors]:
+    """The gait check and the attitude errors the report shows (Fig. 4, joint usage, Fig. 7)."""
+    logo = val.heldout == "leave-one-group-out"
+    errors = AttitudeErrors(
+        dataset.group, wrap_angle(val.predicted_nominal - dataset.attitudes),
+        wrap_angle(val.predicted_in - dataset.attitudes),
+        wrap_angle(val.predicted_out - val.heldout_measured),
+        dataset.group if logo or validation is None else validation.group)
+    return gait_check(machine, est.errors), errors

@@ -373,7 +373,7 @@ def _run_trajectory(args: argparse.Namespace) -> int:
     columns = [tr.t_s, *modules.T, *att_deg, *tr.extra.values()]
     check_writable(args.output)
     if args.plot is not None:
-        from hipcal.figures import plot_trajectory
+        from hipcal.report.figures import plot_trajectory
 
         check_writable(args.plot)
         title = f"{tr.name}, platform {platform}" + (

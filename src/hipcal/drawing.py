@@ -1,9 +1,11 @@
-"""Drawings of the machine: a pose (PNG), an animation (GIF/MP4), joint usage (PNG).
+"""Drawings of the machine: a pose (PNG) and an animation (GIF/MP4).
 
 Everything is drawn on a bare :class:`matplotlib.figure.Figure` with the Agg
-canvas, never through ``pyplot``, so it works without a display and touches no
-global matplotlib state. Files are written atomically (a temporary file in the
-same folder, then renamed): a failure leaves any earlier file untouched.
+canvas (:mod:`hipcal.mpl`), never through ``pyplot``, so it works without a
+display and touches no global matplotlib state. Files are written atomically (a
+temporary file in the same folder, then renamed): a failure leaves any earlier
+file untouched. The joint-usage plot of a trajectory is a report figure:
+:func:`hipcal.report.figures.plot_joint_usage`.
 
 What is drawn (SPEC §2-§4): the base frame O with the base triangle through the
 feet of the three vertical linear modules (labelled ``module 1..3``); on each
@@ -23,7 +25,6 @@ same module displacements.
 
 from __future__ import annotations
 
-import io
 import math
 import os
 import tempfile
@@ -35,29 +36,25 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from hipcal.chain import N_CONST, leg_constants, leg_frames, platform_centres
-from hipcal.csvio import atomic_write_bytes, check_writable, umask
+from hipcal.csvio import check_writable, umask
 from hipcal.errors import InputError
-from hipcal.figures import DPI
 from hipcal.kinematics import check_attitudes, forward_kinematics, inverse_kinematics
-from hipcal.limits import CheckResult, JointUsage
 from hipcal.machine import Machine
+from hipcal.mpl import DPI, new_figure, save_png
 from hipcal.params import ErrorParameters
 from hipcal.transforms import matrices_from_euler
 
-__all__ = ["MachinePoses", "machine_poses", "draw_machine", "animate", "plot_joint_usage",
-           "ANIMATION_DPI", "MACHINE_FIGSIZE", "ANIMATION_FIGSIZE", "JOINT_USAGE_FIGSIZE"]
+__all__ = ["MachinePoses", "machine_poses", "draw_machine", "animate", "ANIMATION_DPI",
+           "MACHINE_FIGSIZE", "ANIMATION_FIGSIZE"]
 
-#: Size of the :func:`draw_machine` image, inches (at :data:`hipcal.figures.DPI`).
+#: Size of the :func:`draw_machine` image, inches (at :data:`hipcal.mpl.DPI`).
 MACHINE_FIGSIZE = (13.0, 6.5)
 #: Size of each :func:`animate` frame, inches, and its resolution.
 ANIMATION_FIGSIZE = (11.0, 5.5)
 ANIMATION_DPI = 80
-#: Size of the :func:`plot_joint_usage` image, inches (at :data:`hipcal.figures.DPI`).
-JOINT_USAGE_FIGSIZE = (13.0, 7.0)
 
 _PLATFORM_COLOURS = ("tab:purple", "tab:orange")
 _AXIS_COLOURS = ("tab:red", "tab:green", "tab:blue")
-_LEG_COLOURS = ("tab:blue", "tab:olive", "tab:cyan")
 
 
 # ----------------------------------------------------------------------------------------
@@ -164,26 +161,6 @@ def machine_poses(machine: Machine, errors: ErrorParameters | None, attitudes: n
     return MachinePoses(attitudes=atts, modules=modules, u_centres=u, s_centres=s,
                         centres=platform_centres(machine, err), rotations=rot,
                         columns=u[0, 0, :, :2].copy(), platform2_follows=follows)
-
-
-# ----------------------------------------------------------------------------------------
-# figure helpers
-
-
-def _new_figure(figsize: tuple[float, float], dpi: float) -> Figure:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    fig = Figure(figsize=figsize, dpi=dpi)
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _save_png(fig: Figure, path: str | os.PathLike[str], dpi: float) -> None:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    atomic_write_bytes(path, buf.getvalue())
-
-
 
 
 # ----------------------------------------------------------------------------------------
@@ -403,7 +380,7 @@ def draw_machine(path: str | os.PathLike[str], machine: Machine, errors: ErrorPa
     ----------
     path : path-like
         Output PNG, written atomically; :data:`MACHINE_FIGSIZE` inches at
-        :data:`hipcal.figures.DPI` (1560 x 780 pixels).
+        :data:`hipcal.mpl.DPI` (1560 x 780 pixels).
     machine : Machine
     errors : ErrorParameters or None
         Error vector (mm, rad) of the geometry to draw; None = nominal.
@@ -423,7 +400,7 @@ def draw_machine(path: str | os.PathLike[str], machine: Machine, errors: ErrorPa
     check_writable(path)
     att = np.asarray(attitude, dtype=float).reshape(1, 3)
     poses = machine_poses(machine, errors, att, exaggerate=exaggerate)
-    fig = _new_figure(MACHINE_FIGSIZE, DPI)
+    fig = new_figure(MACHINE_FIGSIZE, DPI)
     ax3 = fig.add_axes((0.0, 0.05, 0.56, 0.84), projection="3d")
     _Machine3D(ax3, machine, poses)
     _marker_legend(fig, machine)
@@ -431,7 +408,7 @@ def draw_machine(path: str | os.PathLike[str], machine: Machine, errors: ErrorPa
     _top_view(ax2, machine, poses)
     head = title or f"hipcal: {_model_text(errors, exaggerate)}"
     fig.suptitle(f"{head}\n{_pose_text(machine, poses, 0)}", fontsize=11)
-    _save_png(fig, path, DPI)
+    save_png(fig, path, DPI)
 
 
 # ----------------------------------------------------------------------------------------
@@ -504,7 +481,7 @@ def animate(path: str | os.PathLike[str], machine: Machine, errors: ErrorParamet
     poses = machine_poses(machine, errors, att, exaggerate=exaggerate)
     n = len(poses)
 
-    fig = _new_figure(ANIMATION_FIGSIZE, dpi)
+    fig = new_figure(ANIMATION_FIGSIZE, dpi)
     ax3 = fig.add_axes((0.0, 0.0, 0.52, 0.92), projection="3d")
     drawn = _Machine3D(ax3, machine, poses, 0)
     ax_att = fig.add_axes((0.61, 0.56, 0.37, 0.34))
@@ -556,146 +533,3 @@ def animate(path: str | os.PathLike[str], machine: Machine, errors: ErrorParamet
         if os.path.exists(tmp):
             os.unlink(tmp)
     return n
-
-
-# ----------------------------------------------------------------------------------------
-# joint usage along a trajectory
-
-
-def plot_joint_usage(path: str | os.PathLike[str],
-                     result: CheckResult | JointUsage | Sequence[JointUsage], *,
-                     t_s: np.ndarray | None = None, machine: Machine | None = None,
-                     title: str | None = None) -> None:
-    """Write a PNG of joint usage along a trajectory, with the limits as horizontal lines.
-
-    Six panels against time: (a) S-joint rotation per leg (deg), (b) U-joint
-    deflection (deg), (c) U-joint angles theta1, theta2 (deg), (d) module
-    displacement (mm) with the stroke, (e) module velocity (mm/s) and
-    acceleration (mm/s^2), (f) 1/cond(dL/dtheta) per platform. Definitions in
-    :mod:`hipcal.limits`. Limits that the machine does not set are not drawn.
-
-    Parameters
-    ----------
-    path : path-like
-        Output PNG, written atomically; :data:`JOINT_USAGE_FIGSIZE` inches at
-        :data:`hipcal.figures.DPI` (1560 x 840 pixels).
-    result : CheckResult, JointUsage or sequence of JointUsage
-        A :func:`hipcal.limits.check_trajectory` result (times, both platforms,
-        velocities and limits included), or joint usages of one or more platforms
-        at the same poses (:func:`hipcal.limits.joint_usage`).
-    t_s : array-like, shape (N,), optional
-        Times in s for a JointUsage (default: the sample index); velocity and
-        acceleration are drawn only with times.
-    machine : Machine, optional
-        Whose limits to draw with a JointUsage (a CheckResult carries its machine).
-    title : str, optional
-
-    Raises
-    ------
-    ValueError
-        Usages of different lengths, or times of the wrong length.
-    InputError
-        The output folder does not exist.
-    """
-    from hipcal.limits import module_rates
-
-    check_writable(path)
-    if isinstance(result, CheckResult):
-        usages = list(result.usage.values())
-        t = result.t_s
-        machine = result.machine
-        vel, acc = result.velocity, result.acceleration
-        modules = result.modules
-        xlabel = "time t (s)"
-    else:
-        usages = [result] if isinstance(result, JointUsage) else list(result)
-        if not usages:
-            raise ValueError("no joint usage to plot")
-        n = len(usages[0])
-        if any(len(u) != n for u in usages):
-            raise ValueError("joint usages of different lengths")
-        modules = usages[0].modules
-        if t_s is None:
-            t = np.arange(n, dtype=float)
-            vel = acc = None
-            xlabel = "sample"
-        else:
-            t = np.asarray(t_s, dtype=float).reshape(-1)
-            if t.size != n:
-                raise ValueError(f"t_s: expected {n} times, got {t.size}")
-            vel, acc = module_rates(t, modules)
-            xlabel = "time t (s)"
-    fig = _new_figure(JOINT_USAGE_FIGSIZE, DPI)
-    fig.set_layout_engine("constrained")
-    axs = fig.subplots(2, 3, sharex=True)
-    ax_s, ax_u, ax_q, ax_l, ax_v, ax_c = axs.ravel()
-
-    def limit(ax, y: float | None, label: str) -> None:
-        if y is not None:
-            ax.axhline(y, color="tab:red", linestyle="--", linewidth=1.2, label=label)
-
-    for u in usages:
-        ls = "-" if u.platform == 1 else "--"
-        for i in range(3):
-            kw = {"color": _LEG_COLOURS[i], "linestyle": ls}
-            name = f"{u.platform}{i + 1}"
-            ax_s.plot(t, np.rad2deg(u.s_angle[:, i]), label=f"leg {name}", **kw)
-            ax_u.plot(t, np.rad2deg(u.u_deflection[:, i]), label=f"leg {name}", **kw)
-            if u.platform == usages[0].platform:
-                ax_q.plot(t, np.rad2deg(u.theta1[:, i]), color=_LEG_COLOURS[i],
-                          label=rf"$\theta_1$ leg {name}")
-                ax_q.plot(t, np.rad2deg(u.theta2[:, i]), color=_LEG_COLOURS[i],
-                          linestyle=":", label=rf"$\theta_2$ leg {name}")
-        ax_c.plot(t, u.inv_condition, color=_PLATFORM_COLOURS[(u.platform - 1) % 2],
-                  linestyle=ls, label=f"platform {u.platform}")
-    for i in range(3):
-        ax_l.plot(t, modules[:, i], color=_LEG_COLOURS[i], label=f"$L_{i + 1}$")
-    if machine is not None:
-        lim = machine.limits
-        limit(ax_s, math.degrees(machine.s_joint_limit), "limit")
-        limit(ax_u, lim.u_joint_limit_deg, "limit")
-        limit(ax_l, lim.stroke_mm[0], "stroke")
-        limit(ax_l, lim.stroke_mm[1], None)
-        limit(ax_c, lim.min_condition_inverse, "minimum")
-    ax_s.set_ylim(bottom=0)
-    ax_u.set_ylim(bottom=0)
-    ax_c.set_ylim(0, 1.05)
-    if vel is not None:
-        for i in range(3):
-            ax_v.plot(t, vel[:, i], color=_LEG_COLOURS[i], label=f"$\\dot L_{i + 1}$")
-        ax_a = ax_v.twinx()
-        for i in range(3):
-            ax_a.plot(t, acc[:, i], color=_LEG_COLOURS[i], linestyle=":", linewidth=1.0,
-                      label=f"$\\ddot L_{i + 1}$")
-        ax_a.set_ylabel("acceleration (mm/s$^2$), dotted")
-        if machine is not None:
-            for y in (machine.limits.velocity_mm_s,):
-                if y is not None:
-                    ax_v.axhline(y, color="tab:red", linestyle="--", linewidth=1.2,
-                                 label="velocity limit")
-                    ax_v.axhline(-y, color="tab:red", linestyle="--", linewidth=1.2)
-            y = machine.limits.acceleration_mm_s2
-            if y is not None:
-                ax_a.axhline(y, color="tab:red", linestyle=":", linewidth=1.2)
-                ax_a.axhline(-y, color="tab:red", linestyle=":", linewidth=1.2)
-        ax_v.set_ylabel("velocity (mm/s), solid")
-    else:
-        ax_v.text(0.5, 0.5, "velocity and acceleration\nneed sample times", ha="center",
-                  va="center", transform=ax_v.transAxes)
-    ax_s.set(ylabel="S-joint rotation (deg)", title="(a) S joints: lever vs socket axis")
-    ax_u.set(ylabel="U-joint deflection (deg)", title="(b) U joints: lever vs neutral axis")
-    ax_q.set(ylabel="U-joint angle (deg)", title=r"(c) U-joint angles $\theta_1$, $\theta_2$")
-    ax_l.set(ylabel="module displacement (mm)", title="(d) slider stroke")
-    ax_v.set(title="(e) module velocity and acceleration")
-    ax_c.set(ylabel="1 / cond(dL/d$\\theta$)", title="(f) conditioning of the IK Jacobian")
-    for ax in axs.ravel():
-        ax.grid(True, alpha=0.4)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc="best", fontsize=6, ncol=2)
-        if t.size > 1:
-            ax.set_xlim(t[0], t[-1])
-    for ax in axs[1]:
-        ax.set_xlabel(xlabel)
-    if title:
-        fig.suptitle(title)
-    _save_png(fig, path, DPI)

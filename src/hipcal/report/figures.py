@@ -1,31 +1,38 @@
 """PNG figures of the report (SPEC §9): one function per figure, each writing a file.
 
 Figures are drawn on a bare :class:`matplotlib.figure.Figure` with the Agg
-canvas, never through ``pyplot``, so nothing here touches global matplotlib
-state and plotting works without a display. Each ``plot_*`` function takes
-the output path first and the data in library units (mm, rad), converts to
-file units (mm, deg) for the axes, and writes the PNG atomically
-(:func:`hipcal.csvio.atomic_write_bytes`): a failure leaves any earlier file
-untouched.
+canvas (:mod:`hipcal.mpl`), never through ``pyplot``, so nothing here touches
+global matplotlib state and plotting works without a display. Each ``plot_*``
+function takes the output path first and the data in library units (mm, rad),
+converts to file units (mm, deg) for the axes, and writes the PNG atomically:
+a failure leaves any earlier file untouched. A figure plots the arrays it is
+given and evaluates no model: what it shows is computed before (by
+:func:`hipcal.calibrate.calibrate` for the report).
 
-To add a figure: build it with :func:`_new_figure`, draw, and finish with
-:func:`_save_png`.
+To add a figure: build it with :func:`hipcal.mpl.new_figure`, draw, and finish
+with :func:`hipcal.mpl.save_png`.
 """
 
 from __future__ import annotations
 
-import io
+import math
 import os
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
-from matplotlib.figure import Figure
 
-from hipcal.csvio import atomic_write_bytes
+from hipcal.mpl import DPI, new_figure, save_png
 
-__all__ = ["plot_trajectory", "plot_errors", "plot_attitude_errors", "plot_spectrum", "DPI"]
+if TYPE_CHECKING:
+    from hipcal.limits import CheckResult, JointUsage
+    from hipcal.machine import Machine
 
-#: Resolution of every PNG, dots per inch.
-DPI = 120
+__all__ = ["plot_trajectory", "plot_errors", "plot_attitude_errors", "plot_spectrum",
+           "plot_joint_usage", "DPI", "JOINT_USAGE_FIGSIZE"]
+
+#: Size of the :func:`plot_joint_usage` image, inches (at :data:`hipcal.mpl.DPI`).
+JOINT_USAGE_FIGSIZE = (13.0, 7.0)
 
 #: Axis labels of the attitude components (SPEC §2: γ flexion/extension,
 #: α abduction/adduction, β internal/external rotation).
@@ -43,22 +50,6 @@ def _check_series(name: str, values: object, n: int | None, width: int | None) -
     if not ok:
         raise ValueError(f"{name}: expected shape {want}, got {a.shape}")
     return a
-
-
-def _new_figure(figsize: tuple[float, float]) -> Figure:
-    """A figure with its own Agg canvas and constrained layout."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    fig = Figure(figsize=figsize, dpi=DPI, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _save_png(fig: Figure, path: str | os.PathLike[str]) -> None:
-    """Render ``fig`` to PNG in memory, then write it to ``path`` atomically."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI)
-    atomic_write_bytes(path, buf.getvalue())
 
 
 def plot_trajectory(path: str | os.PathLike[str], t_s: np.ndarray, attitudes_rad: np.ndarray,
@@ -99,11 +90,11 @@ def plot_trajectory(path: str | os.PathLike[str], t_s: np.ndarray, attitudes_rad
                                                              t.size, 3)
 
     if comp is None:
-        fig = _new_figure((10.0, 4.0))
+        fig = new_figure((10.0, 4.0), layout="constrained")
         ax_att, ax_mod = fig.subplots(1, 2)
         axes = (ax_att, ax_mod)
     else:
-        fig = _new_figure((15.0, 4.0))
+        fig = new_figure((15.0, 4.0), layout="constrained")
         ax_att, ax_mod, ax_cor = fig.subplots(1, 3)
         axes = (ax_att, ax_mod, ax_cor)
     for k, label in enumerate(_ATTITUDE_LABELS):
@@ -131,7 +122,7 @@ def plot_trajectory(path: str | os.PathLike[str], t_s: np.ndarray, attitudes_rad
             ax.set_xlim(t[0], t[-1])
     if title:
         fig.suptitle(title)
-    _save_png(fig, path)
+    save_png(fig, path)
 
 
 #: Bar colours of the identifiability classes (SPEC §7.3).
@@ -218,7 +209,7 @@ def plot_errors(path: str | os.PathLike[str], names: list[str] | tuple[str, ...]
     scale = np.where(angle, 180.0 / np.pi, 1.0)
     v, s = v * scale, np.nan_to_num(s * scale)
 
-    fig = _new_figure((14.0, 8.0))
+    fig = new_figure((14.0, 8.0), layout="constrained")
     ax_len, ax_ang = fig.subplots(2, 1)
     for ax, sel, unit, title in ((ax_len, ~angle, "mm", "(a) length errors"),
                                  (ax_ang, angle, "deg", "(b) angle errors")):
@@ -231,7 +222,7 @@ def plot_errors(path: str | os.PathLike[str], names: list[str] | tuple[str, ...]
     fig.legend(handles=handles, loc="outside upper right", fontsize="small", ncols=3,
                title="bar: identified value (diamond: exactly 0); error bar: posterior std",
                title_fontsize="small")
-    _save_png(fig, path)
+    save_png(fig, path)
 
 
 _AXIS_SYMBOLS = (r"$\delta\alpha$", r"$\delta\beta$", r"$\delta\gamma$")
@@ -292,7 +283,7 @@ def plot_attitude_errors(path: str | os.PathLike[str], groups: np.ndarray,
             raise ValueError(f"heldout_rad: expected shape ({gh.size}, {P}, 3), got "
                              f"{held.shape}")
 
-    fig = _new_figure((15.0, 3.6 * P))
+    fig = new_figure((15.0, 3.6 * P), layout="constrained")
     axes = np.asarray(fig.subplots(P, 3, squeeze=False))
     for j in range(P):
         ax_b, ax_a, ax_s = axes[j]
@@ -325,7 +316,7 @@ def plot_attitude_errors(path: str | os.PathLike[str], groups: np.ndarray,
                               label=f"identified model, {heldout_label}"))
     fig.legend(handles=handles, loc="outside upper center", ncols=len(handles),
                fontsize="small")
-    _save_png(fig, path)
+    save_png(fig, path)
 
 
 def plot_spectrum(path: str | os.PathLike[str], singular_values: np.ndarray, rank: int,
@@ -361,7 +352,7 @@ def plot_spectrum(path: str | os.PathLike[str], singular_values: np.ndarray, ran
     thr = rtol * smax
     positive = s[s > 0]
     floor = min(float(positive.min()) if positive.size else thr, thr) / 100.0
-    fig = _new_figure((8.0, 4.0))
+    fig = new_figure((8.0, 4.0), layout="constrained")
     ax = fig.subplots()
     above = s > thr
     ax.semilogy(idx[above], s[above], "o", markersize=3.5, color="tab:blue",
@@ -386,4 +377,152 @@ def plot_spectrum(path: str | os.PathLike[str], singular_values: np.ndarray, ran
     ax.set_xlim(0, n + 1)
     ax.grid(True, which="major", alpha=0.4)
     ax.legend(loc="upper right", fontsize="small")
-    _save_png(fig, path)
+    save_png(fig, path)
+
+# ------------------------------------------------------------------------------ joint usage
+
+#: Line colours of the three legs of a platform (module 1..3) and of the two platforms.
+_LEG_COLOURS = ("tab:blue", "tab:olive", "tab:cyan")
+_PLATFORM_COLOURS = ("tab:purple", "tab:orange")
+
+
+def plot_joint_usage(path: str | os.PathLike[str],
+                     result: CheckResult | JointUsage | Sequence[JointUsage], *,
+                     t_s: np.ndarray | None = None, machine: Machine | None = None,
+                     title: str | None = None) -> None:
+    """Write a PNG of joint usage along a trajectory, with the limits as horizontal lines.
+
+    Six panels against time: (a) S-joint rotation per leg (deg), (b) U-joint
+    deflection (deg), (c) U-joint angles theta1, theta2 (deg), (d) module
+    displacement (mm) with the stroke, (e) module velocity (mm/s) and
+    acceleration (mm/s^2), (f) 1/cond(dL/dtheta) per platform. Definitions in
+    :mod:`hipcal.limits`. Limits that the machine does not set are not drawn.
+
+    Parameters
+    ----------
+    path : path-like
+        Output PNG, written atomically; :data:`JOINT_USAGE_FIGSIZE` inches at
+        :data:`hipcal.mpl.DPI` (1560 x 840 pixels).
+    result : CheckResult, JointUsage or sequence of JointUsage
+        A :func:`hipcal.limits.check_trajectory` result (times, both platforms,
+        velocities and limits included), or joint usages of one or more platforms
+        at the same poses (:func:`hipcal.limits.joint_usage`).
+    t_s : array-like, shape (N,), optional
+        Times in s for a JointUsage (default: the sample index); velocity and
+        acceleration are drawn only with times (:func:`hipcal.limits.module_rates`,
+        the one derivation this figure makes for a caller without a CheckResult).
+    machine : Machine, optional
+        Whose limits to draw with a JointUsage (a CheckResult carries its machine).
+    title : str, optional
+
+    Raises
+    ------
+    ValueError
+        Usages of different lengths, or times of the wrong length.
+    InputError
+        The output folder does not exist.
+    """
+    from hipcal.csvio import check_writable
+
+    check_writable(path)
+    if hasattr(result, "margins"):      # a CheckResult: times, rates and limits included
+        usages = list(result.usage.values())
+        t = result.t_s
+        machine = result.machine
+        vel, acc = result.velocity, result.acceleration
+        modules = result.modules
+        xlabel = "time t (s)"
+    else:
+        usages = [result] if hasattr(result, "s_angle") else list(result)   # one JointUsage
+        if not usages:
+            raise ValueError("no joint usage to plot")
+        n = len(usages[0])
+        if any(len(u) != n for u in usages):
+            raise ValueError("joint usages of different lengths")
+        modules = usages[0].modules
+        if t_s is None:
+            t = np.arange(n, dtype=float)
+            vel = acc = None
+            xlabel = "sample"
+        else:
+            t = np.asarray(t_s, dtype=float).reshape(-1)
+            if t.size != n:
+                raise ValueError(f"t_s: expected {n} times, got {t.size}")
+            from hipcal.limits import module_rates  # a convenience for standalone use
+
+            vel, acc = module_rates(t, modules)
+            xlabel = "time t (s)"
+    fig = new_figure(JOINT_USAGE_FIGSIZE, DPI)
+    fig.set_layout_engine("constrained")
+    axs = fig.subplots(2, 3, sharex=True)
+    ax_s, ax_u, ax_q, ax_l, ax_v, ax_c = axs.ravel()
+
+    def limit(ax, y: float | None, label: str) -> None:
+        if y is not None:
+            ax.axhline(y, color="tab:red", linestyle="--", linewidth=1.2, label=label)
+
+    for u in usages:
+        ls = "-" if u.platform == 1 else "--"
+        for i in range(3):
+            kw = {"color": _LEG_COLOURS[i], "linestyle": ls}
+            name = f"{u.platform}{i + 1}"
+            ax_s.plot(t, np.rad2deg(u.s_angle[:, i]), label=f"leg {name}", **kw)
+            ax_u.plot(t, np.rad2deg(u.u_deflection[:, i]), label=f"leg {name}", **kw)
+            if u.platform == usages[0].platform:
+                ax_q.plot(t, np.rad2deg(u.theta1[:, i]), color=_LEG_COLOURS[i],
+                          label=rf"$\theta_1$ leg {name}")
+                ax_q.plot(t, np.rad2deg(u.theta2[:, i]), color=_LEG_COLOURS[i],
+                          linestyle=":", label=rf"$\theta_2$ leg {name}")
+        ax_c.plot(t, u.inv_condition, color=_PLATFORM_COLOURS[(u.platform - 1) % 2],
+                  linestyle=ls, label=f"platform {u.platform}")
+    for i in range(3):
+        ax_l.plot(t, modules[:, i], color=_LEG_COLOURS[i], label=f"$L_{i + 1}$")
+    if machine is not None:
+        lim = machine.limits
+        limit(ax_s, math.degrees(machine.s_joint_limit), "limit")
+        limit(ax_u, lim.u_joint_limit_deg, "limit")
+        limit(ax_l, lim.stroke_mm[0], "stroke")
+        limit(ax_l, lim.stroke_mm[1], None)
+        limit(ax_c, lim.min_condition_inverse, "minimum")
+    ax_s.set_ylim(bottom=0)
+    ax_u.set_ylim(bottom=0)
+    ax_c.set_ylim(0, 1.05)
+    if vel is not None:
+        for i in range(3):
+            ax_v.plot(t, vel[:, i], color=_LEG_COLOURS[i], label=f"$\\dot L_{i + 1}$")
+        ax_a = ax_v.twinx()
+        for i in range(3):
+            ax_a.plot(t, acc[:, i], color=_LEG_COLOURS[i], linestyle=":", linewidth=1.0,
+                      label=f"$\\ddot L_{i + 1}$")
+        ax_a.set_ylabel("acceleration (mm/s$^2$), dotted")
+        if machine is not None:
+            for y in (machine.limits.velocity_mm_s,):
+                if y is not None:
+                    ax_v.axhline(y, color="tab:red", linestyle="--", linewidth=1.2,
+                                 label="velocity limit")
+                    ax_v.axhline(-y, color="tab:red", linestyle="--", linewidth=1.2)
+            y = machine.limits.acceleration_mm_s2
+            if y is not None:
+                ax_a.axhline(y, color="tab:red", linestyle=":", linewidth=1.2)
+                ax_a.axhline(-y, color="tab:red", linestyle=":", linewidth=1.2)
+        ax_v.set_ylabel("velocity (mm/s), solid")
+    else:
+        ax_v.text(0.5, 0.5, "velocity and acceleration\nneed sample times", ha="center",
+                  va="center", transform=ax_v.transAxes)
+    ax_s.set(ylabel="S-joint rotation (deg)", title="(a) S joints: lever vs socket axis")
+    ax_u.set(ylabel="U-joint deflection (deg)", title="(b) U joints: lever vs neutral axis")
+    ax_q.set(ylabel="U-joint angle (deg)", title=r"(c) U-joint angles $\theta_1$, $\theta_2$")
+    ax_l.set(ylabel="module displacement (mm)", title="(d) slider stroke")
+    ax_v.set(title="(e) module velocity and acceleration")
+    ax_c.set(ylabel="1 / cond(dL/d$\\theta$)", title="(f) conditioning of the IK Jacobian")
+    for ax in axs.ravel():
+        ax.grid(True, alpha=0.4)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="best", fontsize=6, ncol=2)
+        if t.size > 1:
+            ax.set_xlim(t[0], t[-1])
+    for ax in axs[1]:
+        ax.set_xlabel(xlabel)
+    if title:
+        fig.suptitle(title)
+    save_png(fig, path, DPI)

@@ -1,0 +1,59 @@
+"""Matplotlib without pyplot: figures on their own Agg canvas, PNGs written atomically.
+
+Every figure of hipcal (the report's plots in :mod:`hipcal.report.figures`, the
+machine drawings of :mod:`hipcal.drawing`) is a bare
+:class:`matplotlib.figure.Figure` with its own Agg canvas, never made through
+``pyplot``: nothing touches global matplotlib state and plotting works without
+a display. A PNG is rendered in memory and then written atomically
+(:func:`hipcal.csvio.atomic_write_bytes`), so a failure leaves any earlier file
+untouched.
+
+To add a figure: ``fig = new_figure(size)``, draw, ``save_png(fig, path)``.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+
+from matplotlib.figure import Figure
+
+from hipcal.csvio import atomic_write_bytes
+
+__all__ = ["DPI", "new_figure", "save_png"]
+
+#: Resolution of every PNG figure, dots per inch.
+DPI = 120
+
+
+def new_figure(figsize: tuple[float, float], dpi: float = DPI, *,
+               layout: str | None = None) -> Figure:
+    """A figure with its own Agg canvas.
+
+    Parameters
+    ----------
+    figsize : (float, float)
+        Width and height, inches.
+    dpi : float
+        Resolution, dots per inch.
+    layout : {"constrained", "tight"}, optional
+        Layout engine; None places the axes where the caller puts them.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig = Figure(figsize=figsize, dpi=dpi, layout=layout)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def save_png(fig: Figure, path: str | os.PathLike[str], dpi: float = DPI) -> None:
+    """Render ``fig`` to PNG in memory at ``dpi``, then write it to ``path`` atomically.
+
+    Raises
+    ------
+    hipcal.errors.InputError
+        The output folder does not exist or is not writable.
+    """
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    atomic_write_bytes(path, buf.getvalue())

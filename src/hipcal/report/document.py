@@ -1,0 +1,93 @@
+"""Assemble the report and write its files: ``report.md``, ``report.html``, figures (SPEC §9)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from hipcal.csvio import atomic_write_text
+from hipcal.errors import InputError
+from hipcal.report.blocks import Block, Figure
+from hipcal.report.render import render_html, render_markdown
+from hipcal.report.sections import (
+    FIGURE_FILES,
+    figures,
+    header,
+    identifiability,
+    prediction,
+    sensors,
+    statement,
+    timings,
+)
+from hipcal.report.tables import table_iii, table_iv, table_v
+
+if TYPE_CHECKING:
+    from hipcal.calibrate import Calibration
+
+__all__ = ["write_report"]
+
+
+def write_report(cal: Calibration, out_dir: str | Path, *,
+                 trajectory_law: str | None = None) -> list[Path]:
+    """Write the calibration report into an existing folder (SPEC §9).
+
+    Writes ``report.md``, a self-contained ``report.html`` (inline CSS, figures
+    as base64 ``data:`` URIs, no external resources, no JavaScript) and the PNG
+    figures ``fig4_trajectory.png`` (gait law, nominal and compensated module
+    commands), ``fig6_errors.png`` (identified errors with posterior-std bars),
+    ``fig7_attitude_errors.png`` (attitude errors per group before/after,
+    in-sample and held-out), ``spectrum.png`` (singular values) and
+    ``joint_usage.png`` (every limit along the compensated gait). Files are
+    written one by one, each atomically; making the whole folder appear at once
+    is the caller's business (the CLI writes into a temporary folder and renames).
+
+    The report formats what ``cal`` holds and computes nothing: Fig. 4 and the
+    joint usage show :attr:`Calibration.gait`. A figure whose data could not be
+    computed is left out and the report says why.
+
+    Parameters
+    ----------
+    cal : Calibration
+        The result of :func:`hipcal.calibrate.calibrate`.
+    out_dir : str or Path
+        Existing output folder.
+    trajectory_law : str, optional
+        Gait law of Fig. 4 and the joint usage (one of
+        :data:`hipcal.motion.GAIT_LAWS`); default the law of ``cal.gait``. Another
+        law is checked first by :meth:`Calibration.with_gait_law`.
+
+    Returns
+    -------
+    list of Path
+        The files written: report.md, report.html, then the figures.
+
+    Raises
+    ------
+    InputError
+        The folder does not exist, or an unknown gait law.
+    """
+    out = Path(out_dir)
+    if not out.is_dir():
+        raise InputError("output folder does not exist", file=str(out))
+    if trajectory_law is not None and (cal.gait is None or trajectory_law != cal.gait.law):
+        cal = cal.with_gait_law(trajectory_law)   # unknown law -> InputError, before any file
+    fig_blocks, fig_warnings = figures(cal, out)
+    blocks: list[Block] = []
+    blocks += header(cal)
+    blocks += statement(cal, fig_warnings)
+    blocks += table_iii(cal)
+    blocks += table_iv(cal)
+    blocks += table_v(cal)
+    blocks += prediction(cal)
+    blocks += sensors(cal)
+    blocks += identifiability(cal)
+    blocks += fig_blocks
+    blocks += timings(cal)
+    md_path, html_path = out / "report.md", out / "report.html"
+    atomic_write_text(md_path, render_markdown(blocks))
+    shown = {b.file for b in blocks if isinstance(b, Figure)}
+    files = [out / f for f in FIGURE_FILES.values() if f in shown]
+    images = {p.name: p.read_bytes() for p in files}
+    atomic_write_text(html_path, render_html(
+        blocks, images, f"hipcal calibration report: {cal.dataset.source}"))
+    return [md_path, html_path, *files]

@@ -1,0 +1,345 @@
+"""The report's sections in words: header, statement, identifiability, prediction, sensors.
+
+Each function takes a :class:`hipcal.calibrate.Calibration` and returns its
+blocks (:mod:`hipcal.report.blocks`); :func:`figures` also writes the PNG
+figures (:mod:`hipcal.report.figures`). Everything shown is read from the
+calibration result: nothing here evaluates the model.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from hipcal import __version__
+from hipcal.identify import COMBINED, IDENTIFIABLE, NOT_OBSERVABLE
+from hipcal.report.blocks import Alert, Block, Figure, Heading, Para, Table, deg, fixed
+from hipcal.report.compact import compact_names
+from hipcal.report.figures import (
+    plot_attitude_errors,
+    plot_errors,
+    plot_joint_usage,
+    plot_spectrum,
+    plot_trajectory,
+)
+from hipcal.report.tables import AXES
+
+if TYPE_CHECKING:
+    from hipcal.calibrate import Calibration, GaitCheck
+
+__all__ = ["header", "statement", "identifiability", "prediction", "sensors", "timings",
+           "figures", "FIGURE_FILES", "PAPER_PARAMETERS", "PAPER_MEASUREMENTS"]
+
+#: Figure files of the report, in the order they appear.
+FIGURE_FILES = {"fig4": "fig4_trajectory.png", "fig6": "fig6_errors.png",
+                "fig7": "fig7_attitude_errors.png", "spectrum": "spectrum.png",
+                "joints": "joint_usage.png"}
+
+#: The paper identifies this many parameters ...
+PAPER_PARAMETERS = 123
+#: ... from this many scalar measurements (10 groups x 2 platforms x 3 angles).
+PAPER_MEASUREMENTS = 60
+
+
+def header(cal: Calibration) -> list[Block]:
+    """Title and the table of provenance: version, date, data, method, priors."""
+    ds, idn, est = cal.dataset, cal.identifiability, cal.estimate
+    date = (cal.model.calibration or {}).get("date") or _dt.datetime.now(_dt.UTC).isoformat(
+        timespec="seconds")
+    lo, hi = ds.repeatability_range_deg()
+    rep = np.asarray(ds.repeats)
+    repeats = (f"{int(rep[0])} per group" if rep.size and np.all(rep == rep[0])
+               else f"{int(rep.min())}–{int(rep.max())} per group") + f" ({ds.n_rows} rows)"
+    repeat_range = ("— (no group has two or more rows)" if not np.isfinite(lo)
+                    else f"{lo:.4f}–{hi:.4f} deg (max − min over the rows of a group)")
+    rows = [
+        ["hipcal version", __version__],
+        ["date (UTC)", str(date)],
+        ["dataset", f"`{ds.source}`"],
+        ["dataset SHA-256", f"`{ds.sha256}`" if ds.sha256 else "— (built from arrays)"],
+        ["groups", str(ds.n_groups)],
+        ["repeats", repeats],
+        ["platforms with attitude data", ", ".join(str(j + 1) for j in range(ds.n_platforms)
+                                                   if ds.measured[:, j].any())],
+        ["repeatability range", repeat_range],
+        ["scalar measurements", f"{idn.n_residuals} (groups × platforms × 3 angles)"],
+        ["attitude noise used", f"{deg(est.noise):.4f} deg per row (σ of one measurement)"],
+        ["method", f"`{est.method}` ({est.message}; {est.iterations} Jacobian evaluations, "
+                   f"final cost {est.cost:.4g})"],
+        ["held-out validation", cal.validation.heldout],
+        ["priors", f"{cal.machine.prior_length:g} mm (lengths), "
+                   f"{deg(cal.machine.prior_angle):g} deg (angles)"
+                   + (f", {len(cal.machine.prior_overrides)} per-parameter overrides"
+                      if cal.machine.prior_overrides else "")],
+    ]
+    if cal.validation_dataset is not None:
+        v = cal.validation_dataset
+        rows.insert(5, ["validation dataset", f"`{v.source}` ({v.n_groups} groups"
+                        + (f", SHA-256 `{v.sha256}`)" if v.sha256 else ")")])
+    return [Heading(1, "hipcal calibration report"),
+            Table("", ["item", "value"], rows, ["l", "l"])]
+
+
+def statement(cal: Calibration, extra_warnings: list[str]) -> list[Block]:
+    """What the data determine (rank and classes), then every note and warning.
+
+    ``extra_warnings`` (from the figures) count as severe.
+    """
+    idn = cal.identifiability
+    n, r = len(idn.names), idn.rank
+    names_of = {c: [nm for nm, k in zip(idn.names, idn.classes, strict=True) if k == c]
+                for c in (IDENTIFIABLE, COMBINED, NOT_OBSERVABLE)}
+    n_id, n_co, n_no = (len(names_of[c]) for c in (IDENTIFIABLE, COMBINED, NOT_OBSERVABLE))
+    blocks: list[Block] = [Heading(2, "What the data determine", "statement")]
+    blocks.append(Para(
+        f"**The data determine {r} independent combinations of the {n} error parameters "
+        f"(rank {r} of {n}).** Of the {n} parameters, {n_id} are determined individually "
+        f"(identifiable), {n_co} only in combination with others, and {n_no} not at all "
+        f"(not observable): the other {n - r} directions of the parameter space have no "
+        "effect on the measured attitudes.", lead=True))
+    seen: list[str] = []
+    for w in (*cal.estimate.warnings, *cal.notes, *extra_warnings):
+        if w not in seen:
+            seen.append(w)
+    # Warnings right after the statement, the severe ones (a badly conditioned `base`
+    # estimate, failed computations) first.
+    flagged = [(w, w in cal.severe or w in cal.estimate.warnings or w in extra_warnings)
+               for w in seen]
+    flagged.sort(key=lambda item: not item[1])
+    blocks += [Alert(w, severe=severe) for w, severe in flagged]
+    blocks.append(Para(f"**Not observable ({n_no}):** "
+                       f"{compact_names(names_of[NOT_OBSERVABLE], idn.names)}."))
+    blocks.append(Para(f"**Only in combination ({n_co}):** "
+                       f"{compact_names(names_of[COMBINED], idn.names)}."))
+    blocks.append(Para(f"**Identifiable individually ({n_id}):** "
+                       f"{compact_names(names_of[IDENTIFIABLE], idn.names)}."))
+    blocks.append(Para(
+        f"The paper's claim to identify all {PAPER_PARAMETERS} error parameters from "
+        f"{PAPER_MEASUREMENTS} scalar measurements (10 pose groups × 2 platforms × 3 angles) "
+        f"cannot hold: {PAPER_MEASUREMENTS} equations cannot fix {PAPER_PARAMETERS} unknowns, "
+        f"and attitude data determine at most as many combinations as the Jacobian's rank "
+        f"({r} here, with {idn.n_residuals} measurements). Parameters outside the determined "
+        "combinations are not identified; their values below are prior means or arbitrary "
+        "splits, not measurements of the machine."))
+    return blocks
+
+
+def identifiability(cal: Calibration) -> list[Block]:
+    """Rank, threshold, conditioning, base set and classes; the spectrum figure."""
+    idn = cal.identifiability
+    s = idn.singular_values
+    smax = float(s[0]) if s.size else math.nan
+    rows = [["parameters", str(len(idn.names))],
+            ["scalar measurements (Jacobian rows)", str(idn.n_residuals)],
+            ["numerical rank", f"{idn.rank} of {len(idn.names)}"],
+            ["rank threshold", f"{idn.rtol:g} × s_max = {idn.rtol * smax:.3g}"],
+            ["largest / smallest retained singular value",
+             f"{smax:.4g} / {float(s[idn.rank - 1]) if idn.rank else math.nan:.4g}"],
+            ["condition number (identifiable part)", f"{idn.condition:.4g}"],
+            ["base parameter set (QR with column pivoting)",
+             f"{len(idn.base)}: " + ", ".join(idn.base)]]
+    names_of = {c: [nm for nm, k in zip(idn.names, idn.classes, strict=True) if k == c]
+                for c in (IDENTIFIABLE, COMBINED, NOT_OBSERVABLE)}
+    cls_rows = [[c, str(len(names_of[c])), compact_names(names_of[c], idn.names)]
+                for c in (IDENTIFIABLE, COMBINED, NOT_OBSERVABLE)]
+    return [Heading(2, "Identifiability", "identifiability"),
+            Para("Jacobian of the whitened attitude residuals at the nominal machine, columns "
+                 "scaled by each parameter's prior std (SPEC §7.3). Per-parameter classes "
+                 "and partners are in Table III."),
+            Table("", ["quantity", "value"], rows, ["l", "l"]),
+            Table("Identifiability classes.", ["class", "parameters (count)", "which"],
+                  cls_rows, ["l", "r", "l"]),
+            Figure(FIGURE_FILES["spectrum"],
+                   f"Singular values of the prior-scaled Jacobian (log scale), the rank "
+                   f"threshold {idn.rtol:g} × s_max (dashed) and the rank {idn.rank} of "
+                   f"{len(idn.names)} (dotted).")]
+
+
+def prediction(cal: Calibration) -> list[Block]:
+    """Predicted (from the design alone) beside achieved accuracy (issue 4)."""
+    pr = cal.prediction
+    if pr is None:
+        return []
+    P = cal.dataset.n_platforms
+    header = ["quantity", "platform"] + [f"{a} (deg)" for a in AXES]
+    rows = []
+    if pr.heldout is not None:
+        for j in range(P):
+            rows.append([f"held-out RMS ({pr.heldout.name}), predicted", str(j + 1),
+                         *(fixed(x) for x in pr.heldout.rms_deg[j])])
+            rows.append([f"held-out RMS ({cal.validation.heldout}), achieved", str(j + 1),
+                         *(fixed(x) for x in cal.validation.out_after.rms[j])])
+    for ev in pr.evaluations:
+        for j in range(P):
+            rows.append([f"model error RMS over {ev.name}, predicted", str(j + 1),
+                         *(fixed(x) for x in ev.rms_deg[j])])
+        rows.append([f"compensated error RMS over {ev.name}, predicted", "1",
+                     *(fixed(x) for x in ev.compensated_rms_deg)])
+    return [Heading(2, "Predicted accuracy of this design", "prediction"),
+            Para("What this pose set can achieve, predicted from the linearised posterior "
+                 "covariance of the map estimate (the design, noise and priors only, not the "
+                 "measured attitudes), beside what was achieved. The workspace figures are "
+                 "what matters for commands away from the calibration poses; "
+                 "`hipcal plan` designs pose sets that do better."),
+            Table("Predicted and achieved attitude accuracy.", header, rows,
+                  ["l", "r", "r", "r", "r"])]
+
+
+def sensors(cal: Calibration) -> list[Block]:
+    """Attitude sensor model (SPEC §7.7): what was assumed, estimated and what remains."""
+    est, P = cal.estimate, cal.dataset.n_platforms
+    blocks: list[Block] = [Heading(2, "Attitude sensors", "sensors")]
+    if cal.sensor == "ideal":
+        blocks.append(Para(
+            "Sensor model: **ideal** (the paper's assumption). The IMU readings are taken as "
+            "the platforms' true attitudes: mounting errors are assumed zero and cannot be "
+            "seen in the data, and any mount rotation goes straight into the compensated "
+            "commands. The absolute-frame uncertainty below holds only under that assumption."))
+    else:
+        blocks.append(Para(
+            f"Sensor model: **{cal.sensor}**. Per IMU a mount rotation (prior std 2 deg per "
+            "angle) and a heading per run (flat prior) are estimated with the machine as "
+            "nuisance parameters; they are reported here and never used for compensation. "
+            "Reference rows enter as absolute attitudes with their own sigma."))
+        rows = [[n, fixed(deg(v)), fixed(deg(sd)), "deg/s" if n.startswith("drift") else "deg"]
+                for n, v, sd in zip(est.sensor.names, est.sensor_values, est.sensor_std,
+                                    strict=True)]
+        blocks.append(Table("Estimated sensor parameters (posterior std).",
+                            ["parameter", "value", "posterior std", "unit"], rows,
+                            ["l", "r", "r", "l"]))
+        idn = cal.identifiability
+        if idn.rank_ideal is not None:
+            blocks.append(Para(f"With ideal sensors these data would determine "
+                               f"{idn.rank_ideal} combinations of the machine parameters; "
+                               f"with this sensor model they determine {idn.rank}."))
+    if cal.frame_uncertainty_deg is not None:
+        refs = [int((cal.dataset.reference & cal.dataset.measured[:, j]).sum())
+                for j in range(P)]
+        rows = [[f"platform {j + 1}", *(fixed(x) for x in cal.frame_uncertainty_deg[j]),
+                 str(refs[j])] for j in range(P)]
+        blocks.append(Table(
+            "Uncertainty of the absolute platform frame after calibration (1 sigma at home, "
+            "propagated from the posterior covariance).",
+            ["platform", "α (deg)", "β (deg)", "γ (deg)", "reference rows"], rows,
+            ["l", "r", "r", "r", "r"]))
+        if cal.sensor != "ideal" and not all(refs):
+            blocks.append(Alert(
+                "IMU data alone cannot fix the absolute platform frame (a mount rotation is "
+                "indistinguishable from a rotation of the S-joint triangle, a per-run heading "
+                "from a common rotation about Z). One reference row per platform at the home "
+                "pose (a fixture pins one platform at a time; reference = 1, sigma_deg 0.01) "
+                "removes this uncertainty.", severe=True))
+    return blocks
+
+
+def timings(cal: Calibration) -> list[Block]:
+    """Wall time of each calibration stage."""
+    rows = [[k, f"{v:.3f}"] for k, v in cal.timings.items()]
+    rows.append(["total", f"{sum(cal.timings.values()):.3f}"])
+    return [Heading(2, "Timings", "timings"),
+            Table("", ["stage", "wall time (s)"], rows, ["l", "r"])]
+
+
+def figures(cal: Calibration, out: Path) -> tuple[list[Block], list[str]]:
+    """Write the figures into ``out``; return their blocks (Figs. 4, 6, 7, joint usage)
+    and the warnings they raise (for the statement).
+
+    Fig. 4 and the joint usage show :attr:`Calibration.gait`; what it could not
+    compute is stated as a warning and its figure left out.
+    """
+    warnings: list[str] = []
+    est, idn, v, gait = cal.estimate, cal.identifiability, cal.validation, cal.gait
+    blocks: list[Block] = [Heading(2, "Figures", "figures")]
+    joints: list[Block] = []
+    if gait is None or gait.nominal is None:
+        reason = ("this calibration carries no gait check" if gait is None else
+                  f"the nominal {gait.law} commands could not be computed: "
+                  f"{gait.nominal_failure}")
+        warnings.append(f"{reason}; Fig. 4 and the joint usage are not shown")
+    else:
+        blocks.append(_gait_figure(gait, out, warnings))
+        joints = _joint_usage_figure(gait, out, warnings)
+    # Fig. 6
+    plot_errors(out / FIGURE_FILES["fig6"], est.names, est.errors.values,
+                np.where(est.estimated, est.std, 0.0),
+                [dict(zip(idn.names, idn.classes, strict=True)).get(n, "?") for n in est.names])
+    blocks.append(Figure(FIGURE_FILES["fig6"],
+                         "Fig. 6. Identified errors with posterior-std error bars, (a) lengths "
+                         "in mm, (b) angles in deg, in SPEC order; colour = identifiability "
+                         "class."))
+    # Fig. 7
+    err = cal.attitude_errors
+    if err is None:
+        warnings.append("this calibration carries no attitude errors; Fig. 7 is not shown")
+    else:
+        plot_attitude_errors(out / FIGURE_FILES["fig7"], err.groups, err.before, err.after,
+                             err.heldout, err.heldout_groups,
+                             heldout_label="held-out (LOGO)"
+                             if v.heldout == "leave-one-group-out" else "held-out")
+        blocks.append(Figure(FIGURE_FILES["fig7"],
+                             "Fig. 7. Attitude errors (model − measurement) per group: before "
+                             "calibration (nominal model), after calibration in-sample (solid) "
+                             f"and held-out ({v.heldout}, dashed), and after on the "
+                             "before-scale."))
+    # spectrum (shown in the identifiability section)
+    plot_spectrum(out / FIGURE_FILES["spectrum"], idn.singular_values, idn.rank, idn.rtol)
+    return blocks + joints, warnings
+
+
+def _gait_figure(gait: GaitCheck, out: Path, warnings: list[str]) -> Figure:
+    """Fig. 4: the gait law over one cycle, nominal and compensated commands."""
+    law = gait.law
+    if gait.compensation_failure is not None:
+        warnings.append(f"compensated commands for Fig. 4 could not be computed: "
+                        f"{gait.compensation_failure}")
+    plot_trajectory(out / FIGURE_FILES["fig4"], gait.t_s, gait.attitudes, gait.nominal,
+                    title=f"gait law {law}, one {gait.frequency_hz:g} Hz cycle at "
+                          f"{gait.rate_hz:g} Hz", compensated_mm=gait.compensated)
+    text = ""
+    if gait.max_correction_mm is not None:
+        text = f" The largest correction is {gait.max_correction_mm:.4f} mm."
+        if gait.platform2_miss_deg is not None:
+            text += (" Commands compensate platform 1 exactly (in the identified model); "
+                     "platform 2, on the same modules, is then predicted to miss the gait by "
+                     f"up to {gait.platform2_miss_deg:.4f} deg (largest Euler-angle error).")
+    return Figure(FIGURE_FILES["fig4"],
+                  f"Fig. 4. (a) Attitudes of the gait law `{law}` over one cycle; (b) module "
+                  "displacements: nominal commands (solid) and commands compensated with the "
+                  "identified model for platform 1 (dashed); (c) the correction, compensated "
+                  "− nominal." + text)
+
+
+def _joint_usage_figure(gait: GaitCheck, out: Path, warnings: list[str]) -> list[Block]:
+    """Joint usage of the checked gait commands (issue 5): every limit along the cycle."""
+    law, check = gait.law, gait.check
+    if check is None:
+        warnings.append(f"the joint usage of the {gait.checked} {law} commands could not be "
+                        f"evaluated with the identified model: {gait.check_failure}; the "
+                        "joint-usage figure is not shown")
+        return []
+    compensated = gait.checked == "compensated"
+    plot_joint_usage(out / FIGURE_FILES["joints"], check,
+                     title=f"joint usage, {law}, " + (
+                         "commands compensated with the identified model" if compensated else
+                         "nominal commands on the identified model (compensation failed)"))
+    worst = "; ".join(f"{mg.name} {fixed(mg.minimum, 3)}..{fixed(mg.maximum, 3)} {mg.unit}"
+                      for mg in check.margins)
+    if check.violations:
+        first = check.violations[0]
+        warnings.append(f"the {gait.checked} {law} commands exceed a limit: {first.limit} of "
+                        f"{first.leg} at t = {first.t_s:.3f} s ({len(check.violations)} "
+                        "violations); run `hipcal check` before sending them to the machine")
+    what = (f"the compensated `{law}` gait (identified model)" if compensated else
+            f"the nominal `{law}` commands (identified model; the compensated commands could "
+            "not be computed)")
+    text = (" Ranges along the cycle: " + worst + "." if worst else "") + (
+        " Every limit holds." if not check.violations else " Some limits are EXCEEDED.")
+    return [Figure(FIGURE_FILES["joints"],
+                   f"Joint usage along {what}: S-joint rotation against its socket axis, "
+                   "U-joint deflection and angles, module stroke, velocity and acceleration "
+                   f"at {gait.frequency_hz:g} Hz, and 1/cond(dL/dθ); limits as lines "
+                   "(definitions in the README)." + text)]
