@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import re
 import shutil
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +16,7 @@ from matplotlib.image import imread
 from hipcal.calibrate import calibrate
 from hipcal.errors import InputError
 from hipcal.identify import COMBINED, IDENTIFIABLE, NOT_OBSERVABLE
+from hipcal.limits import CheckResult
 from hipcal.machine import default_machine
 from hipcal.motion import poses_from_spec
 from hipcal.mpl import DPI
@@ -170,6 +173,100 @@ def test_plot_helpers_standalone(tmp_path):
     with pytest.raises(ValueError, match="classes"):
         plot_errors(tmp_path / "x.png", names, v, v, classes[:-1])
     assert not (tmp_path / "x.png").exists()
+
+
+# ------------------------------------------------------------------------------ issue 9
+
+#: Modules that evaluate the model: the report formats what the Calibration holds instead.
+_COMPUTING = ("hipcal.kinematics", "hipcal.compensate", "hipcal.limits", "hipcal.chain",
+              "hipcal.transforms", "hipcal.simulate", "hipcal.plan")
+#: The one exception: plot_joint_usage, given joint usages and times instead of a
+#: CheckResult (standalone use, not the report), derives the module rates.
+_ALLOWED = {("figures.py", "hipcal.limits", "module_rates")}
+
+
+def _runtime_imports(path: Path) -> list[tuple[str, str]]:
+    """(module, name) of every import in a file, outside ``if TYPE_CHECKING:`` blocks."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    type_only = {id(n) for node in ast.walk(tree)
+                 if isinstance(node, ast.If) and ast.unparse(node.test) == "TYPE_CHECKING"
+                 for n in ast.walk(node)}
+    out = []
+    for node in ast.walk(tree):
+        if id(node) in type_only:
+            continue
+        if isinstance(node, ast.Import):
+            out += [(a.name, "") for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            assert node.level == 0, f"{path.name}: relative import"
+            out += [(node.module, a.name) for a in node.names]
+    return out
+
+
+def test_report_package_computes_nothing():
+    import hipcal.report
+
+    files = sorted(Path(hipcal.report.__file__).parent.glob("*.py"))
+    assert {p.name for p in files} >= {"__init__.py", "blocks.py", "render.py", "sections.py",
+                                       "tables.py", "figures.py", "document.py"}
+    found = [(p.name, mod, name) for p in files for mod, name in _runtime_imports(p)
+             if mod.startswith(_COMPUTING) and (p.name, mod, name) not in _ALLOWED]
+    assert found == []
+    for p in files:
+        assert len(p.read_text(encoding="utf-8").splitlines()) < 700, p.name
+
+
+def test_calibration_carries_the_gait_check(cal, report_dir):
+    g = cal.gait
+    assert g.law == "iso14242-paper" and g.checked == "compensated"
+    assert isinstance(g.check, CheckResult) and g.compensated.shape == (100, 3)
+    assert g.nominal_failure is g.compensation_failure is g.check_failure is None
+    err = cal.attitude_errors
+    assert err.before.shape == err.after.shape == cal.dataset.attitudes.shape
+    assert np.nanmax(np.abs(err.before)) < np.pi
+    out, _ = report_dir
+    md = (out / "report.md").read_text(encoding="utf-8")
+    assert f"The largest correction is {g.max_correction_mm:.4f} mm." in md
+    assert f"miss the gait by up to {g.platform2_miss_deg:.4f} deg" in md
+    assert "Ranges along the cycle: " + "; ".join(
+        f"{mg.name} {mg.minimum:.3f}..{mg.maximum:.3f} {mg.unit}" for mg in g.check.margins
+    ).replace("nan", "—") in md
+
+
+def test_report_states_what_the_gait_check_could_not_compute(cal, tmp_path):
+    # The check failed: said in the report, its figure left out (no silent fallback).
+    no_check = dataclasses.replace(cal.gait, check=None,
+                                   check_failure="cannot define the joint axes")
+    (tmp_path / "a").mkdir()
+    files = write_report(dataclasses.replace(cal, gait=no_check), tmp_path / "a")
+    md = (tmp_path / "a" / "report.md").read_text(encoding="utf-8")
+    assert ("> **WARNING:** the joint usage of the compensated iso14242-paper commands could "
+            "not be evaluated with the identified model: cannot define the joint axes; the "
+            "joint-usage figure is not shown") in md
+    assert FIGURE_FILES["joints"] not in md and FIGURE_FILES["fig4"] in md
+    assert [p.name for p in files] == ["report.md", "report.html",
+                                       *(f for k, f in FIGURE_FILES.items() if k != "joints")]
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == sorted(p.name for p in files)
+    # Not even the nominal commands: Fig. 4 and the joint usage are left out, and said so.
+    no_gait = dataclasses.replace(cal.gait, nominal=None, compensated=None, check=None,
+                                  checked="", nominal_failure="pose 1: leg 11: unreachable")
+    (tmp_path / "b").mkdir()
+    files = write_report(dataclasses.replace(cal, gait=no_gait), tmp_path / "b")
+    md = (tmp_path / "b" / "report.md").read_text(encoding="utf-8")
+    html_text = (tmp_path / "b" / "report.html").read_text(encoding="utf-8")
+    assert ("> **WARNING:** the nominal iso14242-paper commands could not be computed: pose 1: "
+            "leg 11: unreachable; Fig. 4 and the joint usage are not shown") in md
+    assert FIGURE_FILES["fig4"] not in md and FIGURE_FILES["joints"] not in md
+    assert len(files) == 2 + 3 and html_text.count('src="data:image/png;base64,') == 3
+
+
+def test_report_of_another_gait_law(cal, tmp_path):
+    other = cal.with_gait_law("paper-table-iv")
+    assert other.gait.law == "paper-table-iv" and cal.gait.law == "iso14242-paper"
+    assert other.estimate is cal.estimate
+    write_report(cal, tmp_path, trajectory_law="paper-table-iv")
+    md = (tmp_path / "report.md").read_text(encoding="utf-8")
+    assert "gait law `paper-table-iv`" in md and "iso14242-paper" not in md
 
 
 def _chromium() -> str | None:

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from hipcal.csvio import check_writable
 from hipcal.mpl import DPI, new_figure, save_png
 
 if TYPE_CHECKING:
@@ -422,8 +423,6 @@ def plot_joint_usage(path: str | os.PathLike[str],
     InputError
         The output folder does not exist.
     """
-    from hipcal.csvio import check_writable
-
     check_writable(path)
     if hasattr(result, "margins"):      # a CheckResult: times, rates and limits included
         usages = list(result.usage.values())
