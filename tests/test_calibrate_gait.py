@@ -4,7 +4,8 @@ recorded reason why not (issue 9: the report formats it and computes nothing).""
 import numpy as np
 import pytest
 
-import hipcal.calibrate as cal_mod
+import hipcal.compensate
+import hipcal.limits
 from hipcal.calibrate import GAIT_LAW, GaitCheck, gait_check
 from hipcal.compensate import command_modules
 from hipcal.errors import InputError
@@ -61,7 +62,7 @@ def _failing(when):
 
 def test_gait_check_records_a_failed_compensation(monkeypatch):
     m = default_machine()
-    monkeypatch.setattr(cal_mod, "command_modules", _failing(lambda e: e is not None))
+    monkeypatch.setattr(hipcal.compensate, "command_modules", _failing(lambda e: e is not None))
     g = gait_check(m, random_errors(m, 3))
     assert g.compensated is None and g.max_correction_mm is None
     assert g.compensation_failure == "pose 7: leg 12: unreachable"
@@ -76,11 +77,11 @@ def test_gait_check_records_a_failed_check_and_nominal(monkeypatch):
     def no_check(*args, **kw):
         raise InputError("cannot define the joint axes")
 
-    monkeypatch.setattr(cal_mod, "check_trajectory", no_check)
+    monkeypatch.setattr(hipcal.limits, "check_trajectory", no_check)
     g = gait_check(m, None)
     assert g.check is None and g.check_failure == "cannot define the joint axes"
     assert g.compensated is not None              # no silent fallback to another check
-    monkeypatch.setattr(cal_mod, "command_modules", _failing(lambda e: True))
+    monkeypatch.setattr(hipcal.compensate, "command_modules", _failing(lambda e: True))
     g = gait_check(m, None)
     assert g.nominal is g.compensated is g.check is None and g.checked == ""
     assert g.nominal_failure == "pose 7: leg 12: unreachable"

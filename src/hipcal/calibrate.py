@@ -12,11 +12,11 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hipcal import __version__
-from hipcal.compensate import command_modules
 from hipcal.data import Dataset
 from hipcal.errors import InputError, SolveError
 from hipcal.identify import (
@@ -28,14 +28,14 @@ from hipcal.identify import (
     frame_uncertainty,
     identifiability,
 )
-from hipcal.limits import CheckResult, check_trajectory
 from hipcal.machine import Machine
 from hipcal.model import Model
-from hipcal.motion import gait_attitudes, sample_times
-from hipcal.params import ErrorParameters
 from hipcal.sensor import default_sensor
-from hipcal.transforms import wrap_angle
 from hipcal.validate import Validation, validate
+
+if TYPE_CHECKING:
+    from hipcal.limits import CheckResult
+    from hipcal.params import ErrorParameters
 
 log = logging.getLogger(__name__)
 
@@ -471,6 +471,10 @@ def gait_check(machine: Machine, errors: ErrorParameters | None, law: str = GAIT
     InputError
         Unknown law or bad frequency / rate.
     """
+    from hipcal.compensate import command_modules
+    from hipcal.limits import check_trajectory
+    from hipcal.motion import gait_attitudes, sample_times
+
     t = sample_times(rate_hz, 1.0, frequency_hz)
     att = gait_attitudes(t, law, frequency_hz)
     out = {"law": law, "frequency_hz": frequency_hz, "rate_hz": rate_hz, "t_s": t,
@@ -526,6 +530,8 @@ class AttitudeErrors:
 def _report_results(machine: Machine, dataset: Dataset, est: Estimate, val: Validation,
                     validation: Dataset | None) -> tuple[GaitCheck, AttitudeErrors]:
     """The gait check and the attitude errors the report shows (Fig. 4, joint usage, Fig. 7)."""
+    from hipcal.transforms import wrap_angle
+
     logo = val.heldout == "leave-one-group-out"
     errors = AttitudeErrors(
         dataset.group, wrap_angle(val.predicted_nominal - dataset.attitudes),
