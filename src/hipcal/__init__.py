@@ -16,8 +16,8 @@ they are imported on first use, so ``import hipcal`` stays light):
 called as ``hipcal.simulate.simulate``, ``hipcal.validate.validate`` and
 ``hipcal.calibrate.calibrate``.
 - compensate: ``command_modules``
-- limits / plan: ``joint_usage``, ``check_trajectory``, ``candidate_pool``, ``plan_poses``,
-  ``predict_accuracy``
+- limits / plan / predict: ``joint_usage``, ``check_trajectory``, ``candidate_pool``,
+  ``plan_poses``, ``predict_accuracy``
 - report: ``write_report``
 """
 
@@ -45,7 +45,7 @@ _WHERE = {
     "identifiability": "identify", "estimate": "identify",
     "command_modules": "compensate",
     "joint_usage": "limits", "check_trajectory": "limits",
-    "candidate_pool": "plan", "plan_poses": "plan", "predict_accuracy": "plan",
+    "candidate_pool": "plan.pool", "plan_poses": "plan.selection", "predict_accuracy": "predict",
     "write_report": "report",
 }
 

@@ -67,7 +67,7 @@ class Calibration:
         gamma), deg (SPEC §7.7); None when not computed (paper/base methods).
     severe : tuple of str
         The notes that put the result itself in doubt (shown as warnings).
-    prediction : hipcal.plan.Prediction or None
+    prediction : hipcal.predict.Prediction or None
         Accuracy predicted for this dataset from the linearised posterior, before
         looking at the measured attitudes (issue 4): set beside the achieved one.
     """
@@ -322,7 +322,7 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
                      f"{len(idn.names)} parameters")
     prediction = None
     if method == "map":
-        from hipcal.plan import predicted_for_dataset
+        from hipcal.predict import predicted_for_dataset
 
         t = time.perf_counter()
         try:

@@ -332,12 +332,11 @@ def _configure_identifiability(p: argparse.ArgumentParser) -> None:
 
 def pose_dataset(machine: Machine, spec: str, law: str, seed: int) -> Dataset:
     """A noise-free dataset of a planned pose set at the nominal machine (both platforms)."""
-    from hipcal.params import ErrorParameters
-    from hipcal.simulate import simulate
+    from hipcal.design import design_dataset, design_from_poses
 
-    sim = simulate(machine, ErrorParameters.zeros(machine.n_platforms),
-                   poses_from_spec(spec, law=law, seed=seed), noise_deg=0.0, noise_mm=0.0)
-    return sim.dataset
+    return design_dataset(machine, design_from_poses(
+        machine, poses_from_spec(spec, law=law, seed=seed), noise_deg=DEFAULT_NOISE_DEG,
+        what="target pose"))
 
 
 def format_identifiability(idn: Identifiability, *, every: bool = False) -> list[str]:

@@ -46,7 +46,8 @@ report goes to standard error.
 
 
 def _configure_plan(p: argparse.ArgumentParser) -> None:
-    from hipcal.plan import CRITERIA, DEFAULT_POOL, PLAN_SENSORS
+    from hipcal.design import PLAN_SENSORS
+    from hipcal.plan import CRITERIA, DEFAULT_POOL
 
     p.add_argument("--groups", type=int, default=10, metavar="K",
                    help="number of pose groups to measure (default 10, as the paper)")
@@ -150,13 +151,8 @@ def _report(plan, pred, pred_paper, mc, mc_paper, machine: Machine) -> list[str]
 
 def _run_plan(args: argparse.Namespace) -> int:
     from hipcal.motion import poses_from_spec
-    from hipcal.plan import (
-        PAPER_LAW,
-        PAPER_PLAN,
-        monte_carlo_accuracy,
-        plan_poses,
-        predict_accuracy,
-    )
+    from hipcal.plan import PAPER_LAW, PAPER_PLAN, monte_carlo_accuracy, plan_poses
+    from hipcal.predict import predict_accuracy
 
     machine = machine_or_default(args.machine)
     check_writable(args.output)

@@ -317,12 +317,11 @@ def identifiability_from_jacobian(jac_scaled: np.ndarray, names: tuple[str, ...]
 def structural_rank(machine: Machine) -> int:
     """Number of base parameters of ``machine``: the rank of its attitude Jacobian on a rich
     pose set (60 random workspace poses, every platform measured, nominal machine)."""
+    from hipcal.design import design_dataset, design_from_poses
     from hipcal.motion import random_attitudes
-    from hipcal.simulate import simulate
 
-    sim = simulate(machine, ErrorParameters.zeros(machine.n_platforms), random_attitudes(60, 7),
-                   noise_deg=0.0, noise_mm=0.0)
-    return identifiability(machine, sim.dataset).rank
+    design = design_from_poses(machine, random_attitudes(60, 7), noise_deg=DEFAULT_NOISE_DEG)
+    return identifiability(machine, design_dataset(machine, design)).rank
 
 
 def identifiability(machine: Machine, dataset: Dataset, errors: ErrorParameters | None = None,

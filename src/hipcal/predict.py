@@ -1,0 +1,556 @@
+"""Posterior and predicted accuracy of a calibration design (issue 4; SPEC §7.3, §7.4, §7.7).
+
+Everything here is computed from one Jacobian per design (:func:`design_jacobian`):
+the whitened, prior-scaled attitude Jacobian of the design's noise-free dataset
+(:func:`hipcal.design.design_dataset`) at the nominal machine
+(:func:`hipcal.identify.attitude_residuals`; columns times the prior std, sensor
+columns times :func:`hipcal.identify.sensor_scale`). The posterior, the rank and
+condition number, and the leave-one-group-out prediction all read it.
+
+Posterior
+    In prior-scaled units the ``map`` posterior information is ``I + J^T J`` and
+    its covariance ``Sigma = (I + J^T J)^-1`` (linearised at the nominal machine).
+    With a sensor model (SPEC §7.7) the sensor parameters are nuisance
+    parameters: unit prior where they have one, none for headings; the machine
+    block of ``Sigma`` is their marginal.
+
+Predicted accuracy
+    After calibration by ``map`` the remaining model error is the posterior
+    uncertainty, prior part included. At an evaluation pose the attitude the model
+    predicts for given module displacements is wrong by ``G (eps - eps_hat)``,
+    ``G = dtheta/deps = -(dL/dtheta)^-1 dL/deps``, with covariance
+    ``G Sigma_eps G^T``. Compensated commands for platform 1 (IK of the
+    identified model) put the true platform at the target plus, to first order,
+    the same error. Reported per platform and Euler angle: the RMS over the
+    evaluation poses (the root of the mean variance) and the 95th percentile of
+    the absolute error (of the Gaussian mixture over the poses), separately for
+    workspace poses (``random:500``) and the gait (``gait:100``).
+
+    Limitation: the linearisation takes the measured poses at their targets, but
+    they are where the *uncalibrated* machine goes (up to ~1 deg away). A design
+    badly conditioned off its own poses feels that: for the paper's ``gait:10``
+    the compensated accuracy along the gait comes out 1.3-2x worse in Monte Carlo
+    (:func:`hipcal.plan.monte_carlo_accuracy`) than predicted; for well-spread
+    (D-optimal) designs prediction and simulation agree within ~10 %.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from scipy.special import erf
+
+from hipcal.data import Dataset
+from hipcal.design import (
+    Design,
+    check_noise,
+    check_sensor,
+    design_dataset,
+    design_from_dataset,
+    design_from_poses,
+    home_pose,
+    sensor_part,
+)
+from hipcal.errors import InputError
+from hipcal.identify import (
+    DEFAULT_NOISE_DEG,
+    attitude_residuals,
+    group_sigma,
+    identifiability_from_jacobian,
+    sensor_scale,
+)
+from hipcal.kinematics import ik_jacobians
+from hipcal.machine import Machine
+from hipcal.names import parameter_names
+from hipcal.params import ErrorParameters, prior_std
+from hipcal.plan.pool import PAPER_LAW, Pool, candidate_pool
+from hipcal.transforms import body_rates
+
+__all__ = ["DEFAULT_EVALUATION", "EVALUATION_SEED", "DesignJacobian", "design_jacobian",
+           "PoseSetAccuracy", "Prediction", "resolve_design", "predict_accuracy",
+           "predicted_for_dataset", "evaluation_pools"]
+
+#: Evaluation pose sets of a prediction: the workspace box and the gait.
+DEFAULT_EVALUATION: tuple[str, ...] = ("random:500", "gait:100")
+#: Seed of the random evaluation poses (apart from the pool's default seed 0).
+EVALUATION_SEED = 7919
+#: Relative rank threshold on singular values (as :func:`hipcal.identify.identifiability`).
+_RTOL = 1e-7
+
+
+# ----------------------------------------------------------------------------------------
+# the Jacobian of a design
+
+
+@dataclass(frozen=True, eq=False)
+class DesignJacobian:
+    """Whitened, prior-scaled attitude Jacobian of a design's dataset (:func:`design_jacobian`).
+
+    Attributes
+    ----------
+    rows : ndarray, shape (M, n_params)
+        d(residual / sigma)/d(eps / sigma_prior) of every measured scalar, in the
+        order of :func:`hipcal.identify.attitude_residuals`.
+    sensor_rows : ndarray, shape (M, Q)
+        The same with respect to the sensor parameters (times
+        :func:`hipcal.identify.sensor_scale`); Q = 0 for ideal sensors.
+    index : ndarray of int, shape (M, 3)
+        (group, platform, rotation-vector axis) of every row.
+    blocks : ndarray, shape (K, 3P, n_params)
+        The rows by group, platform-major (platform 1 alpha-, beta-, gamma-axis of the
+        rotation vector, then platform 2); zero where a platform is not measured.
+    sensor_blocks : ndarray, shape (K, 3P, Q)
+    sensor_names : tuple of str
+        The sensor parameters.
+    sensor_prior : ndarray of bool, shape (Q,)
+        True where the sensor parameter has a finite prior (unit std in scaled units),
+        False for a flat prior (headings).
+    noise : float
+        Attitude std of one row where the dataset gives none, rad.
+    """
+
+    rows: np.ndarray
+    sensor_rows: np.ndarray
+    index: np.ndarray
+    blocks: np.ndarray
+    sensor_blocks: np.ndarray
+    sensor_names: tuple[str, ...]
+    sensor_prior: np.ndarray
+    noise: float
+
+
+def design_jacobian(machine: Machine, dataset: Dataset, noise: float, sensor: str
+                    ) -> DesignJacobian:
+    """The whitened, prior-scaled attitude Jacobian of ``dataset`` at the nominal machine.
+
+    Parameters
+    ----------
+    machine : Machine
+    dataset : Dataset
+        A design's dataset (:func:`hipcal.design.design_dataset`).
+    noise : float
+        Attitude std of one row where the dataset gives none, rad.
+    sensor : str
+        Sensor model (SPEC §7.7).
+    """
+    names = parameter_names(machine.n_platforms)
+    layout = sensor_part(sensor, dataset)
+    res = attitude_residuals(machine, ErrorParameters.zeros(machine.n_platforms), dataset,
+                             noise=noise, sensor=layout)
+    K, P = dataset.n_groups, dataset.n_platforms
+    je = res.jac * prior_std(machine, names)
+    q = layout.size
+    js = res.jac_sensor * sensor_scale(layout) if q else np.zeros((je.shape[0], 0))
+    b = np.zeros((K, 3 * P, len(names)))
+    bs = np.zeros((K, 3 * P, q))
+    g, j, a = res.rows.T
+    b[g, 3 * j + a] = je
+    if q:
+        bs[g, 3 * j + a] = js
+    return DesignJacobian(rows=je, sensor_rows=js, index=res.rows, blocks=b, sensor_blocks=bs,
+                          sensor_names=layout.names, sensor_prior=np.isfinite(layout.prior),
+                          noise=float(noise))
+
+
+def logdet(a: np.ndarray) -> np.ndarray:
+    """log det of (a batch of) matrices, -inf where the determinant is not positive."""
+    sign, val = np.linalg.slogdet(a)
+    return np.where(sign > 0, val, -np.inf)
+
+
+def sym_inv(a: np.ndarray) -> np.ndarray:
+    """Inverse of (a batch of) symmetric matrices, symmetrised."""
+    out = np.linalg.inv(a)
+    return 0.5 * (out + np.swapaxes(out, -1, -2))
+
+
+def _posterior(machine: Machine, jac: DesignJacobian) -> tuple[np.ndarray, float, int]:
+    """Posterior covariance (mm, rad) of the machine parameters after map, log det, rows."""
+    b, bs, sprior = jac.blocks, jac.sensor_blocks, jac.sensor_prior
+    p = b.shape[2]
+    j = np.concatenate([b, bs], axis=2).reshape(-1, p + bs.shape[2])
+    info = j.T @ j + np.diag(np.concatenate([np.ones(p), sprior.astype(float)]))
+    sig = sym_inv(info)
+    log_det = float(logdet(info))
+    if bs.shape[2]:
+        log_det -= float(logdet(info[p:, p:]))
+    sp = prior_std(machine, parameter_names(machine.n_platforms))
+    return sig[:p, :p] * np.outer(sp, sp), log_det, int(jac.index.shape[0])
+
+
+def _rank_condition(machine: Machine, jac: DesignJacobian) -> tuple[int, float]:
+    """Rank and condition number as :func:`hipcal.identify.identifiability` reports them:
+    with a sensor model, of the machine columns projected off the sensor columns."""
+    names = parameter_names(machine.n_platforms)
+    j_eps = jac.rows
+    if jac.sensor_rows.shape[1]:
+        u, sv, _ = np.linalg.svd(jac.sensor_rows, full_matrices=False)
+        basis = u[:, sv > _RTOL * sv[0]]
+        j_eps = j_eps - basis @ (basis.T @ j_eps)
+    idn = identifiability_from_jacobian(j_eps, names, _RTOL)
+    return idn.rank, idn.condition
+
+
+# ----------------------------------------------------------------------------------------
+# predicted accuracy
+
+
+@dataclass(frozen=True, eq=False)
+class PoseSetAccuracy:
+    """Predicted (or Monte-Carlo) attitude error after calibration on one pose set, deg.
+
+    Attributes
+    ----------
+    name : str
+        ``workspace random:500``, ``gait gait:100``, a file name, ...
+    attitudes : ndarray, shape (N, 3)
+        The evaluation poses (platform-1 targets), rad.
+    std_deg : ndarray, shape (N, P, 3) or None
+        Per pose, the posterior std of each platform's model attitude (prediction
+        only).
+    rms_deg : ndarray, shape (P, 3)
+        RMS over the poses of the error of each platform's model attitude at given
+        module displacements (alpha, beta, gamma).
+    p95_deg : ndarray, shape (P, 3)
+        95th percentile of the absolute error.
+    compensated_rms_deg, compensated_p95_deg : ndarray, shape (3,)
+        Platform 1 under compensated commands (the identified model's IK): the
+        target-attitude error of the true machine. In a prediction, to first
+        order the platform-1 row of ``rms_deg`` / ``p95_deg``.
+    n : int
+        Evaluation poses (feasible ones of the set).
+    """
+
+    name: str
+    attitudes: np.ndarray
+    std_deg: np.ndarray | None
+    rms_deg: np.ndarray
+    p95_deg: np.ndarray
+    compensated_rms_deg: np.ndarray
+    compensated_p95_deg: np.ndarray
+    n: int
+
+
+@dataclass(frozen=True, eq=False)
+class Prediction:
+    """Predicted accuracy of a calibration design (:func:`predict_accuracy`).
+
+    Attributes
+    ----------
+    evaluations : tuple of PoseSetAccuracy
+        One per evaluation pose set (default: workspace ``random:500``, gait ``gait:100``).
+    covariance : ndarray, shape (n_params, n_params)
+        Linearised posterior covariance of the machine parameters after ``map``
+        (mm, rad): the remaining model error, prior part included.
+    posterior_std : ndarray, shape (n_params,)
+        Its diagonal's root (mm, rad).
+    names : tuple of str
+    home_std_deg : ndarray, shape (P, 3)
+        Posterior std of each platform's absolute attitude at home, deg (the frame
+        uncertainty, SPEC §7.7).
+    log_det : float
+        log det of the (marginal) posterior information, prior-scaled units.
+    rank, condition : int, float
+        Of the design, as :func:`hipcal.identify.identifiability` reports them
+        (with the sensor model, after projecting out the sensor parameters).
+    n_groups : int
+        Groups (poses) of the design, reference rows included.
+    n_measurements : int
+        Scalar attitude measurements.
+    noise_deg : float
+    repeats : int
+    sensor : str
+    reference : str or None
+    heldout : PoseSetAccuracy or None
+        :func:`predicted_for_dataset` only: leave-one-group-out prediction of the
+        held-out measurements (model error plus measurement noise), comparable to
+        the held-out metrics of ``hipcal calibrate``.
+    """
+
+    evaluations: tuple[PoseSetAccuracy, ...]
+    covariance: np.ndarray
+    posterior_std: np.ndarray
+    names: tuple[str, ...]
+    home_std_deg: np.ndarray
+    log_det: float
+    rank: int
+    condition: float
+    n_groups: int
+    n_measurements: int
+    noise_deg: float
+    repeats: int
+    sensor: str
+    reference: str | None
+    heldout: PoseSetAccuracy | None = None
+
+    def __getitem__(self, name: str) -> PoseSetAccuracy:
+        """The evaluation whose name or pose-set spec is ``name``."""
+        for e in self.evaluations:
+            if name in (e.name, e.name.split(" ", 1)[-1]):
+                return e
+        raise KeyError(name)
+
+    def summary_lines(self) -> list[str]:
+        """Plain-text lines: per evaluation set, platform: RMS and p95 per axis."""
+        lines = [f"rank {self.rank}, condition number {self.condition:.3g}, log det "
+                 f"{self.log_det:.2f} ({self.n_measurements} scalar measurements, noise "
+                 f"{self.noise_deg:g} deg x {self.repeats} repeat(s), sensor {self.sensor})"]
+        for e in self.evaluations + ((self.heldout,) if self.heldout is not None else ()):
+            for j in range(e.rms_deg.shape[0]):
+                lines.append(f"{e.name} ({e.n} poses), platform {j + 1}: RMS "
+                             + " / ".join(f"{x:.4f}" for x in e.rms_deg[j]) + ", p95 "
+                             + " / ".join(f"{x:.4f}" for x in e.p95_deg[j]) + " deg")
+        return lines
+
+
+def _abs_quantile(std: np.ndarray, q: float = 0.95) -> np.ndarray:
+    """q-quantile of |x| for x drawn from the mixture over axis 0 of N(0, std^2)."""
+    s = np.maximum(np.asarray(std, dtype=float), 1e-300)
+    lo = np.zeros(s.shape[1:])
+    hi = 3.0 * s.max(axis=0)
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        frac = erf(mid[None] / (s * math.sqrt(2.0))).mean(axis=0)
+        below = frac < q
+        lo = np.where(below, mid, lo)
+        hi = np.where(below, hi, mid)
+    return 0.5 * (lo + hi)
+
+
+def _std_deg(machine: Machine, cov: np.ndarray, platform_attitudes: np.ndarray) -> np.ndarray:
+    """Posterior std of each platform's model attitude, (N, P, 3), deg: the root of the
+    diagonal of ``G cov G^T`` with ``G = dtheta_j/deps`` at the nominal machine."""
+    n = platform_attitudes.shape[0]
+    out = np.zeros((n, machine.n_platforms, 3))
+    for j in range(machine.n_platforms):
+        _, dl_dth, dl_deps = ik_jacobians(machine, None, platform_attitudes[:, j],
+                                          platform=j + 1)
+        g = -np.linalg.solve(dl_dth, dl_deps)                      # (N, 3, n_params)
+        out[:, j] = np.sqrt(np.clip(np.einsum("nap,nap->na", g @ cov, g), 0.0, None))
+    return np.rad2deg(out)
+
+
+def evaluation_pools(machine: Machine, evaluation: str | Sequence[str], seed: int,
+                     law: str) -> list[tuple[str, Pool]]:
+    """The feasible poses of each evaluation set, named ``workspace random:500`` etc."""
+    specs = (evaluation,) if isinstance(evaluation, str) else tuple(evaluation)
+    if not specs:
+        raise InputError("no evaluation pose set given")
+    out = []
+    for spec in specs:
+        kind = str(spec).split(":", 1)[0].strip().lower()
+        label = {"random": "workspace", "gait": "gait"}.get(kind, "poses")
+        out.append((f"{label} {spec}", candidate_pool(machine, spec, seed=seed, law=law)))
+    return out
+
+
+def _accuracy_from_std(name: str, attitudes: np.ndarray, std: np.ndarray) -> PoseSetAccuracy:
+    rms = np.sqrt((std**2).mean(axis=0))
+    p95 = _abs_quantile(std)
+    return PoseSetAccuracy(name=name, attitudes=attitudes, std_deg=std, rms_deg=rms,
+                           p95_deg=p95, compensated_rms_deg=rms[0].copy(),
+                           compensated_p95_deg=p95[0].copy(), n=int(std.shape[0]))
+
+
+def _prediction(machine: Machine, design: Design, ds: Dataset, jac: DesignJacobian, *,
+                evaluation: str | Sequence[str], evaluation_seed: int, law: str) -> Prediction:
+    """The prediction of ``design`` from its dataset ``ds`` and Jacobian ``jac``."""
+    cov, log_det, m = _posterior(machine, jac)
+    rank, condition = _rank_condition(machine, jac)
+    evals = []
+    for name, pool in evaluation_pools(machine, evaluation, evaluation_seed, law):
+        evals.append(_accuracy_from_std(name, pool.attitudes,
+                                        _std_deg(machine, cov, pool.platform_attitudes)))
+    _, home, ok = home_pose(machine)
+    home_std = _std_deg(machine, cov, home)[0] if ok else \
+        np.full((machine.n_platforms, 3), np.nan)
+    return Prediction(
+        evaluations=tuple(evals), covariance=cov,
+        posterior_std=np.sqrt(np.clip(np.diag(cov), 0.0, None)),
+        names=parameter_names(machine.n_platforms), home_std_deg=home_std, log_det=log_det,
+        rank=rank, condition=condition, n_groups=ds.n_groups, n_measurements=m,
+        noise_deg=float(design.noise_deg), repeats=int(design.repeats), sensor=design.sensor,
+        reference=design.reference)
+
+
+class Designed(Protocol):
+    """Anything that carries a design (a :class:`hipcal.plan.Plan`)."""
+
+    design: Design
+
+
+def resolve_design(machine: Machine, poses_or_modules: Design | Designed | np.ndarray, *,
+                   modules: bool = False, noise_deg: float | None = None,
+                   repeats: int | None = None, sensor: str | None = None,
+                   reference: str | None = None) -> Design:
+    """The design to predict or simulate: settings given, else the design's, else defaults.
+
+    Parameters
+    ----------
+    machine : Machine
+    poses_or_modules : Design, Plan or array-like, shape (K, 3)
+        A design, a plan (its :attr:`~hipcal.plan.Plan.design`), or target attitudes
+        of platform 1 (rad), or with ``modules=True`` module displacements (mm).
+    noise_deg, repeats, sensor, reference : optional
+        Override the design's; default for poses 0.003 deg, 1, ``ideal``, none.
+
+    Raises
+    ------
+    InputError
+        Bad settings (checked first) or poses (:func:`hipcal.design.design_from_poses`).
+    """
+    base = poses_or_modules if isinstance(poses_or_modules, Design) else \
+        getattr(poses_or_modules, "design", None)
+    base = base if isinstance(base, Design) else None
+    if base is not None and base.rows is not None:
+        raise InputError("this design was read off a dataset: predict it with "
+                         "predicted_for_dataset")
+    noise_deg = noise_deg if noise_deg is not None else (
+        base.noise_deg if base else DEFAULT_NOISE_DEG)
+    repeats = repeats if repeats is not None else (base.repeats if base else 1)
+    sensor = sensor if sensor is not None else (base.sensor if base else "ideal")
+    if reference is None and base is not None:
+        reference = base.reference
+    noise_deg, repeats = check_noise(noise_deg, repeats)
+    check_sensor(sensor, reference)
+    if base is None:
+        return design_from_poses(machine, poses_or_modules, modules=modules, noise_deg=noise_deg,
+                                 repeats=repeats, sensor=sensor, reference=reference)
+    return dataclasses.replace(base, noise_deg=noise_deg, repeats=repeats, sensor=sensor,
+                               reference=reference)
+
+
+def predict_accuracy(machine: Machine, poses_or_modules: Design | Designed | np.ndarray, *,
+                     modules: bool = False, noise_deg: float | None = None,
+                     repeats: int | None = None,
+                     evaluation: str | Sequence[str] = DEFAULT_EVALUATION,
+                     evaluation_seed: int = EVALUATION_SEED, sensor: str | None = None,
+                     reference: str | None = None, law: str = PAPER_LAW) -> Prediction:
+    """Predicted attitude error after a ``map`` calibration on a design, without any data.
+
+    Linearised at the nominal machine: posterior covariance
+    ``Sigma = (J^T J + I)^-1`` (prior-scaled units; marginal over the sensor
+    parameters with a sensor model), error covariance ``G Sigma G^T`` at each
+    evaluation pose with ``G = dtheta/deps`` (see the module docstring).
+
+    Parameters
+    ----------
+    machine : Machine
+    poses_or_modules : Design, Plan or array-like, shape (K, 3)
+        The design: a :class:`hipcal.design.Design`, a :class:`hipcal.plan.Plan`, or
+        target attitudes of platform 1 (rad), or with ``modules=True`` module
+        displacements (mm). Both platforms are measured.
+    modules : bool
+        The array holds module displacements.
+    noise_deg, repeats : optional
+        Attitude std of one row (deg) and rows per group; default the plan's, else
+        0.003 deg and 1.
+    evaluation : str or sequence of str
+        Evaluation pose sets (:func:`hipcal.motion.poses_from_spec`); infeasible poses
+        are left out (:func:`hipcal.plan.candidate_pool`).
+    evaluation_seed : int
+        Seed of ``random:N`` evaluation sets.
+    sensor : {"ideal", "imu", "imu+tilt"}, optional
+        Sensor model of the calibration; default the plan's, else ideal.
+    reference : {"home"}, optional
+        One reference row per platform at home (a Plan's own reference rows count
+        when this is None).
+    law : str
+        Gait law of ``gait:N`` sets.
+    """
+    design = resolve_design(machine, poses_or_modules, modules=modules, noise_deg=noise_deg,
+                            repeats=repeats, sensor=sensor, reference=reference)
+    ds = design_dataset(machine, design)
+    jac = design_jacobian(machine, ds, design.noise, design.sensor)
+    return _prediction(machine, design, ds, jac, evaluation=evaluation,
+                       evaluation_seed=evaluation_seed, law=law)
+
+
+def predicted_for_dataset(machine: Machine, dataset: Dataset, *,
+                          noise_deg: float = DEFAULT_NOISE_DEG, sensor: str = "ideal",
+                          evaluation: str | Sequence[str] = DEFAULT_EVALUATION,
+                          evaluation_seed: int = EVALUATION_SEED, law: str = PAPER_LAW,
+                          heldout: bool = True) -> Prediction:
+    """Predicted accuracy after calibrating (``map``) on ``dataset``.
+
+    Uses the dataset's module displacements, its measured-platform mask, its
+    repeats (group counts), ``sigma_deg`` and reference rows, runs and times; its
+    measured attitudes are not used (the Jacobian is taken at the nominal machine,
+    at the attitudes nominal FK gives for the displacements:
+    :func:`hipcal.design.design_from_dataset`). Put it next to the achieved held-out
+    accuracy of ``hipcal calibrate``. One Jacobian serves the posterior, the rank
+    and the held-out prediction.
+
+    Parameters
+    ----------
+    machine : Machine
+    dataset : Dataset
+    noise_deg : float
+        Attitude std of one row where the dataset gives no ``sigma_deg``, deg.
+    sensor : {"ideal", "imu", "imu+drift", "imu+tilt"}
+        Sensor model the calibration uses.
+    evaluation, evaluation_seed, law :
+        As :func:`predict_accuracy`.
+    heldout : bool
+        Also predict leave-one-group-out errors of the measured attitudes
+        (:attr:`Prediction.heldout`; model error plus the noise of the held-out
+        group), for datasets of at least 2 groups.
+
+    Returns
+    -------
+    Prediction
+        ``repeats`` is 1: the dataset's own counts are used.
+    """
+    design = design_from_dataset(machine, dataset, noise_deg=noise_deg, sensor=sensor)
+    ds = design_dataset(machine, design)
+    jac = design_jacobian(machine, ds, design.noise, sensor)
+    pred = _prediction(machine, design, ds, jac, evaluation=evaluation,
+                       evaluation_seed=evaluation_seed, law=law)
+    if heldout and ds.n_groups >= 2:
+        pred = dataclasses.replace(pred, heldout=_heldout(ds, jac))
+    return pred
+
+
+def _heldout(ds: Dataset, jac: DesignJacobian) -> PoseSetAccuracy:
+    """Leave-one-group-out predictive error of the measured Euler angles, deg."""
+    b, bs, sprior = jac.blocks, jac.sensor_blocks, jac.sensor_prior
+    K, R, p = b.shape
+    a = np.concatenate([b, bs], axis=2)                           # (K, R, n)
+    info = np.einsum("kra,krb->ab", a, a) + np.diag(
+        np.concatenate([np.ones(p), sprior.astype(float)]))
+    sig = sym_inv(info)
+    # Sigma without group k (Sherman-Morrison-Woodbury), all groups at once.
+    u = sig @ np.swapaxes(a, 1, 2)                                 # (K, n, R)
+    d = np.eye(R) - a @ u                                          # (K, R, R)
+    d = d + 1e-12 * np.eye(R)
+    sig_k = sig[None] + u @ np.linalg.solve(d, np.swapaxes(u, 1, 2))
+    # Predicted whitened residual covariance a Sigma_-k a^T, back to rad by the group std,
+    # then to Euler angles through the body-rate matrix (rows are body-frame rotations).
+    sigma = group_sigma(ds, jac.noise)                             # (K, P)
+    var = np.full((K, ds.n_platforms, 3), np.nan)
+    for j in range(ds.n_platforms):
+        sel = ds.measured[:, j]
+        if not sel.any():
+            continue
+        rows = a[sel][:, 3 * j:3 * j + 3]                          # (k, 3, n)
+        cov = rows @ sig_k[sel] @ np.swapaxes(rows, 1, 2) * (sigma[sel, j] ** 2)[:, None, None]
+        w_inv = np.linalg.inv(body_rates(ds.attitudes[sel, j]))
+        cov = w_inv @ cov @ np.swapaxes(w_inv, 1, 2)
+        var[sel, j] = np.diagonal(cov, axis1=1, axis2=2) + (sigma[sel, j] ** 2)[:, None]
+    std = np.rad2deg(np.sqrt(var))
+    rms = np.full((ds.n_platforms, 3), np.nan)
+    p95 = np.full_like(rms, np.nan)
+    for j in range(ds.n_platforms):
+        # Leave-one-group-out never holds out reference rows (hipcal.validate).
+        sel = ds.measured[:, j] & ~ds.reference
+        if sel.any():
+            rms[j] = np.sqrt((std[sel, j] ** 2).mean(axis=0))
+            p95[j] = _abs_quantile(std[sel, j])
+    return PoseSetAccuracy(name="leave-one-group-out", attitudes=ds.attitudes[:, 0], std_deg=std,
+                           rms_deg=rms, p95_deg=p95, compensated_rms_deg=rms[0].copy(),
+                           compensated_p95_deg=p95[0].copy(), n=int(K))
