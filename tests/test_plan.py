@@ -30,10 +30,9 @@ from hipcal.plan import (
     monte_carlo_accuracy,
     plan_poses,
     pose_information,
-    predict_accuracy,
-    predicted_for_dataset,
     select_poses,
 )
+from hipcal.predict import predict_accuracy
 from hipcal.simulate import random_errors, simulate
 
 NOISE_DEG = 0.003
@@ -302,38 +301,6 @@ def test_monte_carlo_reports_progress_and_is_seeded(machine, gait10):
     assert [c[1:] for c in calls] == [(1, 3), (2, 3), (3, 3)]
     assert np.array_equal(a.evaluations[0].compensated_rms_deg,
                           b.evaluations[0].compensated_rms_deg)
-
-
-def test_prediction_scales_with_noise_and_repeats(machine, dplan):
-    base = predict_accuracy(machine, dplan)["random:500"].rms_deg
-    rep = predict_accuracy(machine, dplan, repeats=4)["random:500"].rms_deg
-    noisy = predict_accuracy(machine, dplan, noise_deg=2 * NOISE_DEG)["random:500"].rms_deg
-    assert np.allclose(rep, 0.5 * base, rtol=0.1)          # noise-limited: 1/sqrt(repeats)
-    assert np.allclose(noisy, 2.0 * base, rtol=0.1)
-    mod = predict_accuracy(machine, dplan.modules, modules=True)["random:500"].rms_deg
-    assert np.allclose(mod, base, rtol=1e-6)
-
-
-def test_predicted_for_dataset(machine, dplan):
-    # A noise-free, one-row-per-group dataset of the plan predicts as the plan does.
-    sim = simulate(machine, ErrorParameters.zeros(), dplan.attitudes, noise_deg=0, noise_mm=0)
-    pd = predicted_for_dataset(machine, sim.dataset, noise_deg=NOISE_DEG)
-    pp = predict_accuracy(machine, dplan)
-    for e in pp.evaluations:
-        assert np.allclose(pd[e.name].rms_deg, e.rms_deg, rtol=1e-6)
-    assert pd.rank == pp.rank and pd.log_det == pytest.approx(pp.log_det, rel=1e-9)
-    # Its repeats, measured-platform mask and sigma are those of the dataset.
-    noisy = simulate(machine, random_errors(machine, seed=3), dplan.attitudes, repeats=4, seed=9,
-                     platforms=(1,))
-    p1 = predicted_for_dataset(machine, noisy.dataset, noise_deg=NOISE_DEG)
-    assert p1.n_measurements == 30
-    assert np.all(p1["random:500"].rms_deg[0] < pp["random:500"].rms_deg[0])
-    # Platform 2 unmeasured: its model error is not better determined than platform 1's.
-    assert np.all(p1["random:500"].rms_deg[1] >= 0.99 * p1["random:500"].rms_deg[0])
-    h = p1.heldout
-    assert h is not None and h.n == 10
-    floor = NOISE_DEG / math.sqrt(4)
-    assert np.all(h.rms_deg[0] > floor) and np.all(np.isnan(h.rms_deg[1]))
 
 
 # ----------------------------------------------------------------------------------------

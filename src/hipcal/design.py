@@ -28,21 +28,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# hipcal.sensor by its module name: every use is in the last section of this module.
+from hipcal import sensor as sensor_model
 from hipcal.data import Dataset, dataset_from_arrays
 from hipcal.errors import InputError, SolveError
 from hipcal.kinematics import OK, forward_kinematics, inverse_kinematics
 from hipcal.machine import Machine
-from hipcal.sensor import (
-    MOUNT_PRIOR_DEG,
-    SENSOR_MODELS,
-    TILT_PRIOR_DEG,
-    SensorLayout,
-    sensor_layout,
-)
 
 __all__ = ["REFERENCE_SIGMA_DEG", "PLAN_SENSORS", "Design", "design_dataset", "design_from_poses",
            "design_from_dataset", "nominal_platform_attitudes", "home_pose", "check_noise",
-           "check_sensor", "sensor_part", "simulated_sensor"]
+           "check_sensor", "check_settings", "sensor_part", "simulated_sensor"]
 
 #: Std of a reference row (an absolute attitude from a fixture), deg (SPEC §7.7).
 REFERENCE_SIGMA_DEG = 0.01
@@ -305,6 +300,15 @@ def check_noise(noise_deg: float, repeats: int) -> tuple[float, int]:
     return float(noise_deg), int(repeats)
 
 
+
+def check_settings(noise_deg: float, repeats: int, sensor: str, reference: str | None
+                   ) -> tuple[float, int]:
+    """Check the settings of a design to plan or predict: :func:`check_noise`, then
+    :func:`check_sensor`; returns ``(noise_deg, repeats)`` as float and int."""
+    noise_deg, repeats = check_noise(noise_deg, repeats)
+    check_sensor(sensor, reference)
+    return noise_deg, repeats
+
 # ----------------------------------------------------------------------------------------
 # the sensor part of a design: the one place hipcal.design, hipcal.predict and hipcal.plan
 # use hipcal.sensor
@@ -327,8 +331,9 @@ def check_sensor(sensor: str, reference: str | None = None, *, planned: bool = T
         The design is to be planned or simulated (no drift: it needs the timing of a
         real run); False for a design read off a dataset.
     """
-    if sensor not in SENSOR_MODELS:
-        raise InputError(f"--sensor must be one of {', '.join(SENSOR_MODELS)}, got {sensor!r}")
+    kinds = sensor_model.SENSOR_MODELS
+    if sensor not in kinds:
+        raise InputError(f"--sensor must be one of {', '.join(kinds)}, got {sensor!r}")
     if not planned:
         return
     if sensor not in PLAN_SENSORS:
@@ -338,9 +343,9 @@ def check_sensor(sensor: str, reference: str | None = None, *, planned: bool = T
         raise InputError(f"--reference must be 'home', got {reference!r}")
 
 
-def sensor_part(sensor: str, dataset: Dataset) -> SensorLayout:
+def sensor_part(sensor: str, dataset: Dataset) -> sensor_model.SensorLayout:
     """The sensor parameters of model ``sensor`` on a design's ``dataset`` (their layout)."""
-    return sensor_layout(sensor, dataset)
+    return sensor_model.sensor_layout(sensor, dataset)
 
 
 def simulated_sensor(sensor: str) -> dict[str, float | int | None]:
@@ -348,5 +353,6 @@ def simulated_sensor(sensor: str) -> dict[str, float | int | None]:
     :func:`hipcal.simulate.simulate` arguments: mounts from their prior and one run (a
     random heading) with an IMU; a base tilt from its prior for ``imu+tilt``."""
     imu = sensor != "ideal"
-    return {"imu_mount_deg": MOUNT_PRIOR_DEG if imu else 0.0, "runs": 1 if imu else None,
-            "base_tilt_deg": TILT_PRIOR_DEG if sensor == "imu+tilt" else 0.0}
+    return {"imu_mount_deg": sensor_model.MOUNT_PRIOR_DEG if imu else 0.0,
+            "runs": 1 if imu else None,
+            "base_tilt_deg": sensor_model.TILT_PRIOR_DEG if sensor == "imu+tilt" else 0.0}

@@ -48,8 +48,7 @@ from scipy.special import erf
 from hipcal.data import Dataset
 from hipcal.design import (
     Design,
-    check_noise,
-    check_sensor,
+    check_settings,
     design_dataset,
     design_from_dataset,
     design_from_poses,
@@ -416,8 +415,7 @@ def resolve_design(machine: Machine, poses_or_modules: Design | Designed | np.nd
     sensor = sensor if sensor is not None else (base.sensor if base else "ideal")
     if reference is None and base is not None:
         reference = base.reference
-    noise_deg, repeats = check_noise(noise_deg, repeats)
-    check_sensor(sensor, reference)
+    noise_deg, repeats = check_settings(noise_deg, repeats, sensor, reference)
     if base is None:
         return design_from_poses(machine, poses_or_modules, modules=modules, noise_deg=noise_deg,
                                  repeats=repeats, sensor=sensor, reference=reference)
@@ -490,10 +488,9 @@ def predicted_for_dataset(machine: Machine, dataset: Dataset, *,
     ----------
     machine : Machine
     dataset : Dataset
-    noise_deg : float
-        Attitude std of one row where the dataset gives no ``sigma_deg``, deg.
-    sensor : {"ideal", "imu", "imu+drift", "imu+tilt"}
-        Sensor model the calibration uses.
+    noise_deg, sensor :
+        Attitude std of one row where the dataset gives no ``sigma_deg`` (deg) and the
+        sensor model the calibration uses, as :func:`hipcal.design.design_from_dataset`.
     evaluation, evaluation_seed, law :
         As :func:`predict_accuracy`.
     heldout : bool

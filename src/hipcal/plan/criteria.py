@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hipcal.design import Design, check_noise, check_sensor, design_dataset
+from hipcal.design import Design, check_settings, design_dataset
 from hipcal.errors import InputError
 from hipcal.identify import DEFAULT_NOISE_DEG
 from hipcal.machine import Machine
@@ -145,8 +145,7 @@ def pose_information(machine: Machine, pool: Pool, *, noise_deg: float = DEFAULT
         One reference row per platform at home (std :data:`REFERENCE_SIGMA_DEG`),
         shared by every design (:attr:`Information.fixed`).
     """
-    noise_deg, repeats = check_noise(noise_deg, repeats)
-    check_sensor(sensor, reference)
+    noise_deg, repeats = check_settings(noise_deg, repeats, sensor, reference)
     design = Design(targets=pool.attitudes, modules=pool.modules,
                     platform_attitudes=pool.platform_attitudes, noise_deg=noise_deg,
                     repeats=repeats, sensor=sensor, reference=reference)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hipcal.design import Design, check_noise, check_sensor, home_pose
+from hipcal.design import Design, check_settings, home_pose
 from hipcal.errors import InputError
 from hipcal.identify import DEFAULT_NOISE_DEG
 from hipcal.machine import Machine
@@ -359,8 +359,7 @@ def plan_poses(machine: Machine, groups: int, *, pool: str | Pool = DEFAULT_POOL
         raise InputError(f"--criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}")
     if isinstance(groups, bool) or int(groups) != groups or groups < 1:
         raise InputError(f"--groups must be a positive integer, got {groups}")
-    check_noise(noise_deg, repeats)
-    check_sensor(sensor, reference)
+    check_settings(noise_deg, repeats, sensor, reference)
     if not isinstance(pool, Pool):
         say(progress, "candidate pool", 0, 1)
         pool = candidate_pool(machine, pool, seed=seed, law=law, stroke=stroke,
