@@ -142,7 +142,7 @@ def pose_information(machine: Machine, pool: Pool, *, noise_deg: float = DEFAULT
     sensor : {"ideal", "imu", "imu+tilt"}
         Attitude sensor model (SPEC §7.7); all pool poses count as one run.
     reference : {"home"}, optional
-        One reference row per platform at home (std :data:`REFERENCE_SIGMA_DEG`),
+        One reference row per platform at home (std :data:`hipcal.design.REFERENCE_SIGMA_DEG`),
         shared by every design (:attr:`Information.fixed`).
     """
     noise_deg, repeats = check_settings(noise_deg, repeats, sensor, reference)

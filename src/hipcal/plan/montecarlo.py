@@ -50,7 +50,7 @@ class MonteCarloAccuracy:
     Attributes
     ----------
     evaluations : tuple of PoseSetAccuracy
-        As in :class:`Prediction` (``std_deg`` None): statistics over machines and
+        As in :class:`hipcal.predict.Prediction` (``std_deg`` None): statistics over machines and
         poses together; ``compensated_*`` from the identified model's commands run
         on the true machine.
     per_machine_compensated_rms_deg : dict of str to ndarray, shape (M, 3)
@@ -92,7 +92,7 @@ def monte_carlo_accuracy(machine: Machine, poses_or_modules: Design | Designed |
                          evaluation: str | Sequence[str] = DEFAULT_EVALUATION,
                          evaluation_seed: int = EVALUATION_SEED, law: str = PAPER_LAW,
                          progress: Progress | None = None) -> MonteCarloAccuracy:
-    """Simulated calibrations on a design: the check of :func:`predict_accuracy`.
+    """Simulated calibrations on a design: the check of :func:`hipcal.predict.predict_accuracy`.
 
     For each of ``n_machines`` true machines drawn from the priors
     (:func:`hipcal.simulate.random_errors`; with a sensor model also IMU mounts from
@@ -114,7 +114,7 @@ def monte_carlo_accuracy(machine: Machine, poses_or_modules: Design | Designed |
         Displacement noise of the simulation, mm (the prediction ignores it).
     progress : callable(stage, done, total), optional
         Called after each machine.
-    Other parameters as :func:`predict_accuracy`.
+    Other parameters as :func:`hipcal.predict.predict_accuracy`.
     """
     t0 = time.perf_counter()
     design = resolve_design(machine, poses_or_modules, modules=modules, noise_deg=noise_deg,
