@@ -76,5 +76,5 @@ def test_paper_example_is_table_iv_groups_1_to_5():
 
 
 def test_unknown_example():
-    with pytest.raises(InputError, match="--example"):
+    with pytest.raises(InputError, match="^example must be one of"):
         example_path("nope")

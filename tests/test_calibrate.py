@@ -152,7 +152,7 @@ def test_calibrate_with_validation_set(machine, gait10):
 def test_calibrate_refuses_bad_requests(machine, gait10):
     from hipcal.errors import InputError
 
-    with pytest.raises(InputError, match="--method"):
+    with pytest.raises(InputError, match="^method must be one of"):
         calibrate(machine, gait10, method="best")
     with pytest.raises(InputError, match="leave-one-group-out"):
         calibrate(machine, gait10.subset([0]))

@@ -15,7 +15,9 @@ from matplotlib.image import imread
 
 import hipcal
 from hipcal.cli import COMMANDS, main
+from hipcal.cli.common import at_rows, cli_message, flag
 from hipcal.csvio import read_table
+from hipcal.errors import InputError
 from hipcal.machine import Limits, default_machine, write_machine
 from hipcal.model import Model, write_model
 from hipcal.motion import gait_attitudes, random_attitudes
@@ -244,9 +246,6 @@ def _bad_att(tmp_path: Path, cells: list[list[object]], header=ATT) -> tuple[lis
 
 def _case(name: str, tmp_path: Path) -> tuple[list[str], str, str | None]:
     """(argv, file that the message must name, 'row N' or None)."""
-    if name == "unreachable-alpha-80":
-        argv, f = _bad_att(tmp_path, [[80, 0, 0]])
-        return argv, f, "row 3"
     if name == "unreachable-gamma-90":
         argv, f = _bad_att(tmp_path, [[0, 0, 0], [0, 0, 90]])
         return argv, f, "row 4"
@@ -295,7 +294,7 @@ def _case(name: str, tmp_path: Path) -> tuple[list[str], str, str | None]:
     raise AssertionError(name)
 
 
-BAD_CASES = ["unreachable-alpha-80", "unreachable-gamma-90", "beta-90", "nan-cell",
+BAD_CASES = ["unreachable-gamma-90", "beta-90", "nan-cell",
              "non-numeric-cell", "missing-column", "both-missing-column", "no-such-input",
              "fk-not-converged", "trajectory-file-row", "malformed-model-json",
              "model-missing-name", "model-unknown-name", "malformed-machine-toml",
@@ -325,11 +324,55 @@ def test_bad_input_exit_2_one_line_no_output(tmp_path, capsys, case, existing):
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
 
 
-def test_alpha_80_is_rejected_by_the_stroke(tmp_path, capsys):
-    """alpha = 80 deg is assembled by the IK but needs module 2 beyond its 800 mm stroke."""
+def _stroke_machine(tmp_path: Path, lo: float, hi: float) -> str:
+    path = tmp_path / "stroke.toml"
+    write_machine(path, default_machine().with_changes(limits=Limits(stroke_mm=(lo, hi))))
+    return str(path)
+
+
+@pytest.mark.parametrize("existing", [False, True], ids=["new", "existing"])
+def test_ik_beyond_the_stroke_exits_3_and_writes_nothing(tmp_path, capsys, existing):
+    """Issue 9: a command beyond the stroke is a limit exceeded (exit 3, as `trajectory`
+    and `check`), checked by hipcal.limits and named on stderr; nothing is written."""
+    # home needs 611.39 mm on every module: below a 620..800 mm stroke, all else in limits
+    argv, _ = _bad_att(tmp_path, [[0, 0, 0]])
+    out = tmp_path / "out.csv"
+    if existing:
+        out.write_text("keep me\n")
+    assert main([*argv, "--machine", _stroke_machine(tmp_path, 620.0, 800.0),
+                 "-o", str(out)]) == 3
+    stdout, err = capsys.readouterr()
+    lines = err.splitlines()
+    assert stdout == "" and len(lines) == 2
+    assert lines[0].startswith("hipcal: stroke exceeded at t = 0 s (sample 1), module 1: "
+                               "611.4 mm, allowed 620..800 mm")
+    assert "att.csv: refusing to write" in lines[1] and "--force" in lines[1]
+    assert out.read_text() == "keep me\n" if existing else not out.exists()
+
+
+def test_ik_beyond_the_stroke_force_writes_with_a_warning(tmp_path, capsys):
+    """Issue 9: --force overrides the stroke as it does every other limit."""
+    argv, _ = _bad_att(tmp_path, [[0, 0, 0]])
+    out = tmp_path / "out.csv"
+    assert main([*argv, "--machine", _stroke_machine(tmp_path, 620.0, 800.0), "--force",
+                 "-o", str(out)]) == 0
+    stdout, err = capsys.readouterr()
+    assert stdout == "" and err.startswith("hipcal: warning: stroke exceeded at t = 0 s")
+    table = read_table(out)
+    assert len(table) == 3
+    np.testing.assert_allclose(_numbers(table, MOD)[0], 611.3925264934, atol=1e-9)
+
+
+def test_alpha_80_exceeds_the_stroke_and_the_s_joints(tmp_path, capsys):
+    """alpha = 80 deg is assembled by the IK but needs module 2 beyond its 800 mm stroke
+    and turns the S joints far past 30 deg: exit 3, both limits named, nothing written."""
     argv, _ = _bad_att(tmp_path, [[80, 0, 0]])
-    assert main(argv) == 2
-    assert "outside the stroke 450..800 mm" in capsys.readouterr().err
+    assert main(argv) == 3
+    out, err = capsys.readouterr()
+    assert out == "" and "S-joint rotation exceeded" in err
+    assert "stroke exceeded at t = 2 s (sample 3), module 2: 821.2 mm, allowed 450..800 mm" in err
+    assert main([*argv, "--force"]) == 0               # issue 9: --force covers the stroke
+    assert "warning: stroke exceeded" in capsys.readouterr().err
     wide = tmp_path / "wide.toml"
     write_machine(wide, default_machine().with_changes(limits=Limits(stroke_mm=(400.0, 900.0))))
     # Within a wider stroke, alpha = 80 deg still turns the S joints far past 30 deg: exit 3,
@@ -337,6 +380,7 @@ def test_alpha_80_is_rejected_by_the_stroke(tmp_path, capsys):
     assert main([*argv, "--machine", str(wide)]) == 3
     out, err = capsys.readouterr()
     assert out == "" and "S-joint rotation exceeded" in err and "sample 3" in err
+    assert "stroke" not in err
     assert main([*argv, "--machine", str(wide), "--force"]) == 0
     table = read_table("out", text=capsys.readouterr().out)
     assert table.column("L2_mm")[2] > 800.0
@@ -422,3 +466,37 @@ def test_console_script_entry(tmp_path):
     bad = subprocess.run([*cmd, "ik", str(src)], capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stdout == ""
     assert bad.stderr.count("\n") == 1 and "att.csv, row 2" in bad.stderr
+
+
+# ----------------------------------------------------------------------------------------
+# library words -> command-line words (hipcal.cli.common, issue 9)
+
+
+def test_library_options_are_printed_as_flags(capsys):
+    """Library errors name the parameter (``rate_hz``); the CLI prints its flag."""
+    assert main(["trajectory", "--rate-hz", "-5"]) == 2
+    assert capsys.readouterr().err == "hipcal: error: --rate-hz must be > 0, got -5.0\n"
+    assert flag("drift_deg_per_s") == "--drift-deg-per-s"
+    e = InputError("base needs 54 measurements", file="d.csv", option="method")
+    assert cli_message(e) == "d.csv: --method base needs 54 measurements"
+    assert cli_message(InputError("no such file", file="x.csv")) == "x.csv: no such file"
+
+
+def test_pose_index_is_addressed_to_the_file_row():
+    e = at_rows(InputError("leg 12: unreachable", index=2, count=3), "att.csv")
+    assert (e.file, e.row, e.index) == ("att.csv", 3, None)
+    assert e.message == "att.csv, row 3: leg 12: unreachable (3 rows failed)"
+    assert at_rows(InputError("leg 12: unreachable", index=0, count=1), "a.csv").message == \
+        "a.csv, row 1: leg 12: unreachable"
+    assert at_rows(InputError("odd", option="platform"), "a.csv").option == "platform"
+    addressed = InputError("bad cell", file="b.csv", row=2)
+    assert at_rows(addressed, "a.csv") is addressed
+
+
+def test_fk_failures_name_the_row_and_count_rows(tmp_path, capsys):
+    path = _write_csv(tmp_path / "m.csv", list(MOD),
+                      [[611.39] * 3, [611, 611, 2000], [611, 611, 2100]])
+    assert main(["fk", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"hipcal: error: {path}, row 2: platform 1: ")
+    assert err.endswith(" (2 rows failed)\n")

@@ -268,7 +268,7 @@ def test_non_converging_solve_is_a_clear_error(machine, gait10_noisy):
 
 
 def test_unknown_method_and_bad_options(machine, gait10_noisy):
-    with pytest.raises(InputError, match="--method"):
+    with pytest.raises(InputError, match="^method must be one of"):
         estimate(machine, gait10_noisy, "newton")
     with pytest.raises(InputError, match="iterations"):
         estimate(machine, gait10_noisy, "paper", paper_iterations=0)

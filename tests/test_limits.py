@@ -18,6 +18,7 @@ from hipcal.errors import InputError
 from hipcal.kinematics import OK, inverse_kinematics
 from hipcal.limits import (
     LIMIT_NAMES,
+    check_poses,
     check_trajectory,
     joint_usage,
     mean_gait_attitude,
@@ -25,7 +26,7 @@ from hipcal.limits import (
     socket_axes,
     u_neutral_axes,
 )
-from hipcal.machine import default_machine, machine_to_toml, write_machine
+from hipcal.machine import Limits, default_machine, machine_to_toml, write_machine
 from hipcal.model import Model, write_model
 from hipcal.motion import gait_attitudes, random_attitudes, sample_times, trajectory
 from hipcal.params import ErrorParameters, prior_std
@@ -448,3 +449,24 @@ def test_cli_trajectory_checks_compensated_commands(tmp_path, capsys):
     r = check_trajectory(default_machine(), None, tr.t_s, tr.attitudes, modules=modules,
                          period_s=1.0)
     assert r.ok
+
+
+# ----------------------------------------------------------------------------------------
+# check_poses (issue 9: the one limit check of `hipcal ik`)
+
+
+def test_check_poses_is_check_trajectory_without_times():
+    m = default_machine().with_changes(limits=Limits(stroke_mm=(620.0, 800.0),
+                                                     velocity_mm_s=1e-6))
+    att = np.deg2rad([[0.0, 0.0, 0.0], [5.0, -3.0, 20.0]])
+    r = check_poses(m, None, att)
+    # home needs 611.39 mm on every module: below the stroke; pose k is sample k, t = k
+    assert [v.limit for v in r.first_violations()] == ["stroke"]
+    v = r.first_violations()[0]
+    assert (v.sample, v.t_s, v.leg) == (0, 0.0, "module 1")
+    np.testing.assert_array_equal(r.t_s, [0.0, 1.0])
+    assert not r.margin("velocity").limited           # velocity needs a timed trajectory
+    ref = check_trajectory(r.machine, None, [0.0, 1.0], att)
+    assert [x.margin for x in r.margins] == [x.margin for x in ref.margins]
+    given = check_poses(m, None, att, modules=r.modules, platforms=(2,))
+    assert list(given.usage) == [2]

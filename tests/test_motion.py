@@ -15,6 +15,7 @@ from hipcal.motion import (
     WORKSPACE_BOX_DEG,
     Trajectory,
     gait_attitudes,
+    interpolate_attitudes,
     poses_from_spec,
     random_attitudes,
     read_trajectory_csv,
@@ -115,7 +116,7 @@ def test_unknown_law():
 
 @pytest.mark.parametrize("f", [0.0, -1.0, float("nan"), float("inf")])
 def test_gait_bad_frequency(f):
-    with pytest.raises(InputError, match=r"--frequency-hz must be"):
+    with pytest.raises(InputError, match=r"frequency_hz must be"):
         gait_attitudes([0.0], frequency_hz=f)
 
 
@@ -141,13 +142,13 @@ def test_sample_times_cycles_and_frequency():
 @pytest.mark.parametrize(
     ("kwargs", "pattern"),
     [
-        ({"rate_hz": -1}, r"^--rate-hz must be > 0, got -1$"),
-        ({"rate_hz": 0}, r"--rate-hz must be > 0"),
-        ({"rate_hz": float("nan")}, r"--rate-hz must be finite"),
-        ({"rate_hz": "abc"}, r"--rate-hz must be a number"),
-        ({"rate_hz": 10, "cycles": 0}, r"--cycles must be > 0"),
-        ({"rate_hz": 10, "cycles": float("inf")}, r"--cycles must be finite"),
-        ({"rate_hz": 10, "frequency_hz": -2}, r"--frequency-hz must be > 0, got -2"),
+        ({"rate_hz": -1}, r"^rate_hz must be > 0, got -1$"),
+        ({"rate_hz": 0}, r"rate_hz must be > 0"),
+        ({"rate_hz": float("nan")}, r"rate_hz must be finite"),
+        ({"rate_hz": "abc"}, r"rate_hz must be a number"),
+        ({"rate_hz": 10, "cycles": 0}, r"cycles must be > 0"),
+        ({"rate_hz": 10, "cycles": float("inf")}, r"cycles must be finite"),
+        ({"rate_hz": 10, "frequency_hz": -2}, r"frequency_hz must be > 0, got -2"),
         ({"rate_hz": 1e12}, r"too many samples"),
     ],
 )
@@ -256,7 +257,7 @@ def test_trajectory_from_law():
 def test_trajectory_unknown_source(tmp_path):
     with pytest.raises(InputError, match=r"not a gait law \(iso14242-paper, paper-table-iv\)"):
         trajectory("iso14242")
-    with pytest.raises(InputError, match=r"--rate-hz must be > 0"):
+    with pytest.raises(InputError, match=r"rate_hz must be > 0"):
         trajectory("iso14242-paper", rate_hz=-5)
 
 
@@ -369,3 +370,12 @@ def test_paper_tables_table_iii_and_v_consistent():
             assert np.abs(act - theo)[:, k].max() <= mx["before"][ax] + 1e-3
             assert np.abs(act - comp)[:, k].max() <= mx["after"][ax] + 1e-3
             assert v[plat]["abs_mean"]["after"][ax] < v[plat]["abs_mean"]["before"][ax]
+
+
+def test_interpolate_attitudes_is_linear_per_angle_and_holds_the_ends():
+    tr = Trajectory(t_s=[0.0, 1.0, 3.0], name="t",
+                    attitudes=np.deg2rad([[0.0, 0.0, 0.0], [2.0, -4.0, 6.0], [4.0, 0.0, 10.0]]))
+    att = interpolate_attitudes(tr, [-1.0, 0.5, 2.0, 3.0, 9.0])
+    np.testing.assert_allclose(np.rad2deg(att), [[0, 0, 0], [1, -2, 3], [3, -2, 8],
+                                                 [4, 0, 10], [4, 0, 10]], atol=1e-12)
+    assert interpolate_attitudes(tr, []).shape == (0, 3)

@@ -216,11 +216,11 @@ def test_bad_requests_raise(machine, small_info):
     _, info = small_info
     from hipcal.errors import InputError
 
-    with pytest.raises(InputError, match="--groups"):
+    with pytest.raises(InputError, match="^groups must be"):
         select_poses(info, 0)
     with pytest.raises(InputError, match="exceeds"):
         select_poses(info, len(info) + 1)
-    with pytest.raises(InputError, match="--criterion"):
+    with pytest.raises(InputError, match="^criterion must be one of"):
         select_poses(info, 3, "x")
     with pytest.raises(InputError, match="bad pose set"):
         candidate_pool(machine, "random:abc")

@@ -469,13 +469,13 @@ def test_default_sensor_with_a_single_run_column(machine, tmp_path):
 def test_base_method_with_imu_sensor_is_refused(machine, must_show):
     ds = must_show["gait:10", 1]["sim"].dataset
     for method in ("base", "paper"):
-        with pytest.raises(InputError, match="needs --method map"):
+        with pytest.raises(InputError, match="needs the map method"):
             estimate(machine, ds, method=method, sensor="imu")
 
 
 def test_unknown_sensor_model_is_refused(machine, must_show):
     ds = must_show["gait:10", 1]["sim"].dataset
-    with pytest.raises(InputError, match="--sensor must be one of"):
+    with pytest.raises(InputError, match="sensor must be one of"):
         estimate(machine, ds, sensor="magnetometer")
 
 

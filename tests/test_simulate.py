@@ -130,9 +130,9 @@ def test_seeded_and_noisy(machine, truth):
 
 def test_bad_simulation_options(machine, truth):
     targets = poses_from_spec("gait:3")
-    with pytest.raises(InputError, match="--noise-deg"):
+    with pytest.raises(InputError, match="^noise_deg must be"):
         simulate(machine, truth, targets, noise_deg=-1)
-    with pytest.raises(InputError, match="--noise-mm"):
+    with pytest.raises(InputError, match="^noise_mm must be"):
         simulate(machine, truth, targets, noise_mm=math.nan)
-    with pytest.raises(InputError, match="--repeats"):
+    with pytest.raises(InputError, match="^repeats must be"):
         simulate(machine, truth, targets, repeats=0)

@@ -48,7 +48,7 @@ PAPER_NOTE = ("this is the paper's own data: Table IV prints groups 1-5 only, so
 def example_path(name: str) -> Path:
     """Path of a bundled example dataset (``gait`` or ``paper``)."""
     if name not in EXAMPLES:
-        raise InputError(f"--example must be one of {', '.join(EXAMPLES)}, got {name!r}")
+        raise InputError(f"must be one of {', '.join(EXAMPLES)}, got {name!r}", option="example")
     return Path(str(resources.files("hipcal").joinpath("examples", EXAMPLES[name][0])))
 
 

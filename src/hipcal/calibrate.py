@@ -247,7 +247,7 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
         Passed to :func:`hipcal.identify.estimate` (``paper_iterations``, ``paper_lambda``).
     """
     if method not in METHODS:
-        raise InputError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+        raise InputError(f"must be one of {', '.join(METHODS)}, got {method!r}", option="method")
     if validation is not None and validation.n_platforms != dataset.n_platforms:
         raise InputError("the validation set has a different number of platforms",
                          file=validation.source)

@@ -98,7 +98,7 @@ def command_modules(machine: Machine, errors: ErrorParameters | None, attitudes:
     desired = np.full((n, P, 3), np.nan)
     if platform == "both":
         if P != 2:
-            raise InputError("--platform both needs a two-platform machine")
+            raise InputError("both needs a two-platform machine", option="platform")
         att2 = att if attitudes2 is None else check_attitudes(attitudes2, "platform-2 attitudes")
         if att2.shape != att.shape:
             raise InputError("platform-1 and platform-2 attitudes differ in length")
@@ -145,5 +145,5 @@ def _both(machine: Machine, errors: ErrorParameters, att1: np.ndarray, att2: np.
             return modules
     worst = np.abs(step).max(axis=1)
     n = int(np.argmax(worst))
-    raise SolveError(f"pose {n + 1}: the least-squares commands for both platforms did not "
-                     f"converge in {max_iter} iterations (last step {worst[n]:.2g} mm)")
+    raise SolveError(f"the least-squares commands for both platforms did not "
+                     f"converge in {max_iter} iterations (last step {worst[n]:.2g} mm)", index=n)

@@ -8,10 +8,15 @@ __all__ = ["InputError", "SolveError"]
 class InputError(ValueError):
     """Bad user input: a file, a row, a column or a value that hipcal cannot use.
 
+    The message names things in library words (the parameter ``noise_deg``, ``pose 3``
+    of an array); the command line renders the same error with its flag and file row
+    (``--noise-deg``, ``att.csv, row 3``) from ``option`` and ``index``.
+
     Parameters
     ----------
     reason : str
-        What is wrong, in one line ("expected a number, got 'abc'").
+        What is wrong, in one line ("expected a number, got 'abc'"); with ``option``
+        it continues the parameter's name ("must be > 0, got -1").
     file : str, optional
         The file the input came from.
     row : int, optional
@@ -21,6 +26,26 @@ class InputError(ValueError):
         Column or field name (CSV, JSON).
     key : str, optional
         Key of a TOML file, as ``[table] name``.
+    option : str, optional
+        Name of the library parameter that is wrong ("noise_deg"); the message
+        starts with it.
+    index : int, optional
+        0-based index of the offending pose (row) in the input array; the message
+        names it as ``item`` ``index + 1`` ("pose 3").
+    count : int, optional
+        How many poses failed in all, the first at ``index``; above 1 the message
+        ends with "(count poses failed)".
+    item : str
+        What ``index`` counts, in words (default "pose").
+
+    Attributes
+    ----------
+    detail : str
+        ``reason`` as given (without the option, pose and count).
+    reason : str
+        The message without the file location: pose, option, detail and count.
+    message : str
+        The whole one-line message.
     """
 
     def __init__(
@@ -31,13 +56,28 @@ class InputError(ValueError):
         row: int | None = None,
         column: str | None = None,
         key: str | None = None,
+        option: str | None = None,
+        index: int | None = None,
+        count: int | None = None,
+        item: str = "pose",
     ) -> None:
-        self.reason = reason
+        self.detail = reason
         self.file = file
         self.row = row
         self.column = column
         self.key = key
+        self.option = option
+        self.index = index
+        self.count = count
+        self.item = item
         super().__init__(self.message)
+
+    @property
+    def reason(self) -> str:
+        text = self.detail if self.option is None else f"{self.option} {self.detail}"
+        if self.count is not None and self.count > 1:
+            text += f" ({self.count} poses failed)"
+        return text if self.index is None else f"{self.item} {self.index + 1}: {text}"
 
     @property
     def message(self) -> str:

@@ -640,9 +640,9 @@ def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
         base parameters, or a rank of 0), or a solve that does not converge.
     """
     if method not in METHODS:
-        raise InputError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+        raise InputError(f"must be one of {', '.join(METHODS)}, got {method!r}", option="method")
     if not (math.isfinite(noise_deg) and noise_deg > 0):
-        raise InputError(f"--noise-deg must be > 0, got {noise_deg}")
+        raise InputError(f"must be > 0, got {noise_deg}", option="noise_deg")
     if paper_iterations < 1 or not paper_lambda >= 0:
         raise InputError("the paper method needs iterations >= 1 and lambda >= 0")
     if dataset.n_platforms != machine.n_platforms:
@@ -653,8 +653,8 @@ def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
     sp = prior_std(machine, names)
     layout = sensor_layout(sensor, dataset)
     if layout.size and method != "map":
-        raise InputError(f"--sensor {sensor} needs --method map: the sensor parameters are "
-                         "only determined together with the priors")
+        raise InputError(f"{sensor} needs the map method: the sensor parameters are "
+                         "only determined together with the priors", option="sensor")
     ident = ident or identifiability(machine, dataset, noise=noise, sensor=sensor)
     if ident.rank == 0:
         raise InputError("the data determine none of the parameters (rank 0)",
@@ -665,14 +665,14 @@ def estimate(machine: Machine, dataset: Dataset, method: str = "map", *,
         free = np.isin(names, ident.base)
         n_base = structural_rank(machine)
         if ident.n_residuals < n_base:
-            raise InputError(f"--method base needs at least {n_base} scalar measurements, one "
+            raise InputError(f"base needs at least {n_base} scalar measurements, one "
                              f"per base parameter of this machine; the data have "
-                             f"{ident.n_residuals}", file=dataset.source)
+                             f"{ident.n_residuals}", file=dataset.source, option="method")
         if ident.rank < n_base:
-            raise InputError(f"--method base: the data determine only {ident.rank} of the "
+            raise InputError(f"base: the data determine only {ident.rank} of the "
                              f"machine's {n_base} base parameters (the others would be fixed "
-                             "at 0 silently); measure more varied poses or use --method map",
-                             file=dataset.source)
+                             "at 0 silently); measure more varied poses or use the map method",
+                             file=dataset.source, option="method")
         x0 = np.where(free, x0, 0.0)
         if ident.condition > BASE_CONDITION_WARNING:
             warnings.append(

@@ -453,8 +453,7 @@ class IKResult:
         if f:
             n, i, msg = f[0]
             poses = len({x[0] for x in f})
-            more = f" ({poses} poses failed)" if poses > 1 else ""
-            raise InputError(f"{what} {n + 1}: leg {self.platform}{i}: {msg}{more}")
+            raise InputError(f"leg {self.platform}{i}: {msg}", index=n, count=poses, item=what)
 
 
 @dataclass(frozen=True)
@@ -488,9 +487,8 @@ class FKResult:
         bad = np.flatnonzero(self.status != OK)
         if bad.size:
             n = int(bad[0])
-            more = f" ({bad.size} poses failed)" if bad.size > 1 else ""
-            raise InputError(f"{what} {n + 1}: platform {self.platform}: "
-                             f"{STATUS_MESSAGES[int(self.status[n])]}{more}")
+            raise InputError(f"platform {self.platform}: {STATUS_MESSAGES[int(self.status[n])]}",
+                             index=n, count=int(bad.size), item=what)
 
 
 def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,

@@ -81,7 +81,7 @@ from hipcal.transforms import matrices_from_euler
 
 __all__ = ["JointUsage", "LimitMargin", "Violation", "CheckResult", "mean_gait_attitude",
            "socket_axes", "u_neutral_axes", "joint_usage", "check_trajectory",
-           "module_rates", "LIMIT_NAMES"]
+           "module_rates", "check_poses", "LIMIT_NAMES"]
 
 #: Names of the rows of :attr:`CheckResult.margins`, in order.
 LIMIT_NAMES: tuple[str, ...] = (
@@ -695,3 +695,22 @@ def _replace_status(u: JointUsage, status: np.ndarray) -> JointUsage:
                    u_deflection=np.where(bad, nan, u.u_deflection),
                    theta1=np.where(bad, nan, u.theta1), theta2=np.where(bad, nan, u.theta2),
                    inv_condition=np.where(bad.any(axis=1), nan, u.inv_condition))
+
+
+def check_poses(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray, *,
+                modules: np.ndarray | None = None, platforms: Sequence[int] | None = None
+                ) -> CheckResult:
+    """Check independent poses (not a timed trajectory) against the machine's limits.
+
+    :func:`check_trajectory` with the same arguments but no times: every limit except
+    velocity and acceleration, which need a timed trajectory and are reported only.
+    Pose ``k`` (0-based) is sample ``k`` of the result, at ``t_s = k``; its
+    ``machine`` has no velocity and acceleration limits.
+    """
+    from dataclasses import replace
+
+    att = check_attitudes(attitudes)
+    static = replace(machine, limits=replace(machine.limits, velocity_mm_s=None,
+                                             acceleration_mm_s2=None))
+    return check_trajectory(static, errors, np.arange(att.shape[0], dtype=float), att,
+                            modules=modules, platforms=platforms)

@@ -36,6 +36,7 @@ __all__ = [
     "random_attitudes",
     "poses_from_spec",
     "read_pose_csv",
+    "interpolate_attitudes",
 ]
 
 GAIT_LAWS: tuple[str, ...] = ("iso14242-paper", "paper-table-iv")
@@ -64,11 +65,11 @@ def _positive_finite(value: float, option: str) -> float:
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise InputError(f"{option} must be a number, got {value!r}") from None
+        raise InputError(f"must be a number, got {value!r}", option=option) from None
     if not math.isfinite(v):
-        raise InputError(f"{option} must be finite, got {value!r}")
+        raise InputError(f"must be finite, got {value!r}", option=option)
     if v <= 0.0:
-        raise InputError(f"{option} must be > 0, got {value!r}")
+        raise InputError(f"must be > 0, got {value!r}", option=option)
     return v
 
 
@@ -109,7 +110,7 @@ def gait_attitudes(
         Unknown law, non-positive or non-finite frequency, non-finite times.
     """
     alpha_amp, alpha_off = _check_law(law)
-    f = _positive_finite(frequency_hz, "--frequency-hz")
+    f = _positive_finite(frequency_hz, "frequency_hz")
     t = np.atleast_1d(np.asarray(t_s, dtype=float))
     if t.ndim != 1:
         raise InputError(f"times must be a 1-D array, got shape {t.shape}")
@@ -147,14 +148,14 @@ def sample_times(rate_hz: float, cycles: float = 1.0, frequency_hz: float = 1.0)
     InputError
         A non-positive or non-finite option, or more than 10 000 000 samples.
     """
-    rate = _positive_finite(rate_hz, "--rate-hz")
-    ncyc = _positive_finite(cycles, "--cycles")
-    f = _positive_finite(frequency_hz, "--frequency-hz")
+    rate = _positive_finite(rate_hz, "rate_hz")
+    ncyc = _positive_finite(cycles, "cycles")
+    f = _positive_finite(frequency_hz, "frequency_hz")
     n_float = ncyc / f * rate
     if not math.isfinite(n_float) or n_float > _MAX_SAMPLES:
         raise InputError(
-            f"--rate-hz {rate_hz} over {ncyc} cycle(s) at {f} Hz gives too many samples "
-            f"(at most {_MAX_SAMPLES})"
+            f"{rate_hz} over {ncyc} cycle(s) at {f} Hz gives too many samples "
+            f"(at most {_MAX_SAMPLES})", option="rate_hz"
         )
     n = max(1, math.ceil(n_float - 1e-9))
     return np.arange(n) / rate
@@ -379,3 +380,22 @@ def read_pose_csv(path: str | os.PathLike[str]) -> np.ndarray:
         raise InputError(f"|beta| must be below 90 deg, got {att[k, 1]:g}", file=table.path,
                          row=k + 1, column="beta_deg")
     return np.deg2rad(att)
+
+
+def interpolate_attitudes(tr: Trajectory, t_s: np.ndarray) -> np.ndarray:
+    """Attitudes of trajectory ``tr`` at times ``t_s``, linear in each angle.
+
+    Parameters
+    ----------
+    tr : Trajectory
+    t_s : array-like, shape (M,)
+        Times in s; before the first sample and after the last the end attitudes are
+        held (:func:`numpy.interp`).
+
+    Returns
+    -------
+    numpy.ndarray, shape (M, 3)
+        Attitudes (α, β, γ) in rad.
+    """
+    t = np.asarray(t_s, dtype=float).reshape(-1)
+    return np.column_stack([np.interp(t, tr.t_s, tr.attitudes[:, k]) for k in range(3)])

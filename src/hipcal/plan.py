@@ -159,20 +159,22 @@ def _say(progress: Progress | None, stage: str, done: int, total: int) -> None:
 
 def _check_noise(noise_deg: float, repeats: int) -> tuple[float, int]:
     if not (isinstance(noise_deg, int | float) and math.isfinite(noise_deg) and noise_deg > 0):
-        raise InputError(f"--noise-deg must be > 0, got {noise_deg}")
+        raise InputError(f"must be > 0, got {noise_deg}", option="noise_deg")
     if isinstance(repeats, bool) or int(repeats) != repeats or repeats < 1:
-        raise InputError(f"--repeats must be a positive integer, got {repeats}")
+        raise InputError(f"must be a positive integer, got {repeats}", option="repeats")
     return float(noise_deg), int(repeats)
 
 
 def _check_sensor(sensor: str, reference: str | None) -> None:
     if sensor not in SENSOR_MODELS:
-        raise InputError(f"--sensor must be one of {', '.join(SENSOR_MODELS)}, got {sensor!r}")
+        raise InputError(f"must be one of {', '.join(SENSOR_MODELS)}, got {sensor!r}",
+                         option="sensor")
     if sensor not in PLAN_SENSORS:
-        raise InputError(f"--sensor {sensor} cannot be planned: the drift depends on the timing "
-                         f"of a real run; plan with one of {', '.join(PLAN_SENSORS)}")
+        raise InputError(f"{sensor} cannot be planned: the drift depends on the timing "
+                         f"of a real run; plan with one of {', '.join(PLAN_SENSORS)}",
+                         option="sensor")
     if reference not in (None, "home"):
-        raise InputError(f"--reference must be 'home', got {reference!r}")
+        raise InputError(f"must be 'home', got {reference!r}", option="reference")
 
 
 # ----------------------------------------------------------------------------------------
@@ -765,13 +767,14 @@ def select_poses(info: Information, groups: int, criterion: str = "d", *, seed: 
     t0 = time.perf_counter()
     crit = str(criterion).strip().lower()
     if crit not in CRITERIA:
-        raise InputError(f"--criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}")
+        raise InputError(f"must be one of {', '.join(CRITERIA)}, got {criterion!r}",
+                         option="criterion")
     n = len(info)
     if isinstance(groups, bool) or int(groups) != groups or groups < 1:
-        raise InputError(f"--groups must be a positive integer, got {groups}")
+        raise InputError(f"must be a positive integer, got {groups}", option="groups")
     groups = int(groups)
     if groups > n:
-        raise InputError(f"--groups {groups} exceeds the {n} feasible poses of the pool")
+        raise InputError(f"{groups} exceeds the {n} feasible poses of the pool", option="groups")
     if restarts is None:
         restarts = _RESTARTS if crit in ("d", "a") else 0
     if isinstance(restarts, bool) or int(restarts) != restarts or restarts < 0:
@@ -959,9 +962,10 @@ def plan_poses(machine: Machine, groups: int, *, pool: str | Pool = DEFAULT_POOL
     t0 = time.perf_counter()
     crit = str(criterion).strip().lower()
     if crit not in CRITERIA:
-        raise InputError(f"--criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}")
+        raise InputError(f"must be one of {', '.join(CRITERIA)}, got {criterion!r}",
+                         option="criterion")
     if isinstance(groups, bool) or int(groups) != groups or groups < 1:
-        raise InputError(f"--groups must be a positive integer, got {groups}")
+        raise InputError(f"must be a positive integer, got {groups}", option="groups")
     _check_noise(noise_deg, repeats)
     _check_sensor(sensor, reference)
     if not isinstance(pool, Pool):
@@ -970,8 +974,8 @@ def plan_poses(machine: Machine, groups: int, *, pool: str | Pool = DEFAULT_POOL
                               min_inv_condition=min_inv_condition)
         _say(progress, "candidate pool", 1, 1)
     if groups > len(pool):
-        raise InputError(f"--groups {groups} exceeds the {len(pool)} feasible poses of pool "
-                         f"{pool.spec}")
+        raise InputError(f"{groups} exceeds the {len(pool)} feasible poses of pool "
+                         f"{pool.spec}", option="groups")
     _say(progress, "information", 0, 1)
     info = pose_information(machine, pool, noise_deg=noise_deg, repeats=repeats, sensor=sensor,
                             reference=reference)
@@ -1317,9 +1321,10 @@ def predicted_for_dataset(machine: Machine, dataset: Dataset, *,
         ``repeats`` is 1: the dataset's own counts are used.
     """
     if not (math.isfinite(noise_deg) and noise_deg > 0):
-        raise InputError(f"--noise-deg must be > 0, got {noise_deg}")
+        raise InputError(f"must be > 0, got {noise_deg}", option="noise_deg")
     if sensor not in SENSOR_MODELS:
-        raise InputError(f"--sensor must be one of {', '.join(SENSOR_MODELS)}, got {sensor!r}")
+        raise InputError(f"must be one of {', '.join(SENSOR_MODELS)}, got {sensor!r}",
+                         option="sensor")
     if dataset.n_platforms != machine.n_platforms:
         raise InputError(f"the dataset has {dataset.n_platforms} platform(s), the machine "
                          f"{machine.n_platforms}", file=dataset.source)

@@ -77,7 +77,8 @@ class SensorLayout:
 def sensor_layout(kind: str, dataset: Dataset) -> SensorLayout:
     """Parameter layout of sensor model ``kind`` on ``dataset``."""
     if kind not in SENSOR_MODELS:
-        raise InputError(f"--sensor must be one of {', '.join(SENSOR_MODELS)}, got {kind!r}")
+        raise InputError(f"must be one of {', '.join(SENSOR_MODELS)}, got {kind!r}",
+                         option="sensor")
     K, P = dataset.n_groups, dataset.n_platforms
     names: list[str] = []
     prior: list[float] = []
@@ -90,8 +91,8 @@ def sensor_layout(kind: str, dataset: Dataset) -> SensorLayout:
         imu = dataset.measured & ~dataset.reference[:, None]
         if kind == "imu+drift":
             if dataset.t_s is None:
-                raise InputError("--sensor imu+drift needs a t_s column (the drift is per "
-                                 "second)", file=dataset.source)
+                raise InputError("imu+drift needs a t_s column (the drift is per "
+                                 "second)", file=dataset.source, option="sensor")
             t_s = np.asarray(dataset.t_s, dtype=float)
         for j in range(P):
             if not imu[:, j].any():

@@ -98,24 +98,24 @@ def simulate(machine: Machine, errors: ErrorParameters, targets: np.ndarray, *,
         Add one reference row per platform at the home pose (absolute attitude,
         no sensor errors) with std ``reference_sigma_deg``.
     """
-    for name, v in (("--noise-deg", noise_deg), ("--noise-mm", noise_mm),
-                    ("--imu-mount-deg", imu_mount_deg), ("--drift-deg-per-s", drift_deg_per_s),
-                    ("--base-tilt-deg", base_tilt_deg)):
+    for name, v in (("noise_deg", noise_deg), ("noise_mm", noise_mm),
+                    ("imu_mount_deg", imu_mount_deg), ("drift_deg_per_s", drift_deg_per_s),
+                    ("base_tilt_deg", base_tilt_deg)):
         if not (math.isfinite(v) and v >= 0):
-            raise InputError(f"{name} must be >= 0, got {v}")
+            raise InputError(f"must be >= 0, got {v}", option=name)
     if int(repeats) != repeats or repeats < 1:
-        raise InputError(f"--repeats must be a positive integer, got {repeats}")
+        raise InputError(f"must be a positive integer, got {repeats}", option="repeats")
     if reference not in (None, "home"):
-        raise InputError(f"--reference must be 'home', got {reference!r}")
+        raise InputError(f"must be 'home', got {reference!r}", option="reference")
     if not (math.isfinite(reference_sigma_deg) and reference_sigma_deg > 0):
-        raise InputError(f"--reference-sigma-deg must be > 0, got {reference_sigma_deg}")
+        raise InputError(f"must be > 0, got {reference_sigma_deg}", option="reference_sigma_deg")
     P = machine.n_platforms
     platforms = platforms or tuple(range(1, P + 1))
     targets = np.atleast_2d(np.asarray(targets, dtype=float))
     K = targets.shape[0]
     if runs is not None and not (int(runs) == runs and 1 <= runs <= K):
-        raise InputError(f"--runs must be an integer from 1 to the number of poses ({K}), "
-                         f"got {runs}")
+        raise InputError(f"must be an integer from 1 to the number of poses ({K}), "
+                         f"got {runs}", option="runs")
     ref_targets = np.zeros((P, 3)) if reference == "home" else np.zeros((0, 3))
     all_targets = np.vstack([targets, ref_targets])
     ik = inverse_kinematics(machine, None, all_targets, platform=1)

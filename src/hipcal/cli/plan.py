@@ -1,8 +1,4 @@
-"""Sub-command ``plan``: calibration experiment design and predicted accuracy (issue 4).
-
-Kept apart from :mod:`hipcal.cli` (which registers it); the same rules hold:
-parse, call the library (:mod:`hipcal.plan`), format.
-"""
+"""Sub-command ``plan``: calibration experiment design and predicted accuracy (issue 4)."""
 
 from __future__ import annotations
 
@@ -12,6 +8,7 @@ import time
 
 import numpy as np
 
+from hipcal.cli.common import Command
 from hipcal.csvio import check_writable, write_table
 from hipcal.errors import InputError
 from hipcal.identify import DEFAULT_NOISE_DEG
@@ -194,6 +191,5 @@ def _run_plan(args: argparse.Namespace) -> int:
     return 0
 
 
-#: (name, help, description, configure, run) for :data:`hipcal.cli.COMMANDS`.
-PLAN = ("plan", "plan calibration poses and predict the accuracy they give",
-        PLAN_DESCRIPTION, _configure_plan, _run_plan)
+PLAN = Command("plan", "plan calibration poses and predict the accuracy they give",
+               PLAN_DESCRIPTION, _configure_plan, _run_plan)

@@ -1,8 +1,4 @@
-"""Sub-commands of the calibration workflow: ``calibrate``, ``simulate``, ``identifiability``.
-
-Kept apart from :mod:`hipcal.cli` (which registers them) so each file stays
-small; the same rules hold: parse, call the library, format.
-"""
+"""Sub-commands of the calibration workflow: ``calibrate``, ``simulate``, ``identifiability``."""
 
 from __future__ import annotations
 
@@ -18,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from hipcal.bundled import EXAMPLES, PAPER_NOTE, example_path
+from hipcal.cli.common import Command
 from hipcal.csvio import atomic_write_text, umask
 from hipcal.data import Dataset, read_dataset, write_dataset
 from hipcal.errors import InputError
@@ -375,11 +372,10 @@ def _run_identifiability(args: argparse.Namespace) -> int:
     return 0
 
 
-#: (name, help, description, configure, run) for :data:`hipcal.cli.COMMANDS`.
-CALIBRATE = ("calibrate", "calibrate from measured attitudes and write a report",
-             CALIBRATE_DESCRIPTION, _configure_calibrate, _run_calibrate)
-SIMULATE = ("simulate", "simulate a measured dataset from a known machine",
-            SIMULATE_DESCRIPTION, _configure_simulate, _run_simulate)
-IDENTIFIABILITY = ("identifiability", "what a dataset or pose set can determine",
-                   IDENTIFIABILITY_DESCRIPTION, _configure_identifiability,
-                   _run_identifiability)
+CALIBRATE = Command("calibrate", "calibrate from measured attitudes and write a report",
+                    CALIBRATE_DESCRIPTION, _configure_calibrate, _run_calibrate)
+SIMULATE = Command("simulate", "simulate a measured dataset from a known machine",
+                   SIMULATE_DESCRIPTION, _configure_simulate, _run_simulate)
+IDENTIFIABILITY = Command("identifiability", "what a dataset or pose set can determine",
+                          IDENTIFIABILITY_DESCRIPTION, _configure_identifiability,
+                          _run_identifiability)
