@@ -8,7 +8,8 @@ they are imported on first use, so ``import hipcal`` stays light):
   ``write_model``
 - transforms: ``matrices_from_euler``, ``euler_from_matrices``, ``rotation_log``, ``body_rates``
 - kinematics: ``inverse_kinematics``, ``forward_kinematics``, ``ik_jacobians``, ``fk_jacobian``
-- motion: ``gait_attitudes``, ``sample_times``, ``trajectory``, ``poses_from_spec``
+- motion: ``gait_attitudes``, ``sample_times``, ``trajectory``, ``poses_from_spec``,
+  ``interpolate_attitudes``
 - data / simulate: ``read_dataset``, ``write_dataset``, ``random_errors``
 - identify: ``identifiability``, ``estimate``
 
@@ -16,8 +17,8 @@ they are imported on first use, so ``import hipcal`` stays light):
 called as ``hipcal.simulate.simulate``, ``hipcal.validate.validate`` and
 ``hipcal.calibrate.calibrate``.
 - compensate: ``command_modules``
-- limits / plan: ``joint_usage``, ``check_trajectory``, ``candidate_pool``, ``plan_poses``,
-  ``predict_accuracy``
+- limits / plan: ``joint_usage``, ``check_trajectory``, ``check_poses``, ``candidate_pool``,
+  ``plan_poses``, ``predict_accuracy``
 - report: ``write_report``
 """
 
@@ -39,12 +40,12 @@ _WHERE = {
     "inverse_kinematics": "kinematics", "forward_kinematics": "kinematics",
     "ik_jacobians": "kinematics", "fk_jacobian": "kinematics",
     "gait_attitudes": "motion", "sample_times": "motion", "trajectory": "motion",
-    "poses_from_spec": "motion",
+    "poses_from_spec": "motion", "interpolate_attitudes": "motion",
     "read_dataset": "data", "write_dataset": "data",
     "random_errors": "simulate",
     "identifiability": "identify", "estimate": "identify",
     "command_modules": "compensate",
-    "joint_usage": "limits", "check_trajectory": "limits",
+    "joint_usage": "limits", "check_trajectory": "limits", "check_poses": "limits",
     "candidate_pool": "plan", "plan_poses": "plan", "predict_accuracy": "plan",
     "write_report": "report",
 }

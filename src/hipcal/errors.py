@@ -48,19 +48,10 @@ class InputError(ValueError):
         The whole one-line message.
     """
 
-    def __init__(
-        self,
-        reason: str,
-        *,
-        file: str | None = None,
-        row: int | None = None,
-        column: str | None = None,
-        key: str | None = None,
-        option: str | None = None,
-        index: int | None = None,
-        count: int | None = None,
-        item: str = "pose",
-    ) -> None:
+    def __init__(self, reason: str, *, file: str | None = None, row: int | None = None,
+                 column: str | None = None, key: str | None = None, option: str | None = None,
+                 index: int | None = None, count: int | None = None, item: str = "pose"
+                 ) -> None:
         self.detail = reason
         self.file = file
         self.row = row

@@ -10,6 +10,7 @@ import numpy as np
 from hipcal.cli.common import (
     EXIT_LIMIT,
     Command,
+    add_gait_options,
     add_model_options,
     limits_check,
     load_model,
@@ -59,13 +60,8 @@ def _configure_check(p: argparse.ArgumentParser) -> None:
                         f"attitudes in deg); default {GAIT_LAWS[0]}")
     p.add_argument("--trajectory", default=None, metavar="LAW|FILE",
                    help="the same as TRAJECTORY (give one of them)")
-    p.add_argument("--rate-hz", type=float, default=100.0, metavar="HZ",
-                   help="sample rate of a gait law in Hz (default %(default)g)")
-    p.add_argument("--cycles", type=float, default=1.0, metavar="N",
-                   help="number of gait cycles (default %(default)g)")
-    p.add_argument("--frequency-hz", type=float, default=1.0, metavar="HZ",
-                   help="gait frequency in Hz (default %(default)g): sets the module "
-                        "velocities (mm/s) and accelerations (mm/s^2)")
+    add_gait_options(p, frequency_note=": sets the module velocities (mm/s) and "
+                                       "accelerations (mm/s^2)")
     add_model_options(p)
 
 
@@ -161,10 +157,7 @@ def _configure_animate(p: argparse.ArgumentParser) -> None:
                         "attitudes in deg); default %(default)s")
     p.add_argument("--fps", type=float, default=25.0, metavar="N",
                    help="frames per second (default %(default)g)")
-    p.add_argument("--cycles", type=float, default=1.0, metavar="N",
-                   help="number of gait cycles of a gait law (default %(default)g)")
-    p.add_argument("--frequency-hz", type=float, default=1.0, metavar="HZ",
-                   help="gait frequency in Hz (default %(default)g)")
+    add_gait_options(p, rate=False, cycles_note=" of a gait law")
     p.add_argument("--exaggerate", type=float, default=1.0, metavar="K",
                    help="scale the model's errors by K before drawing (default %(default)g)")
     add_model_options(p)

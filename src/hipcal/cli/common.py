@@ -30,6 +30,7 @@ if TYPE_CHECKING:
 
 __all__ = ["MODULE_COLUMNS", "ATTITUDE_COLUMNS", "EXIT_LIMIT", "Command", "Parser",
            "platform_columns", "add_model_options", "add_output_option", "add_platform_option",
+           "add_gait_options",
            "load_model", "platform_arg", "write_output", "refuse_columns", "attitudes_from_table",
            "flag", "cli_message", "at_rows", "compensated_commands", "limits_check",
            "print_violations"]
@@ -131,6 +132,19 @@ def add_platform_option(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--platform", choices=("1", "2", "both"), default="1",
                    help=f"platform whose attitudes {what} (default 1); 'both' = least "
                         "squares over both platforms (SPEC §7.6)")
+
+
+def add_gait_options(p: argparse.ArgumentParser, *, rate: bool = True, cycles_note: str = "",
+                     frequency_note: str = "") -> None:
+    """``--rate-hz`` (unless ``rate`` is False), ``--cycles``, ``--frequency-hz``: how a gait
+    law is sampled (:func:`hipcal.motion.trajectory`)."""
+    if rate:
+        p.add_argument("--rate-hz", type=float, default=100.0, metavar="HZ",
+                       help="sample rate of a gait law in Hz (default %(default)g)")
+    p.add_argument("--cycles", type=float, default=1.0, metavar="N",
+                   help=f"number of gait cycles{cycles_note} (default %(default)g)")
+    p.add_argument("--frequency-hz", type=float, default=1.0, metavar="HZ",
+                   help=f"gait frequency in Hz (default %(default)g){frequency_note}")
 
 
 def load_model(args: argparse.Namespace) -> Model:

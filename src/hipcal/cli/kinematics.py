@@ -12,6 +12,7 @@ from hipcal.cli.common import (
     EXIT_LIMIT,
     MODULE_COLUMNS,
     Command,
+    add_gait_options,
     add_model_options,
     add_output_option,
     add_platform_option,
@@ -149,12 +150,7 @@ def _configure_trajectory(p: argparse.ArgumentParser) -> None:
                    help=f"gait law ({', '.join(GAIT_LAWS)}) or trajectory CSV "
                         "(t_s in s, attitudes in deg; '-' = standard input); "
                         "default %(default)s")
-    p.add_argument("--rate-hz", type=float, default=100.0, metavar="HZ",
-                   help="sample rate of a gait law in Hz (default %(default)g)")
-    p.add_argument("--cycles", type=float, default=1.0, metavar="N",
-                   help="number of gait cycles (default %(default)g)")
-    p.add_argument("--frequency-hz", type=float, default=1.0, metavar="HZ",
-                   help="gait frequency in Hz (default %(default)g)")
+    add_gait_options(p)
     add_platform_option(p, "follow the trajectory")
     p.add_argument("--force", action="store_true",
                    help="write the commands even if they exceed a limit of the machine "
