@@ -10,7 +10,7 @@ they are imported on first use, so ``import hipcal`` stays light):
 - kinematics / geometry: ``inverse_kinematics``, ``forward_kinematics``, ``ik_jacobians``,
   ``fk_jacobian``, ``leg_geometry``
 - motion: ``gait_attitudes``, ``sample_times``, ``trajectory``, ``poses_from_spec``,
-  ``register_gait_law``
+  ``register_gait_law``, ``interpolate_attitudes``
 - data / simulate: ``read_dataset``, ``write_dataset``, ``random_errors``
 - identify: ``identifiability``, ``estimate``
 
@@ -18,7 +18,8 @@ they are imported on first use, so ``import hipcal`` stays light):
 called as ``hipcal.simulate.simulate``, ``hipcal.validate.validate`` and
 ``hipcal.calibrate.calibrate``.
 - compensate: ``command_modules``
-- limits / plan / predict: ``joint_usage``, ``check_trajectory``, ``candidate_pool``,
+- limits / plan / predict: ``joint_usage``, ``check_trajectory``, ``check_poses``,
+  ``candidate_pool``,
   ``plan_poses``, ``predict_accuracy``
 - report: ``write_report``
 """
@@ -42,11 +43,12 @@ _WHERE = {
     "ik_jacobians": "kinematics", "fk_jacobian": "kinematics", "leg_geometry": "geometry",
     "gait_attitudes": "motion", "sample_times": "motion", "trajectory": "motion",
     "poses_from_spec": "motion", "register_gait_law": "motion",
+    "interpolate_attitudes": "motion",
     "read_dataset": "data", "write_dataset": "data",
     "random_errors": "simulate",
     "identifiability": "identify", "estimate": "identify",
     "command_modules": "compensate",
-    "joint_usage": "limits", "check_trajectory": "limits",
+    "joint_usage": "limits", "check_trajectory": "limits", "check_poses": "limits",
     "candidate_pool": "plan.pool", "plan_poses": "plan.selection", "predict_accuracy": "predict",
     "write_report": "report",
 }

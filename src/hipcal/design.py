@@ -227,7 +227,7 @@ def design_from_dataset(machine: Machine, dataset: Dataset, *, noise_deg: float,
         The nominal machine cannot reach a group's displacements.
     """
     if not (math.isfinite(noise_deg) and noise_deg > 0):
-        raise InputError(f"--noise-deg must be > 0, got {noise_deg}")
+        raise InputError(f"must be > 0, got {noise_deg}", option="noise_deg")
     check_sensor(sensor, planned=False)
     if dataset.n_platforms != machine.n_platforms:
         raise InputError(f"the dataset has {dataset.n_platforms} platform(s), the machine "
@@ -294,9 +294,9 @@ def design_dataset(machine: Machine, design: Design) -> Dataset:
 def check_noise(noise_deg: float, repeats: int) -> tuple[float, int]:
     """``(noise_deg, repeats)`` as float and int, checked (> 0, a positive integer)."""
     if not (isinstance(noise_deg, int | float) and math.isfinite(noise_deg) and noise_deg > 0):
-        raise InputError(f"--noise-deg must be > 0, got {noise_deg}")
+        raise InputError(f"must be > 0, got {noise_deg}", option="noise_deg")
     if isinstance(repeats, bool) or int(repeats) != repeats or repeats < 1:
-        raise InputError(f"--repeats must be a positive integer, got {repeats}")
+        raise InputError(f"must be a positive integer, got {repeats}", option="repeats")
     return float(noise_deg), int(repeats)
 
 
@@ -333,14 +333,15 @@ def check_sensor(sensor: str, reference: str | None = None, *, planned: bool = T
     """
     kinds = sensor_model.SENSOR_MODELS
     if sensor not in kinds:
-        raise InputError(f"--sensor must be one of {', '.join(kinds)}, got {sensor!r}")
+        raise InputError(f"must be one of {', '.join(kinds)}, got {sensor!r}", option="sensor")
     if not planned:
         return
     if sensor not in PLAN_SENSORS:
-        raise InputError(f"--sensor {sensor} cannot be planned: the drift depends on the timing "
-                         f"of a real run; plan with one of {', '.join(PLAN_SENSORS)}")
+        raise InputError(f"{sensor} cannot be planned: the drift depends on the timing "
+                         f"of a real run; plan with one of {', '.join(PLAN_SENSORS)}",
+                         option="sensor")
     if reference not in (None, "home"):
-        raise InputError(f"--reference must be 'home', got {reference!r}")
+        raise InputError(f"must be 'home', got {reference!r}", option="reference")
 
 
 def sensor_part(sensor: str, dataset: Dataset) -> sensor_model.SensorLayout:

@@ -147,13 +147,14 @@ def select_poses(info: Information, groups: int, criterion: str = "d", *, seed: 
     t0 = time.perf_counter()
     crit = str(criterion).strip().lower()
     if crit not in CRITERIA:
-        raise InputError(f"--criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}")
+        raise InputError(f"must be one of {', '.join(CRITERIA)}, got {criterion!r}",
+                         option="criterion")
     n = len(info)
     if isinstance(groups, bool) or int(groups) != groups or groups < 1:
-        raise InputError(f"--groups must be a positive integer, got {groups}")
+        raise InputError(f"must be a positive integer, got {groups}", option="groups")
     groups = int(groups)
     if groups > n:
-        raise InputError(f"--groups {groups} exceeds the {n} feasible poses of the pool")
+        raise InputError(f"{groups} exceeds the {n} feasible poses of the pool", option="groups")
     if restarts is None:
         restarts = _RESTARTS if crit in ("d", "a") else 0
     if isinstance(restarts, bool) or int(restarts) != restarts or restarts < 0:
@@ -356,9 +357,10 @@ def plan_poses(machine: Machine, groups: int, *, pool: str | Pool = DEFAULT_POOL
     t0 = time.perf_counter()
     crit = str(criterion).strip().lower()
     if crit not in CRITERIA:
-        raise InputError(f"--criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}")
+        raise InputError(f"must be one of {', '.join(CRITERIA)}, got {criterion!r}",
+                         option="criterion")
     if isinstance(groups, bool) or int(groups) != groups or groups < 1:
-        raise InputError(f"--groups must be a positive integer, got {groups}")
+        raise InputError(f"must be a positive integer, got {groups}", option="groups")
     check_settings(noise_deg, repeats, sensor, reference)
     if not isinstance(pool, Pool):
         say(progress, "candidate pool", 0, 1)
@@ -366,8 +368,8 @@ def plan_poses(machine: Machine, groups: int, *, pool: str | Pool = DEFAULT_POOL
                               min_inv_condition=min_inv_condition)
         say(progress, "candidate pool", 1, 1)
     if groups > len(pool):
-        raise InputError(f"--groups {groups} exceeds the {len(pool)} feasible poses of pool "
-                         f"{pool.spec}")
+        raise InputError(f"{groups} exceeds the {len(pool)} feasible poses of pool "
+                         f"{pool.spec}", option="groups")
     say(progress, "information", 0, 1)
     info = pose_information(machine, pool, noise_deg=noise_deg, repeats=repeats, sensor=sensor,
                             reference=reference)
