@@ -81,6 +81,10 @@ class Machine:
         Per-parameter prior std (mm or rad), keyed by parameter name.
     limits : Limits
         Motion limits.
+    adjustable_sliders : bool
+        The platform-2 slider of each module can be moved along its module (a shim or
+        a new clamp position; ``hipcal adjust``). TOML ``[geometry] adjustable_sliders``,
+        default true; written to files only when false.
     """
 
     l: float = 328.0
@@ -96,6 +100,7 @@ class Machine:
     prior_angle: float = math.radians(0.2)
     prior_overrides: dict[str, float] = field(default_factory=dict, hash=False, compare=True)
     limits: Limits = field(default_factory=Limits)
+    adjustable_sliders: bool = True
 
     @property
     def n_platforms(self) -> int:
@@ -182,6 +187,7 @@ class Machine:
                 "alpha_o_deg": [_deg(a) for a in self.alpha_o],
                 "slider_spacing_mm": self.slider_spacing, "slider_below": self.slider_below,
                 "s_joint_limit_deg": _deg(self.s_joint_limit),
+                **({} if self.adjustable_sliders else {"adjustable_sliders": False}),
             },
             "priors": priors,
             "limits": limits,
@@ -194,7 +200,8 @@ def _deg(a: float) -> float:
 
 
 _GEOMETRY_KEYS = {"l_mm", "ra_mm", "rb_mm", "h_mm", "beta_o_deg", "alpha_o_deg",
-                  "slider_spacing_mm", "slider_below", "s_joint_limit_deg"}
+                  "slider_spacing_mm", "slider_below", "s_joint_limit_deg",
+                  "adjustable_sliders"}
 _PRIOR_KEYS = {"length_mm", "angle_deg", "overrides"}
 _LIMIT_KEYS = {"stroke_mm", "velocity_mm_s", "acceleration_mm_s2", "u_joint_limit_deg",
                "socket_axes", "min_condition_inverse"}
@@ -254,6 +261,10 @@ def machine_from_dict(d: dict, source: str | None = None) -> Machine:
     if not isinstance(below, bool):
         raise InputError(f"expected true or false, got {below!r}", file=source,
                          key="[geometry] slider_below")
+    adjustable = g.get("adjustable_sliders", True)
+    if not isinstance(adjustable, bool):
+        raise InputError(f"expected true or false, got {adjustable!r}", file=source,
+                         key="[geometry] adjustable_sliders")
     overrides_in = p.get("overrides", {})
     if not isinstance(overrides_in, dict):
         raise InputError("[priors.overrides] must be a table of name = std", file=source)
@@ -308,6 +319,7 @@ def machine_from_dict(d: dict, source: str | None = None) -> Machine:
                      else base.prior_angle),
         prior_overrides=overrides,
         limits=limits,
+        adjustable_sliders=adjustable,
     )
     m.validate(source)
     bad = [k for k in overrides if k not in _names_for(m)]
