@@ -16,6 +16,7 @@ they are imported on first use, so ``import hipcal`` stays light):
 called as ``hipcal.simulate.simulate``, ``hipcal.validate.validate`` and
 ``hipcal.calibrate.calibrate``.
 - compensate: ``command_modules``
+- adjust (platform-2 slider shims, issue 14): ``adjust_sliders``, ``write_adjustment``
 - limits / plan: ``joint_usage``, ``check_trajectory``, ``candidate_pool``, ``plan_poses``,
   ``predict_accuracy``
 - report: ``write_report``
@@ -44,6 +45,7 @@ _WHERE = {
     "random_errors": "simulate",
     "identifiability": "identify", "estimate": "identify",
     "command_modules": "compensate",
+    "adjust_sliders": "adjust", "write_adjustment": "adjust_report",
     "joint_usage": "limits", "check_trajectory": "limits",
     "candidate_pool": "plan", "plan_poses": "plan", "predict_accuracy": "plan",
     "write_report": "report",

@@ -61,7 +61,8 @@ CASES: tuple[str, str, str] = ("platform_1_only", "both_no_shims", "both_with_sh
 #: Shim error of the sensitivity statement, mm (every sign combination on the 3 modules).
 SHIM_ERROR_MM = 0.05
 _AXES = ("alpha", "beta", "gamma")
-_ACTIVE_TOL_MM = 1e-9
+#: A shim this close to its bound sits on it (trf keeps its iterates strictly inside).
+_AT_BOUND_MM = 1e-7
 _STROKE_PASSES, _STROKE_TOL_MM = 30, 1e-6
 
 
@@ -452,7 +453,7 @@ def _solve_shims(problem: _Problem, machine: Machine, u: np.ndarray, ref: np.nda
             raise SolveError(f"the both-commands fail at the starting shims {x0} mm")
         res = least_squares(problem.residual, x0, jac=problem.jacobian,
                             bounds=(bounds[:, 0], bounds[:, 1]), method="trf",
-                            x_scale=1.0, ftol=1e-12, xtol=1e-12, gtol=1e-12,
+                            x_scale=1.0, ftol=1e-10, xtol=1e-10, gtol=1e-10,
                             max_nfev=max(1, max_nfev - nfev))
         nfev += res.nfev
         u = res.x
@@ -462,7 +463,7 @@ def _solve_shims(problem: _Problem, machine: Machine, u: np.ndarray, ref: np.nda
         for i in range(3):
             for side, sign in ((0, -1), (1, 1)):
                 held = reasons[i][side] == "stroke" and (
-                    res.active_mask[i] == sign or abs(u[i] - bounds[i, side]) <= 1e-9)
+                    res.active_mask[i] == sign or abs(u[i] - bounds[i, side]) <= _AT_BOUND_MM)
                 f = slack[i, side]
                 if f >= -_STROKE_TOL_MM and not (held and f > _STROKE_TOL_MM):
                     continue
@@ -549,7 +550,7 @@ def adjust_sliders(machine: Machine, errors: ErrorParameters | None,
     notes = []
     for i in range(3):
         for side, word in ((0, "lower"), (1, "upper")):
-            if abs(u[i] - bounds[i, side]) <= _ACTIVE_TOL_MM * max(1.0, abs(u[i])) or (
+            if abs(u[i] - bounds[i, side]) <= _AT_BOUND_MM or (
                     res.active_mask[i] == (-1 if side == 0 else 1)):
                 bounded[i] = True
                 why[i] = reasons[i][side]
