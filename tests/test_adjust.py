@@ -338,3 +338,14 @@ def test_write_adjustment_needs_an_existing_parent(truth, tmp_path):
     write_adjustment(tmp_path / "poses", truth, a)
     assert _strict((tmp_path / "poses" / "adjust.json").read_text())["trajectory"][
         "timed"] is False
+
+
+def test_unreached_samples_are_counted_not_nan():
+    """Large errors: with --platform 1 commands platform 2 cannot assemble near
+    gamma = -18 deg; the statistics leave those samples out and count them."""
+    m = default_machine()
+    a = adjust_sliders(m, random_errors(m, 6), trajectory("iso14242-paper", rate_hz=20))
+    p1 = a.stats["platform_1_only"]
+    assert p1.unreached[0] == 0 and p1.unreached[1] > 0
+    assert np.isfinite(p1.max_deg).all() and np.isfinite(p1.max_all_deg)
+    assert not a.stats["both_with_shims"].unreached.any()

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -78,22 +79,32 @@ class ErrorStats:
     ----------
     max_deg, rms_deg : ndarray, shape (P, 3)
         Largest absolute error and RMS per platform (rows) and axis (alpha, beta,
-        gamma), deg.
+        gamma), deg, over the samples the platform reaches (NaN if none).
     max_all_deg, rms_all_deg : float
         The same over both platforms and all three axes.
+    unreached : ndarray of int, shape (P,)
+        Samples where the platform cannot assemble at these commands (its forward
+        kinematics fails, e.g. platform 2 under far-off platform-1 commands): left out
+        of the statistics above.
     """
 
     max_deg: np.ndarray
     rms_deg: np.ndarray
     max_all_deg: float
     rms_all_deg: float
+    unreached: np.ndarray
 
     @classmethod
     def of(cls, residual_deg: np.ndarray) -> ErrorStats:
-        """From errors (N, P, 3), deg."""
+        """From errors (N, P, 3), deg; NaN rows are samples a platform does not reach."""
         r = np.asarray(residual_deg, dtype=float)
-        return cls(np.abs(r).max(axis=0), np.sqrt((r ** 2).mean(axis=0)),
-                   float(np.abs(r).max()), float(np.sqrt((r ** 2).mean())))
+        bad = ~np.isfinite(r).all(axis=2)                       # (N, P)
+        a = np.where(bad[..., None], np.nan, np.abs(r))
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)     # all-NaN columns -> NaN
+            return cls(np.nanmax(a, axis=0), np.sqrt(np.nanmean(a ** 2, axis=0)),
+                       float(np.nanmax(a)), float(np.sqrt(np.nanmean(a ** 2))),
+                       bad.sum(axis=0))
 
 
 @dataclass(frozen=True)
@@ -174,6 +185,8 @@ class Adjustment:
         The platform-2 slider stroke: the module stroke shifted down by the spacing.
     period_s : float or None
         Period used for the velocity check (None: not periodic).
+    max_shim_mm : float or None
+        The clamp range asked for (|u_i| <= max_shim_mm), None = the stroke only.
     """
 
     shim_mm: np.ndarray
@@ -197,6 +210,7 @@ class Adjustment:
     slider2_mm: np.ndarray = field(repr=False)
     slider2_allowed_mm: tuple[float, float] = (0.0, 0.0)
     period_s: float | None = None
+    max_shim_mm: float | None = None
 
     @property
     def slider2_ok(self) -> bool:
@@ -576,4 +590,5 @@ def adjust_sliders(machine: Machine, errors: ErrorParameters | None,
         trajectory=tr, weights=w, commands=cases, stats=stats,
         jac=_shim_jacobian_at(problem.solve(u)[1]),
         sensitivity=_sensitivity(machine, adjusted, cmd, SHIM_ERROR_MM), limits=limits,
-        slider2_mm=slider2, slider2_allowed_mm=(lo_s - s, hi_s - s), period_s=period)
+        slider2_mm=slider2, slider2_allowed_mm=(lo_s - s, hi_s - s), period_s=period,
+        max_shim_mm=None if max_shim_mm is None else float(max_shim_mm))

@@ -59,6 +59,7 @@ def _stats_dict(s: ErrorStats) -> dict:
                            for k, a in enumerate(_AXES)}
     out["max_deg"] = _num(s.max_all_deg)
     out["rms_deg"] = _num(s.rms_all_deg)
+    out["unreached_samples"] = {str(j + 1): int(n) for j, n in enumerate(s.unreached)}
     return out
 
 
@@ -94,6 +95,7 @@ def adjustment_dict(model: Model, adjustment: Adjustment, source: str | None = N
         "bound_reasons": {str(i + 1): r or None for i, r in enumerate(a.bound_reasons)},
         "bounds_mm": {str(i + 1): [_num(a.bounds_mm[i, 0]), _num(a.bounds_mm[i, 1])]
                       for i in range(3)},
+        "max_shim_mm": a.max_shim_mm,
         "weights": {ax: _num(w) for ax, w in zip(_AXES, a.weights, strict=True)},
         "trajectory": {
             "source": tr.name, "samples": len(tr),
@@ -227,6 +229,12 @@ def _report_parts(adjustment: Adjustment, source: str | None) -> list[tuple[str,
             rows.append([_CASE_TEXT[case], str(j + 1)] + [_f(v) for v in st.max_deg[j]]
                         + [_f(v) for v in st.rms_deg[j]])
     out.append(("table", (head, rows)))
+    for case in CASES:
+        for j, n in enumerate(a.stats[case].unreached):
+            if n:
+                out.append(("p", f"With {_CASE_TEXT[case]}, platform {j + 1} cannot assemble "
+                                 f"at {n} of {len(tr)} samples (forward kinematics fails): "
+                                 "left out of its numbers above."))
     out.append(("h2", "Sensitivity"))
     out.append(("p", f"A shim set {sens.shim_error_mm:g} mm off on every module (worst of the 8 "
                      f"sign combinations, computed exactly) gives up to {_f(sens.max_all_deg)} "
