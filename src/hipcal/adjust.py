@@ -33,7 +33,7 @@ import warnings
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import OptimizeResult, least_squares
 
 from hipcal.compensate import Commands, command_modules
 from hipcal.compromise import PlatformTerms, solve_both
@@ -430,8 +430,7 @@ def _sensitivity(machine: Machine, adjusted: ErrorParameters, after: Commands,
         signs = np.array([1 if k & (1 << i) else -1 for i in range(3)])
         wrong = shimmed_errors(adjusted, shim_error_mm * signs)
         fk = forward_kinematics(machine, wrong, after.modules, platform=2,
-                                guess=after.reached[:, 1])
-        fk.raise_on_failure()
+                                guess=after.reached[:, 1])     # NaN where it cannot assemble
         r = base.copy()
         r[:, 1] = wrap_angle(fk.attitudes - after.desired[:, 1])
         rows.append((tuple(int(s) for s in signs), ErrorStats.of(np.rad2deg(r))))
@@ -443,7 +442,8 @@ def _sensitivity(machine: Machine, adjusted: ErrorParameters, after: Commands,
 
 
 def _solve_shims(problem: _Problem, machine: Machine, u: np.ndarray, ref: np.ndarray,
-                 max_shim_mm: float | None, max_nfev: int):
+                 max_shim_mm: float | None, max_nfev: int
+                 ) -> tuple[np.ndarray, OptimizeResult, np.ndarray, list[tuple[str, str]], int]:
     """Bounded least squares; the stroke bounds follow the commands the shims produce.
 
     Each platform-2 slider must stay in its stroke: min/max over the trajectory of
