@@ -304,7 +304,7 @@ def shim_jacobian(machine: Machine, errors: ErrorParameters, attitudes: np.ndarr
     """
     errors = check_errors(machine, errors)
     cmd, terms = solve_both(machine, shimmed_errors(errors, shim_mm),
-                             check_attitudes(attitudes))
+                            check_attitudes(attitudes))
     return _euler_residual(cmd), _shim_jacobian_at(terms)
 
 
