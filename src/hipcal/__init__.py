@@ -18,9 +18,9 @@ they are imported on first use, so ``import hipcal`` stays light):
 called as ``hipcal.simulate.simulate``, ``hipcal.validate.validate`` and
 ``hipcal.calibrate.calibrate``.
 - compensate: ``command_modules``
+- adjust (platform-2 slider shims, issue 14): ``adjust_sliders``, ``write_adjustment``
 - limits / plan / predict: ``joint_usage``, ``check_trajectory``, ``check_poses``,
-  ``candidate_pool``,
-  ``plan_poses``, ``predict_accuracy``
+  ``candidate_pool``, ``plan_poses``, ``predict_accuracy``
 - report: ``write_report``
 """
 
@@ -48,6 +48,7 @@ _WHERE = {
     "random_errors": "simulate",
     "identifiability": "identify", "estimate": "identify",
     "command_modules": "compensate",
+    "adjust_sliders": "adjust", "write_adjustment": "adjust_report",
     "joint_usage": "limits", "check_trajectory": "limits", "check_poses": "limits",
     "candidate_pool": "plan.pool", "plan_poses": "plan.selection", "predict_accuracy": "predict",
     "write_report": "report",
