@@ -33,7 +33,7 @@ __all__ = ["MODULE_COLUMNS", "ATTITUDE_COLUMNS", "EXIT_LIMIT", "Command", "Parse
            "add_gait_options",
            "load_model", "platform_arg", "write_output", "refuse_columns", "attitudes_from_table",
            "flag", "cli_message", "at_rows", "compensated_commands", "limits_check",
-           "print_violations"]
+           "print_violations", "trajectory_period"]
 
 #: Column names of SPEC §10.4.
 MODULE_COLUMNS = ("L1_mm", "L2_mm", "L3_mm")
@@ -233,7 +233,7 @@ def _report_other_platform(cmd: Commands) -> None:
               "(alpha / beta / gamma; SPEC §7.6)", file=sys.stderr)
 
 
-def _trajectory_period(tr: Trajectory, args: argparse.Namespace) -> float | None:
+def trajectory_period(tr: Trajectory, args: argparse.Namespace) -> float | None:
     """Period of a gait law sampled over whole cycles (velocity wraps there), else None."""
     from hipcal.motion import GAIT_LAWS
 
@@ -249,7 +249,7 @@ def limits_check(model: Model, tr: Trajectory, args: argparse.Namespace,
     from hipcal.limits import check_trajectory
 
     return check_trajectory(model.machine, model.errors, tr.t_s, tr.attitudes,
-                            modules=modules, period_s=_trajectory_period(tr, args))
+                            modules=modules, period_s=trajectory_period(tr, args))
 
 
 def print_violations(check: CheckResult, prefix: str = "") -> None:

@@ -8,6 +8,7 @@ import sys
 import traceback
 
 import hipcal
+from hipcal.cli.adjust import ADJUST
 from hipcal.cli.calibrate import CALIBRATE, IDENTIFIABILITY, SIMULATE
 from hipcal.cli.check import ANIMATE, CHECK, SHOW
 from hipcal.cli.common import Command, Parser, cli_message
@@ -20,7 +21,7 @@ __all__ = ["main", "run", "COMMANDS"]
 #: The sub-commands, in the order ``hipcal --help`` lists them.
 COMMANDS: dict[str, Command] = {
     c.name: c for c in (IK, FK, TRAJECTORY, CALIBRATE, SIMULATE, IDENTIFIABILITY, PLAN, CHECK,
-                        SHOW, ANIMATE)
+                        SHOW, ANIMATE, ADJUST)
 }
 
 
