@@ -57,9 +57,14 @@ class Commands:
 
 
 def _reach(machine: Machine, errors: ErrorParameters, modules: np.ndarray,
-           guess: np.ndarray) -> np.ndarray:
+           guess: np.ndarray, exact: int | None = None) -> np.ndarray:
+    """FK of every platform at ``modules``; platform ``exact`` is the one whose IK made
+    them, so it reaches its target (to the IK tolerance) without solving FK again."""
     out = np.full((modules.shape[0], machine.n_platforms, 3), np.nan)
     for j in range(1, machine.n_platforms + 1):
+        if j == exact:
+            out[:, j - 1] = guess[:, j - 1]
+            continue
         fk = forward_kinematics(machine, errors, modules, platform=j, guess=guess[:, j - 1])
         out[:, j - 1] = fk.attitudes
     return out
@@ -109,7 +114,9 @@ def command_modules(machine: Machine, errors: ErrorParameters | None, attitudes:
         modules = ik.modules
     else:
         raise InputError(f"platform must be 1, 2 or both (machine has {P}), got {platform!r}")
-    return Commands(modules, _reach(machine, errors, modules, desired), desired, platform)
+    exact = platform if platform in (1, 2) else None
+    return Commands(modules, _reach(machine, errors, modules, desired, exact), desired,
+                    platform)
 
 
 def _both(machine: Machine, errors: ErrorParameters, att1: np.ndarray, att2: np.ndarray,

@@ -247,7 +247,10 @@ def _format_column(c: Sequence[object], digits: int) -> tuple[list[str], bool]:
         return [v[1:] if v == zero else v for v in (fmt % x for x in c.tolist())], True
     cells = [fmt % v if isinstance(v, float | np.floating) else v for v in c]
     cells = [v[1:] if v == zero else v for v in cells]
-    plain = all(isinstance(v, str) and not any(ch in v for ch in ',"\n\r') for v in cells)
+    # One scan of the joined text instead of one per cell (a carried-through column of
+    # 10^5 cells); non-str cells (ints) are plain.
+    text = "\x1f".join(v for v in cells if isinstance(v, str))
+    plain = not any(ch in text for ch in ',"\n\r')
     return cells, plain
 
 

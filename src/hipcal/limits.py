@@ -544,8 +544,8 @@ def _row(name: str, unit: str, values: np.ndarray, labels: Sequence[str], t: np.
 
 def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.ndarray,
                      attitudes: np.ndarray, *, modules: np.ndarray | None = None,
-                     platforms: Sequence[int] | None = None, period_s: float | None = None
-                     ) -> CheckResult:
+                     platforms: Sequence[int] | None = None, period_s: float | None = None,
+                     reached: np.ndarray | None = None) -> CheckResult:
     """Check every sample of a trajectory against the machine's limits.
 
     Module commands are the platform-1 IK of ``attitudes`` with the model (or
@@ -572,6 +572,10 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
     period_s : float, optional
         Period of a periodic trajectory (whole gait cycles), s: velocity and
         acceleration wrap around its ends.
+    reached : array-like, shape (N, P, 3), optional
+        With ``modules``: the attitudes every platform reaches with them (rad, NaN
+        where its FK failed), e.g. :attr:`hipcal.compensate.Commands.reached`, so that
+        the forward kinematics is not solved again.
 
     Returns
     -------
@@ -603,15 +607,18 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
     for j in plats:
         if j in usage:
             continue
-        reached = np.full_like(att, np.nan)
-        ok = np.isfinite(cmd).all(axis=1)
-        if ok.any():
-            fk = forward_kinematics(machine, errors, cmd[ok], platform=j, guess=att[ok])
-            reached[ok] = fk.attitudes
+        if reached is not None and modules is not None:
+            at_j = np.array(np.asarray(reached, dtype=float)[:, j - 1])
+        else:
+            at_j = np.full_like(att, np.nan)
+            ok = np.isfinite(cmd).all(axis=1)
+            if ok.any():
+                fk = forward_kinematics(machine, errors, cmd[ok], platform=j, guess=att[ok])
+                at_j[ok] = fk.attitudes
         # Where FK failed, evaluate at the desired attitude: reachability flags the leg.
-        fk_ok = np.isfinite(reached).all(axis=1)
-        reached[~fk_ok] = att[~fk_ok]
-        usage[j] = joint_usage(machine, errors, reached, platform=j, axes=(sock, neutral[j]))
+        fk_ok = np.isfinite(at_j).all(axis=1)
+        at_j[~fk_ok] = att[~fk_ok]
+        usage[j] = joint_usage(machine, errors, at_j, platform=j, axes=(sock, neutral[j]))
         if (~fk_ok).any():
             # The pose cannot be reached with these commands: not converged at least.
             st = usage[j].status.copy()
@@ -666,8 +673,8 @@ def _replace_status(u: JointUsage, status: np.ndarray) -> JointUsage:
 
 
 def check_poses(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray, *,
-                modules: np.ndarray | None = None, platforms: Sequence[int] | None = None
-                ) -> CheckResult:
+                modules: np.ndarray | None = None, platforms: Sequence[int] | None = None,
+                reached: np.ndarray | None = None) -> CheckResult:
     """Check independent poses (not a timed trajectory) against the machine's limits.
 
     :func:`check_trajectory` with the same arguments but no times: every limit except
@@ -681,4 +688,4 @@ def check_poses(machine: Machine, errors: ErrorParameters | None, attitudes: np.
     static = replace(machine, limits=replace(machine.limits, velocity_mm_s=None,
                                              acceleration_mm_s2=None))
     return check_trajectory(static, errors, np.arange(att.shape[0], dtype=float), att,
-                            modules=modules, platforms=platforms)
+                            modules=modules, platforms=platforms, reached=reached)

@@ -200,9 +200,10 @@ def attitudes_from_table(table: Table, columns: Sequence[str]) -> np.ndarray:
 
 
 def compensated_commands(model: Model, attitudes: np.ndarray, platform: int | str, file: str,
-                         attitudes2: np.ndarray | None = None) -> np.ndarray:
-    """Module commands (N, 3) mm of :func:`hipcal.compensate.command_modules` for the model,
-    errors addressed to the rows of ``file``; the other platform's miss goes to stderr.
+                         attitudes2: np.ndarray | None = None) -> Commands:
+    """:func:`hipcal.compensate.command_modules` for the model (modules (N, 3) mm and the
+    attitudes they reach), errors addressed to the rows of ``file``; the other platform's
+    miss goes to stderr.
 
     The limits (stroke included) are the caller's: :func:`hipcal.limits.check_poses` or
     :func:`hipcal.limits.check_trajectory`."""
@@ -214,7 +215,7 @@ def compensated_commands(model: Model, attitudes: np.ndarray, platform: int | st
     except InputError as exc:
         raise at_rows(exc, file) from None
     _report_other_platform(cmd)
-    return cmd.modules
+    return cmd
 
 
 def _report_other_platform(cmd: Commands) -> None:
@@ -244,12 +245,14 @@ def trajectory_period(tr: Trajectory, args: argparse.Namespace) -> float | None:
 
 
 def limits_check(model: Model, tr: Trajectory, args: argparse.Namespace,
-                 modules: np.ndarray | None = None) -> CheckResult:
+                 modules: np.ndarray | None = None, reached: np.ndarray | None = None
+                 ) -> CheckResult:
     """:func:`hipcal.limits.check_trajectory` of trajectory ``tr`` for the model."""
     from hipcal.limits import check_trajectory
 
     return check_trajectory(model.machine, model.errors, tr.t_s, tr.attitudes,
-                            modules=modules, period_s=trajectory_period(tr, args))
+                            modules=modules, period_s=trajectory_period(tr, args),
+                            reached=reached)
 
 
 def print_violations(check: CheckResult, prefix: str = "") -> None:

@@ -70,9 +70,11 @@ def _run_ik(args: argparse.Namespace) -> int:
     table.require([c for cols in targets for c in cols])
     refuse_columns(table.header, MODULE_COLUMNS, table.path)
     att = [attitudes_from_table(table, cols) for cols in targets]
-    modules = compensated_commands(model, att[0], platform, table.path,
-                                   attitudes2=att[1] if len(att) > 1 else None)
-    check = check_poses(model.machine, model.errors, att[0], modules=modules)
+    cmd = compensated_commands(model, att[0], platform, table.path,
+                               attitudes2=att[1] if len(att) > 1 else None)
+    modules = cmd.modules
+    check = check_poses(model.machine, model.errors, att[0], modules=modules,
+                        reached=cmd.reached)
     if not check.ok:
         print_violations(check, "warning: " if args.force else "")
         if not args.force:
@@ -169,8 +171,9 @@ def _run_trajectory(args: argparse.Namespace) -> int:
     platform = platform_arg(args.platform, model.machine)
     tr = trajectory(args.trajectory, rate_hz=args.rate_hz, cycles=args.cycles,
                     frequency_hz=args.frequency_hz)
-    modules = compensated_commands(model, tr.attitudes, platform, tr.name)
-    check = limits_check(model, tr, args, modules=modules)
+    cmd = compensated_commands(model, tr.attitudes, platform, tr.name)
+    modules = cmd.modules
+    check = limits_check(model, tr, args, modules=modules, reached=cmd.reached)
     if not check.ok:
         print_violations(check, "warning: " if args.force else "")
         if not args.force:
