@@ -426,3 +426,74 @@ def test_repeatability_range_uses_repeated_groups_only() -> None:
     lo, hi = ds.repeatability_range_deg()
     assert lo == pytest.approx(0.0, abs=1e-12)
     assert hi == pytest.approx(0.002, abs=1e-12)
+
+
+# ----------------------------------------------------------------------------- velocities
+
+
+VEL_HEADER = HEADER1 + ",v1_mm_s,v2_mm_s,v3_mm_s"
+
+
+def test_no_velocity_columns_means_at_rest(tmp_path: Path) -> None:
+    raw = _raw_rows()
+    ds = dataset_from_arrays(**raw)
+    assert not ds.has_velocities
+    np.testing.assert_array_equal(ds.velocities_mm_s, np.zeros((4, 3)))
+    path = tmp_path / "rest.csv"
+    write_dataset(path, **raw)
+    assert "v1_mm_s" not in path.read_text().splitlines()[0]
+    assert not read_dataset(path).has_velocities
+
+
+def test_velocities_round_trip_and_group_mean(tmp_path: Path) -> None:
+    raw = _raw_rows()
+    vel = np.array([[100.0, -50.0, 3.0], [120.0, -70.0, np.nan], [0.0, 0.0, 0.0],
+                    [1.0, 2.0, 3.0], [2.0, 3.0, 4.0], [3.0, 4.0, 5.0], [np.nan] * 3])
+    path = tmp_path / "vel.csv"
+    write_dataset(path, **raw, velocities_mm_s=vel)
+    lines = path.read_text().splitlines()
+    assert lines[0].endswith(",sigma_deg,v1_mm_s,v2_mm_s,v3_mm_s")
+    assert lines[2].split(",")[-1] == ""  # NaN velocity written as an empty cell
+    ds = read_dataset(path)
+    direct = dataset_from_arrays(**raw, velocities_mm_s=vel)
+    assert ds.has_velocities and direct.has_velocities
+    # Groups in first-appearance order 4, 2, 9, 5; empty = 0; repeats averaged even when
+    # they differ (dynamic repeats at one phase).
+    expected = [[110.0, -60.0, 1.5], [0.0, 0.0, 0.0], [2.0, 3.0, 4.0], [0.0, 0.0, 0.0]]
+    np.testing.assert_allclose(ds.velocities_mm_s, expected, atol=1e-10)
+    np.testing.assert_allclose(direct.velocities_mm_s, expected, atol=1e-12)
+    # Everything else is as without velocities.
+    plain = dataset_from_arrays(**raw)
+    for name in ("modules_mm", "attitudes", "spread", "sigma", "t_s"):
+        np.testing.assert_array_equal(getattr(direct, name), getattr(plain, name))
+    np.testing.assert_array_equal(ds.subset([2, 0]).velocities_mm_s, ds.velocities_mm_s[[2, 0]])
+
+
+def test_velocity_cells_empty_and_bad(tmp_path: Path) -> None:
+    ds = read_dataset(_write(tmp_path, VEL_HEADER + "\n1,0,0,0,1,2,3,,5,\n"))
+    np.testing.assert_array_equal(ds.velocities_mm_s, [[0.0, 5.0, 0.0]])
+    with pytest.raises(InputError, match=r"d\.csv, row 2, column 'v2_mm_s': expected a finite"):
+        read_dataset(_write(tmp_path, VEL_HEADER + "\n1,0,0,0,1,2,3,1,2,3\n"
+                                                   "2,0,0,0,1,2,3,1,inf,3\n"))
+    with pytest.raises(InputError, match=r"row 1, column 'v1_mm_s': expected a number"):
+        read_dataset(_write(tmp_path, VEL_HEADER + "\n1,0,0,0,1,2,3,fast,2,3\n"))
+    with pytest.raises(InputError, match=r"column 'v3_mm_s'.*partial set of velocity columns"):
+        read_dataset(_write(tmp_path, HEADER1 + ",v1_mm_s,v2_mm_s\n1,0,0,0,1,2,3,1,2\n"))
+
+
+def test_velocity_array_errors() -> None:
+    with pytest.raises(InputError, match=r"<arrays>, row 2, column 'v3_mm_s'"):
+        dataset_from_arrays(modules_mm=np.zeros((2, 3)), attitudes=np.zeros((2, 3)),
+                            velocities_mm_s=[[0, 0, 0], [0, 0, -np.inf]])
+    with pytest.raises(InputError, match=r"velocities_mm_s must have shape \(2, 3\)"):
+        dataset_from_arrays(modules_mm=np.zeros((2, 3)), attitudes=np.zeros((2, 3)),
+                            velocities_mm_s=np.zeros((2, 2)))
+    with pytest.raises(InputError, match=r"velocities_mm_s must have shape"):
+        write_dataset(None, modules_mm=np.zeros((2, 3)), attitudes=np.zeros((2, 3)),
+                      velocities_mm_s=np.zeros(3))
+    with pytest.raises(ValueError, match="velocities_mm_s must have shape"):
+        Dataset(group=np.array([1]), modules_mm=np.zeros((1, 3)), attitudes=np.zeros((1, 1, 3)),
+                repeats=np.array([1]), spread=np.zeros((1, 1, 3)),
+                modules_spread_mm=np.zeros((1, 3)), t_s=None, run=np.array([1]),
+                reference=np.array([False]), sigma=np.array([np.nan]), source="x", sha256="",
+                n_rows=1, velocities_mm_s=np.zeros((2, 3)))

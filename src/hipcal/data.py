@@ -8,8 +8,11 @@ Rows that share a ``group`` id are repeats of one configuration and are averaged
 into one entry of a :class:`Dataset`. Optional columns: ``repeat`` (integer
 label of the repeat), ``t_s`` (time, s), ``run`` (integer, default 1; each run
 has its own IMU heading, §7.7), ``reference`` (0/1, default 0; an absolute
-attitude from a fixture or optical instrument, §7.7) and ``sigma_deg`` (attitude
-std of that row; empty = the default noise). Columns may come in any order;
+attitude from a fixture or optical instrument, §7.7), ``sigma_deg`` (attitude
+std of that row; empty = the default noise) and ``v1_mm_s, v2_mm_s, v3_mm_s``
+(module velocities of that row, mm/s of the platform-1 sliders, for readings
+taken while the machine moves, §12; absent or empty = 0 = at rest; all three or
+none). Columns may come in any order;
 unknown columns are ignored and listed in :attr:`Dataset.ignored_columns`.
 
 Files use degrees, :class:`Dataset` and all array arguments use radians.
@@ -46,12 +49,15 @@ __all__ = [
     "ANGLE_NAMES",
     "L_REPEAT_TOLERANCE_MM",
     "attitude_columns",
+    "VELOCITY_COLUMNS",
 ]
 
 log = logging.getLogger(__name__)
 
 #: Module displacement columns, platform-1 slider positions (mm).
 MODULE_COLUMNS: tuple[str, str, str] = ("L1_mm", "L2_mm", "L3_mm")
+#: Module velocity columns, platform-1 sliders (mm/s; SPEC §12).
+VELOCITY_COLUMNS: tuple[str, str, str] = ("v1_mm_s", "v2_mm_s", "v3_mm_s")
 #: Euler angle names in file order (rotations about X, Y, Z; SPEC §2).
 ANGLE_NAMES: tuple[str, str, str] = ("alpha", "beta", "gamma")
 #: Rows of one group must have module displacements within this range (mm).
@@ -114,6 +120,12 @@ class Dataset:
     has_run : bool
         The data came with a ``run`` column (then the IMU sensor model is the
         default, SPEC §7.7).
+    velocities_mm_s : ndarray, shape (K, 3), mm/s
+        Mean module velocities of the group's rows (SPEC §12); zeros (at rest) when
+        the data have none. Repeats of a moving machine are taken at the same
+        phase of its cycle, so their velocities are averaged like the modules.
+    has_velocities : bool
+        The data came with velocity columns (without them a latency is undetermined).
     """
 
     group: np.ndarray
@@ -132,6 +144,8 @@ class Dataset:
     ignored_columns: tuple[str, ...] = ()
     counts: np.ndarray | None = None
     has_run: bool = False
+    velocities_mm_s: np.ndarray | None = None
+    has_velocities: bool = False
 
     def __post_init__(self) -> None:
         k = self.group.shape[0]
@@ -144,6 +158,11 @@ class Dataset:
         if self.counts is None:
             counts = np.where(self.measured, self.repeats[:, None], 0).astype(int)
             object.__setattr__(self, "counts", counts)
+        if self.velocities_mm_s is None:
+            object.__setattr__(self, "velocities_mm_s", np.zeros((k, 3)))
+        elif self.velocities_mm_s.shape != (k, 3):
+            raise ValueError(f"velocities_mm_s must have shape ({k}, 3), "
+                             f"got {self.velocities_mm_s.shape}")
 
     @property
     def n_groups(self) -> int:
@@ -177,22 +196,15 @@ class Dataset:
             if sel.size and not np.issubdtype(sel.dtype, np.integer):
                 raise ValueError("subset needs a boolean mask or integer indices")
             idx = np.atleast_1d(sel).astype(int)
-        assert self.counts is not None
+        assert self.counts is not None and self.velocities_mm_s is not None
         return dataclasses.replace(
-            self,
-            group=self.group[idx],
-            modules_mm=self.modules_mm[idx],
-            attitudes=self.attitudes[idx],
-            repeats=self.repeats[idx],
-            spread=self.spread[idx],
+            self, group=self.group[idx], modules_mm=self.modules_mm[idx],
+            attitudes=self.attitudes[idx], repeats=self.repeats[idx], spread=self.spread[idx],
             modules_spread_mm=self.modules_spread_mm[idx],
-            t_s=None if self.t_s is None else self.t_s[idx],
-            run=self.run[idx],
-            reference=self.reference[idx],
-            sigma=self.sigma[idx],
-            n_rows=int(self.repeats[idx].sum()),
-            counts=self.counts[idx],
-        )
+            t_s=None if self.t_s is None else self.t_s[idx], run=self.run[idx],
+            reference=self.reference[idx], sigma=self.sigma[idx],
+            n_rows=int(self.repeats[idx].sum()), counts=self.counts[idx],
+            velocities_mm_s=self.velocities_mm_s[idx])
 
     def repeatability_range_deg(self) -> tuple[float, float]:
         """Smallest and largest repeatability range over all measured angles, degrees.
@@ -249,7 +261,7 @@ def read_dataset(path: str | os.PathLike[str], n_platforms: int | None = None) -
     table.require(("group",) + MODULE_COLUMNS)
     p = _platforms_in_header(table, n_platforms)
     angle_cols = [c for j in range(1, p + 1) for c in attitude_columns(j)]
-    used = {"group", *MODULE_COLUMNS, *angle_cols, *_OPTIONAL_COLUMNS}
+    used = {"group", *MODULE_COLUMNS, *angle_cols, *_OPTIONAL_COLUMNS, *VELOCITY_COLUMNS}
     ignored = tuple(h for h in table.header if h not in used)
     if ignored:
         log.info("%s: ignoring column(s) %s", name, ", ".join(ignored))
@@ -269,20 +281,17 @@ def read_dataset(path: str | os.PathLike[str], n_platforms: int | None = None) -
     run = table.integer_column("run", default=1) if table.has("run") else None
     reference = table.integer_column("reference", default=0) if table.has("reference") else None
     sigma_deg = table.column("sigma_deg", allow_empty=True) if table.has("sigma_deg") else None
+    velocities = None
+    if _column_set(table, VELOCITY_COLUMNS, "velocity"):
+        velocities = np.column_stack([table.column(c, allow_empty=True)
+                                      for c in VELOCITY_COLUMNS])
 
     ds = dataset_from_arrays(
-        modules_mm=modules,
-        attitudes=np.deg2rad(att_deg),
-        group=group,
-        repeat=repeat,
-        t_s=t_s,
-        run=run,
-        reference=reference,
+        modules_mm=modules, attitudes=np.deg2rad(att_deg), group=group, repeat=repeat,
+        t_s=t_s, run=run, reference=reference,
         sigma=None if sigma_deg is None else np.deg2rad(sigma_deg),
-        source=name,
-        sha256=hashlib.sha256(data).hexdigest(),
-        ignored_columns=ignored,
-    )
+        velocities_mm_s=velocities, source=name, sha256=hashlib.sha256(data).hexdigest(),
+        ignored_columns=ignored)
     log.info("%s: %d rows, %d groups, %d platform(s)", name, ds.n_rows, ds.n_groups,
              ds.n_platforms)
     return ds
@@ -308,17 +317,22 @@ def _platforms_in_header(table: Table, n_platforms: int | None) -> int:
         log.info("%s: one-platform machine, ignoring %s", table.path, ", ".join(p2_present))
     for j in range(1, n_platforms + 1):
         cols = attitude_columns(j)
-        present = [c for c in cols if table.has(c)]
-        missing = [c for c in cols if not table.has(c)]
-        if present and missing:
-            raise InputError(
-                f"partial set of platform-{j} columns: has {', '.join(present)} but not "
-                f"{', '.join(missing)}; give all three or none",
-                file=table.path, column=missing[0],
-            )
-        if j == 1 or present:
+        if _column_set(table, cols, f"platform-{j}") or j == 1:
             table.require(cols)
     return n_platforms
+
+
+def _column_set(table: Table, cols: Sequence[str], what: str) -> bool:
+    """Whether ``table`` has the columns ``cols``; an error when it has only some."""
+    present = [c for c in cols if table.has(c)]
+    missing = [c for c in cols if not table.has(c)]
+    if present and missing:
+        raise InputError(
+            f"partial set of {what} columns: has {', '.join(present)} but not "
+            f"{', '.join(missing)}; give all three or none",
+            file=table.path, column=missing[0],
+        )
+    return bool(present)
 
 
 # ----------------------------------------------------------------------------- building
@@ -334,12 +348,16 @@ def _int_array(values: ArrayLike, n: int, name: str, source: str) -> np.ndarray:
     if np.issubdtype(a.dtype, np.integer):
         return a.astype(int)
     f = a.astype(float)
-    bad = ~np.isfinite(f) | (f != np.round(f))
+    _raise_first(~np.isfinite(f) | (f != np.round(f)), source, name,
+                 lambda i: f"expected an integer, got {a[i]!r}")
+    return np.round(f).astype(int)
+
+
+def _raise_first(bad: np.ndarray, source: str, column: str, reason: Callable[[int], str]) -> None:
+    """Raise :class:`InputError` at the first row ``i`` where ``bad`` (N,) holds."""
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise InputError(f"expected an integer, got {a[i]!r}", file=source, row=i + 1,
-                         column=name)
-    return np.round(f).astype(int)
+        raise InputError(reason(i), file=source, row=i + 1, column=column)
 
 
 def _float_array(values: ArrayLike, n: int, name: str, source: str, *,
@@ -348,11 +366,8 @@ def _float_array(values: ArrayLike, n: int, name: str, source: str, *,
     if a.shape != (n,):
         raise InputError(f"{name} must have shape ({n},), got {a.shape}", file=source,
                          column=name)
-    bad = np.isinf(a) | (np.isnan(a) if not allow_nan else False)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise InputError(f"expected a finite number, got {a[i]!r}", file=source, row=i + 1,
-                         column=name)
+    _raise_first(np.isinf(a) | (np.isnan(a) if not allow_nan else False), source, name,
+                 lambda i: f"expected a finite number, got {a[i]!r}")
     return a
 
 
@@ -366,6 +381,7 @@ def dataset_from_arrays(
     run: ArrayLike | None = None,
     reference: ArrayLike | None = None,
     sigma: ArrayLike | None = None,
+    velocities_mm_s: ArrayLike | None = None,
     source: str = "<arrays>",
     sha256: str = "",
     ignored_columns: Sequence[str] = (),
@@ -396,6 +412,9 @@ def dataset_from_arrays(
     sigma : array_like, shape (N,), rad, optional
         Attitude std of each row, > 0; NaN = the default noise. Rows of a group
         must all give it or all leave it out.
+    velocities_mm_s : array_like, shape (N, 3), mm/s, optional
+        Module velocities of each row (SPEC §12); NaN = empty = 0 (at rest). Rows
+        of a group are averaged, whatever their spread.
     source, sha256 : str
         Provenance recorded in the dataset and used in error messages.
     ignored_columns : sequence of str
@@ -409,25 +428,21 @@ def dataset_from_arrays(
     ------
     InputError
         A row with a partial platform attitude or no attitude at all, a
-        non-finite value, |beta| >= 90°, reference not 0/1, sigma <= 0, or a
+        non-finite value (NaN allowed for angles, sigma and velocities), |beta| >= 90°,
+        reference not 0/1, sigma <= 0, or a
         group whose rows disagree on run, reference or the presence of sigma,
         repeat labels that repeat, or module displacements more than 1 mm apart.
     """
     src = source
-    att = np.array(attitudes, dtype=float)
-    if att.ndim == 2 and att.shape[1:] == (3,):
-        att = att[:, None, :]
-    if att.ndim != 3 or att.shape[2] != 3 or att.shape[1] not in (1, 2):
-        raise InputError(f"attitudes must have shape (N, P, 3) with P = 1 or 2, got {att.shape}",
-                         file=src)
+    att, mod = _rows_arrays(attitudes, modules_mm, src)
     n, p = att.shape[:2]
     if n == 0:
         raise InputError("no data rows", file=src)
-    mod = np.asarray(modules_mm, dtype=float)
-    if mod.shape != (n, 3):
-        raise InputError(f"modules_mm must have shape ({n}, 3), got {mod.shape}", file=src)
     for m, col in enumerate(MODULE_COLUMNS):
         _float_array(mod[:, m], n, col, src)
+    vel = None if velocities_mm_s is None else _velocities(velocities_mm_s, n, src)
+    if vel is not None:
+        vel = np.where(np.isnan(vel), 0.0, vel)
 
     # --- per-row checks
     angle_cols = [attitude_columns(j + 1) for j in range(p)]
@@ -443,11 +458,8 @@ def dataset_from_arrays(
             f"platform {j + 1} angles must be all given or all empty, {angle_cols[j][a]} is empty",
             file=src, row=i + 1, column=angle_cols[j][a])
     meas = ~nan.any(axis=2)  # (N, P)
-    none = ~meas.any(axis=1)
-    if none.any():
-        i = int(np.flatnonzero(none)[0])
-        raise InputError("no attitude measured in this row (all angle cells empty)",
-                         file=src, row=i + 1, column=angle_cols[0][0])
+    _raise_first(~meas.any(axis=1), src, angle_cols[0][0],
+                 lambda i: "no attitude measured in this row (all angle cells empty)")
     with np.errstate(invalid="ignore"):
         bad_beta = np.abs(att[:, :, 1]) >= _HALF_PI
     if bad_beta.any():
@@ -463,21 +475,16 @@ def dataset_from_arrays(
         ref = np.zeros(n, dtype=int)
     else:
         ref = _int_array(reference, n, "reference", src)
-        bad = (ref != 0) & (ref != 1)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise InputError(f"reference must be 0 or 1, got {ref[i]}", file=src, row=i + 1,
-                             column="reference")
+        _raise_first((ref != 0) & (ref != 1), src, "reference",
+                     lambda i: f"reference must be 0 or 1, got {ref[i]}")
     if sigma is None:
         sig = np.full(n, np.nan)
     else:
         sig = _float_array(sigma, n, "sigma_deg", src, allow_nan=True)
         with np.errstate(invalid="ignore"):
             bad = sig <= 0
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise InputError(f"sigma_deg must be > 0, got {math.degrees(sig[i]):g}", file=src,
-                             row=i + 1, column="sigma_deg")
+        _raise_first(bad, src, "sigma_deg",
+                     lambda i: f"sigma_deg must be > 0, got {math.degrees(sig[i]):g}")
 
     # --- grouping, first-appearance order
     ids, first, inv = np.unique(grp, return_index=True, return_inverse=True)
@@ -525,8 +532,7 @@ def dataset_from_arrays(
     if (mod_spread > L_REPEAT_TOLERANCE_MM).any():
         _raise_module_spread(mod, inv, int(np.argwhere(mod_spread > L_REPEAT_TOLERANCE_MM)[0, 0]),
                              ids, src)
-    mod_mean = np.column_stack([np.bincount(inv, weights=mod[:, m], minlength=k)
-                                for m in range(3)]) / nrep[:, None]
+    mod_mean = _sums(inv, mod, k) / nrep[:, None]
 
     # --- attitudes: mean of differences to the group's first measured row
     att_mean = np.full((k, p, 3), np.nan)
@@ -544,7 +550,7 @@ def dataset_from_arrays(
         x0_full = np.zeros((k, 3))
         x0_full[have] = x0
         d = wrap_angle(att[rows, j, :] - x0_full[g])  # (M, 3)
-        dsum = np.column_stack([np.bincount(g, weights=d[:, a], minlength=k) for a in range(3)])
+        dsum = _sums(g, d, k)
         dmin = np.full((k, 3), np.inf)
         dmax = np.full((k, 3), -np.inf)
         np.minimum.at(dmin, g, d)
@@ -556,6 +562,7 @@ def dataset_from_arrays(
         spread[have, j, :] = dmax[have] - dmin[have]
 
     t_mean = None if tim is None else np.bincount(inv, weights=tim, minlength=k) / nrep
+    vel_mean = None if vel is None else _sums(inv, vel, k) / nrep[:, None]
     sig_grp = np.full(k, np.nan)
     given = ~np.isnan(sig[first])
     if given.any():
@@ -563,43 +570,58 @@ def dataset_from_arrays(
         sig_grp[given] = np.sqrt(sq[given] / nrep[given])
 
     return Dataset(
-        group=ids.astype(int),
-        modules_mm=mod_mean,
-        attitudes=att_mean,
-        repeats=nrep.astype(int),
-        spread=spread,
-        modules_spread_mm=mod_spread,
-        t_s=t_mean,
-        run=run_[first].astype(int),
-        reference=ref[first].astype(bool),
-        sigma=sig_grp,
-        source=src,
-        sha256=sha256,
-        n_rows=int(n),
-        ignored_columns=tuple(ignored_columns),
-        counts=counts,
-        has_run=run is not None,
-    )
+        group=ids.astype(int), modules_mm=mod_mean, attitudes=att_mean,
+        repeats=nrep.astype(int), spread=spread, modules_spread_mm=mod_spread, t_s=t_mean,
+        run=run_[first].astype(int), reference=ref[first].astype(bool), sigma=sig_grp,
+        source=src, sha256=sha256, n_rows=int(n), ignored_columns=tuple(ignored_columns),
+        counts=counts, has_run=run is not None, velocities_mm_s=vel_mean,
+        has_velocities=vel is not None)
+
+
+def _sums(idx: np.ndarray, x: np.ndarray, k: int) -> np.ndarray:
+    """Column sums of the rows of ``x`` (M, C) per index ``idx`` (M,) in 0..k-1: (k, C)."""
+    return np.column_stack([np.bincount(idx, weights=x[:, c], minlength=k)
+                            for c in range(x.shape[1])])
+
+
+def _velocities(values: ArrayLike, n: int, src: str) -> np.ndarray:
+    """Module velocities (N, 3) mm/s, finite or NaN (empty)."""
+    vel = np.asarray(values, dtype=float)
+    if vel.shape != (n, 3):
+        raise InputError(f"velocities_mm_s must have shape ({n}, 3), got {vel.shape}", file=src)
+    for m, col in enumerate(VELOCITY_COLUMNS):
+        _float_array(vel[:, m], n, col, src, allow_nan=True)
+    return vel
+
+
+def _rows_arrays(attitudes: ArrayLike, modules_mm: ArrayLike,
+                 src: str) -> tuple[np.ndarray, np.ndarray]:
+    """Attitudes as (N, P, 3) (an (N, 3) array is one platform) and modules (N, 3), checked."""
+    att = np.array(attitudes, dtype=float)
+    if att.ndim == 2 and att.shape[1:] == (3,):
+        att = att[:, None, :]
+    if att.ndim != 3 or att.shape[2] != 3 or att.shape[1] not in (1, 2):
+        raise InputError(f"attitudes must have shape (N, P, 3) with P = 1 or 2, got {att.shape}",
+                         file=src)
+    mod = np.asarray(modules_mm, dtype=float)
+    if mod.shape != (att.shape[0], 3):
+        raise InputError(f"modules_mm must have shape ({att.shape[0]}, 3), got {mod.shape}",
+                         file=src)
+    return att, mod
 
 
 def _raise_module_spread(mod: np.ndarray, inv: np.ndarray, kbad: int, ids: np.ndarray,
                          src: str) -> None:
     """Raise for the first row of group ``kbad`` whose L leaves the 1 mm window."""
     rows = np.flatnonzero(inv == kbad)
-    lo = mod[rows[0]].copy()
-    hi = mod[rows[0]].copy()
-    for i in rows[1:]:
-        lo = np.minimum(lo, mod[i])
-        hi = np.maximum(hi, mod[i])
-        over = np.flatnonzero(hi - lo > L_REPEAT_TOLERANCE_MM)
-        if over.size:
-            m = int(over[0])
-            raise InputError(
-                f"rows of group {ids[kbad]} are not repeats of one configuration: "
-                f"{MODULE_COLUMNS[m]} spans {hi[m] - lo[m]:.3f} mm (rows {rows[0] + 1}..{i + 1}), "
-                f"more than {L_REPEAT_TOLERANCE_MM:g} mm",
-                file=src, row=int(i) + 1, column=MODULE_COLUMNS[m])
-    raise AssertionError("unreachable")  # pragma: no cover
+    x = mod[rows]
+    span = np.maximum.accumulate(x) - np.minimum.accumulate(x)  # running range (R, 3)
+    r, m = (int(v) for v in np.argwhere(span > L_REPEAT_TOLERANCE_MM)[0])
+    raise InputError(
+        f"rows of group {ids[kbad]} are not repeats of one configuration: "
+        f"{MODULE_COLUMNS[m]} spans {span[r, m]:.3f} mm (rows {rows[0] + 1}..{rows[r] + 1}), "
+        f"more than {L_REPEAT_TOLERANCE_MM:g} mm",
+        file=src, row=int(rows[r]) + 1, column=MODULE_COLUMNS[m])
 
 
 # ----------------------------------------------------------------------------- writing
@@ -616,11 +638,13 @@ def write_dataset(
     run: ArrayLike | None = None,
     reference: ArrayLike | None = None,
     sigma: ArrayLike | None = None,
+    velocities_mm_s: ArrayLike | None = None,
 ) -> None:
     """Write raw rows as a dataset CSV (SPEC §10.2), atomically.
 
     Columns in SPEC order: ``group, L1_mm, L2_mm, L3_mm, p1_*_deg[, p2_*_deg]``,
-    then those of ``repeat, t_s, run, reference, sigma_deg`` that are given.
+    then those of ``repeat, t_s, run, reference, sigma_deg, v1_mm_s..v3_mm_s`` that
+    are given (no velocity columns without ``velocities_mm_s``).
     Numbers get 10 decimals (angles in degrees); NaN angles and sigmas become
     empty cells. The rows are checked like :func:`dataset_from_arrays` (on the
     values as written) before anything is written, so the file always reads back
@@ -630,21 +654,13 @@ def write_dataset(
     ----------
     path : path-like or None
         Output file; None or ``"-"`` writes to standard output.
-    modules_mm, attitudes, group, repeat, t_s, run, reference, sigma
+    modules_mm, attitudes, group, repeat, t_s, run, reference, sigma, velocities_mm_s
         As for :func:`dataset_from_arrays`: shapes (N, 3) mm, (N, P, 3) or
-        (N, 3) rad, and (N,) each; angles and sigma in radians.
+        (N, 3) rad, (N,) each and (N, 3) mm/s; angles and sigma in radians.
     """
     src = "<stdout>" if path is None or str(path) == "-" else str(path)
-    att = np.array(attitudes, dtype=float)
-    if att.ndim == 2 and att.shape[1:] == (3,):
-        att = att[:, None, :]
-    if att.ndim != 3 or att.shape[2] != 3 or att.shape[1] not in (1, 2):
-        raise InputError(f"attitudes must have shape (N, P, 3) with P = 1 or 2, got {att.shape}",
-                         file=src)
+    att, mod = _rows_arrays(attitudes, modules_mm, src)
     n, p = att.shape[:2]
-    mod = np.asarray(modules_mm, dtype=float)
-    if mod.shape != (n, 3):
-        raise InputError(f"modules_mm must have shape ({n}, 3), got {mod.shape}", file=src)
 
     def fmt(values: np.ndarray) -> list[str]:
         return ["" if math.isnan(v) else format_number(float(v)) for v in values]
@@ -679,6 +695,10 @@ def write_dataset(
     if sigma is not None:
         header.append("sigma_deg")
         cols.append(fmt(np.rad2deg(np.asarray(sigma, dtype=float).reshape(-1))))
+    if velocities_mm_s is not None:
+        vel = _velocities(velocities_mm_s, n, src)
+        header.extend(VELOCITY_COLUMNS)
+        cols.extend(fmt(vel[:, m]) for m in range(3))
 
     # Check exactly what the file will contain (rounding to 10 decimals included).
     c = dict(zip(header, cols, strict=True))
@@ -691,6 +711,8 @@ def write_dataset(
         t_s=None if t_s is None else parse(c["t_s"]),
         run=run_, reference=ref,
         sigma=None if sigma is None else np.deg2rad(parse(c["sigma_deg"])),
+        velocities_mm_s=None if velocities_mm_s is None else np.column_stack(
+            [parse(c[v]) for v in VELOCITY_COLUMNS]),
         source=src,
     )
     write_table(path, header, cols)
