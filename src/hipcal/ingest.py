@@ -1,0 +1,824 @@
+"""Raw rig logs to a calibration dataset (``hipcal ingest``; SPEC §7.1, §10.2, §12).
+
+Inputs: the transducer log (CSV ``t_s, L1_mm, L2_mm, L3_mm``, the reference clock)
+and one log per IMU (CSV ``t_s`` and ``qw, qx, qy, qz`` or
+``alpha_deg, beta_deg, gamma_deg``); see :mod:`hipcal.rawlogs` for the timing model
+and a simulator. The steps:
+
+1. **Read and clean** each log: numbers checked cell by cell (file, row, column
+   named); rows out of time order are sorted and exact duplicate rows dropped,
+   with a warning, only when that is unambiguous; two different readings at one
+   time stamp, a log that jumps back in time, a quaternion of non-unit norm or a
+   log too short are errors. q and -q are the same rotation. Gaps (dropped
+   samples) are counted.
+2. **Clock.** The reading of IMU j stamped s is the platform attitude of transducer
+   time s - d_j with d_j = o_j + τ_j: clock offset plus latency. A log shows only
+   that sum, the *apparent shift* d_j, found by fitting the measured angular
+   speed² |ω|² (invariant to the IMU's mount and heading) to the one the
+   transducers imply through the nominal kinematics,
+   θ̇ = (∂L/∂θ)⁻¹ v, ω = B(θ) θ̇ (SPEC §12): a correlation search on a 0.5 ms grid,
+   then a Gauss-Newton fit of (gain, offset, shift) to sub-sample precision.
+   What is removed from the IMU time stamps is the clock offset c_j:
+
+   - ``clock_offset_ms`` given (a sync event, or 0 for one shared clock):
+     c_j as given; the data keep the latency d_j - c_j, which
+     ``calibrate --sensor imu+latency`` estimates from the velocities;
+   - ``latency_ms`` given (datasheet, or an earlier calibration): c_j = d_j - τ_j,
+     the clock offset *found*; the data keep τ_j;
+   - ``align_clocks``: c_j = d_j; the data keep no delay (a later latency
+     estimate is then only the residual of this fit);
+   - none (default): c_j = 0 (the logs share a clock), with a warning when the
+     delay left, d_j, is not a plausible IMU latency (outside 0 … ``max_latency_ms``).
+
+   Removing d_j by default would silently remove the latency with the clock
+   offset; nothing in the logs can tell the two apart.
+3. **Sample times.** Gait mode: ``groups`` equally spaced phases per gait cycle,
+   the cycle's start found by fitting the first harmonic of the transducer log to
+   that of the gait law's nominal-IK commands (so group g is law time g/(groups f)),
+   cycles -> ``repeat``. For each IMU, the sample nearest to each target time
+   (within half a sample period; none is taken across a dropout). Dwell mode
+   (``dwell_s``): every span where all modules rest (|v| <= ``rest_mm_s``) for at
+   least ``dwell_s`` is a group; its IMU samples (away from the span's ends) are
+   the repeats, and no velocities are written.
+4. **Transducers at the IMU time stamps** (not the other way round: the
+   IMU's readings are not resampled): module displacements and velocities by a
+   local quadratic least-squares fit over ``fit_window_s``.
+5. **Outliers and scatter.** Per group and platform, the deviation of each repeat
+   from the repeats' median (after removing what the nominal FK at that repeat's
+   displacements predicts, so that module jitter between cycles is not
+   mistaken for sensor error); a repeat more than ``outlier_k`` robust standard
+   deviations (1.4826 × the MAD pooled over the dataset, at least the floor) off
+   is rejected and reported. ``sigma_deg`` of a group is the pooled standard
+   deviation of its kept repeats, never below ``sigma_floor_deg`` (default
+   0.001°, the paper's best repeatability), and the pooled value over all groups
+   where a group has one repeat.
+
+Two IMUs whose samples fall at the same times share rows; otherwise each IMU's
+samples make their own rows and groups (group g for IMU 1, ``groups`` + g for
+IMU 2), because every attitude of a group must belong to the group's module
+displacements.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from hipcal.csvio import Table, read_table
+from hipcal.data import MODULE_COLUMNS, Dataset, dataset_from_arrays, write_dataset
+from hipcal.errors import InputError
+from hipcal.kinematics import forward_kinematics, ik_jacobians, inverse_kinematics
+from hipcal.machine import default_machine
+from hipcal.model import Model
+from hipcal.motion import gait_attitudes
+from hipcal.rawlogs import EULER_COLUMNS, QUATERNION_COLUMNS
+from hipcal.transforms import body_rates, wrap_angle
+
+__all__ = ["TimeSeries", "ClockEstimate", "Outlier", "MissingRepeat", "IngestResult",
+           "read_transducer_log", "read_imu_log", "local_fit", "apparent_shift", "ingest",
+           "QUATERNION_NORM_TOLERANCE", "SIGMA_FLOOR_DEG"]
+
+#: A quaternion whose norm is farther than this from 1 is refused (not a unit quaternion).
+QUATERNION_NORM_TOLERANCE = 1e-3
+#: Default floor of ``sigma_deg`` (deg): the paper's best repeatability.
+SIGMA_FLOOR_DEG = 0.001
+_MIN_ROWS = 10
+_GAP = 1.5  # an interval over 1.5 sample periods is a gap (dropped samples)
+_MIN_CORRELATION = 0.9
+_DWELL_TRIM_S = 0.05  # dwell ends dropped (settling, IMU latency)
+
+
+# ----------------------------------------------------------------------------- logs
+
+
+@dataclass(frozen=True, eq=False)
+class TimeSeries:
+    """A log as read and cleaned.
+
+    Attributes
+    ----------
+    name : str
+        The file (or table) it came from.
+    t_s : ndarray, shape (N,), s
+        Strictly increasing time stamps (the log's own clock).
+    values : ndarray, shape (N, 3)
+        Module displacements (mm), or attitudes (alpha, beta, gamma) in rad.
+    period_s : float
+        Median sample interval.
+    gaps : tuple of (float, int)
+        (time before the gap, samples missing) for every interval over 1.5 periods.
+    notes : tuple of str
+        What cleaning did (rows sorted, duplicates dropped).
+    """
+
+    name: str
+    t_s: np.ndarray
+    values: np.ndarray
+    period_s: float
+    gaps: tuple[tuple[float, int], ...] = ()
+    notes: tuple[str, ...] = ()
+
+    @property
+    def dropped(self) -> int:
+        """Samples missing in the gaps."""
+        return int(sum(n for _, n in self.gaps))
+
+
+def _table(source: str | Path | Table) -> Table:
+    return source if isinstance(source, Table) else read_table(source)
+
+
+def _clean(name: str, t: np.ndarray, values: np.ndarray, same: float) -> TimeSeries:
+    """Sort, drop exact duplicates, refuse what cannot be sorted out; find gaps.
+
+    ``same`` is the tolerance under which two rows' values are one reading.
+    """
+    notes: list[str] = []
+    rows = np.arange(t.size) + 1  # file rows, for messages
+    t_file = t
+    back = np.flatnonzero(np.diff(t) < 0)
+    if back.size:
+        order = np.argsort(t, kind="stable")
+        t, values, rows = t[order], values[order], rows[order]
+    dup = np.flatnonzero(np.diff(t) == 0)
+    if dup.size:
+        differ = np.abs(values[dup + 1] - values[dup]).max(axis=1) > same
+        if differ.any():
+            i = int(dup[np.argmax(differ)])
+            raise InputError(f"two different readings at t_s = {t[i]:g} s (also row "
+                             f"{rows[i]}); cannot tell which is right", file=name,
+                             row=int(rows[i + 1]), column="t_s")
+        notes.append(f"{name}: dropped {dup.size} duplicate row(s) (same time stamp and "
+                     f"values), first row {rows[dup[0] + 1]}")
+        keep = np.ones(t.size, dtype=bool)
+        keep[dup + 1] = False
+        t, values, rows = t[keep], values[keep], rows[keep]
+    if t.size < _MIN_ROWS:
+        raise InputError(f"log too short: {t.size} rows, at least {_MIN_ROWS} are needed",
+                         file=name)
+    dt = np.diff(t)
+    period = float(np.median(dt))
+    if back.size:
+        if dt.min() < 0.25 * period:
+            i = int(back[0])
+            raise InputError(f"time stamps jump back from {t_file[i]:g} to {t_file[i + 1]:g} s; "
+                             f"sorted, they leave intervals of {dt.min():.3g} s (the period is "
+                             f"{period:.3g} s): the log seems to join two recordings", file=name,
+                             row=i + 2, column="t_s")
+        notes.append(f"{name}: {back.size} row(s) out of time order (first row {back[0] + 2}); "
+                     f"sorted by t_s")
+    big = np.flatnonzero(dt > _GAP * period)
+    gaps = tuple((float(t[i]), int(round(dt[i] / period)) - 1) for i in big)
+    return TimeSeries(name, t, values, period, gaps, tuple(notes))
+
+
+def read_transducer_log(source: str | Path | Table) -> TimeSeries:
+    """Read a transducer log (CSV ``t_s, L1_mm, L2_mm, L3_mm``; other columns ignored)."""
+    table = _table(source)
+    table.require(("t_s", *MODULE_COLUMNS))
+    t = table.column("t_s")
+    values = np.column_stack([table.column(c) for c in MODULE_COLUMNS])
+    return _clean(table.path, t, values, 0.0)
+
+
+def read_imu_log(source: str | Path | Table) -> TimeSeries:
+    """Read an IMU log: ``t_s`` and a unit quaternion ``qw, qx, qy, qz`` (either sign) or
+    Euler angles ``alpha_deg, beta_deg, gamma_deg`` (SPEC §2); values returned as Euler
+    angles in rad."""
+    table = _table(source)
+    table.require(("t_s",))
+    has_q = [c for c in QUATERNION_COLUMNS if table.has(c)]
+    has_e = [c for c in EULER_COLUMNS if table.has(c)]
+    if has_q and has_e:
+        raise InputError("both quaternion and Euler-angle columns; give one set",
+                         file=table.path)
+    cols = QUATERNION_COLUMNS if has_q else EULER_COLUMNS
+    if not has_q and not has_e:
+        raise InputError(f"missing attitude columns: need {', '.join(QUATERNION_COLUMNS)} or "
+                         f"{', '.join(EULER_COLUMNS)}; the header has {', '.join(table.header)}",
+                         file=table.path)
+    table.require(cols)
+    t = table.column("t_s")
+    v = np.column_stack([table.column(c) for c in cols])
+    if has_q:
+        norm = np.linalg.norm(v, axis=1)
+        bad = np.abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise InputError(f"quaternion norm {norm[i]:.6g}, expected 1 (a unit quaternion "
+                             f"w, x, y, z)", file=table.path, row=i + 1, column="qw")
+        # q and -q are one rotation: scipy's Euler angles do not depend on the sign.
+        att = Rotation.from_quat(v[:, [1, 2, 3, 0]]).as_euler("ZYX")[:, ::-1]
+    else:
+        att = wrap_angle(np.deg2rad(v))
+    return _clean(table.path, t, att, 1e-9)
+
+
+# ----------------------------------------------------------------------------- fitting
+
+
+def local_fit(t: np.ndarray, y: np.ndarray, q: np.ndarray, half_width_s: float, *,
+              period_s: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Value and rate of samples ``y`` at query times ``q`` by local quadratic least squares.
+
+    Parameters
+    ----------
+    t : ndarray, shape (N,)
+        Increasing sample times, s.
+    y : ndarray, shape (N, C)
+        Samples.
+    q : ndarray, shape (Q,)
+        Query times, s.
+    half_width_s : float
+        The fit uses the samples within ``half_width_s`` of the query time.
+    period_s : float, optional
+        Sample period (default the median interval): a window with fewer than half
+        the samples it should hold (a long gap) is refused.
+
+    Returns
+    -------
+    value, rate : ndarray, shape (Q, C)
+        Fitted value and first derivative (per s); NaN where refused.
+    ok : ndarray of bool, shape (Q,)
+        The window lies inside the samples, holds at least two samples on each
+        side of the query time and half the samples it should.
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    q = np.atleast_1d(np.asarray(q, dtype=float))
+    h = float(half_width_s)
+    period = float(np.median(np.diff(t))) if period_s is None else period_s
+    lo = np.searchsorted(t, q - h, "left")
+    hi = np.searchsorted(t, q + h, "right")
+    width = int((hi - lo).max()) if q.size else 0
+    idx = lo[:, None] + np.arange(width)[None, :]
+    use = idx < hi[:, None]
+    idx = np.minimum(idx, t.size - 1)
+    x = np.where(use, (t[idx] - q[:, None]) / h, 0.0)  # (Q, W), scaled to [-1, 1]
+    ok = ((q - h >= t[0]) & (q + h <= t[-1]) & ((use & (x < 0)).sum(1) >= 2)
+          & ((use & (x > 0)).sum(1) >= 2) & (use.sum(1) >= 0.5 * (2 * h / period)))
+    value = np.full((q.size, y.shape[1]), np.nan)
+    rate = value.copy()
+    if ok.any():
+        xo, uo, io = x[ok], use[ok], idx[ok]
+        v = np.stack([np.ones_like(xo), xo, xo * xo], axis=-1)  # (Q', W, 3)
+        vw = v * uo[..., None]
+        coef = np.linalg.solve(np.einsum("qwa,qwb->qab", vw, v),
+                               np.einsum("qwa,qwc->qac", vw, y[io]))  # (Q', 3, C)
+        value[ok], rate[ok] = coef[:, 0], coef[:, 1] / h
+    return value, rate, ok
+
+
+def _speed2(att: np.ndarray, rate: np.ndarray) -> np.ndarray:
+    """|ω|² of Euler attitudes (M, 3) and rates (M, 3): ω = B(θ) θ̇, body axes (SPEC §12)."""
+    w = np.einsum("mab,mb->ma", body_rates(att), rate)
+    return np.einsum("ma,ma->m", w, w)
+
+
+def _implied_speed2(model: Model, tr: TimeSeries, platform: int, half_width_s: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """|ω|² of ``platform`` that the transducers imply (nominal kinematics), at the
+    transducer times where it can be fitted: (times (M,), |ω|² (M,))."""
+    pos, vel, ok = local_fit(tr.t_s, tr.values, tr.t_s, half_width_s, period_s=tr.period_s)
+    t = tr.t_s[ok]
+    fk = forward_kinematics(model.machine, model.errors, pos[ok], platform=platform)
+    good = fk.status == 0
+    _, dl_dtheta, _ = ik_jacobians(model.machine, model.errors, fk.attitudes[good],
+                                   platform=platform)
+    rate = np.linalg.solve(dl_dtheta, vel[ok][good][..., None])[..., 0]
+    return t[good], _speed2(fk.attitudes[good], rate)
+
+
+def _measured_speed2(imu: TimeSeries) -> tuple[np.ndarray, np.ndarray]:
+    """|ω|² the IMU log shows, at its samples: (times (M,), |ω|² (M,))."""
+    half = max(0.015, 3.5 * imu.period_s)
+    att, rate, ok = local_fit(imu.t_s, np.unwrap(imu.values, axis=0), imu.t_s, half,
+                              period_s=imu.period_s)
+    return imu.t_s[ok], _speed2(att[ok], rate[ok])
+
+
+def apparent_shift(model: Model, tr: TimeSeries, imu: TimeSeries, platform: int, *,
+                   center_s: float = 0.0, search_s: float = 0.1, half_width_s: float = 0.01
+                   ) -> tuple[float, float, float]:
+    """Apparent shift d (s) of an IMU log behind the transducer log: reading at stamp s is
+    the attitude of transducer time s - d (d = clock offset + latency, SPEC §12).
+
+    Searches ``center_s ± search_s`` on a 0.5 ms grid for the best correlation of
+    the measured |ω|² with the transducer-implied |ω|², then fits gain, offset and
+    d by Gauss-Newton. Returns (d, formal std of d, correlation); d is NaN when
+    there is too little motion or no clear peak (correlation below 0.9 or at the
+    end of the search range).
+    """
+    tb, b = _implied_speed2(model, tr, platform, half_width_s)
+    ta, a = _measured_speed2(imu)
+    nan = (math.nan, math.nan, math.nan)
+    if tb.size < _MIN_ROWS or ta.size < _MIN_ROWS or np.ptp(b) < 1e-6:
+        return nan
+    inside = (ta - center_s - search_s >= tb[0]) & (ta - center_s + search_s <= tb[-1])
+    ta, a = ta[inside], a[inside]
+    if ta.size < _MIN_ROWS:
+        return nan
+    grid = center_s + np.arange(-search_s, search_s + 1e-12, 5e-4)
+    bb = np.interp(ta[None, :] - grid[:, None], tb, b)  # (G, M)
+    am = a - a.mean()
+    bm = bb - bb.mean(axis=1, keepdims=True)
+    rho = (bm @ am) / np.sqrt((bm * bm).sum(axis=1) * (am @ am) + 1e-300)
+    k = int(np.argmax(rho))
+    if rho[k] < _MIN_CORRELATION or k in (0, grid.size - 1):
+        return (math.nan, math.nan, float(rho[k]))
+    den = rho[k - 1] - 2 * rho[k] + rho[k + 1]
+    d = grid[k] + (0.5 * (rho[k - 1] - rho[k + 1]) / den * 5e-4 if den < 0 else 0.0)
+    db = np.gradient(b, tb)
+    gain, off = float(np.std(a) / np.std(bb[k])), 0.0
+    use = np.ones(ta.size, dtype=bool)
+    for it in range(12):  # a ≈ gain b(s - d) + off, Gauss-Newton
+        bi = np.interp(ta - d, tb, b)
+        r = a - gain * bi - off
+        if it == 6:  # one robust pass: spikes (an outlier's neighbourhood) left out
+            use = np.abs(r) <= 5 * 1.4826 * np.median(np.abs(r)) + 1e-12
+        jac = np.column_stack([bi, np.ones_like(bi), -gain * np.interp(ta - d, tb, db)])
+        step, *_ = np.linalg.lstsq(jac[use], r[use], rcond=None)
+        gain, off, d = gain + step[0], off + step[1], d + step[2]
+    r = (a - gain * np.interp(ta - d, tb, b) - off)[use]
+    cov = np.linalg.inv(jac[use].T @ jac[use]) * (r @ r) / max(r.size - 3, 1)
+    return float(d), float(math.sqrt(cov[2, 2])), float(rho[k])
+
+
+def _law_start(model: Model, tr: TimeSeries, law: str, f: float
+               ) -> tuple[float, float]:
+    """Transducer time (in the first cycle of the log) at which the gait law's time is 0,
+    from the first harmonic, and the RMS (mm) of the log about the law's commands."""
+    phase = np.arange(1000) / 1000.0
+    cmd = inverse_kinematics(model.machine, None, gait_attitudes(phase / f, law, f))
+    cmd.raise_on_failure("gait law pose")
+    law_c = (cmd.modules * np.exp(-2j * np.pi * phase)[:, None]).mean(axis=0)
+    n_cyc = int(math.floor((tr.t_s[-1] - tr.t_s[0]) * f + 1e-9))
+    t0 = tr.t_s[0]
+    use = tr.t_s <= t0 + n_cyc / f
+    t, y = tr.t_s[use], tr.values[use]
+    z = y * np.exp(-2j * np.pi * f * t)[:, None]
+    log_c = (0.5 * (z[1:] + z[:-1]) * np.diff(t)[:, None]).sum(axis=0) * f / n_cyc  # trapezoid
+    start = -np.angle(np.sum(log_c * np.conj(law_c))) / (2 * np.pi * f)
+    start = t0 + (start - t0) % (1.0 / f)
+    ph = ((tr.t_s - start) * f) % 1.0
+    pred = np.column_stack([np.interp(ph, phase, cmd.modules[:, m], period=1.0)
+                            for m in range(3)])
+    return float(start), float(np.sqrt(np.mean((pred - tr.values) ** 2)))
+
+
+# ----------------------------------------------------------------------------- results
+
+
+@dataclass(frozen=True)
+class ClockEstimate:
+    """Timing of one IMU log against the transducer log (ms; see the module docstring).
+
+    Attributes
+    ----------
+    platform : int
+    apparent_shift_ms, apparent_shift_std_ms : float
+        d = clock offset + latency, from the |ω|² fit, and its formal std (NaN
+        when not found).
+    correlation : float
+        Peak correlation of the fit (1 = identical shapes).
+    offset_ms : float
+        The clock offset removed from the IMU's time stamps.
+    latency_ms : float
+        The delay left in the data, d - offset (what ``imu+latency`` should find).
+    method : str
+        How ``offset_ms`` was obtained.
+    """
+
+    platform: int
+    apparent_shift_ms: float
+    apparent_shift_std_ms: float
+    correlation: float
+    offset_ms: float
+    latency_ms: float
+    method: str
+
+
+@dataclass(frozen=True)
+class Outlier:
+    """A repeat rejected from a group: its attitude of ``platform`` left out."""
+
+    group: int
+    repeat: int
+    platform: int
+    t_s: float
+    deviation_deg: float
+    threshold_deg: float
+
+
+@dataclass(frozen=True)
+class MissingRepeat:
+    """A (group, repeat) with no usable sample of ``platform``, and why."""
+
+    group: int
+    repeat: int
+    platform: int
+    reason: str
+
+
+@dataclass(frozen=True, eq=False)
+class IngestResult:
+    """What :func:`ingest` found.
+
+    Attributes
+    ----------
+    rows : dict
+        Keyword arguments of :func:`hipcal.data.write_dataset` and
+        :func:`hipcal.data.dataset_from_arrays`: ``modules_mm`` (N, 3),
+        ``attitudes`` (N, P, 3) rad, ``group``, ``repeat``, ``t_s`` (transducer
+        clock), ``run``, ``sigma`` (rad) and ``velocities_mm_s`` (N, 3) (absent in
+        dwell mode).
+    clocks : tuple of ClockEstimate
+    logs : tuple of TimeSeries
+        The transducer log, then the IMU logs, as cleaned (gaps = dropped samples).
+    outliers : tuple of Outlier
+    missing : tuple of MissingRepeat
+    warnings : tuple of str
+    settings : dict
+        Mode, law, frequency, groups, cycle start, windows, floors, thresholds.
+    """
+
+    rows: dict
+    clocks: tuple[ClockEstimate, ...]
+    logs: tuple[TimeSeries, ...]
+    outliers: tuple[Outlier, ...]
+    missing: tuple[MissingRepeat, ...]
+    warnings: tuple[str, ...]
+    settings: dict = field(default_factory=dict)
+
+    def dataset(self, source: str = "<ingest>") -> Dataset:
+        """The rows grouped and averaged."""
+        return dataset_from_arrays(**self.rows, source=source)
+
+    def write(self, path: str | Path | None) -> None:
+        """Write the dataset CSV (SPEC §10.2); None or ``"-"`` is standard output."""
+        write_dataset(path, **self.rows)
+
+    def summary(self) -> list[str]:
+        """One line per finding, for printing."""
+        out = [f"{self.rows['group'].size} rows in {np.unique(self.rows['group']).size} groups"
+               f" ({self.settings.get('mode')} mode)"]
+        for log in self.logs:
+            out.append(f"{log.name}: {log.t_s.size} samples, period "
+                       f"{log.period_s * 1e3:.3g} ms, {log.dropped} dropped in "
+                       f"{len(log.gaps)} gap(s)")
+        for c in self.clocks:
+            out.append(f"IMU {c.platform}: apparent shift {c.apparent_shift_ms:.3f} ± "
+                       f"{c.apparent_shift_std_ms:.3f} ms (correlation {c.correlation:.4f}); "
+                       f"clock offset removed {c.offset_ms:.3f} ms ({c.method}); latency left "
+                       f"in the data {c.latency_ms:.3f} ms")
+        out += [f"outlier rejected: group {o.group} repeat {o.repeat} platform {o.platform} "
+                f"(t = {o.t_s:.4f} s) off by {o.deviation_deg:.4f} deg > "
+                f"{o.threshold_deg:.4f} deg" for o in self.outliers]
+        if self.missing:
+            out.append(f"{len(self.missing)} repeat(s) without a usable sample: " + "; ".join(
+                f"group {m.group} repeat {m.repeat} platform {m.platform}: {m.reason}"
+                for m in self.missing[:5]) + ("; …" if len(self.missing) > 5 else ""))
+        return out + [f"warning: {w}" for w in self.warnings]
+
+
+# ----------------------------------------------------------------------------- ingest
+
+
+def _per_imu(value: float | Mapping[int, float] | None, platforms: list[int],
+             name: str) -> dict[int, float] | None:
+    if value is None:
+        return None
+    if isinstance(value, Mapping):
+        missing = [j for j in platforms if j not in value]
+        if missing:
+            raise InputError(f"{name}: no value for IMU {missing[0]}")
+        out = {j: value[j] for j in platforms}
+    else:
+        out = {j: value for j in platforms}
+    for j, v in out.items():
+        try:
+            out[j] = float(v)
+        except (TypeError, ValueError):
+            raise InputError(f"{name} of IMU {j} must be a number, got {v!r}") from None
+        if not math.isfinite(out[j]):
+            raise InputError(f"{name} of IMU {j} must be finite, got {v!r}")
+    return out
+
+
+def _option(v: float, name: str, *, positive: bool = True) -> float:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number, got {v!r}") from None
+    if not math.isfinite(f) or (f <= 0 if positive else f < 0):
+        raise InputError(f"{name} must be {'> 0' if positive else '>= 0'}, got {v!r}")
+    return f
+
+
+def _clocks(model: Model, tr: TimeSeries, imus: dict[int, TimeSeries], given: dict | None,
+            latency: dict | None, align: bool, search_s: float, half_width_s: float,
+            max_latency_ms: float, warnings: list[str]) -> dict[int, ClockEstimate]:
+    out = {}
+    for j, imu in imus.items():
+        center = (given[j] / 1e3 if given else latency[j] / 1e3 if latency else 0.0)
+        d, sd, rho = apparent_shift(model, tr, imu, j, center_s=center, search_s=search_s,
+                                    half_width_s=half_width_s)
+        d_ms, sd_ms = d * 1e3, sd * 1e3
+        if given is not None:
+            off, method = given[j], "given"
+        elif math.isnan(d):
+            off, method = 0.0, "assumed 0: the apparent shift was not found"
+            warnings.append(f"IMU {j}: no clear correlation with the transducers (peak "
+                            f"{rho:.3f}); clocks assumed synchronised")
+        elif latency is not None:
+            off, method = d_ms - latency[j], f"apparent shift - declared latency {latency[j]:g} ms"
+        elif align:
+            off, method = d_ms, "aligned to the apparent shift (latency removed with it)"
+        else:
+            off, method = 0.0, "assumed 0 (one clock)"
+        left = d_ms - off
+        if not math.isnan(left) and not (-0.5 <= left <= max_latency_ms):
+            warnings.append(
+                f"IMU {j}: the delay left in the data, {left:.2f} ms, is not a plausible IMU "
+                f"latency (0…{max_latency_ms:g} ms): the clocks are probably offset; give "
+                f"the clock offset (a sync event) or the latency, or align the clocks")
+        out[j] = ClockEstimate(j, d_ms, sd_ms, rho, off, left, method)
+    return out
+
+
+def _pick(imu: TimeSeries, offset_s: float, targets: np.ndarray) -> np.ndarray:
+    """Index of the IMU sample nearest each target time (transducer clock), -1 if none
+    within half a sample period."""
+    u = imu.t_s - offset_s
+    i = np.clip(np.searchsorted(u, targets), 1, u.size - 1)
+    i = np.where(np.abs(u[i - 1] - targets) <= np.abs(u[i] - targets), i - 1, i)
+    return np.where(np.abs(u[i] - targets) <= 0.5 * imu.period_s * (1 + 1e-6), i, -1)
+
+
+def _dwells(tr: TimeSeries, half: float, rest: float, dwell_s: float) -> list[tuple[float, float]]:
+    """(start, end) transducer times of the spans where every module rests for >= dwell_s."""
+    _, vel, ok = local_fit(tr.t_s, tr.values, tr.t_s, half, period_s=tr.period_s)
+    still = ok & (np.abs(np.nan_to_num(vel, nan=np.inf)) <= rest).all(axis=1)
+    edges = np.diff(np.concatenate([[0], still.astype(int), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    return [(float(tr.t_s[a]), float(tr.t_s[b])) for a, b in zip(starts, ends, strict=True)
+            if tr.t_s[b] - tr.t_s[a] >= dwell_s]
+
+
+def ingest(
+    transducer_log: str | Path | Table,
+    imu_logs: Mapping[int, str | Path | Table],
+    *,
+    model: Model | None = None,
+    law: str | None = "iso14242-paper",
+    frequency_hz: float = 1.0,
+    groups: int = 10,
+    dwell_s: float | None = None,
+    clock_offset_ms: float | Mapping[int, float] | None = None,
+    latency_ms: float | Mapping[int, float] | None = None,
+    align_clocks: bool = False,
+    run: int = 1,
+    fit_window_s: float = 0.02,
+    rest_mm_s: float = 0.5,
+    sigma_floor_deg: float = SIGMA_FLOOR_DEG,
+    outlier_k: float = 6.0,
+    search_ms: float = 100.0,
+    max_latency_ms: float = 20.0,
+) -> IngestResult:
+    """Turn the rig's raw logs into dataset rows (module docstring for the method).
+
+    Parameters
+    ----------
+    transducer_log : path or Table
+        CSV ``t_s, L1_mm, L2_mm, L3_mm``; its clock is the dataset's ``t_s``.
+    imu_logs : mapping platform -> path or Table
+        One IMU log per instrumented platform (1 and/or 2).
+    model : Model, optional
+        Kinematics for the implied rates, the outlier test and the law's commands
+        (default: the nominal default machine).
+    law : str or None
+        Gait law whose phase 0 starts the cycles; None starts them at the first
+        transducer sample.
+    frequency_hz, groups : float, int
+        Gait frequency and sample times per cycle (gait mode).
+    dwell_s : float, optional
+        Dwell mode: minimum rest time, s; ``law``, ``frequency_hz`` and ``groups``
+        are then not used.
+    clock_offset_ms, latency_ms : float or mapping platform -> float, optional
+        The clock offset o (IMU clock minus transducer clock) or the latency τ of
+        each IMU, ms; at most one of them (and not with ``align_clocks``).
+    align_clocks : bool
+        Remove the whole apparent shift.
+    run : int
+        Run number written to every row (a session; SPEC §7.7).
+    fit_window_s : float
+        Width of the local fit of the transducers (s), centred on the IMU stamp.
+    rest_mm_s : float
+        Dwell mode: a module is at rest below this speed.
+    sigma_floor_deg, outlier_k : float
+        Floor of ``sigma_deg``; rejection threshold in robust standard deviations.
+    search_ms, max_latency_ms : float
+        Search half-range of the apparent shift around the given offset (or
+        latency, or 0); the largest delay left in the data without a warning.
+
+    Raises
+    ------
+    InputError
+        An unusable log (see the module docstring), a missing IMU log, bad
+        options, or no usable sample at all.
+    """
+    model = model or Model.nominal(default_machine())
+    P = model.machine.n_platforms
+    if not isinstance(imu_logs, Mapping) or not imu_logs:
+        raise InputError("no IMU log given (one per instrumented platform)")
+    plats = sorted(imu_logs)
+    for j in plats:
+        if j not in range(1, P + 1):
+            raise InputError(f"IMU log for platform {j!r}: the machine has platforms 1..{P}")
+    if sum(x is not None and x is not False for x in (clock_offset_ms, latency_ms,
+                                                       align_clocks or None)) > 1:
+        raise InputError("give at most one of the clock offset, the latency and align_clocks")
+    given = _per_imu(clock_offset_ms, plats, "clock offset (ms)")
+    lat = _per_imu(latency_ms, plats, "latency (ms)")
+    half = 0.5 * _option(fit_window_s, "fit window (s)")
+    floor = math.radians(_option(sigma_floor_deg, "sigma floor (deg)"))
+    k_out = _option(outlier_k, "outlier threshold")
+    if int(run) != run:
+        raise InputError(f"run must be an integer, got {run!r}")
+    gait = dwell_s is None
+    if gait:
+        f = _option(frequency_hz, "frequency (Hz)")
+        if int(groups) != groups or groups < 1:
+            raise InputError(f"groups must be a positive integer, got {groups!r}")
+    else:
+        dwell = _option(dwell_s, "dwell time (s)")
+        rest = _option(rest_mm_s, "rest speed (mm/s)")
+
+    tr = read_transducer_log(transducer_log)
+    imus = {j: read_imu_log(imu_logs[j]) for j in plats}
+    warnings = [n for log in (tr, *imus.values()) for n in log.notes]
+    clocks = _clocks(model, tr, imus, given, lat, align_clocks, _option(search_ms, "search (ms)")
+                     / 1e3, half, _option(max_latency_ms, "max latency (ms)"), warnings)
+    settings: dict = {"mode": "gait" if gait else "dwell", "fit_window_s": 2 * half,
+                      "sigma_floor_deg": math.degrees(floor), "outlier_k": k_out, "run": int(run)}
+
+    # --- target times (transducer clock) per (group, cycle)
+    if gait:
+        span = tr.t_s[-1] - tr.t_s[0]
+        if span * f < 1.0 - 1e-9:
+            raise InputError(f"log too short: covers {span:.3g} s, one gait cycle "
+                             f"({1 / f:g} s) is needed", file=tr.name)
+        start, rms = (tr.t_s[0], math.nan) if law is None else _law_start(model, tr, law, f)
+        if law is not None and rms > 1.0:
+            warnings.append(f"the transducer log does not follow the {law} law at {f:g} Hz "
+                            f"(RMS {rms:.3g} mm from its commands): check law and frequency")
+        k = np.arange(-1, int(math.ceil(span * f)) + 1)
+        g = np.arange(groups)
+        tt = start + (k[:, None] + g[None, :] / groups) / f  # (cycles, groups)
+        inside = (tt - half >= tr.t_s[0]) & (tt + half <= tr.t_s[-1])
+        first = int(np.flatnonzero(inside.any(axis=1))[0])
+        cyc, grp = np.nonzero(inside)
+        targets = [(int(gg) + 1, int(c - first) + 1, float(tt[c, gg]))
+                   for c, gg in zip(cyc, grp, strict=True)]
+        settings.update(law=law, frequency_hz=f, groups=int(groups), cycle_start_s=start,
+                        law_rms_mm=rms, cycles=int(cyc.max() - first + 1))
+    else:
+        spans = _dwells(tr, half, rest, dwell)
+        if not spans:
+            raise InputError(f"no dwell: the modules never rest (|v| <= {rest:g} mm/s) for "
+                             f"{dwell:g} s", file=tr.name)
+        settings.update(dwell_s=dwell, rest_mm_s=rest, dwells=[list(s) for s in spans])
+
+    # --- rows: IMU samples at the targets, transducers fitted at their stamps
+    per: list[dict] = []  # one entry per (IMU, sample): platform, group, repeat, t, attitude
+    missing: list[MissingRepeat] = []
+    for j, imu in imus.items():
+        off = clocks[j].offset_ms / 1e3
+        if gait:
+            tgt = np.array([t for _, _, t in targets])
+            idx = _pick(imu, off, tgt)
+            outside = (tgt < imu.t_s[0] - off) | (tgt > imu.t_s[-1] - off)
+            for (gg, rr, _), i, out in zip(targets, idx, outside, strict=True):
+                if i < 0:
+                    missing.append(MissingRepeat(gg, rr, j, "outside the IMU log" if out else
+                                                 "no IMU sample within half a period (dropped)"))
+                else:
+                    per.append({"p": j, "g": gg, "r": rr, "i": int(i)})
+        else:
+            u = imu.t_s - off
+            for gg, (a, b) in enumerate(spans, start=1):
+                sel = np.flatnonzero((u >= a + half + _DWELL_TRIM_S)
+                                     & (u <= b - half - _DWELL_TRIM_S))
+                per += [{"p": j, "g": gg, "r": n + 1, "i": int(i)} for n, i in enumerate(sel)]
+    if not per:
+        raise InputError("no usable IMU sample at the sample times", file=tr.name)
+    t_row = np.array([imus[e["p"]].t_s[e["i"]] - clocks[e["p"]].offset_ms / 1e3 for e in per])
+    pos, vel, ok = local_fit(tr.t_s, tr.values, t_row, half, period_s=tr.period_s)
+    for e, good in zip(per, ok, strict=True):
+        if not good:
+            missing.append(MissingRepeat(e["g"], e["r"], e["p"], "transducer gap around the "
+                                                                 "sample time"))
+    per = [e for e, good in zip(per, ok, strict=True) if good]
+    t_row, pos, vel = t_row[ok], pos[ok], vel[ok]
+    if not per:
+        raise InputError("no IMU sample with transducer data around it", file=tr.name)
+    att = np.array([imus[e["p"]].values[e["i"]] for e in per])
+    plat = np.array([e["p"] for e in per])
+    grp = np.array([e["g"] for e in per])
+    rep = np.array([e["r"] for e in per])
+    # Rows of different IMUs merge only at identical times (then one row carries both).
+    shared = len(plats) == 2 and _shared(t_row, plat, grp, rep)
+    if len(plats) == 2 and not shared:
+        ngroups = int(groups) if gait else len(spans)
+        grp = np.where(plat == plats[1], grp + ngroups, grp)
+        missing = [MissingRepeat(m.group + ngroups, m.repeat, m.platform, m.reason)
+                   if m.platform == plats[1] else m for m in missing]
+        settings["platform_groups"] = {str(plats[0]): [1, ngroups],
+                                       str(plats[1]): [ngroups + 1, 2 * ngroups]}
+    # --- outliers and scatter on the deviation from the nominal FK at each row
+    dev = np.empty_like(att)
+    for j in plats:
+        m = plat == j
+        fk = forward_kinematics(model.machine, model.errors, pos[m], platform=j)
+        dev[m] = wrap_angle(att[m] - np.nan_to_num(fk.attitudes))
+    keep, outliers, sig = _scatter(dev, plat, grp, rep, t_row, floor, k_out)
+    rows = _rows(per, shared, plats, P, att, pos, vel, t_row, grp, rep, keep, sig, run, gait)
+    warnings += [f"group {o.group}: repeat {o.repeat} of platform {o.platform} rejected as an "
+                 f"outlier ({o.deviation_deg:.3g} deg off)" for o in outliers]
+    return IngestResult(rows, tuple(clocks[j] for j in plats), (tr, *imus.values()),
+                        tuple(outliers), tuple(missing), tuple(warnings), settings)
+
+
+def _shared(t: np.ndarray, plat: np.ndarray, grp: np.ndarray, rep: np.ndarray) -> bool:
+    """Whether the two IMUs' samples fall at the same times wherever both have one."""
+    a = {(g, r): x for g, r, x, p in zip(grp, rep, t, plat, strict=True) if p == plat.min()}
+    both = [(a[(g, r)], x) for g, r, x, p in zip(grp, rep, t, plat, strict=True)
+            if p != plat.min() and (g, r) in a]
+    return bool(both) and max(abs(x - y) for x, y in both) < 1e-6
+
+
+def _scatter(dev: np.ndarray, plat: np.ndarray, grp: np.ndarray, rep: np.ndarray,
+             t: np.ndarray, floor: float, k_out: float
+             ) -> tuple[np.ndarray, list[Outlier], dict[int, float]]:
+    """Outlier rejection (median/MAD) and the repeat scatter per group (rad)."""
+    keys = sorted(set(zip(grp.tolist(), plat.tolist(), strict=True)))
+    med = np.zeros_like(dev)
+    for g, p in keys:
+        m = (grp == g) & (plat == p)
+        med[m] = np.median(dev[m], axis=0)
+    counts = {key: int(((grp == key[0]) & (plat == key[1])).sum()) for key in keys}
+    n3 = np.array([counts[(g, p)] >= 3 for g, p in zip(grp, plat, strict=True)])
+    resid = np.abs(dev - med)
+    robust = 1.4826 * float(np.median(resid[n3])) if n3.any() else 0.0
+    thr = k_out * max(robust, floor)
+    worst = resid.max(axis=1)
+    bad = n3 & (worst > thr)
+    outliers = [Outlier(int(grp[i]), int(rep[i]), int(plat[i]), float(t[i]),
+                        math.degrees(worst[i]), math.degrees(thr)) for i in np.flatnonzero(bad)]
+    keep = ~bad
+    ss: dict[int, float] = {}
+    dof: dict[int, int] = {}
+    for g, p in keys:
+        m = (grp == g) & (plat == p) & keep
+        if m.sum() >= 2:
+            d = dev[m] - dev[m].mean(axis=0)
+            ss[g] = ss.get(g, 0.0) + float((d * d).sum())
+            dof[g] = dof.get(g, 0) + 3 * (int(m.sum()) - 1)
+    pooled = math.sqrt(sum(ss.values()) / sum(dof.values())) if dof else floor
+    sig = {int(g): max(math.sqrt(ss[g] / dof[g]) if dof.get(g) else pooled, floor)
+           for g in set(grp.tolist())}
+    return keep, outliers, sig
+
+
+def _rows(per: list[dict], shared: bool, plats: list[int], P: int, att: np.ndarray,
+          pos: np.ndarray, vel: np.ndarray, t: np.ndarray, grp: np.ndarray, rep: np.ndarray,
+          keep: np.ndarray, sig: dict[int, float], run: int, gait: bool) -> dict:
+    """Dataset rows (write_dataset keywords) from the per-IMU samples."""
+    if shared:
+        key = {}
+        for n, (g, r) in enumerate(zip(grp.tolist(), rep.tolist(), strict=True)):
+            key.setdefault((g, r), []).append(n)
+        order = sorted(key, key=lambda k: (k[1], k[0]))
+        src = [key[k] for k in order]
+    else:
+        src = [[n] for n in np.lexsort((grp, rep))]
+    n_rows = len(src)
+    out_att = np.full((n_rows, P, 3), np.nan)
+    first = np.array([s[0] for s in src])
+    for r, s in enumerate(src):
+        for n in s:
+            if keep[n]:
+                out_att[r, per[n]["p"] - 1] = att[n]
+    has = ~np.isnan(out_att).all(axis=(1, 2))
+    first = first[has]
+    rows = {"modules_mm": pos[first], "attitudes": out_att[has], "group": grp[first],
+            "repeat": rep[first], "t_s": t[first], "run": np.full(first.size, int(run)),
+            "sigma": np.array([sig[int(g)] for g in grp[first]])}
+    if gait:
+        rows["velocities_mm_s"] = vel[first]
+    return rows
