@@ -21,6 +21,8 @@ from hipcal.rawlogs import (
     RAW_EXAMPLE,
     raw_example,
     raw_example_path,
+    read_imu_log,
+    read_transducer_log,
     simulate_raw_logs,
     write_raw_example,
     write_raw_logs,
@@ -170,3 +172,25 @@ def test_one_platform_and_callable_law(tmp_path: Path) -> None:
 def test_option_errors(kwargs: dict, pattern: str) -> None:
     with pytest.raises(InputError, match=pattern):
         simulate_raw_logs(M, ErrorParameters.zeros(2), **{"cycles": 0.2, **kwargs})
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+def test_read_logs_back(tmp_path: Path) -> None:
+    kw = dict(cycles=0.5, imu_rate_hz=100.0, noise_deg=0.0, heading_deg=170.0,
+              dropped={"transducers": [100, 101], 1: [7]}, sign_flips={1: 0.5})
+    raw = simulate_raw_logs(M, ErrorParameters.zeros(2), imu_format="quaternion", **kw)
+    raw_e = simulate_raw_logs(M, ErrorParameters.zeros(2), imu_format="euler", **kw)
+    (tmp_path / "q").mkdir()
+    (tmp_path / "e").mkdir()
+    paths, paths_e = write_raw_logs(raw, tmp_path / "q"), write_raw_logs(raw_e, tmp_path / "e")
+    tr = read_transducer_log(paths["transducers"])
+    np.testing.assert_allclose(tr.values, raw.modules_mm, atol=5e-7)
+    assert tr.period_s == pytest.approx(0.001) and tr.gaps == ((0.099, 2),) and tr.dropped == 2
+    q, e = read_imu_log(paths["1"]), read_imu_log(read_table(paths_e["1"]))
+    assert q.gaps == ((0.06, 1),) and q.notes == () and q.period_s == pytest.approx(0.01)
+    # gamma near 180 deg (heading 170): compare rotations, not angles
+    for log in (q, e):
+        assert np.linalg.norm(rotation_log(log.values, raw.imus[1].attitudes), axis=1).max() \
+            < 1e-8

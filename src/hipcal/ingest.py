@@ -1,62 +1,40 @@
 """Raw rig logs to a calibration dataset (``hipcal ingest``; SPEC §7.1, §10.2, §12).
 
-Inputs: the transducer log (CSV ``t_s, L1_mm, L2_mm, L3_mm``, the reference clock)
-and one log per IMU (CSV ``t_s`` and ``qw, qx, qy, qz`` or
-``alpha_deg, beta_deg, gamma_deg``); see :mod:`hipcal.rawlogs` for the timing model
-and a simulator. The steps:
+Inputs: the transducer log (the reference clock) and one log per IMU, read and
+cleaned by :mod:`hipcal.rawlogs` (which also has the timing model and a
+simulator); docs/ingest.md has the formats and the method at length. The steps:
 
-1. **Read and clean** each log: numbers checked cell by cell (file, row, column
-   named); rows out of time order are sorted and exact duplicate rows dropped,
-   with a warning, only when that is unambiguous; two different readings at one
-   time stamp, a log that jumps back in time, a quaternion of non-unit norm or a
-   log too short are errors. q and -q are the same rotation. Gaps (dropped
-   samples) are counted.
-2. **Clock.** The reading of IMU j stamped s is the platform attitude of transducer
-   time s - d_j with d_j = o_j + τ_j: clock offset plus latency. A log shows only
-   that sum, the *apparent shift* d_j, found by fitting the measured angular
-   speed² |ω|² (invariant to the IMU's mount and heading) to the one the
-   transducers imply through the nominal kinematics,
-   θ̇ = (∂L/∂θ)⁻¹ v, ω = B(θ) θ̇ (SPEC §12): a correlation search on a 0.5 ms grid,
-   then a Gauss-Newton fit of (gain, offset, shift) to sub-sample precision.
-   What is removed from the IMU time stamps is the clock offset c_j:
+1. **Clock.** The reading of IMU j stamped s is the platform attitude of transducer
+   time s - d_j, d_j = o_j + τ_j (clock offset plus latency). The logs show only
+   that sum, the *apparent shift* d_j, found by fitting the measured |ω|²
+   (invariant to the IMU's mount and heading) to the |ω|² the transducers imply
+   through the kinematics, θ̇ = (∂L/∂θ)⁻¹ v, ω = B(θ) θ̇ (SPEC §12): a correlation
+   search on a 0.5 ms grid, then Gauss-Newton on (gain, offset, shift). The clock
+   offset c_j removed from the IMU stamps is
+   ``clock_offset_ms`` as given (a sync event; the data keep the latency d_j - c_j
+   for ``calibrate --sensor imu+latency``); or d_j - ``latency_ms`` (the offset
+   *found*; the data keep the declared latency); or d_j with ``align_clocks``
+   (no delay left); by default 0 (one clock), with a warning when d_j is not a
+   plausible latency. Removing d_j by default would remove the latency with the
+   offset: nothing in the logs tells the two apart.
+2. **Sample times.** Gait mode: ``groups`` equally spaced phases per cycle from
+   the law's phase 0 (first harmonic of the transducer log against the law's
+   nominal-IK commands), cycles -> ``repeat``; per IMU the sample nearest each
+   time, within half a period (none across a dropout). Dwell mode: each span where
+   every module rests for ``dwell_s`` is a group, its IMU samples the repeats.
+3. **Transducers at the IMU stamps** (the readings are never resampled): module
+   displacements and velocities by a local quadratic least-squares fit.
+4. **Outliers and scatter.** Per group and platform, each repeat's deviation
+   from the repeats' median (of the reading minus the nominal FK at its own
+   displacements, so module jitter between cycles is not taken for sensor
+   error); beyond ``outlier_k`` robust std (1.4826 MAD pooled over the data, at
+   least the floor) it is rejected and reported. ``sigma_deg`` of a group: the
+   pooled std of its kept repeats, never below ``sigma_floor_deg``; the pooled
+   value of all groups for a group of one.
 
-   - ``clock_offset_ms`` given (a sync event, or 0 for one shared clock):
-     c_j as given; the data keep the latency d_j - c_j, which
-     ``calibrate --sensor imu+latency`` estimates from the velocities;
-   - ``latency_ms`` given (datasheet, or an earlier calibration): c_j = d_j - τ_j,
-     the clock offset *found*; the data keep τ_j;
-   - ``align_clocks``: c_j = d_j; the data keep no delay (a later latency
-     estimate is then only the residual of this fit);
-   - none (default): c_j = 0 (the logs share a clock), with a warning when the
-     delay left, d_j, is not a plausible IMU latency (outside 0 … ``max_latency_ms``).
-
-   Removing d_j by default would silently remove the latency with the clock
-   offset; nothing in the logs can tell the two apart.
-3. **Sample times.** Gait mode: ``groups`` equally spaced phases per gait cycle,
-   the cycle's start found by fitting the first harmonic of the transducer log to
-   that of the gait law's nominal-IK commands (so group g is law time g/(groups f)),
-   cycles -> ``repeat``. For each IMU, the sample nearest to each target time
-   (within half a sample period; none is taken across a dropout). Dwell mode
-   (``dwell_s``): every span where all modules rest (|v| <= ``rest_mm_s``) for at
-   least ``dwell_s`` is a group; its IMU samples (away from the span's ends) are
-   the repeats, and no velocities are written.
-4. **Transducers at the IMU time stamps** (not the other way round: the
-   IMU's readings are not resampled): module displacements and velocities by a
-   local quadratic least-squares fit over ``fit_window_s``.
-5. **Outliers and scatter.** Per group and platform, the deviation of each repeat
-   from the repeats' median (after removing what the nominal FK at that repeat's
-   displacements predicts, so that module jitter between cycles is not
-   mistaken for sensor error); a repeat more than ``outlier_k`` robust standard
-   deviations (1.4826 × the MAD pooled over the dataset, at least the floor) off
-   is rejected and reported. ``sigma_deg`` of a group is the pooled standard
-   deviation of its kept repeats, never below ``sigma_floor_deg`` (default
-   0.001°, the paper's best repeatability), and the pooled value over all groups
-   where a group has one repeat.
-
-Two IMUs whose samples fall at the same times share rows; otherwise each IMU's
-samples make their own rows and groups (group g for IMU 1, ``groups`` + g for
-IMU 2), because every attitude of a group must belong to the group's module
-displacements.
+Two IMUs sampled at the same times share rows; otherwise each IMU's samples make
+their own groups (g for IMU 1, ``groups`` + g for IMU 2), because every attitude
+of a group must belong to the group's module displacements.
 """
 
 from __future__ import annotations
@@ -67,156 +45,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from hipcal.csvio import Table, read_table
-from hipcal.data import MODULE_COLUMNS, Dataset, dataset_from_arrays, write_dataset
+from hipcal.csvio import Table
+from hipcal.data import Dataset, dataset_from_arrays, write_dataset
 from hipcal.errors import InputError
 from hipcal.kinematics import forward_kinematics, ik_jacobians, inverse_kinematics
 from hipcal.machine import default_machine
 from hipcal.model import Model
 from hipcal.motion import gait_attitudes
-from hipcal.rawlogs import EULER_COLUMNS, QUATERNION_COLUMNS
+from hipcal.rawlogs import MIN_ROWS, TimeSeries, read_imu_log, read_transducer_log
 from hipcal.transforms import body_rates, wrap_angle
 
-__all__ = ["TimeSeries", "ClockEstimate", "Outlier", "MissingRepeat", "IngestResult",
-           "read_transducer_log", "read_imu_log", "local_fit", "apparent_shift", "ingest",
-           "QUATERNION_NORM_TOLERANCE", "SIGMA_FLOOR_DEG"]
+__all__ = ["ClockEstimate", "Outlier", "MissingRepeat", "IngestResult", "local_fit",
+           "apparent_shift", "ingest", "SIGMA_FLOOR_DEG"]
 
-#: A quaternion whose norm is farther than this from 1 is refused (not a unit quaternion).
-QUATERNION_NORM_TOLERANCE = 1e-3
 #: Default floor of ``sigma_deg`` (deg): the paper's best repeatability.
 SIGMA_FLOOR_DEG = 0.001
-_MIN_ROWS = 10
-_GAP = 1.5  # an interval over 1.5 sample periods is a gap (dropped samples)
 _MIN_CORRELATION = 0.9
 _DWELL_TRIM_S = 0.05  # dwell ends dropped (settling, IMU latency)
-
-
-# ----------------------------------------------------------------------------- logs
-
-
-@dataclass(frozen=True, eq=False)
-class TimeSeries:
-    """A log as read and cleaned.
-
-    Attributes
-    ----------
-    name : str
-        The file (or table) it came from.
-    t_s : ndarray, shape (N,), s
-        Strictly increasing time stamps (the log's own clock).
-    values : ndarray, shape (N, 3)
-        Module displacements (mm), or attitudes (alpha, beta, gamma) in rad.
-    period_s : float
-        Median sample interval.
-    gaps : tuple of (float, int)
-        (time before the gap, samples missing) for every interval over 1.5 periods.
-    notes : tuple of str
-        What cleaning did (rows sorted, duplicates dropped).
-    """
-
-    name: str
-    t_s: np.ndarray
-    values: np.ndarray
-    period_s: float
-    gaps: tuple[tuple[float, int], ...] = ()
-    notes: tuple[str, ...] = ()
-
-    @property
-    def dropped(self) -> int:
-        """Samples missing in the gaps."""
-        return int(sum(n for _, n in self.gaps))
-
-
-def _table(source: str | Path | Table) -> Table:
-    return source if isinstance(source, Table) else read_table(source)
-
-
-def _clean(name: str, t: np.ndarray, values: np.ndarray, same: float) -> TimeSeries:
-    """Sort, drop exact duplicates, refuse what cannot be sorted out; find gaps.
-
-    ``same`` is the tolerance under which two rows' values are one reading.
-    """
-    notes: list[str] = []
-    rows = np.arange(t.size) + 1  # file rows, for messages
-    t_file = t
-    back = np.flatnonzero(np.diff(t) < 0)
-    if back.size:
-        order = np.argsort(t, kind="stable")
-        t, values, rows = t[order], values[order], rows[order]
-    dup = np.flatnonzero(np.diff(t) == 0)
-    if dup.size:
-        differ = np.abs(values[dup + 1] - values[dup]).max(axis=1) > same
-        if differ.any():
-            i = int(dup[np.argmax(differ)])
-            raise InputError(f"two different readings at t_s = {t[i]:g} s (also row "
-                             f"{rows[i]}); cannot tell which is right", file=name,
-                             row=int(rows[i + 1]), column="t_s")
-        notes.append(f"{name}: dropped {dup.size} duplicate row(s) (same time stamp and "
-                     f"values), first row {rows[dup[0] + 1]}")
-        keep = np.ones(t.size, dtype=bool)
-        keep[dup + 1] = False
-        t, values, rows = t[keep], values[keep], rows[keep]
-    if t.size < _MIN_ROWS:
-        raise InputError(f"log too short: {t.size} rows, at least {_MIN_ROWS} are needed",
-                         file=name)
-    dt = np.diff(t)
-    period = float(np.median(dt))
-    if back.size:
-        if dt.min() < 0.25 * period:
-            i = int(back[0])
-            raise InputError(f"time stamps jump back from {t_file[i]:g} to {t_file[i + 1]:g} s; "
-                             f"sorted, they leave intervals of {dt.min():.3g} s (the period is "
-                             f"{period:.3g} s): the log seems to join two recordings", file=name,
-                             row=i + 2, column="t_s")
-        notes.append(f"{name}: {back.size} row(s) out of time order (first row {back[0] + 2}); "
-                     f"sorted by t_s")
-    big = np.flatnonzero(dt > _GAP * period)
-    gaps = tuple((float(t[i]), int(round(dt[i] / period)) - 1) for i in big)
-    return TimeSeries(name, t, values, period, gaps, tuple(notes))
-
-
-def read_transducer_log(source: str | Path | Table) -> TimeSeries:
-    """Read a transducer log (CSV ``t_s, L1_mm, L2_mm, L3_mm``; other columns ignored)."""
-    table = _table(source)
-    table.require(("t_s", *MODULE_COLUMNS))
-    t = table.column("t_s")
-    values = np.column_stack([table.column(c) for c in MODULE_COLUMNS])
-    return _clean(table.path, t, values, 0.0)
-
-
-def read_imu_log(source: str | Path | Table) -> TimeSeries:
-    """Read an IMU log: ``t_s`` and a unit quaternion ``qw, qx, qy, qz`` (either sign) or
-    Euler angles ``alpha_deg, beta_deg, gamma_deg`` (SPEC §2); values returned as Euler
-    angles in rad."""
-    table = _table(source)
-    table.require(("t_s",))
-    has_q = [c for c in QUATERNION_COLUMNS if table.has(c)]
-    has_e = [c for c in EULER_COLUMNS if table.has(c)]
-    if has_q and has_e:
-        raise InputError("both quaternion and Euler-angle columns; give one set",
-                         file=table.path)
-    cols = QUATERNION_COLUMNS if has_q else EULER_COLUMNS
-    if not has_q and not has_e:
-        raise InputError(f"missing attitude columns: need {', '.join(QUATERNION_COLUMNS)} or "
-                         f"{', '.join(EULER_COLUMNS)}; the header has {', '.join(table.header)}",
-                         file=table.path)
-    table.require(cols)
-    t = table.column("t_s")
-    v = np.column_stack([table.column(c) for c in cols])
-    if has_q:
-        norm = np.linalg.norm(v, axis=1)
-        bad = np.abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise InputError(f"quaternion norm {norm[i]:.6g}, expected 1 (a unit quaternion "
-                             f"w, x, y, z)", file=table.path, row=i + 1, column="qw")
-        # q and -q are one rotation: scipy's Euler angles do not depend on the sign.
-        att = Rotation.from_quat(v[:, [1, 2, 3, 0]]).as_euler("ZYX")[:, ::-1]
-    else:
-        att = wrap_angle(np.deg2rad(v))
-    return _clean(table.path, t, att, 1e-9)
 
 
 # ----------------------------------------------------------------------------- fitting
@@ -317,11 +163,11 @@ def apparent_shift(model: Model, tr: TimeSeries, imu: TimeSeries, platform: int,
     tb, b = _implied_speed2(model, tr, platform, half_width_s)
     ta, a = _measured_speed2(imu)
     nan = (math.nan, math.nan, math.nan)
-    if tb.size < _MIN_ROWS or ta.size < _MIN_ROWS or np.ptp(b) < 1e-6:
+    if tb.size < MIN_ROWS or ta.size < MIN_ROWS or np.ptp(b) < 1e-6:
         return nan
     inside = (ta - center_s - search_s >= tb[0]) & (ta - center_s + search_s <= tb[-1])
     ta, a = ta[inside], a[inside]
-    if ta.size < _MIN_ROWS:
+    if ta.size < MIN_ROWS:
         return nan
     grid = center_s + np.arange(-search_s, search_s + 1e-12, 5e-4)
     bb = np.interp(ta[None, :] - grid[:, None], tb, b)  # (G, M)
@@ -667,56 +513,18 @@ def ingest(
     settings: dict = {"mode": "gait" if gait else "dwell", "fit_window_s": 2 * half,
                       "sigma_floor_deg": math.degrees(floor), "outlier_k": k_out, "run": int(run)}
 
-    # --- target times (transducer clock) per (group, cycle)
+    # --- target times (transducer clock) per (group, repeat), or the dwells
     if gait:
-        span = tr.t_s[-1] - tr.t_s[0]
-        if span * f < 1.0 - 1e-9:
-            raise InputError(f"log too short: covers {span:.3g} s, one gait cycle "
-                             f"({1 / f:g} s) is needed", file=tr.name)
-        start, rms = (tr.t_s[0], math.nan) if law is None else _law_start(model, tr, law, f)
-        if law is not None and rms > 1.0:
-            warnings.append(f"the transducer log does not follow the {law} law at {f:g} Hz "
-                            f"(RMS {rms:.3g} mm from its commands): check law and frequency")
-        k = np.arange(-1, int(math.ceil(span * f)) + 1)
-        g = np.arange(groups)
-        tt = start + (k[:, None] + g[None, :] / groups) / f  # (cycles, groups)
-        inside = (tt - half >= tr.t_s[0]) & (tt + half <= tr.t_s[-1])
-        first = int(np.flatnonzero(inside.any(axis=1))[0])
-        cyc, grp = np.nonzero(inside)
-        targets = [(int(gg) + 1, int(c - first) + 1, float(tt[c, gg]))
-                   for c, gg in zip(cyc, grp, strict=True)]
-        settings.update(law=law, frequency_hz=f, groups=int(groups), cycle_start_s=start,
-                        law_rms_mm=rms, cycles=int(cyc.max() - first + 1))
+        targets = _gait_targets(model, tr, law, f, int(groups), half, warnings, settings)
     else:
         spans = _dwells(tr, half, rest, dwell)
         if not spans:
             raise InputError(f"no dwell: the modules never rest (|v| <= {rest:g} mm/s) for "
                              f"{dwell:g} s", file=tr.name)
         settings.update(dwell_s=dwell, rest_mm_s=rest, dwells=[list(s) for s in spans])
-
     # --- rows: IMU samples at the targets, transducers fitted at their stamps
-    per: list[dict] = []  # one entry per (IMU, sample): platform, group, repeat, t, attitude
-    missing: list[MissingRepeat] = []
-    for j, imu in imus.items():
-        off = clocks[j].offset_ms / 1e3
-        if gait:
-            tgt = np.array([t for _, _, t in targets])
-            idx = _pick(imu, off, tgt)
-            outside = (tgt < imu.t_s[0] - off) | (tgt > imu.t_s[-1] - off)
-            for (gg, rr, _), i, out in zip(targets, idx, outside, strict=True):
-                if i < 0:
-                    missing.append(MissingRepeat(gg, rr, j, "outside the IMU log" if out else
-                                                 "no IMU sample within half a period (dropped)"))
-                else:
-                    per.append({"p": j, "g": gg, "r": rr, "i": int(i)})
-        else:
-            u = imu.t_s - off
-            for gg, (a, b) in enumerate(spans, start=1):
-                sel = np.flatnonzero((u >= a + half + _DWELL_TRIM_S)
-                                     & (u <= b - half - _DWELL_TRIM_S))
-                per += [{"p": j, "g": gg, "r": n + 1, "i": int(i)} for n, i in enumerate(sel)]
-    if not per:
-        raise InputError("no usable IMU sample at the sample times", file=tr.name)
+    per, missing = _samples(imus, clocks, targets if gait else None, None if gait else spans,
+                            half)
     t_row = np.array([imus[e["p"]].t_s[e["i"]] - clocks[e["p"]].offset_ms / 1e3 for e in per])
     pos, vel, ok = local_fit(tr.t_s, tr.values, t_row, half, period_s=tr.period_s)
     for e, good in zip(per, ok, strict=True):
@@ -752,6 +560,59 @@ def ingest(
                  f"outlier ({o.deviation_deg:.3g} deg off)" for o in outliers]
     return IngestResult(rows, tuple(clocks[j] for j in plats), (tr, *imus.values()),
                         tuple(outliers), tuple(missing), tuple(warnings), settings)
+
+
+def _gait_targets(model: Model, tr: TimeSeries, law: str | None, f: float, groups: int,
+                  half: float, warnings: list[str], settings: dict
+                  ) -> list[tuple[int, int, float]]:
+    """(group, repeat, transducer time) of every sample time inside the transducer log."""
+    span = tr.t_s[-1] - tr.t_s[0]
+    if span * f < 1.0 - 1e-9:
+        raise InputError(f"log too short: covers {span:.3g} s, one gait cycle "
+                         f"({1 / f:g} s) is needed", file=tr.name)
+    start, rms = (tr.t_s[0], math.nan) if law is None else _law_start(model, tr, law, f)
+    if law is not None and rms > 1.0:
+        warnings.append(f"the transducer log does not follow the {law} law at {f:g} Hz "
+                        f"(RMS {rms:.3g} mm from its commands): check law and frequency")
+    k = np.arange(-1, int(math.ceil(span * f)) + 1)
+    tt = start + (k[:, None] + np.arange(groups)[None, :] / groups) / f  # (cycles, groups)
+    inside = (tt - half >= tr.t_s[0]) & (tt + half <= tr.t_s[-1])
+    first = int(np.flatnonzero(inside.any(axis=1))[0])
+    cyc, grp = np.nonzero(inside)
+    settings.update(law=law, frequency_hz=f, groups=groups, cycle_start_s=float(start),
+                    law_rms_mm=rms, cycles=int(cyc.max() - first + 1))
+    return [(int(g) + 1, int(c - first) + 1, float(tt[c, g]))
+            for c, g in zip(cyc, grp, strict=True)]
+
+
+def _samples(imus: dict[int, TimeSeries], clocks: dict[int, ClockEstimate],
+             targets: list[tuple[int, int, float]] | None,
+             spans: list[tuple[float, float]] | None, half: float
+             ) -> tuple[list[dict], list[MissingRepeat]]:
+    """The IMU samples of every (group, repeat): dicts of platform ``p``, group ``g``,
+    repeat ``r`` and sample index ``i``; and the repeats that have none."""
+    per: list[dict] = []
+    missing: list[MissingRepeat] = []
+    for j, imu in imus.items():
+        off = clocks[j].offset_ms / 1e3
+        if targets is not None:
+            tgt = np.array([t for _, _, t in targets])
+            idx = _pick(imu, off, tgt)
+            outside = (tgt < imu.t_s[0] - off) | (tgt > imu.t_s[-1] - off)
+            for (g, r, _), i, out in zip(targets, idx, outside, strict=True):
+                if i < 0:
+                    missing.append(MissingRepeat(g, r, j, "outside the IMU log" if out else
+                                                 "no IMU sample within half a period (dropped)"))
+                else:
+                    per.append({"p": j, "g": g, "r": r, "i": int(i)})
+        else:
+            assert spans is not None
+            u = imu.t_s - off
+            for g, (a, b) in enumerate(spans, start=1):
+                sel = np.flatnonzero((u >= a + half + _DWELL_TRIM_S)
+                                     & (u <= b - half - _DWELL_TRIM_S))
+                per += [{"p": j, "g": g, "r": n + 1, "i": int(i)} for n, i in enumerate(sel)]
+    return per, missing
 
 
 def _shared(t: np.ndarray, plat: np.ndarray, grp: np.ndarray, rep: np.ndarray) -> bool:

@@ -1,4 +1,4 @@
-"""Raw rig logs simulated from a known machine: the input of :mod:`hipcal.ingest` (SPEC §8, §12).
+"""Raw rig logs: their formats, reading and cleaning, and a simulator (SPEC §8, §12).
 
 While the machine runs a gait the rig writes two kinds of logs:
 
@@ -23,6 +23,14 @@ a clock offset and a latency shift the log alike, and the logs alone show only
 their sum (see :mod:`hipcal.ingest`). Dropped samples, injected outliers and
 quaternion sign flips make the logs as untidy as a rig's.
 
+:func:`read_transducer_log` and :func:`read_imu_log` read such logs for
+:mod:`hipcal.ingest`: every cell checked (file, row, column named); rows out of
+time order are sorted and exact duplicates dropped, with a note, only where that
+is unambiguous; two different readings at one time stamp, a log that jumps back
+in time (a clock reset, two recordings joined), a quaternion of non-unit norm or
+a log of fewer than 10 rows are errors; q and -q are the same rotation; gaps
+(dropped samples) are counted.
+
 All angles are radians in code, degrees in files; :func:`raw_example` builds the
 bundled example (``python -m hipcal.rawlogs`` rewrites its files).
 """
@@ -38,7 +46,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from hipcal.csvio import write_table
+from hipcal.csvio import Table, read_table, write_table
 from hipcal.data import MODULE_COLUMNS
 from hipcal.errors import InputError, SolveError
 from hipcal.kinematics import forward_kinematics, ik_jacobians
@@ -47,11 +55,12 @@ from hipcal.model import Model, write_model
 from hipcal.motion import gait_attitudes
 from hipcal.params import ErrorParameters
 from hipcal.simulate import random_errors
-from hipcal.transforms import euler_from_matrices, matrices_from_euler
+from hipcal.transforms import euler_from_matrices, matrices_from_euler, wrap_angle
 
-__all__ = ["ImuLog", "RawLogs", "simulate_raw_logs", "write_raw_logs", "QUATERNION_COLUMNS",
-           "EULER_COLUMNS", "TRANSDUCER_COLUMNS", "RAW_EXAMPLE", "raw_example",
-           "raw_example_path", "write_raw_example"]
+__all__ = ["ImuLog", "RawLogs", "simulate_raw_logs", "write_raw_logs", "TimeSeries",
+           "read_transducer_log", "read_imu_log", "QUATERNION_COLUMNS", "EULER_COLUMNS",
+           "TRANSDUCER_COLUMNS", "QUATERNION_NORM_TOLERANCE", "MIN_ROWS", "RAW_EXAMPLE",
+           "raw_example", "raw_example_path", "write_raw_example"]
 
 #: Transducer log columns.
 TRANSDUCER_COLUMNS: tuple[str, ...] = ("t_s", *MODULE_COLUMNS)
@@ -60,6 +69,11 @@ QUATERNION_COLUMNS: tuple[str, str, str, str] = ("qw", "qx", "qy", "qz")
 #: IMU log attitude columns: Euler angles as in the dataset (SPEC §2), degrees.
 EULER_COLUMNS: tuple[str, str, str] = ("alpha_deg", "beta_deg", "gamma_deg")
 
+#: A quaternion whose norm is farther than this from 1 is refused (not a unit quaternion).
+QUATERNION_NORM_TOLERANCE = 1e-3
+#: Fewest rows a log may have.
+MIN_ROWS = 10
+_GAP = 1.5  # an interval over 1.5 sample periods is a gap (dropped samples)
 _FORMATS = ("quaternion", "euler")
 _DT_RATE = 1e-6  # s, central difference of the motion law (exact to ~1e-12 rad/s)
 #: Decimals written: time to 1 us, displacement to 1 nm, quaternion to 1e-10 (6e-9 deg),
@@ -418,6 +432,137 @@ def write_raw_logs(raw: RawLogs, folder: str | Path, *, truth: bool = True) -> d
         paths["truth"] = folder / "truth.json"
         write_model(paths["truth"], raw.truth)
     return paths
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+@dataclass(frozen=True, eq=False)
+class TimeSeries:
+    """A log as read and cleaned.
+
+    Attributes
+    ----------
+    name : str
+        The file (or table) it came from.
+    t_s : ndarray, shape (N,), s
+        Strictly increasing time stamps (the log's own clock).
+    values : ndarray, shape (N, 3)
+        Module displacements (mm), or attitudes (alpha, beta, gamma) in rad.
+    period_s : float
+        Median sample interval.
+    gaps : tuple of (float, int)
+        (time before the gap, samples missing) for every interval over 1.5 periods.
+    notes : tuple of str
+        What cleaning did (rows sorted, duplicates dropped).
+    """
+
+    name: str
+    t_s: np.ndarray
+    values: np.ndarray
+    period_s: float
+    gaps: tuple[tuple[float, int], ...] = ()
+    notes: tuple[str, ...] = ()
+
+    @property
+    def dropped(self) -> int:
+        """Samples missing in the gaps."""
+        return int(sum(n for _, n in self.gaps))
+
+
+def _table(source: str | Path | Table) -> Table:
+    return source if isinstance(source, Table) else read_table(source)
+
+
+def _clean(name: str, t: np.ndarray, values: np.ndarray, same: float) -> TimeSeries:
+    """Sort, drop exact duplicates, refuse what cannot be sorted out; find gaps.
+
+    ``same`` is the tolerance under which two rows' values are one reading.
+    """
+    notes: list[str] = []
+    rows = np.arange(t.size) + 1  # file rows, for messages
+    t_file = t
+    steps = np.diff(t)
+    back = np.flatnonzero(steps < 0)
+    forward = steps[steps > 0]
+    period_file = float(np.median(forward)) if forward.size else 0.0
+    if back.size:
+        order = np.argsort(t, kind="stable")
+        t, values, rows = t[order], values[order], rows[order]
+    dup = np.flatnonzero(np.diff(t) == 0)
+    if dup.size:
+        differ = np.abs(values[dup + 1] - values[dup]).max(axis=1) > same
+        if differ.any():
+            i = int(dup[np.argmax(differ)])
+            raise InputError(f"two different readings at t_s = {t[i]:g} s (also row "
+                             f"{rows[i]}); cannot tell which is right", file=name,
+                             row=int(rows[i + 1]), column="t_s")
+        notes.append(f"{name}: dropped {dup.size} duplicate row(s) (same time stamp and "
+                     f"values), first row {rows[dup[0] + 1]}")
+        keep = np.ones(t.size, dtype=bool)
+        keep[dup + 1] = False
+        t, values, rows = t[keep], values[keep], rows[keep]
+    if t.size < MIN_ROWS:
+        raise InputError(f"log too short: {t.size} rows, at least {MIN_ROWS} are needed",
+                         file=name)
+    dt = np.diff(t)
+    period = float(np.median(dt))
+    if back.size:
+        # A few rows swapped sort back into the log's own period; a clock reset or two
+        # recordings joined jump far back or interleave into short intervals.
+        if -steps[back].min() > 10 * period_file or dt.min() < 0.5 * period_file:
+            i = int(back[np.argmin(steps[back])])
+            raise InputError(f"time stamps jump back from {t_file[i]:g} to {t_file[i + 1]:g} s; "
+                             f"sorted, they leave intervals of {dt.min():.3g} s (the period is "
+                             f"{period:.3g} s): the log seems to join two recordings", file=name,
+                             row=i + 2, column="t_s")
+        notes.append(f"{name}: {back.size} row(s) out of time order (first row {back[0] + 2}); "
+                     f"sorted by t_s")
+    big = np.flatnonzero(dt > _GAP * period)
+    gaps = tuple((float(t[i]), int(round(dt[i] / period)) - 1) for i in big)
+    return TimeSeries(name, t, values, period, gaps, tuple(notes))
+
+
+def read_transducer_log(source: str | Path | Table) -> TimeSeries:
+    """Read a transducer log (CSV ``t_s, L1_mm, L2_mm, L3_mm``; other columns ignored)."""
+    table = _table(source)
+    table.require(("t_s", *MODULE_COLUMNS))
+    t = table.column("t_s")
+    values = np.column_stack([table.column(c) for c in MODULE_COLUMNS])
+    return _clean(table.path, t, values, 0.0)
+
+
+def read_imu_log(source: str | Path | Table) -> TimeSeries:
+    """Read an IMU log: ``t_s`` and a unit quaternion ``qw, qx, qy, qz`` (either sign) or
+    Euler angles ``alpha_deg, beta_deg, gamma_deg`` (SPEC §2); values returned as Euler
+    angles in rad."""
+    table = _table(source)
+    table.require(("t_s",))
+    has_q = [c for c in QUATERNION_COLUMNS if table.has(c)]
+    has_e = [c for c in EULER_COLUMNS if table.has(c)]
+    if has_q and has_e:
+        raise InputError("both quaternion and Euler-angle columns; give one set",
+                         file=table.path)
+    cols = QUATERNION_COLUMNS if has_q else EULER_COLUMNS
+    if not has_q and not has_e:
+        raise InputError(f"missing attitude columns: need {', '.join(QUATERNION_COLUMNS)} or "
+                         f"{', '.join(EULER_COLUMNS)}; the header has {', '.join(table.header)}",
+                         file=table.path)
+    table.require(cols)
+    t = table.column("t_s")
+    v = np.column_stack([table.column(c) for c in cols])
+    if has_q:
+        norm = np.linalg.norm(v, axis=1)
+        bad = np.abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise InputError(f"quaternion norm {norm[i]:.6g}, expected 1 (a unit quaternion "
+                             f"w, x, y, z)", file=table.path, row=i + 1, column="qw")
+        # q and -q are one rotation: scipy's Euler angles do not depend on the sign.
+        att = Rotation.from_quat(v[:, [1, 2, 3, 0]]).as_euler("ZYX")[:, ::-1]
+    else:
+        att = wrap_angle(np.deg2rad(v))
+    return _clean(table.path, t, att, 1e-9)
 
 
 # ----------------------------------------------------------------------------- bundled example
