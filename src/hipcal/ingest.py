@@ -62,6 +62,7 @@ __all__ = ["ClockEstimate", "Outlier", "MissingRepeat", "IngestResult", "local_f
 #: Default floor of ``sigma_deg`` (deg): the paper's best repeatability.
 SIGMA_FLOOR_DEG = 0.001
 _MIN_CORRELATION = 0.9
+_CHUNK = 4096  # poses per ik_jacobians call
 _DWELL_TRIM_S = 0.05  # dwell ends dropped (settling, IMU latency)
 
 
@@ -128,16 +129,20 @@ def _speed2(att: np.ndarray, rate: np.ndarray) -> np.ndarray:
 
 def _implied_speed2(model: Model, tr: TimeSeries, platform: int, half_width_s: float
                     ) -> tuple[np.ndarray, np.ndarray]:
-    """|ω|² of ``platform`` that the transducers imply (nominal kinematics), at the
-    transducer times where it can be fitted: (times (M,), |ω|² (M,))."""
-    pos, vel, ok = local_fit(tr.t_s, tr.values, tr.t_s, half_width_s, period_s=tr.period_s)
-    t = tr.t_s[ok]
+    """|ω|² of ``platform`` that the transducers imply through the model's kinematics, on a
+    grid of transducer times about 2 ms apart (|ω|² is smooth: linear interpolation on it
+    errs by < 1e-4 relative): (times (M,), |ω|² (M,))."""
+    grid = tr.t_s[::max(1, int(round(2e-3 / tr.period_s)))]
+    pos, vel, ok = local_fit(tr.t_s, tr.values, grid, half_width_s, period_s=tr.period_s)
     fk = forward_kinematics(model.machine, model.errors, pos[ok], platform=platform)
     good = fk.status == 0
-    _, dl_dtheta, _ = ik_jacobians(model.machine, model.errors, fk.attitudes[good],
-                                   platform=platform)
-    rate = np.linalg.solve(dl_dtheta, vel[ok][good][..., None])[..., 0]
-    return t[good], _speed2(fk.attitudes[good], rate)
+    t, att, vel = grid[ok][good], fk.attitudes[good], vel[ok][good]
+    out = np.empty(t.size)
+    for a in range(0, t.size, _CHUNK):  # ik_jacobians also makes dL/deps: bound the memory
+        b = slice(a, a + _CHUNK)
+        _, dl_dtheta, _ = ik_jacobians(model.machine, model.errors, att[b], platform=platform)
+        out[b] = _speed2(att[b], np.linalg.solve(dl_dtheta, vel[b][..., None])[..., 0])
+    return t, out
 
 
 def _measured_speed2(imu: TimeSeries) -> tuple[np.ndarray, np.ndarray]:
