@@ -9,7 +9,7 @@ import pytest
 
 from hipcal.data import dataset_from_arrays, read_dataset
 from hipcal.errors import InputError
-from hipcal.ingest import apparent_shift, ingest, local_fit
+from hipcal.ingest import apparent_shift, ingest, local_fit, parse_per_imu
 from hipcal.machine import default_machine
 from hipcal.params import ErrorParameters
 from hipcal.rawlogs import (
@@ -362,3 +362,14 @@ def test_local_fit_is_exact_on_a_quadratic_and_refuses_gaps() -> None:
     np.testing.assert_allclose(rate[ok, 0], 3.0 - 8.0 * q[ok], atol=1e-9)
     assert np.isnan(value[~ok]).all()
 
+
+
+def test_parse_per_imu() -> None:
+    assert parse_per_imu("18", "--clock-offset-ms") == 18.0
+    assert parse_per_imu("1=18, 2=-9.5", "--clock-offset-ms") == {1: 18.0, 2: -9.5}
+    assert parse_per_imu("1=a.csv", "--imu") == {1: "a.csv"}
+    for text, pattern in (("1=x", r"--latency-ms 1 must be a number"),
+                          ("x=1", "expected PLATFORM=VALUE, got 'x=1'"),
+                          ("nan", "must be finite"), ("1=", "expected PLATFORM=VALUE")):
+        with pytest.raises(InputError, match=pattern):
+            parse_per_imu(text, "--latency-ms")

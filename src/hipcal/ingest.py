@@ -57,7 +57,7 @@ from hipcal.rawlogs import MIN_ROWS, TimeSeries, read_imu_log, read_transducer_l
 from hipcal.transforms import body_rates, wrap_angle
 
 __all__ = ["ClockEstimate", "Outlier", "MissingRepeat", "IngestResult", "local_fit",
-           "apparent_shift", "ingest", "SIGMA_FLOOR_DEG"]
+           "apparent_shift", "ingest", "parse_per_imu", "SIGMA_FLOOR_DEG"]
 
 #: Default floor of ``sigma_deg`` (deg): the paper's best repeatability.
 SIGMA_FLOOR_DEG = 0.001
@@ -183,7 +183,7 @@ def apparent_shift(model: Model, tr: TimeSeries, imu: TimeSeries, platform: int,
     if rho[k] < _MIN_CORRELATION or k in (0, grid.size - 1):
         return (math.nan, math.nan, float(rho[k]))
     den = rho[k - 1] - 2 * rho[k] + rho[k + 1]
-    d = grid[k] + (0.5 * (rho[k - 1] - rho[k + 1]) / den * 5e-4 if den < 0 else 0.0)
+    d0 = d = grid[k] + (0.5 * (rho[k - 1] - rho[k + 1]) / den * 5e-4 if den < 0 else 0.0)
     db = np.gradient(b, tb)
     gain, off = float(np.std(a) / np.std(bb[k])), 0.0
     use = np.ones(ta.size, dtype=bool)
@@ -195,6 +195,8 @@ def apparent_shift(model: Model, tr: TimeSeries, imu: TimeSeries, platform: int,
         jac = np.column_stack([bi, np.ones_like(bi), -gain * np.interp(ta - d, tb, db)])
         step, *_ = np.linalg.lstsq(jac[use], r[use], rcond=None)
         gain, off, d = gain + step[0], off + step[1], d + step[2]
+    if not abs(d - d0) <= 1e-3:  # the fit ran off: keep the correlation peak, std unknown
+        return (float(d0), math.nan, float(rho[k]))
     r = (a - gain * np.interp(ta - d, tb, b) - off)[use]
     cov = np.linalg.inv(jac[use].T @ jac[use]) * (r @ r) / max(r.size - 3, 1)
     return float(d), float(math.sqrt(cov[2, 2])), float(rho[k])
@@ -340,6 +342,21 @@ class IngestResult:
 # ----------------------------------------------------------------------------- ingest
 
 
+def parse_per_imu(text: str, option: str) -> float | dict[int, float] | dict[int, str]:
+    """Parse a per-IMU command-line value: ``"18"`` (every IMU) -> 18.0, ``"1=18,2=-9.5"``
+    -> {1: 18.0, 2: -9.5}; ``option="--imu"`` keeps the values as text (file names)."""
+    if "=" not in text:
+        return text if option == "--imu" else _option(text, option, positive=None)
+    out: dict = {}
+    for item in text.split(","):
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip().isdigit() or not value.strip():
+            raise InputError(f"{option}: expected PLATFORM=VALUE, got {item!r}")
+        out[int(key)] = value.strip() if option == "--imu" else \
+            _option(value, f"{option} {key}", positive=None)
+    return out
+
+
 def _per_imu(value: float | Mapping[int, float] | None, platforms: list[int],
              name: str) -> dict[int, float] | None:
     if value is None:
@@ -348,32 +365,27 @@ def _per_imu(value: float | Mapping[int, float] | None, platforms: list[int],
         missing = [j for j in platforms if j not in value]
         if missing:
             raise InputError(f"{name}: no value for IMU {missing[0]}")
-        out = {j: value[j] for j in platforms}
-    else:
-        out = {j: value for j in platforms}
-    for j, v in out.items():
-        try:
-            out[j] = float(v)
-        except (TypeError, ValueError):
-            raise InputError(f"{name} of IMU {j} must be a number, got {v!r}") from None
-        if not math.isfinite(out[j]):
-            raise InputError(f"{name} of IMU {j} must be finite, got {v!r}")
-    return out
+    return {j: _option(value[j] if isinstance(value, Mapping) else value,
+                       f"{name} of IMU {j}", positive=None) for j in platforms}
 
 
-def _option(v: float, name: str, *, positive: bool = True) -> float:
+def _option(v: float | str, name: str, *, positive: bool | None = True) -> float:
+    """A finite number, > 0 (``positive``), >= 0 (False) or any (None)."""
     try:
         f = float(v)
     except (TypeError, ValueError):
         raise InputError(f"{name} must be a number, got {v!r}") from None
-    if not math.isfinite(f) or (f <= 0 if positive else f < 0):
-        raise InputError(f"{name} must be {'> 0' if positive else '>= 0'}, got {v!r}")
+    bad = not math.isfinite(f) or (positive is True and f <= 0) or (positive is False and f < 0)
+    if bad:
+        cond = {True: " > 0", False: " >= 0", None: " finite"}[positive]
+        raise InputError(f"{name} must be{cond}, got {v!r}")
     return f
 
 
 def _clocks(model: Model, tr: TimeSeries, imus: dict[int, TimeSeries], given: dict | None,
             latency: dict | None, align: bool, search_s: float, half_width_s: float,
             max_latency_ms: float, warnings: list[str]) -> dict[int, ClockEstimate]:
+    """The apparent shift of every IMU and the clock offset to remove (module docstring)."""
     out = {}
     for j, imu in imus.items():
         center = (given[j] / 1e3 if given else latency[j] / 1e3 if latency else 0.0)
@@ -530,6 +542,8 @@ def ingest(
     # --- rows: IMU samples at the targets, transducers fitted at their stamps
     per, missing = _samples(imus, clocks, targets if gait else None, None if gait else spans,
                             half)
+    if not per:
+        raise InputError("no IMU sample at the sample times (do the logs overlap?)", file=tr.name)
     t_row = np.array([imus[e["p"]].t_s[e["i"]] - clocks[e["p"]].offset_ms / 1e3 for e in per])
     pos, vel, ok = local_fit(tr.t_s, tr.values, t_row, half, period_s=tr.period_s)
     for e, good in zip(per, ok, strict=True):
@@ -560,9 +574,7 @@ def ingest(
         fk = forward_kinematics(model.machine, model.errors, pos[m], platform=j)
         dev[m] = wrap_angle(att[m] - np.nan_to_num(fk.attitudes))
     keep, outliers, sig = _scatter(dev, plat, grp, rep, t_row, floor, k_out)
-    rows = _rows(per, shared, plats, P, att, pos, vel, t_row, grp, rep, keep, sig, run, gait)
-    warnings += [f"group {o.group}: repeat {o.repeat} of platform {o.platform} rejected as an "
-                 f"outlier ({o.deviation_deg:.3g} deg off)" for o in outliers]
+    rows = _rows(per, shared, P, att, pos, vel, t_row, grp, rep, keep, sig, run, gait)
     return IngestResult(rows, tuple(clocks[j] for j in plats), (tr, *imus.values()),
                         tuple(outliers), tuple(missing), tuple(warnings), settings)
 
@@ -661,7 +673,7 @@ def _scatter(dev: np.ndarray, plat: np.ndarray, grp: np.ndarray, rep: np.ndarray
     return keep, outliers, sig
 
 
-def _rows(per: list[dict], shared: bool, plats: list[int], P: int, att: np.ndarray,
+def _rows(per: list[dict], shared: bool, P: int, att: np.ndarray,
           pos: np.ndarray, vel: np.ndarray, t: np.ndarray, grp: np.ndarray, rep: np.ndarray,
           keep: np.ndarray, sig: dict[int, float], run: int, gait: bool) -> dict:
     """Dataset rows (write_dataset keywords) from the per-IMU samples."""
