@@ -168,6 +168,7 @@ def test_one_platform_and_callable_law(tmp_path: Path) -> None:
     ({"outliers": [(1, 10**6, 1.0)]}, "outlier sample"),
     ({"platforms": (3,)}, "platforms must be among"),
     ({"cycles": float("nan")}, "cycles must be > 0"),
+    ({"cycles": 1e6}, "more than 10000000 samples"),
 ])
 def test_option_errors(kwargs: dict, pattern: str) -> None:
     with pytest.raises(InputError, match=pattern):

@@ -75,6 +75,7 @@ QUATERNION_NORM_TOLERANCE = 1e-3
 MIN_ROWS = 10
 _GAP = 1.5  # an interval over 1.5 sample periods is a gap (dropped samples)
 _FORMATS = ("quaternion", "euler")
+_MAX_SAMPLES = 10_000_000  # per log: a typo becomes an error, not a MemoryError
 _DT_RATE = 1e-6  # s, central difference of the motion law (exact to ~1e-12 rad/s)
 #: Decimals written: time to 1 us, displacement to 1 nm, quaternion to 1e-10 (6e-9 deg),
 #: Euler angles to 1e-8 deg.
@@ -322,6 +323,8 @@ def simulate_raw_logs(
            for j, v in _per_imu(clock_offset_ms, platforms, "clock_offset_ms").items()}
     psi = {j: math.radians(_finite(v, "heading_deg"))
            for j, v in _per_imu(heading_deg, platforms, "heading_deg").items()}
+    if duration * max(rate_tr, *rates.values()) > _MAX_SAMPLES:
+        raise InputError(f"{duration:g} s of logs give more than {_MAX_SAMPLES} samples")
     fmts = _per_imu(imu_format, platforms, "imu_format")
     for j, v in fmts.items():
         if v not in _FORMATS:
