@@ -12,6 +12,7 @@ from hipcal.cli.adjust import ADJUST
 from hipcal.cli.calibrate import CALIBRATE, IDENTIFIABILITY, SIMULATE
 from hipcal.cli.check import ANIMATE, CHECK, SHOW
 from hipcal.cli.common import Command, Parser, cli_message
+from hipcal.cli.ingest import INGEST
 from hipcal.cli.kinematics import FK, IK, TRAJECTORY
 from hipcal.cli.plan import PLAN
 from hipcal.errors import InputError
@@ -21,7 +22,7 @@ __all__ = ["main", "run", "COMMANDS"]
 #: The sub-commands, in the order ``hipcal --help`` lists them.
 COMMANDS: dict[str, Command] = {
     c.name: c for c in (IK, FK, TRAJECTORY, CALIBRATE, SIMULATE, IDENTIFIABILITY, PLAN, CHECK,
-                        SHOW, ANIMATE, ADJUST)
+                        SHOW, ANIMATE, ADJUST, INGEST)
 }
 
 
