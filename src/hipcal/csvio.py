@@ -12,18 +12,27 @@ import io
 import math
 import os
 import sys
-import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from hipcal import outputs as _outputs
 from hipcal.errors import InputError
+from hipcal.outputs import check_output, umask
 
 __all__ = ["Table", "read_table", "write_table", "atomic_write_text",
            "atomic_write_bytes", "format_number", "read_text_file",
-           "check_writable"]
+           "check_writable", "umask", "MAX_MAGNITUDE", "MAX_CELL_CHARS"]
+
+#: Largest magnitude accepted in a numeric cell: nothing hipcal reads (mm, deg, s, mm/s)
+#: comes near it, and squares of it stay far from overflow.
+MAX_MAGNITUDE = 1e12
+#: Longest cell accepted, in characters (a number never needs more).
+MAX_CELL_CHARS = 1000
+#: Integers are exact in float64 below this.
+_MAX_INTEGER = 2 ** 53
 
 
 @dataclass(frozen=True)
@@ -38,14 +47,22 @@ class Table:
         Column names, stripped of surrounding blanks.
     rows : tuple of tuple of str
         Text cells, one tuple per data row, same length as ``header``.
+    line_rows : tuple of int or None
+        The row number of each data row as a spreadsheet shows it below the header
+        (blank lines count); None means 1, 2, 3, ...
     """
 
     path: str
     header: tuple[str, ...]
     rows: tuple[tuple[str, ...], ...] = field(repr=False)
+    line_rows: tuple[int, ...] | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.rows)
+
+    def row_number(self, k: int) -> int:
+        """The row number to show in a message for data row index ``k`` (0-based)."""
+        return self.line_rows[k] if self.line_rows is not None else k + 1
 
     def has(self, name: str) -> bool:
         return name in self.header
@@ -68,58 +85,89 @@ class Table:
         """A numeric column as float array, shape (N,).
 
         Empty cells become NaN when ``allow_empty``; otherwise they are errors, as
-        are non-numeric cells and non-finite numbers ("nan", "inf").
+        are non-numeric cells, non-finite numbers ("nan", "inf") and magnitudes
+        over :data:`MAX_MAGNITUDE`.
         """
         k = self.header.index(name)
         cells = [r[k] for r in self.rows]
         # Fast path: numpy parses the whole column at once; only a column that fails (or
-        # holds a non-finite number) is walked cell by cell, for the row-numbered error.
+        # holds a non-finite or huge number) is walked cell by cell, for the row-numbered
+        # error.
         try:
             out = np.array(cells, dtype=float)
-        except ValueError:
+        except (ValueError, OverflowError):
             out = None
-        if out is not None and np.isfinite(out).all():
+        if out is not None and np.isfinite(out).all() and \
+                not (np.abs(out) > MAX_MAGNITUDE).any():
             return out
         return self._column_slow(name, cells, allow_empty)
 
     def _column_slow(self, name: str, cells: list[str], allow_empty: bool) -> np.ndarray:
         out = np.empty(len(cells))
         for i, cell in enumerate(cells):
+            row = self.row_number(i)
             if cell == "":
                 if allow_empty:
                     out[i] = np.nan
                     continue
-                raise InputError("empty cell, a number is required", file=self.path, row=i + 1,
+                raise InputError("empty cell, a number is required", file=self.path, row=row,
                                  column=name)
-            try:
-                v = float(cell)
-            except ValueError:
-                raise InputError(f"expected a number, got {cell!r}", file=self.path, row=i + 1,
-                                 column=name) from None
+            v = _parse_number(cell)
+            if v is None:
+                raise InputError(f"expected a number, got {_show(cell)}{_hint(cell)}",
+                                 file=self.path, row=row, column=name)
             if not math.isfinite(v):
-                raise InputError(f"expected a finite number, got {cell!r}", file=self.path,
-                                 row=i + 1, column=name)
+                raise InputError(f"expected a finite number, got {_show(cell)}", file=self.path,
+                                 row=row, column=name)
+            if abs(v) > MAX_MAGNITUDE:
+                raise InputError(f"the number {_show(cell)} is out of range (magnitude over "
+                                 f"{MAX_MAGNITUDE:g})", file=self.path, row=row, column=name)
             out[i] = v
         return out
 
     def integer_column(self, name: str, default: int | None = None) -> np.ndarray:
         """An integer column, shape (N,); empty cells take ``default`` (error if None)."""
         k = self.header.index(name)
-        out = np.empty(len(self.rows), dtype=int)
+        out = np.empty(len(self.rows), dtype=np.int64)
         for i, r in enumerate(self.rows):
             cell = r[k]
             if cell == "" and default is not None:
                 out[i] = default
                 continue
-            try:
-                v = float(cell)
-            except ValueError:
-                v = math.nan
-            if not math.isfinite(v) or v != round(v):
-                raise InputError(f"expected an integer, got {cell!r}", file=self.path, row=i + 1,
-                                 column=name)
+            v = _parse_number(cell)
+            if v is None or not math.isfinite(v) or v != round(v):
+                raise InputError(f"expected an integer, got {_show(cell)}", file=self.path,
+                                 row=self.row_number(i), column=name)
+            if abs(v) > _MAX_INTEGER:
+                raise InputError(f"the integer {_show(cell)} is too large (over 2**53)",
+                                 file=self.path, row=self.row_number(i), column=name)
             out[i] = int(round(v))
         return out
+
+
+def _parse_number(cell: str) -> float | None:
+    if len(cell) > MAX_CELL_CHARS:
+        return None
+    try:
+        return float(cell)
+    except (ValueError, OverflowError):
+        return None
+
+
+def _show(cell: str) -> str:
+    """A cell for a message: quoted, cut to 40 characters."""
+    if len(cell) <= 40:
+        return repr(cell)
+    return f"{cell[:30]!r}... ({len(cell)} characters)"
+
+
+def _hint(cell: str) -> str:
+    if "," in cell:
+        return " (a decimal comma? hipcal reads '.' as the decimal point)"
+    return ""
+
+
+_SEPARATORS = {";": "';'", "\t": "tabs", "|": "'|'"}
 
 
 def read_table(path: str | os.PathLike[str], *, text: str | None = None) -> Table:
@@ -132,11 +180,16 @@ def read_table(path: str | os.PathLike[str], *, text: str | None = None) -> Tabl
     text : str, optional
         Use this text instead of reading ``path`` (``path`` still names it in errors).
 
+    Any line ending (LF, CRLF, CR) and a leading UTF-8 byte-order mark are accepted.
+    Blank lines carry nothing, but they count in the row numbers of messages, as
+    a spreadsheet counts them.
+
     Raises
     ------
     InputError
-        File missing or unreadable, empty, no data rows, duplicate or empty
-        column names, or a row with the wrong number of cells.
+        File missing or unreadable, empty, no data rows, no header (a first line
+        of numbers), duplicate or empty column names, another separator than ','
+        (a European ';' CSV), or a row with the wrong number of cells.
     """
     name = "<stdin>" if str(path) == "-" else str(path)
     if text is None:
@@ -153,48 +206,79 @@ def read_table(path: str | os.PathLike[str], *, text: str | None = None) -> Tabl
             raise InputError("not a text (UTF-8) file", file=name) from None
         except OSError as exc:
             raise InputError(f"cannot read: {exc.strerror}", file=name) from None
-    numbered = _split_lines(text)
+    if text.startswith("\ufeff"):
+        text = text[1:]
+    if "\x00" in text:
+        raise InputError("not a text file (it holds NUL bytes)", file=name)
+    numbered = _split_lines(text, name)
     if not numbered:
         raise InputError("empty file, expected a header row and data rows", file=name)
-    _, header = numbered[0]
+    first, header = numbered[0]
+    if len(header) == 1:
+        for sep, shown in _SEPARATORS.items():
+            if sep in header[0]:
+                raise InputError(
+                    f"the header is one column {_show(header[0])}: the cells are separated "
+                    f"by {shown}; hipcal reads CSV with ',' between cells and '.' as the "
+                    "decimal point (save it so, e.g. as 'CSV UTF-8, comma delimited')",
+                    file=name)
+    numeric = [h for h in header if _is_number(h)]
+    if numeric:
+        raise InputError(f"the first line must be a header of column names, got the number "
+                         f"{_show(numeric[0])} (a file without a header?)", file=name)
     if any(h == "" for h in header):
         raise InputError("empty column name in the header", file=name)
     dup = sorted({h for h in header if header.count(h) > 1})
     if dup:
         raise InputError(f"duplicate column(s) {', '.join(dup)} in the header", file=name)
-    if _is_number(header[0]):
-        raise InputError(f"the first line must be a header, got the number {header[0]!r}",
-                         file=name)
     width = len(header)
     rows = [tuple(cells) for _, cells in numbered[1:]]
+    line_rows = tuple(i - first for i, _ in numbered[1:])
     if any(len(r) != width for r in rows):
         k = next(k for k, r in enumerate(rows) if len(r) != width)
-        raise InputError(f"{len(rows[k])} cells, the header has {width}", file=name, row=k + 1)
+        found = "; it has ';' in it (a European CSV?)" if any(";" in c for c in rows[k]) else ""
+        raise InputError(f"{len(rows[k])} cells, the header has {width}{found}", file=name,
+                         row=line_rows[k])
     if not rows:
         raise InputError("no data rows below the header", file=name)
-    return Table(name, tuple(header), tuple(rows))
+    plain = line_rows == tuple(range(1, len(rows) + 1))
+    return Table(name, tuple(header), tuple(rows), None if plain else line_rows)
 
 
-def _split_lines(text: str) -> list[tuple[int, list[str]]]:
+def _split_lines(text: str, name: str = "") -> list[tuple[int, list[str]]]:
     """(line index, stripped cells) of every non-blank line of CSV ``text``.
 
     Blank lines carry nothing; they are dropped so that they do not count as rows.
     Text without quotes is split directly (5x faster than the csv module on large
     numeric tables); quoted text goes through :mod:`csv`.
     """
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
     if '"' in text:
-        lines = list(csv.reader(io.StringIO(text)))
+        reader = csv.reader(io.StringIO(text))
+        numbered = []
+        try:
+            for cells in reader:
+                numbered.append((reader.line_num - 1, cells))
+        except csv.Error as exc:
+            reason = str(exc)
+            if "field larger than field limit" in reason:
+                reason = f"a quoted cell longer than {csv.field_size_limit()} characters"
+            raise InputError(f"line {reader.line_num + 1}: not valid CSV: {reason}",
+                             file=name or None) from None
+        lines_idx = numbered
     else:
-        lines = [ln.split(",") for ln in text.splitlines()]
+        lines_idx = list(enumerate(ln.split(",") for ln in text.split("\n")))
     if " " in text or "\t" in text or "\x0b" in text or "\x0c" in text:
-        lines = [[c.strip() for c in ln] for ln in lines]
-    return [(i, ln) for i, ln in enumerate(lines) if any(ln)]
+        lines_idx = [(i, [c.strip() for c in ln]) for i, ln in lines_idx]
+    return [(i, ln) for i, ln in lines_idx if any(ln)]
 
 
 def read_text_file(path: str | os.PathLike[str]) -> str:
-    """The text of a UTF-8 file, with an :class:`InputError` naming the file if unreadable."""
+    """The text of a UTF-8 file (a leading byte-order mark dropped), with an
+    :class:`InputError` naming the file if unreadable."""
     try:
-        return Path(path).read_text(encoding="utf-8")
+        return Path(path).read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise InputError("no such file", file=str(path)) from None
     except IsADirectoryError:
@@ -223,17 +307,13 @@ def format_number(v: float, digits: int = 10) -> str:
 
 def check_writable(path: str | os.PathLike[str] | None) -> None:
     """Raise :class:`InputError` before any work if ``path`` cannot become a file
-    (``None`` and ``"-"`` mean standard output and always pass)."""
-    if path is None or str(path) == "-":
-        return
-    p = Path(path)
-    if p.is_dir():
-        raise InputError("is a directory, expected a file name", file=str(path))
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise InputError("folder does not exist", file=str(parent))
+    (``None`` and ``"-"`` mean standard output and always pass).
 
-
+    See :func:`hipcal.outputs.check_output`: the folder must exist and be writable
+    (a real probe), a directory or device is refused, a FIFO or ``/dev/null`` is
+    written directly.
+    """
+    check_output(path)
 
 
 def _format_column(c: Sequence[object], digits: int) -> tuple[list[str], bool]:
@@ -279,30 +359,12 @@ def write_table(path: str | os.PathLike[str] | None, header: Sequence[str],
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and rename."""
-    atomic_write_bytes(path, text.encode("utf-8"))
+    """Write ``text`` to ``path`` through a temporary file and rename
+    (:func:`hipcal.outputs.atomic_write_text`)."""
+    _outputs.atomic_write_text(path, text)
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and rename."""
-    p = Path(path)
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise InputError("folder does not exist", file=str(parent))
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", dir=parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.chmod(tmp, 0o666 & ~umask())  # mkstemp makes 0600; give the usual mode
-        os.replace(tmp, p)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def umask() -> int:
-    """The process umask (read without changing it)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+    """Write ``data`` to ``path`` through a temporary file in the same folder and rename
+    (:func:`hipcal.outputs.atomic_write_bytes`: FIFOs and devices are written directly)."""
+    _outputs.atomic_write_bytes(path, data)

@@ -19,7 +19,20 @@ from hipcal.errors import InputError
 from hipcal.names import ALL_NAMES, is_angle_name, parameter_names
 
 __all__ = ["Machine", "Limits", "default_machine", "read_machine", "write_machine",
-           "machine_from_dict", "machine_or_default"]
+           "machine_from_dict", "machine_or_default", "LENGTH_RANGE_MM", "PRIOR_RANGE",
+           "MIN_AZIMUTH_SEPARATION_DEG", "MIN_RADIUS_FRACTION"]
+
+#: Lengths (l, ra, rb, s, heights) a machine file may give, mm: a hip simulator is
+#: built of parts between a millimetre and 100 m; outside that a number is a typo.
+LENGTH_RANGE_MM = (1.0, 1e5)
+#: ra and rb at least this fraction of the lever: smaller radii put the joints of the
+#: three legs together on the Z axis (a degenerate machine).
+MIN_RADIUS_FRACTION = 0.05
+#: Smallest angle between two module (or S-joint) azimuths, deg: closer modules are
+#: colinear and leave rotations unconstrained.
+MIN_AZIMUTH_SEPARATION_DEG = 10.0
+#: Prior standard deviations accepted, mm or deg (positive, not denormal).
+PRIOR_RANGE = (1e-9, 1e3)
 
 
 @dataclass(frozen=True)
@@ -112,38 +125,75 @@ class Machine:
         return m
 
     def validate(self, source: str | None = None) -> None:
-        """Raise :class:`InputError` if the geometry is not a working machine."""
+        """Raise :class:`InputError` if the geometry is not a working machine.
+
+        Checks types' values (finite), plausible sizes (lengths within
+        :data:`LENGTH_RANGE_MM`, not denormal), a non-degenerate geometry (joint
+        circles not collapsed onto the axis, module and S-joint azimuths at least
+        :data:`MIN_AZIMUTH_SEPARATION_DEG` apart), priors and limits in range.
+        """
 
         def bad(reason: str, key: str) -> InputError:
             where = key if key.startswith("[") else f"[geometry] {key}"
             return InputError(reason, file=source, key=where)
 
+        lo_len, hi_len = LENGTH_RANGE_MM
         for key, v in (("l_mm", self.l), ("ra_mm", self.ra), ("rb_mm", self.rb),
                        ("slider_spacing_mm", self.slider_spacing)):
             if not (math.isfinite(v) and v > 0):
                 raise bad(f"must be a positive length in mm, got {v}", key)
+            if not lo_len <= v <= hi_len:
+                raise bad(f"must be a positive length in mm between {lo_len:g} and "
+                          f"{hi_len:g}, got {v:g}", key)
+        for key, v in (("ra_mm", self.ra), ("rb_mm", self.rb)):
+            if v < MIN_RADIUS_FRACTION * self.l:
+                raise bad(f"{v:g} mm puts the joints (almost) on the Z axis: a degenerate "
+                          f"machine; the radius must be at least {MIN_RADIUS_FRACTION:g} of "
+                          f"the lever l_mm = {self.l:g} mm", key)
         if self.n_platforms not in (1, 2):
             raise bad(f"needs one or two entries (one per platform), got {self.n_platforms}",
                       "h_mm")
         if not all(math.isfinite(v) and v > 0 for v in self.h):
             raise bad(f"heights must be positive, got {list(self.h)}", "h_mm")
+        if not all(lo_len <= v <= hi_len for v in self.h):
+            raise bad(f"heights must be between {lo_len:g} and {hi_len:g} mm, got "
+                      f"{list(self.h)}", "h_mm")
         if self.n_platforms == 2 and not self.h[0] > self.h[1]:
             raise bad("platform 1 is the upper platform: h_mm[0] must exceed h_mm[1]", "h_mm")
-        for key, v in (("beta_o_deg", self.beta_o), ("alpha_o_deg", self.alpha_o)):
+        for key, v, what in (("beta_o_deg", self.beta_o, "modules"),
+                             ("alpha_o_deg", self.alpha_o, "S joints")):
             if len(v) != 3:
                 raise bad(f"needs 3 angles, got {len(v)}", key)
             if not all(math.isfinite(x) for x in v):
                 raise bad(f"angles must be finite, got {[math.degrees(x) for x in v]}", key)
+            if not all(abs(x) <= 2 * math.pi for x in v):
+                raise bad(f"angles must be within +-360 deg, got "
+                          f"{[round(math.degrees(x), 6) for x in v]}", key)
+            for i in range(3):
+                for k in range(i + 1, 3):
+                    gap = abs(math.remainder(v[i] - v[k], 2 * math.pi))
+                    if gap < math.radians(MIN_AZIMUTH_SEPARATION_DEG):
+                        raise bad(
+                            f"{what} {i + 1} and {k + 1} are {math.degrees(gap):.3g} deg apart: "
+                            f"a degenerate (colinear) machine; azimuths must be at least "
+                            f"{MIN_AZIMUTH_SEPARATION_DEG:g} deg apart", key)
         if not 0 < self.s_joint_limit < math.pi / 2:
             raise bad("must be between 0 and 90 deg", "s_joint_limit_deg")
-        for key, v in (("length_mm", self.prior_length), ("angle_deg", self.prior_angle)):
+        lo_p, hi_p = PRIOR_RANGE
+        for key, v, unit, scale in (("length_mm", self.prior_length, "mm", 1.0),
+                                    ("angle_deg", self.prior_angle, "deg", 180 / math.pi)):
             if not (math.isfinite(v) and v > 0):
                 raise InputError(f"prior std must be positive, got {v}", file=source,
                                  key=f"[priors] {key}")
-        lo, hi = self.limits.stroke_mm
-        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-            raise bad(f"stroke must be [min, max] with min < max, got {[lo, hi]}",
-                      "[limits] stroke_mm")
+            if not lo_p <= v * scale <= hi_p:
+                raise InputError(f"prior std must be between {lo_p:g} and {hi_p:g} {unit}, got "
+                                 f"{v * scale:g}", file=source, key=f"[priors] {key}")
+        for name, v in self.prior_overrides.items():
+            unit, scale = ("deg", 180 / math.pi) if is_angle_name(name) else ("mm", 1.0)
+            if not (math.isfinite(v) and lo_p <= v * scale <= hi_p):
+                raise InputError(f"prior std must be between {lo_p:g} and {hi_p:g} {unit}, got "
+                                 f"{v * scale:g}", file=source, key=f"[priors.overrides] {name}")
+        self._validate_limits(source)
         # Home pose reachable: every leg's S joint within one lever length horizontally.
         for j, hj in enumerate(self.h):
             for i in range(3):
@@ -155,6 +205,37 @@ class Machine:
                         f"{math.hypot(ax, ay):.3f} mm, more than the lever length {self.l} mm",
                         file=source)
             del hj
+
+    def _validate_limits(self, source: str | None) -> None:
+        lim = self.limits
+
+        def bad(reason: str, key: str) -> InputError:
+            return InputError(reason, file=source, key=f"[limits] {key}")
+
+        lo, hi = lim.stroke_mm
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise bad(f"stroke must be [min, max] with min < max, got {[lo, hi]}", "stroke_mm")
+        if not (abs(lo) <= LENGTH_RANGE_MM[1] and abs(hi) <= LENGTH_RANGE_MM[1]):
+            raise bad(f"stroke ends must be within +-{LENGTH_RANGE_MM[1]:g} mm, got {[lo, hi]}",
+                      "stroke_mm")
+        for key, v, top in (("velocity_mm_s", lim.velocity_mm_s, 1e7),
+                            ("acceleration_mm_s2", lim.acceleration_mm_s2, 1e9),
+                            ("u_joint_limit_deg", lim.u_joint_limit_deg, 180.0)):
+            if v is not None and not (math.isfinite(v) and 0 < v <= top):
+                raise bad(f"must be positive and at most {top:g}, got {v:g}", key)
+        c = lim.min_condition_inverse
+        if not (math.isfinite(c) and 0 < c < 1):
+            raise bad(f"must be a number between 0 and 1 (exclusive), got {c}",
+                      "min_condition_inverse")
+        if lim.socket_axes is not None:
+            axes = lim.socket_axes
+            if len(axes) != 3 or not all(len(a) == 3 and all(
+                    isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+                    for x in a) for a in axes):
+                raise bad(f"expected 3 axes of 3 finite numbers each, got {axes!r}"[:200],
+                          "socket_axes")
+            if not all(math.hypot(*a) > 1e-9 for a in axes):
+                raise bad("socket axes must be non-zero", "socket_axes")
 
     def to_dict(self) -> dict:
         """The machine as the TOML/JSON structure of SPEC §10.1 (mm, deg)."""
@@ -215,6 +296,9 @@ def machine_from_dict(d: dict, source: str | None = None) -> Machine:
                              f"{', '.join(sorted(allowed))}", file=source)
         return table
 
+    if not isinstance(d, dict):
+        raise InputError("a machine must be a table of [geometry], [priors], [limits]",
+                         file=source)
     unknown = sorted(set(d) - {"geometry", "priors", "limits"})
     if unknown:
         raise InputError(f"unknown table(s) {', '.join(unknown)}; known: geometry, priors, "
@@ -224,23 +308,29 @@ def machine_from_dict(d: dict, source: str | None = None) -> Machine:
     lim = check_keys(d.get("limits", {}), _LIMIT_KEYS, "limits")
     base = Machine()
 
-    def num(table: dict, key: str, default: float, where: str) -> float:
-        v = table.get(key, default)
+    def as_float(v: object, where: str, key: str, what: str = "a number") -> float:
         if isinstance(v, bool) or not isinstance(v, int | float):
-            raise InputError(f"expected a number, got {v!r}", file=source,
+            raise InputError(f"expected {what}, got {_short(v)}", file=source,
                              key=f"[{where}] {key}")
-        return float(v)
+        try:
+            return float(v)
+        except OverflowError:
+            raise InputError(f"the number {_short(v)} is too large", file=source,
+                             key=f"[{where}] {key}") from None
+
+    def num(table: dict, key: str, default: float, where: str) -> float:
+        return as_float(table.get(key, default), where, key)
 
     def nums(table: dict, key: str, default: tuple, where: str, n: int | None) -> tuple:
         v = table.get(key, default)
         if not isinstance(v, list | tuple) or not all(
                 isinstance(x, int | float) and not isinstance(x, bool) for x in v):
-            raise InputError(f"expected a list of numbers, got {v!r}", file=source,
+            raise InputError(f"expected a list of numbers, got {_short(v)}", file=source,
                              key=f"[{where}] {key}")
         if n is not None and len(v) != n:
             raise InputError(f"expected {n} entries, got {len(v)}", file=source,
                              key=f"[{where}] {key}")
-        return tuple(float(x) for x in v)
+        return tuple(as_float(x, where, key) for x in v)
 
     def rad(x: float) -> float:
         return math.radians(x)
@@ -272,9 +362,15 @@ def machine_from_dict(d: dict, source: str | None = None) -> Machine:
                                                for a in axes) and len(axes) == 3):
             raise InputError("expected 3 axes of 3 numbers each", file=source,
                              key="[limits] socket_axes")
-        arr = np.asarray(axes, dtype=float)
+        arr = np.array([[as_float(x, "limits", "socket_axes", "3 axes of 3 numbers each")
+                         for x in a] for a in axes])
+        if not np.isfinite(arr).all():
+            raise InputError(f"socket axes must be finite, got {axes!r}", file=source,
+                             key="[limits] socket_axes")
+        if (np.abs(arr) > 1e100).any():
+            arr = arr / np.abs(arr).max()      # no overflow in the norm below
         norms = np.linalg.norm(arr, axis=1)
-        if not np.all(norms > 0):
+        if not np.all(norms > 1e-9 * np.abs(arr).max()):
             raise InputError("socket axes must be non-zero", file=source,
                              key="[limits] socket_axes")
         axes = tuple(tuple(float(x) for x in a / n) for a, n in zip(arr, norms, strict=True))
@@ -317,6 +413,11 @@ def machine_from_dict(d: dict, source: str | None = None) -> Machine:
     return m
 
 
+def _short(v: object) -> str:
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
 def _names_for(m: Machine) -> tuple[str, ...]:
     return parameter_names(m.n_platforms)
 
@@ -328,12 +429,17 @@ def default_machine() -> Machine:
 
 
 def read_machine(path: str | Path) -> Machine:
-    """Read and validate a machine TOML file (SPEC §10.1)."""
+    """Read and validate a machine TOML file (SPEC §10.1); a UTF-8 byte-order mark is
+    accepted."""
     text = read_text_file(path)
     try:
         d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"not valid TOML: {exc}", file=str(path)) from None
+    except ValueError as exc:        # e.g. an integer of more than 4300 digits
+        raise InputError(f"not usable TOML: {exc}", file=str(path)) from None
+    except RecursionError:
+        raise InputError("not usable TOML: nested too deeply", file=str(path)) from None
     return machine_from_dict(d, str(path))
 
 

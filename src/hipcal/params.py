@@ -16,13 +16,54 @@ from hipcal.errors import InputError
 from hipcal.machine import Machine
 from hipcal.names import ALL_NAMES, LEG_PARAMETERS, is_angle_name, parameter_names
 
-__all__ = ["ErrorParameters", "prior_std"]
+__all__ = ["ErrorParameters", "prior_std", "check_error_sizes", "MAX_LENGTH_ERROR_FRACTION",
+           "MAX_ANGLE_ERROR_DEG"]
+
+#: Largest length error accepted in a file, as a fraction of the machine's shortest
+#: length (lever, radii): errors are small corrections (SPEC §4), and a lever error of
+#: the lever's size puts joints on top of each other.
+MAX_LENGTH_ERROR_FRACTION = 0.1
+#: Largest angle error accepted in a file, deg.
+MAX_ANGLE_ERROR_DEG = 5.0
 
 def prior_std(machine: Machine, names: tuple[str, ...] | None = None) -> np.ndarray:
     """Prior standard deviation of each parameter (mm or rad), SPEC §7.4."""
     names = names or parameter_names(machine.n_platforms)
     return np.array([machine.prior_overrides.get(
         n, machine.prior_angle if is_angle_name(n) else machine.prior_length) for n in names])
+
+
+def check_error_sizes(machine: Machine, errors: ErrorParameters,
+                      source: str | None = None) -> None:
+    """Raise :class:`InputError` for an error value too large to be an error.
+
+    Length errors must stay within :data:`MAX_LENGTH_ERROR_FRACTION` of the shortest
+    of the lever l, ra and rb (14.4 mm for the bundled machine), angle errors within
+    :data:`MAX_ANGLE_ERROR_DEG`: beyond that the linearised error model (SPEC §4)
+    means nothing and lengths can reach zero (``dl_11 = -328``).
+
+    Parameters
+    ----------
+    machine : Machine
+    errors : ErrorParameters
+        Values in mm and rad.
+    source : str, optional
+        File the errors came from, for the message.
+    """
+    shortest = min((machine.l, "lever l_mm"), (machine.ra, "ra_mm"), (machine.rb, "rb_mm"))
+    bound = MAX_LENGTH_ERROR_FRACTION * shortest[0]
+    angle_bound = math.radians(MAX_ANGLE_ERROR_DEG)
+    for n, v in zip(errors.names, errors.values, strict=True):
+        if is_angle_name(n):
+            if not abs(v) <= angle_bound:
+                raise InputError(
+                    f"{math.degrees(v):g} deg is not a small error: angle errors must be "
+                    f"within +-{MAX_ANGLE_ERROR_DEG:g} deg", file=source, column=n)
+        elif not abs(v) <= bound:
+            raise InputError(
+                f"{v:g} mm is not a small error: length errors must be within +-{bound:g} mm "
+                f"({MAX_LENGTH_ERROR_FRACTION:g} of the machine's {shortest[1]} "
+                f"{shortest[0]:g} mm)", file=source, column=n)
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,9 +126,16 @@ class ErrorParameters:
         vals = np.empty(len(names))
         for k, n in enumerate(names):
             v = d[n]
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise InputError(f"expected a finite number, got {v!r}", file=source, column=n)
-            vals[k] = math.radians(v) if is_angle_name(n) else float(v)
+            try:
+                x = float(v) if isinstance(v, int | float) and not isinstance(v, bool) \
+                    else math.nan
+            except OverflowError:
+                x = math.inf
+            if not math.isfinite(x):
+                shown = repr(v) if len(repr(v)) <= 40 else repr(v)[:37] + "..."
+                raise InputError(f"expected a finite number, got {shown}", file=source,
+                                 column=n)
+            vals[k] = math.radians(x) if is_angle_name(n) else x
         return cls(names, vals)
 
     @property
