@@ -367,12 +367,13 @@ def machine_from_dict(d: dict, source: str | None = None) -> Machine:
         if not np.isfinite(arr).all():
             raise InputError(f"socket axes must be finite, got {axes!r}", file=source,
                              key="[limits] socket_axes")
-        if (np.abs(arr) > 1e100).any():
-            arr = arr / np.abs(arr).max()      # no overflow in the norm below
-        norms = np.linalg.norm(arr, axis=1)
-        if not np.all(norms > 1e-9 * np.abs(arr).max()):
+        scale = np.abs(arr).max(axis=1)     # per axis, so that 1e300 does not overflow
+        if not np.all(scale > 0):
             raise InputError("socket axes must be non-zero", file=source,
                              key="[limits] socket_axes")
+        if ((scale > 1e150) | (scale < 1e-150)).any():
+            arr = arr / scale[:, None]
+        norms = np.linalg.norm(arr, axis=1)
         axes = tuple(tuple(float(x) for x in a / n) for a, n in zip(arr, norms, strict=True))
     optional = {}
     for key in ("velocity_mm_s", "acceleration_mm_s2", "u_joint_limit_deg"):

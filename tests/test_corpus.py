@@ -1,0 +1,364 @@
+"""The bad-input corpus (issue 10): the whole CLI, through the ``hipcal`` console script.
+
+Each case is a command line run in a fresh folder, with the expected exit code and a
+fragment of the one line on stderr. Every case must exit with its code, print exactly
+one line on stderr (none on success) and no traceback, and on exit 2 write nothing:
+the listing of the run folder and of the corpus is the same before and after.
+
+The files are in tests/corpus/ (``{c}`` in a command line); ``{w}`` is the run folder.
+The cases run in parallel in one fixture (each hipcal start costs ~1 s of imports).
+
+``PENDING_CLI`` lists cases that fail today because their fix belongs to a module
+outside the input/output layer (the CLI, data, kinematics, drawing, ...): each with
+the module and the reason. They are not run; the lead enables them as the fixes land.
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+CORPUS = Path(__file__).parent / "corpus"
+SRC = str(Path(__file__).resolve().parents[1] / "src")
+
+
+@dataclass(frozen=True)
+class Case:
+    """One command line: ``args`` (``{c}`` corpus, ``{w}`` run folder), the exit code, a
+    fragment of stderr; ``stdin`` a corpus file name; ``setup`` copies corpus files into
+    the run folder first (name -> corpus name) or makes folders (name -> None)."""
+
+    id: str
+    args: str
+    code: int
+    fragment: str = ""
+    stdin: str | None = None
+    setup: tuple[tuple[str, str | None], ...] = ()
+
+
+FK = "fk {c}/fk_ok.csv -o out.csv"
+
+CASES: list[Case] = [
+    # CSV tables (fk reads one; the table reader is shared by every command)
+    Case("csv-ok", FK, 0),
+    Case("csv-cr-only-line-ends", "fk {c}/cr_only.csv -o out.csv", 0),
+    Case("csv-bom", "fk {c}/bom.csv -o out.csv", 0),
+    Case("csv-bom-on-stdin", "fk - -o out.csv", 0, stdin="bom.csv"),
+    Case("csv-empty", "fk {c}/empty.csv -o out.csv", 2, "empty.csv: empty file"),
+    Case("csv-header-only", "fk {c}/header_only.csv -o out.csv", 2, "no data rows"),
+    Case("csv-headerless", "fk {c}/headerless.csv -o out.csv", 2,
+         "headerless.csv: the first line must be a header"),
+    Case("csv-european", "fk {c}/european.csv -o out.csv", 2, "separated by ';'"),
+    Case("csv-nan", "fk {c}/nan_cell.csv -o out.csv", 2,
+         "nan_cell.csv, row 1, column 'L2_mm': expected a finite number, got 'nan'"),
+    Case("csv-1e300", "fk {c}/huge_number.csv -o out.csv", 2,
+         "row 1, column 'L2_mm': the number '1e300' is out of range"),
+    Case("csv-text", "fk {c}/text_cell.csv -o out.csv", 2, "expected a number, got 'abc'"),
+    Case("csv-ragged", "fk {c}/ragged.csv -o out.csv", 2, "row 1: 4 cells, the header has 3"),
+    Case("csv-duplicate-column", "fk {c}/dup_header.csv -o out.csv", 2, "duplicate column"),
+    Case("csv-nul-bytes", "fk {c}/nul.csv -o out.csv", 2, "NUL"),
+    Case("csv-blank-lines-count-as-rows", "fk {c}/blank_lines.csv -o out.csv", 2,
+         "row 3, column 'L3_mm'"),
+    Case("csv-missing-column", "fk {c}/missing_column.csv -o out.csv", 2,
+         "missing column(s) L3_mm"),
+    Case("csv-binary", "fk {c}/random.bin -o out.csv", 2, "not a text"),
+    Case("csv-cell-of-200000-characters", "fk {w}/long.csv -o out.csv", 2,
+         "longer than 131072 characters", setup=(("long.csv", "@long"),)),
+    Case("csv-unterminated-quote", "fk {c}/unterminated_quote.csv -o out.csv", 2,
+         "1 cells, the header has 3"),
+    Case("csv-missing-file", "fk {c}/nope.csv -o out.csv", 2, "nope.csv: no such file"),
+    Case("csv-directory", "fk {c} -o out.csv", 2, "is a directory"),
+    Case("csv-ik-ok", "ik {c}/ik_ok.csv -o out.csv", 0),
+    Case("csv-ik-1e300", "ik {c}/ik_huge.csv -o out.csv", 2,
+         "column 'gamma_deg': the number '1e300' is out of range"),
+    Case("csv-dataset-group-1e300", "calibrate {c}/group_1e300.csv --out cal", 2,
+         "row 1, column 'group': the integer '1e300' is too large"),
+    # machine TOML
+    Case("toml-bom", "fk --machine {c}/machine_bom.toml {c}/fk_ok.csv -o out.csv", 0),
+    Case("toml-malformed", "fk --machine {c}/machine_malformed.toml " + FK[3:], 2,
+         "machine_malformed.toml: not valid TOML"),
+    Case("toml-ra-1e-9", "fk --machine {c}/machine_ra_denormal.toml " + FK[3:], 2,
+         "key [geometry] ra_mm: must be a positive length in mm between 1 and"),
+    Case("toml-length-1e300", "fk --machine {c}/machine_1e300.toml " + FK[3:], 2,
+         "key [geometry] l_mm"),
+    Case("toml-huge-integer", "fk --machine {c}/machine_huge_int.toml " + FK[3:], 2,
+         "key [geometry] l_mm: the number"),
+    Case("toml-bool-length", "fk --machine {c}/machine_bool.toml " + FK[3:], 2,
+         "key [geometry] l_mm: expected a number, got True"),
+    Case("toml-min-condition-nan", "fk --machine {c}/machine_mci_nan.toml " + FK[3:], 2,
+         "key [limits] min_condition_inverse: must be a number between 0 and 1"),
+    Case("toml-min-condition-negative", "fk --machine {c}/machine_mci_negative.toml " + FK[3:],
+         2, "[limits] min_condition_inverse"),
+    Case("toml-min-condition-2", "fk --machine {c}/machine_mci_2.toml " + FK[3:], 2,
+         "[limits] min_condition_inverse"),
+    Case("toml-socket-axes-strings", "fk --machine {c}/machine_socket_strings.toml " + FK[3:],
+         2, "key [limits] socket_axes: expected 3 axes of 3 numbers each, got '0'"),
+    Case("toml-socket-axes-inf", "fk --machine {c}/machine_socket_inf.toml " + FK[3:], 2,
+         "key [limits] socket_axes: socket axes must be finite"),
+    Case("toml-all-joints-at-one-point", "show --machine {c}/machine_one_point.toml -o s.png",
+         2, "[geometry] ra_mm"),
+    Case("toml-rb-tiny", "identifiability --machine {c}/machine_rb_tiny.toml", 2,
+         "key [geometry] rb_mm: 3 mm puts the joints (almost) on the Z axis"),
+    Case("toml-colinear-modules", "show --machine {c}/machine_colinear.toml -o s.png", 2,
+         "[geometry] beta_o_deg: modules 1 and 2 are 0 deg apart"),
+    Case("toml-prior-1e-300", "identifiability --machine {c}/machine_prior_denormal.toml", 2,
+         "key [priors] length_mm: prior std must be between"),
+    # model JSON
+    Case("json-ok", "fk --model {c}/model_ok.json {c}/fk_ok.csv -o out.csv", 0),
+    Case("json-dl-minus-328", "fk --model {c}/model_dl_-328.json " + FK[3:], 2,
+         "column 'dl_11': -328 mm is not a small error"),
+    Case("json-dl-minus-400-simulate",
+         "simulate --errors {c}/model_dl_-400.json --poses random:3 -o d.csv", 2,
+         "model_dl_-400.json, column 'dl_11': -400 mm is not a small error"),
+    Case("json-version-true", "fk --model {c}/model_version_true.json " + FK[3:], 2,
+         'unsupported "version" True'),
+    Case("json-machine-null", "fk --model {c}/model_machine_null.json " + FK[3:], 2,
+         '"machine" must be an object'),
+    Case("json-machine-list", "show --model {c}/model_machine_list.json -o s.png", 2,
+         '"machine" must be an object'),
+    Case("json-deep-nesting", "fk --model {c}/model_deep.json " + FK[3:], 2, "nested deeper"),
+    Case("json-malformed", "fk --model {c}/model_malformed.json " + FK[3:], 2,
+         "not valid JSON"),
+    Case("json-huge-integer", "fk --model {c}/model_huge_int.json " + FK[3:], 2,
+         "5000 digits is too large"),
+    Case("json-nan-token", "fk --model {c}/model_nan.json " + FK[3:], 2,
+         "column 'dl_11': expected a finite number, got NaN"),
+    Case("json-min-condition-nan", "fk --model {c}/model_mci_nan.json " + FK[3:], 2,
+         "[limits] min_condition_inverse"),
+    Case("json-socket-axes-inf", "simulate --errors {c}/model_socket_inf.json --poses random:3 "
+         "-o d.csv", 2, "[limits] socket_axes"),
+    Case("json-not-an-object", "fk --model {c}/model_list.json " + FK[3:], 2,
+         "expected a JSON object, got a list"),
+    # outputs
+    Case("out-parent-is-a-file", "fk {c}/fk_ok.csv -o {c}/fk_ok.csv/x.csv", 2,
+         "fk_ok.csv: is a file, not a folder"),
+    Case("out-in-proc", "fk {c}/fk_ok.csv -o /proc/x.csv", 2, "/proc"),
+    Case("out-is-a-directory", "fk {c}/fk_ok.csv -o sub", 2, "sub: is a directory",
+         setup=(("sub", None),)),
+    Case("out-folder-missing", "fk {c}/fk_ok.csv -o nope/x.csv", 2,
+         "nope: folder does not exist"),
+    Case("out-dev-null", "fk {c}/fk_ok.csv -o /dev/null", 0),
+]
+
+
+@dataclass(frozen=True)
+class Pending:
+    """A corpus case that fails today: where its fix belongs and why it fails."""
+
+    case: Case
+    module: str
+    reason: str
+
+
+PENDING_CLI: list[Pending] = [
+    # cli: output checks before computing, by cli/ (check_outputs with the inputs)
+    Pending(Case("out-equals-machine-input",
+                 "simulate --random-errors --poses random:3 --machine m.toml -o m.toml", 2,
+                 "is also the input", setup=(("m.toml", "machine_bom.toml"),)),
+            "cli", "simulate does not pass its inputs to outputs.check_outputs: overwrites "
+                   "m.toml"),
+    Pending(Case("out-dataset-equals-truth",
+                 "simulate --random-errors --poses random:3 -o d.csv --truth d.csv", 2,
+                 "are the same file"),
+            "cli", "simulate keeps only the dataset; needs check_outputs({'-o':, '--truth':})"),
+    Pending(Case("out-csv-equals-plot", "trajectory -o same.png --plot same.png", 2,
+                 "are the same file"),
+            "cli", "trajectory writes the CSV under the PNG name"),
+    Pending(Case("out-equals-input", "fk in.csv -o in.csv", 2, "is also the input",
+                 setup=(("in.csv", "fk_ok.csv"),)),
+            "cli", "fk replaces its own input; needs check_outputs(outputs, inputs)"),
+    Pending(Case("out-calibrate-folder-with-user-files",
+                 "calibrate --out cal", 2, "holds files hipcal did not write (thesis.tex)",
+                 setup=(("cal", None), ("cal/report.md", "fk_ok.csv"),
+                        ("cal/thesis.tex", "fk_ok.csv"))),
+            "cli", "cli_calibrate.write_folder deletes every file of a folder holding "
+                   "report.md; switch to outputs.write_folder"),
+    Pending(Case("out-calibrate-input-inside-out", "calibrate cal/data.csv --out cal", 2,
+                 "is inside the output folder",
+                 setup=(("cal", None), ("cal/report.md", "fk_ok.csv"),
+                        ("cal/data.csv", "swapped_platforms.csv"))),
+            "cli", "the input dataset inside --out is deleted by the folder replacement; "
+                   "outputs.write_folder(inputs=...) refuses it (and before computing)"),
+    Pending(Case("out-show-pdf-name", "show -o m.pdf", 2, "pdf"),
+            "drawing", "show writes PNG bytes under a .pdf name (write the named format or "
+                       "refuse)"),
+    # cli: options without range checks
+    Pending(Case("opt-seed-negative-plan", "plan --groups 3 --seed -1 -o p.csv", 2, "--seed"),
+            "cli", "numpy SeedSequence(-1) raises ValueError: exit 1"),
+    Pending(Case("opt-seed-negative-simulate", "simulate --random-errors --seed -1 -o d.csv",
+                 2, "--seed"),
+            "cli", "numpy SeedSequence(-1) raises ValueError: exit 1"),
+    Pending(Case("opt-seed-negative-identifiability", "identifiability --poses random:12 --seed -1",
+                 2, "--seed"), "cli", "numpy SeedSequence(-1): exit 1"),
+    Pending(Case("opt-noise-negative", "identifiability --poses random:12 --noise-deg -1",
+                 2, "--noise-deg"),
+            "cli", "accepted (exit 0): noise must be positive and not denormal"),
+    Pending(Case("opt-noise-inf", "identifiability --poses random:12 --noise-deg inf",
+                 2, "--noise-deg"),
+            "cli", "accepted (exit 0)"),
+    Pending(Case("opt-noise-zero", "identifiability --poses random:12 --noise-deg 0",
+                 2, "--noise-deg"),
+            "cli", "division by zero: exit 1"),
+    Pending(Case("opt-fps-tiny", "animate --fps 1e-300 -o a.gif", 2, "--fps"),
+            "cli", "exit 1 inside matplotlib; fps needs a sane range"),
+    Pending(Case("opt-fps-huge", "animate --fps 1e4 -o a.gif", 2, "--fps"),
+            "cli", "no exit in 120 s: frames unbounded"),
+    Pending(Case("opt-rate-huge-check", "check --rate-hz 1e7", 2, "--rate-hz"),
+            "cli", "no exit in 120 s: samples unbounded (bound rate x cycles)"),
+    Pending(Case("opt-rate-huge-trajectory", "trajectory --rate-hz 1e7 -o t.csv", 2,
+                 "--rate-hz"), "cli", "5.9 GB then exit 1"),
+    Pending(Case("opt-paper-iterations", "calibrate --paper-iterations 100000", 2,
+                 "--paper-iterations"), "cli", "no exit in 120 s"),
+    Pending(Case("ik-beyond-stroke-exit-3",
+                 "ik {c}/ik_ok.csv --machine {c}/machine_short_stroke.toml -o o.csv", 3,
+                 "stroke"),
+            "cli", "ik beyond the stroke exits 2 and --force cannot override it (issue 9 fix)"),
+    # data: dataset-level plausibility
+    Pending(Case("csv-sigma-denormal", "calibrate {c}/sigma_denormal.csv --out cal", 2,
+                 "sigma_deg"),
+            "data", "sigma_deg = 1e-300 accepted, then exit 1 in the solver: sigma must be "
+                    "positive and not denormal"),
+    Pending(Case("csv-reference-rows-only", "calibrate {c}/reference_only.csv --out cal", 2,
+                 "reference rows"),
+            "data", "a dataset of reference rows only fails with scipy's 'Improper input "
+                    "parameters' (exit 1); say that no measured rows remain"),
+    Pending(Case("csv-blank-line-rows-in-dataset",
+                 "calibrate {c}/dataset_blank_lines.csv --out cal", 2, "row 3, column "
+                 "'reference'"),
+            "data", "data.py numbers rows by index (row=i + 1): use Table.row_number(i) so "
+                    "blank lines count as in csvio"),
+    Pending(Case("csv-swapped-platform-columns", "calibrate {c}/swapped_platforms.csv", 2,
+                 "p1"),
+            "data", "p1/p2 columns swapped between platforms are accepted silently"),
+    # kinematics
+    Pending(Case("fk-outside-the-stroke", "fk {c}/beyond_stroke.csv -o out.csv", 2,
+                 "outside the stroke"),
+            "kinematics", "says 'Newton iteration did not converge' instead of naming the "
+                          "stroke 450-800 mm"),
+]
+
+
+def _prepare(case: Case, work: Path) -> None:
+    for name, src in case.setup:
+        dest = work / name
+        if src is None:
+            dest.mkdir(parents=True, exist_ok=True)
+        elif src == "@long":
+            dest.write_text('L1_mm,L2_mm,L3_mm\n"' + "6" * 200_000 + '",600,600\n')
+        else:
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(CORPUS / src, dest)
+
+
+def _listing(folder: Path) -> dict[str, tuple[int, int]]:
+    return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns)
+            for p in sorted(folder.rglob("*"))}
+
+
+@dataclass(frozen=True)
+class Outcome:
+    code: int
+    stdout: str
+    stderr: str
+    before: dict
+    after: dict
+    corpus_changed: bool
+
+
+def run_case(case: Case, work: Path, timeout: float = 120) -> Outcome:
+    """Run one case in ``work`` (created) through the console script."""
+    work.mkdir(parents=True, exist_ok=True)
+    _prepare(case, work)
+    before = _listing(work)
+    corpus_before = _listing(CORPUS)
+    argv = ["hipcal", *shlex.split(case.args.format(c=CORPUS, w=work))]
+    env = dict(os.environ, PYTHONPATH=SRC, MPLBACKEND="Agg")
+    env.pop("HIPCAL_DEBUG", None)
+    stdin = open(CORPUS / case.stdin, "rb") if case.stdin else subprocess.DEVNULL
+    try:
+        p = subprocess.run(argv, cwd=work, stdin=stdin, capture_output=True, text=True,
+                           env=env, timeout=timeout)
+    finally:
+        if case.stdin:
+            stdin.close()
+    return Outcome(p.returncode, p.stdout, p.stderr, before, _listing(work),
+                   _listing(CORPUS) != corpus_before)
+
+
+def check_outcome(case: Case, out: Outcome) -> None:
+    err = out.stderr
+    assert "Traceback" not in err, err
+    assert out.code == case.code, f"{case.id}: exit {out.code}, expected {case.code}: {err}"
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    if case.code == 0:
+        assert lines == [] or all(ln.startswith("hipcal: note:") for ln in lines), err
+    else:
+        assert len(lines) == 1, f"{case.id}: {len(lines)} lines on stderr:\n{err}"
+        assert lines[0].startswith("hipcal: error: "), lines[0]
+        assert case.fragment in lines[0], f"{case.id}: {case.fragment!r} not in {lines[0]!r}"
+        assert "internal error" not in lines[0]
+    if case.code == 2:
+        assert out.after == out.before, f"{case.id}: files written on exit 2"
+    assert not out.corpus_changed, f"{case.id}: the corpus was modified"
+
+
+@pytest.fixture(scope="module")
+def outcomes(tmp_path_factory) -> dict[str, Outcome]:
+    if shutil.which("hipcal") is None:
+        pytest.skip("the hipcal console script is not installed")
+    base = tmp_path_factory.mktemp("corpus")
+    with ThreadPoolExecutor(max_workers=min(6, (os.cpu_count() or 2) * 2)) as pool:
+        futures = {c.id: pool.submit(run_case, c, base / c.id) for c in CASES}
+        return {k: f.result() for k, f in futures.items()}
+
+
+def test_case_ids_are_unique():
+    ids = [c.id for c in CASES] + [p.case.id for p in PENDING_CLI]
+    assert len(ids) == len(set(ids))
+    assert all(p.module and p.reason for p in PENDING_CLI)
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_corpus_case(case: Case, outcomes: dict[str, Outcome]) -> None:
+    check_outcome(case, outcomes[case.id])
+
+
+def test_corpus_success_cases_write_their_output(outcomes):
+    for case in CASES:
+        if case.code == 0 and "-o out.csv" in case.args:
+            assert "out.csv" in outcomes[case.id].after, case.id
+
+
+if __name__ == "__main__":
+    # python tests/test_corpus.py [pending]: run the cases (or the pending ones) and print
+    # what each does today.
+    import tempfile
+
+    todo = [p.case for p in PENDING_CLI] if sys.argv[1:] == ["pending"] else CASES
+    base = Path(tempfile.mkdtemp())
+    def attempt(c: Case) -> tuple[Case, Outcome | None]:
+        try:
+            return c, run_case(c, base / c.id, timeout=60)
+        except subprocess.TimeoutExpired:
+            return c, None
+
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        res = list(pool.map(attempt, todo))
+    for c, o in res:
+        if o is None:
+            print(f"{c.id:42s} no exit in 60 s")
+            continue
+        try:
+            check_outcome(c, o)
+            status = "ok"
+        except AssertionError as exc:
+            status = f"FAIL {str(exc).splitlines()[0][:160]}"
+        print(f"{c.id:42s} exit {o.code}: {status}")
