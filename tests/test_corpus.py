@@ -149,6 +149,22 @@ CASES: list[Case] = [
 ]
 
 
+#: Cases of the same class as one in CASES (and each a named in-process test in
+#: test_input_validation.py / test_csvio_input.py): not run by pytest, to keep the
+#: suite's time (each start of hipcal costs about a second of CPU);
+#: ``python tests/test_corpus.py extra`` runs them.
+EXTRA_IDS = frozenset({
+    "csv-bom", "csv-header-only", "csv-duplicate-column", "csv-missing-column",
+    "csv-unterminated-quote", "csv-directory", "csv-ik-ok", "toml-length-1e300",
+    "toml-bool-length", "toml-min-condition-negative", "toml-min-condition-2",
+    "toml-socket-axes-inf",
+    "toml-all-joints-at-one-point", "toml-prior-1e-300", "json-ok", "json-machine-list",
+    "json-malformed", "json-min-condition-nan", "json-socket-axes-inf", "json-not-an-object",
+    "out-is-a-directory", "out-folder-missing"})
+EXTRA = [c for c in CASES if c.id in EXTRA_IDS]
+CASES = [c for c in CASES if c.id not in EXTRA_IDS]
+
+
 @dataclass(frozen=True)
 class Pending:
     """A corpus case that fails today: where its fix belongs and why it fails."""
@@ -321,8 +337,9 @@ def outcomes(tmp_path_factory) -> dict[str, Outcome]:
 
 
 def test_case_ids_are_unique():
-    ids = [c.id for c in CASES] + [p.case.id for p in PENDING_CLI]
+    ids = [c.id for c in CASES + EXTRA] + [p.case.id for p in PENDING_CLI]
     assert len(ids) == len(set(ids))
+    assert len(EXTRA) == len(EXTRA_IDS)
     assert all(p.module and p.reason for p in PENDING_CLI)
 
 
@@ -338,11 +355,13 @@ def test_corpus_success_cases_write_their_output(outcomes):
 
 
 if __name__ == "__main__":
-    # python tests/test_corpus.py [pending]: run the cases (or the pending ones) and print
+    # python tests/test_corpus.py [pending|extra]: run the cases (or the pending or extra
+    # ones) and print
     # what each does today.
     import tempfile
 
-    todo = [p.case for p in PENDING_CLI] if sys.argv[1:] == ["pending"] else CASES
+    todo = {"pending": [p.case for p in PENDING_CLI], "extra": EXTRA}.get(
+        (sys.argv[1:] or [""])[0], CASES)
     base = Path(tempfile.mkdtemp())
     def attempt(c: Case) -> tuple[Case, Outcome | None]:
         try:

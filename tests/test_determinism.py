@@ -8,8 +8,6 @@ import os
 import subprocess
 from pathlib import Path
 
-import pytest
-
 SRC = str(Path(__file__).resolve().parents[1] / "src")
 
 
@@ -20,26 +18,25 @@ def _run(args: list[str], cwd: Path) -> None:
     assert p.returncode == 0, p.stderr
 
 
-@pytest.mark.parametrize("command", [
-    ["simulate", "--random-errors", "--poses", "random:4", "--seed", "11", "--repeats", "2",
-     "-o", "d.csv", "--truth", "t.json"],
-    ["plan", "--groups", "3", "--pool", "random:40", "--seed", "11", "-o", "p.csv"],
-], ids=["simulate", "plan"])
-def test_same_seed_writes_identical_bytes(tmp_path, command):
+def test_simulate_same_seed_writes_identical_bytes(tmp_path):
+    outs = []
+    for k, seed in ((1, "11"), (2, "11"), (3, "12")):
+        cwd = tmp_path / str(k)
+        cwd.mkdir()
+        _run(["simulate", "--random-errors", "--poses", "random:4", "--seed", seed,
+              "--repeats", "2", "-o", "d.csv", "--truth", "t.json"], cwd)
+        outs.append({p.name: p.read_bytes() for p in sorted(cwd.iterdir())})
+    assert sorted(outs[0]) == ["d.csv", "t.json"]
+    assert outs[0] == outs[1]
+    assert outs[2]["d.csv"] != outs[0]["d.csv"]        # the seed matters
+
+
+def test_plan_same_seed_writes_identical_bytes(tmp_path):
     outs = []
     for k in (1, 2):
         cwd = tmp_path / str(k)
         cwd.mkdir()
-        _run(command, cwd)
-        outs.append({p.name: p.read_bytes() for p in sorted(cwd.iterdir())})
+        _run(["plan", "--groups", "3", "--pool", "random:40", "--seed", "11", "-o", "p.csv"],
+             cwd)
+        outs.append((cwd / "p.csv").read_bytes())
     assert outs[0] == outs[1]
-    assert len(outs[0]) == (2 if command[0] == "simulate" else 1)
-
-
-def test_other_seed_writes_other_data(tmp_path):
-    a, b = tmp_path / "a", tmp_path / "b"
-    for cwd, seed in ((a, "1"), (b, "2")):
-        cwd.mkdir()
-        _run(["simulate", "--random-errors", "--poses", "random:3", "--seed", seed, "-o",
-              "d.csv"], cwd)
-    assert (a / "d.csv").read_bytes() != (b / "d.csv").read_bytes()

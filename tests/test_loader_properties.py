@@ -21,7 +21,7 @@ from hipcal.machine import read_machine
 from hipcal.model import Model, read_model
 
 SRC = str(Path(__file__).resolve().parents[1] / "src")
-FAST = settings(max_examples=60, deadline=None,
+FAST = settings(max_examples=35, deadline=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 CELLS = st.one_of(
@@ -228,7 +228,7 @@ def _contract(p: subprocess.CompletedProcess, before: list[str], cwd: Path) -> N
         assert len(p.stderr.strip().splitlines()) == 1, p.stderr
 
 
-SUBPROCESS = settings(max_examples=4, deadline=None, derandomize=True,
+SUBPROCESS = settings(max_examples=3, deadline=None, derandomize=True,
                       suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 

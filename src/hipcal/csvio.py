@@ -264,7 +264,7 @@ def _split_lines(text: str, name: str = "") -> list[tuple[int, list[str]]]:
             reason = str(exc)
             if "field larger than field limit" in reason:
                 reason = f"a quoted cell longer than {csv.field_size_limit()} characters"
-            raise InputError(f"line {reader.line_num + 1}: not valid CSV: {reason}",
+            raise InputError(f"line {reader.line_num}: not valid CSV: {reason}",
                              file=name or None) from None
         lines_idx = numbered
     else:

@@ -1,0 +1,48 @@
+"""The console-script entry point: signals handled from the first instant.
+
+``hipcal`` spends its first second importing numpy, scipy and numba; a Ctrl-C then
+used to print a traceback. :func:`run` installs the SIGINT/SIGTERM handlers of
+:func:`hipcal.outputs.catch_signals` *before* importing the CLI, so an interruption
+at any moment prints one line and exits 130 (SIGINT) or 143 (SIGTERM), and the
+files being written are cleaned up (:mod:`hipcal.outputs`).
+
+Meant as ``[project.scripts] hipcal = "hipcal.entry:run"``.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+
+from hipcal.outputs import Interrupted, catch_signals, interrupted_message
+
+__all__ = ["run", "main"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI with ``argv``; return the exit code (interruptions included)."""
+    received: list[int] = []
+    try:
+        with catch_signals():
+            # Remember which signal came: a CLI that catches KeyboardInterrupt itself
+            # returns 130 even for SIGTERM.
+            def note(signum: int, frame: object) -> None:
+                received.append(signum)
+                raise Interrupted(signum)
+
+            for s in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(s, note)
+            from hipcal.cli import main as cli_main
+
+            code = cli_main(argv)
+    except KeyboardInterrupt as exc:
+        print(interrupted_message(exc), file=sys.stderr)
+        code = getattr(exc, "exit_code", 130)
+    if received and code == 130:
+        code = 128 + received[-1]
+    return code
+
+
+def run() -> None:
+    """Console-script entry point."""
+    sys.exit(main())

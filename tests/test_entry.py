@@ -1,0 +1,70 @@
+"""entry: the console-script entry point handles SIGINT/SIGTERM from the first instant."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+SRC = str(Path(__file__).resolve().parents[1] / "src")
+
+
+def _start(args: list[str], cwd: Path) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=SRC, MPLBACKEND="Agg")
+    env.pop("HIPCAL_DEBUG", None)
+    return subprocess.Popen([sys.executable, "-c", "from hipcal.entry import run; run()",
+                             *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+
+
+def _wait_for_handler(p: subprocess.Popen, timeout: float = 30) -> None:
+    """Wait until the child has replaced Python's SIGINT handler (SigCgt in /proc)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            status = Path(f"/proc/{p.pid}/status").read_text()
+        except OSError:
+            return
+        caught = int(next(ln.split()[1] for ln in status.splitlines()
+                          if ln.startswith("SigCgt")), 16)
+        if caught & (1 << (signal.SIGTERM - 1)):
+            return
+        time.sleep(0.01)
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc")
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signal_during_imports_is_one_line(tmp_path, sig, code):
+    p = _start(["fk", "-o", "out.csv"], tmp_path)
+    _wait_for_handler(p)
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == code, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "interrupted" in err
+    assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc")
+def test_sigterm_while_computing_leaves_nothing(tmp_path):
+    p = _start(["simulate", "--random-errors", "--poses", "random:50000", "-o", "d.csv"],
+               tmp_path)
+    _wait_for_handler(p)
+    time.sleep(2.0)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 143, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert os.listdir(tmp_path) == []
+
+
+def test_main_returns_the_cli_exit_code(tmp_path, capsys):
+    from hipcal.entry import main
+
+    assert main(["fk", str(tmp_path / "nope.csv")]) == 2
+    assert "no such file" in capsys.readouterr().err
