@@ -16,17 +16,22 @@ from hipcal.model import Model, model_json, read_model
 from hipcal.params import ErrorParameters
 
 
-def _refused(tmp_path, toml: str, *fragments: str) -> InputError:
-    """Write a machine file and read it: it must fail naming the file and fragments."""
-    p = tmp_path / "m.toml"
-    p.write_text(toml, encoding="utf-8")
+def _refused_by(reader, path, text: str, fragments: tuple[str, ...]) -> InputError:
+    """Write ``text`` to ``path`` and read it: it must fail, the message starting with
+    the file name and matching every fragment (regular expressions)."""
+    path.write_text(text, encoding="utf-8")
     with pytest.raises(InputError) as ei:
-        read_machine(p)
+        reader(path)
     msg = ei.value.message
-    assert str(p) in msg, msg
+    assert msg.startswith(str(path)), msg
     for f in fragments:
         assert re.search(f, msg), (f, msg)
     return ei.value
+
+
+def _refused(tmp_path, toml: str, *fragments: str) -> InputError:
+    """A machine file that must be refused."""
+    return _refused_by(read_machine, tmp_path / "m.toml", toml, fragments)
 
 
 # ----------------------------------------------------------------------------------------
@@ -141,14 +146,8 @@ def _model(**changes) -> dict:
 
 
 def _model_refused(tmp_path, text: str, *fragments: str) -> None:
-    p = tmp_path / "m.json"
-    p.write_text(text, encoding="utf-8")
-    with pytest.raises(InputError) as ei:
-        read_model(p)
-    msg = ei.value.message
-    assert msg.startswith(str(p)), msg
-    for f in fragments:
-        assert re.search(f, msg), (f, msg)
+    """A model file that must be refused."""
+    _refused_by(read_model, tmp_path / "m.json", text, fragments)
 
 
 def test_model_version_true_is_refused(tmp_path):

@@ -43,14 +43,6 @@ def _loads(fn, *args) -> None:
         assert exc.message and "\n" not in exc.message
 
 
-@FAST
-@given(data=st.binary(max_size=400))
-def test_read_table_on_random_bytes(tmp_path, data):
-    p = tmp_path / "t.csv"
-    p.write_bytes(data)
-    _loads(read_table, p)
-
-
 @st.composite
 def csv_text(draw) -> str:
     cols = draw(st.lists(st.sampled_from(DATASET_COLUMNS), min_size=1, max_size=12))
@@ -148,12 +140,12 @@ def test_read_machine_gives_a_machine_or_an_input_error(tmp_path, text):
 
 
 @FAST
-@given(data=st.binary(max_size=300))
-def test_read_machine_and_model_on_random_bytes(tmp_path, data):
+@given(data=st.binary(max_size=400))
+def test_every_loader_on_random_bytes(tmp_path, data):
     p = tmp_path / "x"
     p.write_bytes(data)
-    _loads(read_machine, p)
-    _loads(read_model, p)
+    for reader in (read_table, read_dataset, read_machine, read_model):
+        _loads(reader, p)
 
 
 JSON_VALUES = st.recursive(

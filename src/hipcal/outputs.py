@@ -110,14 +110,22 @@ def catch_signals() -> Iterator[None]:
     the caller exits with ``exc.exit_code`` and :func:`interrupted_message`.
     Outside the main thread it does nothing.
     """
-    if not _main_thread():
+    with _handlers(_raise_interrupted):
         yield
+
+
+@contextlib.contextmanager
+def _handlers(handler: Callable[[int, object], None]) -> Iterator[bool]:
+    """Install ``handler`` for SIGINT and SIGTERM in the block (main thread only; yields
+    whether it did), then put the previous handlers back."""
+    if not _main_thread():
+        yield False
         return
     previous = {s: signal.getsignal(s) for s in _SIGNALS}
     for s in _SIGNALS:
-        signal.signal(s, _raise_interrupted)
+        signal.signal(s, handler)
     try:
-        yield
+        yield True
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
@@ -138,24 +146,15 @@ def deferred_signals() -> Iterator[None]:
     handler that was in place before, so its usual effect (KeyboardInterrupt,
     :class:`Interrupted`, or termination) happens right after the block.
     """
-    if not _main_thread():
-        yield
-        return
     pending: list[int] = []
-    previous = {s: signal.getsignal(s) for s in _SIGNALS}
 
     def hold(signum: int, frame: object) -> None:
         pending.append(signum)
 
-    for s in _SIGNALS:
-        signal.signal(s, hold)
-    try:
+    with _handlers(hold):
         yield
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
-        if pending:
-            signal.raise_signal(pending[0])
+    if pending:
+        signal.raise_signal(pending[0])
 
 
 # ----------------------------------------------------------------------------------------
