@@ -480,3 +480,68 @@ def test_sigkill_while_writing_a_new_folder_is_cleaned_up(tmp_path):
     time.sleep(0.05)
     write_folder(out, _writer("model.json"))
     assert _listing(tmp_path) == ["new", f"new/{MANIFEST}", "new/model.json"]
+
+
+def test_atomic_output_gives_a_name_with_the_suffix(tmp_path):
+    target = tmp_path / "a.gif"
+    target.write_text("old")
+    with outputs.atomic_output(target, suffix=".gif") as tmp:
+        assert tmp.parent == tmp_path and tmp.name.endswith(".gif")
+        assert tmp.name.startswith(f".a.gif{TMP_TAG}")
+        tmp.write_text("new")
+    assert target.read_text() == "new" and _listing(tmp_path) == ["a.gif"]
+    with pytest.raises(KeyboardInterrupt), outputs.atomic_output(target) as tmp:
+        tmp.write_text("half")
+        raise KeyboardInterrupt
+    assert target.read_text() == "new" and _listing(tmp_path) == ["a.gif"]
+
+
+def test_atomic_output_into_a_fifo(tmp_path):
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    got: list[bytes] = []
+    t = _read_fifo(fifo, got)
+    with outputs.atomic_output(fifo, suffix=".gif") as tmp:
+        assert tmp.parent != tmp_path
+        tmp.write_bytes(b"GIF89a")
+    t.join(5)
+    assert got == [b"GIF89a"] and os.listdir(tmp_path) == ["pipe"]
+    assert not tmp.exists()
+
+
+# ----------------------------------------------------------------------------------------
+# special files through the whole CLI
+
+
+def _hipcal(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=SRC, MPLBACKEND="Agg")
+    return subprocess.run(["hipcal", *args], cwd=cwd, capture_output=True, text=True, env=env,
+                          timeout=120, stdin=subprocess.DEVNULL)
+
+
+@pytest.mark.skipif(shutil.which("hipcal") is None, reason="console script not installed")
+def test_cli_writes_into_fifo_char_device_and_proc_stdout(tmp_path):
+    (tmp_path / "in.csv").write_text("L1_mm,L2_mm,L3_mm\n600,600,600\n")
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    got: list[bytes] = []
+    t = _read_fifo(fifo, got)
+    p = _hipcal(["fk", "in.csv", "-o", "pipe"], tmp_path)
+    t.join(30)
+    assert p.returncode == 0, p.stderr
+    assert got and got[0].startswith(b"L1_mm,L2_mm,L3_mm,p1_alpha_deg")
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode)
+    (tmp_path / "out").symlink_to("/proc/self/fd/1")
+    p = _hipcal(["fk", "in.csv", "-o", "out"], tmp_path)
+    assert p.returncode == 0 and p.stdout.startswith("L1_mm,L2_mm,L3_mm,p1_alpha_deg")
+    assert (tmp_path / "out").is_symlink()
+    if ROOT:
+        node = tmp_path / "mynull"
+        try:
+            os.mknod(node, 0o666 | stat.S_IFCHR, os.makedev(1, 3))
+        except OSError:
+            return
+        p = _hipcal(["fk", "in.csv", "-o", "mynull"], tmp_path)
+        assert p.returncode == 0 and stat.S_ISCHR(os.stat(node).st_mode)
+    assert sorted(os.listdir(tmp_path)) == sorted(["in.csv", "pipe", "out"] +
+                                                  (["mynull"] if ROOT else []))

@@ -45,7 +45,8 @@ from hipcal.errors import InputError
 
 __all__ = ["TMP_TAG", "MANIFEST", "Interrupted", "OutputTarget", "OutputPlan",
            "output_target", "check_output", "check_outputs", "check_folder",
-           "atomic_write_bytes", "atomic_write_text", "atomic_write_many", "write_folder",
+           "atomic_write_bytes", "atomic_write_text", "atomic_write_many", "atomic_output",
+           "write_folder",
            "recover_folder", "clean_stale_temps", "deferred_signals", "catch_signals",
            "interrupted_message", "umask", "CALIBRATE_FILES"]
 
@@ -472,10 +473,10 @@ def _new_mode(existing: Path) -> int:
         return 0o666 & ~umask()
 
 
-def _temp_beside(target: Path) -> str:
+def _temp_beside(target: Path, suffix: str = "") -> str:
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}{TMP_TAG}{os.getpid()}-",
-                                   dir=target.parent)
+                                   suffix=suffix, dir=target.parent)
     except OSError as exc:
         raise InputError(f"cannot write in this folder: {exc.strerror}",
                          file=str(target.parent)) from None
@@ -523,6 +524,43 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     """Write ``text`` (UTF-8) to ``path`` as :func:`atomic_write_bytes`."""
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | os.PathLike[str], *, suffix: str = "") -> Iterator[Path]:
+    """A temporary file name to write to; on success it becomes ``path`` (atomically).
+
+    For writers that need a file name rather than bytes (matplotlib's animation
+    writers). ``suffix`` ends the temporary name (writers that choose the format by
+    the extension need it: ``suffix=".gif"``). For a stream (FIFO, /dev/null,
+    ``"-"``) the finished temporary file is copied into it, then removed. On any
+    exception (including an interruption) the temporary file is removed and the
+    previous ``path`` is untouched.
+
+    Examples
+    --------
+    >>> with atomic_output("a.gif", suffix=".gif") as tmp:   # doctest: +SKIP
+    ...     writer.saving(fig, tmp, dpi)
+    """
+    target = check_output(path, probe=False)
+    stream = target is None or target.kind == "stream"
+    if stream:
+        fd, tmp = tempfile.mkstemp(prefix=f"hipcal{TMP_TAG}{os.getpid()}-", suffix=suffix)
+        os.close(fd)
+    else:
+        clean_stale_temps(target.path.parent, target.path.name)
+        tmp = _temp_beside(target.path, suffix)
+    try:
+        yield Path(tmp)
+        if not stream:
+            os.chmod(tmp, _new_mode(target.path))
+            os.replace(tmp, target.path)
+        else:
+            atomic_write_bytes("-" if target is None else target.path, Path(tmp).read_bytes())
+            os.unlink(tmp)
+    except BaseException:
+        _remove_quietly(tmp)
+        raise
 
 
 def atomic_write_many(items: Mapping[str | os.PathLike[str], bytes]) -> None:
