@@ -58,7 +58,7 @@ def test_atomic_write_uses_a_recognisable_temp_in_the_same_folder(tmp_path, monk
         seen.append((Path(src), Path(dst)))
         real_replace(src, dst)
 
-    monkeypatch.setattr(outputs.os, "replace", spy)
+    monkeypatch.setattr(os, "replace", spy)
     atomic_write_bytes(tmp_path / "out.csv", b"a\n")
     (src, dst), = seen
     assert src.parent == dst.parent == tmp_path
@@ -74,7 +74,7 @@ def test_a_failed_write_leaves_the_old_file_and_no_temp(tmp_path, monkeypatch):
     def boom(src, dst):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(outputs.os, "replace", boom)
+    monkeypatch.setattr(os, "replace", boom)
     with pytest.raises(KeyboardInterrupt):
         atomic_write_bytes(target, b"new")
     assert target.read_text() == "old"
@@ -252,7 +252,7 @@ def test_atomic_write_many_writes_all_or_none(tmp_path, monkeypatch):
             return
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(outputs.os, "replace", second_fails)
+    monkeypatch.setattr(os, "replace", second_fails)
     with pytest.raises(OSError):
         atomic_write_many({tmp_path / "c.csv": b"3", tmp_path / "d.csv": b"4"})
     assert _listing(tmp_path) == ["a.csv", "b.json", "c.csv"]   # no temp left
@@ -403,7 +403,7 @@ _CHILD = textwrap.dedent("""
             if calls[0] == n:
                 os.kill(os.getpid(), signal.SIGKILL)
             real(src, dst)
-        outputs.os.replace = replace
+        os.replace = replace
 
     def write(tmp):
         for name in ("model.json", "report.md", "fig.png"):
