@@ -12,6 +12,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from hipcal.errors import InputError
+from hipcal.jsonio import dumps_strict
 from hipcal.outputs.files import (
     _OLD_TAG,
     _OWN_PREFIXES,
@@ -118,7 +119,7 @@ def check_folder(out_dir: str | os.PathLike[str], inputs: Iterable[object] = (),
 
 
 def _write_manifest(folder: Path, names: list[str]) -> None:
-    text = json.dumps({"format": "hipcal-output", "files": sorted(names)}, indent=1) + "\n"
+    text = dumps_strict({"format": "hipcal-output", "files": sorted(names)}, indent=1) + "\n"
     atomic_write_text(folder / MANIFEST, text)
 
 
@@ -296,5 +297,5 @@ def _replace_in(out: Path, write: Callable[[Path], None], old_names: list[str]) 
 
 def _write_journal(old: Path, old_names: list[str], new_names: list[str]) -> None:
     tmp = old / f"{_JOURNAL}.part"
-    tmp.write_text(json.dumps({"old": old_names, "new": new_names}), encoding="utf-8")
+    tmp.write_text(dumps_strict({"old": old_names, "new": new_names}), encoding="utf-8")
     os.replace(tmp, old / _JOURNAL)
