@@ -14,7 +14,7 @@ import pytest
 
 from hipcal.calibrate import Calibration, calibrate
 from hipcal.compensate import command_modules
-from hipcal.identify import estimate
+from hipcal.estimators import estimate
 from hipcal.kinematics import forward_kinematics
 from hipcal.machine import default_machine
 from hipcal.motion import poses_from_spec, random_attitudes

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hipcal.calibrate import IDEAL_SENSOR_NOTE
 from hipcal.cli import main
 from hipcal.data import read_dataset
+from hipcal.sensor import IDEAL_SENSOR_NOTE
 
 SIM_ARGS = ["simulate", "--random-errors", "--seed", "1", "--poses", "gait:10",
             "--imu-mount-deg", "1", "--runs", "2", "--reference", "home"]

@@ -1,4 +1,4 @@
-"""Identifiability and estimation (SPEC §7.2–§7.4, issue 3).
+"""Attitude residuals and identifiability (SPEC §7.2, §7.3, issue 3).
 
 Every dataset here is simulated (seeded) with :func:`hipcal.simulate.simulate`;
 expensive analyses and fits are module-scoped fixtures shared by the tests.
@@ -6,18 +6,14 @@ expensive analyses and fits are module-scoped fixtures shared by the tests.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
-from hipcal.errors import InputError, SolveError
 from hipcal.identify import (
     COMBINED,
     IDENTIFIABLE,
     NOT_OBSERVABLE,
     attitude_residuals,
-    estimate,
     identifiability,
 )
 from hipcal.machine import default_machine
@@ -25,7 +21,6 @@ from hipcal.motion import poses_from_spec, random_attitudes
 from hipcal.names import parameter_names
 from hipcal.params import ErrorParameters, prior_std
 from hipcal.simulate import random_errors, simulate
-from hipcal.validate import predict_attitudes
 
 LEGS = [f"{j}{i}" for j in (1, 2) for i in (1, 2, 3)]
 #: Per leg, the 8 parameters with no first-order effect on the attitudes (SPEC §4).
@@ -51,13 +46,6 @@ def idn_random50(machine):
 @pytest.fixture(scope="module")
 def idn_gait10(machine):
     return identifiability(machine, _nominal_dataset(machine, "gait:10"))
-
-
-@pytest.fixture(scope="module")
-def gait10_noisy(machine):
-    """A simulated machine (seed 1) on gait:10 with the default noise (0.003 deg, 0.001 mm)."""
-    truth = random_errors(machine, seed=1)
-    return simulate(machine, truth, poses_from_spec("gait:10"), repeats=5, seed=1).dataset
 
 
 # ----------------------------------------------------------------------------------------
@@ -171,118 +159,3 @@ def test_residuals_zero_at_truth_without_noise(machine):
     assert np.abs(attitude_residuals(machine, truth, ds, jacobian=False).r).max() < 1e-6
     nominal = attitude_residuals(machine, ErrorParameters.zeros(), ds, jacobian=False).r
     assert np.abs(nominal).max() > 100      # > 0.3 deg against a 0.003 deg noise
-
-
-# ----------------------------------------------------------------------------------------
-# estimation (SPEC §7.4)
-
-
-def _rms_deg(predicted, measured):
-    """RMS over groups per platform and axis, deg, (P, 3)."""
-    return np.sqrt(np.mean(np.rad2deg(predicted - measured) ** 2, axis=0))
-
-
-@pytest.mark.parametrize("seed", [11, 12])
-def test_base_recovers_attitude_map_without_noise(machine, seed):
-    """Noise 0, random:50: the base set reproduces the true machine on 200 other poses."""
-    truth = random_errors(machine, seed=seed)
-    train = simulate(machine, truth, poses_from_spec("random:50", seed=seed), noise_deg=0,
-                     noise_mm=0).dataset
-    test = simulate(machine, truth, random_attitudes(200, seed=1000 + seed), noise_deg=0,
-                    noise_mm=0).dataset
-    est = estimate(machine, train, "base")
-    assert est.success
-    assert est.method == "base"
-    assert est.estimated.sum() == est.identifiability.rank == 54
-    assert est.warnings == ()
-    rms = _rms_deg(predict_attitudes(machine, est.errors, test), test.attitudes)
-    assert rms.shape == (2, 3)
-    assert np.all(rms < 1e-4), rms
-    # ... while the nominal machine is far off, so the bound means something.
-    rms0 = _rms_deg(predict_attitudes(machine, None, test), test.attitudes)
-    assert rms0.max() > 0.2
-
-
-def test_base_warns_when_badly_conditioned(machine, gait10_noisy):
-    est = estimate(machine, gait10_noisy, "base")
-    assert est.identifiability.condition > 1e5
-    assert est.warnings, "base on gait:10 must carry the ill-conditioning warning"
-    assert any("condition number" in w for w in est.warnings)
-    # map on the same data has no such warning (it is the recommended method).
-    assert not any("condition number" in w for w in estimate(machine, gait10_noisy).warnings)
-
-
-def test_paper_method_runs_seven_gauss_newton_steps(machine, gait10_noisy):
-    """The paper's Eq. 20: 7 damped Gauss-Newton steps over all 123 parameters.
-
-    Reproduced independently from the residuals and their Jacobian: in prior-scaled
-    variables x = eps / sigma_p and whitened residuals, x <- x - (E'E + lambda I)^-1 E'r,
-    from x = 0, lambda = 1 (the documented default).
-    """
-    est = estimate(machine, gait10_noisy, "paper")
-    assert est.method == "paper"
-    assert est.estimated.shape == (123,) and est.estimated.all()
-    assert est.success and "7 iterations" in est.message
-    assert est.nfev == 7
-    sp = prior_std(machine)
-    x = np.zeros(123)
-    for _ in range(7):
-        res = attitude_residuals(machine, ErrorParameters.from_array(x * sp), gait10_noisy)
-        e = res.jac * sp
-        x = x - np.linalg.solve(e.T @ e + np.eye(123), e.T @ res.r)
-    np.testing.assert_allclose(est.errors.values / sp, x, rtol=0, atol=1e-6)
-    # The iteration count matters: 6 steps give a different estimate.
-    six = estimate(machine, gait10_noisy, "paper", paper_iterations=6, covariance=False)
-    assert np.abs(six.errors.values / sp - x).max() > 1e-4
-
-
-def test_paper_method_reports_its_seven_iterations(machine, gait10_noisy):
-    """``Estimate.iterations`` is documented as the Gauss-Newton iterations (and goes
-    into model.json as "iterations"): a 7-step paper run must report 7."""
-    est = estimate(machine, gait10_noisy, "paper")
-    assert est.iterations == 7, (
-        f"Estimate.iterations = {est.iterations} for a 7-step paper run "
-        "(the extra Jacobian for the covariance is counted as an iteration)")
-
-
-def test_map_result_fields(machine, gait10_noisy):
-    est = estimate(machine, gait10_noisy, "map")
-    assert est.success and est.status > 0
-    assert est.estimated.all()
-    assert est.errors.names == parameter_names(2)
-    assert est.n_residuals == 60
-    assert est.noise == pytest.approx(math.radians(0.003))
-    assert np.all(np.isfinite(est.std)) and np.all(est.std > 0)
-    # Not-observable parameters keep their prior: estimate 0, posterior std = prior std.
-    k = est.names.index("dal3_11")
-    assert est.errors.values[k] == pytest.approx(0.0, abs=1e-12)
-    assert est.std[k] == pytest.approx(prior_std(machine)[k], rel=1e-6)
-    assert est.iterations >= 1 and est.cost >= 0 and est.prior_cost >= 0
-
-
-def test_non_converging_solve_is_a_clear_error(machine, gait10_noisy):
-    for method in ("map", "base"):
-        with pytest.raises(SolveError, match="did not converge") as exc:
-            estimate(machine, gait10_noisy, method, max_nfev=2)
-        assert exc.value.file == gait10_noisy.source
-
-
-def test_unknown_method_and_bad_options(machine, gait10_noisy):
-    with pytest.raises(InputError, match="--method"):
-        estimate(machine, gait10_noisy, "newton")
-    with pytest.raises(InputError, match="iterations"):
-        estimate(machine, gait10_noisy, "paper", paper_iterations=0)
-    with pytest.raises(InputError, match="noise"):
-        estimate(machine, gait10_noisy, noise_deg=0.0)
-
-
-def test_base_with_fewer_measurements_than_base_parameters_is_refused(machine):
-    """Three groups (18 scalars) cannot determine the machine's 54 base parameters.
-
-    SPEC/issue 3: "--method base with fewer residuals than base parameters" is a
-    clear error, not an exact fit of 18 of them with the other 105 held at 0.
-    """
-    truth = random_errors(machine, seed=2)
-    ds = simulate(machine, truth, poses_from_spec("gait:3"), repeats=2, seed=2).dataset
-    with pytest.raises(InputError, match="base"):
-        estimate(machine, ds, "base")

@@ -16,7 +16,8 @@ import pytest
 from hipcal.cli import COMMANDS, main
 from hipcal.compensate import command_modules
 from hipcal.csvio import read_table
-from hipcal.identify import estimate, frame_uncertainty, identifiability
+from hipcal.estimators import estimate, frame_uncertainty
+from hipcal.identify import identifiability
 from hipcal.kinematics import forward_kinematics, inverse_kinematics
 from hipcal.limits import check_trajectory
 from hipcal.machine import Limits, default_machine

@@ -15,21 +15,17 @@ import math
 import numpy as np
 import pytest
 
-from hipcal.calibrate import IDEAL_SENSOR_NOTE, calibrate
+from hipcal.calibrate import calibrate
 from hipcal.compensate import command_modules
 from hipcal.data import read_dataset
 from hipcal.errors import InputError
-from hipcal.identify import (
-    attitude_residuals,
-    estimate,
-    frame_uncertainty,
-    identifiability,
-)
+from hipcal.estimators import estimate, frame_uncertainty
+from hipcal.identify import attitude_residuals, identifiability
 from hipcal.kinematics import forward_kinematics
 from hipcal.machine import default_machine
 from hipcal.motion import poses_from_spec, random_attitudes
 from hipcal.params import prior_std
-from hipcal.sensor import default_sensor, sensor_layout
+from hipcal.sensor import IDEAL_SENSOR_NOTE, default_sensor, sensor_layout
 from hipcal.simulate import random_errors, simulate, write_simulation
 from hipcal.validate import predict_attitudes
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from hipcal.identify import estimate
+from hipcal.estimators import estimate
 from hipcal.machine import default_machine
 from hipcal.motion import poses_from_spec, random_attitudes
 from hipcal.simulate import random_errors, simulate

@@ -10,7 +10,8 @@ they are imported on first use, so ``import hipcal`` stays light):
 - kinematics: ``inverse_kinematics``, ``forward_kinematics``, ``ik_jacobians``, ``fk_jacobian``
 - motion: ``gait_attitudes``, ``sample_times``, ``trajectory``, ``poses_from_spec``
 - data / simulate: ``read_dataset``, ``write_dataset``, ``random_errors``
-- identify: ``identifiability``, ``estimate``
+- sensor / identify / estimators: ``sensor_model``, ``register_sensor_model``,
+  ``identifiability``, ``attitude_residuals``, ``estimate``, ``register_estimator``
 
 ``simulate``, ``validate`` and ``calibrate`` share their module's name, so they are
 called as ``hipcal.simulate.simulate``, ``hipcal.validate.validate`` and
@@ -42,7 +43,9 @@ _WHERE = {
     "poses_from_spec": "motion",
     "read_dataset": "data", "write_dataset": "data",
     "random_errors": "simulate",
-    "identifiability": "identify", "estimate": "identify",
+    "sensor_model": "sensor", "register_sensor_model": "sensor",
+    "identifiability": "identify", "attitude_residuals": "identify",
+    "estimate": "estimators", "register_estimator": "estimators",
     "command_modules": "compensate",
     "joint_usage": "limits", "check_trajectory": "limits",
     "candidate_pool": "plan", "plan_poses": "plan", "predict_accuracy": "plan",

@@ -17,19 +17,12 @@ import numpy as np
 
 from hipcal import __version__
 from hipcal.data import Dataset
-from hipcal.errors import InputError
-from hipcal.identify import (
-    DEFAULT_NOISE_DEG,
-    METHODS,
-    Estimate,
-    Identifiability,
-    estimate,
-    frame_uncertainty,
-    identifiability,
-)
+from hipcal.errors import InputError, SolveError
+from hipcal.estimators import ESTIMATORS, Estimate, estimate, estimator, frame_uncertainty
+from hipcal.identify import DEFAULT_NOISE_DEG, Identifiability, identifiability
 from hipcal.machine import Machine
 from hipcal.model import Model
-from hipcal.sensor import default_sensor
+from hipcal.sensor import SensorModel, default_sensor, sensor_model
 from hipcal.validate import Validation, validate
 
 log = logging.getLogger(__name__)
@@ -135,7 +128,8 @@ class Calibration:
                             for j in range(self.dataset.n_platforms))
             lines.append(f"for comparison, method {name}: held-out RMS (deg) {rms}")
         if self.frame_uncertainty_deg is not None:
-            qualifier = " if the sensors are ideal" if self.sensor == "ideal" else ""
+            qualifier = "" if self.estimate.sensor_model.has_parameters else \
+                " if the sensors are ideal"
             for j, u in enumerate(self.frame_uncertainty_deg):
                 lines.append(f"platform {j + 1} absolute frame uncertainty alpha/beta/gamma "
                              f"(deg, 1 sigma{qualifier}): " + " / ".join(f"{x:.4f}" for x in u))
@@ -147,9 +141,10 @@ def _provenance(dataset: Dataset, idn: Identifiability, est: Estimate,
                 val: Validation, frame: np.ndarray | None) -> dict:
     sensor = {"model": est.sensor_kind}
     if est.sensor is not None and est.sensor.size:
-        sensor["parameters_deg"] = {n: float(np.rad2deg(v)) for n, v in est.sensor_dict().items()}
-        sensor["std_deg"] = dict(zip(est.sensor.names, map(float, np.rad2deg(est.sensor_std)),
-                                     strict=True))
+        sensor["parameters_deg"] = dict(zip(est.sensor.names, map(
+            float, est.sensor.in_file_units(est.sensor_values)), strict=True))
+        sensor["std_deg"] = dict(zip(est.sensor.names, map(
+            float, est.sensor.in_file_units(est.sensor_std)), strict=True))
     if frame is not None:
         sensor["frame_uncertainty_deg"] = {f"platform{j + 1}": [float(x) for x in u]
                                            for j, u in enumerate(frame)}
@@ -178,49 +173,9 @@ def _provenance(dataset: Dataset, idn: Identifiability, est: Estimate,
     }
 
 
-IDEAL_SENSOR_NOTE = (
-    "attitude sensors are assumed ideal (the paper's assumption): IMU mounting errors are "
-    "assumed zero and cannot be seen in the data. A mount rotation is exactly "
-    "indistinguishable from a rotation of the platform's S-joint triangle, so a 1 deg mount "
-    "error ignored puts about 1 deg of error into every compensated command while the fit "
-    "residuals look perfect. Record a run column and reference rows and use --sensor imu to "
-    "model the sensors (SPEC §7.7)")
-
-
-def _sensor_notes(dataset: Dataset, sensor: str, idn: Identifiability,
-                  frame: np.ndarray | None) -> tuple[list[str], list[str]]:
-    """(notes, the severe ones among them) about the attitude sensors."""
-    if sensor == "ideal":
-        notes = [IDEAL_SENSOR_NOTE]
-        if default_sensor(dataset) != "ideal":
-            notes.append("the dataset has run and/or reference information but --sensor ideal "
-                         "was chosen: per-run IMU headings and mount rotations are being "
-                         "explained as machine errors, which corrupts the model")
-            return notes, notes[1:]
-        return notes, []
-    notes = list(idn.sensor_notes)
-    severe = []
-    if frame is not None:
-        for j in range(dataset.n_platforms):
-            u = " / ".join(f"{x:.3f}" for x in frame[j])
-            has_ref = bool((dataset.reference & dataset.measured[:, j]).any())
-            if has_ref:
-                notes.append(f"platform {j + 1}: reference rows fix the absolute platform frame "
-                             f"to {u} deg (alpha / beta / gamma, 1 sigma)")
-            else:
-                notes.append(
-                    f"platform {j + 1}: IMU data alone cannot fix the absolute platform frame: "
-                    f"it stays uncertain by {u} deg (alpha / beta / gamma, 1 sigma, from the "
-                    "posterior), and every compensated command inherits that. One reference "
-                    "row for this platform at the home pose (a fixture pins one platform at a "
-                    "time; reference = 1, sigma_deg 0.01) would remove it")
-                severe.append(notes[-1])
-    return notes, severe
-
-
 def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
               validation: Dataset | None = None, noise_deg: float = DEFAULT_NOISE_DEG,
-              compare: tuple[str, ...] = ("paper",), sensor: str | None = None,
+              compare: tuple[str, ...] = ("paper",), sensor: str | SensorModel | None = None,
               progress: Callable[[str, int, int], None] | None = None,
               **options: object) -> Calibration:
     """Calibrate ``machine`` on ``dataset`` (SPEC §7).
@@ -230,69 +185,92 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     machine : Machine
     dataset : Dataset
         Calibration groups.
-    method : {"map", "base", "paper"}
+    method : str
+        A method of :data:`hipcal.estimators.ESTIMATORS` (``map``, ``base``, ``paper``).
     validation : Dataset, optional
         Held-out groups; without it, leave-one-group-out cross-validation.
     noise_deg : float
         Attitude std of one measurement row, deg (where the data give none).
     compare : tuple of str
-        Further methods to run and validate for comparison (e.g. the paper's); only
-        with ideal sensors, as the other methods have no sensor model.
-    sensor : {"ideal", "imu", "imu+drift", "imu+tilt"}, optional
-        Attitude sensor model (SPEC §7.7). Default: ``imu`` when the dataset has a
-        run column or reference rows, else ``ideal``.
+        Further methods to run and validate for comparison (e.g. the paper's); with a
+        sensor model only those that estimate its parameters.
+    sensor : str or SensorModel, optional
+        Attitude sensor model of :data:`hipcal.sensor.SENSOR_MODELS` (SPEC §7.7).
+        Default: ``imu`` when the dataset has a run column or reference rows, else
+        ``ideal``.
     progress : callable(stage, done, total), optional
         Called during cross-validation.
     options :
-        Passed to :func:`hipcal.identify.estimate` (``paper_iterations``, ``paper_lambda``).
+        Passed to :func:`hipcal.estimators.estimate` (``max_nfev``, ``paper_iterations``,
+        ``paper_lambda``).
+
+    Returns
+    -------
+    Calibration
+        An estimate that did not converge is a result too: ``estimate.success`` is
+        False and the first (severe) note says so.
     """
-    if method not in METHODS:
-        raise InputError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+    chosen = estimator(method)
     if validation is not None and validation.n_platforms != dataset.n_platforms:
         raise InputError("the validation set has a different number of platforms",
                          file=validation.source)
     if validation is None and dataset.n_groups < 2:
         raise InputError("leave-one-group-out validation needs at least 2 groups "
                          "(or give --validate)", file=dataset.source)
-    sensor = sensor or default_sensor(dataset)
+    sensor = sensor_model(sensor or default_sensor(dataset))
     timings = {}
     t0 = time.perf_counter()
     idn = identifiability(machine, dataset, noise=np.deg2rad(noise_deg), sensor=sensor)
     timings["identifiability"] = time.perf_counter() - t0
 
-    def run(m: str) -> tuple[Estimate, Validation]:
+    def fit(m: str) -> Estimate:
         t = time.perf_counter()
         est = estimate(machine, dataset, m, noise_deg=noise_deg, ident=idn, sensor=sensor,
                        **options)
         timings[f"estimate_{m}"] = time.perf_counter() - t
+        return est
+
+    def check(m: str, est: Estimate) -> Validation:
         t = time.perf_counter()
         cb = None if progress is None else (lambda k, n: progress(f"cross-validation ({m})",
                                                                    k, n))
         val = validate(machine, dataset, est, validation=validation, noise_deg=noise_deg,
                        progress=cb, **options)
         timings[f"validate_{m}"] = time.perf_counter() - t
-        return est, val
+        return val
 
-    est, val = run(method)
-    skipped = [m for m in compare if m != method] if sensor != "ideal" else []
+    est = fit(chosen.name)
+    val = check(chosen.name, est)
+    # With sensor parameters only the methods that estimate them can be compared.
+    others = [m for m in compare if m != chosen.name]
+    skipped = [m for m in others if sensor.has_parameters and m in ESTIMATORS
+               and not ESTIMATORS[m].sensor_parameters]
     comparison = {}
     failed = []
-    for m in compare:
-        if m == method or sensor != "ideal":
+    for m in others:
+        if m in skipped:
             continue
         try:
-            comparison[m] = run(m)
+            other = fit(m)
+            if other.success:
+                comparison[m] = (other, check(m, other))
+            else:
+                failed.append(f"comparison method {m} failed on this data: {other.message}")
         except InputError as exc:   # a comparison must not sink the calibration itself
             failed.append(f"comparison method {m} failed on this data: {exc.reason}")
     frame = (np.rad2deg(frame_uncertainty(machine, est)) if est.covariance is not None
              else None)
-    sensor_notes, sensor_severe = _sensor_notes(dataset, sensor, idn, frame)
+    sensor_notes, sensor_severe = sensor.calibration_notes(dataset, idn, frame)
     notes = list(est.warnings) + sensor_notes + failed
     severe = list(est.warnings) + sensor_severe
-    fit = _fit_warning(est)
-    if fit:
-        notes.insert(0, fit)
-        severe.append(fit)
+    fit_note = _fit_warning(est)
+    if fit_note:
+        notes.insert(0, fit_note)
+        severe.append(fit_note)
+    if not est.success:
+        notes.insert(0, f"{est.message}: the model is where the solver stopped, not a "
+                        "calibration; do not use it")
+        severe.append(notes[0])
     missed = int((dataset.measured & ~np.isfinite(val.predicted_in).all(axis=2)).sum())
     if missed:
         notes.append(f"the calibrated model cannot reach {missed} of the measured "
@@ -316,19 +294,20 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
         f"the data determine {n_det} independent combinations of the {len(idn.names)} error "
         f"parameters; the other {len(idn.names) - n_det} directions have no effect on the "
         "measured attitudes and are not identified"
-        + (" (the map estimate keeps them at their prior mean 0)" if method == "map" else ""))
+        + (f" (the {chosen.name} estimate keeps them at their prior mean 0)" if chosen.prior
+           else ""))
     if idn.n_residuals < len(idn.names):
         notes.append(f"only {idn.n_residuals} scalar measurements exist for "
                      f"{len(idn.names)} parameters")
     prediction = None
-    if method == "map":
+    if chosen.prior:        # the prediction is that of the linearised posterior with priors
         from hipcal.plan import predicted_for_dataset
 
         t = time.perf_counter()
         try:
             prediction = predicted_for_dataset(machine, dataset, noise_deg=noise_deg,
-                                               sensor=sensor)
-        except InputError as exc:
+                                               sensor=sensor.name)
+        except (InputError, SolveError) as exc:
             notes.append(f"the accuracy of this design could not be predicted: {exc.reason}")
         timings["prediction"] = time.perf_counter() - t
     model = Model(machine, est.errors, _provenance(dataset, idn, est, val, frame))

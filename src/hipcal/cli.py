@@ -43,7 +43,7 @@ import hipcal
 from hipcal.cli_calibrate import CALIBRATE, IDENTIFIABILITY, SIMULATE
 from hipcal.cli_plan import PLAN
 from hipcal.csvio import Table, check_writable, read_table, write_table
-from hipcal.errors import InputError
+from hipcal.errors import InputError, SolveError
 from hipcal.machine import Machine, machine_or_default
 from hipcal.model import Model, read_model
 
@@ -689,6 +689,9 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"hipcal: error: {exc.message}", file=sys.stderr)
         return 2
+    except SolveError as exc:       # a solve that did not converge: not bad input
+        print(f"hipcal: error: {exc.message}", file=sys.stderr)
+        return 1
     except BrokenPipeError:
         # The reader went away (`hipcal trajectory | head`): stop quietly.
         devnull = os.open(os.devnull, os.O_WRONLY)

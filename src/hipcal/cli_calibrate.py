@@ -20,8 +20,9 @@ import numpy as np
 from hipcal.bundled import EXAMPLES, PAPER_NOTE, example_path
 from hipcal.csvio import atomic_write_text, umask
 from hipcal.data import Dataset, read_dataset, write_dataset
-from hipcal.errors import InputError
-from hipcal.identify import DEFAULT_NOISE_DEG, METHODS, Identifiability, identifiability
+from hipcal.errors import InputError, SolveError
+from hipcal.estimators import METHODS
+from hipcal.identify import DEFAULT_NOISE_DEG, Identifiability, identifiability
 from hipcal.machine import Machine, machine_or_default
 from hipcal.model import Model, model_json, read_model
 from hipcal.motion import GAIT_LAWS, poses_from_spec
@@ -59,8 +60,8 @@ def _configure_calibrate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--machine", metavar="M.toml",
                    help="nominal machine file (mm, deg); default: the bundled machine")
     p.add_argument("--method", choices=METHODS, default="map",
-                   help="map (default: all parameters with priors), base (base set only), "
-                        "paper (the paper's damped Gauss-Newton, Eq. 20)")
+                   help=", ".join(f"{n} ({'default: ' if n == 'map' else ''}{m.summary})"
+                                  for n, m in METHODS.items()))
     p.add_argument("--validate", metavar="V.csv",
                    help="held-out dataset; default: leave-one-group-out cross-validation")
     p.add_argument("--out", metavar="DIR", default="hipcal-out",
@@ -86,11 +87,10 @@ def _configure_calibrate(p: argparse.ArgumentParser) -> None:
 
 def _add_sensor_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sensor", choices=SENSOR_MODELS, default=None,
-                   help="attitude sensor model (SPEC §7.7): ideal (the paper's assumption), "
-                        "imu (mount rotation per IMU, heading per run), imu+drift (also a "
-                        "heading drift per run, needs t_s), imu+tilt (also a base tilt). "
-                        "Default: imu when the dataset has a run column or reference rows, "
-                        "else ideal")
+                   help="attitude sensor model (SPEC §7.7): "
+                        + ", ".join(f"{n} ({m.summary})" for n, m in SENSOR_MODELS.items())
+                        + ". Default: imu when the dataset has a run column or reference "
+                        "rows, else ideal")
 
 
 def _compare(text: str, method: str) -> tuple[str, ...]:
@@ -166,6 +166,9 @@ def _run_calibrate(args: argparse.Namespace) -> int:
 
         cal = dataclasses.replace(cal, notes=(PAPER_NOTE,) + cal.notes)
 
+    if not cal.estimate.success and not args.force:
+        raise SolveError(f"{cal.estimate.message}; nothing written (a larger --max-nfev may "
+                         "help; --force writes the report for diagnosis)", file=str(path))
     if not cal.usable and not args.force:
         # A model that misses its own data by orders of magnitude must never reach a
         # controller by accident: nothing is written unless the user insists.

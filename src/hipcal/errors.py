@@ -1,12 +1,19 @@
-"""Errors that hipcal raises for bad input (the CLI turns them into exit code 2)."""
+"""Errors that hipcal raises: bad input (CLI exit 2) and failed solves (CLI exit 1).
+
+Both name where the problem is (file, row, column, key) the same way. A solve
+that does not converge is normally a *result* (``Estimate.success`` is False,
+with a message, as in ``scipy.optimize.OptimizeResult``); :class:`SolveError`
+is for the places that must raise, and is not an :class:`InputError`: the input
+may be fine.
+"""
 
 from __future__ import annotations
 
-__all__ = ["InputError", "SolveError"]
+__all__ = ["HipcalError", "InputError", "SolveError"]
 
 
-class InputError(ValueError):
-    """Bad user input: a file, a row, a column or a value that hipcal cannot use.
+class HipcalError(Exception):
+    """An expected failure, stated in one line that names where it happened.
 
     Parameters
     ----------
@@ -53,6 +60,11 @@ class InputError(ValueError):
         return (": ".join([", ".join(where), self.reason])) if where else self.reason
 
 
-class SolveError(InputError):
-    """A kinematic or estimation solve that failed for the given input
-    (unreachable pose, non-converging Newton or least-squares run)."""
+class InputError(HipcalError, ValueError):
+    """Bad user input: a file, a row, a column or a value that hipcal cannot use
+    (including data that no model can reach: wrong units or machine file)."""
+
+
+class SolveError(HipcalError, RuntimeError):
+    """A numerical solve that did not converge where a result cannot carry it
+    (e.g. compensated commands for both platforms, a Monte-Carlo accuracy study)."""

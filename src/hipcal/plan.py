@@ -87,20 +87,15 @@ from scipy.special import erf
 
 from hipcal.data import Dataset, dataset_from_arrays
 from hipcal.errors import InputError, SolveError
-from hipcal.identify import (
-    DEFAULT_NOISE_DEG,
-    attitude_residuals,
-    estimate,
-    identifiability,
-    sensor_scale,
-)
+from hipcal.estimators import estimate
+from hipcal.identify import DEFAULT_NOISE_DEG, attitude_residuals, identifiability
 from hipcal.kinematics import OK, forward_kinematics, ik_jacobians, inverse_kinematics
 from hipcal.limits import joint_usage, socket_axes, u_neutral_axes
 from hipcal.machine import Machine
 from hipcal.motion import poses_from_spec
 from hipcal.names import parameter_names
 from hipcal.params import ErrorParameters, prior_std
-from hipcal.sensor import MOUNT_PRIOR_DEG, SENSOR_MODELS, TILT_PRIOR_DEG, sensor_layout
+from hipcal.sensor import SENSOR_MODELS, sensor_layout, sensor_model
 from hipcal.transforms import body_rates, wrap_angle
 
 __all__ = [
@@ -135,7 +130,7 @@ REJECTION_REASONS: tuple[str, ...] = (
 #: Std of a reference row (an absolute attitude from a fixture), deg (SPEC §7.7).
 REFERENCE_SIGMA_DEG = 0.01
 #: Sensor models a plan can assume (drift needs the timing of a real run).
-PLAN_SENSORS: tuple[str, ...] = ("ideal", "imu", "imu+tilt")
+PLAN_SENSORS: tuple[str, ...] = tuple(n for n, m in SENSOR_MODELS.items() if m.plannable)
 #: Relative rank threshold on singular values (as :func:`hipcal.identify.identifiability`).
 _RTOL = 1e-7
 #: Relative tolerance below which two criterion values count as equal.
@@ -376,7 +371,7 @@ class Information:
         (platform 1 alpha-, beta-, gamma-axis of the rotation vector, then platform 2).
     sensor_blocks : ndarray, shape (N, 3P, Q)
         Rows with respect to the sensor parameters (scaled by
-        :func:`hipcal.identify.sensor_scale`); Q = 0 for ideal sensors.
+        :attr:`hipcal.sensor.SensorLayout.scale`); Q = 0 for ideal sensors.
     fixed : ndarray, shape (F, n_params)
         Rows every design shares (reference rows), same units.
     fixed_sensor : ndarray, shape (F, Q)
@@ -431,7 +426,7 @@ def _scaled_rows(machine: Machine, ds: Dataset, noise: float, sensor: str
     g, j, a = res.rows.T
     b[g, 3 * j + a] = je
     if q:
-        bs[g, 3 * j + a] = res.jac_sensor * sensor_scale(layout)
+        bs[g, 3 * j + a] = res.jac_sensor * layout.scale
     return b, bs, res.rows, layout.names, np.isfinite(layout.prior)
 
 
@@ -1330,7 +1325,7 @@ def predicted_for_dataset(machine: Machine, dataset: Dataset, *,
             fk = forward_kinematics(machine, None, dataset.modules_mm[sel], platform=j + 1)
             if not fk.success:
                 k = int(np.flatnonzero(sel)[np.flatnonzero(fk.status != OK)[0]])
-                raise SolveError(f"group {dataset.group[k]}: the nominal machine cannot reach "
+                raise InputError(f"group {dataset.group[k]}: the nominal machine cannot reach "
                                  f"the module displacements (platform {j + 1})",
                                  file=dataset.source)
             att[sel, j] = fk.attitudes
@@ -1487,20 +1482,19 @@ def monte_carlo_accuracy(machine: Machine, poses_or_modules: Plan | np.ndarray, 
     for m in range(int(n_machines)):
         truth = ErrorParameters(names, sp * np.random.default_rng(int(seeds[m, 0]))
                                 .standard_normal(len(names)))
-        imu = sensor != "ideal"
         try:
             sim = simulate(machine, truth, att, noise_deg=noise_deg, noise_mm=noise_mm,
                            repeats=repeats, seed=int(seeds[m, 1]),
-                           imu_mount_deg=MOUNT_PRIOR_DEG if imu else 0.0,
-                           runs=1 if imu else None,
-                           base_tilt_deg=TILT_PRIOR_DEG if sensor == "imu+tilt" else 0.0,
+                           **sensor_model(sensor).simulate_options(),
                            reference=reference, reference_sigma_deg=REFERENCE_SIGMA_DEG)
             if ident is None:
                 ident = identifiability(machine, sim.dataset, noise=math.radians(noise_deg),
                                         sensor=sensor)
             est = estimate(machine, sim.dataset, "map", noise_deg=noise_deg, sensor=sensor,
                            ident=ident, covariance=False, tol=1e-10)
-        except InputError as exc:   # e.g. a true machine that cannot reach the commands
+            if not est.success:
+                raise SolveError(est.message)
+        except (InputError, SolveError) as exc:   # e.g. an unreachable command, no convergence
             failed.append(f"machine {m + 1}: {exc.reason}")
             _say(progress, "Monte-Carlo calibrations", m + 1, int(n_machines))
             continue

@@ -28,6 +28,7 @@ from hipcal import __version__
 from hipcal.calibrate import Calibration
 from hipcal.compensate import command_modules
 from hipcal.errors import InputError
+from hipcal.estimators import estimator
 from hipcal.figures import plot_attitude_errors, plot_errors, plot_spectrum, plot_trajectory
 from hipcal.identify import COMBINED, IDENTIFIABLE, NOT_OBSERVABLE
 from hipcal.motion import gait_attitudes, sample_times
@@ -319,7 +320,7 @@ def _table_iii(cal: Calibration) -> list[_Block]:
                   "deg (angles), see the unit column; the posterior std is that of the "
                   f"`{est.method}` estimate (Gauss–Newton covariance"
                   + (", prior included: a parameter the data do not determine keeps its "
-                     "prior std" if est.method == "map" else "") + ")."),
+                     "prior std" if estimator(est.method).prior else "") + ")."),
             _Table("Table III. Identified geometric errors.",
                    ["parameter", "value (mm or deg)", "posterior std (mm or deg)", "unit",
                     "base set", "class", "combined with (largest first)"], rows,
@@ -462,22 +463,13 @@ def _prediction(cal: Calibration) -> list[_Block]:
 def _sensors(cal: Calibration) -> list[_Block]:
     """Attitude sensor model (SPEC §7.7): what was assumed, estimated and what remains."""
     est, P = cal.estimate, cal.dataset.n_platforms
-    blocks: list[_Block] = [_Heading(2, "Attitude sensors", "sensors")]
-    if cal.sensor == "ideal":
-        blocks.append(_Para(
-            "Sensor model: **ideal** (the paper's assumption). The IMU readings are taken as "
-            "the platforms' true attitudes: mounting errors are assumed zero and cannot be "
-            "seen in the data, and any mount rotation goes straight into the compensated "
-            "commands. The absolute-frame uncertainty below holds only under that assumption."))
-    else:
-        blocks.append(_Para(
-            f"Sensor model: **{cal.sensor}**. Per IMU a mount rotation (prior std 2 deg per "
-            "angle) and a heading per run (flat prior) are estimated with the machine as "
-            "nuisance parameters; they are reported here and never used for compensation. "
-            "Reference rows enter as absolute attitudes with their own sigma."))
-        rows = [[n, _f(_deg(v)), _f(_deg(sd)), "deg/s" if n.startswith("drift") else "deg"]
-                for n, v, sd in zip(est.sensor.names, est.sensor_values, est.sensor_std,
-                                    strict=True)]
+    model = est.sensor_model
+    blocks: list[_Block] = [_Heading(2, "Attitude sensors", "sensors"), _Para(model.report_text)]
+    if model.has_parameters:
+        lay = est.sensor
+        rows = [[n, _f(v), _f(sd), u] for n, v, sd, u in zip(
+            lay.names, lay.in_file_units(est.sensor_values), lay.in_file_units(est.sensor_std),
+            lay.units, strict=True)]
         blocks.append(_Table("Estimated sensor parameters (posterior std).",
                              ["parameter", "value", "posterior std", "unit"], rows,
                              ["l", "r", "r", "l"]))
@@ -496,13 +488,8 @@ def _sensors(cal: Calibration) -> list[_Block]:
             "propagated from the posterior covariance).",
             ["platform", "α (deg)", "β (deg)", "γ (deg)", "reference rows"], rows,
             ["l", "r", "r", "r", "r"]))
-        if cal.sensor != "ideal" and not all(refs):
-            blocks.append(_Warning(
-                "IMU data alone cannot fix the absolute platform frame (a mount rotation is "
-                "indistinguishable from a rotation of the S-joint triangle, a per-run heading "
-                "from a common rotation about Z). One reference row per platform at the home "
-                "pose (a fixture pins one platform at a time; reference = 1, sigma_deg 0.01) "
-                "removes this uncertainty.", severe=True))
+        if model.frame_warning and not all(refs):
+            blocks.append(_Warning(model.frame_warning, severe=True))
     return blocks
 
 

@@ -1,34 +1,581 @@
-"""Attitude sensor model (SPEC §7.7): IMU mount, per-run heading, drift, base tilt.
+"""Attitude sensor models (SPEC §7.7): one :class:`SensorModel` per kind, in a registry.
 
-An IMU on platform j reports R_meas = Rz(psi) Lev R_j M_j with
+A sensor model says what an attitude sensor reports for a platform rotation R_j,
+as a function of nuisance parameters that are estimated with the machine and
+never used for compensation. Each model holds, in one place: its parameter
+layout and names for a dataset, the forward model (used by estimation,
+validation and simulation alike), its Jacobian, start values, priors, what the
+machine errors can imitate, and the plain statements the report makes.
 
-- M_j = Rz(m_z) Ry(m_y) Rx(m_x): the mount rotation (prior std 2 deg per angle);
-- psi = psi_rj + w_rj t: the heading of IMU j in run r (flat prior) and, with
-  ``imu+drift``, a linear drift per run (needs ``t_s``);
-- Lev = Ry(t_y) Rx(t_x): the base tilt against gravity (``imu+tilt``, prior 1 deg).
+The built-in kinds (:data:`SENSOR_MODELS`):
 
-Reference rows (``reference`` = 1) are absolute attitudes: R_meas = R_j. Sensor
-parameters are nuisance parameters: estimated with the machine, reported with
-their uncertainty, never used for compensation.
+- ``ideal``: the reading is R_j (the paper's assumption); no parameters.
+- ``imu``: an IMU on platform j reports R_meas = Rz(psi) Lev R_j M_j with
+  M_j = Rz(m_z) Ry(m_y) Rx(m_x) the mount rotation (prior std 2 deg per angle) and
+  psi = psi_rj the heading of IMU j in run r (flat prior).
+- ``imu+drift``: also a linear heading drift per run, psi = psi_rj + w_rj t (needs ``t_s``).
+- ``imu+tilt``: also the base tilt Lev = Ry(t_y) Rx(t_x) (prior std 1 deg).
+
+Reference rows (``reference`` = 1) are absolute attitudes: R_meas = R_j.
+
+A new kind is a subclass of :class:`SensorModel` (``layout`` and ``reading``; the
+rest has defaults) passed to :func:`register_sensor_model`; ``--sensor`` then
+offers it.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 
 import numpy as np
 
-from hipcal.chain import euler_matrix
 from hipcal.data import Dataset
 from hipcal.errors import InputError
+from hipcal.transforms import (
+    body_rates,
+    euler_from_matrices,
+    matrices_from_euler,
+    rotations_from_euler,
+)
 
-__all__ = ["SENSOR_MODELS", "SensorLayout", "sensor_layout", "default_sensor", "apply_sensor",
-           "MOUNT_PRIOR_DEG", "TILT_PRIOR_DEG"]
+__all__ = ["SensorModel", "SensorLayout", "PlatformRows", "SensorReading", "IdealSensor",
+           "ImuSensor", "ImuLayout", "SENSOR_MODELS", "register_sensor_model", "sensor_model",
+           "sensor_layout", "default_sensor", "MOUNT_PRIOR_DEG", "TILT_PRIOR_DEG",
+           "IDEAL_SENSOR_NOTE"]
 
-SENSOR_MODELS = ("ideal", "imu", "imu+drift", "imu+tilt")
 MOUNT_PRIOR_DEG = 2.0
 TILT_PRIOR_DEG = 1.0
+#: Scale of a parameter with a flat prior in the estimation (1 deg, 1 deg/s).
+_FLAT_SCALE = math.radians(1.0)
+#: File units of sensor parameters and their conversion from the internal units.
+_TO_FILE_UNITS = {"deg": np.rad2deg, "deg/s": np.rad2deg}
+
+
+# ----------------------------------------------------------------------------------------
+# the pieces every sensor model exchanges with estimation
+
+
+@dataclass(frozen=True, eq=False)
+class SensorLayout:
+    """The nuisance parameters of a sensor model on one dataset.
+
+    Attributes
+    ----------
+    model : SensorModel
+        The kind that made the layout (it evaluates readings of this layout).
+    names : tuple of str
+        Parameter names, e.g. ``mount_x_p1``, ``heading_p1_run1``.
+    prior : ndarray, shape (Q,)
+        Prior std in internal units (rad, rad/s); ``inf`` = flat prior.
+    units : tuple of str
+        File units of each parameter (``deg``, ``deg/s``); values are held in rad, rad/s.
+    """
+
+    model: SensorModel
+    names: tuple[str, ...]
+    prior: np.ndarray
+    units: tuple[str, ...]
+
+    @property
+    def kind(self) -> str:
+        return self.model.name
+
+    @property
+    def size(self) -> int:
+        return len(self.names)
+
+    @property
+    def scale(self) -> np.ndarray:
+        """Scale of each parameter in the estimation: its prior std, or 1 deg (1 deg/s)."""
+        return np.where(np.isfinite(self.prior), self.prior, _FLAT_SCALE)
+
+    def in_file_units(self, values: np.ndarray) -> np.ndarray:
+        """``values`` (Q,) in internal units -> file units (:attr:`units`)."""
+        values = np.asarray(values, dtype=float)
+        out = np.empty_like(values)
+        for k, unit in enumerate(self.units):
+            out[k] = _TO_FILE_UNITS[unit](values[k])
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class PlatformRows:
+    """The groups of one platform whose readings are modelled, at the model's FK.
+
+    Attributes
+    ----------
+    platform : int
+        0-based platform index.
+    groups : ndarray of int, shape (M,)
+        Indices into the dataset's groups.
+    attitudes : ndarray, shape (M, 3)
+        Platform attitudes (alpha, beta, gamma) the model predicts, rad.
+    rotations : ndarray, shape (M, 3, 3)
+        The same as rotation matrices R_j.
+    """
+
+    platform: int
+    groups: np.ndarray
+    attitudes: np.ndarray
+    rotations: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class SensorReading:
+    """The modelled readings of :class:`PlatformRows`, with their derivatives.
+
+    Derivatives are right perturbations: a reading R moves to R exp([w]x).
+
+    Attributes
+    ----------
+    rotations : ndarray, shape (M, 3, 3)
+        Modelled measured rotations.
+    platform_map : ndarray, shape (M, 3, 3)
+        B with R_j exp([d]x) -> R exp([B d]x) (first order): how a platform rotation
+        shows in the reading (M_j^T for a mounted IMU, I for an ideal sensor).
+    columns : ndarray, shape (M, 3, Q) or None
+        dw/d(parameter) (rad per rad, rad per rad/s); None when not asked for.
+    """
+
+    rotations: np.ndarray
+    platform_map: np.ndarray
+    columns: np.ndarray | None
+
+
+class SensorModel:
+    """One kind of attitude sensor (SPEC §7.7). Subclasses implement :meth:`layout`
+    and :meth:`reading`; every other method has a default.
+
+    Attributes
+    ----------
+    name : str
+        The ``--sensor`` value.
+    summary : str
+        One clause for ``--sensor`` help ("mount rotation per IMU, heading per run").
+    has_parameters : bool
+        False only for ideal sensors (then every estimation method applies).
+    plannable : bool
+        ``hipcal plan`` can assume this model (its parameters need no timing of a real run).
+    report_text : str
+        What the report says about the model (Markdown, one paragraph).
+    frame_warning : str or None
+        Shown when a platform has no reference row: what the model leaves undetermined.
+    """
+
+    name: str = ""
+    summary: str = ""
+    has_parameters: bool = True
+    plannable: bool = False
+    report_text: str = ""
+    frame_warning: str | None = None
+
+    def layout(self, dataset: Dataset) -> SensorLayout:
+        """The parameter layout of this model on ``dataset``."""
+        raise NotImplementedError
+
+    def reading(self, layout: SensorLayout, values: np.ndarray, rows: PlatformRows, *,
+                jacobian: bool = True) -> SensorReading:
+        """What the sensor reports for ``rows`` with parameters ``values`` (Q,).
+
+        A NaN parameter makes the readings that use it NaN (a run seen only in
+        held-out data).
+        """
+        raise NotImplementedError
+
+    def initial(self, layout: SensorLayout, dataset: Dataset,
+                predicted: np.ndarray) -> np.ndarray:
+        """Start values (Q,) of the estimation; ``predicted`` (K, P, 3) rad are the
+        attitudes of the starting machine (FK from home). Default zeros."""
+        return np.zeros(layout.size)
+
+    def simulate_options(self) -> dict[str, object]:
+        """Keyword arguments of :func:`hipcal.simulate.simulate` that draw this model's
+        errors from its priors, for one run (a Monte-Carlo calibration)."""
+        raise InputError(f"sensor model {self.name} cannot be simulated")
+
+    def blocks(self, layout: SensorLayout) -> dict[str, list[int]]:
+        """Groups of parameters whose imitation by machine errors is reported together,
+        label -> indices. Default: one block per parameter."""
+        return {n: [k] for k, n in enumerate(layout.names)}
+
+    def confusion_notes(self, layout: SensorLayout, j_eps: np.ndarray, j_sensor: np.ndarray,
+                        names: tuple[str, ...], rank_ideal: int,
+                        rank: int) -> tuple[str, ...]:
+        """Which machine parameters each block of sensor parameters can imitate (computed
+        from the prior-scaled machine Jacobian ``j_eps`` (M, n) and the scaled sensor
+        Jacobian ``j_sensor`` (M, Q))."""
+        notes = [f"the sensor model ({self.name}) lowers the rank of the machine parameters "
+                 f"from {rank_ideal} to {rank}: {rank_ideal - rank} machine directions can no "
+                 "longer be told apart from sensor errors"]
+        partly = []
+        for key, cols in self.blocks(layout).items():
+            target = j_sensor[:, cols]
+            coef, *_ = np.linalg.lstsq(j_eps, target, rcond=None)
+            rel = np.linalg.norm(j_eps @ coef - target) / max(np.linalg.norm(target), 1e-300)
+            weight = np.linalg.norm(coef, axis=1)
+            top = [names[i] for i in np.argsort(-weight)[:6] if weight[i] > 0.05 * weight.max()]
+            if rel < 1e-6:
+                notes.append(f"{key}: exactly imitated by machine errors (fit residual "
+                             f"{rel:.1e}), mainly {', '.join(top)}: the data cannot tell them "
+                             "apart")
+            else:
+                partly.append(f"{key} ({rel:.2g})")
+        if partly:
+            notes.append("only partly imitated by machine errors, so the data separate them "
+                         "(relative fit residual): " + ", ".join(partly))
+        return tuple(notes)
+
+    def calibration_notes(self, dataset: Dataset, identifiability: object,
+                          frame_deg: np.ndarray | None) -> tuple[list[str], list[str]]:
+        """(notes, the severe ones among them) a calibration with this model carries.
+
+        ``identifiability`` is the calibration's :class:`hipcal.identify.Identifiability`;
+        ``frame_deg`` (P, 3) the posterior std of each platform's absolute attitude at
+        home, deg, or None.
+        """
+        notes = list(identifiability.sensor_notes)
+        severe = []
+        if frame_deg is not None:
+            for j in range(dataset.n_platforms):
+                u = " / ".join(f"{x:.3f}" for x in frame_deg[j])
+                if (dataset.reference & dataset.measured[:, j]).any():
+                    notes.append(f"platform {j + 1}: reference rows fix the absolute platform "
+                                 f"frame to {u} deg (alpha / beta / gamma, 1 sigma)")
+                else:
+                    notes.append(
+                        f"platform {j + 1}: IMU data alone cannot fix the absolute platform "
+                        f"frame: it stays uncertain by {u} deg (alpha / beta / gamma, 1 sigma, "
+                        "from the posterior), and every compensated command inherits that. One "
+                        "reference row for this platform at the home pose (a fixture pins one "
+                        "platform at a time; reference = 1, sigma_deg 0.01) would remove it")
+                    severe.append(notes[-1])
+        return notes, severe
+
+
+# ----------------------------------------------------------------------------------------
+# ideal sensors
+
+
+IDEAL_SENSOR_NOTE = (
+    "attitude sensors are assumed ideal (the paper's assumption): IMU mounting errors are "
+    "assumed zero and cannot be seen in the data. A mount rotation is exactly "
+    "indistinguishable from a rotation of the platform's S-joint triangle, so a 1 deg mount "
+    "error ignored puts about 1 deg of error into every compensated command while the fit "
+    "residuals look perfect. Record a run column and reference rows and use --sensor imu to "
+    "model the sensors (SPEC §7.7)")
+
+
+class IdealSensor(SensorModel):
+    """The reading is the platform attitude itself (the paper's assumption)."""
+
+    name = "ideal"
+    summary = "the paper's assumption"
+    has_parameters = False
+    plannable = True
+    report_text = (
+        "Sensor model: **ideal** (the paper's assumption). The IMU readings are taken as "
+        "the platforms' true attitudes: mounting errors are assumed zero and cannot be "
+        "seen in the data, and any mount rotation goes straight into the compensated "
+        "commands. The absolute-frame uncertainty below holds only under that assumption.")
+
+    def layout(self, dataset: Dataset) -> SensorLayout:
+        return SensorLayout(self, (), np.zeros(0), ())
+
+    def reading(self, layout: SensorLayout, values: np.ndarray, rows: PlatformRows, *,
+                jacobian: bool = True) -> SensorReading:
+        m = rows.rotations.shape[0]
+        return SensorReading(rows.rotations, np.broadcast_to(np.eye(3), (m, 3, 3)),
+                             np.zeros((m, 3, 0)) if jacobian else None)
+
+    def simulate_options(self) -> dict[str, object]:
+        return {}
+
+    def calibration_notes(self, dataset: Dataset, identifiability: object,
+                          frame_deg: np.ndarray | None) -> tuple[list[str], list[str]]:
+        notes = [IDEAL_SENSOR_NOTE]
+        if default_sensor(dataset) != "ideal":
+            notes.append("the dataset has run and/or reference information but --sensor ideal "
+                         "was chosen: per-run IMU headings and mount rotations are being "
+                         "explained as machine errors, which corrupts the model")
+            return notes, notes[1:]
+        return notes, []
+
+
+# ----------------------------------------------------------------------------------------
+# IMUs: mount, heading per run, drift, base tilt
+
+
+@dataclass(frozen=True, eq=False)
+class ImuLayout(SensorLayout):
+    """Layout of the IMU models: where each parameter sits in ``names``.
+
+    Attributes
+    ----------
+    mount : ndarray of int, shape (P, 3)
+        Index of each platform's mount angles (x, y, z), -1 for an unmeasured platform.
+    heading, drift : ndarray of int, shape (K, P)
+        Index of the heading (drift) parameter of each (group, platform); -1 where
+        none applies (reference rows, unmeasured, or no drift).
+    tilt : ndarray of int, shape (2,)
+        Index of (tilt_x, tilt_y), or -1.
+    t_s : ndarray, shape (K,)
+        Group times, s (0 without drift).
+    """
+
+    mount: np.ndarray
+    heading: np.ndarray
+    drift: np.ndarray
+    tilt: np.ndarray
+    t_s: np.ndarray
+
+
+def _rz(psi: np.ndarray) -> np.ndarray:
+    """Rz(psi) of angles psi (M,) rad: (M, 3, 3)."""
+    c, s = np.cos(psi), np.sin(psi)
+    out = np.zeros(psi.shape + (3, 3))
+    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = c, -s, s, c
+    out[..., 2, 2] = 1.0
+    return out
+
+
+class ImuSensor(SensorModel):
+    """IMUs with a mount rotation each, a heading per run, optionally a heading drift per
+    run and a base tilt: R_meas = Rz(psi_rj + w_rj t) Ry(t_y) Rx(t_x) R_j M_j (SPEC §7.7).
+
+    Parameters
+    ----------
+    name, summary : str
+        See :class:`SensorModel`.
+    drift, tilt : bool
+        Estimate a heading drift per run (rad/s; needs ``t_s``) and the base tilt.
+    """
+
+    frame_warning = (
+        "IMU data alone cannot fix the absolute platform frame (a mount rotation is "
+        "indistinguishable from a rotation of the S-joint triangle, a per-run heading "
+        "from a common rotation about Z). One reference row per platform at the home "
+        "pose (a fixture pins one platform at a time; reference = 1, sigma_deg 0.01) "
+        "removes this uncertainty.")
+
+    def __init__(self, name: str, summary: str, *, drift: bool = False,
+                 tilt: bool = False) -> None:
+        self.name, self.summary, self.drift, self.tilt = name, summary, drift, tilt
+        # A drift needs the timing of a real run, which a plan does not have.
+        self.plannable = not drift
+        self.report_text = (
+            f"Sensor model: **{name}**. Per IMU a mount rotation (prior std "
+            f"{MOUNT_PRIOR_DEG:g} deg per angle) and a heading per run (flat prior) are "
+            "estimated with the machine as nuisance parameters; they are reported here and "
+            "never used for compensation. Reference rows enter as absolute attitudes with "
+            "their own sigma.")
+
+    def layout(self, dataset: Dataset) -> ImuLayout:
+        K, P = dataset.n_groups, dataset.n_platforms
+        names: list[str] = []
+        prior: list[float] = []
+        units: list[str] = []
+        mount = -np.ones((P, 3), dtype=int)
+        heading = -np.ones((K, P), dtype=int)
+        drift = -np.ones((K, P), dtype=int)
+        tilt = -np.ones(2, dtype=int)
+        t_s = np.zeros(K)
+
+        def add(name: str, std: float, unit: str = "deg") -> int:
+            names.append(name)
+            prior.append(std)
+            units.append(unit)
+            return len(names) - 1
+
+        imu = dataset.measured & ~dataset.reference[:, None]
+        if self.drift:
+            if dataset.t_s is None:
+                raise InputError(f"--sensor {self.name} needs a t_s column (the drift is per "
+                                 "second)", file=dataset.source)
+            t_s = np.asarray(dataset.t_s, dtype=float)
+        for j in range(P):
+            if not imu[:, j].any():
+                continue
+            for a, ax in enumerate("xyz"):
+                mount[j, a] = add(f"mount_{ax}_p{j + 1}", math.radians(MOUNT_PRIOR_DEG))
+            for r in np.unique(dataset.run[imu[:, j]]):
+                rows = imu[:, j] & (dataset.run == r)
+                heading[rows, j] = add(f"heading_p{j + 1}_run{r}", math.inf)
+                if self.drift:
+                    drift[rows, j] = add(f"drift_p{j + 1}_run{r}", math.inf, "deg/s")
+        if self.tilt and imu.any():
+            tilt[0] = add("tilt_x", math.radians(TILT_PRIOR_DEG))
+            tilt[1] = add("tilt_y", math.radians(TILT_PRIOR_DEG))
+        return ImuLayout(self, tuple(names), np.array(prior), tuple(units), mount, heading,
+                         drift, tilt, t_s)
+
+    def values(self, layout: ImuLayout, run: np.ndarray, *, mount: np.ndarray | None = None,
+               heading: np.ndarray | None = None, drift: np.ndarray | None = None,
+               tilt: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The parameter vector (Q,) of given sensor errors, and the mask of those given.
+
+        Parameters
+        ----------
+        layout : ImuLayout
+        run : ndarray of int, shape (K,)
+            Run of each group of the layout's dataset.
+        mount : ndarray, shape (P, 3), optional
+            Mount angles (x, y, z) per IMU, rad.
+        heading, drift : ndarray, shape (R, P), optional
+            Heading (rad) and drift (rad/s) of run r in row r - 1, per IMU.
+        tilt : ndarray, shape (2,), optional
+            (tilt_x, tilt_y), rad.
+        """
+        values = np.zeros(layout.size)
+        given = np.zeros(layout.size, dtype=bool)
+        for j in range(layout.mount.shape[0]):
+            if mount is not None and layout.mount[j, 0] >= 0:
+                values[layout.mount[j]] = mount[j]
+                given[layout.mount[j]] = True
+            for index, block in ((layout.heading, heading), (layout.drift, drift)):
+                rows = index[:, j] >= 0
+                if block is not None and rows.any():
+                    values[index[rows, j]] = block[run[rows] - 1, j]
+                    given[index[rows, j]] = True
+        if tilt is not None and layout.tilt[0] >= 0:
+            values[layout.tilt] = tilt
+            given[layout.tilt] = True
+        return values, given
+
+    def reading(self, layout: ImuLayout, values: np.ndarray, rows: PlatformRows, *,
+                jacobian: bool = True) -> SensorReading:
+        rot, groups, j = rows.rotations, rows.groups, rows.platform
+        m = rot.shape[0]
+        h_idx = layout.heading[groups, j]
+        ref = h_idx < 0
+        mi = layout.mount[j]
+        mount_angles = values[mi] if mi[0] >= 0 else np.zeros(3)
+        mnt = matrices_from_euler(mount_angles)
+        psi = np.where(ref, 0.0, values[np.maximum(h_idx, 0)] if layout.size else 0.0)
+        d_idx = layout.drift[groups, j]
+        if (d_idx >= 0).any():
+            psi = psi + np.where(d_idx >= 0, values[np.maximum(d_idx, 0)], 0.0) * \
+                layout.t_s[groups]
+        tilt_angles = values[layout.tilt] if layout.tilt[0] >= 0 else np.zeros(2)
+        ct, st = np.cos(tilt_angles), np.sin(tilt_angles)
+        rx = np.array([[1, 0, 0], [0, ct[0], -st[0]], [0, st[0], ct[0]]])
+        ry = np.array([[ct[1], 0, st[1]], [0, 1, 0], [-st[1], 0, ct[1]]])
+        hz = _rz(np.broadcast_to(psi, (m,)))
+        model = np.where(ref[:, None, None], rot, hz @ (ry @ rx) @ rot @ mnt)
+        # The IMU sees the platform through its mount (reference rows have none).
+        platform_map = np.where(ref[:, None, None], np.eye(3), mnt.T)
+        if not jacobian:
+            return SensorReading(model, platform_map, None)
+        # Right perturbations of R = Rz Lev R_j M: mount M exp(B_M dm); heading
+        # exp(Z dpsi) R = R exp(R^T Z dpsi); tilt Lev -> exp(w) Lev with
+        # w = Ry X dt_x + Y dt_y, so R exp(R^T Rz w).
+        cols = np.zeros((m, 3, layout.size))
+        imu = np.flatnonzero(~ref)
+        if mi[0] >= 0:
+            cols[np.ix_(imu, np.arange(3), mi)] = body_rates(mount_angles[None, :])[0]
+        z_body = model[:, 2, :]                                   # R^T Z
+        cols[imu, :, h_idx[imu]] = z_body[imu]
+        has_d = ~ref & (d_idx >= 0)
+        if has_d.any():
+            cols[np.flatnonzero(has_d), :, d_idx[has_d]] = z_body[has_d] * \
+                layout.t_s[groups][has_d][:, None]
+        if layout.tilt[0] >= 0:
+            for k, w in enumerate((ry @ np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))):
+                c = np.einsum("mba,mb->ma", model, hz @ w)
+                cols[imu, :, layout.tilt[k]] = c[imu]
+        return SensorReading(model, platform_map, cols)
+
+    def initial(self, layout: ImuLayout, dataset: Dataset,
+                predicted: np.ndarray) -> np.ndarray:
+        """Start values by rotation averaging against the starting machine.
+
+        With the starting machine's platform rotations R_k, each IMU reads
+        R_meas,k = Rz(psi_r) R_k M. Alternate: the heading of each run is the planar
+        rotation that best maps R_k M onto R_meas,k; the mount is the chordal mean of
+        R_k^T Rz(psi_r)^T R_meas,k. A few rounds put mounts of several degrees and any
+        heading within reach of the least-squares solve, which a zero start does not.
+        Tilt and drift start at zero.
+        """
+        values = np.zeros(layout.size)
+        for j in range(dataset.n_platforms):
+            rows = np.flatnonzero((layout.heading[:, j] >= 0)
+                                  & np.isfinite(predicted[:, j]).all(axis=1))
+            if rows.size == 0:
+                continue
+            rp = rotations_from_euler(predicted[rows, j]).as_matrix()
+            rm = rotations_from_euler(dataset.attitudes[rows, j]).as_matrix()
+            h_idx = layout.heading[rows, j]
+            mount = np.eye(3)
+            psi = np.zeros(rows.size)
+            for _ in range(8):
+                a = rm @ mount.T @ np.swapaxes(rp, 1, 2)             # ~ Rz(psi)
+                for k in np.unique(h_idx):
+                    sel = h_idx == k
+                    values[k] = math.atan2(float(np.sum(a[sel, 1, 0] - a[sel, 0, 1])),
+                                           float(np.sum(a[sel, 0, 0] + a[sel, 1, 1])))
+                    psi[sel] = values[k]
+                rz_t = np.swapaxes(_rz(psi), 1, 2)
+                u, _, vt = np.linalg.svd((np.swapaxes(rp, 1, 2) @ rz_t @ rm).sum(axis=0))
+                mount = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+            if layout.mount[j, 0] >= 0:
+                values[layout.mount[j]] = euler_from_matrices(mount)
+        return values
+
+    def simulate_options(self) -> dict[str, object]:
+        if self.drift:
+            raise InputError(f"sensor model {self.name} cannot be simulated from its priors: "
+                             "the drift has none")
+        return {"imu_mount_deg": MOUNT_PRIOR_DEG, "runs": 1,
+                "base_tilt_deg": TILT_PRIOR_DEG if self.tilt else 0.0}
+
+    def blocks(self, layout: ImuLayout) -> dict[str, list[int]]:
+        """The three mount angles of an IMU together, the two tilt angles together,
+        every heading and drift on its own."""
+        label = list(layout.names)
+        for j, idx in enumerate(layout.mount):
+            for k in idx[idx >= 0]:
+                label[k] = f"mount of the IMU on platform {j + 1}"
+        for k in layout.tilt[layout.tilt >= 0]:
+            label[k] = "base tilt"
+        out: dict[str, list[int]] = {}
+        for k, key in enumerate(label):
+            out.setdefault(key, []).append(k)
+        return out
+
+
+# ----------------------------------------------------------------------------------------
+# the registry
+
+
+_REGISTRY: dict[str, SensorModel] = {}
+#: The sensor models by name (read-only view of the registry): what ``--sensor`` offers.
+SENSOR_MODELS: Mapping[str, SensorModel] = MappingProxyType(_REGISTRY)
+
+
+def register_sensor_model(model: SensorModel) -> SensorModel:
+    """Add ``model`` to :data:`SENSOR_MODELS` under ``model.name`` (a new name only)."""
+    if not isinstance(model, SensorModel):
+        raise TypeError(f"expected a SensorModel, got {type(model).__name__}")
+    if not model.name or model.name in _REGISTRY:
+        raise ValueError(f"sensor model name {model.name!r} is empty or taken")
+    _REGISTRY[model.name] = model
+    return model
+
+
+def sensor_model(kind: str | SensorModel) -> SensorModel:
+    """The registered sensor model ``kind`` (a model object is returned as is)."""
+    if isinstance(kind, SensorModel):
+        return kind
+    if kind not in _REGISTRY:
+        raise InputError(f"--sensor must be one of {', '.join(_REGISTRY)}, got {kind!r}")
+    return _REGISTRY[kind]
+
+
+def sensor_layout(kind: str | SensorModel, dataset: Dataset) -> SensorLayout:
+    """Parameter layout of sensor model ``kind`` on ``dataset``."""
+    return sensor_model(kind).layout(dataset)
 
 
 def default_sensor(dataset: Dataset) -> str:
@@ -37,125 +584,8 @@ def default_sensor(dataset: Dataset) -> str:
     return "imu" if (has_run or bool(dataset.reference.any())) else "ideal"
 
 
-@dataclass(frozen=True)
-class SensorLayout:
-    """The nuisance parameters of a sensor model for one dataset.
-
-    Attributes
-    ----------
-    kind : str
-        One of :data:`SENSOR_MODELS`.
-    names : tuple of str
-        ``mount_x_p1`` ..., ``heading_p1_run1`` ..., ``drift_p1_run1`` ..., ``tilt_x``, ``tilt_y``.
-    prior : ndarray, shape (Q,)
-        Prior std in rad (rad/s for drift); ``inf`` = flat prior.
-    mount : ndarray of int, shape (P, 3)
-        Index of each platform's mount angles (x, y, z) in ``names``.
-    heading, drift : ndarray of int, shape (K, P)
-        Index of the heading (drift) parameter of each (group, platform); -1 where
-        none applies (reference rows, unmeasured, or no drift).
-    tilt : ndarray of int, shape (2,)
-        Index of (tilt_x, tilt_y), or -1.
-    t_s : ndarray, shape (K,)
-        Group times (0 without drift).
-    """
-
-    kind: str
-    names: tuple[str, ...]
-    prior: np.ndarray
-    mount: np.ndarray
-    heading: np.ndarray
-    drift: np.ndarray
-    tilt: np.ndarray
-    t_s: np.ndarray
-
-    @property
-    def size(self) -> int:
-        return len(self.names)
-
-
-def sensor_layout(kind: str, dataset: Dataset) -> SensorLayout:
-    """Parameter layout of sensor model ``kind`` on ``dataset``."""
-    if kind not in SENSOR_MODELS:
-        raise InputError(f"--sensor must be one of {', '.join(SENSOR_MODELS)}, got {kind!r}")
-    K, P = dataset.n_groups, dataset.n_platforms
-    names: list[str] = []
-    prior: list[float] = []
-    mount = -np.ones((P, 3), dtype=int)
-    heading = -np.ones((K, P), dtype=int)
-    drift = -np.ones((K, P), dtype=int)
-    tilt = -np.ones(2, dtype=int)
-    t_s = np.zeros(K)
-    if kind != "ideal":
-        imu = dataset.measured & ~dataset.reference[:, None]
-        if kind == "imu+drift":
-            if dataset.t_s is None:
-                raise InputError("--sensor imu+drift needs a t_s column (the drift is per "
-                                 "second)", file=dataset.source)
-            t_s = np.asarray(dataset.t_s, dtype=float)
-        for j in range(P):
-            if not imu[:, j].any():
-                continue
-            for a, ax in enumerate("xyz"):
-                mount[j, a] = len(names)
-                names.append(f"mount_{ax}_p{j + 1}")
-                prior.append(math.radians(MOUNT_PRIOR_DEG))
-            for r in np.unique(dataset.run[imu[:, j]]):
-                rows = imu[:, j] & (dataset.run == r)
-                heading[rows, j] = len(names)
-                names.append(f"heading_p{j + 1}_run{r}")
-                prior.append(math.inf)
-                if kind == "imu+drift":
-                    drift[rows, j] = len(names)
-                    names.append(f"drift_p{j + 1}_run{r}")
-                    prior.append(math.inf)
-        if kind == "imu+tilt" and imu.any():
-            tilt[:] = (len(names), len(names) + 1)
-            names += ["tilt_x", "tilt_y"]
-            prior += [math.radians(TILT_PRIOR_DEG)] * 2
-    return SensorLayout(kind, tuple(names), np.array(prior), mount, heading, drift, tilt, t_s)
-
-
-def _rz(psi: np.ndarray) -> np.ndarray:
-    c, s = np.cos(psi), np.sin(psi)
-    out = np.zeros(psi.shape + (3, 3))
-    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = c, -s, s, c
-    out[..., 2, 2] = 1.0
-    return out
-
-
-def _matrix(a: np.ndarray) -> np.ndarray:
-    r = np.stack(np.broadcast_arrays(*euler_matrix(a[..., 0], a[..., 1], a[..., 2])), -1)
-    return r.reshape(a.shape[:-1] + (3, 3))
-
-
-def apply_sensor(layout: SensorLayout, values: np.ndarray, rot: np.ndarray, groups: np.ndarray,
-                 platform: int) -> tuple[np.ndarray, dict]:
-    """What IMU ``platform`` (0-based) reports for platform rotations ``rot`` (M, 3, 3).
-
-    Returns the modelled measured rotations (M, 3, 3) and the pieces the Jacobian
-    needs: ``mount`` (3, 3) matrix, ``mount_angles`` (3,), ``heading_rot`` (M, 3, 3),
-    ``tilt`` (3, 3), ``tilt_angles`` (2,), ``ref`` (M,) bool.
-    """
-    m = rot.shape[0]
-    h_idx = layout.heading[groups, platform]
-    ref = h_idx < 0
-    mi = layout.mount[platform]
-    mount_angles = values[mi] if mi[0] >= 0 else np.zeros(3)
-    mnt = _matrix(mount_angles)
-    psi = np.where(ref, 0.0, values[np.maximum(h_idx, 0)] if layout.size else 0.0)
-    d_idx = layout.drift[groups, platform]
-    if (d_idx >= 0).any():
-        psi = psi + np.where(d_idx >= 0, values[np.maximum(d_idx, 0)], 0.0) * \
-            layout.t_s[groups]
-    tilt_angles = values[layout.tilt] if layout.tilt[0] >= 0 else np.zeros(2)
-    ct, st = np.cos(tilt_angles), np.sin(tilt_angles)
-    rx = np.array([[1, 0, 0], [0, ct[0], -st[0]], [0, st[0], ct[0]]])
-    ry = np.array([[ct[1], 0, st[1]], [0, 1, 0], [-st[1], 0, ct[1]]])
-    lev = ry @ rx
-    hz = _rz(np.broadcast_to(psi, (m,)))
-    model = hz @ lev @ rot @ mnt
-    model = np.where(ref[:, None, None], rot, model)
-    return model, {"mount": mnt, "mount_angles": mount_angles, "heading_rot": hz,
-                   "tilt": lev, "tilt_angles": tilt_angles, "ry": ry, "ref": ref,
-                   "heading_idx": h_idx, "drift_idx": d_idx}
+register_sensor_model(IdealSensor())
+register_sensor_model(ImuSensor("imu", "mount rotation per IMU, heading per run"))
+register_sensor_model(ImuSensor("imu+drift", "also a heading drift per run, needs t_s",
+                                drift=True))
+register_sensor_model(ImuSensor("imu+tilt", "also a base tilt", tilt=True))

@@ -12,15 +12,16 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from hipcal.data import Dataset, dataset_from_arrays, write_dataset
-from hipcal.errors import InputError, SolveError
+from hipcal.errors import InputError
 from hipcal.kinematics import forward_kinematics, inverse_kinematics
 from hipcal.machine import Machine
 from hipcal.model import Model, write_model
 from hipcal.names import parameter_names
 from hipcal.params import ErrorParameters, prior_std
+from hipcal.sensor import SENSOR_MODELS, ImuSensor, PlatformRows
+from hipcal.transforms import euler_from_matrices, rotations_from_euler
 
 __all__ = ["random_errors", "Simulation", "simulate", "write_simulation"]
 
@@ -126,13 +127,12 @@ def simulate(machine: Machine, errors: ErrorParameters, targets: np.ndarray, *,
         fk = forward_kinematics(machine, errors, commanded, platform=j, guess=all_targets)
         if not fk.success:
             bad = int(np.flatnonzero(fk.status != 0)[0])
-            raise SolveError(f"target pose {bad + 1}: the true machine cannot reach the "
+            raise InputError(f"target pose {bad + 1}: the true machine cannot reach the "
                              f"commanded displacements (platform {j})")
         true_att[:, j - 1] = fk.attitudes
     rng = np.random.default_rng(seed)
     # Sensor truth (SPEC §7.7), drawn before the noise so the noise stream is unchanged
     # when no sensor errors are simulated.
-    sensor_truth: dict[str, float] = {}
     run_of_group = (np.arange(K) * (runs or 1)) // K + 1
     mounts = np.zeros((P, 3))
     if imu_mount_deg > 0:
@@ -145,19 +145,6 @@ def simulate(machine: Machine, errors: ErrorParameters, targets: np.ndarray, *,
         if drift_deg_per_s > 0 else np.zeros((n_runs, P))
     tilt = np.deg2rad(base_tilt_deg) * rng.standard_normal(2) if base_tilt_deg > 0 \
         else np.zeros(2)
-    for j in range(P):
-        if j + 1 not in platforms:
-            continue
-        for a, ax in enumerate("xyz"):
-            if imu_mount_deg > 0:
-                sensor_truth[f"mount_{ax}_p{j + 1}"] = float(np.rad2deg(mounts[j, a]))
-        for r in range(n_runs):
-            if runs is not None:
-                sensor_truth[f"heading_p{j + 1}_run{r + 1}"] = float(np.rad2deg(headings[r, j]))
-            if drift_deg_per_s > 0:
-                sensor_truth[f"drift_p{j + 1}_run{r + 1}"] = float(np.rad2deg(drifts[r, j]))
-    if base_tilt_deg > 0:
-        sensor_truth["tilt_x"], sensor_truth["tilt_y"] = (float(x) for x in np.rad2deg(tilt))
 
     n = K * repeats
     group = np.repeat(np.arange(1, K + 1), repeats)
@@ -167,18 +154,29 @@ def simulate(machine: Machine, errors: ErrorParameters, targets: np.ndarray, *,
     t_s = (10.0 * (np.repeat(np.arange(K) - first[run_of_group - 1], repeats))
            + (repeat - 1).astype(float))
     modules = np.repeat(commanded[:K], repeats, axis=0) + noise_mm * rng.standard_normal((n, 3))
-    rot = Rotation.from_euler("ZYX", np.repeat(true_att[:K], repeats, axis=0)
-                              .reshape(-1, 3)[:, ::-1]).as_matrix().reshape(n, P, 3, 3)
-    ct, st = np.cos(tilt), np.sin(tilt)
-    lev = np.array([[ct[1], 0, st[1]], [0, 1, 0], [-st[1], 0, ct[1]]]) @ \
-        np.array([[1, 0, 0], [0, ct[0], -st[0]], [0, st[0], ct[0]]])
     att = np.repeat(true_att[:K], repeats, axis=0)
-    sensor_errors = bool(mounts.any() or headings.any() or drifts.any() or tilt.any())
-    for j in range(P if sensor_errors else 0):
-        psi = headings[run - 1, j] + drifts[run - 1, j] * t_s
-        mnt = Rotation.from_euler("ZYX", mounts[j, ::-1]).as_matrix()
-        meas = Rotation.from_euler("z", psi[:, None]).as_matrix() @ lev @ rot[:, j] @ mnt
-        att[:, j] = Rotation.from_matrix(meas).as_euler("ZYX")[:, ::-1]
+    sensor_truth: dict[str, float] = {}
+    if mounts.any() or headings.any() or drifts.any() or tilt.any():
+        # What the IMUs read: the sensor model's own forward model, row by row (each row
+        # its own group, so that the drift sees the row's time).
+        imu = _imu_model(drift=drift_deg_per_s > 0, tilt=base_tilt_deg > 0)
+        measured = np.isin(np.arange(1, P + 1), platforms)
+        placeholder = np.broadcast_to(np.where(measured[:, None], 0.0, np.nan), att.shape)
+        rows_ds = dataset_from_arrays(modules_mm=modules, attitudes=placeholder, run=run,
+                                      t_s=t_s if imu.drift else None, source="<simulation>")
+        layout = imu.layout(rows_ds)
+        values, given = imu.values(
+            layout, rows_ds.run, mount=mounts if imu_mount_deg > 0 else None,
+            heading=headings if runs is not None else None,
+            drift=drifts if drift_deg_per_s > 0 else None,
+            tilt=tilt if base_tilt_deg > 0 else None)
+        sensor_truth = {name: float(np.rad2deg(v))
+                        for name, v, g in zip(layout.names, values, given, strict=True) if g}
+        for j in np.flatnonzero(measured):
+            rows = PlatformRows(j, np.arange(n), att[:, j],
+                                rotations_from_euler(att[:, j]).as_matrix())
+            att[:, j] = euler_from_matrices(imu.reading(layout, values, rows,
+                                                        jacobian=False).rotations)
     att += math.radians(noise_deg) * rng.standard_normal((n, P, 3))
     for j in range(1, P + 1):
         if j not in platforms:
@@ -222,3 +220,13 @@ def write_simulation(sim: Simulation, dataset_path: str, truth_path: str) -> Non
     write_dataset(dataset_path, **sim.rows)
     write_model(truth_path, Model(sim.truth.machine, sim.truth.errors,
                                   simulation=dict(sim.settings)))
+
+
+def _imu_model(*, drift: bool, tilt: bool) -> ImuSensor:
+    """The registered IMU model with a drift and/or a tilt, or one with both (a
+    simulation may draw both at once; no estimation model has both)."""
+    for model in SENSOR_MODELS.values():
+        if isinstance(model, ImuSensor) and (model.drift, model.tilt) == (drift, tilt):
+            return model
+    return ImuSensor("imu+drift+tilt", "heading drift per run and base tilt", drift=drift,
+                     tilt=tilt)

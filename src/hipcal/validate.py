@@ -14,12 +14,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from hipcal.data import Dataset
-from hipcal.errors import InputError, SolveError
-from hipcal.identify import DEFAULT_NOISE_DEG, Estimate, estimate
+from hipcal.errors import InputError
+from hipcal.estimators import Estimate, estimate, estimator
+from hipcal.identify import DEFAULT_NOISE_DEG
 from hipcal.kinematics import forward_kinematics
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters
-from hipcal.sensor import apply_sensor, sensor_layout
+from hipcal.sensor import PlatformRows, SensorModel, sensor_layout
 from hipcal.transforms import euler_from_matrices, rotation_log, rotations_from_euler, wrap_angle
 
 log = logging.getLogger(__name__)
@@ -88,15 +89,16 @@ def attitude_metrics(predicted: np.ndarray, measured: np.ndarray) -> AttitudeMet
 
 
 def predict_attitudes(machine: Machine, errors: ErrorParameters | None, dataset: Dataset, *,
-                      sensor: str = "ideal", sensor_values: dict[str, float] | None = None,
+                      sensor: str | SensorModel = "ideal",
+                      sensor_values: dict[str, float] | None = None,
                       on_failure: str = "raise") -> np.ndarray:
     """Predicted measurements of every measured (group, platform), (K, P, 3) rad.
 
     With ideal sensors these are the FK attitudes. With a sensor model (SPEC §7.7)
     they are what the IMUs would read (mount, heading, drift, tilt applied; reference
     rows stay absolute); a sensor parameter missing from ``sensor_values`` (a run
-    seen only in held-out data) leaves those rows NaN. A group the model cannot
-    reach raises :class:`SolveError`, or is left NaN with ``on_failure="nan"``.
+    seen only in held-out data) leaves the rows that use it NaN. A group the model
+    cannot reach raises :class:`InputError`, or is left NaN with ``on_failure="nan"``.
     """
     K, P = dataset.n_groups, dataset.n_platforms
     out = np.full((K, P, 3), np.nan)
@@ -110,19 +112,19 @@ def predict_attitudes(machine: Machine, errors: ErrorParameters | None, dataset:
                                 guess=None if layout.size else dataset.attitudes[sel, j])
         if not fk.success and on_failure != "nan":
             k = int(np.flatnonzero(sel)[np.flatnonzero(fk.status != 0)[0]])
-            raise SolveError(f"group {dataset.group[k]}: the model cannot reach the measured "
+            raise InputError(f"group {dataset.group[k]}: the model cannot reach the measured "
                              f"module displacements (platform {j + 1})", file=dataset.source)
         att = fk.attitudes
         if layout.size:
-            groups = np.flatnonzero(sel)
-            rot = rotations_from_euler(np.nan_to_num(att)).as_matrix()
-            model, parts = apply_sensor(layout, np.nan_to_num(values), rot, groups, j)
-            att = euler_from_matrices(model)
-            used = [parts["heading_idx"], parts["drift_idx"]]
-            missing = np.zeros(groups.size, dtype=bool)
-            for idx in used:
-                missing |= (idx >= 0) & np.isnan(values[np.maximum(idx, 0)])
-            att[missing | ~np.isfinite(fk.attitudes).all(axis=1)] = np.nan
+            th = np.nan_to_num(att)
+            reading = layout.model.reading(
+                layout, values, PlatformRows(j, np.flatnonzero(sel), th,
+                                             rotations_from_euler(th).as_matrix()),
+                jacobian=False)
+            # NaN parameters (missing from sensor_values) give NaN readings.
+            ok = np.isfinite(reading.rotations).all(axis=(1, 2)) & np.isfinite(att).all(axis=1)
+            att = np.full_like(att, np.nan)
+            att[ok] = euler_from_matrices(reading.rotations[ok])
         out[sel, j] = att
     return out
 
@@ -133,9 +135,11 @@ def leave_one_group_out(machine: Machine, dataset: Dataset, full: Estimate, *,
                         **options: object) -> np.ndarray:
     """Held-out predictions by leave-one-group-out cross-validation, (K, P, 3) rad.
 
-    Each group is predicted by a model estimated (same method, started from the
-    full-data estimate) on all other groups. Reference rows are never held out (they
-    stay NaN here): they fix the absolute frame in every fold.
+    Each group is predicted by a model estimated on all other groups by the same
+    method (:meth:`hipcal.estimators.Method.refit`: started from the full-data
+    estimate unless the method restarts). A refit that fails or does not converge
+    leaves its group NaN. Reference rows are never held out (they stay NaN here):
+    they fix the absolute frame in every fold.
     """
     K = dataset.n_groups
     out = np.full((K, dataset.n_platforms, 3), np.nan)
@@ -143,29 +147,29 @@ def leave_one_group_out(machine: Machine, dataset: Dataset, full: Estimate, *,
     # reference would measure the frame uncertainty, not the model, so they stay in every
     # fold and are not held out themselves.
     held = np.flatnonzero(~dataset.reference)
+    method = estimator(full.method)
     for n_done, k in enumerate(held):
         keep = np.ones(K, dtype=bool)
         keep[k] = False
         train = dataset.subset(keep)
-        # The paper's fixed-iteration method restarts from zero, as the paper would.
-        start = None if full.method == "paper" else full.errors
-        # Only `base` needs the analysis of the training set itself (its base set).
-        ident = None if full.method == "base" else full.identifiability
         # Predictions need ~1e-6 deg, not the full fit's tolerance; no covariance needed.
         try:
-            est = estimate(machine, train, full.method, noise_deg=noise_deg, start=start,
-                           ident=ident, tol=1e-8, covariance=False, sensor=full.sensor_kind,
-                           **options)
+            est = method.refit(machine, train, full, noise_deg=noise_deg, tol=1e-8,
+                               covariance=False, **options)
         except InputError as exc:
             # The refit itself failed (e.g. `base` on too few groups): that group has no
             # held-out prediction; the calibration notes count such groups.
             log.info("leave-one-group-out: refit without group %s failed: %s",
                      dataset.group[k], exc)
             continue
+        if not est.success:
+            log.info("leave-one-group-out: refit without group %s: %s", dataset.group[k],
+                     est.message)
+            continue
         # A refit that cannot reach the held-out group leaves it NaN: the metrics count
         # only predicted groups (AttitudeMetrics.n) and the report says how many.
         out[k] = predict_attitudes(machine, est.errors, dataset.subset([k]),
-                                   sensor=full.sensor_kind, sensor_values=est.sensor_dict(),
+                                   sensor=full.sensor_model, sensor_values=est.sensor_dict(),
                                    on_failure="nan")[0]
         if progress is not None:
             progress(n_done + 1, held.size)
@@ -223,12 +227,16 @@ def validate(machine: Machine, dataset: Dataset, est: Estimate, *,
     offset is not counted as machine error. Groups a model cannot reach are left NaN
     (the metrics count only predicted groups; see ``AttitudeMetrics.n``).
     """
-    kind = est.sensor_kind
+    kind = est.sensor_model
     nominal_sensor: dict[str, float] = {}
-    if kind != "ideal":
-        nominal_sensor = estimate(machine, dataset, "map", noise_deg=noise_deg,
-                                  ident=est.identifiability, sensor=kind, fix_machine=True,
-                                  covariance=False).sensor_dict()
+    if est.sensor is not None and est.sensor.size:
+        # The sensor parameters of the nominal machine, by the method that estimated them.
+        fit = estimate(machine, dataset, est.method, noise_deg=noise_deg,
+                       ident=est.identifiability, sensor=kind, fix_machine=True,
+                       covariance=False)
+        if not fit.success:
+            log.info("validation: sensor fit of the nominal machine: %s", fit.message)
+        nominal_sensor = fit.sensor_dict()
     nominal = predict_attitudes(machine, None, dataset, sensor=kind,
                                 sensor_values=nominal_sensor, on_failure="nan")
     after = predict_attitudes(machine, est.errors, dataset, sensor=kind,
