@@ -251,7 +251,6 @@ BAD = {
     # Measured attitudes no machine can explain: the solve converges, but the model misses
     # the data by orders of magnitude, so nothing is written (--force would).
     "data-inconsistent-with-any-machine": (_bad_inconsistent, ()),
-    "non-converging-solve": (_good_gait, ("--max-nfev", "2")),
 }
 
 
@@ -286,6 +285,25 @@ def test_calibrate_bad_input(case, capsys, tmp_path, monkeypatch):
     assert code == 2 and len(err.strip().splitlines()) == 1
     assert not (work / "fresh").exists()
     assert sorted(p.name for p in work.iterdir()) == ["hipcal-out"]
+
+
+def test_calibrate_non_converging_solve_exits_1(capsys, tmp_path, monkeypatch):
+    """A solve that does not converge is not bad input (issue 9): exit 1, one line naming
+    the file, nothing written; --force writes the report, which flags it."""
+    _report()
+    path, words = _good_gait(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    code, out, err = _run(capsys, ["calibrate", str(path), "--compare", "none",
+                                   "--max-nfev", "2"])
+    assert code == 1, (code, out, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hipcal: error: ")
+    assert all(w in lines[0] for w in words), lines[0]
+    assert not (tmp_path / "hipcal-out").exists()
+    code, out, err = _run(capsys, ["calibrate", str(path), "--compare", "none",
+                                   "--max-nfev", "2", "--force"])
+    assert code == 0, err
+    assert "did not converge" in (tmp_path / "hipcal-out" / "report.md").read_text()
 
 
 def test_calibrate_refuses_a_foreign_out_folder(capsys, tmp_path, monkeypatch):

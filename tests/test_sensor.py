@@ -25,7 +25,14 @@ from hipcal.kinematics import forward_kinematics
 from hipcal.machine import default_machine
 from hipcal.motion import poses_from_spec, random_attitudes
 from hipcal.params import prior_std
-from hipcal.sensor import IDEAL_SENSOR_NOTE, default_sensor, sensor_layout
+from hipcal.sensor import (
+    IDEAL_SENSOR_NOTE,
+    SENSOR_MODELS,
+    default_sensor,
+    register_sensor_model,
+    sensor_layout,
+    sensor_model,
+)
 from hipcal.simulate import random_errors, simulate, write_simulation
 from hipcal.validate import predict_attitudes
 
@@ -617,3 +624,51 @@ def test_large_mounts_do_not_trap_the_estimate(k):
         k_ = est.sensor.names.index(name)
         z = (np.rad2deg(got[name]) - true_deg) / np.rad2deg(est.sensor_std[k_])
         assert abs(z) < 4.0, (name, true_deg, np.rad2deg(got[name]))
+
+
+# ----------------------------------------------------------------------------------------
+# the registry and the model objects (issue 9)
+
+
+def test_sensor_registry(machine):
+    assert list(SENSOR_MODELS)[:4] == ["ideal", "imu", "imu+drift", "imu+tilt"]
+    assert sensor_model("imu") is SENSOR_MODELS["imu"]
+    assert sensor_model(SENSOR_MODELS["imu"]) is SENSOR_MODELS["imu"]
+    assert [n for n in ("ideal", "imu", "imu+drift", "imu+tilt")
+            if SENSOR_MODELS[n].plannable] == ["ideal", "imu", "imu+tilt"]
+    assert not SENSOR_MODELS["ideal"].has_parameters and SENSOR_MODELS["imu"].has_parameters
+    with pytest.raises(InputError, match="--sensor must be one of ideal, imu"):
+        sensor_model("magnetometer")
+    with pytest.raises(ValueError, match="taken"):
+        register_sensor_model(SENSOR_MODELS["imu"])
+    with pytest.raises(TypeError):
+        SENSOR_MODELS["x"] = SENSOR_MODELS["imu"]          # read-only view
+    # what a Monte-Carlo calibration draws from the priors
+    assert SENSOR_MODELS["ideal"].simulate_options() == {}
+    assert SENSOR_MODELS["imu+tilt"].simulate_options() == {
+        "imu_mount_deg": 2.0, "runs": 1, "base_tilt_deg": 1.0}
+
+
+def test_imu_layout_scale_units_and_values(fd_dataset):
+    ds = fd_dataset.dataset
+    imu = SENSOR_MODELS["imu+drift"]
+    layout = imu.layout(ds)
+    assert layout.kind == "imu+drift" and layout.model is imu
+    drift = [n.startswith("drift") for n in layout.names]
+    assert [u == "deg/s" for u in layout.units] == drift
+    # prior std where there is one (mount 2 deg), else the 1 deg (1 deg/s) scale
+    np.testing.assert_allclose(np.rad2deg(layout.scale),
+                               [2.0 if n.startswith("mount") else 1.0 for n in layout.names])
+    # structured values land under their names (the simulation's truth uses this)
+    mount = np.arange(6.0).reshape(2, 3)
+    heading = np.array([[10.0, 20.0], [30.0, 40.0]])
+    values, given = imu.values(layout, ds.run, mount=mount, heading=heading)
+    v = dict(zip(layout.names, values, strict=True))
+    assert v["mount_y_p2"] == 4.0 and v["heading_p1_run2"] == 30.0
+    assert v["heading_p2_run1"] == 20.0 and v["drift_p1_run1"] == 0.0
+    assert given.tolist() == [not d for d in drift]
+    np.testing.assert_array_equal(layout.in_file_units(values), np.rad2deg(values))
+    # blocks of the confusion notes: an IMU's mount together, every heading alone
+    blocks = imu.blocks(layout)
+    assert blocks["mount of the IMU on platform 1"] == [0, 1, 2]
+    assert blocks["heading_p1_run1"] == [layout.names.index("heading_p1_run1")]
