@@ -41,6 +41,7 @@ from hipcal.kinematics import fk_jacobian, forward_kinematics, inverse_kinematic
 from hipcal.machine import Machine
 from hipcal.names import parameter_names
 from hipcal.params import ErrorParameters, prior_std
+from hipcal.registry import Registry
 from hipcal.sensor import SensorLayout, SensorModel, sensor_layout, sensor_model
 
 log = logging.getLogger(__name__)
@@ -492,9 +493,8 @@ class Method:
                         sensor=full.sensor_model, **kwargs)
 
 
-_REGISTRY: dict[str, Method] = {}
-#: The estimation methods by name (read-only view of the registry).
-ESTIMATORS: Mapping[str, Method] = MappingProxyType(_REGISTRY)
+#: The estimation methods by name (a read-only mapping).
+ESTIMATORS: Registry[Method] = Registry("estimator", "--method")
 #: The names ``--method`` offers (the same table).
 METHODS = ESTIMATORS
 
@@ -503,20 +503,12 @@ def register_estimator(name: str, fit: Callable[[FitSetup], Estimate],
                        **attributes: object) -> Method:
     """Add method ``name`` to :data:`ESTIMATORS` (a new name only); ``attributes`` are
     the other fields of :class:`Method`."""
-    if not name or name in _REGISTRY:
-        raise ValueError(f"estimator name {name!r} is empty or taken")
-    method = Method(name, fit, **attributes)
-    _REGISTRY[name] = method
-    return method
+    return ESTIMATORS.add(name, Method(name, fit, **attributes))
 
 
 def estimator(name: str | Method) -> Method:
     """The registered method ``name`` (a :class:`Method` is returned as is)."""
-    if isinstance(name, Method):
-        return name
-    if name not in _REGISTRY:
-        raise InputError(f"--method must be one of {', '.join(_REGISTRY)}, got {name!r}")
-    return _REGISTRY[name]
+    return name if isinstance(name, Method) else ESTIMATORS.lookup(name)
 
 
 register_estimator("map", fit_map, summary="all parameters with priors", prior=True,
@@ -580,12 +572,12 @@ def estimate(machine: Machine, dataset: Dataset, method: str | Method = "map", *
     m = estimator(method)
     if not (math.isfinite(noise_deg) and noise_deg > 0):
         raise InputError(f"--noise-deg must be > 0, got {noise_deg}")
-    known = {k for x in _REGISTRY.values() for k in x.options} | set(m.options)
+    known = {k for x in ESTIMATORS.values() for k in x.options} | set(m.options)
     unknown = sorted(set(options) - known)
     if unknown:
         raise TypeError(f"estimate() got unexpected keyword argument(s) {', '.join(unknown)}")
     # Every option is checked where it is given, whichever method runs.
-    for other in dict.fromkeys([*_REGISTRY.values(), m]):
+    for other in dict.fromkeys([*ESTIMATORS.values(), m]):
         given = {k: options[k] for k in other.options if k in options}
         if given and other.check is not None:
             other.check({**other.options, **given})
@@ -596,7 +588,7 @@ def estimate(machine: Machine, dataset: Dataset, method: str | Method = "map", *
     model = sensor_model(sensor)
     layout = sensor_layout(model, dataset)
     if layout.size and not m.sensor_parameters:
-        able = ", ".join(x.name for x in _REGISTRY.values() if x.sensor_parameters)
+        able = ", ".join(x.name for x in ESTIMATORS.values() if x.sensor_parameters)
         raise InputError(f"--sensor {model.name} needs --method {able}: the sensor parameters "
                          "are only determined together with the priors")
     ident = ident or identifiability(machine, dataset, noise=noise, sensor=model)

@@ -160,7 +160,7 @@ def attitude_residuals(machine: Machine, errors: ErrorParameters, dataset: Datas
             if use_sensor:
                 # The sensor sees the platform's rotation through its own (an IMU's mount).
                 body = reading.platform_map @ body
-                js_parts.append(((jr @ reading.columns) / s[:, :, None])
+                js_parts.append((reading.residual_jacobian(jr) / s[:, :, None])
                                 .reshape(-1, sensor.size))
             d = jr @ body @ dth
             j_parts.append((d / s[:, :, None]).reshape(-1, len(names)))

@@ -26,14 +26,13 @@ offers it.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass
-from types import MappingProxyType
 
 import numpy as np
 
 from hipcal.data import Dataset
 from hipcal.errors import InputError
+from hipcal.registry import Registry
 from hipcal.transforms import (
     body_rates,
     euler_from_matrices,
@@ -143,6 +142,11 @@ class SensorReading:
     rotations: np.ndarray
     platform_map: np.ndarray
     columns: np.ndarray | None
+
+    def residual_jacobian(self, jr: np.ndarray) -> np.ndarray:
+        """d(residual)/d(parameters), (M, 3, Q), of the residual log(R_meas^T R) whose
+        right-Jacobian inverse at each row is ``jr`` (M, 3, 3): J_r^-1 columns."""
+        return jr @ self.columns
 
 
 class SensorModel:
@@ -332,6 +336,49 @@ class ImuLayout(SensorLayout):
     t_s: np.ndarray
 
 
+@dataclass(frozen=True, eq=False)
+class _ImuColumns:
+    """The blocks of an IMU reading's derivative (see :meth:`ImuSensor.reading`):
+    mount rows share one 3 x 3 block, a heading (drift) is one column per row."""
+
+    size: int
+    imu: np.ndarray             # rows read through the IMU (not reference rows)
+    mount: np.ndarray           # (3,) parameter indices of the mount, or -1
+    mount_rates: np.ndarray     # (3, 3) body rates of the mount angles
+    heading: np.ndarray         # (M,) parameter index of each row's heading
+    z_body: np.ndarray          # (M, 3) R^T Z
+    drift_rows: np.ndarray      # rows with a drift
+    drift: np.ndarray           # (M,) parameter index of each row's drift
+    t_s: np.ndarray             # (M,) row times, s
+    tilt: np.ndarray            # (2,) parameter indices of the tilt, or -1
+    tilt_axes: list[np.ndarray]  # (M, 3) R^T Rz w per tilt angle
+
+    def apply(self, jr: np.ndarray) -> np.ndarray:
+        """``jr`` (M, 3, 3) applied block by block: (M, 3, Q)."""
+        out = np.zeros((jr.shape[0], 3, self.size))
+        imu = self.imu
+        if self.mount[0] >= 0:
+            out[np.ix_(imu, np.arange(3), self.mount)] = jr[imu] @ self.mount_rates
+        col = np.einsum("mab,mb->ma", jr, self.z_body)
+        out[imu, :, self.heading[imu]] = col[imu]
+        d = self.drift_rows
+        if d.size:
+            out[d, :, self.drift[d]] = col[d] * self.t_s[d][:, None]
+        for k, axis in zip(self.tilt[self.tilt >= 0], self.tilt_axes, strict=True):
+            out[imu, :, k] = np.einsum("mab,mb->ma", jr, axis)[imu]
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class _ImuReading(SensorReading):
+    """An IMU reading: J_r^-1 is applied block by block (one 3 x 3 product for a mount)."""
+
+    parts: _ImuColumns
+
+    def residual_jacobian(self, jr: np.ndarray) -> np.ndarray:
+        return self.parts.apply(jr)
+
+
 def _rz(psi: np.ndarray) -> np.ndarray:
     """Rz(psi) of angles psi (M,) rad: (M, 3, 3)."""
     c, s = np.cos(psi), np.sin(psi)
@@ -471,21 +518,15 @@ class ImuSensor(SensorModel):
         # Right perturbations of R = Rz Lev R_j M: mount M exp(B_M dm); heading
         # exp(Z dpsi) R = R exp(R^T Z dpsi); tilt Lev -> exp(w) Lev with
         # w = Ry X dt_x + Y dt_y, so R exp(R^T Rz w).
-        cols = np.zeros((m, 3, layout.size))
-        imu = np.flatnonzero(~ref)
-        if mi[0] >= 0:
-            cols[np.ix_(imu, np.arange(3), mi)] = body_rates(mount_angles[None, :])[0]
-        z_body = model[:, 2, :]                                   # R^T Z
-        cols[imu, :, h_idx[imu]] = z_body[imu]
-        has_d = ~ref & (d_idx >= 0)
-        if has_d.any():
-            cols[np.flatnonzero(has_d), :, d_idx[has_d]] = z_body[has_d] * \
-                layout.t_s[groups][has_d][:, None]
-        if layout.tilt[0] >= 0:
-            for k, w in enumerate((ry @ np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))):
-                c = np.einsum("mba,mb->ma", model, hz @ w)
-                cols[imu, :, layout.tilt[k]] = c[imu]
-        return SensorReading(model, platform_map, cols)
+        axes = [np.einsum("mba,mb->ma", model, hz @ w) for w in
+                (ry @ np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))] \
+            if layout.tilt[0] >= 0 else []
+        parts = _ImuColumns(layout.size, np.flatnonzero(~ref), mi,
+                            body_rates(mount_angles[None, :])[0], h_idx, model[:, 2, :],
+                            np.flatnonzero(~ref & (d_idx >= 0)), d_idx, layout.t_s[groups],
+                            layout.tilt, axes)
+        return _ImuReading(model, platform_map, parts.apply(np.broadcast_to(np.eye(3),
+                                                                            (m, 3, 3))), parts)
 
     def initial(self, layout: ImuLayout, dataset: Dataset,
                 predicted: np.ndarray) -> np.ndarray:
@@ -549,28 +590,20 @@ class ImuSensor(SensorModel):
 # the registry
 
 
-_REGISTRY: dict[str, SensorModel] = {}
-#: The sensor models by name (read-only view of the registry): what ``--sensor`` offers.
-SENSOR_MODELS: Mapping[str, SensorModel] = MappingProxyType(_REGISTRY)
+#: The sensor models by name (a read-only mapping): what ``--sensor`` offers.
+SENSOR_MODELS: Registry[SensorModel] = Registry("sensor model", "--sensor")
 
 
 def register_sensor_model(model: SensorModel) -> SensorModel:
     """Add ``model`` to :data:`SENSOR_MODELS` under ``model.name`` (a new name only)."""
     if not isinstance(model, SensorModel):
         raise TypeError(f"expected a SensorModel, got {type(model).__name__}")
-    if not model.name or model.name in _REGISTRY:
-        raise ValueError(f"sensor model name {model.name!r} is empty or taken")
-    _REGISTRY[model.name] = model
-    return model
+    return SENSOR_MODELS.add(model.name, model)
 
 
 def sensor_model(kind: str | SensorModel) -> SensorModel:
     """The registered sensor model ``kind`` (a model object is returned as is)."""
-    if isinstance(kind, SensorModel):
-        return kind
-    if kind not in _REGISTRY:
-        raise InputError(f"--sensor must be one of {', '.join(_REGISTRY)}, got {kind!r}")
-    return _REGISTRY[kind]
+    return kind if isinstance(kind, SensorModel) else SENSOR_MODELS.lookup(kind)
 
 
 def sensor_layout(kind: str | SensorModel, dataset: Dataset) -> SensorLayout:
