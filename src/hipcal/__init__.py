@@ -12,7 +12,8 @@ they are imported on first use, so ``import hipcal`` stays light):
 - motion: ``gait_attitudes``, ``sample_times``, ``trajectory``, ``poses_from_spec``,
   ``register_gait_law``, ``interpolate_attitudes``
 - data / simulate: ``read_dataset``, ``write_dataset``, ``random_errors``
-- identify: ``identifiability``, ``estimate``
+- sensor / identify / estimators: ``sensor_model``, ``register_sensor_model``,
+  ``identifiability``, ``attitude_residuals``, ``estimate``, ``register_estimator``
 
 ``simulate``, ``validate`` and ``calibrate`` share their module's name, so they are
 called as ``hipcal.simulate.simulate``, ``hipcal.validate.validate`` and
@@ -46,7 +47,9 @@ _WHERE = {
     "interpolate_attitudes": "motion",
     "read_dataset": "data", "write_dataset": "data",
     "random_errors": "simulate",
-    "identifiability": "identify", "estimate": "identify",
+    "sensor_model": "sensor", "register_sensor_model": "sensor",
+    "identifiability": "identify", "attitude_residuals": "identify",
+    "estimate": "estimators", "register_estimator": "estimators",
     "command_modules": "compensate",
     "adjust_sliders": "adjust", "write_adjustment": "adjust_report",
     "joint_usage": "limits", "check_trajectory": "limits", "check_poses": "limits",

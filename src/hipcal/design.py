@@ -31,7 +31,7 @@ import numpy as np
 # hipcal.sensor by its module name: every use is in the last section of this module.
 from hipcal import sensor as sensor_model
 from hipcal.data import Dataset, dataset_from_arrays
-from hipcal.errors import InputError, SolveError
+from hipcal.errors import InputError
 from hipcal.kinematics import OK, forward_kinematics, inverse_kinematics
 from hipcal.machine import Machine
 
@@ -239,7 +239,7 @@ def design_from_dataset(machine: Machine, dataset: Dataset, *, noise_deg: float,
             fk = forward_kinematics(machine, None, dataset.modules_mm[sel], platform=j + 1)
             if not fk.success:
                 k = int(np.flatnonzero(sel)[np.flatnonzero(fk.status != OK)[0]])
-                raise SolveError(f"group {dataset.group[k]}: the nominal machine cannot reach "
+                raise InputError(f"group {dataset.group[k]}: the nominal machine cannot reach "
                                  f"the module displacements (platform {j + 1})",
                                  file=dataset.source)
             att[sel, j] = fk.attitudes
@@ -315,7 +315,8 @@ def check_settings(noise_deg: float, repeats: int, sensor: str, reference: str |
 
 
 #: Sensor models a plan can assume (drift needs the timing of a real run).
-PLAN_SENSORS: tuple[str, ...] = ("ideal", "imu", "imu+tilt")
+PLAN_SENSORS: tuple[str, ...] = tuple(n for n, m in sensor_model.SENSOR_MODELS.items()
+                                      if m.plannable)
 
 
 def check_sensor(sensor: str, reference: str | None = None, *, planned: bool = True) -> None:
@@ -353,7 +354,4 @@ def simulated_sensor(sensor: str) -> dict[str, float | int | None]:
     """Sensor errors a simulated calibration of a design draws, as
     :func:`hipcal.simulate.simulate` arguments: mounts from their prior and one run (a
     random heading) with an IMU; a base tilt from its prior for ``imu+tilt``."""
-    imu = sensor != "ideal"
-    return {"imu_mount_deg": sensor_model.MOUNT_PRIOR_DEG if imu else 0.0,
-            "runs": 1 if imu else None,
-            "base_tilt_deg": sensor_model.TILT_PRIOR_DEG if sensor == "imu+tilt" else 0.0}
+    return dict(sensor_model.sensor_model(sensor).simulate_options())

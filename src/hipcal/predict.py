@@ -4,7 +4,7 @@ Everything here is computed from one Jacobian per design (:func:`design_jacobian
 the whitened, prior-scaled attitude Jacobian of the design's noise-free dataset
 (:func:`hipcal.design.design_dataset`) at the nominal machine
 (:func:`hipcal.identify.attitude_residuals`; columns times the prior std, sensor
-columns times :func:`hipcal.identify.sensor_scale`). The posterior, the rank and
+columns times :attr:`hipcal.sensor.SensorLayout.scale`). The posterior, the rank and
 condition number, and the leave-one-group-out prediction all read it.
 
 Posterior
@@ -61,7 +61,6 @@ from hipcal.identify import (
     attitude_residuals,
     group_sigma,
     identifiability_from_jacobian,
-    sensor_scale,
 )
 from hipcal.kinematics import ik_jacobians
 from hipcal.machine import Machine
@@ -97,7 +96,7 @@ class DesignJacobian:
         order of :func:`hipcal.identify.attitude_residuals`.
     sensor_rows : ndarray, shape (M, Q)
         The same with respect to the sensor parameters (times
-        :func:`hipcal.identify.sensor_scale`); Q = 0 for ideal sensors.
+        :attr:`hipcal.sensor.SensorLayout.scale`); Q = 0 for ideal sensors.
     index : ndarray of int, shape (M, 3)
         (group, platform, rotation-vector axis) of every row.
     blocks : ndarray, shape (K, 3P, n_params)
@@ -144,7 +143,7 @@ def design_jacobian(machine: Machine, dataset: Dataset, noise: float, sensor: st
     K, P = dataset.n_groups, dataset.n_platforms
     je = res.jac * prior_std(machine, names)
     q = layout.size
-    js = res.jac_sensor * sensor_scale(layout) if q else np.zeros((je.shape[0], 0))
+    js = res.jac_sensor * layout.scale if q else np.zeros((je.shape[0], 0))
     b = np.zeros((K, 3 * P, len(names)))
     bs = np.zeros((K, 3 * P, q))
     g, j, a = res.rows.T

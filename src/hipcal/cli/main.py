@@ -15,7 +15,7 @@ from hipcal.cli.common import Command, Parser, cli_message
 from hipcal.cli.ingest import INGEST
 from hipcal.cli.kinematics import FK, IK, TRAJECTORY
 from hipcal.cli.plan import PLAN
-from hipcal.errors import InputError
+from hipcal.errors import InputError, SolveError
 
 __all__ = ["main", "run", "COMMANDS"]
 
@@ -53,6 +53,9 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"hipcal: error: {cli_message(exc)}", file=sys.stderr)
         return 2
+    except SolveError as exc:       # a solve that did not converge: not bad input
+        print(f"hipcal: error: {cli_message(exc)}", file=sys.stderr)
+        return 1
     except BrokenPipeError:
         # The reader went away (`hipcal trajectory | head`): stop quietly.
         devnull = os.open(os.devnull, os.O_WRONLY)

@@ -80,7 +80,7 @@ class Information:
         (platform 1 alpha-, beta-, gamma-axis of the rotation vector, then platform 2).
     sensor_blocks : ndarray, shape (N, 3P, Q)
         Rows with respect to the sensor parameters (scaled by
-        :func:`hipcal.identify.sensor_scale`); Q = 0 for ideal sensors.
+        :attr:`hipcal.sensor.SensorLayout.scale`); Q = 0 for ideal sensors.
     fixed : ndarray, shape (F, n_params)
         Rows every design shares (reference rows), same units.
     fixed_sensor : ndarray, shape (F, Q)

@@ -19,7 +19,8 @@ from hipcal.calibrate import fit_ratio
 from hipcal.compensate import command_modules
 from hipcal.design import Design, simulated_sensor
 from hipcal.errors import InputError, SolveError
-from hipcal.identify import estimate, identifiability
+from hipcal.estimators import estimate
+from hipcal.identify import identifiability
 from hipcal.kinematics import OK, forward_kinematics, inverse_kinematics
 from hipcal.machine import Machine
 from hipcal.names import parameter_names
@@ -147,7 +148,9 @@ def monte_carlo_accuracy(machine: Machine, poses_or_modules: Design | Designed |
                                         sensor=sensor)
             est = estimate(machine, sim.dataset, "map", noise_deg=noise_deg, sensor=sensor,
                            ident=ident, covariance=False, tol=1e-10)
-        except InputError as exc:   # e.g. a true machine that cannot reach the commands
+            if not est.success:
+                raise SolveError(est.message)
+        except (InputError, SolveError) as exc:   # an unreachable command, no convergence
             failed.append(f"machine {m + 1}: {exc.reason}")
             say(progress, "Monte-Carlo calibrations", m + 1, int(n_machines))
             continue

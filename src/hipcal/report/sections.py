@@ -192,22 +192,13 @@ def prediction(cal: Calibration) -> list[Block]:
 def sensors(cal: Calibration) -> list[Block]:
     """Attitude sensor model (SPEC §7.7): what was assumed, estimated and what remains."""
     est, P = cal.estimate, cal.dataset.n_platforms
-    blocks: list[Block] = [Heading(2, "Attitude sensors", "sensors")]
-    if cal.sensor == "ideal":
-        blocks.append(Para(
-            "Sensor model: **ideal** (the paper's assumption). The IMU readings are taken as "
-            "the platforms' true attitudes: mounting errors are assumed zero and cannot be "
-            "seen in the data, and any mount rotation goes straight into the compensated "
-            "commands. The absolute-frame uncertainty below holds only under that assumption."))
-    else:
-        blocks.append(Para(
-            f"Sensor model: **{cal.sensor}**. Per IMU a mount rotation (prior std 2 deg per "
-            "angle) and a heading per run (flat prior) are estimated with the machine as "
-            "nuisance parameters; they are reported here and never used for compensation. "
-            "Reference rows enter as absolute attitudes with their own sigma."))
-        rows = [[n, fixed(deg(v)), fixed(deg(sd)), "deg/s" if n.startswith("drift") else "deg"]
-                for n, v, sd in zip(est.sensor.names, est.sensor_values, est.sensor_std,
-                                    strict=True)]
+    model = est.sensor_model
+    blocks: list[Block] = [Heading(2, "Attitude sensors", "sensors"), Para(model.report_text)]
+    if model.has_parameters:
+        lay = est.sensor
+        rows = [[n, fixed(v), fixed(sd), u] for n, v, sd, u in zip(
+            lay.names, lay.in_file_units(est.sensor_values), lay.in_file_units(est.sensor_std),
+            lay.units, strict=True)]
         blocks.append(Table("Estimated sensor parameters (posterior std).",
                             ["parameter", "value", "posterior std", "unit"], rows,
                             ["l", "r", "r", "l"]))
@@ -226,13 +217,8 @@ def sensors(cal: Calibration) -> list[Block]:
             "propagated from the posterior covariance).",
             ["platform", "α (deg)", "β (deg)", "γ (deg)", "reference rows"], rows,
             ["l", "r", "r", "r", "r"]))
-        if cal.sensor != "ideal" and not all(refs):
-            blocks.append(Alert(
-                "IMU data alone cannot fix the absolute platform frame (a mount rotation is "
-                "indistinguishable from a rotation of the S-joint triangle, a per-run heading "
-                "from a common rotation about Z). One reference row per platform at the home "
-                "pose (a fixture pins one platform at a time; reference = 1, sigma_deg 0.01) "
-                "removes this uncertainty.", severe=True))
+        if model.frame_warning and not all(refs):
+            blocks.append(Alert(model.frame_warning, severe=True))
     return blocks
 
 

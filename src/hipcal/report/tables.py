@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from hipcal.estimators import estimator
 from hipcal.report.blocks import (
     Block,
     Heading,
@@ -60,7 +61,7 @@ def table_iii(cal: Calibration) -> list[Block]:
                  "deg (angles), see the unit column; the posterior std is that of the "
                  f"`{est.method}` estimate (Gauss–Newton covariance"
                  + (", prior included: a parameter the data do not determine keeps its "
-                    "prior std" if est.method == "map" else "") + ")."),
+                    "prior std" if estimator(est.method).prior else "") + ")."),
             Table("Table III. Identified geometric errors.",
                   ["parameter", "value (mm or deg)", "posterior std (mm or deg)", "unit",
                    "base set", "class", "combined with (largest first)"], rows,
