@@ -23,7 +23,7 @@ from hipcal.design import (
     sensor_part,
     simulated_sensor,
 )
-from hipcal.errors import InputError, SolveError
+from hipcal.errors import InputError
 from hipcal.identify import identifiability
 from hipcal.kinematics import forward_kinematics, inverse_kinematics
 from hipcal.machine import default_machine
@@ -132,9 +132,9 @@ def test_design_from_dataset_keeps_the_rows_and_replaces_the_attitudes(machine, 
 
 def test_design_from_dataset_rejects_bad_input(machine, targets):
     ds = simulate(machine, ErrorParameters.zeros(), targets[:3], seed=1).dataset
-    with pytest.raises(InputError, match="--noise-deg"):
+    with pytest.raises(InputError, match="^noise_deg"):
         design_from_dataset(machine, ds, noise_deg=0.0)
-    with pytest.raises(InputError, match="--sensor"):
+    with pytest.raises(InputError, match="^sensor"):
         design_from_dataset(machine, ds, noise_deg=0.003, sensor="laser")
     one = dataset_from_arrays(modules_mm=ds.modules_mm, attitudes=ds.attitudes[:, 0])
     with pytest.raises(InputError, match="1 platform"):
@@ -142,24 +142,24 @@ def test_design_from_dataset_rejects_bad_input(machine, targets):
     far = dataset_from_arrays(modules_mm=ds.modules_mm + [[0.0, 0.0, 0.0], [500.0, 0, 0],
                                                           [0.0, 0.0, 0.0]],
                               attitudes=ds.attitudes)
-    with pytest.raises(SolveError, match="group 2"):
+    with pytest.raises(InputError, match="group 2"):     # the data, not the solver
         design_from_dataset(machine, far, noise_deg=0.003)
 
 
 def test_settings_checks():
     assert check_noise(1, 2) == (1.0, 2)
-    with pytest.raises(InputError, match="--noise-deg"):
+    with pytest.raises(InputError, match="^noise_deg"):
         check_noise(math.nan, 1)
-    with pytest.raises(InputError, match="--repeats"):
+    with pytest.raises(InputError, match="^repeats"):
         check_noise(0.003, 1.5)
     for s in PLAN_SENSORS:
         check_sensor(s, "home")
     check_sensor("imu+drift", planned=False)
     with pytest.raises(InputError, match="cannot be planned"):
         check_sensor("imu+drift")
-    with pytest.raises(InputError, match="--sensor must be one of"):
+    with pytest.raises(InputError, match="^sensor must be one of"):
         check_sensor("laser", planned=False)
-    with pytest.raises(InputError, match="--reference"):
+    with pytest.raises(InputError, match="^reference"):
         check_sensor("imu", "fixture")
     assert check_settings(2, 1, "imu", "home") == (2.0, 1)
     with pytest.raises(InputError, match="cannot be planned"):
@@ -172,7 +172,6 @@ def test_sensor_part(machine, targets):
     layout = sensor_part("imu+tilt", ds)
     assert "heading_p1_run1" in layout.names and "tilt_x" in layout.names
     assert sensor_part("ideal", ds).size == 0
-    assert simulated_sensor("ideal") == {"imu_mount_deg": 0.0, "runs": None,
-                                         "base_tilt_deg": 0.0}
+    assert simulated_sensor("ideal") == {}           # ideal sensors: nothing to draw
     imu = simulated_sensor("imu+tilt")
     assert imu["runs"] == 1 and imu["imu_mount_deg"] > 0 and imu["base_tilt_deg"] > 0

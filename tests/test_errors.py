@@ -35,4 +35,5 @@ def test_index_names_the_pose_and_count_the_failures(count, suffix):
 
 def test_solve_error_takes_the_same_keywords():
     e = SolveError("did not converge", index=4)
-    assert isinstance(e, InputError) and e.message == "pose 5: did not converge"
+    # a failed solve is not bad input (exit 1, not 2), but it names the pose the same way
+    assert not isinstance(e, InputError) and e.message == "pose 5: did not converge"

@@ -120,7 +120,7 @@ def test_resolve_design_settings(machine, dplan):
     assert (d.noise_deg, d.repeats, d.sensor, d.reference) == (0.01, 3, "imu", "home")
     d = resolve_design(machine, poses_from_spec("gait:4"))
     assert (d.noise_deg, d.repeats, d.sensor, d.reference) == (DEFAULT_NOISE_DEG, 1, "ideal", None)
-    with pytest.raises(InputError, match="--repeats"):
+    with pytest.raises(InputError, match="^repeats"):
         resolve_design(machine, dplan, repeats=0)
     with pytest.raises(InputError, match="cannot be planned"):
         resolve_design(machine, dplan, sensor="imu+drift")
