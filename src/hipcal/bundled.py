@@ -21,14 +21,15 @@ from pathlib import Path
 
 import numpy as np
 
-from hipcal.data import write_dataset
+from hipcal.data import Dataset, write_dataset
 from hipcal.errors import InputError
 from hipcal.kinematics import inverse_kinematics
 from hipcal.machine import default_machine
 from hipcal.motion import poses_from_spec
 from hipcal.simulate import Simulation, random_errors, simulate, write_simulation
 
-__all__ = ["EXAMPLES", "example_path", "make_gait_example", "paper_rows", "write_examples"]
+__all__ = ["EXAMPLES", "example_path", "make_gait_example", "paper_rows", "write_examples",
+           "paper_tables", "matches_paper", "PAPER_MATCH_DEG"]
 
 #: Example name -> (dataset file, description).
 EXAMPLES = {
@@ -59,10 +60,41 @@ def make_gait_example() -> Simulation:
                     seed=GAIT_SEED)
 
 
+def paper_tables() -> dict:
+    """The paper's Tables III, IV and V as transcribed (``examples/paper_tables.json``).
+
+    Degrees and mm, as printed; see the file's ``about`` for what each table holds.
+    """
+    text = resources.files("hipcal").joinpath("examples/paper_tables.json").read_text("utf-8")
+    return json.loads(text)
+
+
+#: Largest difference of a measured attitude from the paper's Table IV, deg, for a dataset
+#: to count as the paper's data (the table prints 3-4 significant figures).
+PAPER_MATCH_DEG = 5e-3
+
+
+def matches_paper(dataset: Dataset) -> bool:
+    """True when ``dataset`` holds the paper's Table IV measurements (issue 11).
+
+    The bundled ``--example paper`` file, or any dataset with the 5 printed groups
+    of both platforms whose measured (group-mean) attitudes equal the table's
+    "actual" attitudes within :data:`PAPER_MATCH_DEG`, in the table's order. The
+    module displacements are not compared: they are not printed in the paper.
+    """
+    if dataset.n_platforms != 2 or dataset.n_groups != 5 or not dataset.measured.all():
+        return False
+    t4 = paper_tables()["table_iv"]
+    paper = np.stack([np.array(t4[f"platform_{j}"]["actual"], dtype=float)
+                      for j in (1, 2)], axis=1)
+    # Wrap the difference: a 360 deg ambiguity is no difference.
+    diff = (np.rad2deg(dataset.attitudes) - paper + 180.0) % 360.0 - 180.0
+    return bool(np.all(np.abs(diff) <= PAPER_MATCH_DEG))
+
+
 def paper_rows() -> dict:
     """Rows of the ``paper`` example, the arguments of :func:`hipcal.data.write_dataset`."""
-    text = resources.files("hipcal").joinpath("examples/paper_tables.json").read_text("utf-8")
-    t4 = json.loads(text)["table_iv"]
+    t4 = paper_tables()["table_iv"]
     theo = np.deg2rad(np.array(t4["platform_1"]["theoretical"], dtype=float))
     ik = inverse_kinematics(default_machine(), None, theo, platform=1)
     ik.raise_on_failure("Table IV group")

@@ -29,11 +29,13 @@ from hipcal.validate import Validation, validate
 if TYPE_CHECKING:
     from hipcal.limits import CheckResult
     from hipcal.params import ErrorParameters
+    from hipcal.priors import PriorFit
 
 log = logging.getLogger(__name__)
 
 __all__ = ["Calibration", "calibrate", "fit_ratio", "POOR_FIT_FACTOR", "UNUSABLE_FIT_FACTOR",
-           "GaitCheck", "gait_check", "AttitudeErrors", "GAIT_LAW"]
+           "GaitCheck", "gait_check", "AttitudeErrors", "GAIT_LAW", "PaperComparison",
+           "paper_comparison"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,6 +77,12 @@ class Calibration:
         computed (the report's Fig. 4 and joint usage). None: not computed.
     attitude_errors : AttitudeErrors or None
         Model − measurement attitude errors per group before and after (Fig. 7).
+    prior_fit : hipcal.priors.PriorFit or None
+        With ``priors="fit"``: the prior scales fitted to the data (then
+        :attr:`machine` carries the fitted priors); None with the machine's priors.
+    paper : PaperComparison or None
+        The paper's Tables III and V when the dataset is the paper's Table IV
+        (:func:`hipcal.bundled.matches_paper`); None otherwise.
     """
 
     machine: Machine
@@ -92,6 +100,8 @@ class Calibration:
     prediction: object | None = None
     gait: GaitCheck | None = None
     attitude_errors: AttitudeErrors | None = None
+    prior_fit: PriorFit | None = None
+    paper: PaperComparison | None = None
 
     @property
     def sensor(self) -> str:
@@ -118,6 +128,8 @@ class Calibration:
             f"method: {self.method} ({self.estimate.message}; {self.estimate.iterations} "
             f"Jacobian evaluations); attitude sensors: {self.sensor}",
         ]
+        if self.prior_fit is not None:
+            lines.append(self.prior_fit.summary_line())
         def fmt(m, j):
             return " / ".join(f"{x:.4f}" for x in m.rms[j])
 
@@ -201,7 +213,7 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
               validation: Dataset | None = None, noise_deg: float = DEFAULT_NOISE_DEG,
               compare: tuple[str, ...] = ("paper",), sensor: str | SensorModel | None = None,
               progress: Callable[[str, int, int], None] | None = None,
-              **options: object) -> Calibration:
+              priors: str = "machine", **options: object) -> Calibration:
     """Calibrate ``machine`` on ``dataset`` (SPEC §7).
 
     Parameters
@@ -224,6 +236,9 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
         ``ideal``.
     progress : callable(stage, done, total), optional
         Called during cross-validation.
+    priors : str
+        ``machine``: the machine's prior std; ``fit``: scales fitted to the data first
+        (:func:`hipcal.priors.fit_priors`), then everything runs with the fitted priors.
     options :
         Passed to :func:`hipcal.estimators.estimate` (``max_nfev``, ``paper_iterations``,
         ``paper_lambda``).
@@ -243,6 +258,9 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
                          "(or give --validate)", file=dataset.source)
     sensor = sensor_model(sensor or default_sensor(dataset))
     timings = {}
+    prior_fit = _fit_priors(machine, dataset, priors, sensor, noise_deg, options, timings)
+    if prior_fit is not None:
+        machine = prior_fit.machine
     t0 = time.perf_counter()
     idn = identifiability(machine, dataset, noise=np.deg2rad(noise_deg), sensor=sensor)
     timings["identifiability"] = time.perf_counter() - t0
@@ -337,7 +355,59 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     model = Model(machine, est.errors, _provenance(dataset, idn, est, val, frame))
     gait, attitude_errors = _report_results(machine, dataset, est, val, validation)
     return Calibration(machine, dataset, idn, est, val, model, comparison, validation, timings,
-                       tuple(notes), frame, tuple(severe), prediction, gait, attitude_errors)
+                       tuple(notes), frame, tuple(severe), prediction, gait, attitude_errors,
+                       prior_fit=prior_fit, paper=paper_comparison(dataset))
+
+
+def _fit_priors(machine: Machine, dataset: Dataset, priors: str, sensor: SensorModel,
+                noise_deg: float, options: dict, timings: dict) -> PriorFit | None:
+    """The ``priors`` hook of :func:`calibrate`: None, or the prior scales fitted first."""
+    from hipcal.priors import PRIOR_CHOICES, fit_priors
+
+    if priors not in PRIOR_CHOICES:
+        raise InputError(f"must be one of {', '.join(PRIOR_CHOICES)}, got {priors!r}",
+                         option="priors")
+    if priors == "machine":
+        return None
+    t = time.perf_counter()
+    out = fit_priors(machine, dataset, sensor=sensor, noise_deg=noise_deg,
+                     **{k: v for k, v in options.items() if k == "max_nfev"})
+    timings["prior_fit"] = time.perf_counter() - t
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class PaperComparison:
+    """The paper's published results, for a dataset that is the paper's Table IV (issue 11).
+
+    Attributes
+    ----------
+    table_iii : dict
+        Parameter name -> the paper's identified value (mm or deg, as printed); only
+        the rows the paper's text holds.
+    table_v : dict
+        ``platform_j -> abs_max|abs_mean -> before|after -> axis -> deg``, as printed.
+    groups_measured : int
+        Groups the paper measured (10); its Table V is over all of them.
+    groups_printed : int
+        Groups Table IV prints (5): the only data hipcal has.
+    """
+
+    table_iii: dict
+    table_v: dict
+    groups_measured: int = 10
+    groups_printed: int = 5
+
+
+def paper_comparison(dataset: Dataset) -> PaperComparison | None:
+    """The paper's Tables III and V when ``dataset`` is its Table IV, else None."""
+    from hipcal.bundled import matches_paper, paper_tables
+
+    if not matches_paper(dataset):
+        return None
+    t = paper_tables()
+    return PaperComparison(dict(t["table_iii"]["values"]),
+                           {k: v for k, v in t["table_v"].items() if k.startswith("platform_")})
 
 
 #: In-sample residual RMS (in units of the attitude noise) above which the model does not

@@ -22,11 +22,24 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import linalg, optimize
 
-__all__ = ["PriorScales", "log_evidence", "fit_prior_scales"]
+if TYPE_CHECKING:
+    from hipcal.data import Dataset
+    from hipcal.estimators import Estimate
+    from hipcal.machine import Machine
+    from hipcal.sensor import SensorModel
+
+__all__ = ["PriorScales", "PriorFit", "log_evidence", "fit_prior_scales", "fit_priors",
+           "PRIOR_CHOICES", "PRIOR_CLASSES"]
+
+#: What ``calibrate(priors=...)`` accepts: the machine's priors, or scales fitted to the data.
+PRIOR_CHOICES = ("machine", "fit")
+#: Parameter groupings of :func:`fit_priors`: one scale for lengths and one for angles.
+PRIOR_CLASSES = ("kind",)
 
 #: Scales searched, relative to the nominal prior (log-uniform box).
 SCALE_BOUNDS = (1e-2, 1e3)
@@ -158,3 +171,132 @@ def fit_prior_scales(jac: np.ndarray, y: np.ndarray, prior_std: np.ndarray,
     at_bound = present & ((x <= lo + 1e-6) | (x >= hi - 1e-6))
     return PriorScales(tuple(class_names), scale, scale * std_log, -float(res.fun),
                        -neg(np.zeros(g)), bool(res.success), str(res.message), at_bound)
+
+
+@dataclass(frozen=True, eq=False)
+class PriorFit:
+    """Result of :func:`fit_priors`: the machine with its prior scales fitted to the data.
+
+    Attributes
+    ----------
+    machine : Machine
+        The input machine with ``prior_length``, ``prior_angle`` and every entry of
+        ``prior_overrides`` multiplied by the fitted scale of its class.
+    scales : PriorScales
+        The fit (classes ``("length", "angle")``).
+    nominal_length_mm, nominal_angle_deg : float
+        The input machine's default prior std, mm and deg.
+    estimate : Estimate
+        The map estimate at the input priors, where the model was linearised.
+    """
+
+    machine: Machine
+    scales: PriorScales
+    nominal_length_mm: float
+    nominal_angle_deg: float
+    estimate: Estimate
+
+    @property
+    def length_mm(self) -> float:
+        """Fitted default prior std of the lengths, mm."""
+        return self.machine.prior_length
+
+    @property
+    def angle_deg(self) -> float:
+        """Fitted default prior std of the angles, deg."""
+        return math.degrees(self.machine.prior_angle)
+
+    @property
+    def evidence_gain(self) -> float:
+        """log evidence at the fitted scales minus at the input ones (> ~3: strong)."""
+        return self.scales.log_evidence - self.scales.log_evidence_nominal
+
+    def std_of(self, k: int) -> float:
+        """Std of the fitted prior std of class ``k`` (0 lengths, mm; 1 angles, deg)."""
+        nominal = (self.nominal_length_mm, self.nominal_angle_deg)[k]
+        return float(self.scales.scale_std[k]) * nominal
+
+    def summary_line(self) -> str:
+        """One line for the console and the report."""
+        s = self.scales
+        bound = [n for n, b in zip(s.classes, s.at_bound, strict=True) if b]
+        return (f"priors fitted to the data (type-II ML): sigma_length {self.length_mm:.3g} "
+                f"+- {self.std_of(0):.2g} mm (machine {self.nominal_length_mm:.3g}), "
+                f"sigma_angle {self.angle_deg:.3g} +- {self.std_of(1):.2g} deg (machine "
+                f"{self.nominal_angle_deg:.3g}); log evidence +{self.evidence_gain:.1f} over "
+                "the machine's priors"
+                + (f"; at the search bound: {', '.join(bound)}" if bound else ""))
+
+
+def fit_priors(machine: Machine, dataset: Dataset, *, sensor: str | SensorModel = "ideal",
+               noise_deg: float | None = None, classes: str = "kind",
+               **options: object) -> PriorFit:
+    """Fit one prior scale for the lengths and one for the angles to the data.
+
+    The map estimate at the machine's priors (:func:`hipcal.estimators.estimate`)
+    is the linearisation point: with the whitened residuals r and their Jacobian
+    J = [J_eps, J_s] there (:func:`hipcal.identify.attitude_residuals`), the data
+    are y = J [eps_hat, s_hat] - r and :func:`fit_prior_scales` maximises their
+    evidence. Sensor parameters (IMU mounts, headings, drift, latency) are
+    nuisance: all their columns are profiled out (a flat prior), whatever their
+    prior, so the scales say how large the *machine* errors are. One pass, no
+    re-linearisation at the new priors.
+
+    Parameters
+    ----------
+    machine : Machine
+        Nominal geometry and priors (mm, rad).
+    dataset : Dataset
+    sensor : str or SensorModel
+        Attitude sensor model (SPEC §7.7).
+    noise_deg : float, optional
+        Attitude std of one row, deg (default that of :mod:`hipcal.identify`).
+    classes : str
+        ``"kind"``: lengths and angles (the only grouping so far).
+    options :
+        Passed to :func:`hipcal.estimators.estimate` (``max_nfev``).
+
+    Returns
+    -------
+    PriorFit
+
+    Raises
+    ------
+    InputError
+        Unknown ``classes``, or what :func:`hipcal.estimators.estimate` raises.
+    """
+    from hipcal.errors import InputError
+    from hipcal.estimators import estimate
+    from hipcal.identify import DEFAULT_NOISE_DEG, attitude_residuals
+    from hipcal.names import is_angle_name
+    from hipcal.params import prior_std
+    from hipcal.sensor import sensor_layout
+
+    if classes not in PRIOR_CLASSES:
+        raise InputError(f"must be one of {', '.join(PRIOR_CLASSES)}, got {classes!r}",
+                         option="classes")
+    noise_deg = DEFAULT_NOISE_DEG if noise_deg is None else noise_deg
+    est = estimate(machine, dataset, "map", noise_deg=noise_deg, sensor=sensor,
+                   covariance=False, **options)
+    layout = sensor_layout(sensor, dataset)
+    res = attitude_residuals(machine, est.errors, dataset, noise=math.radians(noise_deg),
+                             sensor=layout if layout.size else None,
+                             sensor_values=est.sensor_values if layout.size else None)
+    jac, x = res.jac, est.errors.values
+    if layout.size:
+        jac = np.hstack([jac, res.jac_sensor])
+        x = np.concatenate([x, np.asarray(est.sensor_values, dtype=float)])
+    y = jac @ x - res.r
+    names = est.errors.names
+    kind = np.array([1 if is_angle_name(n) else 0 for n in names] + [0] * layout.size)
+    flat = np.r_[np.zeros(len(names), bool), np.ones(layout.size, bool)]
+    sigma = np.r_[prior_std(machine, names), np.ones(layout.size)]
+    scales = fit_prior_scales(jac, y, sigma, kind, ("length", "angle"), flat=flat)
+    s_len, s_ang = (float(v) for v in scales.scale)
+    overrides = {n: v * (s_ang if is_angle_name(n) else s_len)
+                 for n, v in machine.prior_overrides.items()}
+    fitted = machine.with_changes(prior_length=machine.prior_length * s_len,
+                                  prior_angle=machine.prior_angle * s_ang,
+                                  prior_overrides=overrides)
+    return PriorFit(fitted, scales, machine.prior_length, math.degrees(machine.prior_angle),
+                    est)

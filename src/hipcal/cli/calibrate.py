@@ -79,6 +79,10 @@ def _configure_calibrate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-nfev", type=int, default=200,
                    help="most residual evaluations the least-squares solver may use "
                         "(default 200); a solve that needs more is an error")
+    p.add_argument("--priors", choices=("machine", "fit"), default="machine",
+                   help="prior std of the error parameters: the machine file's (default), or "
+                        "fit: one scale for lengths and one for angles fitted to the data "
+                        "(type-II maximum likelihood), then the calibration uses them")
     _add_sensor_option(p)
 
 
@@ -157,7 +161,7 @@ def _run_calibrate(args: argparse.Namespace) -> int:
                     noise_deg=args.noise_deg, compare=_compare(args.compare, args.method),
                     progress=_progress, paper_iterations=args.paper_iterations,
                     paper_lambda=args.paper_lambda, sensor=args.sensor,
-                    max_nfev=args.max_nfev)
+                    max_nfev=args.max_nfev, priors=args.priors)
     if args.dataset is None and name == "paper":
         import dataclasses
 

@@ -14,7 +14,9 @@ from hipcal.report.sections import (
     figures,
     header,
     identifiability,
+    paper_comparison,
     prediction,
+    priors,
     sensors,
     statement,
     timings,
@@ -81,6 +83,8 @@ def write_report(cal: Calibration, out_dir: str | Path, *,
     blocks += prediction(cal)
     blocks += sensors(cal)
     blocks += identifiability(cal)
+    blocks += priors(cal)
+    blocks += paper_comparison(cal)
     blocks += fig_blocks
     blocks += timings(cal)
     md_path, html_path = out / "report.md", out / "report.html"

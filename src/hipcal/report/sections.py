@@ -17,7 +17,19 @@ import numpy as np
 
 from hipcal import __version__
 from hipcal.identify import COMBINED, IDENTIFIABLE, NOT_OBSERVABLE
-from hipcal.report.blocks import Alert, Block, Figure, Heading, Para, Table, deg, fixed
+from hipcal.report.blocks import (
+    Alert,
+    Block,
+    Figure,
+    Heading,
+    Para,
+    Table,
+    deg,
+    fixed,
+    in_file_units,
+    small,
+    unit_of,
+)
 from hipcal.report.compact import compact_names
 from hipcal.report.figures import (
     plot_attitude_errors,
@@ -32,7 +44,8 @@ if TYPE_CHECKING:
     from hipcal.calibrate import Calibration, GaitCheck
 
 __all__ = ["header", "statement", "identifiability", "prediction", "sensors", "timings",
-           "figures", "FIGURE_FILES", "PAPER_PARAMETERS", "PAPER_MEASUREMENTS"]
+           "priors", "paper_comparison", "figures", "FIGURE_FILES", "PAPER_PARAMETERS",
+           "PAPER_MEASUREMENTS"]
 
 #: Figure files of the report, in the order they appear.
 FIGURE_FILES = {"fig4": "fig4_trajectory.png", "fig6": "fig6_errors.png",
@@ -157,6 +170,89 @@ def identifiability(cal: Calibration) -> list[Block]:
                    f"Singular values of the prior-scaled Jacobian (log scale), the rank "
                    f"threshold {idn.rtol:g} × s_max (dashed) and the rank {idn.rank} of "
                    f"{len(idn.names)} (dotted).")]
+
+
+def priors(cal: Calibration) -> list[Block]:
+    """The prior scales fitted to the data (``--priors fit``); nothing otherwise."""
+    pf = cal.prior_fit
+    if pf is None:
+        return []
+    s = pf.scales
+    rows = [["length (mm)", small(pf.nominal_length_mm), small(pf.length_mm),
+             small(pf.std_of(0)), fixed(float(s.scale[0]), 2)],
+            ["angle (deg)", small(pf.nominal_angle_deg), small(pf.angle_deg),
+             small(pf.std_of(1)), fixed(float(s.scale[1]), 2)]]
+    bound = [n for n, b in zip(s.classes, s.at_bound, strict=True) if b]
+    text = (f"The prior std of the error parameters was fitted to the data (`--priors fit`): "
+            "type-II maximum likelihood, the evidence of the data linearised at the map "
+            "estimate with the machine's priors, one scale for the lengths and one for the "
+            "angles, sensor parameters profiled out. The log evidence rises by "
+            f"{pf.evidence_gain:.1f} over the machine's priors (above ~3: the data clearly "
+            "prefer the fitted scales). Everything in this report (estimate, error bars, "
+            "prediction) uses the fitted priors; `model.json` carries them.")
+    if bound:
+        text += f" At the edge of the search range: {', '.join(bound)}."
+    return [Heading(2, "Priors fitted to the data", "priors"), Para(text),
+            Table("Prior std: the machine's and fitted (± its std).",
+                  ["class", "machine", "fitted", "± std", "scale"], rows,
+                  ["l", "r", "r", "r", "r"])]
+
+
+def paper_comparison(cal: Calibration) -> list[Block]:
+    """The paper's Tables III and V beside hipcal's numbers, on the paper's own data."""
+    pc = cal.paper
+    if pc is None:
+        return []
+    est, v, idn = cal.estimate, cal.validation, cal.identifiability
+    index = {n: k for k, n in enumerate(est.names)}
+    rows3 = []
+    for name, value in pc.table_iii.items():
+        k = index.get(name)
+        mine = in_file_units(name, est.errors.values[k]) if k is not None else math.nan
+        sd = in_file_units(name, est.std[k]) if k is not None else math.nan
+        rows3.append([name, unit_of(name), fixed(value), fixed(mine), small(sd)])
+    header5 = ["platform", "statistic", "axis", "paper before", "paper after (in-sample)",
+               "hipcal before", f"hipcal after ({cal.method}, in-sample)",
+               f"hipcal after ({cal.method}, held-out)"]
+    rows5 = []
+    stats = (("abs_max", "absolute maximum"), ("abs_mean", "absolute mean"))
+    for j in range(cal.dataset.n_platforms):
+        paper = pc.table_v.get(f"platform_{j + 1}", {})
+        for stat, label in stats:
+            for a, axis in enumerate(("alpha", "beta", "gamma")):
+                pv = paper.get(stat, {})
+                rows5.append([str(j + 1), label, AXES[a],
+                              fixed(pv.get("before", {}).get(axis)),
+                              fixed(pv.get("after", {}).get(axis)),
+                              fixed(float(getattr(v.in_before, stat)[j, a])),
+                              fixed(float(getattr(v.in_after, stat)[j, a])),
+                              fixed(float(getattr(v.out_after, stat)[j, a]))])
+    why = (
+        "The numbers differ for reasons of data and of counting, not only of method. "
+        f"(1) The paper's \"after\" is in-sample over its {pc.groups_measured} measured groups: "
+        "the model predicting the very data it was fitted to. With more parameters than "
+        "measurements an in-sample fit can be made as small as wished; only the held-out "
+        f"column (each group predicted by a model identified without it, {v.heldout}) says "
+        "how well a compensated command will do. "
+        f"(2) Table IV prints only {pc.groups_printed} of the {pc.groups_measured} groups, so "
+        f"hipcal has {idn.n_residuals} scalar measurements where the paper had "
+        f"{PAPER_MEASUREMENTS}; the \"before\" columns differ for that reason too. "
+        f"(3) Attitude data determine {idn.rank} independent combinations of the "
+        f"{len(idn.names)} parameters here (rank {idn.rank}); the others stay at the prior "
+        "mean, so Table III's values cannot be reproduced one by one. "
+        "(4) The paper counts 36 equations per attitude; a measured attitude is 3 "
+        "independent numbers per platform, so one group gives 6 measurements, not 36. "
+        "Table III's values use the paper's joint numbering (the file "
+        "`examples/paper_tables.json` says how they map to hipcal's names).")
+    return [Heading(2, "The paper side by side", "paper"),
+            Para("This dataset is the paper's Table IV. Below, the paper's published results "
+                 "(Tables III and V, as printed) beside hipcal's on the same data."),
+            Table("Table III (the rows in the paper's text) beside hipcal's estimate "
+                  "(posterior std).", ["parameter", "unit", "paper", "hipcal", "± std"], rows3,
+                  ["l", "l", "r", "r", "r"]),
+            Table("Table V beside hipcal's attitude errors (deg).", header5, rows5,
+                  ["l", "l", "l"] + ["r"] * 5, wide=True),
+            Para(why)]
 
 
 def prediction(cal: Calibration) -> list[Block]:
