@@ -62,3 +62,80 @@ def test_unobservable_class_stays_at_the_nominal_prior() -> None:
     fit = fit_prior_scales(jac, y, np.ones(p), cls, ("seen", "unseen"))
     assert abs(fit.scale[1] - 1.0) < 1e-6
     assert np.isinf(fit.scale_std[1]) and np.isfinite(fit.scale_std[0])
+
+
+# ----------------------------------------------------------------------------------------
+# fit_priors and calibrate(priors="fit") on the machine model
+
+def _example(name: str):
+    from hipcal.bundled import example_path
+    from hipcal.data import read_dataset
+
+    return read_dataset(example_path(name), 2)
+
+
+def test_fit_priors_finds_the_prior_the_errors_were_drawn_from() -> None:
+    from hipcal.machine import default_machine
+    from hipcal.priors import fit_priors
+
+    # The gait example's errors were drawn from the default priors (0.5 mm, 0.2 deg).
+    fit = fit_priors(default_machine(), _example("gait"))
+    assert fit.scales.classes == ("length", "angle")
+    assert np.all((fit.scales.scale > 0.7) & (fit.scales.scale < 1.4)), fit.scales.scale
+    assert fit.evidence_gain < 3.0
+    assert 0.35 < fit.length_mm < 0.7 and 0.14 < fit.angle_deg < 0.28
+    assert "sigma_length" in fit.summary_line()
+
+
+def test_fit_priors_loosens_the_priors_on_the_paper_data_and_scales_overrides() -> None:
+    from hipcal.machine import default_machine
+    from hipcal.priors import fit_priors
+
+    m = default_machine().with_changes(prior_overrides={"dd_1": np.deg2rad(0.1),
+                                                        "dL_11": 0.2})
+    fit = fit_priors(m, _example("paper"))
+    s_len, s_ang = fit.scales.scale
+    assert s_len > 5.0 and s_ang > 2.0          # the paper's errors are far beyond 0.5 mm
+    assert fit.evidence_gain > 100.0
+    assert np.isclose(fit.machine.prior_length, m.prior_length * s_len)
+    assert np.isclose(fit.machine.prior_angle, m.prior_angle * s_ang)
+    assert np.isclose(fit.machine.prior_overrides["dd_1"], np.deg2rad(0.1) * s_ang)
+    assert np.isclose(fit.machine.prior_overrides["dL_11"], 0.2 * s_len)
+    assert fit.std_of(0) > 0 and fit.std_of(1) > 0
+
+
+def test_fit_priors_rejects_an_unknown_grouping() -> None:
+    import pytest
+
+    from hipcal.errors import InputError
+    from hipcal.machine import default_machine
+    from hipcal.priors import fit_priors
+
+    with pytest.raises(InputError):
+        fit_priors(default_machine(), _example("paper"), classes="per-leg")
+
+
+def test_calibrate_with_fitted_priors_uses_and_reports_them() -> None:
+    import pytest
+
+    from hipcal.calibrate import calibrate
+    from hipcal.errors import InputError
+    from hipcal.machine import default_machine
+    from hipcal.motion import poses_from_spec
+    from hipcal.report.sections import priors
+    from hipcal.simulate import random_errors, simulate
+
+    m = default_machine()
+    sim = simulate(m, random_errors(m, 3), poses_from_spec("gait:6"), repeats=2)
+    cal = calibrate(m, sim.dataset, compare=(), priors="fit")
+    assert cal.prior_fit is not None
+    assert cal.machine.prior_length == cal.prior_fit.machine.prior_length
+    assert cal.model.machine.prior_angle == cal.prior_fit.machine.prior_angle
+    assert any(line.startswith("priors fitted to the data") for line in cal.summary_lines())
+    blocks = priors(cal)
+    assert blocks and blocks[0].text == "Priors fitted to the data"
+    assert "prior_fit" in cal.timings
+    with pytest.raises(InputError):
+        calibrate(m, sim.dataset, compare=(), priors="loose")
+    plain = calibrate(m, sim.dataset, compare=())
+    assert plain.prior_fit is None and priors(plain) == []
