@@ -139,3 +139,18 @@ def test_calibrate_with_fitted_priors_uses_and_reports_them() -> None:
         calibrate(m, sim.dataset, compare=(), priors="loose")
     plain = calibrate(m, sim.dataset, compare=())
     assert plain.prior_fit is None and priors(plain) == []
+
+
+def test_cli_priors_fit_states_the_scales_on_the_console_and_in_the_report(
+        capsys, tmp_path) -> None:
+    from hipcal.cli import main
+
+    out = tmp_path / "cal"
+    code = main(["calibrate", "--example", "paper", "--priors", "fit", "--max-nfev", "2000",
+                 "--compare", "none", "--out", str(out)])
+    console = capsys.readouterr().out
+    assert code == 0
+    assert "priors fitted to the data (type-II ML): sigma_length" in console
+    report = (out / "report.md").read_text(encoding="utf-8")
+    assert "## Priors fitted to the data" in report
+    assert "## The paper side by side" in report

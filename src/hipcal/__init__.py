@@ -49,7 +49,7 @@ _WHERE = {
     "random_errors": "simulate",
     "sensor_model": "sensor", "register_sensor_model": "sensor",
     "identifiability": "identify", "attitude_residuals": "identify",
-    "estimate": "estimators", "register_estimator": "estimators",
+    "estimate": "estimators", "register_estimator": "estimators", "fit_priors": "priors",
     "command_modules": "compensate",
     "adjust_sliders": "adjust", "write_adjustment": "adjust_report",
     "joint_usage": "limits", "check_trajectory": "limits", "check_poses": "limits",
