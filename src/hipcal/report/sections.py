@@ -242,8 +242,10 @@ def paper_comparison(cal: Calibration) -> list[Block]:
         "mean, so Table III's values cannot be reproduced one by one. "
         "(4) The paper counts 36 equations per attitude; a measured attitude is 3 "
         "independent numbers per platform, so one group gives 6 measurements, not 36. "
-        "Table III's values use the paper's joint numbering (the file "
-        "`examples/paper_tables.json` says how they map to hipcal's names).")
+        "Table III's values are the paper's error model: the paper pairs the S joints with "
+        "the modules differently from hipcal (SPEC §2), so a value need not match hipcal's "
+        "parameter of the same name one to one (`examples/paper_tables.json` says how the "
+        "rows were mapped).")
     return [Heading(2, "The paper side by side", "paper"),
             Para("This dataset is the paper's Table IV. Below, the paper's published results "
                  "(Tables III and V, as printed) beside hipcal's on the same data."),
