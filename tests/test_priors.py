@@ -154,3 +154,18 @@ def test_cli_priors_fit_states_the_scales_on_the_console_and_in_the_report(
     report = (out / "report.md").read_text(encoding="utf-8")
     assert "## Priors fitted to the data" in report
     assert "## The paper side by side" in report
+
+
+def test_fit_priors_with_imu_sensors_profiles_them_out() -> None:
+    from hipcal.machine import default_machine
+    from hipcal.motion import poses_from_spec
+    from hipcal.priors import fit_priors
+    from hipcal.simulate import random_errors, simulate
+
+    m = default_machine()
+    sim = simulate(m, random_errors(m, 5), poses_from_spec("random:30", seed=1), repeats=2,
+                   seed=5, imu_mount_deg=1.0, reference="home")
+    fit = fit_priors(m, sim.dataset, sensor="imu")
+    assert fit.scales.success
+    # errors drawn from the priors, a 1 deg mount (20x the angle prior) profiled out
+    assert np.all((fit.scales.scale > 0.6) & (fit.scales.scale < 1.7)), fit.scales.scale
