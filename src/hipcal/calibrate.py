@@ -147,6 +147,9 @@ class Calibration:
             for j, u in enumerate(self.frame_uncertainty_deg):
                 lines.append(f"platform {j + 1} absolute frame uncertainty alpha/beta/gamma "
                              f"(deg, 1 sigma{qualifier}): " + " / ".join(f"{x:.4f}" for x in u))
+        if self.estimate.sensor is not None:         # e.g. the latencies (SPEC §12)
+            lines += self.estimate.sensor_model.summary_lines(
+                self.estimate.sensor, self.estimate.sensor_values, self.estimate.sensor_std)
         lines += [f"note: {n}" for n in self.notes]
         return lines
 
@@ -334,7 +337,9 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
         except (InputError, SolveError) as exc:
             notes.append(f"the accuracy of this design could not be predicted: {exc.reason}")
         timings["prediction"] = time.perf_counter() - t
-    model = Model(machine, est.errors, _provenance(dataset, idn, est, val, frame))
+    model = Model(machine, est.errors, _provenance(dataset, idn, est, val, frame),
+                  sensor=est.sensor_model.model_fields(est.sensor, est.sensor_values,
+                                                       est.sensor_std) if est.sensor else None)
     gait, attitude_errors = _report_results(machine, dataset, est, val, validation)
     return Calibration(machine, dataset, idn, est, val, model, comparison, validation, timings,
                        tuple(notes), frame, tuple(severe), prediction, gait, attitude_errors)

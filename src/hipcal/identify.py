@@ -25,6 +25,7 @@ from scipy.spatial.transform import Rotation
 from hipcal.data import Dataset
 from hipcal.errors import InputError
 from hipcal.kinematics import STATUS_MESSAGES, forward_kinematics, ik_jacobians
+from hipcal.latency import euler_rates
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters, prior_std
 from hipcal.sensor import PlatformRows, SensorLayout, SensorModel, sensor_layout
@@ -146,9 +147,15 @@ def attitude_residuals(machine: Machine, errors: ErrorParameters, dataset: Datas
         predicted[sel, j] = th
         rm = rotations_from_euler(meas)
         if use_sensor:
+            # A latency model reads theta - tau theta_dot (SPEC §12). Its Jacobian leaves out
+            # d(theta_dot)/d(eps): that term is tau times the change of the rate with the
+            # machine errors, second order (tau |omega| ~ 0.01 rad times a relative change
+            # of the kinematics of ~1e-2 per mm), so it only slows Gauss-Newton slightly.
+            rates = euler_rates(machine, errors, th, fk.q, dataset.velocities_mm_s[sel],
+                                platform=j + 1) if sensor.model.needs_rates else None
             reading = sensor.model.reading(
-                sensor, sv, PlatformRows(j, sel, th, rotations_from_euler(th).as_matrix()),
-                jacobian=jacobian)
+                sensor, sv, PlatformRows(j, sel, th, rotations_from_euler(th).as_matrix(),
+                                         rates), jacobian=jacobian)
             e = (rm.inv() * Rotation.from_matrix(reading.rotations)).as_rotvec()
         else:
             e = rotation_log(meas, th)

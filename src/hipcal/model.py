@@ -31,12 +31,16 @@ class Model:
         Provenance of a calibrated model (method, dataset sha256, rank, metrics).
     simulation : dict or None
         For a truth model written by ``hipcal simulate``: how the data were made.
+    sensor : dict or None
+        Estimated sensor properties a calibration keeps (SPEC §12): ``{"latency_ms":
+        {"1": tau_1, "2": tau_2}, "latency_std_ms": {...}}``; never used for compensation.
     """
 
     machine: Machine
     errors: ErrorParameters
     calibration: dict | None = None
     simulation: dict | None = None
+    sensor: dict | None = None
 
     @classmethod
     def nominal(cls, machine: Machine | None = None) -> Model:
@@ -50,6 +54,8 @@ class Model:
             d["calibration"] = self.calibration
         if self.simulation is not None:
             d["simulation"] = self.simulation
+        if self.sensor is not None:
+            d["sensor"] = self.sensor
         return d
 
 
@@ -72,7 +78,7 @@ def model_from_dict(d: object, source: str | None = None) -> Model:
         raise InputError(f'"units" must be {{"length": "mm", "angle": "deg"}}, got {units!r}',
                          file=source)
     unknown = sorted(set(d) - {"format", "version", "machine", "errors", "units", "calibration",
-                               "simulation"})
+                               "simulation", "sensor"})
     if unknown:
         raise InputError(f"unknown field(s) {', '.join(unknown)}", file=source)
     if "machine" in d and not isinstance(d["machine"], dict):
@@ -83,11 +89,11 @@ def model_from_dict(d: object, source: str | None = None) -> Model:
         raise InputError('missing "errors"', file=source)
     errors = ErrorParameters.from_file_dict(d["errors"], machine.n_platforms, source)
     check_error_sizes(machine, errors, source)
-    for key in ("calibration", "simulation"):
+    for key in ("calibration", "simulation", "sensor"):
         if d.get(key) is not None and not isinstance(d[key], dict):
             raise InputError(f'"{key}" must be an object', file=source)
     return Model(machine, errors, _absent_as_none(d.get("calibration")),
-                 _absent_as_none(d.get("simulation")))
+                 _absent_as_none(d.get("simulation")), _absent_as_none(d.get("sensor")))
 
 
 def _json_kind(v: object) -> str:

@@ -15,6 +15,10 @@ The built-in kinds (:data:`SENSOR_MODELS`):
   psi = psi_rj the heading of IMU j in run r (flat prior).
 - ``imu+drift``: also a linear heading drift per run, psi = psi_rj + w_rj t (needs ``t_s``).
 - ``imu+tilt``: also the base tilt Lev = Ry(t_y) Rx(t_x) (prior std 1 deg).
+- ``imu+latency`` (``imu+drift+latency``): also a latency tau_j per IMU (SPEC §12): the
+  reading is that of R_j(t - tau_j) = R_j exp(-tau_j [omega]x) to first order, omega the
+  platform's body angular velocity from the module velocities (flat prior; needs
+  velocity columns).
 
 Reference rows (``reference`` = 1) are absolute attitudes: R_meas = R_j.
 
@@ -50,7 +54,7 @@ TILT_PRIOR_DEG = 1.0
 #: Scale of a parameter with a flat prior in the estimation (1 deg, 1 deg/s).
 _FLAT_SCALE = math.radians(1.0)
 #: File units of sensor parameters and their conversion from the internal units.
-_TO_FILE_UNITS = {"deg": np.rad2deg, "deg/s": np.rad2deg}
+_TO_FILE_UNITS = {"deg": np.rad2deg, "deg/s": np.rad2deg, "ms": lambda s: 1e3 * s}
 
 
 # ----------------------------------------------------------------------------------------
@@ -68,9 +72,10 @@ class SensorLayout:
     names : tuple of str
         Parameter names, e.g. ``mount_x_p1``, ``heading_p1_run1``.
     prior : ndarray, shape (Q,)
-        Prior std in internal units (rad, rad/s); ``inf`` = flat prior.
+        Prior std in internal units (rad, rad/s, s); ``inf`` = flat prior.
     units : tuple of str
-        File units of each parameter (``deg``, ``deg/s``); values are held in rad, rad/s.
+        File units of each parameter (``deg``, ``deg/s``, ``ms``); values are held in rad,
+        rad/s, s.
     """
 
     model: SensorModel
@@ -114,12 +119,16 @@ class PlatformRows:
         Platform attitudes (alpha, beta, gamma) the model predicts, rad.
     rotations : ndarray, shape (M, 3, 3)
         The same as rotation matrices R_j.
+    rates : ndarray, shape (M, 3) or None
+        Euler-angle rates of the platform at the rows, rad/s (SPEC §12), filled when the
+        model asks for them (:attr:`SensorModel.needs_rates`); None otherwise.
     """
 
     platform: int
     groups: np.ndarray
     attitudes: np.ndarray
     rotations: np.ndarray
+    rates: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -167,6 +176,8 @@ class SensorModel:
         What the report says about the model (Markdown, one paragraph).
     frame_warning : str or None
         Shown when a platform has no reference row: what the model leaves undetermined.
+    needs_rates : bool
+        :meth:`reading` needs :attr:`PlatformRows.rates` (a latency, SPEC §12).
     """
 
     name: str = ""
@@ -175,6 +186,7 @@ class SensorModel:
     plannable: bool = False
     report_text: str = ""
     frame_warning: str | None = None
+    needs_rates: bool = False
 
     def layout(self, dataset: Dataset) -> SensorLayout:
         """The parameter layout of this model on ``dataset``."""
@@ -204,6 +216,17 @@ class SensorModel:
         """Groups of parameters whose imitation by machine errors is reported together,
         label -> indices. Default: one block per parameter."""
         return {n: [k] for k, n in enumerate(layout.names)}
+
+    def model_fields(self, layout: SensorLayout, values: np.ndarray,
+                     std: np.ndarray) -> dict | None:
+        """The ``"sensor"`` object of a calibrated model file (SPEC §12), or None (default):
+        estimated parameters the model file keeps."""
+        return None
+
+    def summary_lines(self, layout: SensorLayout, values: np.ndarray,
+                      std: np.ndarray) -> list[str]:
+        """Lines of the console summary on the estimated parameters (default none)."""
+        return []
 
     def confusion_notes(self, layout: SensorLayout, j_eps: np.ndarray, j_sensor: np.ndarray,
                         names: tuple[str, ...], rank_ideal: int,
@@ -327,6 +350,8 @@ class ImuLayout(SensorLayout):
         Index of (tilt_x, tilt_y), or -1.
     t_s : ndarray, shape (K,)
         Group times, s (0 without drift).
+    latency : ndarray of int, shape (P,)
+        Index of each IMU's latency (s), -1 for none.
     """
 
     mount: np.ndarray
@@ -334,6 +359,7 @@ class ImuLayout(SensorLayout):
     drift: np.ndarray
     tilt: np.ndarray
     t_s: np.ndarray
+    latency: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -352,6 +378,8 @@ class _ImuColumns:
     t_s: np.ndarray             # (M,) row times, s
     tilt: np.ndarray            # (2,) parameter indices of the tilt, or -1
     tilt_axes: list[np.ndarray]  # (M, 3) R^T Rz w per tilt angle
+    latency: int = -1           # parameter index of the latency, or -1
+    latency_axis: np.ndarray | None = None  # (M, 3) -M^T omega (0 on reference rows)
 
     def apply(self, jr: np.ndarray) -> np.ndarray:
         """``jr`` (M, 3, 3) applied block by block: (M, 3, Q)."""
@@ -366,6 +394,8 @@ class _ImuColumns:
             out[d, :, self.drift[d]] = col[d] * self.t_s[d][:, None]
         for k, axis in zip(self.tilt[self.tilt >= 0], self.tilt_axes, strict=True):
             out[imu, :, k] = np.einsum("mab,mb->ma", jr, axis)[imu]
+        if self.latency >= 0:
+            out[:, :, self.latency] = np.einsum("mab,mb->ma", jr, self.latency_axis)
         return out
 
 
@@ -398,6 +428,8 @@ class ImuSensor(SensorModel):
         See :class:`SensorModel`.
     drift, tilt : bool
         Estimate a heading drift per run (rad/s; needs ``t_s``) and the base tilt.
+    latency : bool
+        Estimate a latency per IMU (s; needs module velocities, SPEC §12).
     """
 
     frame_warning = (
@@ -408,16 +440,20 @@ class ImuSensor(SensorModel):
         "removes this uncertainty.")
 
     def __init__(self, name: str, summary: str, *, drift: bool = False,
-                 tilt: bool = False) -> None:
+                 tilt: bool = False, latency: bool = False) -> None:
         self.name, self.summary, self.drift, self.tilt = name, summary, drift, tilt
-        # A drift needs the timing of a real run, which a plan does not have.
-        self.plannable = not drift
+        self.latency = self.needs_rates = latency
+        # A drift needs the timing of a real run, a latency its velocities: a plan has neither.
+        self.plannable = not (drift or latency)
         self.report_text = (
             f"Sensor model: **{name}**. Per IMU a mount rotation (prior std "
             f"{MOUNT_PRIOR_DEG:g} deg per angle) and a heading per run (flat prior) are "
             "estimated with the machine as nuisance parameters; they are reported here and "
             "never used for compensation. Reference rows enter as absolute attitudes with "
-            "their own sigma.")
+            "their own sigma."
+            + (" Each IMU also has a latency (ms, flat prior): it reads the platform attitude "
+               "of t - latency, the attitude rate coming from the module velocities through "
+               "the kinematics (SPEC §12)." if latency else ""))
 
     def layout(self, dataset: Dataset) -> ImuLayout:
         K, P = dataset.n_groups, dataset.n_platforms
@@ -428,6 +464,7 @@ class ImuSensor(SensorModel):
         heading = -np.ones((K, P), dtype=int)
         drift = -np.ones((K, P), dtype=int)
         tilt = -np.ones(2, dtype=int)
+        latency = -np.ones(P, dtype=int)
         t_s = np.zeros(K)
 
         def add(name: str, std: float, unit: str = "deg") -> int:
@@ -442,11 +479,19 @@ class ImuSensor(SensorModel):
                 raise InputError(f"{self.name} needs a t_s column (the drift is per "
                                  "second)", file=dataset.source, option="sensor")
             t_s = np.asarray(dataset.t_s, dtype=float)
+        if self.latency and not np.any(imu & np.any(dataset.velocities_mm_s != 0.0,
+                                                    axis=1)[:, None]):
+            raise InputError("no module velocities in the dataset: latency undetermined; "
+                             "measure while moving with v columns (v1_mm_s, v2_mm_s, "
+                             "v3_mm_s), or use --sensor imu", file=dataset.source,
+                             option="sensor")
         for j in range(P):
             if not imu[:, j].any():
                 continue
             for a, ax in enumerate("xyz"):
                 mount[j, a] = add(f"mount_{ax}_p{j + 1}", math.radians(MOUNT_PRIOR_DEG))
+            if self.latency:
+                latency[j] = add(f"latency_p{j + 1}", math.inf, "ms")
             for r in np.unique(dataset.run[imu[:, j]]):
                 rows = imu[:, j] & (dataset.run == r)
                 heading[rows, j] = add(f"heading_p{j + 1}_run{r}", math.inf)
@@ -456,11 +501,12 @@ class ImuSensor(SensorModel):
             tilt[0] = add("tilt_x", math.radians(TILT_PRIOR_DEG))
             tilt[1] = add("tilt_y", math.radians(TILT_PRIOR_DEG))
         return ImuLayout(self, tuple(names), np.array(prior), tuple(units), mount, heading,
-                         drift, tilt, t_s)
+                         drift, tilt, t_s, latency)
 
     def values(self, layout: ImuLayout, run: np.ndarray, *, mount: np.ndarray | None = None,
                heading: np.ndarray | None = None, drift: np.ndarray | None = None,
-               tilt: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+               tilt: np.ndarray | None = None,
+               latency: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The parameter vector (Q,) of given sensor errors, and the mask of those given.
 
         Parameters
@@ -474,6 +520,8 @@ class ImuSensor(SensorModel):
             Heading (rad) and drift (rad/s) of run r in row r - 1, per IMU.
         tilt : ndarray, shape (2,), optional
             (tilt_x, tilt_y), rad.
+        latency : ndarray, shape (P,), optional
+            Latency per IMU, s.
         """
         values = np.zeros(layout.size)
         given = np.zeros(layout.size, dtype=bool)
@@ -489,6 +537,10 @@ class ImuSensor(SensorModel):
         if tilt is not None and layout.tilt[0] >= 0:
             values[layout.tilt] = tilt
             given[layout.tilt] = True
+        lat = _latency_index(layout)
+        if latency is not None and (lat >= 0).any():
+            values[lat[lat >= 0]] = np.asarray(latency)[lat >= 0]
+            given[lat[lat >= 0]] = True
         return values, given
 
     def reading(self, layout: ImuLayout, values: np.ndarray, rows: PlatformRows, *,
@@ -510,9 +562,22 @@ class ImuSensor(SensorModel):
         rx = np.array([[1, 0, 0], [0, ct[0], -st[0]], [0, st[0], ct[0]]])
         ry = np.array([[ct[1], 0, st[1]], [0, 1, 0], [-st[1], 0, ct[1]]])
         hz = _rz(np.broadcast_to(psi, (m,)))
-        model = np.where(ref[:, None, None], rot, hz @ (ry @ rx) @ rot @ mnt)
-        # The IMU sees the platform through its mount (reference rows have none).
-        platform_map = np.where(ref[:, None, None], np.eye(3), mnt.T)
+        # Latency (SPEC §12): the IMU reads R_j(t - tau) = R_j exp(-tau [omega]x) to first
+        # order, omega the body angular velocity; reference rows are not IMU readings.
+        lat = int(_latency_index(layout)[j])
+        delay, omega = np.broadcast_to(np.eye(3), (m, 3, 3)), np.zeros((m, 3))
+        if lat >= 0:
+            if rows.rates is None:
+                raise ValueError(f"sensor model {self.name} needs the platform rates")
+            omega = np.where(ref[:, None], 0.0, np.einsum("mab,mb->ma",
+                                                          body_rates(rows.attitudes),
+                                                          rows.rates))
+            delay = _exp_so3(-values[lat] * omega)
+        model = np.where(ref[:, None, None], rot, hz @ (ry @ rx) @ rot @ delay @ mnt)
+        # The IMU sees the platform through its latency and mount (reference rows: neither):
+        # R_j exp([d]x) E M = R_j E M exp([M^T E^T d]x).
+        platform_map = np.where(ref[:, None, None], np.eye(3),
+                                mnt.T @ np.swapaxes(delay, 1, 2))
         if not jacobian:
             return SensorReading(model, platform_map, None)
         # Right perturbations of R = Rz Lev R_j M: mount M exp(B_M dm); heading
@@ -524,7 +589,7 @@ class ImuSensor(SensorModel):
         parts = _ImuColumns(layout.size, np.flatnonzero(~ref), mi,
                             body_rates(mount_angles[None, :])[0], h_idx, model[:, 2, :],
                             np.flatnonzero(~ref & (d_idx >= 0)), d_idx, layout.t_s[groups],
-                            layout.tilt, axes)
+                            layout.tilt, axes, lat, -omega @ mnt)
         return _ImuReading(model, platform_map, parts.apply(np.broadcast_to(np.eye(3),
                                                                             (m, 3, 3))), parts)
 
@@ -565,9 +630,9 @@ class ImuSensor(SensorModel):
         return values
 
     def simulate_options(self) -> dict[str, object]:
-        if self.drift:
+        if self.drift or self.latency:
             raise InputError(f"sensor model {self.name} cannot be simulated from its priors: "
-                             "the drift has none")
+                             f"the {'drift' if self.drift else 'latency'} has none")
         return {"imu_mount_deg": MOUNT_PRIOR_DEG, "runs": 1,
                 "base_tilt_deg": TILT_PRIOR_DEG if self.tilt else 0.0}
 
@@ -580,10 +645,48 @@ class ImuSensor(SensorModel):
                 label[k] = f"mount of the IMU on platform {j + 1}"
         for k in layout.tilt[layout.tilt >= 0]:
             label[k] = "base tilt"
+        for j, k in enumerate(_latency_index(layout)):
+            if k >= 0:
+                label[k] = f"latency of the IMU on platform {j + 1}"
         out: dict[str, list[int]] = {}
         for k, key in enumerate(label):
             out.setdefault(key, []).append(k)
         return out
+
+    def model_fields(self, layout: ImuLayout, values: np.ndarray,
+                     std: np.ndarray) -> dict | None:
+        """With a latency: ``{"latency_ms": {"1": tau_1, ...}, "latency_std_ms": {...}}``."""
+        lat = _latency_index(layout)
+        if not (lat >= 0).any():
+            return None
+        ms = {str(j + 1): k for j, k in enumerate(lat) if k >= 0}
+        return {"latency_ms": {j: float(1e3 * values[k]) for j, k in ms.items()},
+                "latency_std_ms": {j: float(1e3 * std[k]) for j, k in ms.items()}}
+
+    def summary_lines(self, layout: ImuLayout, values: np.ndarray,
+                      std: np.ndarray) -> list[str]:
+        return [f"IMU {j + 1} latency: {1e3 * values[k]:.3f} \u00b1 {1e3 * std[k]:.3f} ms"
+                for j, k in enumerate(_latency_index(layout)) if k >= 0]
+
+
+def _latency_index(layout: SensorLayout) -> np.ndarray:
+    """Index of each IMU's latency in an :class:`ImuLayout` (P,), -1 for none."""
+    lat = getattr(layout, "latency", None)
+    return lat if lat is not None else -np.ones(getattr(layout, "mount", np.zeros((0, 3)))
+                                                .shape[0], dtype=int)
+
+
+def _exp_so3(w: np.ndarray) -> np.ndarray:
+    """exp([w]x) of rotation vectors w (M, 3), Rodrigues' formula (NaN-safe): (M, 3, 3)."""
+    t = np.linalg.norm(w, axis=1)[:, None, None]
+    k = np.zeros(w.shape[:1] + (3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    k -= np.swapaxes(k, 1, 2)
+    small = t < 1e-6
+    ts = np.where(small, 1.0, t)
+    a = np.where(small, 1.0 - t**2 / 6.0, np.sin(ts) / ts)
+    b = np.where(small, 0.5 - t**2 / 24.0, (1.0 - np.cos(ts)) / ts**2)
+    return np.eye(3) + a * k + b * (k @ k)
 
 
 # ----------------------------------------------------------------------------------------
@@ -622,3 +725,7 @@ register_sensor_model(ImuSensor("imu", "mount rotation per IMU, heading per run"
 register_sensor_model(ImuSensor("imu+drift", "also a heading drift per run, needs t_s",
                                 drift=True))
 register_sensor_model(ImuSensor("imu+tilt", "also a base tilt", tilt=True))
+register_sensor_model(ImuSensor("imu+latency", "also a latency per IMU, needs v columns",
+                                latency=True))
+register_sensor_model(ImuSensor("imu+drift+latency", "heading drift and latency, needs t_s "
+                                "and v columns", drift=True, latency=True))

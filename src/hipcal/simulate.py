@@ -4,6 +4,10 @@ The controller commands the nominal IK of platform 1 for each target
 attitude; the true machine (nominal geometry plus the true error vector) then
 takes the attitudes its FK gives at those module displacements. Every repeat
 adds attitude noise (the IMU) and displacement noise (the encoders).
+
+A dynamic run (SPEC §12) runs the gait at its frequency: the groups are the K
+sample phases of a cycle, the repeats are cycles, the rows carry the commanded
+module velocities, and each IMU reports the attitude of t - its latency.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from hipcal.errors import InputError
 from hipcal.kinematics import forward_kinematics, inverse_kinematics
 from hipcal.machine import Machine
 from hipcal.model import Model, write_model
+from hipcal.motion import gait_attitudes
 from hipcal.names import parameter_names
 from hipcal.params import ErrorParameters, prior_std
 from hipcal.sensor import SENSOR_MODELS, ImuSensor, PlatformRows
@@ -71,7 +76,9 @@ def simulate(machine: Machine, errors: ErrorParameters, targets: np.ndarray, *,
              seed: int = 0, platforms: tuple[int, ...] | None = None,
              imu_mount_deg: float = 0.0, runs: int | None = None,
              drift_deg_per_s: float = 0.0, base_tilt_deg: float = 0.0,
-             reference: str | None = None, reference_sigma_deg: float = 0.01) -> Simulation:
+             reference: str | None = None, reference_sigma_deg: float = 0.01,
+             dynamic: bool = False, law: str = "iso14242-paper", frequency_hz: float = 1.0,
+             latency_ms: float | tuple[float, ...] | None = None) -> Simulation:
     """Simulate measurements of the true machine ``(machine, errors)`` (SPEC §8, §7.7).
 
     Parameters
@@ -98,6 +105,15 @@ def simulate(machine: Machine, errors: ErrorParameters, targets: np.ndarray, *,
     reference : {"home"}, optional
         Add one reference row per platform at the home pose (absolute attitude,
         no sensor errors) with std ``reference_sigma_deg``.
+    dynamic : bool
+        Measure while the machine runs the gait ``law`` at ``frequency_hz`` (SPEC §12):
+        ``targets`` must be the K gait samples of one cycle (``gait:K``); group k is the
+        phase k / K of every cycle, repeat c is cycle c (``t_s`` = (c - 1 + k / K) / f),
+        and the rows carry the commanded module velocities (``v1_mm_s``...). Reference
+        rows stay at rest.
+    latency_ms : float or tuple of float, optional
+        With ``dynamic``: the latency of each IMU (one value for all), ms; IMU j reports
+        the attitude the true machine has at t - latency_j (no linearisation).
     """
     for name, v in (("noise_deg", noise_deg), ("noise_mm", noise_mm),
                     ("imu_mount_deg", imu_mount_deg), ("drift_deg_per_s", drift_deg_per_s),
@@ -114,6 +130,12 @@ def simulate(machine: Machine, errors: ErrorParameters, targets: np.ndarray, *,
     platforms = platforms or tuple(range(1, P + 1))
     targets = np.atleast_2d(np.asarray(targets, dtype=float))
     K = targets.shape[0]
+    latency = _latencies(latency_ms, P, dynamic)
+    phase_s = np.arange(K) / (K * frequency_hz) if dynamic else None
+    if dynamic and not np.allclose(targets, gait_attitudes(phase_s, law, frequency_hz),
+                                   rtol=0.0, atol=1e-9):
+        raise InputError(f"a dynamic run samples the gait {law}: the poses must be gait:K "
+                         "(the law at t = 0, 1/K, ..., (K-1)/K of a cycle)", option="dynamic")
     if runs is not None and not (int(runs) == runs and 1 <= runs <= K):
         raise InputError(f"must be an integer from 1 to the number of poses ({K}), "
                          f"got {runs}", option="runs")
@@ -155,6 +177,11 @@ def simulate(machine: Machine, errors: ErrorParameters, targets: np.ndarray, *,
            + (repeat - 1).astype(float))
     modules = np.repeat(commanded[:K], repeats, axis=0) + noise_mm * rng.standard_normal((n, 3))
     att = np.repeat(true_att[:K], repeats, axis=0)
+    velocities = None
+    if dynamic:
+        att, velocities = _dynamic_rows(machine, errors, phase_s, law, frequency_hz, latency,
+                                        att, repeats)
+        t_s = np.repeat(phase_s, repeats) + (repeat - 1) / frequency_hz
     sensor_truth: dict[str, float] = {}
     if mounts.any() or headings.any() or drifts.any() or tilt.any():
         # What the IMUs read: the sensor model's own forward model, row by row (each row
@@ -182,6 +209,8 @@ def simulate(machine: Machine, errors: ErrorParameters, targets: np.ndarray, *,
         if j not in platforms:
             att[:, j - 1] = np.nan
     rows = {"modules_mm": modules, "attitudes": att, "group": group, "repeat": repeat}
+    if dynamic:
+        rows["velocities_mm_s"] = velocities
     sigma = None
     if reference == "home":
         ref_att = np.full((P, P, 3), np.nan)
@@ -195,11 +224,13 @@ def simulate(machine: Machine, errors: ErrorParameters, targets: np.ndarray, *,
         sigma = np.concatenate([np.full(n, np.nan), np.full(P, math.radians(reference_sigma_deg))])
         rows["reference"] = np.concatenate([np.zeros(n, dtype=int), np.ones(P, dtype=int)])
         rows["sigma"] = sigma
+        if dynamic:         # the fixture holds the machine at rest
+            rows["velocities_mm_s"] = np.vstack([velocities, np.zeros((P, 3))])
         run = np.concatenate([run, np.ones(P, dtype=int)])
         t_s = np.concatenate([t_s, np.zeros(P)])
     if runs is not None or reference is not None:
         rows["run"] = run
-    if drift_deg_per_s > 0:
+    if drift_deg_per_s > 0 or dynamic:
         rows["t_s"] = t_s
     settings = {"seed": seed, "noise_deg": noise_deg, "noise_mm": noise_mm,
                 "repeats": int(repeats), "groups": K, "platforms": list(platforms)}
@@ -211,6 +242,10 @@ def simulate(machine: Machine, errors: ErrorParameters, targets: np.ndarray, *,
         settings["base_tilt_deg"] = base_tilt_deg
         settings["reference"] = reference
         settings["reference_sigma_deg"] = reference_sigma_deg if reference else None
+    if dynamic:
+        settings["dynamic"] = {"law": law, "frequency_hz": frequency_hz,
+                               "latency_ms": {str(j + 1): float(1e3 * latency[j])
+                                              for j in range(P)}}
     return Simulation(Model(machine, errors), targets, commanded[:K], true_att[:K], rows,
                       dataset_from_arrays(**rows, source="<simulation>"), settings)
 
@@ -220,6 +255,49 @@ def write_simulation(sim: Simulation, dataset_path: str, truth_path: str) -> Non
     write_dataset(dataset_path, **sim.rows)
     write_model(truth_path, Model(sim.truth.machine, sim.truth.errors,
                                   simulation=dict(sim.settings)))
+
+
+def _latencies(latency_ms: float | tuple[float, ...] | None, n_platforms: int,
+               dynamic: bool) -> np.ndarray:
+    """Latency per platform's IMU (P,), s."""
+    if latency_ms is None:
+        return np.zeros(n_platforms)
+    if not dynamic:
+        raise InputError("a latency changes nothing while the machine is at rest: it needs a "
+                         "dynamic run", option="latency_ms")
+    lat = np.atleast_1d(np.asarray(latency_ms, dtype=float))
+    if lat.size == 1:
+        lat = np.repeat(lat, n_platforms)
+    if lat.shape != (n_platforms,) or not np.all(np.isfinite(lat) & (lat >= 0)):
+        raise InputError(f"expected {n_platforms} latencies >= 0 (ms, one per IMU) or one "
+                         f"for all, got {np.asarray(latency_ms).tolist()}", option="latency_ms")
+    return 1e-3 * lat
+
+
+def _dynamic_rows(machine: Machine, errors: ErrorParameters, phase_s: np.ndarray, law: str,
+                  frequency_hz: float, latency: np.ndarray, att: np.ndarray,
+                  repeats: int) -> tuple[np.ndarray, np.ndarray]:
+    """What a run of the gait gives at the K sample phases: the true attitudes the IMUs
+    see, at t - latency_j (N, P, 3) rad, and the commanded module velocities (N, 3) mm/s
+    (a central difference of the nominal IK along the law, error ~(2 pi f h)^2 / 6)."""
+    h = 1e-4 / frequency_hz
+
+    def commands(t: np.ndarray) -> np.ndarray:
+        ik = inverse_kinematics(machine, None, gait_attitudes(t, law, frequency_hz),
+                                platform=1)
+        ik.raise_on_failure("gait pose")
+        return ik.modules
+
+    v = (commands(phase_s + h) - commands(phase_s - h)) / (2.0 * h)
+    att = att.copy()
+    for j in np.flatnonzero(latency > 0):
+        fk = forward_kinematics(machine, errors, commands(phase_s - latency[j]),
+                                platform=j + 1, guess=gait_attitudes(phase_s, law,
+                                                                     frequency_hz))
+        if not fk.success:
+            raise InputError(f"the true machine cannot follow the gait {law} (platform {j + 1})")
+        att[:, j] = np.repeat(fk.attitudes, repeats, axis=0)
+    return att, np.repeat(v, repeats, axis=0)
 
 
 def _imu_model(*, drift: bool, tilt: bool) -> ImuSensor:

@@ -18,6 +18,7 @@ from hipcal.errors import InputError
 from hipcal.estimators import Estimate, estimate, estimator
 from hipcal.identify import DEFAULT_NOISE_DEG
 from hipcal.kinematics import forward_kinematics
+from hipcal.latency import euler_rates
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters
 from hipcal.sensor import PlatformRows, SensorModel, sensor_layout
@@ -117,9 +118,15 @@ def predict_attitudes(machine: Machine, errors: ErrorParameters | None, dataset:
         att = fk.attitudes
         if layout.size:
             th = np.nan_to_num(att)
+            rates = None
+            if layout.model.needs_rates:       # a latency (SPEC §12)
+                ok = fk.status == 0
+                rates = np.zeros_like(th)
+                rates[ok] = euler_rates(machine, errors, th[ok], fk.q[ok],
+                                        dataset.velocities_mm_s[sel][ok], platform=j + 1)
             reading = layout.model.reading(
                 layout, values, PlatformRows(j, np.flatnonzero(sel), th,
-                                             rotations_from_euler(th).as_matrix()),
+                                             rotations_from_euler(th).as_matrix(), rates),
                 jacobian=False)
             # NaN parameters (missing from sensor_values) give NaN readings.
             ok = np.isfinite(reading.rotations).all(axis=(1, 2)) & np.isfinite(att).all(axis=1)
