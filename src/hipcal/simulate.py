@@ -179,8 +179,8 @@ def simulate(machine: Machine, errors: ErrorParameters, targets: np.ndarray, *,
     att = np.repeat(true_att[:K], repeats, axis=0)
     velocities = None
     if dynamic:
-        att, velocities = _dynamic_rows(machine, errors, phase_s, law, frequency_hz, latency,
-                                        att, repeats)
+        att, velocities = _dynamic_rows(machine, errors, phase_s, law, frequency_hz,
+                                        1e-3 * latency, att, repeats)
         t_s = np.repeat(phase_s, repeats) + (repeat - 1) / frequency_hz
     sensor_truth: dict[str, float] = {}
     if mounts.any() or headings.any() or drifts.any() or tilt.any():
@@ -244,7 +244,7 @@ def simulate(machine: Machine, errors: ErrorParameters, targets: np.ndarray, *,
         settings["reference_sigma_deg"] = reference_sigma_deg if reference else None
     if dynamic:
         settings["dynamic"] = {"law": law, "frequency_hz": frequency_hz,
-                               "latency_ms": {str(j + 1): float(1e3 * latency[j])
+                               "latency_ms": {str(j + 1): float(latency[j])
                                               for j in range(P)}}
     return Simulation(Model(machine, errors), targets, commanded[:K], true_att[:K], rows,
                       dataset_from_arrays(**rows, source="<simulation>"), settings)
@@ -259,7 +259,7 @@ def write_simulation(sim: Simulation, dataset_path: str, truth_path: str) -> Non
 
 def _latencies(latency_ms: float | tuple[float, ...] | None, n_platforms: int,
                dynamic: bool) -> np.ndarray:
-    """Latency per platform's IMU (P,), s."""
+    """Latency per platform's IMU (P,), ms."""
     if latency_ms is None:
         return np.zeros(n_platforms)
     if not dynamic:
@@ -271,7 +271,7 @@ def _latencies(latency_ms: float | tuple[float, ...] | None, n_platforms: int,
     if lat.shape != (n_platforms,) or not np.all(np.isfinite(lat) & (lat >= 0)):
         raise InputError(f"expected {n_platforms} latencies >= 0 (ms, one per IMU) or one "
                          f"for all, got {np.asarray(latency_ms).tolist()}", option="latency_ms")
-    return 1e-3 * lat
+    return lat
 
 
 def _dynamic_rows(machine: Machine, errors: ErrorParameters, phase_s: np.ndarray, law: str,

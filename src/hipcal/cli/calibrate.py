@@ -199,6 +199,11 @@ true machine reaches the attitudes its FK gives; every repeat adds attitude nois
 
 Pose sets: gait:K (the gait law at t = 0, 1/K, ..., (K-1)/K s), random:K (uniform in
 the workspace box), or a trajectory CSV (t_s, alpha_deg, beta_deg, gamma_deg).
+
+--dynamic measures while the machine runs the gait at 1 Hz (SPEC §12): the K gait
+samples are the groups, each repeat is one cycle (t_s), the rows carry the commanded
+module velocities (v1_mm_s, v2_mm_s, v3_mm_s) and each IMU reports the attitude of
+t - its latency (--latency-ms).
 """
 
 
@@ -239,6 +244,12 @@ def _configure_simulate(p: argparse.ArgumentParser) -> None:
                         "attitude, e.g. from a fixture)")
     g.add_argument("--reference-sigma-deg", type=float, default=0.01,
                    help="attitude std of the reference rows, deg (default 0.01)")
+    g.add_argument("--dynamic", action="store_true",
+                   help="measure while running the gait at 1 Hz: --poses gait:K gives K "
+                        "phases per cycle, --repeats cycles; writes t_s and velocities")
+    g.add_argument("--latency-ms", metavar="P1[,P2]", default=None,
+                   help="with --dynamic: IMU latency, ms (one value for all IMUs, or one "
+                        "per platform)")
     p.add_argument("-o", "--output", metavar="DATA.csv", required=True,
                    help="dataset to write (SPEC §10.2)")
     p.add_argument("--truth", metavar="TRUTH.json",
@@ -256,6 +267,16 @@ def _platform_list(text: str | None, machine: Machine) -> tuple[int, ...] | None
         raise InputError(f"--platforms: the machine has platforms 1..{machine.n_platforms}, "
                          f"got {text!r}")
     return out
+
+
+def _latency_list(text: str | None) -> tuple[float, ...] | None:
+    if text is None:
+        return None
+    try:
+        return tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise InputError(f"--latency-ms: expected e.g. 4 or 4,6.5 (ms), got {text!r}") \
+            from None
 
 
 def _run_simulate(args: argparse.Namespace) -> int:
@@ -284,7 +305,9 @@ def _run_simulate(args: argparse.Namespace) -> int:
                    platforms=_platform_list(args.platforms, machine),
                    imu_mount_deg=args.imu_mount_deg, runs=args.runs,
                    drift_deg_per_s=args.drift_deg_per_s, base_tilt_deg=args.base_tilt_deg,
-                   reference=args.reference, reference_sigma_deg=args.reference_sigma_deg)
+                   reference=args.reference, reference_sigma_deg=args.reference_sigma_deg,
+                   dynamic=args.dynamic, law=args.law,
+                   latency_ms=_latency_list(args.latency_ms))
     settings = dict(sim.settings, seed=args.seed, poses=args.poses, law=args.law,
                     errors=args.errors or "random from the priors")
     # Both files or neither: the dataset goes first through a temporary name.
