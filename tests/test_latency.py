@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+
 import numpy as np
 import pytest
 
@@ -267,3 +268,33 @@ def test_calibration_prints_and_writes_the_latencies(machine, dynamic):
     assert set(sensor) == {"latency_ms", "latency_std_ms"}
     for j, tau in enumerate(LATENCY_MS):
         assert math.isclose(sensor["latency_ms"][str(j + 1)], tau, abs_tol=0.2)
+
+
+def test_delay_rotations_are_the_rotation_exponential():
+    from scipy.spatial.transform import Rotation
+
+    from hipcal.latency import delay_rotations
+
+    omega = np.array([[0.0, 0.0, 0.0], [1e-8, 0.0, 2e-8], [0.3, -2.0, 2.4]])
+    np.testing.assert_allclose(delay_rotations(0.0065, omega),
+                               Rotation.from_rotvec(-0.0065 * omega).as_matrix(), atol=1e-15)
+    assert np.isnan(delay_rotations(math.nan, omega[2:])).all()
+
+
+# ----------------------------------------------------------------------------------------
+# hipcal plan: what the dynamic protocol costs
+
+
+def test_predict_dynamic_gait_samples(machine):
+    """The paper's design on the run: latency determined to ~0.05 ms (as the fits above
+    achieve), compensated accuracy along the gait within 10 % of stopping at each pose."""
+    from hipcal.predict import predict_dynamic
+
+    cost = predict_dynamic(machine, poses_from_spec("gait:10"), repeats=5, reference="home")
+    assert cost.static.sensor == "imu" and cost.dynamic.sensor == "imu+latency"
+    assert np.all((cost.latency_std_ms > 0.02) & (cost.latency_std_ms < 0.1))
+    d, s = (c["gait:100"].compensated_rms_deg for c in (cost.dynamic, cost.static))
+    assert np.all(d >= s - 1e-12) and np.all(d <= 1.1 * s)
+    assert "--static" in cost.summary_lines()[0]
+    with pytest.raises(InputError, match="not samples of the gait"):
+        predict_dynamic(machine, poses_from_spec("random:5"))

@@ -325,7 +325,7 @@ def _format_column(c: Sequence[object], digits: int) -> tuple[list[str], bool]:
     zero = "-0." + "0" * digits if digits else "-0"
     if isinstance(c, np.ndarray) and c.dtype.kind == "f":
         return [v[1:] if v == zero else v for v in (fmt % x for x in c.tolist())], True
-    cells = [fmt % v if isinstance(v, float | np.floating) else v for v in c]
+    cells = [fmt % v if isinstance(v, float | np.floating) else str(v) for v in c]
     cells = [v[1:] if v == zero else v for v in cells]
     # One scan of the joined text instead of one per cell (a carried-through column of
     # 10^5 cells); non-str cells (ints) are plain.

@@ -14,11 +14,59 @@ import numpy as np
 
 from hipcal.data import Dataset
 from hipcal.geometry import leg_geometry
-from hipcal.kinematics import forward_kinematics
+from hipcal.kinematics import forward_kinematics, inverse_kinematics
 from hipcal.machine import Machine
+from hipcal.motion import gait_attitudes
 from hipcal.params import ErrorParameters
 
-__all__ = ["euler_rates", "attitude_rates"]
+__all__ = ["euler_rates", "attitude_rates", "delay_rotations", "gait_commands",
+           "gait_velocities"]
+
+
+def gait_commands(machine: Machine, t_s: np.ndarray, law: str,
+                  frequency_hz: float) -> np.ndarray:
+    """Module displacements (N, 3) mm the controller commands along a gait law at times
+    ``t_s``: the nominal IK of platform 1."""
+    ik = inverse_kinematics(machine, None, gait_attitudes(t_s, law, frequency_hz), platform=1)
+    ik.raise_on_failure("gait pose")
+    return ik.modules
+
+
+def gait_velocities(machine: Machine, t_s: np.ndarray, law: str,
+                    frequency_hz: float) -> np.ndarray:
+    """Commanded module velocities (N, 3) mm/s along a gait law at times ``t_s``: a central
+    difference of :func:`gait_commands` (relative error ~(2 pi f h)^2 / 6 ~ 1e-7)."""
+    h = 1e-4 / frequency_hz
+    t = np.asarray(t_s, dtype=float)
+    return (gait_commands(machine, t + h, law, frequency_hz)
+            - gait_commands(machine, t - h, law, frequency_hz)) / (2.0 * h)
+
+
+def delay_rotations(tau_s: float, omega: np.ndarray) -> np.ndarray:
+    """exp(-tau [omega]x): R(t - tau) = R(t) exp(-tau [omega]x) to first order (SPEC §12).
+
+    Parameters
+    ----------
+    tau_s : float
+        Latency, s (NaN gives NaN rotations).
+    omega : ndarray, shape (M, 3)
+        Body angular velocities, rad/s.
+
+    Returns
+    -------
+    ndarray, shape (M, 3, 3)
+        Rodrigues' formula, with the series near zero.
+    """
+    w = -tau_s * np.asarray(omega, dtype=float)
+    t = np.linalg.norm(w, axis=1)[:, None, None]
+    k = np.zeros(w.shape[:1] + (3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    k -= np.swapaxes(k, 1, 2)
+    small = t < 1e-6
+    ts = np.where(small, 1.0, t)
+    a = np.where(small, 1.0 - t**2 / 6.0, np.sin(ts) / ts)
+    b = np.where(small, 0.5 - t**2 / 24.0, (1.0 - np.cos(ts)) / ts**2)
+    return np.eye(3) + a * k + b * (k @ k)
 
 
 def euler_rates(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,

@@ -63,7 +63,9 @@ from hipcal.identify import (
     identifiability_from_jacobian,
 )
 from hipcal.kinematics import ik_jacobians
+from hipcal.latency import gait_velocities
 from hipcal.machine import Machine
+from hipcal.motion import gait_attitudes
 from hipcal.names import parameter_names
 from hipcal.params import ErrorParameters, prior_std
 from hipcal.plan.pool import PAPER_LAW, Pool, candidate_pool
@@ -71,7 +73,7 @@ from hipcal.transforms import body_rates
 
 __all__ = ["DEFAULT_EVALUATION", "EVALUATION_SEED", "DesignJacobian", "design_jacobian",
            "PoseSetAccuracy", "Prediction", "resolve_design", "predict_accuracy",
-           "predicted_for_dataset", "evaluation_pools"]
+           "predicted_for_dataset", "evaluation_pools", "DynamicCost", "predict_dynamic"]
 
 #: Evaluation pose sets of a prediction: the workspace box and the gait.
 DEFAULT_EVALUATION: tuple[str, ...] = ("random:500", "gait:100")
@@ -550,3 +552,99 @@ def _heldout(ds: Dataset, jac: DesignJacobian) -> PoseSetAccuracy:
     return PoseSetAccuracy(name="leave-one-group-out", attitudes=ds.attitudes[:, 0], std_deg=std,
                            rms_deg=rms, p95_deg=p95, compensated_rms_deg=rms[0].copy(),
                            compensated_p95_deg=p95[0].copy(), n=int(K))
+
+
+# ----------------------------------------------------------------------------------------
+# measuring while the gait runs (SPEC §12)
+
+
+@dataclass(frozen=True, eq=False)
+class DynamicCost:
+    """What measuring gait poses while the machine runs costs (SPEC §12).
+
+    Attributes
+    ----------
+    static : Prediction
+        The poses measured at rest (the machine stops at each; sensor ``imu``: the
+        latency does not matter).
+    dynamic : Prediction
+        The same poses read on the run at ``frequency_hz`` with a latency per IMU
+        estimated (``imu+latency``; its information comes from the gait velocities).
+    latency_std_ms : ndarray, shape (P,)
+        Predicted posterior std of each IMU's latency, ms.
+    frequency_hz : float
+    """
+
+    static: Prediction
+    dynamic: Prediction
+    latency_std_ms: np.ndarray
+    frequency_hz: float
+
+    def summary_lines(self, evaluation: str = "gait:100") -> list[str]:
+        """One line: compensated platform-1 RMS on ``evaluation``, dynamic vs static."""
+        d, s = self.dynamic[evaluation], self.static[evaluation]
+        lat = ", ".join(f"{x:.3f}" for x in self.latency_std_ms)
+        return [f"measured on the run ({self.frequency_hz:g} Hz, latency per IMU estimated to "
+                f"+/- {lat} ms): compensated platform 1 RMS over {d.name} "
+                + " / ".join(f"{x:.4f}" for x in d.compensated_rms_deg)
+                + " deg; stopped at each pose (--static, latency does not matter): "
+                + " / ".join(f"{x:.4f}" for x in s.compensated_rms_deg) + " deg"]
+
+
+def _gait_phases(targets: np.ndarray, law: str, frequency_hz: float) -> np.ndarray:
+    """Times (K,) s at which the gait ``law`` passes through ``targets`` (K, 3) rad."""
+    grid = np.arange(20000) / (20000 * frequency_hz)
+    path = gait_attitudes(grid, law, frequency_hz)
+    t = grid[np.argmin(((targets[:, None] - path[None]) ** 2).sum(axis=2), axis=1)]
+    h = 1e-6 / frequency_hz
+    for _ in range(4):           # Gauss-Newton on the phase
+        d = (gait_attitudes(t + h, law, frequency_hz)
+             - gait_attitudes(t - h, law, frequency_hz)) / (2 * h)
+        t = t + np.sum(d * (targets - gait_attitudes(t, law, frequency_hz)), axis=1) / \
+            np.sum(d * d, axis=1)
+    if np.abs(gait_attitudes(t, law, frequency_hz) - targets).max() > 1e-7:
+        raise InputError(f"the poses are not samples of the gait {law}: a dynamic run needs a "
+                         "gait:N pool", option="pool")
+    return t
+
+
+def predict_dynamic(machine: Machine, poses_or_plan: Design | Designed | np.ndarray, *,
+                    law: str = PAPER_LAW, frequency_hz: float = 1.0,
+                    noise_deg: float | None = None, repeats: int | None = None,
+                    reference: str | None = None,
+                    evaluation: str | Sequence[str] = DEFAULT_EVALUATION,
+                    evaluation_seed: int = EVALUATION_SEED) -> DynamicCost:
+    """Predicted accuracy of gait poses measured on the run vs at rest (SPEC §12).
+
+    The poses (a plan, a design or platform-1 attitudes on the gait ``law``) get the
+    commanded module velocities of the gait at ``frequency_hz``; the calibration on the
+    run estimates a latency per IMU (``imu+latency``), the one at rest does not
+    (``imu``). Other arguments as :func:`predict_accuracy`.
+
+    Raises
+    ------
+    InputError
+        Poses that are not on the gait.
+    """
+    design = resolve_design(machine, poses_or_plan, noise_deg=noise_deg, repeats=repeats,
+                            sensor="imu", reference=reference)
+    ds = design_dataset(machine, design)
+    v = np.zeros((ds.n_groups, 3))
+    v[:design.groups] = gait_velocities(
+        machine, _gait_phases(np.asarray(design.targets), law, frequency_hz), law, frequency_hz)
+    ds_run = dataclasses.replace(ds, velocities_mm_s=v, has_velocities=True)
+    kw = dict(evaluation=evaluation, evaluation_seed=evaluation_seed, law=law)
+    static = _prediction(machine, design, ds, design_jacobian(machine, ds, design.noise, "imu"),
+                         **kw)
+    jac = design_jacobian(machine, ds_run, design.noise, "imu+latency")
+    dynamic = _prediction(machine, dataclasses.replace(design, sensor="imu+latency"), ds_run,
+                          jac, **kw)
+    # The latency's posterior std: the full information, sensor parameters included.
+    p = jac.blocks.shape[2]
+    j = np.concatenate([jac.blocks, jac.sensor_blocks], axis=2).reshape(-1, p + len(
+        jac.sensor_names))
+    sig = sym_inv(j.T @ j + np.diag(np.concatenate([np.ones(p), jac.sensor_prior])))
+    scale = sensor_part("imu+latency", ds_run).scale
+    lat = [k for k, n in enumerate(jac.sensor_names) if n.startswith("latency")]
+    std = np.array([1e3 * math.sqrt(sig[p + k, p + k]) * scale[k] for k in lat])
+    return DynamicCost(static, dynamic, std, float(frequency_hz))

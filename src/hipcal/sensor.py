@@ -36,6 +36,7 @@ import numpy as np
 
 from hipcal.data import Dataset
 from hipcal.errors import InputError
+from hipcal.latency import delay_rotations
 from hipcal.registry import Registry
 from hipcal.transforms import (
     body_rates,
@@ -572,7 +573,7 @@ class ImuSensor(SensorModel):
             omega = np.where(ref[:, None], 0.0, np.einsum("mab,mb->ma",
                                                           body_rates(rows.attitudes),
                                                           rows.rates))
-            delay = _exp_so3(-values[lat] * omega)
+            delay = delay_rotations(values[lat], omega)
         model = np.where(ref[:, None, None], rot, hz @ (ry @ rx) @ rot @ delay @ mnt)
         # The IMU sees the platform through its latency and mount (reference rows: neither):
         # R_j exp([d]x) E M = R_j E M exp([M^T E^T d]x).
@@ -669,24 +670,10 @@ class ImuSensor(SensorModel):
                 for j, k in enumerate(_latency_index(layout)) if k >= 0]
 
 
-def _latency_index(layout: SensorLayout) -> np.ndarray:
-    """Index of each IMU's latency in an :class:`ImuLayout` (P,), -1 for none."""
-    lat = getattr(layout, "latency", None)
-    return lat if lat is not None else -np.ones(getattr(layout, "mount", np.zeros((0, 3)))
-                                                .shape[0], dtype=int)
-
-
-def _exp_so3(w: np.ndarray) -> np.ndarray:
-    """exp([w]x) of rotation vectors w (M, 3), Rodrigues' formula (NaN-safe): (M, 3, 3)."""
-    t = np.linalg.norm(w, axis=1)[:, None, None]
-    k = np.zeros(w.shape[:1] + (3, 3))
-    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
-    k -= np.swapaxes(k, 1, 2)
-    small = t < 1e-6
-    ts = np.where(small, 1.0, t)
-    a = np.where(small, 1.0 - t**2 / 6.0, np.sin(ts) / ts)
-    b = np.where(small, 0.5 - t**2 / 24.0, (1.0 - np.cos(ts)) / ts**2)
-    return np.eye(3) + a * k + b * (k @ k)
+def _latency_index(layout: ImuLayout) -> np.ndarray:
+    """Index of each IMU's latency (P,), -1 for none."""
+    lat = layout.latency
+    return lat if lat is not None else -np.ones(layout.mount.shape[0], dtype=int)
 
 
 # ----------------------------------------------------------------------------------------

@@ -20,6 +20,7 @@ import numpy as np
 from hipcal.data import Dataset, dataset_from_arrays, write_dataset
 from hipcal.errors import InputError
 from hipcal.kinematics import forward_kinematics, inverse_kinematics
+from hipcal.latency import gait_commands, gait_velocities
 from hipcal.machine import Machine
 from hipcal.model import Model, write_model
 from hipcal.motion import gait_attitudes
@@ -279,19 +280,12 @@ def _dynamic_rows(machine: Machine, errors: ErrorParameters, phase_s: np.ndarray
                   repeats: int) -> tuple[np.ndarray, np.ndarray]:
     """What a run of the gait gives at the K sample phases: the true attitudes the IMUs
     see, at t - latency_j (N, P, 3) rad, and the commanded module velocities (N, 3) mm/s
-    (a central difference of the nominal IK along the law, error ~(2 pi f h)^2 / 6)."""
-    h = 1e-4 / frequency_hz
-
-    def commands(t: np.ndarray) -> np.ndarray:
-        ik = inverse_kinematics(machine, None, gait_attitudes(t, law, frequency_hz),
-                                platform=1)
-        ik.raise_on_failure("gait pose")
-        return ik.modules
-
-    v = (commands(phase_s + h) - commands(phase_s - h)) / (2.0 * h)
+    (:func:`hipcal.latency.gait_velocities`)."""
+    v = gait_velocities(machine, phase_s, law, frequency_hz)
     att = att.copy()
     for j in np.flatnonzero(latency > 0):
-        fk = forward_kinematics(machine, errors, commands(phase_s - latency[j]),
+        fk = forward_kinematics(machine, errors, gait_commands(machine, phase_s - latency[j],
+                                                               law, frequency_hz),
                                 platform=j + 1, guess=gait_attitudes(phase_s, law,
                                                                      frequency_hz))
         if not fk.success:

@@ -39,6 +39,11 @@ linearised at the nominal machine: the remaining model error is the posterior
 uncertainty of the error parameters, prior part included. --monte-carlo N checks
 it against N simulated calibrations. When the CSV goes to standard output, the
 report goes to standard error.
+
+With a gait:N pool the report also says what measuring on the run costs (SPEC §12):
+the poses read while the machine runs the gait at 1 Hz, a latency per IMU estimated
+from the gait velocities (sensor imu+latency), against stopping at each pose (sensor
+imu; latency then does not matter). --static leaves that out: the machine stops.
 """
 
 
@@ -66,6 +71,9 @@ def _configure_plan(p: argparse.ArgumentParser) -> None:
                         "the paper's assumption): imu adds an IMU mount and heading per platform")
     p.add_argument("--reference", choices=("home",), default=None,
                    help="add one reference row per platform at home (a fixture, std 0.01 deg)")
+    p.add_argument("--static", action="store_true",
+                   help="the machine stops at each pose (IMU latency does not matter); "
+                        "default for a gait:N pool: also predict measuring on the run")
     p.add_argument("--monte-carlo", type=int, default=0, metavar="N",
                    help="also simulate N calibrations on random true machines to check the "
                         "prediction (default 0: none)")
@@ -95,7 +103,8 @@ def _triple(v: np.ndarray) -> str:
     return " ".join(f"{x:7.4f}" for x in v)
 
 
-def _report(plan, pred, pred_paper, mc, mc_paper, machine: Machine) -> list[str]:
+def _report(plan, pred, pred_paper, mc, mc_paper, machine: Machine, dynamic=None,
+            static: bool = False) -> list[str]:
     from hipcal.plan import CRITERION_NAMES, PAPER_PLAN
 
     sel = plan.selection
@@ -140,6 +149,11 @@ def _report(plan, pred, pred_paper, mc, mc_paper, machine: Machine) -> list[str]
     lines.append("note: linearised at the nominal machine; the measured poses are really where "
                  "the uncalibrated machine goes, which a badly conditioned design such as the "
                  "gait samples feels: its prediction along the gait is optimistic")
+    if dynamic is not None:
+        lines += dynamic.summary_lines()
+    elif static:
+        lines.append("note: the machine stops at each pose (--static): the IMU latency does "
+                     "not matter")
     if pred.sensor == "ideal":
         lines.append("note: ideal attitude sensors assumed (IMU mount errors zero); plan with "
                      "--sensor imu --reference home to include them (SPEC §7.7)")
@@ -176,10 +190,16 @@ def _run_plan(args: argparse.Namespace) -> int:
                                         reference=plan.reference,
                                         progress=lambda s, d, t: progress(
                                             f"{s} (paper {PAPER_PLAN})", d, t))
+    dynamic = None
+    if not args.static and args.pool.strip().lower().startswith("gait:"):
+        from hipcal.predict import predict_dynamic
+
+        dynamic = predict_dynamic(machine, plan, law=args.law, noise_deg=plan.noise_deg,
+                                  repeats=plan.repeats, reference=plan.reference)
     header, cols = plan.table(machine)
     write_table(args.output, header, cols, digits=6)
     out = sys.stderr if args.output == "-" else sys.stdout
-    lines = _report(plan, pred, pred_paper, mc, mc_paper, machine)
+    lines = _report(plan, pred, pred_paper, mc, mc_paper, machine, dynamic, args.static)
     if args.output != "-":
         lines.append(f"wrote {args.output}: {len(cols[0])} rows "
                      f"({time.perf_counter() - t0:.1f} s)")
