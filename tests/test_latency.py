@@ -298,3 +298,14 @@ def test_predict_dynamic_gait_samples(machine):
     assert "--static" in cost.summary_lines()[0]
     with pytest.raises(InputError, match="not samples of the gait"):
         predict_dynamic(machine, poses_from_spec("random:5"))
+
+
+def test_cli_plan_on_a_gait_pool_says_what_the_run_costs(tmp_path, capsys):
+    args = ["plan", "--pool", "gait:20", "--groups", "4", "--sensor", "imu", "-o",
+            str(tmp_path / "p.csv")]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "measured on the run (1 Hz, latency per IMU estimated to +/- " in out
+    assert main(args + ["--static"]) == 0
+    out = capsys.readouterr().out
+    assert "measured on the run" not in out and "latency does not matter" in out

@@ -14,6 +14,7 @@ they are imported on first use, so ``import hipcal`` stays light):
 - data / simulate: ``read_dataset``, ``write_dataset``, ``random_errors``
 - sensor / identify / estimators: ``sensor_model``, ``register_sensor_model``,
   ``identifiability``, ``attitude_residuals``, ``estimate``, ``register_estimator``
+- latency (SPEC §12): ``attitude_rates``
 
 ``simulate``, ``validate`` and ``calibrate`` share their module's name, so they are
 called as ``hipcal.simulate.simulate``, ``hipcal.validate.validate`` and
@@ -21,7 +22,7 @@ called as ``hipcal.simulate.simulate``, ``hipcal.validate.validate`` and
 - compensate: ``command_modules``
 - adjust (platform-2 slider shims, issue 14): ``adjust_sliders``, ``write_adjustment``
 - limits / plan / predict: ``joint_usage``, ``check_trajectory``, ``check_poses``,
-  ``candidate_pool``, ``plan_poses``, ``predict_accuracy``
+  ``candidate_pool``, ``plan_poses``, ``predict_accuracy``, ``predict_dynamic``
 - report: ``write_report``
 """
 
@@ -50,10 +51,12 @@ _WHERE = {
     "sensor_model": "sensor", "register_sensor_model": "sensor",
     "identifiability": "identify", "attitude_residuals": "identify",
     "estimate": "estimators", "register_estimator": "estimators",
+    "attitude_rates": "latency",
     "command_modules": "compensate",
     "adjust_sliders": "adjust", "write_adjustment": "adjust_report",
     "joint_usage": "limits", "check_trajectory": "limits", "check_poses": "limits",
     "candidate_pool": "plan.pool", "plan_poses": "plan.selection", "predict_accuracy": "predict",
+    "predict_dynamic": "predict",
     "write_report": "report",
 }
 
