@@ -354,4 +354,5 @@ def simulated_sensor(sensor: str) -> dict[str, float | int | None]:
     """Sensor errors a simulated calibration of a design draws, as
     :func:`hipcal.simulate.simulate` arguments: mounts from their prior and one run (a
     random heading) with an IMU; a base tilt from its prior for ``imu+tilt``."""
-    return dict(sensor_model.sensor_model(sensor).simulate_options())
+    return {"imu_mount_deg": 0.0, "runs": None, "base_tilt_deg": 0.0,
+            **sensor_model.sensor_model(sensor).simulate_options()}

@@ -319,7 +319,7 @@ class IdealSensor(SensorModel):
                              np.zeros((m, 3, 0)) if jacobian else None)
 
     def simulate_options(self) -> dict[str, object]:
-        return {"imu_mount_deg": 0.0, "runs": None, "base_tilt_deg": 0.0}
+        return {}
 
     def calibration_notes(self, dataset: Dataset, identifiability: object,
                           frame_deg: np.ndarray | None) -> tuple[list[str], list[str]]:
