@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -25,8 +26,10 @@ from hipcal.machine import Machine
 from hipcal.model import Model
 from hipcal.sensor import SensorModel, default_sensor, sensor_model
 from hipcal.validate import Validation, validate
+from hipcal.verdict import DEFAULT_TARGET_DEG, Reason, Verdict
 
 if TYPE_CHECKING:
+    from hipcal.assess import ShimAdvice, TwoStation
     from hipcal.limits import CheckResult
     from hipcal.params import ErrorParameters
 
@@ -75,6 +78,18 @@ class Calibration:
         computed (the report's Fig. 4 and joint usage). None: not computed.
     attitude_errors : AttitudeErrors or None
         Model − measurement attitude errors per group before and after (Fig. 7).
+    verdict : hipcal.verdict.Verdict or None
+        Whether to use the result, with its ranked reasons (issue 11); None only for a
+        Calibration built by hand.
+    target_deg : float
+        The accuracy asked for (RMS per axis, deg), against which the verdict judges.
+    two_station : hipcal.assess.TwoStation or None
+        Both platforms along the gait under ``--platform 1 | 2 | both`` commands of
+        the identified model (two-platform machines).
+    shim_advice : hipcal.assess.ShimAdvice or None
+        The ``hipcal adjust`` recommendation and its predicted gain.
+    prior_mean : ErrorParameters or None
+        The prior mean the estimate started from (``--prior-model``); None = 0.
     """
 
     machine: Machine
@@ -92,6 +107,11 @@ class Calibration:
     prediction: object | None = None
     gait: GaitCheck | None = None
     attitude_errors: AttitudeErrors | None = None
+    verdict: Verdict | None = None
+    target_deg: float = DEFAULT_TARGET_DEG
+    two_station: TwoStation | None = None
+    shim_advice: ShimAdvice | None = None
+    prior_mean: ErrorParameters | None = None
 
     @property
     def sensor(self) -> str:
@@ -113,6 +133,7 @@ class Calibration:
         lines = [
             f"data: {self.dataset.source}: {self.dataset.n_groups} groups, "
             f"{idn.n_residuals} scalar attitude measurements",
+            *self.verdict_lines(),
             f"identifiability: rank {idn.rank} of {len(idn.names)} parameters, condition "
             f"number {idn.condition:.3g}",
             f"method: {self.method} ({self.estimate.message}; {self.estimate.iterations} "
@@ -147,8 +168,40 @@ class Calibration:
             for j, u in enumerate(self.frame_uncertainty_deg):
                 lines.append(f"platform {j + 1} absolute frame uncertainty alpha/beta/gamma "
                              f"(deg, 1 sigma{qualifier}): " + " / ".join(f"{x:.4f}" for x in u))
+        lines += self.two_station_lines()
         lines += [f"note: {n}" for n in self.notes]
         return lines
+
+    def verdict_lines(self) -> list[str]:
+        """The verdict headline, then one line per reason that is not ``info``."""
+        if self.verdict is None:
+            return []
+        out = [self.verdict.headline()]
+        out += [f"  {r.level}: {r.line()}" for r in self.verdict.reasons if r.level != "info"]
+        return out
+
+    def two_station_lines(self) -> list[str]:
+        """The two-station trade-off and the shim advice, one line each."""
+        ts, out = self.two_station, []
+        if ts is None:
+            return out
+        for case in ("nominal", "1", "2", "both"):
+            if case not in ts.max_deg:
+                continue
+            what = "nominal commands" if case == "nominal" else f"--platform {case}"
+            m = ts.max_deg[case]
+            out.append(f"two stations along the {ts.law} gait, {what}: max error (deg) "
+                       + "; ".join(f"p{j + 1} " + " / ".join(f"{x:.3f}" for x in m[j])
+                                   for j in range(m.shape[0])))
+        adv = self.shim_advice
+        if adv is not None and adv.recommended and adv.shim_mm is not None:
+            out.append(f"slider shims (platform 2, mm): "
+                       + " / ".join(f"{x:+.3f}" for x in adv.shim_mm)
+                       + f" would bring --platform both from {np.nanmax(adv.before_max_deg):.3f}"
+                       f" to {np.nanmax(adv.after_max_deg):.3f} deg max; {adv.action}")
+        elif adv is not None and adv.recommended:
+            out.append(f"slider shims: {adv.message}")
+        return out
 
     def with_gait_law(self, law: str) -> Calibration:
         """This calibration with :attr:`gait` checked along another gait law.
@@ -201,6 +254,8 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
               validation: Dataset | None = None, noise_deg: float = DEFAULT_NOISE_DEG,
               compare: tuple[str, ...] = ("paper",), sensor: str | SensorModel | None = None,
               progress: Callable[[str, int, int], None] | None = None,
+              target_deg: float = DEFAULT_TARGET_DEG,
+              prior_model: ErrorParameters | Model | None = None,
               **options: object) -> Calibration:
     """Calibrate ``machine`` on ``dataset`` (SPEC §7).
 
@@ -224,6 +279,12 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
         ``ideal``.
     progress : callable(stage, done, total), optional
         Called during cross-validation.
+    target_deg : float
+        The accuracy asked for (RMS per axis, deg): the verdict judges the design's
+        predicted accuracy and the shim advice the two-station compromise against it.
+    prior_model : ErrorParameters or Model, optional
+        A previous model (e.g. ``hipcal adjust``'s): its errors become the prior mean
+        and the start, so a short verification run refines it.
     options :
         Passed to :func:`hipcal.estimators.estimate` (``max_nfev``, ``paper_iterations``,
         ``paper_lambda``).
@@ -242,6 +303,12 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
         raise InputError("leave-one-group-out validation needs at least 2 groups "
                          "(or give --validate)", file=dataset.source)
     sensor = sensor_model(sensor or default_sensor(dataset))
+    if not (math.isfinite(target_deg) and target_deg > 0):
+        raise InputError(f"must be > 0, got {target_deg}", option="target_deg")
+    prior_mean = prior_model.errors if isinstance(prior_model, Model) else prior_model
+    if prior_mean is not None:
+        options = {**options, "prior_mean": prior_mean}
+    flagged: list[Reason] = []
     timings = {}
     t0 = time.perf_counter()
     idn = identifiability(machine, dataset, noise=np.deg2rad(noise_deg), sensor=sensor)
@@ -287,20 +354,25 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     sensor_notes, sensor_severe = sensor.calibration_notes(dataset, idn, frame)
     notes = list(est.warnings) + sensor_notes + failed
     severe = list(est.warnings) + sensor_severe
+    flagged += [Reason("check", "estimate", w) for w in est.warnings]
     fit_note = _fit_warning(est)
-    if fit_note:
+    if fit_note:        # the verdict's fit criterion says it with its chi-square
         notes.insert(0, fit_note)
         severe.append(fit_note)
     if not est.success:
         notes.insert(0, f"{est.message}: the model is where the solver stopped, not a "
                         "calibration; do not use it")
         severe.append(notes[0])
+        flagged.append(Reason("do-not-use", "convergence", f"{est.message}",
+                              "a larger --max-nfev, or check the data"))
     missed = int((dataset.measured & ~np.isfinite(val.predicted_in).all(axis=2)).sum())
     if missed:
         notes.append(f"the calibrated model cannot reach {missed} of the measured "
                      "(group, platform) configurations at their measured module displacements; "
                      "the in-sample metrics leave them out")
         severe.append(notes[-1])
+        flagged.append(Reason("check", "unreachable", f"the model cannot reach {missed} "
+                              "measured configurations", "check those rows", missed))
     held_measured = np.isfinite(val.heldout_measured).all(axis=2)
     if validation is None:      # leave-one-group-out never holds out reference rows
         held_measured &= ~dataset.reference[:, None]
@@ -310,6 +382,9 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
                      "without that group did not converge or cannot reach it; the held-out "
                      "metrics leave them out, which flatters them")
         severe.append(notes[-1])
+        flagged.append(Reason("check", "unpredicted", f"{unpredicted} held-out predictions "
+                              "failed, which flatters the held-out metrics",
+                              "measure more groups", unpredicted))
     if skipped:
         notes.append(f"comparison method(s) {', '.join(skipped)} not run: they have no sensor "
                      "model")
@@ -334,10 +409,22 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
         except (InputError, SolveError) as exc:
             notes.append(f"the accuracy of this design could not be predicted: {exc.reason}")
         timings["prediction"] = time.perf_counter() - t
+    if sensor_severe and not sensor.has_parameters:     # ideal sensors on IMU-shaped data
+        flagged += [Reason("check", "sensor", n, "use --sensor imu") for n in sensor_severe]
+    from hipcal.assess import calibration_verdict, shim_advice, two_station
+
+    t = time.perf_counter()
+    verdict = calibration_verdict(machine, dataset, validation or dataset, idn, est, val,
+                                  prediction, frame, target_deg=target_deg, flagged=flagged,
+                                  prior_mean=prior_mean)
+    trade = two_station(machine, est.errors)
+    advice = shim_advice(machine, est.errors, trade, target_deg)
+    timings["verdict"] = time.perf_counter() - t
     model = Model(machine, est.errors, _provenance(dataset, idn, est, val, frame))
     gait, attitude_errors = _report_results(machine, dataset, est, val, validation)
     return Calibration(machine, dataset, idn, est, val, model, comparison, validation, timings,
-                       tuple(notes), frame, tuple(severe), prediction, gait, attitude_errors)
+                       tuple(notes), frame, tuple(severe), prediction, gait, attitude_errors,
+                       verdict, target_deg, trade, advice, prior_mean)
 
 
 #: In-sample residual RMS (in units of the attitude noise) above which the model does not

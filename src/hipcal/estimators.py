@@ -167,6 +167,9 @@ class FitSetup:
         Hold the machine at ``start`` and estimate the sensor parameters only.
     options : mapping
         The method's own options (:attr:`Method.options`, defaults filled in).
+    prior_mean : ndarray, shape (n,) or None
+        Mean of the machine-error prior in prior-scaled units (None: 0, the nominal
+        machine); a previous model's errors when recalibrating from it.
     """
 
     method: str
@@ -181,6 +184,7 @@ class FitSetup:
     covariance: bool
     fix_machine: bool
     options: Mapping[str, object]
+    prior_mean: np.ndarray | None = None
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -222,7 +226,8 @@ class FitSetup:
             identifiability=self.identifiability, success=bool(success), status=int(status),
             message=str(message), iterations=problem.njev, nfev=int(nfev),
             cost=float(0.5 * r @ r),
-            prior_cost=float(0.5 * x[:nf] @ x[:nf]) if problem.prior else 0.0,
+            prior_cost=(float(0.5 * np.sum((x[:nf] - problem.mean) ** 2)) if problem.prior
+                        else 0.0),
             n_residuals=int(r.size), noise=self.noise, warnings=tuple(warnings),
             sensor=self.sensor, sensor_values=problem.sensor_values(x),
             sensor_std=full_std[nf:], covariance=cov_eps)
@@ -254,6 +259,8 @@ class ScaledProblem:
         self.sn = self.layout.scale
         self.sensor_prior = np.isfinite(self.layout.prior)
         self.nf = int(free.sum())
+        self.mean = (np.zeros(self.nf) if setup.prior_mean is None
+                     else np.asarray(setup.prior_mean, dtype=float)[free])
         self._key: bytes | None = None
         self._guess: np.ndarray | None = None
         self._failure: InputError | None = None
@@ -306,7 +313,7 @@ class ScaledProblem:
     def fun(self, x: np.ndarray) -> np.ndarray:
         parts = [self.evaluate(x).r]
         if self.prior:
-            parts.append(x[: self.nf])
+            parts.append(x[: self.nf] - self.mean)
         if self.nq:
             parts.append(x[self.nf:][self.sensor_prior])
         return np.concatenate(parts)
@@ -523,7 +530,8 @@ def estimate(machine: Machine, dataset: Dataset, method: str | Method = "map", *
              noise_deg: float = DEFAULT_NOISE_DEG, start: ErrorParameters | None = None,
              ident: Identifiability | None = None, tol: float = 1e-10,
              covariance: bool = True, sensor: str | SensorModel = "ideal",
-             fix_machine: bool = False, max_nfev: int = 200, **options: object) -> Estimate:
+             fix_machine: bool = False, max_nfev: int = 200,
+             prior_mean: ErrorParameters | None = None, **options: object) -> Estimate:
     """Estimate the error parameters from attitude measurements (SPEC §7.4).
 
     Parameters
@@ -552,6 +560,10 @@ def estimate(machine: Machine, dataset: Dataset, method: str | Method = "map", *
         the nominal machine looks like once the sensors' unknowns are accounted for).
     max_nfev : int
         Most residual evaluations of the least-squares solver.
+    prior_mean : ErrorParameters, optional
+        Mean of the Gaussian prior of the machine errors (default 0, the nominal
+        machine): a previous (e.g. adjusted) model's errors, so a short verification
+        run refines it instead of starting again; also the default ``start``.
     options :
         The methods' own options (:attr:`Method.options`): ``paper_iterations``
         (default 7) and ``paper_lambda`` (default 1) of ``paper``. Options of other
@@ -596,11 +608,19 @@ def estimate(machine: Machine, dataset: Dataset, method: str | Method = "map", *
         raise InputError("the data determine none of the parameters (rank 0)",
                          file=dataset.source)
     names = parameter_names(machine.n_platforms)
-    x0 = np.zeros(len(names)) if start is None else start.values / prior_std(machine, names)
+    sp = prior_std(machine, names)
+    mean = None
+    if prior_mean is not None:
+        if tuple(prior_mean.names) != tuple(names):
+            raise InputError("the prior model has other parameters than this machine "
+                             f"({len(prior_mean.names)} vs {len(names)})", option="prior_model")
+        mean = np.asarray(prior_mean.values, dtype=float) / sp
+    x0 = (np.zeros(len(names)) if mean is None else mean.copy()) if start is None \
+        else start.values / sp
     setup = FitSetup(m.name, machine, dataset, noise, ident, layout, x0, tol, max_nfev,
                      covariance, fix_machine,
                      MappingProxyType({**m.options, **{k: options[k] for k in m.options
-                                                       if k in options}}))
+                                                       if k in options}}), mean)
     return m.fit(setup)
 
 

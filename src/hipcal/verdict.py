@@ -30,7 +30,7 @@ import numpy as np
 from scipy import stats
 
 __all__ = ["LEVELS", "Reason", "Verdict", "decide", "fit_reason", "heldout_reason",
-           "prior_reason", "structure_reasons", "latency_fit", "design_reason",
+           "prior_reason", "structure_reasons", "latency_fit", "latency_score", "latency_reason", "design_reason",
            "frame_reason", "DEFAULT_TARGET_DEG", "SIGNIFICANCE"]
 
 #: Verdict levels, most severe last; reasons also use ``info`` (does not change the verdict).
@@ -120,7 +120,7 @@ def decide(reasons: Sequence[Reason | None], target_deg: float = DEFAULT_TARGET_
 # criteria
 
 
-def fit_reason(chi2: float, n_residuals: int, n_determined: int, noise_deg: float, *,
+def fit_reason(chi2: float, n_residuals: int, n_determined: float, noise_deg: float, *,
                poor: float = 10.0, unusable: float = 100.0) -> Reason | None:
     """In-sample residuals against the noise (chi-square test).
 
@@ -130,8 +130,11 @@ def fit_reason(chi2: float, n_residuals: int, n_determined: int, noise_deg: floa
         Sum of squared whitened residuals of the data (2 x cost).
     n_residuals : int
         Scalar residuals.
-    n_determined : int
-        Parameters the data determine (the rank, sensor parameters included).
+    n_determined : float
+        Parameters the data determine (the rank, sensor parameters included); with
+        priors the effective number sum s^2 / (1 + s^2) over the singular values of the
+        whitened, prior-scaled Jacobian (the trace of the hat matrix), which may be
+        fractional.
     noise_deg : float
         The noise the residuals were whitened with, deg.
     poor, unusable : float
@@ -139,14 +142,14 @@ def fit_reason(chi2: float, n_residuals: int, n_determined: int, noise_deg: floa
         ``unusable`` is where hipcal withholds the model altogether.
     """
     dof = n_residuals - n_determined
-    if dof <= 0:
+    if dof <= 0.5:
         return Reason("check", "fit", f"the data leave no degrees of freedom to test the fit "
-                      f"({n_residuals} scalar measurements, {n_determined} determined "
+                      f"({n_residuals} scalar measurements, {n_determined:.4g} determined "
                       "combinations)", "measure more poses (hipcal plan)")
     p = float(stats.chi2.sf(chi2, dof))
     ratio = math.sqrt(chi2 / dof)
     what = (f"in-sample residual {ratio:.3g} times the assumed noise of {noise_deg:.3g} deg "
-            f"(chi-square {chi2:.4g} on {dof} degrees of freedom, p = {p:.2g})")
+            f"(chi-square {chi2:.4g} on {dof:.4g} degrees of freedom, p = {p:.2g})")
     if ratio > poor:
         return Reason("do-not-use", "fit", "the model does not explain the data: " + what,
                       "check units, columns and the machine file, model the sensors "
@@ -244,6 +247,58 @@ def latency_fit(residual_rad: np.ndarray, rate_rad_s: np.ndarray) -> tuple[float
     tau = -float(w @ r) / ww
     s2 = float(np.sum((r + tau * w) ** 2)) / max(r.size - 1, 1)
     return tau, math.sqrt(s2 / ww)
+
+
+def latency_score(residual: np.ndarray, direction: np.ndarray, design: np.ndarray,
+                  dof: float) -> tuple[float, float, float]:
+    """Would a sensor latency tau, added to the fitted model, explain the residuals?
+
+    A score (Lagrange-multiplier) test on the linearised least-squares problem the
+    estimate solved: ``residual`` (M,) are its whitened residuals (data and prior
+    rows), ``design`` (M, n) its Jacobian at the estimate, ``direction`` (M,) the
+    derivative of the residuals with respect to tau (s^-1; 0 on the prior rows). The
+    latency is fitted together with a re-fit of every parameter: only the part of
+    ``direction`` the parameters cannot mimic counts (a model can absorb a latency
+    along one gait cycle into its geometry).
+
+    Returns
+    -------
+    tau : float
+        Estimated latency, s.
+    tau_std : float
+        Its std, s (the noise scaled by the remaining residual when that is larger).
+    p : float
+        p-value of the F test (1 and ``dof - 1`` degrees of freedom).
+    """
+    r = np.asarray(residual, dtype=float)
+    c = np.asarray(direction, dtype=float)
+    a = np.asarray(design, dtype=float)
+    coef, *_ = np.linalg.lstsq(a, c, rcond=None)
+    c_perp = c - a @ coef
+    cc = float(c_perp @ c_perp)
+    if not cc > 0.0 or dof <= 1.5:
+        return math.nan, math.nan, 1.0
+    tau = -float(c_perp @ r) / cc
+    drop = cc * tau ** 2
+    rest = max(float(r @ r) - drop, 0.0)
+    s2 = max(rest / (dof - 1.0), 1.0)
+    f = drop / s2
+    return tau, math.sqrt(s2 / cc), float(stats.f.sf(f, 1, dof - 1.0))
+
+
+def latency_reason(tau: float, tau_std: float, p: float, *, min_ms: float = 0.5
+                   ) -> Reason | None:
+    """The :func:`latency_score` finding: a latency significant and above ``min_ms``."""
+    if not (math.isfinite(tau) and p < SIGNIFICANCE and abs(tau) > 3 * tau_std
+            and abs(tau) * 1e3 >= min_ms):
+        return None
+    return Reason("check", "latency",
+                  f"latency suspected: a sensor delay of {1e3 * tau:.2g} ms +- "
+                  f"{1e3 * tau_std:.1g} ms, fitted with the model, explains the residuals "
+                  f"(p = {p:.2g}); the geometry absorbs the rest and the compensated machine "
+                  "is worse than the fit says",
+                  "calibrate with --sensor imu+latency (module velocities in the dataset), "
+                  "or measure at rest", 1e3 * tau)
 
 
 def _f_test(r: np.ndarray, x: np.ndarray) -> tuple[float, float]:
