@@ -38,8 +38,8 @@ if TYPE_CHECKING:
     from hipcal.params import ErrorParameters
     from hipcal.validate import Validation
 
-__all__ = ["calibration_verdict", "determined", "heldout_rates", "TwoStation", "two_station", "ShimAdvice",
-           "shim_advice", "TRADEOFF_CASES", "ADVICE_RATE_HZ"]
+__all__ = ["calibration_verdict", "determined", "heldout_rates", "TwoStation", "two_station",
+           "ShimAdvice", "shim_advice", "TRADEOFF_CASES", "ADVICE_RATE_HZ"]
 
 #: Command cases of the two-station trade-off: the platform the commands compensate.
 TRADEOFF_CASES: tuple[str, str, str] = ("1", "2", "both")

@@ -195,7 +195,7 @@ class Calibration:
                                    for j in range(m.shape[0])))
         adv = self.shim_advice
         if adv is not None and adv.recommended and adv.shim_mm is not None:
-            out.append(f"slider shims (platform 2, mm): "
+            out.append("slider shims (platform 2, mm): "
                        + " / ".join(f"{x:+.3f}" for x in adv.shim_mm)
                        + f" would bring --platform both from {np.nanmax(adv.before_max_deg):.3f}"
                        f" to {np.nanmax(adv.after_max_deg):.3f} deg max; {adv.action}")

@@ -30,8 +30,8 @@ import numpy as np
 from scipy import stats
 
 __all__ = ["LEVELS", "Reason", "Verdict", "decide", "fit_reason", "heldout_reason",
-           "prior_reason", "structure_reasons", "latency_fit", "latency_score", "latency_reason", "design_reason",
-           "frame_reason", "DEFAULT_TARGET_DEG", "SIGNIFICANCE"]
+           "prior_reason", "structure_reasons", "latency_fit", "latency_score",
+           "latency_reason", "design_reason", "frame_reason", "DEFAULT_TARGET_DEG", "SIGNIFICANCE"]
 
 #: Verdict levels, most severe last; reasons also use ``info`` (does not change the verdict).
 LEVELS = ("ok", "check", "do-not-use")
