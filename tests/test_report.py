@@ -47,7 +47,7 @@ def report_dir(cal, tmp_path_factory):
 
 def test_all_files_written(report_dir):
     out, files = report_dir
-    names = ["report.md", "report.html", *FIGURE_FILES.values()]
+    names = ["report.md", "report.html", *FIGURE_FILES.values(), "summary.json"]
     assert [p.name for p in files] == names
     assert sorted(p.name for p in out.iterdir()) == sorted(names)   # no temporary leftovers
     for p in files:
@@ -245,7 +245,8 @@ def test_report_states_what_the_gait_check_could_not_compute(cal, tmp_path):
             "joint-usage figure is not shown") in md
     assert FIGURE_FILES["joints"] not in md and FIGURE_FILES["fig4"] in md
     assert [p.name for p in files] == ["report.md", "report.html",
-                                       *(f for k, f in FIGURE_FILES.items() if k != "joints")]
+                                       *(f for k, f in FIGURE_FILES.items() if k != "joints"),
+                                       "summary.json"]
     assert sorted(p.name for p in (tmp_path / "a").iterdir()) == sorted(p.name for p in files)
     # Not even the nominal commands: Fig. 4 and the joint usage are left out, and said so.
     no_gait = dataclasses.replace(cal.gait, nominal=None, compensated=None, check=None,
@@ -257,7 +258,7 @@ def test_report_states_what_the_gait_check_could_not_compute(cal, tmp_path):
     assert ("> **WARNING:** the nominal iso14242-paper commands could not be computed: pose 1: "
             "leg 11: unreachable; Fig. 4 and the joint usage are not shown") in md
     assert FIGURE_FILES["fig4"] not in md and FIGURE_FILES["joints"] not in md
-    assert len(files) == 2 + 3 and html_text.count('src="data:image/png;base64,') == 3
+    assert len(files) == 2 + 3 + 1 and html_text.count('src="data:image/png;base64,') == 3
 
 
 def test_report_of_another_gait_law(cal, tmp_path):

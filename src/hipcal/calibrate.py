@@ -204,14 +204,21 @@ class Calibration:
         return out
 
     def with_gait_law(self, law: str) -> Calibration:
-        """This calibration with :attr:`gait` checked along another gait law.
+        """This calibration with :attr:`gait`, :attr:`two_station` and :attr:`shim_advice`
+        along another gait law.
 
         Raises
         ------
         InputError
             Unknown law.
         """
-        return replace(self, gait=gait_check(self.machine, self.estimate.errors, law))
+        from hipcal.assess import shim_advice, two_station
+
+        gait = gait_check(self.machine, self.estimate.errors, law)
+        trade = two_station(self.machine, self.estimate.errors, law=law)
+        return replace(self, gait=gait, two_station=trade,
+                       shim_advice=shim_advice(self.machine, self.estimate.errors, trade,
+                                               self.target_deg))
 
 
 def _provenance(dataset: Dataset, idn: Identifiability, est: Estimate,

@@ -24,6 +24,7 @@ from hipcal.machine import Machine, machine_or_default
 from hipcal.model import Model, model_json, read_model
 from hipcal.motion import GAIT_LAWS, poses_from_spec
 from hipcal.sensor import SENSOR_MODELS, default_sensor
+from hipcal.verdict import DEFAULT_TARGET_DEG
 
 __all__ = ["CALIBRATE", "SIMULATE", "IDENTIFIABILITY"]
 
@@ -79,6 +80,13 @@ def _configure_calibrate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-nfev", type=int, default=200,
                    help="most residual evaluations the least-squares solver may use "
                         "(default 200); a solve that needs more is an error")
+    p.add_argument("--target-deg", type=float, default=DEFAULT_TARGET_DEG, metavar="DEG",
+                   help="the accuracy you need, RMS per axis in deg (default 0.01): the "
+                        "verdict judges the design and the two-station compromise against it")
+    p.add_argument("--prior-model", metavar="M.json", default=None,
+                   help="start from this model (e.g. hipcal adjust's DIR/model.json after "
+                        "shimming): its errors become the prior mean, so a short "
+                        "verification run suffices")
     _add_sensor_option(p)
 
 
@@ -153,7 +161,15 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     validation = read_dataset(args.validate, machine.n_platforms) if args.validate else None
     out = Path(args.out)
     _check_out_dir(out)
+    prior_model = None
+    if args.prior_model is not None:
+        prior_model = read_model(args.prior_model)
+        if prior_model.machine.n_platforms != machine.n_platforms:
+            raise InputError(f"the prior model has {prior_model.machine.n_platforms} "
+                             f"platform(s), the machine {machine.n_platforms}",
+                             file=args.prior_model)
     cal = calibrate(machine, dataset, method=args.method, validation=validation,
+                    target_deg=args.target_deg, prior_model=prior_model,
                     noise_deg=args.noise_deg, compare=_compare(args.compare, args.method),
                     progress=_progress, paper_iterations=args.paper_iterations,
                     paper_lambda=args.paper_lambda, sensor=args.sensor,
@@ -177,14 +193,15 @@ def _run_calibrate(args: argparse.Namespace) -> int:
 
     def write(tmp: Path) -> None:
         atomic_write_text(tmp / "model.json", model_json(cal.model))
-        write_report(cal, tmp)
+        write_report(cal, tmp)     # report.md, report.html, figures and summary.json
 
     write_folder(out, write)
     print("\n".join(cal.summary_lines()))
     if not cal.usable:
         print(f"hipcal: warning: the model does not fit the data; {out}/model.json is for "
               "diagnosis only, do not load it into a controller", file=sys.stderr)
-    print(f"wrote {out}/model.json, {out}/report.md, {out}/report.html and figures")
+    print(f"wrote {out}/model.json, {out}/summary.json, {out}/report.md, {out}/report.html "
+          "and figures")
     return 0
 
 

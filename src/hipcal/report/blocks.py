@@ -17,8 +17,8 @@ import numpy as np
 
 from hipcal.names import is_angle_name
 
-__all__ = ["Heading", "Para", "Alert", "Table", "Figure", "Block", "fixed", "small", "deg",
-           "unit_of", "in_file_units"]
+__all__ = ["Heading", "Para", "Alert", "ALERT_LEVELS", "Table", "Figure", "Block", "fixed",
+           "small", "deg", "unit_of", "in_file_units"]
 
 
 @dataclass
@@ -32,29 +32,52 @@ class Heading:
 
 @dataclass
 class Para:
-    """A paragraph; ``lead`` marks the report's main statement (larger type in HTML)."""
+    """A paragraph; ``lead`` marks the report's main statement (larger type in HTML);
+    ``anchor`` is its HTML id."""
 
     text: str
     lead: bool = False
+    anchor: str = ""
+
+
+#: Alert levels, most severe first: red, amber, grey.
+ALERT_LEVELS = ("severe", "caution", "info")
 
 
 @dataclass
 class Alert:
-    """A note, or a warning when ``severe`` (the result itself is in doubt)."""
+    """A note, or a warning when ``severe`` (the result itself is in doubt).
+
+    ``level`` is one of :data:`ALERT_LEVELS`; empty means "severe" when ``severe``,
+    else "info" (a plain note).
+    """
 
     text: str
     severe: bool = False
+    level: str = ""
+
+    @property
+    def kind(self) -> str:
+        """The effective level: "severe", "caution" or "info"."""
+        if self.severe:
+            return "severe"
+        if self.level and self.level not in ALERT_LEVELS:
+            raise ValueError(f"unknown alert level {self.level!r}")
+        return self.level or "info"
 
 
 @dataclass
 class Table:
-    """A table of text cells; ``align`` is "l" or "r" per column (default all "l")."""
+    """A table of text cells; ``align`` is "l" or "r" per column (default all "l");
+    ``anchor`` is its HTML id; ``collapsed`` folds it in HTML (``<details>``)."""
 
     caption: str
     header: list[str]
     rows: list[list[str]]
     align: list[str] = field(default_factory=list)
     wide: bool = False
+    anchor: str = ""
+    collapsed: bool = False
 
 
 @dataclass

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hipcal.csvio import atomic_write_text
 from hipcal.errors import InputError
-from hipcal.report.blocks import Block, Figure
+from hipcal.report.blocks import Block, Figure, Heading, Table
 from hipcal.report.render import render_html, render_markdown
 from hipcal.report.sections import (
     FIGURE_FILES,
@@ -20,6 +21,7 @@ from hipcal.report.sections import (
     timings,
 )
 from hipcal.report.tables import table_iii, table_iv, table_v
+from hipcal.report.trust import accuracy_section, verdict_section, write_summary
 
 if TYPE_CHECKING:
     from hipcal.calibrate import Calibration
@@ -56,10 +58,14 @@ def write_report(cal: Calibration, out_dir: str | Path, *,
         :data:`hipcal.motion.GAIT_LAWS`); default the law of ``cal.gait``. Another
         law is checked first by :meth:`Calibration.with_gait_law`.
 
+    Also writes ``summary.json`` (:func:`hipcal.report.trust.summary_dict`; strict
+    JSON, documented in docs/formats.md): the verdict, the accuracy, the two-station
+    trade-off and the shim advice for machines.
+
     Returns
     -------
     list of Path
-        The files written: report.md, report.html, then the figures.
+        The files written: report.md, report.html, then the figures, then summary.json.
 
     Raises
     ------
@@ -72,17 +78,23 @@ def write_report(cal: Calibration, out_dir: str | Path, *,
     if trajectory_law is not None and (cal.gait is None or trajectory_law != cal.gait.law):
         cal = cal.with_gait_law(trajectory_law)   # unknown law -> InputError, before any file
     fig_blocks, fig_warnings = figures(cal, out)
-    blocks: list[Block] = []
-    blocks += header(cal)
+    # What to do with the result first (issue 11): the verdict and the accuracy to expect,
+    # then what the data determine, then tables and figures; Table III last (collapsed).
+    title, *provenance = header(cal)
+    blocks: list[Block] = [title]
+    blocks += verdict_section(cal)
+    blocks += accuracy_section(cal)
+    blocks += [Heading(2, "Provenance", "provenance"), *provenance]
     blocks += statement(cal, fig_warnings)
-    blocks += table_iii(cal)
-    blocks += table_iv(cal)
-    blocks += table_v(cal)
     blocks += prediction(cal)
     blocks += sensors(cal)
     blocks += identifiability(cal)
+    blocks += table_iv(cal)
+    blocks += table_v(cal)
     blocks += fig_blocks
     blocks += timings(cal)
+    blocks += [replace(b, collapsed=True) if isinstance(b, Table) else b
+               for b in table_iii(cal)]
     md_path, html_path = out / "report.md", out / "report.html"
     atomic_write_text(md_path, render_markdown(blocks))
     shown = {b.file for b in blocks if isinstance(b, Figure)}
@@ -90,4 +102,5 @@ def write_report(cal: Calibration, out_dir: str | Path, *,
     images = {p.name: p.read_bytes() for p in files}
     atomic_write_text(html_path, render_html(
         blocks, images, f"hipcal calibration report: {cal.dataset.source}"))
-    return [md_path, html_path, *files]
+    summary = write_summary(cal, out)
+    return [md_path, html_path, *files, summary]

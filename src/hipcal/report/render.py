@@ -30,7 +30,8 @@ def render_markdown(blocks: list[Block]) -> str:
         elif isinstance(b, Para):
             out.append(b.text)
         elif isinstance(b, Alert):
-            out.append(("> **WARNING:** " if b.severe else "> **Note:** ") + b.text)
+            tag = {"severe": "WARNING:", "caution": "Caution:", "info": "Note:"}[b.kind]
+            out.append(f"> **{tag}** " + b.text)
         elif isinstance(b, Table):
             lines = []
             if b.caption:
@@ -69,6 +70,10 @@ nav a { color: #2b5797; text-decoration: none; margin-right: 12px; }
 .warning { border-left: 6px solid #e0a100; background: #fff6db; padding: 9px 14px;
            margin: 10px 0; border-radius: 4px; }
 .warning.severe { border-left-color: #c62828; background: #fde7e7; font-weight: 600; }
+.warning.caution { border-left-color: #e0a100; background: #fff6db; }
+.warning.info { border-left-color: #9aa3b0; background: #f3f4f6; color: #3b4250;
+                font-size: 14px; }
+details > summary { cursor: pointer; font-weight: 600; margin: 8px 0; }
 .warning .tag { font-weight: 700; margin-right: 6px; }
 .statement { font-size: 16px; }
 .scroll { overflow-x: auto; margin: 8px 0 14px; }
@@ -109,10 +114,13 @@ def render_html(blocks: list[Block], images: dict[str, bytes], title: str) -> st
                                               for a, t in toc) + "</nav>")
         elif isinstance(b, Para):
             cls = ' class="statement"' if b.lead else ""
-            body.append(f"<p{cls}>{_html_inline(b.text)}</p>")
+            pid = f' id="{b.anchor}"' if b.anchor else ""
+            body.append(f"<p{pid}{cls}>{_html_inline(b.text)}</p>")
         elif isinstance(b, Alert):
-            tag = "Warning" if b.severe else "Note"
-            body.append(f'<div class="warning{" severe" if b.severe else ""}" role="alert">'
+            kind = b.kind
+            tag = {"severe": "Warning", "caution": "Caution", "info": "Note"}[kind]
+            role = ' role="alert"' if kind != "info" else ' role="note"'
+            body.append(f'<div class="warning {kind}"{role}>'
                         f'<span class="tag">{tag}:</span>{_html_inline(b.text)}</div>')
         elif isinstance(b, Table):
             align = b.align or ["l"] * len(b.header)
@@ -123,8 +131,13 @@ def render_html(blocks: list[Block], images: dict[str, bytes], title: str) -> st
                                                                            strict=True))
                 + "</tr>" for row in b.rows)
             wide = ' class="wide"' if b.wide else ""
-            body.append(f'<div class="scroll"><table{wide}>{cap}<thead><tr>{head}</tr>'
-                        f"</thead>\n<tbody>\n{rows}\n</tbody></table></div>")
+            tid = f' id="{b.anchor}"' if b.anchor else ""
+            table = (f'<div class="scroll"><table{tid}{wide}>{cap}<thead><tr>{head}</tr>'
+                     f"</thead>\n<tbody>\n{rows}\n</tbody></table></div>")
+            if b.collapsed:
+                table = (f"<details><summary>{_html_inline(b.caption or 'table')} "
+                         f"({len(b.rows)} rows; click to open)</summary>{table}</details>")
+            body.append(table)
         elif isinstance(b, Figure):
             data = base64.b64encode(images[b.file]).decode("ascii")
             body.append(f'<figure><img alt="{html.escape(b.file)}" '
