@@ -22,7 +22,8 @@ import importlib
 #: Public names and their modules; imported on first use, so that a caller of one
 #: figure (``hipcal trajectory --plot``) does not load the calibration machinery.
 _WHERE = {"write_report": "document", "summary_dict": "trust", "compact_names": "compact",
-          "FIGURE_FILES": "sections", "PAPER_PARAMETERS": "sections", "PAPER_MEASUREMENTS": "sections"}
+          "FIGURE_FILES": "sections", "PAPER_PARAMETERS": "sections",
+          "PAPER_MEASUREMENTS": "sections"}
 
 __all__ = list(_WHERE)
 
