@@ -18,6 +18,7 @@ from hipcal.estimators import estimate
 from hipcal.kinematics import forward_kinematics
 from hipcal.machine import default_machine
 from hipcal.motion import poses_from_spec, random_attitudes
+from hipcal.params import prior_std
 from hipcal.simulate import random_errors, simulate
 from hipcal.validate import predict_attitudes
 
@@ -156,3 +157,19 @@ def test_calibrate_refuses_bad_requests(machine, gait10):
         calibrate(machine, gait10, method="best")
     with pytest.raises(InputError, match="leave-one-group-out"):
         calibrate(machine, gait10.subset([0]))
+
+
+def test_prior_model_makes_a_short_verification_run_suffice(machine):
+    # After hipcal adjust: the machine is known well; a 3-group verification run started
+    # from the accurate model (the prior mean) holds out far better than from zero.
+    truth = random_errors(machine, seed=11)
+    sim = simulate(machine, truth, poses_from_spec("random:3", seed=4), seed=4)
+    rng = np.random.default_rng(0)
+    known = type(truth)(truth.names, truth.values + 0.05 * rng.standard_normal(
+        truth.values.size) * prior_std(machine, truth.names))     # 5 % of the prior
+    zero = calibrate(machine, sim.dataset, compare=())
+    near = calibrate(machine, sim.dataset, compare=(), prior_model=known)
+    assert near.prior_mean is known
+    assert near.validation.out_after.rms.max() < 0.5 * zero.validation.out_after.rms.max()
+    # the prior check measures the distance from the prior mean, not from zero
+    assert "prior" not in {r.code for r in near.verdict.reasons}

@@ -297,3 +297,54 @@ def test_html_renders_in_chromium(report_dir, tmp_path):
     img = imread(shot)
     assert img.shape[:2] == (2000, 1200)
     assert img[..., :3].var() > 0
+
+
+def test_first_screen_shows_the_verdict_and_the_heldout_accuracy(cal, report_dir, tmp_path):
+    # In document order the verdict and the accuracy table come right after the title,
+    # before the provenance, every figure and Table III (collapsed, last).
+    out, _ = report_dir
+    html_text = (out / "report.html").read_text(encoding="utf-8")
+    body = html_text[html_text.index("<main>"):]
+    verdict, accuracy = body.index('id="verdict-line"'), body.index('id="accuracy"')
+    assert verdict < accuracy < body.index('id="provenance"') < body.index("<figure")
+    assert accuracy < body.index('id="table3"') and "<details>" in body[body.index('id="table3"'):]
+    # nothing large before them: no image, no table but the accuracy table itself
+    assert "<img" not in body[:accuracy] and body[:accuracy].count("<table") == 0
+    assert cal.verdict.headline().split(":")[1].strip() in body[verdict:accuracy]
+    exe = _chromium()
+    if exe is None:
+        pytest.skip("chromium not installed: the first-screen screenshot needs a headless "
+                    "browser (apt-get install chromium)")
+    shot = tmp_path / "first_screen.png"
+    cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+           "--no-first-run", "--disable-background-networking", "--disable-component-update",
+           "--disable-sync", "--hide-scrollbars", f"--user-data-dir={tmp_path / 'profile'}",
+           f"--screenshot={shot}", "--window-size=1280,800",
+           (out / "report.html").resolve().as_uri()]
+    subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert shot.exists() and imread(shot).shape[:2] == (800, 1280)
+    # The DOM positions: the verdict line and the accuracy table's top within 800 px.
+    probe = tmp_path / "probe.html"
+    probe.write_text(html_text.replace("</body>", (
+        "<script>document.title = [document.getElementById('verdict-line'),"
+        "document.getElementById('accuracy')].map(e => Math.round("
+        "e.getBoundingClientRect().top)).join(',');</script></body>")), encoding="utf-8")
+    dom = subprocess.run([*cmd[:-2], "--window-size=1280,800", "--dump-dom",
+                          probe.resolve().as_uri()], capture_output=True, text=True, timeout=120)
+    m = re.search(r"<title>(\d+),(\d+)</title>", dom.stdout)
+    assert m, dom.stdout[:500]
+    assert int(m.group(1)) < 800 and int(m.group(2)) < 800
+
+
+def test_alerts_by_level():
+    from hipcal.report.blocks import Alert
+    from hipcal.report.render import render_html, render_markdown
+
+    blocks = [Alert("a", severe=True), Alert("b", level="caution"), Alert("c")]
+    md = render_markdown(blocks)
+    assert "> **WARNING:** a" in md and "> **Caution:** b" in md and "> **Note:** c" in md
+    page = render_html(blocks, {}, "t")
+    assert 'class="warning severe"' in page and 'class="warning caution"' in page
+    assert 'class="warning info"' in page
+    with pytest.raises(ValueError):
+        _ = Alert("d", level="loud").kind

@@ -128,3 +128,27 @@ def test_reason_to_dict_is_strict_json(level: str) -> None:
 
     text = json.dumps(Reason(level, "x", "t", "a", math.nan).to_dict(), allow_nan=False)
     assert json.loads(text, parse_constant=strict)["value"] is None
+
+
+def test_latency_score_finds_what_the_parameters_cannot_mimic():
+    from hipcal.verdict import latency_reason, latency_score
+
+    rng = np.random.default_rng(0)
+    m, n = 200, 5
+    a = rng.standard_normal((m, n))
+    c = 1000.0 * rng.standard_normal(m)      # whitened residuals per s of delay
+    tau = 0.004
+    r = -tau * c + rng.standard_normal(m)     # whitened: unit noise
+    # the residual of a least-squares fit is orthogonal to the design
+    r = r - a @ np.linalg.lstsq(a, r, rcond=None)[0]
+    est, std, p = latency_score(r, c, a, m - n)
+    assert est == pytest.approx(tau, rel=0.05) and p < 1e-6
+    reason = latency_reason(est, std, p)
+    assert reason is not None and reason.code == "latency" and reason.value == pytest.approx(4, 0.1)
+    # a direction the parameters mimic exactly explains nothing
+    _, _, p = latency_score(r, a[:, 0], a, m - n)
+    assert p == 1.0
+    # pure noise: nothing found
+    r0 = rng.standard_normal(m)
+    assert latency_reason(*latency_score(r0 - a @ np.linalg.lstsq(a, r0, rcond=None)[0],
+                                         c, a, m - n)) is None

@@ -276,7 +276,7 @@ def latency_score(residual: np.ndarray, direction: np.ndarray, design: np.ndarra
     coef, *_ = np.linalg.lstsq(a, c, rcond=None)
     c_perp = c - a @ coef
     cc = float(c_perp @ c_perp)
-    if not cc > 0.0 or dof <= 1.5:
+    if not cc > 1e-12 * float(c @ c) or dof <= 1.5:     # the parameters mimic it fully
         return math.nan, math.nan, 1.0
     tau = -float(c_perp @ r) / cc
     drop = cc * tau ** 2
