@@ -277,6 +277,13 @@ def _chromium() -> str | None:
     return None
 
 
+def _headless(exe: str, profile: Path, *args: str) -> list[str]:
+    """A headless chromium command line with its own profile."""
+    return [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+            "--no-first-run", "--disable-background-networking", "--disable-component-update",
+            "--disable-sync", "--hide-scrollbars", f"--user-data-dir={profile}", *args]
+
+
 def test_html_renders_in_chromium(report_dir, tmp_path):
     exe = _chromium()
     if exe is None:
@@ -284,11 +291,8 @@ def test_html_renders_in_chromium(report_dir, tmp_path):
                     "(apt-get install chromium; .ci/run installs it)")
     out, _ = report_dir
     shot = tmp_path / "shot.png"
-    cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-           "--no-first-run", "--disable-background-networking", "--disable-component-update",
-           "--disable-sync", "--hide-scrollbars", f"--user-data-dir={tmp_path / 'profile'}",
-           f"--screenshot={shot}", "--window-size=1200,2000",
-           (out / "report.html").resolve().as_uri()]
+    cmd = _headless(exe, tmp_path / "profile", f"--screenshot={shot}", "--window-size=1200,2000",
+                    (out / "report.html").resolve().as_uri())
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     except subprocess.TimeoutExpired:
@@ -316,11 +320,8 @@ def test_first_screen_shows_the_verdict_and_the_heldout_accuracy(cal, report_dir
         pytest.skip("chromium not installed: the first-screen screenshot needs a headless "
                     "browser (apt-get install chromium)")
     shot = tmp_path / "first_screen.png"
-    cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-           "--no-first-run", "--disable-background-networking", "--disable-component-update",
-           "--disable-sync", "--hide-scrollbars", f"--user-data-dir={tmp_path / 'profile'}",
-           f"--screenshot={shot}", "--window-size=1280,800",
-           (out / "report.html").resolve().as_uri()]
+    cmd = _headless(exe, tmp_path / "profile", f"--screenshot={shot}", "--window-size=1280,800",
+                    (out / "report.html").resolve().as_uri())
     subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert shot.exists() and imread(shot).shape[:2] == (800, 1280)
     # The DOM positions: the verdict line and the accuracy table's top within 800 px.
@@ -329,8 +330,9 @@ def test_first_screen_shows_the_verdict_and_the_heldout_accuracy(cal, report_dir
         "<script>document.title = [document.getElementById('verdict-line'),"
         "document.getElementById('accuracy')].map(e => Math.round("
         "e.getBoundingClientRect().top)).join(',');</script></body>")), encoding="utf-8")
-    dom = subprocess.run([*cmd[:-2], "--window-size=1280,800", "--dump-dom",
-                          probe.resolve().as_uri()], capture_output=True, text=True, timeout=120)
+    dom = subprocess.run(_headless(exe, tmp_path / "profile2", "--window-size=1280,800",
+                                   "--dump-dom", probe.resolve().as_uri()),
+                         capture_output=True, text=True, timeout=120)
     m = re.search(r"<title>(\d+),(\d+)</title>", dom.stdout)
     assert m, dom.stdout[:500]
     assert int(m.group(1)) < 800 and int(m.group(2)) < 800

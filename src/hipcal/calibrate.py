@@ -427,7 +427,10 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     trade = two_station(machine, est.errors)
     advice = shim_advice(machine, est.errors, trade, target_deg)
     timings["verdict"] = time.perf_counter() - t
-    model = Model(machine, est.errors, _provenance(dataset, idn, est, val, frame))
+    provenance = _provenance(dataset, idn, est, val, frame)
+    provenance.update(verdict=verdict.level, target_deg=float(target_deg),
+                      prior_mean="zero" if prior_mean is None else "prior model")
+    model = Model(machine, est.errors, provenance)
     gait, attitude_errors = _report_results(machine, dataset, est, val, validation)
     return Calibration(machine, dataset, idn, est, val, model, comparison, validation, timings,
                        tuple(notes), frame, tuple(severe), prediction, gait, attitude_errors,
