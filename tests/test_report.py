@@ -313,7 +313,8 @@ def test_first_screen_shows_the_verdict_and_the_heldout_accuracy(cal, report_dir
     assert verdict < accuracy < body.index('id="provenance"') < body.index("<figure")
     assert accuracy < body.index('id="table3"') and "<details>" in body[body.index('id="table3"'):]
     # nothing large before them: no image, no table but the accuracy table itself
-    assert "<img" not in body[:accuracy] and body[:accuracy].count("<table") == 0
+    assert "<img" not in body[:accuracy] and body[:accuracy].count("<table") == 1   # its own
+    assert accuracy < body.index('class="warning')      # the reasons come below it
     assert cal.verdict.headline().split(":")[1].strip() in body[verdict:accuracy]
     exe = _chromium()
     if exe is None:
@@ -324,12 +325,12 @@ def test_first_screen_shows_the_verdict_and_the_heldout_accuracy(cal, report_dir
                     (out / "report.html").resolve().as_uri())
     subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert shot.exists() and imread(shot).shape[:2] == (800, 1280)
-    # The DOM positions: the verdict line and the accuracy table's top within 800 px.
+    # The DOM positions: the verdict line and the whole accuracy table within 800 px.
     probe = tmp_path / "probe.html"
     probe.write_text(html_text.replace("</body>", (
         "<script>document.title = [document.getElementById('verdict-line'),"
         "document.getElementById('accuracy')].map(e => Math.round("
-        "e.getBoundingClientRect().top)).join(',');</script></body>")), encoding="utf-8")
+        "e.getBoundingClientRect().bottom)).join(',');</script></body>")), encoding="utf-8")
     dom = subprocess.run(_headless(exe, tmp_path / "profile2", "--window-size=1280,800",
                                    "--dump-dom", probe.resolve().as_uri()),
                          capture_output=True, text=True, timeout=120)

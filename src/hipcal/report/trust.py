@@ -23,7 +23,7 @@ from hipcal.report.tables import AXES
 if TYPE_CHECKING:
     from hipcal.calibrate import Calibration
 
-__all__ = ["verdict_section", "accuracy_section", "summary_dict", "write_summary",
+__all__ = ["verdict_section", "accuracy_table", "accuracy_section", "summary_dict", "write_summary",
            "SUMMARY_FORMAT", "SUMMARY_VERSION", "ALERT_LEVEL"]
 
 #: ``summary.json``'s "format" and "version".
@@ -38,12 +38,14 @@ _CASE_TEXT = {"nominal": "nominal commands (no compensation)",
 
 
 def verdict_section(cal: Calibration) -> list[Block]:
-    """The verdict and its reasons, one alert each, by severity."""
+    """The verdict line, the accuracy to expect (held-out beside predicted), then the
+    reasons, one alert each, by severity: all on the report's first screen."""
     v = cal.verdict
     if v is None:
-        return []
-    blocks: list[Block] = [Heading(2, "Verdict", "verdict"),
+        return accuracy_table(cal)
+    blocks: list[Block] = [Heading(2, "Verdict and the accuracy to expect", "verdict"),
                            Para(f"**{v.headline()}**", lead=True, anchor="verdict-line")]
+    blocks += accuracy_table(cal)
     for r in v.reasons:
         blocks.append(Alert(f"**{r.level}** ({r.code}): {r.line()}",
                             severe=r.level == "do-not-use", level=ALERT_LEVEL[r.level]))
@@ -59,9 +61,8 @@ def _triple(x: np.ndarray | None) -> list[str]:
     return ["—"] * 3 if x is None else [fixed(float(a)) for a in x]
 
 
-def accuracy_section(cal: Calibration) -> list[Block]:
-    """Held-out accuracy beside the prediction per platform, the workspace prediction,
-    the two-station trade-off and the shim advice."""
+def accuracy_table(cal: Calibration) -> list[Block]:
+    """Held-out accuracy beside the prediction per platform, and the workspace prediction."""
     val, pr, P = cal.validation, cal.prediction, cal.dataset.n_platforms
     header = ["platform", "quantity"] + [f"{a} (deg)" for a in AXES]
     rows = []
@@ -75,9 +76,13 @@ def accuracy_section(cal: Calibration) -> list[Block]:
         ws = pr.evaluations[0]
         rows.append(["1", f"compensated RMS predicted over the {ws.name}",
                      *_triple(ws.compensated_rms_deg)])
-    blocks: list[Block] = [Heading(2, "Accuracy to expect", "accuracy"),
-                           Table("Held-out accuracy beside the accuracy predicted for it.",
-                                 header, rows, ["r", "l", "r", "r", "r"], anchor="accuracy")]
+    return [Table("Held-out accuracy beside the accuracy predicted for it (RMS).",
+                  header, rows, ["r", "l", "r", "r", "r"], anchor="accuracy")]
+
+
+def accuracy_section(cal: Calibration) -> list[Block]:
+    """The two-station trade-off and the shim advice."""
+    blocks: list[Block] = []
     ts = cal.two_station
     if ts is not None:
         head = ["commands"] + [f"p{j + 1} max {a} (deg)" for j in range(2) for a in AXES]
@@ -85,6 +90,7 @@ def accuracy_section(cal: Calibration) -> list[Block]:
                  for c in ("nominal", "1", "2", "both") if c in ts.max_deg]
         trows += [[_CASE_TEXT[c], f"not computed: {why}", *[""] * 5]
                   for c, why in ts.failures.items()]
+        blocks.append(Heading(2, "Two stations from one set of commands", "two-stations"))
         blocks.append(Table(f"Two stations from one set of commands: the largest error of "
                             f"each platform along one {ts.law} gait cycle ({ts.rate_hz:g} Hz), "
                             "in the identified model.", head, trows, ["l"] + ["r"] * 6))
