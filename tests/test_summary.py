@@ -159,3 +159,21 @@ def test_cli_target_and_prior_model(machine, truth, tmp_path, capsys):
     s = _strict((tmp_path / "o" / "summary.json").read_text(encoding="utf-8"))
     assert s["target_deg"] == 0.5 and s["priors"]["mean"] == "prior model"
     assert any("summary.json" in x for x in out)
+
+
+def test_heldout_rates_against_finite_differences(machine, truth):
+    from hipcal.kinematics import forward_kinematics
+
+    ds = simulate(machine, truth, poses_from_spec("random:4", seed=7), seed=7).dataset
+    v = np.array([[3.0, -2.0, 1.0], [0.5, 4.0, -1.0], [-2.0, 1.0, 2.5], [1.0, 1.0, 1.0]])
+    exact = np.stack([forward_kinematics(machine, truth, ds.modules_mm, platform=j + 1)
+                      .attitudes for j in range(2)], axis=1)
+    ds = dataclasses.replace(ds, attitudes=exact, velocities_mm_s=v, has_velocities=True)
+    got = heldout_rates(machine, truth, ds)
+    h = 1e-4
+    for j in range(2):
+        fd = (forward_kinematics(machine, truth, ds.modules_mm + h * v, platform=j + 1).attitudes
+              - forward_kinematics(machine, truth, ds.modules_mm - h * v, platform=j + 1)
+              .attitudes) / (2 * h)
+        assert np.allclose(got[:, j], fd, atol=1e-7)
+    assert heldout_rates(machine, truth, dataclasses.replace(ds, has_velocities=False)) is None

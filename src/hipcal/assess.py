@@ -66,6 +66,13 @@ def heldout_rates(machine: Machine, errors: ErrorParameters | None, dataset: Dat
     out = np.full(dataset.attitudes.shape, np.nan)
     for j in range(dataset.n_platforms):
         sel = np.flatnonzero(dataset.measured[:, j])
+        try:        # all rows at once; one by one only when some row fails
+            _, dl_dtheta, _ = ik_jacobians(machine, errors, dataset.attitudes[sel, j],
+                                           platform=j + 1)
+            out[sel, j] = np.linalg.solve(dl_dtheta, v[sel][..., None])[..., 0]
+            continue
+        except (InputError, SolveError, np.linalg.LinAlgError):
+            pass
         for k in sel:
             try:
                 _, dl_dtheta, _ = ik_jacobians(machine, errors, dataset.attitudes[k:k + 1, j],
