@@ -47,7 +47,7 @@ def report_dir(cal, tmp_path_factory):
 
 def test_all_files_written(report_dir):
     out, files = report_dir
-    names = ["report.md", "report.html", *FIGURE_FILES.values()]
+    names = ["report.md", "report.html", *FIGURE_FILES.values(), "summary.json"]
     assert [p.name for p in files] == names
     assert sorted(p.name for p in out.iterdir()) == sorted(names)   # no temporary leftovers
     for p in files:
@@ -245,7 +245,8 @@ def test_report_states_what_the_gait_check_could_not_compute(cal, tmp_path):
             "joint-usage figure is not shown") in md
     assert FIGURE_FILES["joints"] not in md and FIGURE_FILES["fig4"] in md
     assert [p.name for p in files] == ["report.md", "report.html",
-                                       *(f for k, f in FIGURE_FILES.items() if k != "joints")]
+                                       *(f for k, f in FIGURE_FILES.items() if k != "joints"),
+                                       "summary.json"]
     assert sorted(p.name for p in (tmp_path / "a").iterdir()) == sorted(p.name for p in files)
     # Not even the nominal commands: Fig. 4 and the joint usage are left out, and said so.
     no_gait = dataclasses.replace(cal.gait, nominal=None, compensated=None, check=None,
@@ -257,7 +258,7 @@ def test_report_states_what_the_gait_check_could_not_compute(cal, tmp_path):
     assert ("> **WARNING:** the nominal iso14242-paper commands could not be computed: pose 1: "
             "leg 11: unreachable; Fig. 4 and the joint usage are not shown") in md
     assert FIGURE_FILES["fig4"] not in md and FIGURE_FILES["joints"] not in md
-    assert len(files) == 2 + 3 and html_text.count('src="data:image/png;base64,') == 3
+    assert len(files) == 2 + 3 + 1 and html_text.count('src="data:image/png;base64,') == 3
 
 
 def test_report_of_another_gait_law(cal, tmp_path):
@@ -276,6 +277,13 @@ def _chromium() -> str | None:
     return None
 
 
+def _headless(exe: str, profile: Path, *args: str) -> list[str]:
+    """A headless chromium command line with its own profile."""
+    return [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+            "--no-first-run", "--disable-background-networking", "--disable-component-update",
+            "--disable-sync", "--hide-scrollbars", f"--user-data-dir={profile}", *args]
+
+
 def test_html_renders_in_chromium(report_dir, tmp_path):
     exe = _chromium()
     if exe is None:
@@ -283,11 +291,8 @@ def test_html_renders_in_chromium(report_dir, tmp_path):
                     "(apt-get install chromium; .ci/run installs it)")
     out, _ = report_dir
     shot = tmp_path / "shot.png"
-    cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-           "--no-first-run", "--disable-background-networking", "--disable-component-update",
-           "--disable-sync", "--hide-scrollbars", f"--user-data-dir={tmp_path / 'profile'}",
-           f"--screenshot={shot}", "--window-size=1200,2000",
-           (out / "report.html").resolve().as_uri()]
+    cmd = _headless(exe, tmp_path / "profile", f"--screenshot={shot}", "--window-size=1200,2000",
+                    (out / "report.html").resolve().as_uri())
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     except subprocess.TimeoutExpired:
@@ -296,3 +301,53 @@ def test_html_renders_in_chromium(report_dir, tmp_path):
     img = imread(shot)
     assert img.shape[:2] == (2000, 1200)
     assert img[..., :3].var() > 0
+
+
+def test_first_screen_shows_the_verdict_and_the_heldout_accuracy(cal, report_dir, tmp_path):
+    # In document order the verdict and the accuracy table come right after the title,
+    # before the provenance, every figure and Table III (collapsed, last).
+    out, _ = report_dir
+    html_text = (out / "report.html").read_text(encoding="utf-8")
+    body = html_text[html_text.index("<main>"):]
+    verdict, accuracy = body.index('id="verdict-line"'), body.index('id="accuracy"')
+    assert verdict < accuracy < body.index('id="provenance"') < body.index("<figure")
+    assert accuracy < body.index('id="table3"') and "<details>" in body[body.index('id="table3"'):]
+    # nothing large before them: no image, no table but the accuracy table itself
+    assert "<img" not in body[:accuracy] and body[:accuracy].count("<table") == 1   # its own
+    assert accuracy < body.index('class="warning')      # the reasons come below it
+    assert cal.verdict.headline().split(":")[1].strip() in body[verdict:accuracy]
+    exe = _chromium()
+    if exe is None:
+        pytest.skip("chromium not installed: the first-screen screenshot needs a headless "
+                    "browser (apt-get install chromium)")
+    shot = tmp_path / "first_screen.png"
+    cmd = _headless(exe, tmp_path / "profile", f"--screenshot={shot}", "--window-size=1280,800",
+                    (out / "report.html").resolve().as_uri())
+    subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert shot.exists() and imread(shot).shape[:2] == (800, 1280)
+    # The DOM positions: the verdict line and the whole accuracy table within 800 px.
+    probe = tmp_path / "probe.html"
+    probe.write_text(html_text.replace("</body>", (
+        "<script>document.title = [document.getElementById('verdict-line'),"
+        "document.getElementById('accuracy')].map(e => Math.round("
+        "e.getBoundingClientRect().bottom)).join(',');</script></body>")), encoding="utf-8")
+    dom = subprocess.run(_headless(exe, tmp_path / "profile2", "--window-size=1280,800",
+                                   "--dump-dom", probe.resolve().as_uri()),
+                         capture_output=True, text=True, timeout=120)
+    m = re.search(r"<title>(\d+),(\d+)</title>", dom.stdout)
+    assert m, dom.stdout[:500]
+    assert int(m.group(1)) < 800 and int(m.group(2)) < 800
+
+
+def test_alerts_by_level():
+    from hipcal.report.blocks import Alert
+    from hipcal.report.render import render_html, render_markdown
+
+    blocks = [Alert("a", severe=True), Alert("b", level="caution"), Alert("c")]
+    md = render_markdown(blocks)
+    assert "> **WARNING:** a" in md and "> **Caution:** b" in md and "> **Note:** c" in md
+    page = render_html(blocks, {}, "t")
+    assert 'class="warning severe"' in page and 'class="warning caution"' in page
+    assert 'class="warning info"' in page
+    with pytest.raises(ValueError):
+        _ = Alert("d", level="loud").kind
