@@ -50,37 +50,15 @@ ADVICE_RATE_HZ = 25.0
 
 def heldout_rates(machine: Machine, errors: ErrorParameters | None, dataset: Dataset
                   ) -> np.ndarray | None:
-    """Attitude rate of each platform at each group, (K, P, 3) rad/s, or None without
-    module velocities.
-
-    d theta / dt = (dL/d theta)^-1 v (SPEC §5), v the module velocities of the group
-    (both platforms' sliders ride on the same modules), dL/d theta at the measured
-    attitude with the identified model; NaN where the platform is not measured or the
-    model cannot reach the measured attitude.
-    """
-    from hipcal.kinematics import ik_jacobians
+    """Attitude rate of each platform at each group, (K, P, 3) rad/s
+    (:func:`hipcal.latency.attitude_rates`, at the model's FK of the measured module
+    displacements, not at the IMU readings, which carry mounts and headings), or None
+    when the dataset has no module velocities."""
+    from hipcal.latency import attitude_rates
 
     if not dataset.has_velocities or dataset.velocities_mm_s is None:
         return None
-    v = np.asarray(dataset.velocities_mm_s, dtype=float)
-    out = np.full(dataset.attitudes.shape, np.nan)
-    for j in range(dataset.n_platforms):
-        sel = np.flatnonzero(dataset.measured[:, j])
-        try:        # all rows at once; one by one only when some row fails
-            _, dl_dtheta, _ = ik_jacobians(machine, errors, dataset.attitudes[sel, j],
-                                           platform=j + 1)
-            out[sel, j] = np.linalg.solve(dl_dtheta, v[sel][..., None])[..., 0]
-            continue
-        except (InputError, SolveError, np.linalg.LinAlgError):
-            pass
-        for k in sel:
-            try:
-                _, dl_dtheta, _ = ik_jacobians(machine, errors, dataset.attitudes[k:k + 1, j],
-                                               platform=j + 1)
-                out[k, j] = np.linalg.solve(dl_dtheta[0], v[k])
-            except (InputError, SolveError, np.linalg.LinAlgError):
-                continue
-    return out
+    return attitude_rates(machine, errors, dataset)
 
 
 def determined(idn: Identifiability, *, prior: bool = True) -> float:
