@@ -172,6 +172,7 @@ def test_sensor_part(machine, targets):
     layout = sensor_part("imu+tilt", ds)
     assert "heading_p1_run1" in layout.names and "tilt_x" in layout.names
     assert sensor_part("ideal", ds).size == 0
-    assert simulated_sensor("ideal") == {}           # ideal sensors: nothing to draw
+    assert simulated_sensor("ideal") == {"imu_mount_deg": 0.0, "runs": None,
+                                         "base_tilt_deg": 0.0}
     imu = simulated_sensor("imu+tilt")
     assert imu["runs"] == 1 and imu["imu_mount_deg"] > 0 and imu["base_tilt_deg"] > 0
