@@ -16,8 +16,7 @@ import io
 import json
 import math
 import os
-import shutil
-import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -25,9 +24,9 @@ from matplotlib.figure import Figure
 
 from hipcal import __version__
 from hipcal.adjust import CASES, SHIM_NAMES, Adjustment, ErrorStats
-from hipcal.csvio import atomic_write_bytes, atomic_write_text, umask
-from hipcal.errors import InputError
+from hipcal.csvio import atomic_write_bytes, atomic_write_text
 from hipcal.model import Model, model_json
+from hipcal.outputs import write_folder
 
 __all__ = ["write_adjustment", "adjustment_dict", "adjusted_model", "FILES", "FORMAT_VERSION"]
 
@@ -339,48 +338,25 @@ def _html(parts: list[tuple[str, object]], png: bytes) -> str:
 # the folder
 
 
-def _write_folder(out: Path, write) -> None:
-    """Run ``write(tmp)`` in a temporary sibling folder, then put it at ``out`` in one rename.
-
-    A local copy of the CLI's folder writer (``hipcal.cli_calibrate.write_folder``),
-    kept here so that the library does not import the command line.
-    """
-    parent = out.resolve().parent
-    if not parent.is_dir():
-        raise InputError("folder does not exist", file=str(parent))
-    if out.exists() and not out.is_dir():
-        raise InputError("exists and is not a folder", file=str(out))
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
-    try:
-        os.chmod(tmp, 0o777 & ~umask())   # mkdtemp makes 0700; give the usual mode
-        write(tmp)
-        old = None
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
-            os.replace(out, old / out.name)
-        os.replace(tmp, out)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-
-
 def write_adjustment(out_dir: str | os.PathLike[str], model: Model, adjustment: Adjustment,
-                     *, source: str | None = None) -> list[Path]:
+                     *, source: str | None = None,
+                     inputs: Sequence[str | os.PathLike[str]] = ()) -> list[Path]:
     """Write the folder of ``hipcal adjust``: adjust.json, model.json, adjust.md/html, PNG.
 
     Parameters
     ----------
     out_dir : path-like
-        Output folder; its parent must exist. An existing folder is replaced as a
-        whole, in one rename, only once everything is written.
+        Output folder; its parent must exist. Written by
+        :func:`hipcal.outputs.write_folder`: only once everything is written, and an
+        existing folder only if it holds nothing but hipcal's files.
     model : Model
         The model the adjustment was computed for (the input of :func:`hipcal.adjust.
         adjust_sliders`).
     adjustment : Adjustment
     source : str, optional
         Where the model came from (its file name), recorded in adjust.json and the report.
+    inputs : sequence of path-like
+        The command's input files; none may lie inside ``out_dir``.
 
     Returns
     -------
@@ -400,5 +376,5 @@ def write_adjustment(out_dir: str | os.PathLike[str], model: Model, adjustment: 
         atomic_write_text(tmp / "adjust.html", _html(parts, png))
         atomic_write_bytes(tmp / "adjust_errors.png", png)
 
-    _write_folder(out, write)
+    write_folder(out, write, inputs=inputs, legacy=frozenset(FILES))
     return [out / f for f in FILES]

@@ -25,9 +25,9 @@ same module displacements.
 
 from __future__ import annotations
 
+import io
 import math
 import os
-import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,12 +36,13 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from hipcal.chain import platform_centres
-from hipcal.csvio import check_writable, umask
+from hipcal.csvio import check_writable
 from hipcal.errors import InputError
 from hipcal.geometry import leg_geometry
 from hipcal.kinematics import check_attitudes, forward_kinematics, inverse_kinematics
 from hipcal.machine import Machine
 from hipcal.mpl import DPI, new_figure, save_png
+from hipcal.outputs import atomic_output, atomic_write_bytes
 from hipcal.params import ErrorParameters
 
 __all__ = ["MachinePoses", "machine_poses", "draw_machine", "animate", "ANIMATION_DPI",
@@ -364,6 +365,25 @@ def _model_text(errors: ErrorParameters | None, exaggerate: float) -> str:
     return f"model geometry, errors x {exaggerate:g}"
 
 
+#: Figure formats :func:`draw_machine` writes, by the output's extension.
+FIGURE_FORMATS = ("png", "pdf", "svg")
+
+
+def check_figure_format(path: str | os.PathLike[str], option: str | None = None) -> str:
+    """The format (png, pdf, svg) ``path``'s extension names; InputError for another one.
+
+    ``-`` (standard output) and a name without an extension mean PNG.
+    """
+    suffix = Path(str(path)).suffix.lower().lstrip(".")
+    if str(path) == "-" or suffix == "":
+        return "png"
+    if suffix not in FIGURE_FORMATS:
+        where = f"{option} " if option else ""
+        raise InputError(f"{where}{path}: cannot write a .{suffix} figure; give a name ending "
+                         f"in {', '.join('.' + f for f in FIGURE_FORMATS)}")
+    return suffix
+
+
 def draw_machine(path: str | os.PathLike[str], machine: Machine, errors: ErrorParameters | None,
                  attitude: Sequence[float] | np.ndarray, *, exaggerate: float = 1.0,
                  title: str | None = None) -> None:
@@ -372,7 +392,9 @@ def draw_machine(path: str | os.PathLike[str], machine: Machine, errors: ErrorPa
     Parameters
     ----------
     path : path-like
-        Output PNG, written atomically; :data:`MACHINE_FIGSIZE` inches at
+        Output figure, written atomically in the format its extension names (.png,
+        .pdf, .svg: :data:`FIGURE_FORMATS`; other extensions are refused);
+        :data:`MACHINE_FIGSIZE` inches at
         :data:`hipcal.mpl.DPI` (1560 x 780 pixels).
     machine : Machine
     errors : ErrorParameters or None
@@ -390,6 +412,7 @@ def draw_machine(path: str | os.PathLike[str], machine: Machine, errors: ErrorPa
     InputError
         Unreachable pose, bad ``exaggerate``, or the output folder does not exist.
     """
+    fmt = check_figure_format(path)
     check_writable(path)
     att = np.asarray(attitude, dtype=float).reshape(1, 3)
     poses = machine_poses(machine, errors, att, exaggerate=exaggerate)
@@ -401,7 +424,14 @@ def draw_machine(path: str | os.PathLike[str], machine: Machine, errors: ErrorPa
     _top_view(ax2, machine, poses)
     head = title or f"hipcal: {_model_text(errors, exaggerate)}"
     fig.suptitle(f"{head}\n{_pose_text(machine, poses, 0)}", fontsize=11)
-    save_png(fig, path, DPI)
+    if fmt == "png":
+        save_png(fig, path, DPI)
+    else:
+        buf = io.BytesIO()
+        # No creation date in the file: the same drawing gives the same bytes.
+        fig.savefig(buf, format=fmt, dpi=DPI, metadata={"CreationDate": None} if fmt == "pdf"
+                    else {"Date": None})
+        atomic_write_bytes(path, buf.getvalue())
 
 
 # ----------------------------------------------------------------------------------------
@@ -502,27 +532,15 @@ def animate(path: str | os.PathLike[str], machine: Machine, errors: ErrorParamet
     head = title or f"hipcal: {_model_text(errors, exaggerate)}"
     sup = fig.suptitle("", fontsize=9)
 
-    def tmp_name() -> str:
-        fd, name = tempfile.mkstemp(prefix=f".{p.name}.", suffix=suffix,
-                                    dir=p.parent if str(p.parent) else ".")
-        os.close(fd)
-        return name
-
-    tmp = tmp_name()
-    try:
-        with writer.saving(fig, tmp, dpi):
-            for k in range(n):
-                drawn.update(poses, k)
-                for cur, dot, data in zip(cursors, dots, (deg, poses.modules), strict=True):
-                    cur.set_xdata([t[k], t[k]])
-                    dot.set_data(np.full(3, t[k]), data[k])
-                sup.set_text(f"{head}, t = {t[k]:.2f} s\n{_pose_text(machine, poses, k)}")
-                writer.grab_frame()
-                if progress is not None:
-                    progress(k + 1, n)
-        os.chmod(tmp, 0o666 & ~umask())    # mkstemp makes 0600; give the usual mode
-        os.replace(tmp, p)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    # The temporary file carries the suffix, as the writers choose the format by it.
+    with atomic_output(p, suffix=suffix) as tmp, writer.saving(fig, str(tmp), dpi):
+        for k in range(n):
+            drawn.update(poses, k)
+            for cur, dot, data in zip(cursors, dots, (deg, poses.modules), strict=True):
+                cur.set_xdata([t[k], t[k]])
+                dot.set_data(np.full(3, t[k]), data[k])
+            sup.set_text(f"{head}, t = {t[k]:.2f} s\n{_pose_text(machine, poses, k)}")
+            writer.grab_frame()
+            if progress is not None:
+                progress(k + 1, n)
     return n

@@ -57,17 +57,21 @@ def _weights(text: str) -> tuple[float, float, float]:
 def _run(args: argparse.Namespace) -> int:
     from hipcal.adjust import adjust_sliders
     from hipcal.adjust_report import write_adjustment
+    from hipcal.cli.common import check_io
     from hipcal.model import read_model
-    from hipcal.motion import trajectory
+    from hipcal.motion import GAIT_LAWS, trajectory
 
     weights = _weights(args.weights)
     out = Path(args.out)
+    inputs = {} if args.trajectory in GAIT_LAWS else {"--trajectory": args.trajectory}
+    check_io(args, {}, inputs, folders={"--out": args.out})
     model = read_model(args.model)
     tr = trajectory(args.trajectory, rate_hz=args.rate_hz, cycles=args.cycles,
                     frequency_hz=args.frequency_hz)
     a = adjust_sliders(model.machine, model.errors, tr, weights=weights,
                        max_shim_mm=args.max_shim_mm, period_s=trajectory_period(tr, args))
-    write_adjustment(out, model, a, source=args.model)
+    write_adjustment(out, model, a, source=args.model,
+                     inputs=[args.model, *inputs.values()])
     print("\n".join(a.summary_lines()))
     print(f"wrote {out}/adjust.json, {out}/model.json, {out}/adjust.md, {out}/adjust.html")
     return 0

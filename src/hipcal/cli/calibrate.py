@@ -4,18 +4,13 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
-import shutil
 import sys
-import tempfile
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from hipcal.bundled import EXAMPLES, PAPER_NOTE, example_path
-from hipcal.cli.common import Command
-from hipcal.csvio import atomic_write_text, umask
+from hipcal.cli.common import Command, check_io, count_type, noise_type, seed_type
 from hipcal.data import Dataset, read_dataset, write_dataset
 from hipcal.errors import InputError, SolveError
 from hipcal.estimators import METHODS
@@ -23,6 +18,7 @@ from hipcal.identify import DEFAULT_NOISE_DEG, Identifiability, identifiability
 from hipcal.machine import Machine, machine_or_default
 from hipcal.model import Model, model_json, read_model
 from hipcal.motion import GAIT_LAWS, poses_from_spec
+from hipcal.outputs import atomic_write_many, atomic_write_text, write_folder
 from hipcal.sensor import SENSOR_MODELS, default_sensor
 
 __all__ = ["CALIBRATE", "SIMULATE", "IDENTIFIABILITY"]
@@ -61,16 +57,17 @@ def _configure_calibrate(p: argparse.ArgumentParser) -> None:
                                   for n, m in METHODS.items()))
     p.add_argument("--validate", metavar="V.csv",
                    help="held-out dataset; default: leave-one-group-out cross-validation")
-    p.add_argument("--out", metavar="DIR", default="hipcal-out",
-                   help="output folder (default hipcal-out)")
-    p.add_argument("--noise-deg", type=float, default=DEFAULT_NOISE_DEG,
+    p.add_argument("-o", "--output", "--out", dest="out", metavar="DIR", default="hipcal-out",
+                   help="output folder (default hipcal-out); an existing one may hold only "
+                        "files hipcal wrote (docs/errors.md)")
+    p.add_argument("--noise-deg", type=noise_type, default=DEFAULT_NOISE_DEG, metavar="DEG",
                    help=f"attitude std of one measurement row, deg (default "
                         f"{DEFAULT_NOISE_DEG}), where the dataset has no sigma_deg")
     p.add_argument("--compare", default="paper",
                    help="comma-separated methods also run and validated for comparison "
                         "(default paper; 'none' for none)")
-    p.add_argument("--paper-iterations", type=int, default=7,
-                   help="iterations of the paper method (default 7, as the paper)")
+    p.add_argument("--paper-iterations", type=count_type(1, 1000), default=7, metavar="N",
+                   help="iterations of the paper method, 1 to 1000 (default 7, as the paper)")
     p.add_argument("--paper-lambda", type=float, default=1.0,
                    help="damping of the paper method in prior-scaled units (default 1)")
     p.add_argument("--force", action="store_true",
@@ -101,39 +98,6 @@ def _compare(text: str, method: str) -> tuple[str, ...]:
     return tuple(m for m in out if m != method)
 
 
-def _check_out_dir(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise InputError("exists and is not a folder", file=str(out))
-    if out.is_dir() and any(out.iterdir()) and not (out / "report.md").exists():
-        raise InputError("exists, is not empty and is not a hipcal output folder "
-                         "(no report.md); choose another --out", file=str(out))
-    parent = out.resolve().parent
-    if not parent.is_dir():
-        raise InputError("folder does not exist", file=str(parent))
-
-
-def write_folder(out: Path, write: Callable[[Path], None]) -> None:
-    """Run ``write(tmp_dir)`` and put the result at ``out`` in one rename.
-
-    A failure leaves no partial folder and any earlier ``out`` untouched.
-    """
-    parent = out.resolve().parent
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
-    try:
-        os.chmod(tmp, 0o777 & ~umask())   # mkdtemp makes 0700; give the usual mode
-        write(tmp)
-        old = None
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
-            os.replace(out, old / out.name)
-        os.replace(tmp, out)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-
-
 def _run_calibrate(args: argparse.Namespace) -> int:
     from hipcal.calibrate import calibrate, fit_ratio
     from hipcal.report import write_report
@@ -142,6 +106,9 @@ def _run_calibrate(args: argparse.Namespace) -> int:
         raise InputError("give a DATASET or --example, not both")
     if args.max_nfev < 1:
         raise InputError(f"--max-nfev must be >= 1, got {args.max_nfev}")
+    out = Path(args.out)
+    inputs = {"DATASET": args.dataset, "--validate": args.validate}
+    check_io(args, {}, inputs, folders={"--out": args.out})
     machine = machine_or_default(args.machine)
     name = args.example or "gait"
     path = Path(args.dataset) if args.dataset is not None else example_path(name)
@@ -151,8 +118,6 @@ def _run_calibrate(args: argparse.Namespace) -> int:
         print(f"hipcal: note: {path}: the machine has one platform; ignoring "
               f"{', '.join(dropped)}", file=sys.stderr)
     validation = read_dataset(args.validate, machine.n_platforms) if args.validate else None
-    out = Path(args.out)
-    _check_out_dir(out)
     cal = calibrate(machine, dataset, method=args.method, validation=validation,
                     noise_deg=args.noise_deg, compare=_compare(args.compare, args.method),
                     progress=_progress, paper_iterations=args.paper_iterations,
@@ -179,7 +144,7 @@ def _run_calibrate(args: argparse.Namespace) -> int:
         atomic_write_text(tmp / "model.json", model_json(cal.model))
         write_report(cal, tmp)
 
-    write_folder(out, write)
+    write_folder(out, write, inputs=[v for v in (*inputs.values(), args.machine) if v])
     print("\n".join(cal.summary_lines()))
     if not cal.usable:
         print(f"hipcal: warning: the model does not fit the data; {out}/model.json is for "
@@ -219,7 +184,7 @@ def _configure_simulate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise-mm", type=float, default=0.001,
                    help="displacement noise std per module and row, mm (default 0.001)")
     p.add_argument("--repeats", type=int, default=1, help="rows per group (default 1)")
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--seed", type=seed_type, default=0,
                    help="seed of the random errors, random poses and noise; three independent "
                         "streams are derived from it (numpy SeedSequence.spawn; default 0)")
     p.add_argument("--platforms", default=None,
@@ -263,6 +228,10 @@ def _run_simulate(args: argparse.Namespace) -> int:
 
     # Independent streams for the true errors, the random poses and the noise, all from
     # --seed (one seed for all three would correlate them).
+    out = Path(args.output)
+    truth_path = Path(args.truth) if args.truth else out.with_name(out.stem + "-truth.json")
+    check_io(args, {"-o": args.output, "--truth": str(truth_path)},
+             {"--poses": args.poses} if args.poses.lower().endswith(".csv") else {})
     error_seed, pose_seed, noise_seed = np.random.SeedSequence(args.seed).spawn(3)
     if args.errors is not None:
         if args.machine is not None:
@@ -273,11 +242,6 @@ def _run_simulate(args: argparse.Namespace) -> int:
     else:
         machine = machine_or_default(args.machine)
         errors = random_errors(machine, error_seed)
-    out = Path(args.output)
-    truth_path = Path(args.truth) if args.truth else out.with_name(out.stem + "-truth.json")
-    for p in (out, truth_path):
-        if p.is_dir() or not p.resolve().parent.is_dir():
-            raise InputError("not a writable file path", file=str(p))
     targets = poses_from_spec(args.poses, law=args.law, seed=pose_seed)
     sim = simulate(machine, errors, targets, noise_deg=args.noise_deg, noise_mm=args.noise_mm,
                    repeats=args.repeats, seed=noise_seed,
@@ -287,19 +251,24 @@ def _run_simulate(args: argparse.Namespace) -> int:
                    reference=args.reference, reference_sigma_deg=args.reference_sigma_deg)
     settings = dict(sim.settings, seed=args.seed, poses=args.poses, law=args.law,
                     errors=args.errors or "random from the priors")
-    # Both files or neither: the dataset goes first through a temporary name.
-    tmp = out.with_name(f".{out.name}.tmp")
-    try:
-        write_dataset(tmp, **sim.rows)
-        atomic_write_text(truth_path, model_json(Model(machine, errors, simulation=settings)))
-        os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    # Both files or neither: both are complete under temporary names before either rename.
+    atomic_write_many({out: _dataset_bytes(sim.rows),
+                       truth_path: model_json(Model(machine, errors, simulation=settings))
+                       .encode("utf-8")})
     ds = sim.dataset
     print(f"wrote {out}: {ds.n_groups} groups x {args.repeats} repeats, "
           f"{machine.n_platforms} platform(s); truth in {truth_path}")
     return 0
+
+
+def _dataset_bytes(rows: dict) -> bytes:
+    """The dataset CSV :func:`hipcal.data.write_dataset` writes, as bytes."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "d.csv"
+        write_dataset(p, **rows)
+        return p.read_bytes()
 
 
 # ----------------------------------------------------------------------------------------
@@ -319,12 +288,12 @@ def _configure_identifiability(p: argparse.ArgumentParser) -> None:
     p.add_argument("--poses", help="planned pose set instead: gait:K, random:K or FILE.csv")
     p.add_argument("--law", choices=GAIT_LAWS, default="iso14242-paper",
                    help="gait law for gait:K (default iso14242-paper)")
-    p.add_argument("--seed", type=int, default=0, help="seed for random:K (default 0)")
+    p.add_argument("--seed", type=seed_type, default=0, help="seed for random:K (default 0)")
     p.add_argument("--machine", metavar="M.toml",
                    help="nominal machine file (mm, deg); default: the bundled machine")
     p.add_argument("--rtol", type=float, default=1e-7,
                    help="rank threshold relative to the largest singular value (default 1e-7)")
-    p.add_argument("--noise-deg", type=float, default=DEFAULT_NOISE_DEG,
+    p.add_argument("--noise-deg", type=noise_type, default=DEFAULT_NOISE_DEG, metavar="DEG",
                    help="attitude std of one row, deg (scales the Jacobian; default 0.003)")
     p.add_argument("--all", action="store_true", help="list the class of every parameter")
     _add_sensor_option(p)
@@ -360,6 +329,8 @@ def format_identifiability(idn: Identifiability, *, every: bool = False) -> list
 
 
 def _run_identifiability(args: argparse.Namespace) -> int:
+    poses = args.poses if args.poses and args.poses.lower().endswith(".csv") else None
+    check_io(args, {}, {"DATASET": args.dataset, "--poses": poses})
     machine = machine_or_default(args.machine)
     if (args.dataset is None) == (args.poses is None):
         raise InputError("give a DATASET or --poses (not both)")

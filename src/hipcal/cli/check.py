@@ -12,11 +12,13 @@ from hipcal.cli.common import (
     Command,
     add_gait_options,
     add_model_options,
+    check_io,
+    check_samples,
     limits_check,
     load_model,
+    positive_type,
     print_violations,
 )
-from hipcal.csvio import check_writable
 from hipcal.errors import InputError
 
 __all__ = ["CHECK", "SHOW", "ANIMATE"]
@@ -72,6 +74,8 @@ def _run_check(args: argparse.Namespace) -> int:
         raise InputError("give the trajectory either as TRAJECTORY or as --trajectory, "
                          "not both")
     source = args.source or args.trajectory or GAIT_LAWS[0]
+    check_io(args, {}, {} if source in GAIT_LAWS else {"TRAJECTORY": source})
+    check_samples(args, source)
     model = load_model(args)
     tr = trajectory(source, rate_hz=args.rate_hz, cycles=args.cycles,
                     frequency_hz=args.frequency_hz)
@@ -125,17 +129,20 @@ def _configure_show(p: argparse.ArgumentParser) -> None:
                    help="scale the model's errors (mm, deg) by K before drawing "
                         "(default %(default)g)")
     p.add_argument("-o", "--output", default="machine.png", metavar="FILE.png",
-                   help="output PNG (default %(default)s)")
+                   help="output figure: .png, .pdf or .svg, the format its extension names "
+                        "(default %(default)s)")
 
 
 def _run_show(args: argparse.Namespace) -> int:
-    from hipcal.drawing import draw_machine
+    from hipcal.drawing import check_figure_format, draw_machine
 
+    check_io(args, {"-o": args.output})
+    check_figure_format(args.output, "-o")
     model = load_model(args)
     attitude = _attitude_option(args.attitude)
     k = _exaggerate_option(args.exaggerate)
-    check_writable(args.output)
     draw_machine(args.output, model.machine, model.errors, attitude, exaggerate=k)
+    print(f"wrote {args.output}")
     return 0
 
 
@@ -155,8 +162,8 @@ def _configure_animate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trajectory", default=GAIT_LAWS[0], metavar="LAW|FILE",
                    help=f"gait law ({', '.join(GAIT_LAWS)}) or trajectory CSV (t_s in s, "
                         "attitudes in deg); default %(default)s")
-    p.add_argument("--fps", type=float, default=25.0, metavar="N",
-                   help="frames per second (default %(default)g)")
+    p.add_argument("--fps", type=positive_type(0.01, 100.0, " frames/s"), default=25.0,
+                   metavar="HZ", help="frames per second, 0.01 to 100 (default %(default)g)")
     add_gait_options(p, rate=False, cycles_note=" of a gait law")
     p.add_argument("--exaggerate", type=float, default=1.0, metavar="K",
                    help="scale the model's errors by K before drawing (default %(default)g)")
@@ -179,6 +186,11 @@ def _frame_trajectory(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray]
     if not (np.isfinite(fps) and fps > 0):
         raise InputError(f"--fps must be > 0, got {fps:g}")
     if args.trajectory in GAIT_LAWS:
+        check_samples(args, args.trajectory, rate=fps, option="--fps")
+        n = fps * abs(args.cycles) / args.frequency_hz if args.frequency_hz > 0 else 0
+        if n > _MAX_FRAMES:
+            raise InputError(f"--fps {fps:g}: {n:.3g} frames over {args.cycles:g} cycle(s); at "
+                             f"most {_MAX_FRAMES:,} frames")
         t = sample_times(fps, args.cycles, args.frequency_hz)
         return t, gait_attitudes(t, args.trajectory, args.frequency_hz)
     tr = trajectory(args.trajectory)
@@ -192,11 +204,13 @@ def _frame_trajectory(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray]
 
 def _run_animate(args: argparse.Namespace) -> int:
     from hipcal.drawing import animate
+    from hipcal.motion import GAIT_LAWS
 
+    check_io(args, {"-o": args.output},
+             {} if args.trajectory in GAIT_LAWS else {"--trajectory": args.trajectory})
     model = load_model(args)
     k = _exaggerate_option(args.exaggerate)
     t, att = _frame_trajectory(args)
-    check_writable(args.output)
     tty = sys.stderr.isatty()
 
     def progress(frame: int, total: int) -> None:
@@ -209,6 +223,7 @@ def _run_animate(args: argparse.Namespace) -> int:
 
     animate(args.output, model.machine, model.errors, t, att, fps=args.fps, progress=progress,
             exaggerate=k)
+    print(f"wrote {args.output}: {len(t)} frames")
     return 0
 
 

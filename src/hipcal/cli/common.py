@@ -11,6 +11,8 @@ one line ``hipcal`` prints for any :class:`~hipcal.errors.InputError`.
 from __future__ import annotations
 
 import argparse
+import difflib
+import math
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -22,6 +24,7 @@ from hipcal.csvio import Table, check_writable, write_table
 from hipcal.errors import InputError
 from hipcal.machine import Machine, machine_or_default
 from hipcal.model import Model, read_model
+from hipcal.outputs import OutputPlan, check_outputs
 
 if TYPE_CHECKING:
     from hipcal.compensate import Commands
@@ -33,7 +36,12 @@ __all__ = ["MODULE_COLUMNS", "ATTITUDE_COLUMNS", "EXIT_LIMIT", "Command", "Parse
            "add_gait_options",
            "load_model", "platform_arg", "write_output", "refuse_columns", "attitudes_from_table",
            "flag", "cli_message", "at_rows", "compensated_commands", "limits_check",
-           "print_violations", "trajectory_period"]
+           "print_violations", "trajectory_period", "check_io", "seed_type", "noise_type",
+           "count_type", "positive_type", "check_samples", "MAX_SAMPLES"]
+
+#: Most samples a gait law may be cut into (``--rate-hz`` x cycles / frequency): bounds
+#: the memory and time of ``check``, ``trajectory`` and ``animate``.
+MAX_SAMPLES = 1_000_000
 
 #: Column names of SPEC §10.4.
 MODULE_COLUMNS = ("L1_mm", "L2_mm", "L3_mm")
@@ -64,7 +72,21 @@ class Parser(argparse.ArgumentParser):
     """argparse with one-line errors (exit 2), like every other hipcal error."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"hipcal: error: {message} (see '{self.prog} --help')\n")
+        hint = _suggestion(self, message)
+        self.exit(2, f"hipcal: error: {message}{hint} (see '{self.prog} --help')\n")
+
+
+def _suggestion(parser: argparse.ArgumentParser, message: str) -> str:
+    """"; did you mean --noise-deg?" for a mistyped option in argparse's ``message``."""
+    if not message.startswith("unrecognized arguments:"):
+        return ""
+    known = [o for a in parser._actions for o in a.option_strings if o.startswith("--")]
+    for word in message.split(":", 1)[1].split():
+        if word.startswith("-"):
+            close = difflib.get_close_matches(word.split("=")[0], known, n=1, cutoff=0.6)
+            if close:
+                return f"; did you mean {close[0]}?"
+    return ""
 
 
 # ----------------------------------------------------------------------------------------
@@ -105,6 +127,86 @@ def at_rows(exc: InputError, file: str) -> InputError:
 
 
 # ----------------------------------------------------------------------------------------
+# option types: refused at parse time, exit 2 with the option named
+
+
+def seed_type(text: str) -> int:
+    """``--seed``: an integer 0 <= seed < 2**63 (numpy SeedSequence refuses negatives)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if not 0 <= v < 2**63:
+        raise argparse.ArgumentTypeError(f"must be an integer from 0 to 2^63 - 1, got {text}")
+    return v
+
+
+def positive_type(low: float, high: float, unit: str = "") -> Callable[[str], float]:
+    """A float option within [low, high] (finite, positive): rates, fps, noise."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (math.isfinite(v) and low <= v <= high):
+            raise argparse.ArgumentTypeError(
+                f"must be a number from {low:g} to {high:g}{unit}, got {text}")
+        return v
+    parse.__name__ = "number"
+    return parse
+
+
+#: ``--noise-deg`` of identifiability, calibrate and plan: an attitude std that is
+#: positive, not denormal (1e-6 deg is far below any sensor) and below 10 deg.
+noise_type = positive_type(1e-6, 10.0, " deg")
+
+
+def count_type(low: int, high: int) -> Callable[[str], int]:
+    """An integer option within [low, high] (iterations, counts)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if not low <= v <= high:
+            raise argparse.ArgumentTypeError(f"must be an integer from {low} to {high}, "
+                                             f"got {text}")
+        return v
+    parse.__name__ = "integer"
+    return parse
+
+
+def check_samples(args: argparse.Namespace, source: str, rate: float | None = None,
+                  option: str = "--rate-hz") -> None:
+    """Refuse a gait law sampled into more than :data:`MAX_SAMPLES` samples."""
+    from hipcal.motion import GAIT_LAWS
+
+    if source not in GAIT_LAWS:
+        return
+    rate = args.rate_hz if rate is None else rate
+    cycles, freq = getattr(args, "cycles", 1.0), getattr(args, "frequency_hz", 1.0)
+    if not (math.isfinite(cycles) and math.isfinite(freq) and freq > 0):
+        return      # the library names these
+    n = rate * abs(cycles) / freq
+    if n > MAX_SAMPLES:
+        raise InputError(f"{option} {rate:g} gives {n:.3g} samples over {cycles:g} cycle(s) at "
+                         f"{freq:g} Hz; at most {MAX_SAMPLES:,} samples are allowed")
+
+
+def check_io(args: argparse.Namespace, outputs: dict[str, object] | None = None,
+             inputs: dict[str, object] | None = None,
+             folders: dict[str, object] | None = None) -> OutputPlan:
+    """:func:`hipcal.outputs.check_outputs` before computing; ``--model``/``--machine``
+    (when the command has them) count as inputs."""
+    ins = dict(inputs or {})
+    for opt in ("model", "machine", "errors"):
+        v = getattr(args, opt, None)
+        if isinstance(v, str):
+            ins[f"--{opt}"] = v
+    return check_outputs(outputs or {}, ins, folders=folders or {})
+
+
+# ----------------------------------------------------------------------------------------
 # shared options
 
 
@@ -139,7 +241,8 @@ def add_gait_options(p: argparse.ArgumentParser, *, rate: bool = True, cycles_no
     """``--rate-hz`` (unless ``rate`` is False), ``--cycles``, ``--frequency-hz``: how a gait
     law is sampled (:func:`hipcal.motion.trajectory`)."""
     if rate:
-        p.add_argument("--rate-hz", type=float, default=100.0, metavar="HZ",
+        p.add_argument("--rate-hz", type=positive_type(1e-3, 1e6, " Hz"), default=100.0,
+                       metavar="HZ",
                        help="sample rate of a gait law in Hz (default %(default)g)")
     p.add_argument("--cycles", type=float, default=1.0, metavar="N",
                    help=f"number of gait cycles{cycles_note} (default %(default)g)")

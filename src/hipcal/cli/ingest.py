@@ -61,10 +61,9 @@ def _configure(p: argparse.ArgumentParser) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from hipcal.csvio import check_writable
+    from hipcal.cli.common import check_io
     from hipcal.ingest import ingest, parse_per_imu
 
-    check_writable(args.output)
     imus: dict[int, str] = {}
     for item in args.imu:
         parsed = parse_per_imu(item, "--imu")
@@ -74,6 +73,8 @@ def _run(args: argparse.Namespace) -> int:
             if j in imus:
                 raise InputError(f"platform {j} given twice", option="imu")
             imus[j] = str(f)
+    check_io(args, {"-o": args.output},
+             {"TRANSDUCERS": args.transducers, **{f"--imu {j}": f for j, f in imus.items()}})
     model = load_model(args)
     res = ingest(
         args.transducers, imus, model=model,

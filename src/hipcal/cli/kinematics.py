@@ -18,6 +18,8 @@ from hipcal.cli.common import (
     add_platform_option,
     at_rows,
     attitudes_from_table,
+    check_io,
+    check_samples,
     compensated_commands,
     limits_check,
     load_model,
@@ -27,7 +29,7 @@ from hipcal.cli.common import (
     refuse_columns,
     write_output,
 )
-from hipcal.csvio import check_writable, read_table
+from hipcal.csvio import read_table
 from hipcal.errors import InputError
 
 __all__ = ["IK", "FK", "TRAJECTORY"]
@@ -60,6 +62,7 @@ def _configure_ik(p: argparse.ArgumentParser) -> None:
 def _run_ik(args: argparse.Namespace) -> int:
     from hipcal.limits import check_poses
 
+    check_io(args, {"-o": args.output}, {"INPUT": args.input})
     model = load_model(args)
     platform = platform_arg(args.platform, model.machine)
     table = read_table(args.input)
@@ -107,6 +110,7 @@ def _configure_fk(p: argparse.ArgumentParser) -> None:
 def _run_fk(args: argparse.Namespace) -> int:
     from hipcal.kinematics import forward_kinematics
 
+    check_io(args, {"-o": args.output}, {"INPUT": args.input})
     model = load_model(args)
     table = read_table(args.input)
     table.require(MODULE_COLUMNS)
@@ -165,8 +169,11 @@ def _configure_trajectory(p: argparse.ArgumentParser) -> None:
 
 
 def _run_trajectory(args: argparse.Namespace) -> int:
-    from hipcal.motion import trajectory
+    from hipcal.motion import GAIT_LAWS, trajectory
 
+    check_io(args, {"-o": args.output, "--plot": args.plot},
+             {} if args.trajectory in GAIT_LAWS else {"--trajectory": args.trajectory})
+    check_samples(args, args.trajectory)
     model = load_model(args)
     platform = platform_arg(args.platform, model.machine)
     tr = trajectory(args.trajectory, rate_hz=args.rate_hz, cycles=args.cycles,
@@ -191,15 +198,16 @@ def _run_trajectory(args: argparse.Namespace) -> int:
     refuse_columns(header, list(tr.extra), tr.name)
     header += list(tr.extra)
     columns = [tr.t_s, *modules.T, *att_deg, *tr.extra.values()]
-    check_writable(args.output)
     if args.plot is not None:
         from hipcal.report.figures import plot_trajectory
 
-        check_writable(args.plot)
         title = f"{tr.name}, platform {platform}" + (
             ", compensated" if args.model is not None else "")
         plot_trajectory(args.plot, tr.t_s, tr.attitudes, modules, title=title)
     write_output(args.output, header, columns)
+    if args.output != "-":
+        plot = f" and {args.plot}" if args.plot is not None else ""
+        print(f"wrote {args.output}{plot}: {len(tr)} samples")
     return 0
 
 

@@ -6,6 +6,9 @@ import argparse
 import os
 import sys
 import traceback
+import warnings
+
+import numpy as np
 
 import hipcal
 from hipcal.cli.adjust import ADJUST
@@ -16,6 +19,7 @@ from hipcal.cli.ingest import INGEST
 from hipcal.cli.kinematics import FK, IK, TRAJECTORY
 from hipcal.cli.plan import PLAN
 from hipcal.errors import InputError, SolveError
+from hipcal.outputs import interrupted_message
 
 __all__ = ["main", "run", "COMMANDS"]
 
@@ -47,7 +51,12 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as exc:        # --help, --version, usage errors
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     try:
-        code = args._run(args)
+        # numpy's RuntimeWarnings (overflow, invalid value) never appear beside the one
+        # line of an error: bad values are refused by the input checks, and what remains
+        # is reported through results (NaN, status), not warnings.
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            code = args._run(args)
         sys.stdout.flush()      # a closed pipe shows up here, not at interpreter exit
         return code
     except InputError as exc:
@@ -61,9 +70,9 @@ def main(argv: list[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 1
-    except KeyboardInterrupt:
-        print("hipcal: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:    # SIGINT, or SIGTERM under hipcal.entry
+        print(interrupted_message(exc), file=sys.stderr)
+        return getattr(exc, "exit_code", 130)
     except Exception as exc:  # the CLI edge: one line, the traceback only when debugging
         if os.environ.get("HIPCAL_DEBUG"):
             traceback.print_exc()
@@ -74,5 +83,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run() -> None:
-    """Console-script entry point."""
-    sys.exit(main())
+    """Console-script entry point (kept for installs that name ``hipcal.cli:run``): the same
+    as :func:`hipcal.entry.run`, signals handled from here on."""
+    from hipcal.entry import run as entry_run
+
+    entry_run()

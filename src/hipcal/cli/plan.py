@@ -8,8 +8,8 @@ import time
 
 import numpy as np
 
-from hipcal.cli.common import Command
-from hipcal.csvio import check_writable, write_table
+from hipcal.cli.common import Command, check_io, noise_type, seed_type
+from hipcal.csvio import write_table
 from hipcal.errors import InputError
 from hipcal.identify import DEFAULT_NOISE_DEG
 from hipcal.machine import Machine, machine_or_default
@@ -53,9 +53,9 @@ def _configure_plan(p: argparse.ArgumentParser) -> None:
     p.add_argument("--criterion", type=str.lower, choices=CRITERIA, default="d",
                    help="d = D-optimal (default), a = A-optimal, e = E-optimal, o1 = Borm-Menq "
                         "observability index, o3 = s_min/s_max")
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--seed", type=seed_type, default=0,
                    help="seed of random:N pools and of tie-breaking (default 0)")
-    p.add_argument("--noise-deg", type=float, default=DEFAULT_NOISE_DEG,
+    p.add_argument("--noise-deg", type=noise_type, default=DEFAULT_NOISE_DEG, metavar="DEG",
                    help=f"attitude std of one measurement row, deg (default {DEFAULT_NOISE_DEG})")
     p.add_argument("--repeats", type=int, default=1,
                    help="rows measured and averaged per group (default 1)")
@@ -151,8 +151,9 @@ def _run_plan(args: argparse.Namespace) -> int:
     from hipcal.plan import PAPER_LAW, PAPER_PLAN, monte_carlo_accuracy, plan_poses
     from hipcal.predict import predict_accuracy
 
+    pool = args.pool if args.pool.lower().endswith(".csv") else None
+    check_io(args, {"-o": args.output}, {"--pool": pool})
     machine = machine_or_default(args.machine)
-    check_writable(args.output)
     if args.monte_carlo < 0:
         raise InputError(f"--monte-carlo must be >= 0, got {args.monte_carlo}")
     progress = _Progress()
