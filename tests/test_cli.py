@@ -344,8 +344,9 @@ def test_ik_beyond_the_stroke_exits_3_and_writes_nothing(tmp_path, capsys, exist
     stdout, err = capsys.readouterr()
     lines = err.splitlines()
     assert stdout == "" and len(lines) == 2
-    assert lines[0].startswith("hipcal: stroke exceeded at t = 0 s (sample 1), module 1: "
-                               "611.4 mm, allowed 620..800 mm")
+    # untimed rows: the place is the file's row, not "t = 0 s (sample 1)" (issue 10)
+    assert lines[0].startswith("hipcal: stroke exceeded at ")
+    assert "att.csv, row 1, module 1: 611.4 mm, allowed 620..800 mm" in lines[0]
     assert "att.csv: refusing to write" in lines[1] and "--force" in lines[1]
     assert out.read_text() == "keep me\n" if existing else not out.exists()
 

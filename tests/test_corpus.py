@@ -146,6 +146,66 @@ CASES: list[Case] = [
     Case("out-folder-missing", "fk {c}/fk_ok.csv -o nope/x.csv", 2,
          "nope: folder does not exist"),
     Case("out-dev-null", "fk {c}/fk_ok.csv -o /dev/null", 0),
+    # outputs checked together before computing (cli/ through outputs.check_outputs)
+    Case("out-equals-machine-input",
+         "simulate --random-errors --poses random:3 --machine m.toml -o m.toml", 2,
+         "is also the input", setup=(("m.toml", "machine_bom.toml"),)),
+    Case("out-dataset-equals-truth",
+         "simulate --random-errors --poses random:3 -o d.csv --truth d.csv", 2,
+         "are the same file"),
+    Case("out-csv-equals-plot", "trajectory -o same.png --plot same.png", 2,
+         "are the same file"),
+    Case("out-equals-input", "fk in.csv -o in.csv", 2, "is also the input",
+         setup=(("in.csv", "fk_ok.csv"),)),
+    Case("out-calibrate-folder-with-user-files",
+         "calibrate --out cal", 2, "holds files hipcal did not write (thesis.tex)",
+         setup=(("cal", None), ("cal/report.md", "fk_ok.csv"),
+                ("cal/thesis.tex", "fk_ok.csv"))),
+    Case("out-calibrate-input-inside-out", "calibrate cal/data.csv --out cal", 2,
+         "is inside the output folder",
+         setup=(("cal", None), ("cal/report.md", "fk_ok.csv"),
+                ("cal/data.csv", "swapped_platforms.csv"))),
+    # show writes the format the extension names (png, pdf, svg) or refuses
+    Case("out-show-pdf-name", "show -o m.pdf", 0),
+    Case("out-show-unknown-format", "show -o m.jpg", 2, "cannot write a .jpg figure"),
+    # options: ranges checked at parse time, naming the option
+    Case("opt-seed-negative-plan", "plan --groups 3 --seed -1 -o p.csv", 2, "--seed"),
+    Case("opt-seed-negative-simulate", "simulate --random-errors --seed -1 -o d.csv", 2,
+         "--seed"),
+    Case("opt-seed-negative-identifiability", "identifiability --poses random:12 --seed -1",
+         2, "--seed"),
+    Case("opt-noise-negative", "identifiability --poses random:12 --noise-deg -1", 2,
+         "--noise-deg"),
+    Case("opt-noise-inf", "identifiability --poses random:12 --noise-deg inf", 2,
+         "--noise-deg"),
+    Case("opt-noise-zero", "identifiability --poses random:12 --noise-deg 0", 2,
+         "--noise-deg"),
+    Case("opt-noise-denormal-calibrate", "calibrate --noise-deg 1e-300", 2, "--noise-deg"),
+    Case("opt-noise-denormal-plan", "plan --noise-deg 1e-300", 2, "--noise-deg"),
+    Case("opt-fps-tiny", "animate --fps 1e-300 -o a.gif", 2, "--fps"),
+    Case("opt-fps-huge", "animate --fps 1e4 -o a.gif", 2, "--fps"),
+    Case("opt-rate-huge-check", "check --rate-hz 1e7", 2,
+         "--rate-hz 1e+07 gives 1e+07 samples"),
+    Case("opt-rate-huge-trajectory", "trajectory --rate-hz 1e7 -o t.csv", 2,
+         "at most 1,000,000 samples"),
+    Case("opt-paper-iterations", "calibrate --paper-iterations 100000", 2,
+         "--paper-iterations"),
+    Case("opt-mistyped-suggests", "fk --outptu x.csv", 2, "did you mean --output?"),
+    # limits: exit 3, the exceeded limit named per row
+    Case("ik-beyond-stroke-exit-3",
+         "ik {c}/ik_ok.csv --machine {c}/machine_short_stroke.toml -o o.csv", 3,
+         "ik_ok.csv, row 1"),
+    # datasets: plausibility and row numbers
+    Case("csv-sigma-denormal", "calibrate {c}/sigma_denormal.csv --out cal", 2,
+         "column 'sigma_deg': sigma_deg must be at least 1e-06 deg"),
+    Case("csv-reference-rows-only", "calibrate {c}/reference_only.csv --out cal", 2,
+         "every row is a reference row"),
+    Case("csv-blank-line-rows-in-dataset",
+         "calibrate {c}/dataset_blank_lines.csv --out cal", 2,
+         "row 3, column 'reference'"),
+    # kinematics
+    Case("fk-outside-the-stroke", "fk {c}/beyond_stroke.csv -o out.csv", 2,
+         "row 1, column 'L1_mm': 900 mm is outside the stroke 450–800 mm"),
 ]
 
 
@@ -160,7 +220,8 @@ EXTRA_IDS = frozenset({
     "toml-socket-axes-inf",
     "toml-all-joints-at-one-point", "toml-prior-1e-300", "json-ok", "json-machine-list",
     "json-malformed", "json-min-condition-nan", "json-socket-axes-inf", "json-not-an-object",
-    "out-is-a-directory", "out-folder-missing"})
+    "out-is-a-directory", "out-folder-missing", "opt-noise-inf", "opt-noise-zero",
+    "opt-seed-negative-identifiability", "opt-noise-denormal-plan", "opt-fps-tiny"})
 EXTRA = [c for c in CASES if c.id in EXTRA_IDS]
 CASES = [c for c in CASES if c.id not in EXTRA_IDS]
 
@@ -175,90 +236,13 @@ class Pending:
 
 
 PENDING_CLI: list[Pending] = [
-    # cli: output checks before computing, by cli/ (check_outputs with the inputs)
-    Pending(Case("out-equals-machine-input",
-                 "simulate --random-errors --poses random:3 --machine m.toml -o m.toml", 2,
-                 "is also the input", setup=(("m.toml", "machine_bom.toml"),)),
-            "cli", "simulate does not pass its inputs to outputs.check_outputs: overwrites "
-                   "m.toml"),
-    Pending(Case("out-dataset-equals-truth",
-                 "simulate --random-errors --poses random:3 -o d.csv --truth d.csv", 2,
-                 "are the same file"),
-            "cli", "simulate keeps only the dataset; needs check_outputs({'-o':, '--truth':})"),
-    Pending(Case("out-csv-equals-plot", "trajectory -o same.png --plot same.png", 2,
-                 "are the same file"),
-            "cli", "trajectory writes the CSV under the PNG name"),
-    Pending(Case("out-equals-input", "fk in.csv -o in.csv", 2, "is also the input",
-                 setup=(("in.csv", "fk_ok.csv"),)),
-            "cli", "fk replaces its own input; needs check_outputs(outputs, inputs)"),
-    Pending(Case("out-calibrate-folder-with-user-files",
-                 "calibrate --out cal", 2, "holds files hipcal did not write (thesis.tex)",
-                 setup=(("cal", None), ("cal/report.md", "fk_ok.csv"),
-                        ("cal/thesis.tex", "fk_ok.csv"))),
-            "cli", "cli_calibrate.write_folder deletes every file of a folder holding "
-                   "report.md; switch to outputs.write_folder"),
-    Pending(Case("out-calibrate-input-inside-out", "calibrate cal/data.csv --out cal", 2,
-                 "is inside the output folder",
-                 setup=(("cal", None), ("cal/report.md", "fk_ok.csv"),
-                        ("cal/data.csv", "swapped_platforms.csv"))),
-            "cli", "the input dataset inside --out is deleted by the folder replacement; "
-                   "outputs.write_folder(inputs=...) refuses it (and before computing)"),
-    Pending(Case("out-show-pdf-name", "show -o m.pdf", 2, "pdf"),
-            "drawing", "show writes PNG bytes under a .pdf name (write the named format or "
-                       "refuse)"),
-    # cli: options without range checks
-    Pending(Case("opt-seed-negative-plan", "plan --groups 3 --seed -1 -o p.csv", 2, "--seed"),
-            "cli", "numpy SeedSequence(-1) raises ValueError: exit 1"),
-    Pending(Case("opt-seed-negative-simulate", "simulate --random-errors --seed -1 -o d.csv",
-                 2, "--seed"),
-            "cli", "numpy SeedSequence(-1) raises ValueError: exit 1"),
-    Pending(Case("opt-seed-negative-identifiability", "identifiability --poses random:12 --seed -1",
-                 2, "--seed"), "cli", "numpy SeedSequence(-1): exit 1"),
-    Pending(Case("opt-noise-negative", "identifiability --poses random:12 --noise-deg -1",
-                 2, "--noise-deg"),
-            "cli", "accepted (exit 0): noise must be positive and not denormal"),
-    Pending(Case("opt-noise-inf", "identifiability --poses random:12 --noise-deg inf",
-                 2, "--noise-deg"),
-            "cli", "accepted (exit 0)"),
-    Pending(Case("opt-noise-zero", "identifiability --poses random:12 --noise-deg 0",
-                 2, "--noise-deg"),
-            "cli", "division by zero: exit 1"),
-    Pending(Case("opt-fps-tiny", "animate --fps 1e-300 -o a.gif", 2, "--fps"),
-            "cli", "exit 1 inside matplotlib; fps needs a sane range"),
-    Pending(Case("opt-fps-huge", "animate --fps 1e4 -o a.gif", 2, "--fps"),
-            "cli", "no exit in 120 s: frames unbounded"),
-    Pending(Case("opt-rate-huge-check", "check --rate-hz 1e7", 2, "--rate-hz"),
-            "cli", "no exit in 120 s: samples unbounded (bound rate x cycles)"),
-    Pending(Case("opt-rate-huge-trajectory", "trajectory --rate-hz 1e7 -o t.csv", 2,
-                 "--rate-hz"), "cli", "5.9 GB then exit 1"),
-    Pending(Case("opt-paper-iterations", "calibrate --paper-iterations 100000", 2,
-                 "--paper-iterations"), "cli", "no exit in 120 s"),
-    Pending(Case("ik-beyond-stroke-exit-3",
-                 "ik {c}/ik_ok.csv --machine {c}/machine_short_stroke.toml -o o.csv", 3,
-                 "stroke"),
-            "cli", "ik beyond the stroke exits 2 and --force cannot override it (issue 9 fix)"),
-    # data: dataset-level plausibility
-    Pending(Case("csv-sigma-denormal", "calibrate {c}/sigma_denormal.csv --out cal", 2,
-                 "sigma_deg"),
-            "data", "sigma_deg = 1e-300 accepted, then exit 1 in the solver: sigma must be "
-                    "positive and not denormal"),
-    Pending(Case("csv-reference-rows-only", "calibrate {c}/reference_only.csv --out cal", 2,
-                 "reference rows"),
-            "data", "a dataset of reference rows only fails with scipy's 'Improper input "
-                    "parameters' (exit 1); say that no measured rows remain"),
-    Pending(Case("csv-blank-line-rows-in-dataset",
-                 "calibrate {c}/dataset_blank_lines.csv --out cal", 2, "row 3, column "
-                 "'reference'"),
-            "data", "data.py numbers rows by index (row=i + 1): use Table.row_number(i) so "
-                    "blank lines count as in csvio"),
     Pending(Case("csv-swapped-platform-columns", "calibrate {c}/swapped_platforms.csv", 2,
                  "p1"),
-            "data", "p1/p2 columns swapped between platforms are accepted silently"),
-    # kinematics
-    Pending(Case("fk-outside-the-stroke", "fk {c}/beyond_stroke.csv -o out.csv", 2,
-                 "outside the stroke"),
-            "kinematics", "says 'Newton iteration did not converge' instead of naming the "
-                          "stroke 450-800 mm"),
+            "data", "not detectable: the nominal machine gives both platforms the same "
+                    "attitude at the same module displacements (the platform-2 sliders sit "
+                    "at L - slider_spacing on an identical geometry), so which platform a "
+                    "column set belongs to shows only through the unknown errors; a swap "
+                    "is the same data as a relabelling of the two platforms' errors"),
 ]
 
 
@@ -275,7 +259,10 @@ def _prepare(case: Case, work: Path) -> None:
 
 
 def _listing(folder: Path) -> dict[str, tuple[int, int]]:
-    return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns)
+    # A folder's mtime is left out: the writability probe (a file created and removed
+    # before computing) changes it without writing anything.
+    return {str(p.relative_to(folder)): (p.stat().st_size,
+                                         0 if p.is_dir() else p.stat().st_mtime_ns)
             for p in sorted(folder.rglob("*"))}
 
 
@@ -316,6 +303,9 @@ def check_outcome(case: Case, out: Outcome) -> None:
     lines = [ln for ln in err.splitlines() if ln.strip()]
     if case.code == 0:
         assert lines == [] or all(ln.startswith("hipcal: note:") for ln in lines), err
+    elif case.code == 3:    # a limit exceeded: one line per limit, then what was not done
+        assert lines and all(ln.startswith("hipcal: ") for ln in lines), err
+        assert case.fragment in err, f"{case.id}: {case.fragment!r} not in {err!r}"
     else:
         assert len(lines) == 1, f"{case.id}: {len(lines)} lines on stderr:\n{err}"
         assert lines[0].startswith("hipcal: error: "), lines[0]

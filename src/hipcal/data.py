@@ -63,6 +63,9 @@ ANGLE_NAMES: tuple[str, str, str] = ("alpha", "beta", "gamma")
 #: Rows of one group must have module displacements within this range (mm).
 L_REPEAT_TOLERANCE_MM: float = 1.0
 
+#: Smallest ``sigma_deg`` accepted (deg): below it the weights overflow the solver.
+MIN_SIGMA_DEG = 1e-6
+
 _OPTIONAL_COLUMNS: tuple[str, ...] = ("repeat", "t_s", "run", "reference", "sigma_deg")
 _HALF_PI = 0.5 * math.pi
 _TWO_PI = 2.0 * math.pi
@@ -286,12 +289,20 @@ def read_dataset(path: str | os.PathLike[str], n_platforms: int | None = None) -
         velocities = np.column_stack([table.column(c, allow_empty=True)
                                       for c in VELOCITY_COLUMNS])
 
-    ds = dataset_from_arrays(
-        modules_mm=modules, attitudes=np.deg2rad(att_deg), group=group, repeat=repeat,
-        t_s=t_s, run=run, reference=reference,
-        sigma=None if sigma_deg is None else np.deg2rad(sigma_deg),
-        velocities_mm_s=velocities, source=name, sha256=hashlib.sha256(data).hexdigest(),
-        ignored_columns=ignored)
+    try:
+        ds = dataset_from_arrays(
+            modules_mm=modules, attitudes=np.deg2rad(att_deg), group=group, repeat=repeat,
+            t_s=t_s, run=run, reference=reference,
+            sigma=None if sigma_deg is None else np.deg2rad(sigma_deg),
+            velocities_mm_s=velocities, source=name, sha256=hashlib.sha256(data).hexdigest(),
+            ignored_columns=ignored)
+    except InputError as exc:
+        # Data row k of the arrays is the file's row table.row_number(k): blank lines count.
+        if exc.row is None or exc.file != name or exc.row > len(table):
+            raise
+        raise InputError(exc.detail, file=exc.file, row=table.row_number(exc.row - 1),
+                         column=exc.column, key=exc.key, option=exc.option, index=exc.index,
+                         count=exc.count, item=exc.item) from None
     log.info("%s: %d rows, %d groups, %d platform(s)", name, ds.n_rows, ds.n_groups,
              ds.n_platforms)
     return ds
@@ -483,8 +494,16 @@ def dataset_from_arrays(
         sig = _float_array(sigma, n, "sigma_deg", src, allow_nan=True)
         with np.errstate(invalid="ignore"):
             bad = sig <= 0
+            tiny = sig < np.deg2rad(MIN_SIGMA_DEG)
         _raise_first(bad, src, "sigma_deg",
                      lambda i: f"sigma_deg must be > 0, got {math.degrees(sig[i]):g}")
+        _raise_first(tiny, src, "sigma_deg",
+                     lambda i: f"sigma_deg must be at least {MIN_SIGMA_DEG:g} deg, got "
+                               f"{math.degrees(sig[i]):g}")
+    if ref.all():
+        raise InputError("every row is a reference row (reference = 1): no measured rows "
+                         "remain to calibrate from; reference rows only pin the absolute "
+                         "frame of measured ones", file=src, column="reference")
 
     # --- grouping, first-appearance order
     ids, first, inv = np.unique(grp, return_index=True, return_inverse=True)

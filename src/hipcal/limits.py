@@ -469,7 +469,7 @@ class CheckResult:
             if m.limited:
                 status = "EXCEEDED" if m.exceeded else "ok"
                 if m.exceeded:
-                    status += f" ({m.exceeded}x)"
+                    status += f" ({m.exceeded} samples)"
             else:
                 status = "reported"
             rows.append((m.name, m.unit, _fmt(m.minimum), _fmt(m.maximum), m.allowed(),

@@ -57,7 +57,7 @@ def _weights(text: str) -> tuple[float, float, float]:
 def _run(args: argparse.Namespace) -> int:
     from hipcal.adjust import adjust_sliders
     from hipcal.adjust_report import write_adjustment
-    from hipcal.cli.common import check_io
+    from hipcal.cli.common import check_io, check_samples
     from hipcal.model import read_model
     from hipcal.motion import GAIT_LAWS, trajectory
 
@@ -65,6 +65,7 @@ def _run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     inputs = {} if args.trajectory in GAIT_LAWS else {"--trajectory": args.trajectory}
     check_io(args, {}, inputs, folders={"--out": args.out})
+    check_samples(args, args.trajectory)
     model = read_model(args.model)
     tr = trajectory(args.trajectory, rate_hz=args.rate_hz, cycles=args.cycles,
                     frequency_hz=args.frequency_hz)

@@ -241,8 +241,7 @@ def add_gait_options(p: argparse.ArgumentParser, *, rate: bool = True, cycles_no
     """``--rate-hz`` (unless ``rate`` is False), ``--cycles``, ``--frequency-hz``: how a gait
     law is sampled (:func:`hipcal.motion.trajectory`)."""
     if rate:
-        p.add_argument("--rate-hz", type=positive_type(1e-3, 1e6, " Hz"), default=100.0,
-                       metavar="HZ",
+        p.add_argument("--rate-hz", type=float, default=100.0, metavar="HZ",
                        help="sample rate of a gait law in Hz (default %(default)g)")
     p.add_argument("--cycles", type=float, default=1.0, metavar="N",
                    help=f"number of gait cycles{cycles_note} (default %(default)g)")
@@ -358,9 +357,17 @@ def limits_check(model: Model, tr: Trajectory, args: argparse.Namespace,
                             reached=reached)
 
 
-def print_violations(check: CheckResult, prefix: str = "") -> None:
-    """One stderr line per exceeded limit: its first violation (time, sample, leg)."""
+def print_violations(check: CheckResult, prefix: str = "", file: str | None = None) -> None:
+    """One stderr line per exceeded limit: its first violation (time, sample, leg).
+
+    With ``file`` (untimed rows of an input file, ``ik``) the place is "FILE, row k"
+    rather than a time and sample."""
+    import re
+
     for v in check.first_violations():
         n = check.margin(v.limit).exceeded
         more = f" [{n} cases]" if n > 1 else ""
-        print(f"hipcal: {prefix}{v.message()}{more}", file=sys.stderr)
+        text = v.message()
+        if file is not None:
+            text = re.sub(r"at t = \S+ s \(sample (\d+)\)", rf"at {file}, row \1", text)
+        print(f"hipcal: {prefix}{text}{more}", file=sys.stderr)

@@ -124,10 +124,24 @@ def _run_fk(args: argparse.Namespace) -> int:
         try:
             fk.raise_on_failure()
         except InputError as exc:
+            _refuse_beyond_stroke(model.machine, modules, fk.status, table)
             raise at_rows(exc, table.path) from None
         columns += list(np.rad2deg(fk.attitudes).T)
     write_output(args.output, [*table.header, *added], columns)
     return 0
+
+
+def _refuse_beyond_stroke(machine, modules: np.ndarray, status: np.ndarray, table) -> None:
+    """A failed FK row whose displacement is outside the stroke: say so, not "did not
+    converge"."""
+    lo, hi = machine.limits.stroke_mm
+    for k in np.flatnonzero(status != 0):
+        out = np.flatnonzero((modules[k] < lo) | (modules[k] > hi))
+        if out.size:
+            c = MODULE_COLUMNS[int(out[0])]
+            raise InputError(f"{table.text(c)[k]} mm is outside the stroke {lo:g}–{hi:g} mm "
+                             "(limits.stroke_mm of the machine)", file=table.path,
+                             row=table.row_number(int(k)), column=c)
 
 
 _TRAJECTORY_DESCRIPTION = """\
