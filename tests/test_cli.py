@@ -177,7 +177,8 @@ def test_one_platform_machine_fk_writes_only_p1(tmp_path, capsys):
 def test_trajectory_default(tmp_path, capsys):
     out = tmp_path / "traj.csv"
     assert main(["trajectory", "-o", str(out)]) == 0
-    assert capsys.readouterr() == ("", "")
+    # it says what it wrote (issue 11 item 7), on stdout as the other commands do
+    assert capsys.readouterr() == (f"wrote {out}: 100 samples\n", "")
     table = read_table(out)
     assert table.header == ("t_s", *MOD, *ATT)
     assert len(table) == 100
@@ -208,6 +209,7 @@ def test_trajectory_from_file_with_model(tmp_path, random_model, capsys):
     out = tmp_path / "cmd.csv"
     assert main(["trajectory", "--trajectory", str(src), "--platform", "2",
                  "--model", str(random_model), "-o", str(out)]) == 0
+    assert capsys.readouterr().out == f"wrote {out}: 5 samples\n"
     table = read_table(out)
     assert table.header == ("t_s", *MOD, *ATT, "label")
     assert table.text("label") == [f"s{k}" for k in range(5)]
@@ -358,7 +360,8 @@ def test_ik_beyond_the_stroke_force_writes_with_a_warning(tmp_path, capsys):
     assert main([*argv, "--machine", _stroke_machine(tmp_path, 620.0, 800.0), "--force",
                  "-o", str(out)]) == 0
     stdout, err = capsys.readouterr()
-    assert stdout == "" and err.startswith("hipcal: warning: stroke exceeded at t = 0 s")
+    assert stdout == "" and err.startswith("hipcal: warning: stroke exceeded at ")
+    assert "att.csv, row 1, module 1" in err
     table = read_table(out)
     assert len(table) == 3
     np.testing.assert_allclose(_numbers(table, MOD)[0], 611.3925264934, atol=1e-9)
@@ -371,7 +374,7 @@ def test_alpha_80_exceeds_the_stroke_and_the_s_joints(tmp_path, capsys):
     assert main(argv) == 3
     out, err = capsys.readouterr()
     assert out == "" and "S-joint rotation exceeded" in err
-    assert "stroke exceeded at t = 2 s (sample 3), module 2: 821.2 mm, allowed 450..800 mm" in err
+    assert "att.csv, row 3, module 2: 821.2 mm, allowed 450..800 mm" in err
     assert main([*argv, "--force"]) == 0               # issue 9: --force covers the stroke
     assert "warning: stroke exceeded" in capsys.readouterr().err
     wide = tmp_path / "wide.toml"
@@ -380,7 +383,7 @@ def test_alpha_80_exceeds_the_stroke_and_the_s_joints(tmp_path, capsys):
     # nothing written, unless --force (issue 5: no command beyond a limit by accident).
     assert main([*argv, "--machine", str(wide)]) == 3
     out, err = capsys.readouterr()
-    assert out == "" and "S-joint rotation exceeded" in err and "sample 3" in err
+    assert out == "" and "S-joint rotation exceeded" in err and "att.csv, row 3" in err
     assert "stroke" not in err
     assert main([*argv, "--machine", str(wide), "--force"]) == 0
     table = read_table("out", text=capsys.readouterr().out)
@@ -499,5 +502,11 @@ def test_fk_failures_name_the_row_and_count_rows(tmp_path, capsys):
                       [[611.39] * 3, [611, 611, 2000], [611, 611, 2100]])
     assert main(["fk", str(path)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"hipcal: error: {path}, row 2: platform 1: ")
-    assert err.endswith(" (2 rows failed)\n")
+    # issue 10: a row beyond the stroke is named as such, not "did not converge"
+    assert err == (f"hipcal: error: {path}, row 2, column 'L3_mm': 2000 mm is outside the "
+                   "stroke 450–800 mm (limits.stroke_mm of the machine)\n")
+    path = _write_csv(tmp_path / "m2.csv", list(MOD),
+                      [[611.39] * 3, [450, 450, 800], [450, 800, 450]])
+    if main(["fk", str(path)]) == 2:      # within the stroke: the FK failure itself
+        err = capsys.readouterr().err
+        assert err.startswith(f"hipcal: error: {path}, row 2: platform 1: ")

@@ -126,6 +126,13 @@ def test_calibrate_replaces_an_earlier_hipcal_output(capsys, tmp_path, monkeypat
     old.mkdir()
     (old / "report.md").write_text("old report\n")
     (old / "stale.png").write_bytes(b"stale")
+    # issue 10: a file hipcal did not write (no manifest names it) makes it refuse, untouched
+    code, out, err = _run(capsys, ["calibrate", "--example", "paper", "--compare", "none"])
+    assert code == 2 and "holds files hipcal did not write (stale.png)" in err
+    assert (old / "report.md").read_text() == "old report\n"
+    # the files its manifest names are hipcal's: replaced, and the stale one removed
+    (old / ".hipcal-manifest.json").write_text(
+        json.dumps({"format": "hipcal-output", "files": ["report.md", "stale.png"]}))
     code, out, err = _run(capsys, ["calibrate", "--example", "paper", "--compare", "none"])
     assert code == 0, err
     assert (old / "report.md").read_text() != "old report\n"

@@ -197,7 +197,7 @@ def test_animate_mp4(tmp_path):
 def test_cli_show(tmp_path, capsys):
     path = tmp_path / "machine.png"
     assert main(["show", "-o", str(path)]) == 0
-    assert capsys.readouterr() == ("", "")
+    assert capsys.readouterr() == (f"wrote {path}\n", "")     # says what it wrote
     _assert_png(path, MACHINE_PX)
     model = tmp_path / "model.json"
     write_model(model, Model(default_machine(), _errors()))
@@ -205,6 +205,22 @@ def test_cli_show(tmp_path, capsys):
     assert main(["show", "--model", str(model), "--exaggerate", "10", "--attitude=-4,2,-15",
                  "-o", str(other)]) == 0
     _assert_png(other, MACHINE_PX)
+
+
+@pytest.mark.parametrize("fmt, magic", [("pdf", b"%PDF"), ("svg", b"<?xml")])
+def test_cli_show_writes_the_format_the_extension_names(tmp_path, capsys, fmt, magic):
+    """issue 10: `show -o m.pdf` wrote PNG bytes under a .pdf name."""
+    path = tmp_path / f"m.{fmt}"
+    assert main(["show", "-o", str(path)]) == 0
+    assert path.read_bytes().startswith(magic)
+
+
+def test_cli_show_refuses_an_unknown_format(tmp_path, capsys):
+    path = tmp_path / "m.jpg"
+    assert main(["show", "-o", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "cannot write a .jpg figure" in err and err.count("\n") == 1
+    assert not path.exists()
 
 
 @pytest.mark.parametrize("argv, text", [
@@ -225,7 +241,7 @@ def test_cli_animate_gif(tmp_path, capsys):
     path = tmp_path / "gait.gif"
     assert main(["animate", "--fps", "6", "--frequency-hz", "1.5", "-o", str(path)]) == 0
     out, err = capsys.readouterr()
-    assert out == ""
+    assert out == f"wrote {path}: 4 frames\n"
     assert "frame 4/4" in err                          # 1 cycle at 1.5 Hz, 6 frames/s
     with Image.open(path) as im:
         assert im.n_frames == 4 and im.size == FRAME_PX

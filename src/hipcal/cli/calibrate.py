@@ -34,20 +34,34 @@ def _progress(stage: str, done: int, total: int) -> None:
 # calibrate
 
 CALIBRATE_DESCRIPTION = """\
-Calibrate the machine from measured attitudes (SPEC §7): identifiability analysis,
+Calibrate the machine from measured attitudes (docs/calibration-guide.md): identifiability analysis,
 estimation, validation in-sample and held-out, and a report.
 
 With no DATASET, runs on the bundled example (--example gait: a simulated machine
 on the iso14242-paper gait, 10 groups, both platforms, 5 repeats; --example paper:
 the paper's Table IV measurements). Writes DIR/model.json (the calibrated model,
 errors in mm and deg), DIR/report.md, DIR/report.html and PNG figures. The folder
-is written whole or not at all; an existing hipcal output folder is replaced.
+is written whole or not at all; an existing folder is replaced only if it holds
+nothing but files hipcal wrote (docs/errors.md).
+
+DATASET.csv columns (header required, any order; docs/formats.md):
+  required  group                               configuration id (integer)
+            L1_mm,L2_mm,L3_mm                   module displacements, mm
+            p1_alpha_deg,p1_beta_deg,p1_gamma_deg   platform-1 attitude, deg
+  optional  p2_alpha_deg,p2_beta_deg,p2_gamma_deg   platform-2 attitude, deg
+            repeat                              repeat label within a group
+            t_s                                 time of the row, s
+            run                                 measurement session (own IMU heading)
+            reference                           1 = absolute attitude from a fixture
+            sigma_deg                           attitude std of the row, deg
+            v1_mm_s,v2_mm_s,v3_mm_s             module velocities, mm/s
+An empty attitude cell means "not measured". Exit codes: docs/errors.md.
 """
 
 
 def _configure_calibrate(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", nargs="?", metavar="DATASET.csv",
-                   help="measured dataset (SPEC §10.2: L1_mm..L3_mm, p1_alpha_deg.., deg)")
+                   help="measured dataset (columns below; docs/formats.md)")
     p.add_argument("--example", choices=tuple(EXAMPLES), default=None,
                    help="bundled example to run when no DATASET is given (default gait)")
     p.add_argument("--machine", metavar="M.toml",
@@ -68,12 +82,12 @@ def _configure_calibrate(p: argparse.ArgumentParser) -> None:
                         "(default paper; 'none' for none)")
     p.add_argument("--paper-iterations", type=count_type(1, 1000), default=7, metavar="N",
                    help="iterations of the paper method, 1 to 1000 (default 7, as the paper)")
-    p.add_argument("--paper-lambda", type=float, default=1.0,
+    p.add_argument("--paper-lambda", metavar="X", type=float, default=1.0,
                    help="damping of the paper method in prior-scaled units (default 1)")
     p.add_argument("--force", action="store_true",
                    help="write the folder even when the model does not fit the data at all "
                         "(residual RMS over 100 times the noise), for diagnosis")
-    p.add_argument("--max-nfev", type=int, default=200,
+    p.add_argument("--max-nfev", metavar="N", type=int, default=200,
                    help="most residual evaluations the least-squares solver may use "
                         "(default 200); a solve that needs more is an error")
     _add_sensor_option(p)
@@ -81,7 +95,7 @@ def _configure_calibrate(p: argparse.ArgumentParser) -> None:
 
 def _add_sensor_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sensor", choices=SENSOR_MODELS, default=None,
-                   help="attitude sensor model (SPEC §7.7): "
+                   help="attitude sensor model (docs/calibration-guide.md): "
                         + ", ".join(f"{n} ({m.summary})" for n, m in SENSOR_MODELS.items())
                         + ". Default: imu when the dataset has a run column or reference "
                         "rows, else ideal")
@@ -157,7 +171,7 @@ def _run_calibrate(args: argparse.Namespace) -> int:
 # simulate
 
 SIMULATE_DESCRIPTION = """\
-Simulate a measured dataset from a known machine (SPEC §8) and write it with its
+Simulate a measured dataset from a known machine (docs/calibration-guide.md) and write it with its
 truth model. The controller commands the nominal IK of the target attitudes; the
 true machine reaches the attitudes its FK gives; every repeat adds attitude noise
 (deg) and displacement noise (mm).
@@ -172,40 +186,40 @@ def _configure_simulate(p: argparse.ArgumentParser) -> None:
                    help="nominal machine file (mm, deg); default: the bundled machine")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--errors", metavar="MODEL.json",
-                     help="true error vector: a model file (SPEC §10.3, mm and deg)")
+                     help="true error vector: a model file (docs/formats.md, mm and deg)")
     src.add_argument("--random-errors", action="store_true",
                      help="draw the true errors from the priors (0.5 mm, 0.2 deg by default)")
     p.add_argument("--poses", default="gait:10",
                    help="pose set: gait:K, random:K or FILE.csv (default gait:10)")
     p.add_argument("--law", choices=GAIT_LAWS, default="iso14242-paper",
                    help="gait law for gait:K (default iso14242-paper)")
-    p.add_argument("--noise-deg", type=float, default=0.003,
+    p.add_argument("--noise-deg", metavar="DEG", type=float, default=0.003,
                    help="attitude noise std per angle and row, deg (default 0.003)")
-    p.add_argument("--noise-mm", type=float, default=0.001,
+    p.add_argument("--noise-mm", metavar="MM", type=float, default=0.001,
                    help="displacement noise std per module and row, mm (default 0.001)")
-    p.add_argument("--repeats", type=int, default=1, help="rows per group (default 1)")
-    p.add_argument("--seed", type=seed_type, default=0,
+    p.add_argument("--repeats", metavar="N", type=int, default=1, help="rows per group (default 1)")
+    p.add_argument("--seed", metavar="N", type=seed_type, default=0,
                    help="seed of the random errors, random poses and noise; three independent "
                         "streams are derived from it (numpy SeedSequence.spawn; default 0)")
     p.add_argument("--platforms", default=None,
                    help="platforms carrying a sensor, e.g. 1 or 1,2 (default all)")
-    g = p.add_argument_group("attitude sensors (SPEC §7.7)")
-    g.add_argument("--imu-mount-deg", type=float, default=0.0,
+    g = p.add_argument_group("attitude sensors (docs/calibration-guide.md)")
+    g.add_argument("--imu-mount-deg", metavar="DEG", type=float, default=0.0,
                    help="std of each IMU mount angle, drawn once per IMU, deg (default 0)")
-    g.add_argument("--runs", type=int, default=None,
+    g.add_argument("--runs", metavar="N", type=int, default=None,
                    help="split the groups into N runs, each with a random IMU heading "
                         "(writes a run column)")
-    g.add_argument("--drift-deg-per-s", type=float, default=0.0,
+    g.add_argument("--drift-deg-per-s", metavar="DEG_S", type=float, default=0.0,
                    help="std of the heading drift per run and IMU, deg/s (writes t_s)")
-    g.add_argument("--base-tilt-deg", type=float, default=0.0,
+    g.add_argument("--base-tilt-deg", metavar="DEG", type=float, default=0.0,
                    help="std of the two base tilt angles, deg")
     g.add_argument("--reference", choices=("home",), default=None,
                    help="add one reference row per platform at the home pose (absolute "
                         "attitude, e.g. from a fixture)")
-    g.add_argument("--reference-sigma-deg", type=float, default=0.01,
+    g.add_argument("--reference-sigma-deg", metavar="DEG", type=float, default=0.01,
                    help="attitude std of the reference rows, deg (default 0.01)")
     p.add_argument("-o", "--output", metavar="DATA.csv", required=True,
-                   help="dataset to write (SPEC §10.2)")
+                   help="dataset to write (docs/formats.md)")
     p.add_argument("--truth", metavar="TRUTH.json",
                    help="truth model to write (default: DATA-truth.json beside the dataset)")
 
@@ -275,7 +289,7 @@ def _dataset_bytes(rows: dict) -> bytes:
 # identifiability
 
 IDENTIFIABILITY_DESCRIPTION = """\
-What a dataset or a planned pose set can determine (SPEC §7.3): rank of the
+What a dataset or a planned pose set can determine (docs/calibration-guide.md): rank of the
 prior-scaled attitude Jacobian at the nominal machine, condition number, singular
 value spectrum, base parameter set (QR with column pivoting) and a class for every
 parameter (identifiable / combined with / not observable).
@@ -284,14 +298,15 @@ parameter (identifiable / combined with / not observable).
 
 def _configure_identifiability(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", nargs="?", metavar="DATASET.csv",
-                   help="measured dataset (SPEC §10.2); or use --poses")
+                   help="measured dataset (docs/formats.md); or use --poses")
     p.add_argument("--poses", help="planned pose set instead: gait:K, random:K or FILE.csv")
     p.add_argument("--law", choices=GAIT_LAWS, default="iso14242-paper",
                    help="gait law for gait:K (default iso14242-paper)")
-    p.add_argument("--seed", type=seed_type, default=0, help="seed for random:K (default 0)")
+    p.add_argument("--seed", metavar="N", type=seed_type, default=0,
+                   help="seed for random:K (default 0)")
     p.add_argument("--machine", metavar="M.toml",
                    help="nominal machine file (mm, deg); default: the bundled machine")
-    p.add_argument("--rtol", type=float, default=1e-7,
+    p.add_argument("--rtol", metavar="X", type=float, default=1e-7,
                    help="rank threshold relative to the largest singular value (default 1e-7)")
     p.add_argument("--noise-deg", type=noise_type, default=DEFAULT_NOISE_DEG, metavar="DEG",
                    help="attitude std of one row, deg (scales the Jacobian; default 0.003)")

@@ -113,7 +113,7 @@ _SHOW_DESCRIPTION = """\
 Draw the whole machine at one pose (PNG): a 3-D view and a top view (XY) of the
 base, the three linear modules with both sliders, the six legs (U joint on the
 slider to S joint on the platform), both platforms with their x, y, z frames,
-modules 1-3 and legs 11-23 labelled (SPEC §2-§4). Lengths in mm.
+modules 1-3 and legs 11-23 labelled (docs/formats.md, machine TOML). Lengths in mm.
 
 With --model the drawing uses the identified geometry; --exaggerate K scales the
 error vector by K first, so that errors of a few tenths of a mm become visible.

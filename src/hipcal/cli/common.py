@@ -214,10 +214,10 @@ def add_model_options(p: argparse.ArgumentParser) -> None:
     """``--model`` and ``--machine``: which machine the command works on."""
     g = p.add_argument_group("machine")
     g.add_argument("--model", metavar="MODEL.json",
-                   help="calibrated model (SPEC §10.3: machine and errors in mm, deg); "
+                   help="calibrated model (docs/formats.md: machine and errors in mm, deg); "
                         "default: the nominal machine")
     g.add_argument("--machine", metavar="M.toml",
-                   help="machine file (SPEC §10.1: lengths in mm, angles in deg) for the "
+                   help="machine file (docs/formats.md: lengths in mm, angles in deg) for the "
                         "nominal machine; default: the bundled machine. Not with --model, "
                         "whose file names its machine")
 
@@ -233,7 +233,7 @@ def add_platform_option(p: argparse.ArgumentParser, what: str) -> None:
     """``--platform 1|2|both``: the platform whose attitudes ``what``."""
     p.add_argument("--platform", choices=("1", "2", "both"), default="1",
                    help=f"platform whose attitudes {what} (default 1); 'both' = least "
-                        "squares over both platforms (SPEC §7.6)")
+                        "squares over both platforms (docs/calibration-guide.md)")
 
 
 def add_gait_options(p: argparse.ArgumentParser, *, rate: bool = True, cycles_note: str = "",
@@ -333,7 +333,7 @@ def _report_other_platform(cmd: Commands) -> None:
             continue
         print(f"hipcal: note: with these commands platform {j + 1} is predicted to miss the "
               f"same attitudes by up to {worst[0]:.4f} / {worst[1]:.4f} / {worst[2]:.4f} deg "
-              "(alpha / beta / gamma; SPEC §7.6)", file=sys.stderr)
+              "(alpha / beta / gamma; docs/calibration-guide.md)", file=sys.stderr)
 
 
 def trajectory_period(tr: Trajectory, args: argparse.Namespace) -> float | None:

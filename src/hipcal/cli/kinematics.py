@@ -42,7 +42,7 @@ Input CSV (header required, columns in any order, extra columns carried through)
   --platform both:    p1_alpha_deg,...,p2_gamma_deg     both platforms' targets in deg
 Output: the input columns, then L1_mm,L2_mm,L3_mm, the module displacements in mm
 (platform-1 slider positions; the platform-2 sliders sit at L - slider_spacing).
-With --model the output is the compensated command (SPEC §7.6).
+With --model the output is the compensated command (docs/calibration-guide.md).
 """
 
 
@@ -79,10 +79,10 @@ def _run_ik(args: argparse.Namespace) -> int:
     check = check_poses(model.machine, model.errors, att[0], modules=modules,
                         reached=cmd.reached)
     if not check.ok:
-        print_violations(check, "warning: " if args.force else "")
+        print_violations(check, "warning: " if args.force else "", file=table.path)
         if not args.force:
             print(f"hipcal: {table.path}: refusing to write commands that exceed the machine's "
-                  "limits (sample k = data row k; --force writes them anyway)", file=sys.stderr)
+                  "limits (--force writes them anyway)", file=sys.stderr)
             return EXIT_LIMIT
     header = [*table.header, *MODULE_COLUMNS]
     columns = [table.text(h) for h in table.header] + list(modules.T)
@@ -145,7 +145,7 @@ def _refuse_beyond_stroke(machine, modules: np.ndarray, status: np.ndarray, tabl
 
 
 _TRAJECTORY_DESCRIPTION = """\
-Module displacement curves of a trajectory (SPEC §6, the paper's Fig. 4).
+Module displacement curves of a trajectory (the paper's Fig. 4).
 
 --trajectory is a gait law (iso14242-paper: Eq. 22; paper-table-iv: the law of the
 paper's Table IV) sampled at --rate-hz for --cycles cycles at --frequency-hz, or a

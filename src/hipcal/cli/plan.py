@@ -53,17 +53,18 @@ def _configure_plan(p: argparse.ArgumentParser) -> None:
     p.add_argument("--criterion", type=str.lower, choices=CRITERIA, default="d",
                    help="d = D-optimal (default), a = A-optimal, e = E-optimal, o1 = Borm-Menq "
                         "observability index, o3 = s_min/s_max")
-    p.add_argument("--seed", type=seed_type, default=0,
+    p.add_argument("--seed", metavar="N", type=seed_type, default=0,
                    help="seed of random:N pools and of tie-breaking (default 0)")
     p.add_argument("--noise-deg", type=noise_type, default=DEFAULT_NOISE_DEG, metavar="DEG",
                    help=f"attitude std of one measurement row, deg (default {DEFAULT_NOISE_DEG})")
-    p.add_argument("--repeats", type=int, default=1,
+    p.add_argument("--repeats", metavar="N", type=int, default=1,
                    help="rows measured and averaged per group (default 1)")
     p.add_argument("--law", choices=GAIT_LAWS, default="iso14242-paper",
                    help="gait law of gait:N pools (default iso14242-paper)")
     p.add_argument("--sensor", choices=PLAN_SENSORS, default="ideal",
-                   help="attitude sensor model of the calibration (SPEC §7.7; default ideal, "
-                        "the paper's assumption): imu adds an IMU mount and heading per platform")
+                   help="attitude sensor model of the calibration (docs/calibration-guide.md; "
+                        "default ideal, the paper's assumption): imu adds an IMU mount and "
+                        "heading per platform")
     p.add_argument("--reference", choices=("home",), default=None,
                    help="add one reference row per platform at home (a fixture, std 0.01 deg)")
     p.add_argument("--monte-carlo", type=int, default=0, metavar="N",
@@ -142,7 +143,7 @@ def _report(plan, pred, pred_paper, mc, mc_paper, machine: Machine) -> list[str]
                  "gait samples feels: its prediction along the gait is optimistic")
     if pred.sensor == "ideal":
         lines.append("note: ideal attitude sensors assumed (IMU mount errors zero); plan with "
-                     "--sensor imu --reference home to include them (SPEC §7.7)")
+                     "--sensor imu --reference home to include them (docs/calibration-guide.md)")
     return lines
 
 
