@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -510,3 +511,137 @@ def test_fk_failures_name_the_row_and_count_rows(tmp_path, capsys):
     if main(["fk", str(path)]) == 2:      # within the stroke: the FK failure itself
         err = capsys.readouterr().err
         assert err.startswith(f"hipcal: error: {path}, row 2: platform 1: ")
+
+
+# ----------------------------------------------------------------------------------------
+# issue 10: named cases (the CLI and library edges)
+
+
+def test_failed_ik_pose_is_nan_on_every_leg():
+    """A failed pose held numbers on its converged legs ([770.07, nan, 611.39])."""
+    from hipcal.kinematics import inverse_kinematics
+    from hipcal.machine import default_machine as dm
+
+    ik = inverse_kinematics(dm(), None, np.deg2rad([[0, 0, 0], [0, 0, 90]]))
+    assert ik.status[1] != 0 and np.isnan(ik.modules[1]).all() and np.isnan(ik.sliders[1]).all()
+    assert np.isfinite(ik.modules[0]).all()
+
+
+@pytest.mark.parametrize("noise", [0.0, -1.0, math.inf, math.nan, 1e-300])
+def test_library_refuses_a_bad_noise(noise):
+    from hipcal.bundled import example_path
+    from hipcal.data import read_dataset
+    from hipcal.estimators import estimate
+    from hipcal.identify import identifiability
+    from hipcal.machine import default_machine as dm
+
+    ds = read_dataset(example_path("paper"), 2)
+    with pytest.raises(InputError) as exc:
+        identifiability(dm(), ds, noise=math.radians(noise) if math.isfinite(noise) else noise)
+    assert exc.value.option == "noise_deg"
+    with pytest.raises(InputError) as exc:
+        estimate(dm(), ds, noise_deg=noise)
+    assert exc.value.option == "noise_deg"
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["plan", "--seed", "-1"], "argument --seed: must be an integer from 0"),
+    (["simulate", "--random-errors", "--seed", "-1", "-o", "d.csv"], "argument --seed"),
+    (["identifiability", "--poses", "random:12", "--noise-deg", "1e-300"],
+     "argument --noise-deg: must be a number from 1e-06 to 10 deg"),
+    (["calibrate", "--noise-deg", "0"], "argument --noise-deg"),
+    (["calibrate", "--paper-iterations", "100000"],
+     "argument --paper-iterations: must be an integer from 1 to 1000"),
+    (["animate", "--fps", "1e-300"], "argument --fps"),
+    (["animate", "--fps", "1e4"], "argument --fps"),
+    (["check", "--rate-hz", "1e7"], "at most 1,000,000 samples"),
+    (["trajectory", "--rate-hz", "1e7"], "--rate-hz 1e+07 gives 1e+07 samples"),
+    (["fk", "--outptu", "x.csv"], "did you mean --output? (see 'hipcal fk --help')"),
+    (["calibrate", "--nosie-deg", "1"], "did you mean --noise-deg? (see 'hipcal calibrate"),
+])
+def test_option_ranges_are_refused_naming_the_option(tmp_path, monkeypatch, capsys, argv, text):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("hipcal: error: ") and text in err, err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_outputs_are_checked_before_computing(tmp_path, capsys):
+    src = _write_csv(tmp_path / "in.csv", list(MOD), [[611.39] * 3])
+    before = src.read_bytes()
+    assert main(["fk", str(src), "-o", str(src)]) == 2
+    assert "is also the input" in capsys.readouterr().err and src.read_bytes() == before
+    png = tmp_path / "same.png"
+    assert main(["trajectory", "-o", str(png), "--plot", str(png)]) == 2
+    assert "are the same file" in capsys.readouterr().err and not png.exists()
+
+
+def test_calibrate_takes_dash_o(tmp_path, capsys):
+    """-o/--output like every other command (issue 11 item 7); --out stays an alias."""
+    from hipcal.cli.main import _parser
+
+    for flag_ in ("-o", "--output", "--out"):
+        args = _parser().parse_args(["calibrate", flag_, str(tmp_path / "x")])
+        assert args.out == str(tmp_path / "x")
+
+
+def test_calibrate_help_lists_the_dataset_columns(capsys):
+    assert main(["calibrate", "--help"]) == 0
+    out = capsys.readouterr().out
+    for col in ("group", "L1_mm", "p1_alpha_deg", "p2_gamma_deg", "repeat", "t_s", "run",
+                "reference", "sigma_deg", "v1_mm_s", "docs/formats.md"):
+        assert col in out, col
+
+
+def test_help_texts_point_to_docs_not_the_spec(capsys):
+    for name in COMMANDS:
+        assert main([name, "--help"]) == 0
+        assert "SPEC §" not in capsys.readouterr().out, name
+
+
+def test_internal_error_is_one_line_and_debug_shows_the_traceback(monkeypatch, capsys):
+    def boom(args):
+        raise ZeroDivisionError("x")
+
+    cm = sys.modules["hipcal.cli.main"]
+
+    parser = cm._parser
+
+    def patched():
+        p = parser()
+        sub = next(a for a in p._actions if a.__class__.__name__ == "_SubParsersAction")
+        sub.choices["fk"].set_defaults(_run=boom)
+        return p
+
+    monkeypatch.setattr(cm, "_parser", patched)
+    monkeypatch.delenv("HIPCAL_DEBUG", raising=False)
+    assert main(["fk"]) == 1
+    err = capsys.readouterr().err
+    assert err == "hipcal: ZeroDivisionError: x (internal error; please report)\n"
+    monkeypatch.setenv("HIPCAL_DEBUG", "1")
+    assert main(["fk"]) == 1
+    assert "Traceback" in capsys.readouterr().err
+
+
+def test_runtime_warnings_never_printed_beside_the_error(monkeypatch, capsys):
+    import warnings
+
+    cm = sys.modules["hipcal.cli.main"]
+
+    parser = cm._parser
+
+    def noisy(args):
+        np.log(np.zeros(1))               # RuntimeWarning: divide by zero
+        warnings.warn("overflow", RuntimeWarning, stacklevel=1)
+        raise InputError("bad", file="f.csv")
+
+    def patched():
+        p = parser()
+        sub = next(a for a in p._actions if a.__class__.__name__ == "_SubParsersAction")
+        sub.choices["fk"].set_defaults(_run=noisy)
+        return p
+
+    monkeypatch.setattr(cm, "_parser", patched)
+    assert main(["fk"]) == 2
+    assert capsys.readouterr().err == "hipcal: error: f.csv: bad\n"

@@ -9,7 +9,11 @@ may be fine.
 
 from __future__ import annotations
 
-__all__ = ["HipcalError", "InputError", "SolveError"]
+__all__ = ["HipcalError", "InputError", "SolveError", "MIN_NOISE_DEG", "check_noise_deg"]
+
+#: Smallest attitude noise std (deg) a calibration or an identifiability analysis
+#: accepts: smaller (or denormal) values overflow the weights 1/sigma.
+MIN_NOISE_DEG = 1e-6
 
 
 class HipcalError(Exception):
@@ -99,3 +103,17 @@ class InputError(HipcalError, ValueError):
 class SolveError(HipcalError, RuntimeError):
     """A numerical solve that did not converge where a result cannot carry it
     (e.g. compensated commands for both platforms, a Monte-Carlo accuracy study)."""
+
+
+def check_noise_deg(noise_deg: float, option: str = "noise_deg") -> float:
+    """``noise_deg`` (deg) if it is a finite number >= :data:`MIN_NOISE_DEG`, else
+    :class:`InputError` naming ``option``."""
+    import math
+
+    if not (isinstance(noise_deg, (int, float)) and math.isfinite(noise_deg)
+            and noise_deg > 0):
+        raise InputError(f"must be > 0, got {noise_deg}", option=option)
+    if noise_deg < MIN_NOISE_DEG:
+        raise InputError(f"must be at least {MIN_NOISE_DEG:g} deg, got {noise_deg:g}",
+                         option=option)
+    return float(noise_deg)

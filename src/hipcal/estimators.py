@@ -28,7 +28,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from hipcal.data import Dataset
-from hipcal.errors import InputError
+from hipcal.errors import InputError, check_noise_deg
 from hipcal.identify import (
     DEFAULT_NOISE_DEG,
     Identifiability,
@@ -570,8 +570,7 @@ def estimate(machine: Machine, dataset: Dataset, method: str | Method = "map", *
         starting model cannot reach.
     """
     m = estimator(method)
-    if not (math.isfinite(noise_deg) and noise_deg > 0):
-        raise InputError(f"must be > 0, got {noise_deg}", option="noise_deg")
+    check_noise_deg(noise_deg)
     known = {k for x in ESTIMATORS.values() for k in x.options} | set(m.options)
     unknown = sorted(set(options) - known)
     if unknown:

@@ -23,7 +23,7 @@ import scipy.linalg
 from scipy.spatial.transform import Rotation
 
 from hipcal.data import Dataset
-from hipcal.errors import InputError
+from hipcal.errors import InputError, check_noise_deg
 from hipcal.kinematics import STATUS_MESSAGES, forward_kinematics, ik_jacobians
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters, prior_std
@@ -293,6 +293,8 @@ def identifiability(machine: Machine, dataset: Dataset, errors: ErrorParameters 
     complement of their columns first, and what they make indistinguishable is
     stated in ``sensor_notes``.
     """
+    if np.ndim(noise) == 0:     # refused: non-positive, non-finite or denormal noise
+        check_noise_deg(math.degrees(float(noise)))
     errors = errors or ErrorParameters.zeros(machine.n_platforms)
     layout = sensor_layout(sensor, dataset)
     res = attitude_residuals(machine, errors, dataset, noise=noise, sensor=layout)

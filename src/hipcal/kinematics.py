@@ -526,8 +526,10 @@ def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitud
     else:
         q, leg_status = _ik_numpy(K3, att, max_iter)
     q = np.where((leg_status == OK)[..., None], q, np.nan)
-    sliders = q[..., 0]
     status = leg_status.max(axis=1)
+    # A failed pose's displacements are NaN on every leg, its converged legs too (the
+    # joint values q stay per leg, for the limit checks of the legs that converged).
+    sliders = np.where((status == OK)[:, None], q[..., 0], np.nan)
     return IKResult(sliders + machine.slider_offset(platform), sliders, q, leg_status, status,
                     platform)
 
