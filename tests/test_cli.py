@@ -600,21 +600,25 @@ def test_help_texts_point_to_docs_not_the_spec(capsys):
         assert "SPEC §" not in capsys.readouterr().out, name
 
 
-def test_internal_error_is_one_line_and_debug_shows_the_traceback(monkeypatch, capsys):
-    def boom(args):
-        raise ZeroDivisionError("x")
-
+def _fk_runs(monkeypatch, run) -> None:
+    """Make ``hipcal fk`` call ``run(args)`` instead of its action."""
     cm = sys.modules["hipcal.cli.main"]
-
     parser = cm._parser
 
     def patched():
         p = parser()
         sub = next(a for a in p._actions if a.__class__.__name__ == "_SubParsersAction")
-        sub.choices["fk"].set_defaults(_run=boom)
+        sub.choices["fk"].set_defaults(_run=run)
         return p
 
     monkeypatch.setattr(cm, "_parser", patched)
+
+
+def test_internal_error_is_one_line_and_debug_shows_the_traceback(monkeypatch, capsys):
+    def boom(args):
+        raise ZeroDivisionError("x")
+
+    _fk_runs(monkeypatch, boom)
     monkeypatch.delenv("HIPCAL_DEBUG", raising=False)
     assert main(["fk"]) == 1
     err = capsys.readouterr().err
@@ -627,21 +631,11 @@ def test_internal_error_is_one_line_and_debug_shows_the_traceback(monkeypatch, c
 def test_runtime_warnings_never_printed_beside_the_error(monkeypatch, capsys):
     import warnings
 
-    cm = sys.modules["hipcal.cli.main"]
-
-    parser = cm._parser
-
     def noisy(args):
         np.log(np.zeros(1))               # RuntimeWarning: divide by zero
         warnings.warn("overflow", RuntimeWarning, stacklevel=1)
         raise InputError("bad", file="f.csv")
 
-    def patched():
-        p = parser()
-        sub = next(a for a in p._actions if a.__class__.__name__ == "_SubParsersAction")
-        sub.choices["fk"].set_defaults(_run=noisy)
-        return p
-
-    monkeypatch.setattr(cm, "_parser", patched)
+    _fk_runs(monkeypatch, noisy)
     assert main(["fk"]) == 2
     assert capsys.readouterr().err == "hipcal: error: f.csv: bad\n"

@@ -345,3 +345,63 @@ def test_simulate_and_identifiability_bad_input(capsys, tmp_path, monkeypatch):
     (tmp_path / "empty.csv").write_text("")
     code, out, err = _run(capsys, ["identifiability", "empty.csv"])
     assert code == 2 and "empty.csv" in err
+
+
+def test_pose_file_errors_name_the_file_and_row(capsys, tmp_path, monkeypatch):
+    """issue 10: `simulate --poses in.csv` said "target pose 2: leg 11: ..." (no file)."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "in.csv").write_text("t_s,alpha_deg,beta_deg,gamma_deg\n0,0,0,0\n1,0,0,90\n")
+    for argv in (["simulate", "--random-errors", "--poses", "in.csv", "-o", "d.csv"],
+                 ["identifiability", "--poses", "in.csv"]):
+        code, out, err = _run(capsys, argv)
+        assert code == 2 and err.startswith("hipcal: error: in.csv, row 2: leg 11: "), err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.csv"]
+
+
+def test_simulate_refuses_an_output_equal_to_an_input(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    from hipcal.machine import write_machine
+
+    write_machine(tmp_path / "m.toml", default_machine())
+    before = (tmp_path / "m.toml").read_bytes()
+    code, out, err = _run(capsys, ["simulate", "--random-errors", "--machine", "m.toml",
+                                   "-o", "m.toml"])
+    assert code == 2 and "is also the input" in err
+    assert (tmp_path / "m.toml").read_bytes() == before
+    code, out, err = _run(capsys, ["simulate", "--random-errors", "-o", "d.csv",
+                                   "--truth", "d.csv"])
+    assert code == 2 and "are the same file" in err and not (tmp_path / "d.csv").exists()
+
+
+def test_calibrate_refuses_a_folder_with_user_files_and_an_input_inside(capsys, tmp_path,
+                                                                        monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    cal = tmp_path / "cal"
+    cal.mkdir()
+    (cal / "report.md").write_text("mine\n")
+    (cal / "thesis.tex").write_text("mine\n")
+    code, out, err = _run(capsys, ["calibrate", "-o", "cal"])
+    assert code == 2 and "holds files hipcal did not write (thesis.tex)" in err
+    (cal / "thesis.tex").unlink()
+    (cal / "data.csv").write_bytes(example_path("paper").read_bytes())
+    code, out, err = _run(capsys, ["calibrate", "cal/data.csv", "-o", "cal"])
+    assert code == 2 and "inside the output folder" in err
+    assert sorted(p.name for p in cal.iterdir()) == ["data.csv", "report.md"]
+
+
+def test_dataset_checks_sigma_reference_only_and_row_numbers(capsys, tmp_path):
+    head = "group,L1_mm,L2_mm,L3_mm,p1_alpha_deg,p1_beta_deg,p1_gamma_deg"
+    cases = {
+        "sigma.csv": (head + ",sigma_deg\n1,600,600,600,0,0,0,1e-300\n",
+                      "row 1, column 'sigma_deg': sigma_deg must be at least 1e-06 deg"),
+        "ref.csv": (head + ",reference\n1,600,600,600,0,0,0,1\n2,620,600,600,0,0,1,1\n",
+                    "every row is a reference row"),
+        "blank.csv": (head + ",reference\n\n1,600,600,600,0,0,0,0\n2,620,600,600,0,0,1,2\n",
+                      "row 3, column 'reference'"),
+    }
+    for name, (text, fragment) in cases.items():
+        (tmp_path / name).write_text(text)
+        code, out, err = _run(capsys, ["calibrate", str(tmp_path / name), "-o",
+                                       str(tmp_path / "cal")])
+        assert code == 2 and fragment in err, (name, err)
+    assert not (tmp_path / "cal").exists()

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
 from hipcal.bundled import EXAMPLES, PAPER_NOTE, example_path
-from hipcal.cli.common import Command, check_io, count_type, noise_type, seed_type
+from hipcal.cli.common import Command, at_rows, check_io, count_type, noise_type, seed_type
 from hipcal.data import Dataset, read_dataset, write_dataset
 from hipcal.errors import InputError, SolveError
 from hipcal.estimators import METHODS
@@ -256,13 +258,16 @@ def _run_simulate(args: argparse.Namespace) -> int:
     else:
         machine = machine_or_default(args.machine)
         errors = random_errors(machine, error_seed)
-    targets = poses_from_spec(args.poses, law=args.law, seed=pose_seed)
-    sim = simulate(machine, errors, targets, noise_deg=args.noise_deg, noise_mm=args.noise_mm,
-                   repeats=args.repeats, seed=noise_seed,
-                   platforms=_platform_list(args.platforms, machine),
-                   imu_mount_deg=args.imu_mount_deg, runs=args.runs,
-                   drift_deg_per_s=args.drift_deg_per_s, base_tilt_deg=args.base_tilt_deg,
-                   reference=args.reference, reference_sigma_deg=args.reference_sigma_deg)
+    with _poses_file(args.poses):
+        targets = poses_from_spec(args.poses, law=args.law, seed=pose_seed)
+        sim = simulate(machine, errors, targets, noise_deg=args.noise_deg,
+                       noise_mm=args.noise_mm,
+                       repeats=args.repeats, seed=noise_seed,
+                       platforms=_platform_list(args.platforms, machine),
+                       imu_mount_deg=args.imu_mount_deg, runs=args.runs,
+                       drift_deg_per_s=args.drift_deg_per_s,
+                       base_tilt_deg=args.base_tilt_deg, reference=args.reference,
+                       reference_sigma_deg=args.reference_sigma_deg)
     settings = dict(sim.settings, seed=args.seed, poses=args.poses, law=args.law,
                     errors=args.errors or "random from the priors")
     # Both files or neither: both are complete under temporary names before either rename.
@@ -273,6 +278,17 @@ def _run_simulate(args: argparse.Namespace) -> int:
     print(f"wrote {out}: {ds.n_groups} groups x {args.repeats} repeats, "
           f"{machine.n_platforms} platform(s); truth in {truth_path}")
     return 0
+
+
+@contextlib.contextmanager
+def _poses_file(spec: str | None) -> Iterator[None]:
+    """Errors about pose k of a ``--poses FILE.csv`` named as row k of that file."""
+    try:
+        yield
+    except InputError as exc:
+        if spec is None or not spec.lower().endswith(".csv") or exc.index is None:
+            raise
+        raise at_rows(exc, spec) from None
 
 
 def _dataset_bytes(rows: dict) -> bytes:
@@ -351,8 +367,9 @@ def _run_identifiability(args: argparse.Namespace) -> int:
         raise InputError("give a DATASET or --poses (not both)")
     if not (math.isfinite(args.rtol) and 0 < args.rtol < 1):
         raise InputError(f"--rtol must be in (0, 1), got {args.rtol}")
-    ds = (read_dataset(args.dataset, machine.n_platforms) if args.dataset is not None
-          else pose_dataset(machine, args.poses, args.law, args.seed))
+    with _poses_file(poses):
+        ds = (read_dataset(args.dataset, machine.n_platforms) if args.dataset is not None
+              else pose_dataset(machine, args.poses, args.law, args.seed))
     sensor = args.sensor or default_sensor(ds)
     idn = identifiability(machine, ds, noise=np.deg2rad(args.noise_deg), rtol=args.rtol,
                           sensor=sensor)
