@@ -68,3 +68,21 @@ def test_main_returns_the_cli_exit_code(tmp_path, capsys):
 
     assert main(["fk", str(tmp_path / "nope.csv")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_console_script_is_the_entry_point():
+    """pyproject names hipcal.entry:run, which installs the signal handlers before it
+    imports numpy (issue 10); ``python -m hipcal.entry`` runs the same."""
+    import tomllib
+
+    root = Path(__file__).resolve().parents[1]
+    scripts = tomllib.loads((root / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts["hipcal"] == "hipcal.entry:run"
+    code = ("import sys, hipcal.entry; "
+            "print(sorted(m for m in ('numpy', 'scipy', 'hipcal.cli') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "[]"
+    p = subprocess.run([sys.executable, "-m", "hipcal.entry", "--version"],
+                       capture_output=True, text=True)
+    assert p.returncode == 0 and p.stdout.startswith("hipcal ")

@@ -17,7 +17,6 @@ from hipcal.identify import (
     DEFAULT_NOISE_DEG,
     attitude_residuals,
     identifiability,
-    sensor_scale,
 )
 from hipcal.machine import default_machine
 from hipcal.motion import poses_from_spec
@@ -80,7 +79,7 @@ def test_the_jacobian_is_that_of_identify(machine, sensor, reference):
     if sensor == "ideal":
         assert jac.sensor_rows.shape == (res.rows.shape[0], 0)
     else:
-        assert np.array_equal(jac.sensor_rows, res.jac_sensor * sensor_scale(layout))
+        assert np.array_equal(jac.sensor_rows, res.jac_sensor * layout.scale)
         assert np.array_equal(jac.sensor_blocks[g, 3 * j + a], jac.sensor_rows)
         assert jac.sensor_prior.tolist() == np.isfinite(layout.prior).tolist()
     # Rank and condition as identifiability reports them, from the same Jacobian.
