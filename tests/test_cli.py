@@ -639,3 +639,12 @@ def test_runtime_warnings_never_printed_beside_the_error(monkeypatch, capsys):
     _fk_runs(monkeypatch, noisy)
     assert main(["fk"]) == 2
     assert capsys.readouterr().err == "hipcal: error: f.csv: bad\n"
+
+
+def test_ik_failure_rows_count_blank_lines(tmp_path, capsys):
+    """Row numbers as a spreadsheet counts them: a blank line shifted them."""
+    path = tmp_path / "att.csv"
+    path.write_text("alpha_deg,beta_deg,gamma_deg\n\n0,0,0\n0,0,90\n")
+    assert main(["ik", str(path)]) == 2
+    # rows count from the first line after the header: the blank line is row 1
+    assert f"{path}, row 3: leg 1" in capsys.readouterr().err

@@ -110,7 +110,8 @@ def cli_message(exc: InputError) -> str:
                       item=exc.item).message
 
 
-def at_rows(exc: InputError, file: str) -> InputError:
+def at_rows(exc: InputError, file: str,
+            row_number: Callable[[int], int] | None = None) -> InputError:
     """A library error about the input array addressed to ``file``, whose rows it holds.
 
     Pose ``index`` (0-based) becomes row ``index + 1``, "(k poses failed)" becomes
@@ -122,7 +123,8 @@ def at_rows(exc: InputError, file: str) -> InputError:
         return InputError(exc.detail, file=file, row=exc.row, column=exc.column,
                           option=exc.option)
     more = f" ({exc.count} rows failed)" if exc.count is not None and exc.count > 1 else ""
-    return InputError(exc.detail + more, file=file, row=exc.index + 1, column=exc.column,
+    row = exc.index + 1 if row_number is None else row_number(exc.index)
+    return InputError(exc.detail + more, file=file, row=row, column=exc.column,
                       option=exc.option)
 
 
@@ -302,7 +304,8 @@ def attitudes_from_table(table: Table, columns: Sequence[str]) -> np.ndarray:
 
 
 def compensated_commands(model: Model, attitudes: np.ndarray, platform: int | str, file: str,
-                         attitudes2: np.ndarray | None = None) -> Commands:
+                         attitudes2: np.ndarray | None = None,
+                         row_number: Callable[[int], int] | None = None) -> Commands:
     """:func:`hipcal.compensate.command_modules` for the model (modules (N, 3) mm and the
     attitudes they reach), errors addressed to the rows of ``file``; the other platform's
     miss goes to stderr.
@@ -315,7 +318,7 @@ def compensated_commands(model: Model, attitudes: np.ndarray, platform: int | st
         cmd = command_modules(model.machine, model.errors, attitudes, platform=platform,
                               attitudes2=attitudes2)
     except InputError as exc:
-        raise at_rows(exc, file) from None
+        raise at_rows(exc, file, row_number) from None
     _report_other_platform(cmd)
     return cmd
 

@@ -74,7 +74,8 @@ def _run_ik(args: argparse.Namespace) -> int:
     refuse_columns(table.header, MODULE_COLUMNS, table.path)
     att = [attitudes_from_table(table, cols) for cols in targets]
     cmd = compensated_commands(model, att[0], platform, table.path,
-                               attitudes2=att[1] if len(att) > 1 else None)
+                               attitudes2=att[1] if len(att) > 1 else None,
+                               row_number=table.row_number)
     modules = cmd.modules
     check = check_poses(model.machine, model.errors, att[0], modules=modules,
                         reached=cmd.reached)
@@ -125,7 +126,7 @@ def _run_fk(args: argparse.Namespace) -> int:
             fk.raise_on_failure()
         except InputError as exc:
             _refuse_beyond_stroke(model.machine, modules, fk.status, table)
-            raise at_rows(exc, table.path) from None
+            raise at_rows(exc, table.path, table.row_number) from None
         columns += list(np.rad2deg(fk.attitudes).T)
     write_output(args.output, [*table.header, *added], columns)
     return 0
