@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -177,7 +178,8 @@ def test_one_platform_machine_fk_writes_only_p1(tmp_path, capsys):
 def test_trajectory_default(tmp_path, capsys):
     out = tmp_path / "traj.csv"
     assert main(["trajectory", "-o", str(out)]) == 0
-    assert capsys.readouterr() == ("", "")
+    # it says what it wrote (issue 11 item 7), on stdout as the other commands do
+    assert capsys.readouterr() == (f"wrote {out}: 100 samples\n", "")
     table = read_table(out)
     assert table.header == ("t_s", *MOD, *ATT)
     assert len(table) == 100
@@ -208,6 +210,7 @@ def test_trajectory_from_file_with_model(tmp_path, random_model, capsys):
     out = tmp_path / "cmd.csv"
     assert main(["trajectory", "--trajectory", str(src), "--platform", "2",
                  "--model", str(random_model), "-o", str(out)]) == 0
+    assert capsys.readouterr().out == f"wrote {out}: 5 samples\n"
     table = read_table(out)
     assert table.header == ("t_s", *MOD, *ATT, "label")
     assert table.text("label") == [f"s{k}" for k in range(5)]
@@ -344,8 +347,9 @@ def test_ik_beyond_the_stroke_exits_3_and_writes_nothing(tmp_path, capsys, exist
     stdout, err = capsys.readouterr()
     lines = err.splitlines()
     assert stdout == "" and len(lines) == 2
-    assert lines[0].startswith("hipcal: stroke exceeded at t = 0 s (sample 1), module 1: "
-                               "611.4 mm, allowed 620..800 mm")
+    # untimed rows: the place is the file's row, not "t = 0 s (sample 1)" (issue 10)
+    assert lines[0].startswith("hipcal: stroke exceeded at ")
+    assert "att.csv, row 1, module 1: 611.4 mm, allowed 620..800 mm" in lines[0]
     assert "att.csv: refusing to write" in lines[1] and "--force" in lines[1]
     assert out.read_text() == "keep me\n" if existing else not out.exists()
 
@@ -357,7 +361,8 @@ def test_ik_beyond_the_stroke_force_writes_with_a_warning(tmp_path, capsys):
     assert main([*argv, "--machine", _stroke_machine(tmp_path, 620.0, 800.0), "--force",
                  "-o", str(out)]) == 0
     stdout, err = capsys.readouterr()
-    assert stdout == "" and err.startswith("hipcal: warning: stroke exceeded at t = 0 s")
+    assert stdout == "" and err.startswith("hipcal: warning: stroke exceeded at ")
+    assert "att.csv, row 1, module 1" in err
     table = read_table(out)
     assert len(table) == 3
     np.testing.assert_allclose(_numbers(table, MOD)[0], 611.3925264934, atol=1e-9)
@@ -370,7 +375,7 @@ def test_alpha_80_exceeds_the_stroke_and_the_s_joints(tmp_path, capsys):
     assert main(argv) == 3
     out, err = capsys.readouterr()
     assert out == "" and "S-joint rotation exceeded" in err
-    assert "stroke exceeded at t = 2 s (sample 3), module 2: 821.2 mm, allowed 450..800 mm" in err
+    assert "att.csv, row 3, module 2: 821.2 mm, allowed 450..800 mm" in err
     assert main([*argv, "--force"]) == 0               # issue 9: --force covers the stroke
     assert "warning: stroke exceeded" in capsys.readouterr().err
     wide = tmp_path / "wide.toml"
@@ -379,7 +384,7 @@ def test_alpha_80_exceeds_the_stroke_and_the_s_joints(tmp_path, capsys):
     # nothing written, unless --force (issue 5: no command beyond a limit by accident).
     assert main([*argv, "--machine", str(wide)]) == 3
     out, err = capsys.readouterr()
-    assert out == "" and "S-joint rotation exceeded" in err and "sample 3" in err
+    assert out == "" and "S-joint rotation exceeded" in err and "att.csv, row 3" in err
     assert "stroke" not in err
     assert main([*argv, "--machine", str(wide), "--force"]) == 0
     table = read_table("out", text=capsys.readouterr().out)
@@ -498,5 +503,148 @@ def test_fk_failures_name_the_row_and_count_rows(tmp_path, capsys):
                       [[611.39] * 3, [611, 611, 2000], [611, 611, 2100]])
     assert main(["fk", str(path)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"hipcal: error: {path}, row 2: platform 1: ")
-    assert err.endswith(" (2 rows failed)\n")
+    # issue 10: a row beyond the stroke is named as such, not "did not converge"
+    assert err == (f"hipcal: error: {path}, row 2, column 'L3_mm': 2000 mm is outside the "
+                   "stroke 450–800 mm (limits.stroke_mm of the machine)\n")
+    path = _write_csv(tmp_path / "m2.csv", list(MOD),
+                      [[611.39] * 3, [450, 450, 800], [450, 800, 450]])
+    if main(["fk", str(path)]) == 2:      # within the stroke: the FK failure itself
+        err = capsys.readouterr().err
+        assert err.startswith(f"hipcal: error: {path}, row 2: platform 1: ")
+
+
+# ----------------------------------------------------------------------------------------
+# issue 10: named cases (the CLI and library edges)
+
+
+def test_failed_ik_pose_is_nan_on_every_leg():
+    """A failed pose held numbers on its converged legs ([770.07, nan, 611.39])."""
+    from hipcal.kinematics import inverse_kinematics
+    from hipcal.machine import default_machine as dm
+
+    ik = inverse_kinematics(dm(), None, np.deg2rad([[0, 0, 0], [0, 0, 90]]))
+    assert ik.status[1] != 0 and np.isnan(ik.modules[1]).all() and np.isnan(ik.sliders[1]).all()
+    assert np.isfinite(ik.modules[0]).all()
+
+
+@pytest.mark.parametrize("noise", [0.0, -1.0, math.inf, math.nan, 1e-300])
+def test_library_refuses_a_bad_noise(noise):
+    from hipcal.bundled import example_path
+    from hipcal.data import read_dataset
+    from hipcal.estimators import estimate
+    from hipcal.identify import identifiability
+    from hipcal.machine import default_machine as dm
+
+    ds = read_dataset(example_path("paper"), 2)
+    with pytest.raises(InputError) as exc:
+        identifiability(dm(), ds, noise=math.radians(noise) if math.isfinite(noise) else noise)
+    assert exc.value.option == "noise_deg"
+    with pytest.raises(InputError) as exc:
+        estimate(dm(), ds, noise_deg=noise)
+    assert exc.value.option == "noise_deg"
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["plan", "--seed", "-1"], "argument --seed: must be an integer from 0"),
+    (["simulate", "--random-errors", "--seed", "-1", "-o", "d.csv"], "argument --seed"),
+    (["identifiability", "--poses", "random:12", "--noise-deg", "1e-300"],
+     "argument --noise-deg: must be a number from 1e-06 to 10 deg"),
+    (["calibrate", "--noise-deg", "0"], "argument --noise-deg"),
+    (["calibrate", "--paper-iterations", "100000"],
+     "argument --paper-iterations: must be an integer from 1 to 1000"),
+    (["animate", "--fps", "1e-300"], "argument --fps"),
+    (["animate", "--fps", "1e4"], "argument --fps"),
+    (["check", "--rate-hz", "1e7"], "at most 1,000,000 samples"),
+    (["trajectory", "--rate-hz", "1e7"], "--rate-hz 1e+07 gives 1e+07 samples"),
+    (["fk", "--outptu", "x.csv"], "did you mean --output? (see 'hipcal fk --help')"),
+    (["calibrate", "--nosie-deg", "1"], "did you mean --noise-deg? (see 'hipcal calibrate"),
+])
+def test_option_ranges_are_refused_naming_the_option(tmp_path, monkeypatch, capsys, argv, text):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("hipcal: error: ") and text in err, err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_outputs_are_checked_before_computing(tmp_path, capsys):
+    src = _write_csv(tmp_path / "in.csv", list(MOD), [[611.39] * 3])
+    before = src.read_bytes()
+    assert main(["fk", str(src), "-o", str(src)]) == 2
+    assert "is also the input" in capsys.readouterr().err and src.read_bytes() == before
+    png = tmp_path / "same.png"
+    assert main(["trajectory", "-o", str(png), "--plot", str(png)]) == 2
+    assert "are the same file" in capsys.readouterr().err and not png.exists()
+
+
+def test_calibrate_takes_dash_o(tmp_path, capsys):
+    """-o/--output like every other command (issue 11 item 7); --out stays an alias."""
+    from hipcal.cli.main import _parser
+
+    for flag_ in ("-o", "--output", "--out"):
+        args = _parser().parse_args(["calibrate", flag_, str(tmp_path / "x")])
+        assert args.out == str(tmp_path / "x")
+
+
+def test_calibrate_help_lists_the_dataset_columns(capsys):
+    assert main(["calibrate", "--help"]) == 0
+    out = capsys.readouterr().out
+    for col in ("group", "L1_mm", "p1_alpha_deg", "p2_gamma_deg", "repeat", "t_s", "run",
+                "reference", "sigma_deg", "v1_mm_s", "docs/formats.md"):
+        assert col in out, col
+
+
+def test_help_texts_point_to_docs_not_the_spec(capsys):
+    for name in COMMANDS:
+        assert main([name, "--help"]) == 0
+        assert "SPEC §" not in capsys.readouterr().out, name
+
+
+def _fk_runs(monkeypatch, run) -> None:
+    """Make ``hipcal fk`` call ``run(args)`` instead of its action."""
+    cm = sys.modules["hipcal.cli.main"]
+    parser = cm._parser
+
+    def patched():
+        p = parser()
+        sub = next(a for a in p._actions if a.__class__.__name__ == "_SubParsersAction")
+        sub.choices["fk"].set_defaults(_run=run)
+        return p
+
+    monkeypatch.setattr(cm, "_parser", patched)
+
+
+def test_internal_error_is_one_line_and_debug_shows_the_traceback(monkeypatch, capsys):
+    def boom(args):
+        raise ZeroDivisionError("x")
+
+    _fk_runs(monkeypatch, boom)
+    monkeypatch.delenv("HIPCAL_DEBUG", raising=False)
+    assert main(["fk"]) == 1
+    err = capsys.readouterr().err
+    assert err == "hipcal: ZeroDivisionError: x (internal error; please report)\n"
+    monkeypatch.setenv("HIPCAL_DEBUG", "1")
+    assert main(["fk"]) == 1
+    assert "Traceback" in capsys.readouterr().err
+
+
+def test_runtime_warnings_never_printed_beside_the_error(monkeypatch, capsys):
+    import warnings
+
+    def noisy(args):
+        np.log(np.zeros(1))               # RuntimeWarning: divide by zero
+        warnings.warn("overflow", RuntimeWarning, stacklevel=1)
+        raise InputError("bad", file="f.csv")
+
+    _fk_runs(monkeypatch, noisy)
+    assert main(["fk"]) == 2
+    assert capsys.readouterr().err == "hipcal: error: f.csv: bad\n"
+
+
+def test_ik_failure_rows_count_blank_lines(tmp_path, capsys):
+    """Row numbers as a spreadsheet counts them: a blank line shifted them."""
+    path = tmp_path / "att.csv"
+    path.write_text("alpha_deg,beta_deg,gamma_deg\n\n0,0,0\n0,0,90\n")
+    assert main(["ik", str(path)]) == 2
+    # rows count from the first line after the header: the blank line is row 1
+    assert f"{path}, row 3: leg 1" in capsys.readouterr().err

@@ -3,19 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
-import os
-import shutil
 import sys
-import tempfile
-from collections.abc import Callable
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
 from hipcal.bundled import EXAMPLES, PAPER_NOTE, example_path
-from hipcal.cli.common import Command
-from hipcal.csvio import atomic_write_text, umask
+from hipcal.cli.common import Command, at_rows, check_io, count_type, noise_type, seed_type
 from hipcal.data import Dataset, read_dataset, write_dataset
 from hipcal.errors import InputError, SolveError
 from hipcal.estimators import METHODS
@@ -23,6 +20,7 @@ from hipcal.identify import DEFAULT_NOISE_DEG, Identifiability, identifiability
 from hipcal.machine import Machine, machine_or_default
 from hipcal.model import Model, model_json, read_model
 from hipcal.motion import GAIT_LAWS, poses_from_spec
+from hipcal.outputs import atomic_write_many, atomic_write_text, write_folder
 from hipcal.sensor import SENSOR_MODELS, default_sensor
 from hipcal.verdict import DEFAULT_TARGET_DEG
 
@@ -39,20 +37,34 @@ def _progress(stage: str, done: int, total: int) -> None:
 # calibrate
 
 CALIBRATE_DESCRIPTION = """\
-Calibrate the machine from measured attitudes (SPEC §7): identifiability analysis,
+Calibrate the machine from measured attitudes (docs/calibration-guide.md): identifiability analysis,
 estimation, validation in-sample and held-out, and a report.
 
 With no DATASET, runs on the bundled example (--example gait: a simulated machine
 on the iso14242-paper gait, 10 groups, both platforms, 5 repeats; --example paper:
 the paper's Table IV measurements). Writes DIR/model.json (the calibrated model,
 errors in mm and deg), DIR/report.md, DIR/report.html and PNG figures. The folder
-is written whole or not at all; an existing hipcal output folder is replaced.
+is written whole or not at all; an existing folder is replaced only if it holds
+nothing but files hipcal wrote (docs/errors.md).
+
+DATASET.csv columns (header required, any order; docs/formats.md):
+  required  group                               configuration id (integer)
+            L1_mm,L2_mm,L3_mm                   module displacements, mm
+            p1_alpha_deg,p1_beta_deg,p1_gamma_deg   platform-1 attitude, deg
+  optional  p2_alpha_deg,p2_beta_deg,p2_gamma_deg   platform-2 attitude, deg
+            repeat                              repeat label within a group
+            t_s                                 time of the row, s
+            run                                 measurement session (own IMU heading)
+            reference                           1 = absolute attitude from a fixture
+            sigma_deg                           attitude std of the row, deg
+            v1_mm_s,v2_mm_s,v3_mm_s             module velocities, mm/s
+An empty attitude cell means "not measured". Exit codes: docs/errors.md.
 """
 
 
 def _configure_calibrate(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", nargs="?", metavar="DATASET.csv",
-                   help="measured dataset (SPEC §10.2: L1_mm..L3_mm, p1_alpha_deg.., deg)")
+                   help="measured dataset (columns below; docs/formats.md)")
     p.add_argument("--example", choices=tuple(EXAMPLES), default=None,
                    help="bundled example to run when no DATASET is given (default gait)")
     p.add_argument("--machine", metavar="M.toml",
@@ -62,22 +74,23 @@ def _configure_calibrate(p: argparse.ArgumentParser) -> None:
                                   for n, m in METHODS.items()))
     p.add_argument("--validate", metavar="V.csv",
                    help="held-out dataset; default: leave-one-group-out cross-validation")
-    p.add_argument("--out", metavar="DIR", default="hipcal-out",
-                   help="output folder (default hipcal-out)")
-    p.add_argument("--noise-deg", type=float, default=DEFAULT_NOISE_DEG,
+    p.add_argument("-o", "--output", "--out", dest="out", metavar="DIR", default="hipcal-out",
+                   help="output folder (default hipcal-out); an existing one may hold only "
+                        "files hipcal wrote (docs/errors.md)")
+    p.add_argument("--noise-deg", type=noise_type, default=DEFAULT_NOISE_DEG, metavar="DEG",
                    help=f"attitude std of one measurement row, deg (default "
                         f"{DEFAULT_NOISE_DEG}), where the dataset has no sigma_deg")
     p.add_argument("--compare", default="paper",
                    help="comma-separated methods also run and validated for comparison "
                         "(default paper; 'none' for none)")
-    p.add_argument("--paper-iterations", type=int, default=7,
-                   help="iterations of the paper method (default 7, as the paper)")
-    p.add_argument("--paper-lambda", type=float, default=1.0,
+    p.add_argument("--paper-iterations", type=count_type(1, 1000), default=7, metavar="N",
+                   help="iterations of the paper method, 1 to 1000 (default 7, as the paper)")
+    p.add_argument("--paper-lambda", metavar="X", type=float, default=1.0,
                    help="damping of the paper method in prior-scaled units (default 1)")
     p.add_argument("--force", action="store_true",
                    help="write the folder even when the model does not fit the data at all "
                         "(residual RMS over 100 times the noise), for diagnosis")
-    p.add_argument("--max-nfev", type=int, default=200,
+    p.add_argument("--max-nfev", metavar="N", type=int, default=200,
                    help="most residual evaluations the least-squares solver may use "
                         "(default 200); a solve that needs more is an error")
     p.add_argument("--priors", choices=("machine", "fit"), default="machine",
@@ -96,7 +109,7 @@ def _configure_calibrate(p: argparse.ArgumentParser) -> None:
 
 def _add_sensor_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sensor", choices=SENSOR_MODELS, default=None,
-                   help="attitude sensor model (SPEC §7.7): "
+                   help="attitude sensor model (docs/calibration-guide.md): "
                         + ", ".join(f"{n} ({m.summary})" for n, m in SENSOR_MODELS.items())
                         + ". Default: imu when the dataset has a run column or reference "
                         "rows, else ideal")
@@ -113,39 +126,6 @@ def _compare(text: str, method: str) -> tuple[str, ...]:
     return tuple(m for m in out if m != method)
 
 
-def _check_out_dir(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise InputError("exists and is not a folder", file=str(out))
-    if out.is_dir() and any(out.iterdir()) and not (out / "report.md").exists():
-        raise InputError("exists, is not empty and is not a hipcal output folder "
-                         "(no report.md); choose another --out", file=str(out))
-    parent = out.resolve().parent
-    if not parent.is_dir():
-        raise InputError("folder does not exist", file=str(parent))
-
-
-def write_folder(out: Path, write: Callable[[Path], None]) -> None:
-    """Run ``write(tmp_dir)`` and put the result at ``out`` in one rename.
-
-    A failure leaves no partial folder and any earlier ``out`` untouched.
-    """
-    parent = out.resolve().parent
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
-    try:
-        os.chmod(tmp, 0o777 & ~umask())   # mkdtemp makes 0700; give the usual mode
-        write(tmp)
-        old = None
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
-            os.replace(out, old / out.name)
-        os.replace(tmp, out)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-
-
 def _run_calibrate(args: argparse.Namespace) -> int:
     from hipcal.calibrate import calibrate, fit_ratio
     from hipcal.report import write_report
@@ -154,6 +134,10 @@ def _run_calibrate(args: argparse.Namespace) -> int:
         raise InputError("give a DATASET or --example, not both")
     if args.max_nfev < 1:
         raise InputError(f"--max-nfev must be >= 1, got {args.max_nfev}")
+    out = Path(args.out)
+    inputs = {"DATASET": args.dataset, "--validate": args.validate,
+              "--prior-model": args.prior_model}
+    check_io(args, {}, inputs, folders={"--out": args.out})
     machine = machine_or_default(args.machine)
     name = args.example or "gait"
     path = Path(args.dataset) if args.dataset is not None else example_path(name)
@@ -163,8 +147,6 @@ def _run_calibrate(args: argparse.Namespace) -> int:
         print(f"hipcal: note: {path}: the machine has one platform; ignoring "
               f"{', '.join(dropped)}", file=sys.stderr)
     validation = read_dataset(args.validate, machine.n_platforms) if args.validate else None
-    out = Path(args.out)
-    _check_out_dir(out)
     prior_model = None
     if args.prior_model is not None:
         prior_model = read_model(args.prior_model)
@@ -199,7 +181,7 @@ def _run_calibrate(args: argparse.Namespace) -> int:
         atomic_write_text(tmp / "model.json", model_json(cal.model))
         write_report(cal, tmp)     # report.md, report.html, figures and summary.json
 
-    write_folder(out, write)
+    write_folder(out, write, inputs=[v for v in (*inputs.values(), args.machine) if v])
     print("\n".join(cal.summary_lines()))
     if not cal.usable:
         print(f"hipcal: warning: the model does not fit the data; {out}/model.json is for "
@@ -213,7 +195,7 @@ def _run_calibrate(args: argparse.Namespace) -> int:
 # simulate
 
 SIMULATE_DESCRIPTION = """\
-Simulate a measured dataset from a known machine (SPEC §8) and write it with its
+Simulate a measured dataset from a known machine (docs/calibration-guide.md) and write it with its
 truth model. The controller commands the nominal IK of the target attitudes; the
 true machine reaches the attitudes its FK gives; every repeat adds attitude noise
 (deg) and displacement noise (mm).
@@ -233,37 +215,37 @@ def _configure_simulate(p: argparse.ArgumentParser) -> None:
                    help="nominal machine file (mm, deg); default: the bundled machine")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--errors", metavar="MODEL.json",
-                     help="true error vector: a model file (SPEC §10.3, mm and deg)")
+                     help="true error vector: a model file (docs/formats.md, mm and deg)")
     src.add_argument("--random-errors", action="store_true",
                      help="draw the true errors from the priors (0.5 mm, 0.2 deg by default)")
     p.add_argument("--poses", default="gait:10",
                    help="pose set: gait:K, random:K or FILE.csv (default gait:10)")
     p.add_argument("--law", choices=GAIT_LAWS, default="iso14242-paper",
                    help="gait law for gait:K (default iso14242-paper)")
-    p.add_argument("--noise-deg", type=float, default=0.003,
+    p.add_argument("--noise-deg", metavar="DEG", type=float, default=0.003,
                    help="attitude noise std per angle and row, deg (default 0.003)")
-    p.add_argument("--noise-mm", type=float, default=0.001,
+    p.add_argument("--noise-mm", metavar="MM", type=float, default=0.001,
                    help="displacement noise std per module and row, mm (default 0.001)")
-    p.add_argument("--repeats", type=int, default=1, help="rows per group (default 1)")
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--repeats", metavar="N", type=int, default=1, help="rows per group (default 1)")
+    p.add_argument("--seed", metavar="N", type=seed_type, default=0,
                    help="seed of the random errors, random poses and noise; three independent "
                         "streams are derived from it (numpy SeedSequence.spawn; default 0)")
     p.add_argument("--platforms", default=None,
                    help="platforms carrying a sensor, e.g. 1 or 1,2 (default all)")
-    g = p.add_argument_group("attitude sensors (SPEC §7.7)")
-    g.add_argument("--imu-mount-deg", type=float, default=0.0,
+    g = p.add_argument_group("attitude sensors (docs/calibration-guide.md)")
+    g.add_argument("--imu-mount-deg", metavar="DEG", type=float, default=0.0,
                    help="std of each IMU mount angle, drawn once per IMU, deg (default 0)")
-    g.add_argument("--runs", type=int, default=None,
+    g.add_argument("--runs", metavar="N", type=int, default=None,
                    help="split the groups into N runs, each with a random IMU heading "
                         "(writes a run column)")
-    g.add_argument("--drift-deg-per-s", type=float, default=0.0,
+    g.add_argument("--drift-deg-per-s", metavar="DEG_S", type=float, default=0.0,
                    help="std of the heading drift per run and IMU, deg/s (writes t_s)")
-    g.add_argument("--base-tilt-deg", type=float, default=0.0,
+    g.add_argument("--base-tilt-deg", metavar="DEG", type=float, default=0.0,
                    help="std of the two base tilt angles, deg")
     g.add_argument("--reference", choices=("home",), default=None,
                    help="add one reference row per platform at the home pose (absolute "
                         "attitude, e.g. from a fixture)")
-    g.add_argument("--reference-sigma-deg", type=float, default=0.01,
+    g.add_argument("--reference-sigma-deg", metavar="DEG", type=float, default=0.01,
                    help="attitude std of the reference rows, deg (default 0.01)")
     g.add_argument("--dynamic", action="store_true",
                    help="measure while running the gait at 1 Hz: --poses gait:K gives K "
@@ -272,7 +254,7 @@ def _configure_simulate(p: argparse.ArgumentParser) -> None:
                    help="with --dynamic: IMU latency, ms (one value for all IMUs, or one "
                         "per platform)")
     p.add_argument("-o", "--output", metavar="DATA.csv", required=True,
-                   help="dataset to write (SPEC §10.2)")
+                   help="dataset to write (docs/formats.md)")
     p.add_argument("--truth", metavar="TRUTH.json",
                    help="truth model to write (default: DATA-truth.json beside the dataset)")
 
@@ -305,6 +287,10 @@ def _run_simulate(args: argparse.Namespace) -> int:
 
     # Independent streams for the true errors, the random poses and the noise, all from
     # --seed (one seed for all three would correlate them).
+    out = Path(args.output)
+    truth_path = Path(args.truth) if args.truth else out.with_name(out.stem + "-truth.json")
+    check_io(args, {"-o": args.output, "--truth": str(truth_path)},
+             {"--poses": args.poses} if args.poses.lower().endswith(".csv") else {})
     error_seed, pose_seed, noise_seed = np.random.SeedSequence(args.seed).spawn(3)
     if args.errors is not None:
         if args.machine is not None:
@@ -315,42 +301,56 @@ def _run_simulate(args: argparse.Namespace) -> int:
     else:
         machine = machine_or_default(args.machine)
         errors = random_errors(machine, error_seed)
-    out = Path(args.output)
-    truth_path = Path(args.truth) if args.truth else out.with_name(out.stem + "-truth.json")
-    for p in (out, truth_path):
-        if p.is_dir() or not p.resolve().parent.is_dir():
-            raise InputError("not a writable file path", file=str(p))
-    targets = poses_from_spec(args.poses, law=args.law, seed=pose_seed)
-    sim = simulate(machine, errors, targets, noise_deg=args.noise_deg, noise_mm=args.noise_mm,
-                   repeats=args.repeats, seed=noise_seed,
-                   platforms=_platform_list(args.platforms, machine),
-                   imu_mount_deg=args.imu_mount_deg, runs=args.runs,
-                   drift_deg_per_s=args.drift_deg_per_s, base_tilt_deg=args.base_tilt_deg,
-                   reference=args.reference, reference_sigma_deg=args.reference_sigma_deg,
-                   dynamic=args.dynamic, law=args.law,
-                   latency_ms=_latency_list(args.latency_ms))
+    with _poses_file(args.poses):
+        targets = poses_from_spec(args.poses, law=args.law, seed=pose_seed)
+        sim = simulate(machine, errors, targets, noise_deg=args.noise_deg,
+                       noise_mm=args.noise_mm,
+                       repeats=args.repeats, seed=noise_seed,
+                       platforms=_platform_list(args.platforms, machine),
+                       imu_mount_deg=args.imu_mount_deg, runs=args.runs,
+                       drift_deg_per_s=args.drift_deg_per_s,
+                       base_tilt_deg=args.base_tilt_deg, reference=args.reference,
+                       reference_sigma_deg=args.reference_sigma_deg,
+                       dynamic=args.dynamic, law=args.law,
+                       latency_ms=_latency_list(args.latency_ms))
     settings = dict(sim.settings, seed=args.seed, poses=args.poses, law=args.law,
                     errors=args.errors or "random from the priors")
-    # Both files or neither: the dataset goes first through a temporary name.
-    tmp = out.with_name(f".{out.name}.tmp")
-    try:
-        write_dataset(tmp, **sim.rows)
-        atomic_write_text(truth_path, model_json(Model(machine, errors, simulation=settings)))
-        os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    # Both files or neither: both are complete under temporary names before either rename.
+    atomic_write_many({out: _dataset_bytes(sim.rows),
+                       truth_path: model_json(Model(machine, errors, simulation=settings))
+                       .encode("utf-8")})
     ds = sim.dataset
     print(f"wrote {out}: {ds.n_groups} groups x {args.repeats} repeats, "
           f"{machine.n_platforms} platform(s); truth in {truth_path}")
     return 0
 
 
+@contextlib.contextmanager
+def _poses_file(spec: str | None) -> Iterator[None]:
+    """Errors about pose k of a ``--poses FILE.csv`` named as row k of that file."""
+    try:
+        yield
+    except InputError as exc:
+        if spec is None or not spec.lower().endswith(".csv") or exc.index is None:
+            raise
+        raise at_rows(exc, spec) from None
+
+
+def _dataset_bytes(rows: dict) -> bytes:
+    """The dataset CSV :func:`hipcal.data.write_dataset` writes, as bytes."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "d.csv"
+        write_dataset(p, **rows)
+        return p.read_bytes()
+
+
 # ----------------------------------------------------------------------------------------
 # identifiability
 
 IDENTIFIABILITY_DESCRIPTION = """\
-What a dataset or a planned pose set can determine (SPEC §7.3): rank of the
+What a dataset or a planned pose set can determine (docs/calibration-guide.md): rank of the
 prior-scaled attitude Jacobian at the nominal machine, condition number, singular
 value spectrum, base parameter set (QR with column pivoting) and a class for every
 parameter (identifiable / combined with / not observable).
@@ -359,16 +359,17 @@ parameter (identifiable / combined with / not observable).
 
 def _configure_identifiability(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", nargs="?", metavar="DATASET.csv",
-                   help="measured dataset (SPEC §10.2); or use --poses")
+                   help="measured dataset (docs/formats.md); or use --poses")
     p.add_argument("--poses", help="planned pose set instead: gait:K, random:K or FILE.csv")
     p.add_argument("--law", choices=GAIT_LAWS, default="iso14242-paper",
                    help="gait law for gait:K (default iso14242-paper)")
-    p.add_argument("--seed", type=int, default=0, help="seed for random:K (default 0)")
+    p.add_argument("--seed", metavar="N", type=seed_type, default=0,
+                   help="seed for random:K (default 0)")
     p.add_argument("--machine", metavar="M.toml",
                    help="nominal machine file (mm, deg); default: the bundled machine")
-    p.add_argument("--rtol", type=float, default=1e-7,
+    p.add_argument("--rtol", metavar="X", type=float, default=1e-7,
                    help="rank threshold relative to the largest singular value (default 1e-7)")
-    p.add_argument("--noise-deg", type=float, default=DEFAULT_NOISE_DEG,
+    p.add_argument("--noise-deg", type=noise_type, default=DEFAULT_NOISE_DEG, metavar="DEG",
                    help="attitude std of one row, deg (scales the Jacobian; default 0.003)")
     p.add_argument("--all", action="store_true", help="list the class of every parameter")
     _add_sensor_option(p)
@@ -404,13 +405,16 @@ def format_identifiability(idn: Identifiability, *, every: bool = False) -> list
 
 
 def _run_identifiability(args: argparse.Namespace) -> int:
+    poses = args.poses if args.poses and args.poses.lower().endswith(".csv") else None
+    check_io(args, {}, {"DATASET": args.dataset, "--poses": poses})
     machine = machine_or_default(args.machine)
     if (args.dataset is None) == (args.poses is None):
         raise InputError("give a DATASET or --poses (not both)")
     if not (math.isfinite(args.rtol) and 0 < args.rtol < 1):
         raise InputError(f"--rtol must be in (0, 1), got {args.rtol}")
-    ds = (read_dataset(args.dataset, machine.n_platforms) if args.dataset is not None
-          else pose_dataset(machine, args.poses, args.law, args.seed))
+    with _poses_file(poses):
+        ds = (read_dataset(args.dataset, machine.n_platforms) if args.dataset is not None
+              else pose_dataset(machine, args.poses, args.law, args.seed))
     sensor = args.sensor or default_sensor(ds)
     idn = identifiability(machine, ds, noise=np.deg2rad(args.noise_deg), rtol=args.rtol,
                           sensor=sensor)

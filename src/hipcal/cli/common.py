@@ -11,6 +11,8 @@ one line ``hipcal`` prints for any :class:`~hipcal.errors.InputError`.
 from __future__ import annotations
 
 import argparse
+import difflib
+import math
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -22,6 +24,7 @@ from hipcal.csvio import Table, check_writable, write_table
 from hipcal.errors import InputError
 from hipcal.machine import Machine, machine_or_default
 from hipcal.model import Model, read_model
+from hipcal.outputs import OutputPlan, check_outputs
 
 if TYPE_CHECKING:
     from hipcal.compensate import Commands
@@ -33,7 +36,12 @@ __all__ = ["MODULE_COLUMNS", "ATTITUDE_COLUMNS", "EXIT_LIMIT", "Command", "Parse
            "add_gait_options",
            "load_model", "platform_arg", "write_output", "refuse_columns", "attitudes_from_table",
            "flag", "cli_message", "at_rows", "compensated_commands", "limits_check",
-           "print_violations", "trajectory_period"]
+           "print_violations", "trajectory_period", "check_io", "seed_type", "noise_type",
+           "count_type", "positive_type", "check_samples", "MAX_SAMPLES"]
+
+#: Most samples a gait law may be cut into (``--rate-hz`` x cycles / frequency): bounds
+#: the memory and time of ``check``, ``trajectory`` and ``animate``.
+MAX_SAMPLES = 1_000_000
 
 #: Column names of SPEC §10.4.
 MODULE_COLUMNS = ("L1_mm", "L2_mm", "L3_mm")
@@ -64,7 +72,21 @@ class Parser(argparse.ArgumentParser):
     """argparse with one-line errors (exit 2), like every other hipcal error."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"hipcal: error: {message} (see '{self.prog} --help')\n")
+        hint = _suggestion(self, message)
+        self.exit(2, f"hipcal: error: {message}{hint} (see '{self.prog} --help')\n")
+
+
+def _suggestion(parser: argparse.ArgumentParser, message: str) -> str:
+    """"; did you mean --noise-deg?" for a mistyped option in argparse's ``message``."""
+    if not message.startswith("unrecognized arguments:"):
+        return ""
+    known = [o for a in parser._actions for o in a.option_strings if o.startswith("--")]
+    for word in message.split(":", 1)[1].split():
+        if word.startswith("-"):
+            close = difflib.get_close_matches(word.split("=")[0], known, n=1, cutoff=0.6)
+            if close:
+                return f"; did you mean {close[0]}?"
+    return ""
 
 
 # ----------------------------------------------------------------------------------------
@@ -88,7 +110,8 @@ def cli_message(exc: InputError) -> str:
                       item=exc.item).message
 
 
-def at_rows(exc: InputError, file: str) -> InputError:
+def at_rows(exc: InputError, file: str,
+            row_number: Callable[[int], int] | None = None) -> InputError:
     """A library error about the input array addressed to ``file``, whose rows it holds.
 
     Pose ``index`` (0-based) becomes row ``index + 1``, "(k poses failed)" becomes
@@ -100,8 +123,89 @@ def at_rows(exc: InputError, file: str) -> InputError:
         return InputError(exc.detail, file=file, row=exc.row, column=exc.column,
                           option=exc.option)
     more = f" ({exc.count} rows failed)" if exc.count is not None and exc.count > 1 else ""
-    return InputError(exc.detail + more, file=file, row=exc.index + 1, column=exc.column,
+    row = exc.index + 1 if row_number is None else row_number(exc.index)
+    return InputError(exc.detail + more, file=file, row=row, column=exc.column,
                       option=exc.option)
+
+
+# ----------------------------------------------------------------------------------------
+# option types: refused at parse time, exit 2 with the option named
+
+
+def seed_type(text: str) -> int:
+    """``--seed``: an integer 0 <= seed < 2**63 (numpy SeedSequence refuses negatives)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if not 0 <= v < 2**63:
+        raise argparse.ArgumentTypeError(f"must be an integer from 0 to 2^63 - 1, got {text}")
+    return v
+
+
+def positive_type(low: float, high: float, unit: str = "") -> Callable[[str], float]:
+    """A float option within [low, high] (finite, positive): rates, fps, noise."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (math.isfinite(v) and low <= v <= high):
+            raise argparse.ArgumentTypeError(
+                f"must be a number from {low:g} to {high:g}{unit}, got {text}")
+        return v
+    parse.__name__ = "number"
+    return parse
+
+
+#: ``--noise-deg`` of identifiability, calibrate and plan: an attitude std that is
+#: positive, not denormal (1e-6 deg is far below any sensor) and below 10 deg.
+noise_type = positive_type(1e-6, 10.0, " deg")
+
+
+def count_type(low: int, high: int) -> Callable[[str], int]:
+    """An integer option within [low, high] (iterations, counts)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if not low <= v <= high:
+            raise argparse.ArgumentTypeError(f"must be an integer from {low} to {high}, "
+                                             f"got {text}")
+        return v
+    parse.__name__ = "integer"
+    return parse
+
+
+def check_samples(args: argparse.Namespace, source: str, rate: float | None = None,
+                  option: str = "--rate-hz") -> None:
+    """Refuse a gait law sampled into more than :data:`MAX_SAMPLES` samples."""
+    from hipcal.motion import GAIT_LAWS
+
+    if source not in GAIT_LAWS:
+        return
+    rate = args.rate_hz if rate is None else rate
+    cycles, freq = getattr(args, "cycles", 1.0), getattr(args, "frequency_hz", 1.0)
+    if not (math.isfinite(cycles) and math.isfinite(freq) and freq > 0):
+        return      # the library names these
+    n = rate * abs(cycles) / freq
+    if n > MAX_SAMPLES:
+        raise InputError(f"{option} {rate:g} gives {n:.3g} samples over {cycles:g} cycle(s) at "
+                         f"{freq:g} Hz; at most {MAX_SAMPLES:,} samples are allowed")
+
+
+def check_io(args: argparse.Namespace, outputs: dict[str, object] | None = None,
+             inputs: dict[str, object] | None = None,
+             folders: dict[str, object] | None = None) -> OutputPlan:
+    """:func:`hipcal.outputs.check_outputs` before computing; ``--model``/``--machine``
+    (when the command has them) count as inputs."""
+    ins = dict(inputs or {})
+    for opt in ("model", "machine", "errors"):
+        v = getattr(args, opt, None)
+        if isinstance(v, str):
+            ins[f"--{opt}"] = v
+    return check_outputs(outputs or {}, ins, folders=folders or {})
 
 
 # ----------------------------------------------------------------------------------------
@@ -112,10 +216,10 @@ def add_model_options(p: argparse.ArgumentParser) -> None:
     """``--model`` and ``--machine``: which machine the command works on."""
     g = p.add_argument_group("machine")
     g.add_argument("--model", metavar="MODEL.json",
-                   help="calibrated model (SPEC §10.3: machine and errors in mm, deg); "
+                   help="calibrated model (docs/formats.md: machine and errors in mm, deg); "
                         "default: the nominal machine")
     g.add_argument("--machine", metavar="M.toml",
-                   help="machine file (SPEC §10.1: lengths in mm, angles in deg) for the "
+                   help="machine file (docs/formats.md: lengths in mm, angles in deg) for the "
                         "nominal machine; default: the bundled machine. Not with --model, "
                         "whose file names its machine")
 
@@ -131,7 +235,7 @@ def add_platform_option(p: argparse.ArgumentParser, what: str) -> None:
     """``--platform 1|2|both``: the platform whose attitudes ``what``."""
     p.add_argument("--platform", choices=("1", "2", "both"), default="1",
                    help=f"platform whose attitudes {what} (default 1); 'both' = least "
-                        "squares over both platforms (SPEC §7.6)")
+                        "squares over both platforms (docs/calibration-guide.md)")
 
 
 def add_gait_options(p: argparse.ArgumentParser, *, rate: bool = True, cycles_note: str = "",
@@ -200,7 +304,8 @@ def attitudes_from_table(table: Table, columns: Sequence[str]) -> np.ndarray:
 
 
 def compensated_commands(model: Model, attitudes: np.ndarray, platform: int | str, file: str,
-                         attitudes2: np.ndarray | None = None) -> Commands:
+                         attitudes2: np.ndarray | None = None,
+                         row_number: Callable[[int], int] | None = None) -> Commands:
     """:func:`hipcal.compensate.command_modules` for the model (modules (N, 3) mm and the
     attitudes they reach), errors addressed to the rows of ``file``; the other platform's
     miss goes to stderr.
@@ -213,7 +318,7 @@ def compensated_commands(model: Model, attitudes: np.ndarray, platform: int | st
         cmd = command_modules(model.machine, model.errors, attitudes, platform=platform,
                               attitudes2=attitudes2)
     except InputError as exc:
-        raise at_rows(exc, file) from None
+        raise at_rows(exc, file, row_number) from None
     _report_other_platform(cmd)
     return cmd
 
@@ -231,7 +336,7 @@ def _report_other_platform(cmd: Commands) -> None:
             continue
         print(f"hipcal: note: with these commands platform {j + 1} is predicted to miss the "
               f"same attitudes by up to {worst[0]:.4f} / {worst[1]:.4f} / {worst[2]:.4f} deg "
-              "(alpha / beta / gamma; SPEC §7.6)", file=sys.stderr)
+              "(alpha / beta / gamma; docs/calibration-guide.md)", file=sys.stderr)
 
 
 def trajectory_period(tr: Trajectory, args: argparse.Namespace) -> float | None:
@@ -255,9 +360,17 @@ def limits_check(model: Model, tr: Trajectory, args: argparse.Namespace,
                             reached=reached)
 
 
-def print_violations(check: CheckResult, prefix: str = "") -> None:
-    """One stderr line per exceeded limit: its first violation (time, sample, leg)."""
+def print_violations(check: CheckResult, prefix: str = "", file: str | None = None) -> None:
+    """One stderr line per exceeded limit: its first violation (time, sample, leg).
+
+    With ``file`` (untimed rows of an input file, ``ik``) the place is "FILE, row k"
+    rather than a time and sample."""
+    import re
+
     for v in check.first_violations():
         n = check.margin(v.limit).exceeded
         more = f" [{n} cases]" if n > 1 else ""
-        print(f"hipcal: {prefix}{v.message()}{more}", file=sys.stderr)
+        text = v.message()
+        if file is not None:
+            text = re.sub(r"at t = \S+ s \(sample (\d+)\)", rf"at {file}, row \1", text)
+        print(f"hipcal: {prefix}{text}{more}", file=sys.stderr)

@@ -18,6 +18,8 @@ from hipcal.cli.common import (
     add_platform_option,
     at_rows,
     attitudes_from_table,
+    check_io,
+    check_samples,
     compensated_commands,
     limits_check,
     load_model,
@@ -27,7 +29,7 @@ from hipcal.cli.common import (
     refuse_columns,
     write_output,
 )
-from hipcal.csvio import check_writable, read_table
+from hipcal.csvio import read_table
 from hipcal.errors import InputError
 
 __all__ = ["IK", "FK", "TRAJECTORY"]
@@ -40,7 +42,7 @@ Input CSV (header required, columns in any order, extra columns carried through)
   --platform both:    p1_alpha_deg,...,p2_gamma_deg     both platforms' targets in deg
 Output: the input columns, then L1_mm,L2_mm,L3_mm, the module displacements in mm
 (platform-1 slider positions; the platform-2 sliders sit at L - slider_spacing).
-With --model the output is the compensated command (SPEC §7.6).
+With --model the output is the compensated command (docs/calibration-guide.md).
 """
 
 
@@ -60,6 +62,7 @@ def _configure_ik(p: argparse.ArgumentParser) -> None:
 def _run_ik(args: argparse.Namespace) -> int:
     from hipcal.limits import check_poses
 
+    check_io(args, {"-o": args.output}, {"INPUT": args.input})
     model = load_model(args)
     platform = platform_arg(args.platform, model.machine)
     table = read_table(args.input)
@@ -71,15 +74,16 @@ def _run_ik(args: argparse.Namespace) -> int:
     refuse_columns(table.header, MODULE_COLUMNS, table.path)
     att = [attitudes_from_table(table, cols) for cols in targets]
     cmd = compensated_commands(model, att[0], platform, table.path,
-                               attitudes2=att[1] if len(att) > 1 else None)
+                               attitudes2=att[1] if len(att) > 1 else None,
+                               row_number=table.row_number)
     modules = cmd.modules
     check = check_poses(model.machine, model.errors, att[0], modules=modules,
                         reached=cmd.reached)
     if not check.ok:
-        print_violations(check, "warning: " if args.force else "")
+        print_violations(check, "warning: " if args.force else "", file=table.path)
         if not args.force:
             print(f"hipcal: {table.path}: refusing to write commands that exceed the machine's "
-                  "limits (sample k = data row k; --force writes them anyway)", file=sys.stderr)
+                  "limits (--force writes them anyway)", file=sys.stderr)
             return EXIT_LIMIT
     header = [*table.header, *MODULE_COLUMNS]
     columns = [table.text(h) for h in table.header] + list(modules.T)
@@ -107,6 +111,7 @@ def _configure_fk(p: argparse.ArgumentParser) -> None:
 def _run_fk(args: argparse.Namespace) -> int:
     from hipcal.kinematics import forward_kinematics
 
+    check_io(args, {"-o": args.output}, {"INPUT": args.input})
     model = load_model(args)
     table = read_table(args.input)
     table.require(MODULE_COLUMNS)
@@ -120,14 +125,28 @@ def _run_fk(args: argparse.Namespace) -> int:
         try:
             fk.raise_on_failure()
         except InputError as exc:
-            raise at_rows(exc, table.path) from None
+            _refuse_beyond_stroke(model.machine, modules, fk.status, table)
+            raise at_rows(exc, table.path, table.row_number) from None
         columns += list(np.rad2deg(fk.attitudes).T)
     write_output(args.output, [*table.header, *added], columns)
     return 0
 
 
+def _refuse_beyond_stroke(machine, modules: np.ndarray, status: np.ndarray, table) -> None:
+    """A failed FK row whose displacement is outside the stroke: say so, not "did not
+    converge"."""
+    lo, hi = machine.limits.stroke_mm
+    for k in np.flatnonzero(status != 0):
+        out = np.flatnonzero((modules[k] < lo) | (modules[k] > hi))
+        if out.size:
+            c = MODULE_COLUMNS[int(out[0])]
+            raise InputError(f"{table.text(c)[k]} mm is outside the stroke {lo:g}–{hi:g} mm "
+                             "(limits.stroke_mm of the machine)", file=table.path,
+                             row=table.row_number(int(k)), column=c)
+
+
 _TRAJECTORY_DESCRIPTION = """\
-Module displacement curves of a trajectory (SPEC §6, the paper's Fig. 4).
+Module displacement curves of a trajectory (the paper's Fig. 4).
 
 --trajectory is a gait law (iso14242-paper: Eq. 22; paper-table-iv: the law of the
 paper's Table IV) sampled at --rate-hz for --cycles cycles at --frequency-hz, or a
@@ -165,8 +184,11 @@ def _configure_trajectory(p: argparse.ArgumentParser) -> None:
 
 
 def _run_trajectory(args: argparse.Namespace) -> int:
-    from hipcal.motion import trajectory
+    from hipcal.motion import GAIT_LAWS, trajectory
 
+    check_io(args, {"-o": args.output, "--plot": args.plot},
+             {} if args.trajectory in GAIT_LAWS else {"--trajectory": args.trajectory})
+    check_samples(args, args.trajectory)
     model = load_model(args)
     platform = platform_arg(args.platform, model.machine)
     tr = trajectory(args.trajectory, rate_hz=args.rate_hz, cycles=args.cycles,
@@ -191,15 +213,16 @@ def _run_trajectory(args: argparse.Namespace) -> int:
     refuse_columns(header, list(tr.extra), tr.name)
     header += list(tr.extra)
     columns = [tr.t_s, *modules.T, *att_deg, *tr.extra.values()]
-    check_writable(args.output)
     if args.plot is not None:
         from hipcal.report.figures import plot_trajectory
 
-        check_writable(args.plot)
         title = f"{tr.name}, platform {platform}" + (
             ", compensated" if args.model is not None else "")
         plot_trajectory(args.plot, tr.t_s, tr.attitudes, modules, title=title)
     write_output(args.output, header, columns)
+    if args.output != "-":
+        plot = f" and {args.plot}" if args.plot is not None else ""
+        print(f"wrote {args.output}{plot}: {len(tr)} samples")
     return 0
 
 
