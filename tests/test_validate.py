@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from hipcal.errors import InputError
 from hipcal.estimators import estimate
 from hipcal.machine import default_machine
 from hipcal.motion import poses_from_spec, random_attitudes
@@ -123,7 +124,7 @@ def test_validate_with_validation_set(case):
 
 def test_validate_leave_one_group_out(case):
     machine, truth, data, val, est = case
-    v = validate(machine, data, est)
+    v = validate(machine, data, est, loo="exact")
     assert v.heldout == "leave-one-group-out"
     np.testing.assert_array_equal(v.heldout_measured, data.attitudes)
     assert v.predicted_out.shape == data.attitudes.shape
@@ -152,3 +153,39 @@ def test_leave_one_group_out_progress(case):
                               progress=lambda k, n: calls.append((k, n)))
     assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]
     assert out.shape == (4, 2, 3)
+
+
+def test_linear_leave_one_group_out_matches_exact_refits(case):
+    """The default (linearised) folds of map agree with exact refits on small K to a
+    fraction of the held-out error: one group's pull is nearly linear."""
+    machine, truth, data, val, est = case
+    exact = leave_one_group_out(machine, data, est, loo="exact")
+    linear = leave_one_group_out(machine, data, est, loo="linear")
+    assert np.all(np.isfinite(linear))
+    held_err = np.rad2deg(np.abs(exact - data.attitudes)).max()
+    diff = np.rad2deg(np.abs(linear - exact)).max()
+    assert diff < 0.05 * held_err and diff < 5e-4
+    m_exact = attitude_metrics(exact, data.attitudes)
+    m_linear = attitude_metrics(linear, data.attitudes)
+    np.testing.assert_allclose(m_linear.rms, m_exact.rms, rtol=0.05)
+    # validate() uses the linearised folds by default for map
+    v = validate(machine, data, est)
+    np.testing.assert_allclose(v.predicted_out, linear, rtol=0, atol=1e-12)
+
+
+def test_linear_leave_one_group_out_paper_and_modes(case):
+    machine, truth, data, val, est = case
+    sub = data.subset(np.arange(6))
+    paper = estimate(machine, sub, "paper")
+    exact = leave_one_group_out(machine, sub, paper, loo="exact")
+    linear = leave_one_group_out(machine, sub, paper, loo="auto")
+    assert np.all(np.isfinite(linear))
+    # The paper's seven damped steps from zero, linearised: the same size of error.
+    r_exact = attitude_metrics(exact, sub.attitudes).rms
+    r_linear = attitude_metrics(linear, sub.attitudes).rms
+    assert np.all(r_linear < 2.0 * r_exact) and np.all(r_linear > 0.5 * r_exact)
+    with pytest.raises(InputError, match="loo"):
+        leave_one_group_out(machine, sub, paper, loo="fast")
+    base = estimate(machine, data, "base")
+    with pytest.raises(InputError, match="map or paper"):
+        leave_one_group_out(machine, data, base, loo="linear")

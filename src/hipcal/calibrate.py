@@ -200,7 +200,7 @@ def _provenance(dataset: Dataset, idn: Identifiability, est: Estimate,
 def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
               validation: Dataset | None = None, noise_deg: float = DEFAULT_NOISE_DEG,
               compare: tuple[str, ...] = ("paper",), sensor: str | SensorModel | None = None,
-              progress: Callable[[str, int, int], None] | None = None,
+              progress: Callable[[str, int, int], None] | None = None, loo: str = "auto",
               **options: object) -> Calibration:
     """Calibrate ``machine`` on ``dataset`` (SPEC §7).
 
@@ -224,6 +224,9 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
         ``ideal``.
     progress : callable(stage, done, total), optional
         Called during cross-validation.
+    loo : str
+        Leave-one-group-out mode (:data:`hipcal.validate.LOO_MODES`): ``auto`` (linearised
+        folds for map and paper with ideal sensors, else exact refits) or ``exact``.
     options :
         Passed to :func:`hipcal.estimators.estimate` (``max_nfev``, ``paper_iterations``,
         ``paper_lambda``).
@@ -259,7 +262,7 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
         cb = None if progress is None else (lambda k, n: progress(f"cross-validation ({m})",
                                                                    k, n))
         val = validate(machine, dataset, est, validation=validation, noise_deg=noise_deg,
-                       progress=cb, **options)
+                       progress=cb, loo=loo, **options)
         timings[f"validate_{m}"] = time.perf_counter() - t
         return val
 

@@ -16,17 +16,22 @@ import numpy as np
 from hipcal.data import Dataset
 from hipcal.errors import InputError
 from hipcal.estimators import Estimate, estimate, estimator
-from hipcal.identify import DEFAULT_NOISE_DEG
+from hipcal.identify import DEFAULT_NOISE_DEG, attitude_residuals
 from hipcal.kinematics import forward_kinematics
 from hipcal.machine import Machine
-from hipcal.params import ErrorParameters
+from hipcal.params import ErrorParameters, prior_std
 from hipcal.sensor import PlatformRows, SensorModel, sensor_layout
 from hipcal.transforms import euler_from_matrices, rotation_log, rotations_from_euler, wrap_angle
 
 log = logging.getLogger(__name__)
 
 __all__ = ["AttitudeMetrics", "attitude_metrics", "predict_attitudes", "Validation", "validate",
-           "leave_one_group_out"]
+           "leave_one_group_out", "LOO_MODES"]
+
+#: Leave-one-group-out modes: ``linear`` (one Gauss-Newton step from the full-data
+#: estimate per fold, a rank-k downdate of its normal matrix), ``exact`` (a full refit
+#: per fold) and ``auto`` (linear where the method allows it, else exact).
+LOO_MODES = ("auto", "linear", "exact")
 
 
 @dataclass(frozen=True)
@@ -129,24 +134,113 @@ def predict_attitudes(machine: Machine, errors: ErrorParameters | None, dataset:
     return out
 
 
+def _linear_ok(full: Estimate) -> bool:
+    """Whether ``full``'s folds have a linearised form: ``map`` (the MAP normal equations)
+    and ``paper`` (its damped Gauss-Newton step), ideal sensors only."""
+    return full.method in ("map", "paper") and not (full.sensor is not None
+                                                    and full.sensor.size)
+
+
+def _linear_folds(machine: Machine, dataset: Dataset, full: Estimate, held: np.ndarray,
+                  options: dict) -> np.ndarray:
+    """Linearised leave-one-group-out (:func:`leave_one_group_out`, ``loo="linear"``).
+
+    At the full-data estimate x (prior-scaled), with whitened residuals r, data
+    Jacobian J and normal matrix N = J^T J + D (D = I for the MAP priors, lambda I
+    for the paper's damping), fold k drops the rows J_k, r_k of group k and takes one
+    Gauss-Newton step dx = -(N - J_k^T J_k)^-1 (g - J_k^T r_k), g = J^T r + (x for
+    MAP): by the Woodbury identity one (3 P_k x 3 P_k) solve per fold on N^-1. The
+    group is then predicted by FK of the fold model x + dx. For MAP the step is the
+    exact minimiser of the fold's quadratic model; the neglected curvature is second
+    order in dx (one group's pull on 123 parameters).
+    """
+    K, P = dataset.n_groups, dataset.n_platforms
+    out = np.full((K, P, 3), np.nan)
+    names = full.names
+    sp = prior_std(machine, names)
+    free = full.estimated
+    res = attitude_residuals(machine, full.errors, dataset, noise=full.noise)
+    j = res.jac[:, free] * sp[free]
+    x = full.errors.values[free] / sp[free]
+    n = j.shape[1]
+    paper = full.method != "map"
+    if paper:
+        damp, g = float(options.get("paper_lambda", 1.0)), j.T @ res.r
+        steps = int(options.get("paper_iterations", 7))
+    else:
+        damp, g = 1.0, j.T @ res.r + x
+    nm = j.T @ j
+    a = np.linalg.inv(nm + damp * np.eye(n))
+    group_of_row = res.rows[:, 0]
+    base = full.errors.values.copy()
+
+    def damped_path(jk: np.ndarray, rk: np.ndarray, w: np.ndarray, inner: np.ndarray,
+                    ) -> np.ndarray:
+        # The paper's steps from 0 on the residuals linearised at x, without rows k.
+        xi = np.zeros(n)
+        for _ in range(steps):
+            d = xi - x
+            b = g + nm @ d - jk.T @ (rk + jk @ d)
+            xi = xi - (a @ b + w.T @ np.linalg.solve(inner, w @ b))
+        return xi
+
+    if paper:       # the same linearised path on all data: its error cancels
+        e0 = np.zeros((0, n))
+        x_lin = damped_path(e0, np.zeros(0), e0, np.eye(0))
+    for k in held:
+        rows = group_of_row == k
+        if not rows.any():
+            continue
+        jk, rk = j[rows], res.r[rows]
+        w = jk @ a                                             # (m_k, n)
+        inner = np.eye(jk.shape[0]) - w @ jk.T
+        try:
+            if paper:
+                dx = damped_path(jk, rk, w, inner) - x_lin
+            else:
+                b = g - jk.T @ rk
+                dx = -(a @ b + w.T @ np.linalg.solve(inner, w @ b))
+        except np.linalg.LinAlgError:      # the fold determines nothing without k
+            continue
+        eps = base.copy()
+        eps[free] = (x + dx) * sp[free]
+        out[k] = predict_attitudes(machine, ErrorParameters(names, eps), dataset.subset([k]),
+                                   on_failure="nan")[0]
+    return out
+
+
 def leave_one_group_out(machine: Machine, dataset: Dataset, full: Estimate, *,
                         noise_deg: float = DEFAULT_NOISE_DEG,
                         progress: Callable[[int, int], None] | None = None,
-                        **options: object) -> np.ndarray:
+                        loo: str = "exact", **options: object) -> np.ndarray:
     """Held-out predictions by leave-one-group-out cross-validation, (K, P, 3) rad.
 
-    Each group is predicted by a model estimated on all other groups by the same
-    method (:meth:`hipcal.estimators.Method.refit`: started from the full-data
-    estimate unless the method restarts). A refit that fails or does not converge
-    leaves its group NaN. Reference rows are never held out (they stay NaN here):
-    they fix the absolute frame in every fold.
+    With ``loo="exact"`` each group is predicted by a model estimated on all other
+    groups by the same method (:meth:`hipcal.estimators.Method.refit`: started from
+    the full-data estimate unless the method restarts); a refit that fails or does
+    not converge leaves its group NaN. With ``loo="linear"`` (``map`` and ``paper``
+    with ideal sensors) each fold is one Gauss-Newton step from the full-data
+    estimate on the downdated normal matrix (one small solve per fold instead of a
+    refit: O(K) instead of O(K^2)); ``auto`` is linear where available, else exact.
+    Reference rows are never held out (they stay NaN here): they fix the absolute
+    frame in every fold.
     """
+    if loo not in LOO_MODES:
+        raise InputError(f"must be one of {', '.join(LOO_MODES)}, got {loo!r}", option="loo")
     K = dataset.n_groups
     out = np.full((K, dataset.n_platforms, 3), np.nan)
     # Reference rows fix the absolute frame (SPEC §7.7): a fold without its platform's only
     # reference would measure the frame uncertainty, not the model, so they stay in every
     # fold and are not held out themselves.
     held = np.flatnonzero(~dataset.reference)
+    if loo == "linear" and not _linear_ok(full):
+        raise InputError(f"linearised leave-one-group-out needs the map or paper method with "
+                         f"ideal sensors (got {full.method}, {full.sensor_kind})", option="loo")
+    if loo != "exact" and _linear_ok(full):
+        out = _linear_folds(machine, dataset, full, held, options)
+        if progress is not None:
+            progress(held.size, held.size)
+        return out
     method = estimator(full.method)
     for n_done, k in enumerate(held):
         keep = np.ones(K, dtype=bool)
@@ -217,7 +311,7 @@ class Validation:
 
 def validate(machine: Machine, dataset: Dataset, est: Estimate, *,
              validation: Dataset | None = None, noise_deg: float = DEFAULT_NOISE_DEG,
-             progress: Callable[[int, int], None] | None = None,
+             progress: Callable[[int, int], None] | None = None, loo: str = "auto",
              **options: object) -> Validation:
     """Before/after accuracy of ``est`` on its data and on held-out data (SPEC §7.5).
 
@@ -225,7 +319,8 @@ def validate(machine: Machine, dataset: Dataset, est: Estimate, *,
     readings against measured ones. "Before" is then the nominal machine with the
     sensor parameters fitted to it (on all calibration data), so that a heading
     offset is not counted as machine error. Groups a model cannot reach are left NaN
-    (the metrics count only predicted groups; see ``AttitudeMetrics.n``).
+    (the metrics count only predicted groups; see ``AttitudeMetrics.n``). ``loo`` is the
+    leave-one-group-out mode (:data:`LOO_MODES`, see :func:`leave_one_group_out`).
     """
     kind = est.sensor_model
     nominal_sensor: dict[str, float] = {}
@@ -253,7 +348,7 @@ def validate(machine: Machine, dataset: Dataset, est: Estimate, *,
         out_meas = dataset.attitudes
         out_nom = nominal
         out_after = leave_one_group_out(machine, dataset, est, noise_deg=noise_deg,
-                                        progress=progress, **options)
+                                        progress=progress, loo=loo, **options)
     return Validation(
         attitude_metrics(nominal, dataset.attitudes), attitude_metrics(after, dataset.attitudes),
         attitude_metrics(out_nom, out_meas), attitude_metrics(out_after, out_meas), heldout,

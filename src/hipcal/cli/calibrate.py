@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hipcal.blas import small_algebra
 from hipcal.bundled import EXAMPLES, PAPER_NOTE, example_path
 from hipcal.cli.common import Command
 from hipcal.csvio import atomic_write_text, umask
@@ -69,6 +70,9 @@ def _configure_calibrate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--compare", default="paper",
                    help="comma-separated methods also run and validated for comparison "
                         "(default paper; 'none' for none)")
+    p.add_argument("--loo", choices=("auto", "exact"), default="auto",
+                   help="leave-one-group-out: auto = one linearised step per fold for map "
+                        "and paper with ideal sensors (fast), exact = a full refit per fold")
     p.add_argument("--paper-iterations", type=int, default=7,
                    help="iterations of the paper method (default 7, as the paper)")
     p.add_argument("--paper-lambda", type=float, default=1.0,
@@ -153,11 +157,12 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     validation = read_dataset(args.validate, machine.n_platforms) if args.validate else None
     out = Path(args.out)
     _check_out_dir(out)
-    cal = calibrate(machine, dataset, method=args.method, validation=validation,
-                    noise_deg=args.noise_deg, compare=_compare(args.compare, args.method),
-                    progress=_progress, paper_iterations=args.paper_iterations,
-                    paper_lambda=args.paper_lambda, sensor=args.sensor,
-                    max_nfev=args.max_nfev)
+    with small_algebra():       # one BLAS thread for 123 x 123 algebra (issue 13)
+        cal = calibrate(machine, dataset, method=args.method, validation=validation,
+                        noise_deg=args.noise_deg, compare=_compare(args.compare, args.method),
+                        progress=_progress, paper_iterations=args.paper_iterations,
+                        paper_lambda=args.paper_lambda, sensor=args.sensor,
+                        max_nfev=args.max_nfev, loo=args.loo)
     if args.dataset is None and name == "paper":
         import dataclasses
 

@@ -139,6 +139,33 @@ def _leg_key(name: str) -> str:
     return suffix if base and len(suffix) == 2 and suffix.isdigit() else "machine"
 
 
+def _family(name: str) -> tuple[str, str]:
+    """(short name without the leg suffix, family) of a parameter: ``dra_x_11`` ->
+    (``dra_x``, ``dra_``), ``da3_12`` -> (``da3``, ``da``)."""
+    short = name[:-3] if _leg_key(name) != "machine" else name
+    fam = short.rstrip("0123456789")
+    fam = fam[:-1] if fam.endswith(("_x", "_y", "_z")) else fam
+    return short, (fam if _leg_key(name) != "machine" else name.rstrip("0123456789"))
+
+
+def _blocks(names: list[str]) -> tuple[list[int], list[str]]:
+    """Positions and labels of the blocks of like parameters: ``dra_x..z``, ``da1..5``."""
+    starts, labels = [], []
+    k = 0
+    while k < len(names):
+        short, fam = _family(names[k])
+        e = k
+        while e + 1 < len(names) and _family(names[e + 1])[1] == fam \
+                and _leg_key(names[e + 1]) == _leg_key(names[k]):
+            e += 1
+        last = _family(names[e])[0]
+        tail = last[len(fam):] if last.startswith(fam) else last
+        starts.append(k)
+        labels.append(short if e == k else f"{short}..{tail}")
+        k = e + 1
+    return starts, labels
+
+
 def _error_panel(ax: object, names: list[str], values: np.ndarray, std: np.ndarray,
                  classes: list[str], unit: str) -> None:
     x = np.arange(len(names))
@@ -152,7 +179,11 @@ def _error_panel(ax: object, names: list[str], values: np.ndarray, std: np.ndarr
                    c=[colours[k] for k in np.flatnonzero(flat)], edgecolors="0.2",
                    linewidths=0.4)
     ax.axhline(0.0, color="0.3", linewidth=0.6)
-    ax.set_xticks(x, names, rotation=90, fontsize=6)
+    # One label per block of like parameters (dra_x..z of a leg), a minor tick per bar:
+    # 123 rotated labels per panel are unreadable at page width and slow to lay out.
+    starts, labels = _blocks(names)
+    ax.set_xticks(x, minor=True)
+    ax.set_xticks(starts, labels, rotation=90, fontsize=7)
     ax.set_xlim(-0.7, len(names) - 0.3)
     ax.set_ylabel(f"identified error ({unit})")
     ax.grid(True, axis="y", alpha=0.4)
@@ -210,7 +241,9 @@ def plot_errors(path: str | os.PathLike[str], names: list[str] | tuple[str, ...]
     scale = np.where(angle, 180.0 / np.pi, 1.0)
     v, s = v * scale, np.nan_to_num(s * scale)
 
-    fig = new_figure((14.0, 8.0), layout="constrained")
+    fig = new_figure((14.0, 8.0))
+    # Fixed margins (no layout engine): the block labels' height is known.
+    fig.subplots_adjust(left=0.06, right=0.99, bottom=0.09, top=0.88, hspace=0.42)
     ax_len, ax_ang = fig.subplots(2, 1)
     for ax, sel, unit, title in ((ax_len, ~angle, "mm", "(a) length errors"),
                                  (ax_ang, angle, "deg", "(b) angle errors")):
@@ -220,7 +253,7 @@ def plot_errors(path: str | os.PathLike[str], names: list[str] | tuple[str, ...]
                          [classes[k] for k in idx], unit)
         ax.set_title(title, loc="left", fontsize="medium", pad=14)
     handles = [Patch(color=c, label=_CLASS_LABELS[k]) for k, c in _CLASS_COLOURS.items()]
-    fig.legend(handles=handles, loc="outside upper right", fontsize="small", ncols=3,
+    fig.legend(handles=handles, loc="upper right", fontsize="small", ncols=3,
                title="bar: identified value (diamond: exactly 0); error bar: posterior std",
                title_fontsize="small")
     save_png(fig, path)
@@ -240,7 +273,7 @@ def plot_attitude_errors(path: str | os.PathLike[str], groups: np.ndarray,
     One row per platform; columns (a) before calibration (nominal model),
     (b) after calibration, in-sample (solid) and held-out (dashed), on its own
     scale, (c) the same on the scale of (a), as the paper's Fig. 7(e), (f).
-    Errors are model prediction minus measurement.
+    Errors are model prediction minus measurement (the axis label says so).
 
     Parameters
     ----------
@@ -284,7 +317,10 @@ def plot_attitude_errors(path: str | os.PathLike[str], groups: np.ndarray,
             raise ValueError(f"heldout_rad: expected shape ({gh.size}, {P}, 3), got "
                              f"{held.shape}")
 
-    fig = new_figure((15.0, 3.6 * P), layout="constrained")
+    fig = new_figure((15.0, 3.6 * P))
+    h = 3.6 * P
+    fig.subplots_adjust(left=0.05, right=0.99, bottom=0.55 / h, top=1.0 - 0.75 / h,
+                        wspace=0.22, hspace=0.9 / 3.6)
     axes = np.asarray(fig.subplots(P, 3, squeeze=False))
     for j in range(P):
         ax_b, ax_a, ax_s = axes[j]
@@ -304,7 +340,7 @@ def plot_attitude_errors(path: str | os.PathLike[str], groups: np.ndarray,
         for ax in (ax_b, ax_a, ax_s):
             ax.axhline(0.0, color="0.4", linewidth=0.7)
             ax.grid(True, alpha=0.4)
-            ax.set(xlabel="group", ylabel="attitude error (deg)")
+            ax.set(xlabel="group", ylabel="model $-$ measurement (deg)")
             if g.size and np.all(g == np.round(g)) and g.size <= 30:
                 ax.set_xticks(np.unique(np.concatenate([g] if gh is None else [g, gh])))
         ax_s.set_ylim(*ax_b.get_ylim())
@@ -315,7 +351,7 @@ def plot_attitude_errors(path: str | os.PathLike[str], groups: np.ndarray,
     if held is not None:
         handles.append(Line2D([], [], color="0.3", marker="x", markersize=5, linestyle="--",
                               label=f"identified model, {heldout_label}"))
-    fig.legend(handles=handles, loc="outside upper center", ncols=len(handles),
+    fig.legend(handles=handles, loc="upper center", ncols=len(handles),
                fontsize="small")
     save_png(fig, path)
 
@@ -353,7 +389,8 @@ def plot_spectrum(path: str | os.PathLike[str], singular_values: np.ndarray, ran
     thr = rtol * smax
     positive = s[s > 0]
     floor = min(float(positive.min()) if positive.size else thr, thr) / 100.0
-    fig = new_figure((8.0, 4.0), layout="constrained")
+    fig = new_figure((8.0, 4.0))
+    fig.subplots_adjust(left=0.11, right=0.98, bottom=0.13, top=0.91)
     ax = fig.subplots()
     above = s > thr
     ax.semilogy(idx[above], s[above], "o", markersize=3.5, color="tab:blue",
@@ -383,7 +420,7 @@ def plot_spectrum(path: str | os.PathLike[str], singular_values: np.ndarray, ran
 # ------------------------------------------------------------------------------ joint usage
 
 #: Line colours of the three legs of a platform (module 1..3) and of the two platforms.
-_LEG_COLOURS = ("tab:blue", "tab:olive", "tab:cyan")
+_LEG_COLOURS = ("tab:blue", "tab:green", "tab:brown")
 _PLATFORM_COLOURS = ("tab:purple", "tab:orange")
 
 
@@ -452,7 +489,9 @@ def plot_joint_usage(path: str | os.PathLike[str],
             vel, acc = module_rates(t, modules)
             xlabel = "time t (s)"
     fig = new_figure(JOINT_USAGE_FIGSIZE, DPI)
-    fig.set_layout_engine("constrained")
+    # Fixed margins; the top strip holds the one legend (off every limit line).
+    fig.subplots_adjust(left=0.06, right=0.95, bottom=0.08, top=0.80, wspace=0.5,
+                        hspace=0.28)
     axs = fig.subplots(2, 3, sharex=True)
     ax_s, ax_u, ax_q, ax_l, ax_v, ax_c = axs.ravel()
 
@@ -471,7 +510,8 @@ def plot_joint_usage(path: str | os.PathLike[str],
                 ax_q.plot(t, np.rad2deg(u.theta1[:, i]), color=_LEG_COLOURS[i],
                           label=rf"$\theta_1$ leg {name}")
                 ax_q.plot(t, np.rad2deg(u.theta2[:, i]), color=_LEG_COLOURS[i],
-                          linestyle=":", label=rf"$\theta_2$ leg {name}")
+                          linestyle=(0, (1, 1.5)), linewidth=2.0,
+                          label=rf"$\theta_2$ leg {name}")
         ax_c.plot(t, u.inv_condition, color=_PLATFORM_COLOURS[(u.platform - 1) % 2],
                   linestyle=ls, label=f"platform {u.platform}")
     for i in range(3):
@@ -514,10 +554,24 @@ def plot_joint_usage(path: str | os.PathLike[str],
     ax_l.set(ylabel="module displacement (mm)", title="(d) slider stroke")
     ax_v.set(title="(e) module velocity and acceleration")
     ax_c.set(ylabel="1 / cond(dL/d$\\theta$)", title="(f) conditioning of the IK Jacobian")
+    from matplotlib.lines import Line2D
+
+    # One legend for the figure: colour = leg (module), line style = platform / angle.
+    handles = [Line2D([], [], color=c, linewidth=3, label=f"leg / module {i + 1}")
+               for i, c in enumerate(_LEG_COLOURS)]
+    handles += [Line2D([], [], color="0.3", linestyle=ls, label=f"platform {u.platform}")
+                for u, ls in zip(usages, ("-", "--"), strict=False)]
+    handles += [Line2D([], [], color="0.3", label=r"(c) $\theta_1$"),
+                Line2D([], [], color="0.3", linestyle=(0, (1, 1.5)), linewidth=2.0,
+                       label=r"(c) $\theta_2$")]
+    handles += [Line2D([], [], color=c, label=f"(f) platform {u.platform}")
+                for u, c in zip(usages, _PLATFORM_COLOURS, strict=False)]
+    if machine is not None:
+        handles.append(Line2D([], [], color="tab:red", linestyle="--", label="limit"))
+    fig.legend(handles=handles, loc="upper center", ncols=min(len(handles), 6),
+               fontsize="small", bbox_to_anchor=(0.5, 0.955 if title else 0.995))
     for ax in axs.ravel():
         ax.grid(True, alpha=0.4)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc="best", fontsize=6, ncol=2)
         if t.size > 1:
             ax.set_xlim(t[0], t[-1])
     for ax in axs[1]:
