@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -186,6 +187,6 @@ def test_linear_leave_one_group_out_paper_and_modes(case):
     assert np.all(r_linear < 2.0 * r_exact) and np.all(r_linear > 0.5 * r_exact)
     with pytest.raises(InputError, match="loo"):
         leave_one_group_out(machine, sub, paper, loo="fast")
-    base = estimate(machine, data, "base")
+    base = dataclasses.replace(paper, method="base")     # base folds are exact refits only
     with pytest.raises(InputError, match="map or paper"):
-        leave_one_group_out(machine, data, base, loo="linear")
+        leave_one_group_out(machine, sub, base, loo="linear")

@@ -44,12 +44,17 @@ class Commands:
         Desired attitudes, rad (NaN where no target was given).
     platform : int or str
         1, 2 or "both": which platform the commands correct.
+    q : ndarray, shape (N, P, 3, 6) or None
+        Joint variables of every leg at the reached attitudes (IK of the corrected
+        platform, FK of the others), NaN where FK failed: the limit check reuses them
+        (:func:`hipcal.limits.check_poses`) instead of solving the IK again.
     """
 
     modules: np.ndarray
     reached: np.ndarray
     desired: np.ndarray
     platform: int | str
+    q: np.ndarray | None = None
 
     def residual_deg(self) -> np.ndarray:
         """Reached minus desired attitudes, shape (N, P, 3), deg."""
@@ -57,17 +62,25 @@ class Commands:
 
 
 def _reach(machine: Machine, errors: ErrorParameters, modules: np.ndarray,
-           guess: np.ndarray, exact: int | None = None) -> np.ndarray:
-    """FK of every platform at ``modules``; platform ``exact`` is the one whose IK made
+           guess: np.ndarray, exact: int | None = None, exact_q: np.ndarray | None = None
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """FK of every platform at ``modules`` and the joint variables there, (N, P, 3) rad
+    and (N, P, 3, 6); platform ``exact`` is the one whose IK (joints ``exact_q``) made
     them, so it reaches its target (to the IK tolerance) without solving FK again."""
-    out = np.full((modules.shape[0], machine.n_platforms, 3), np.nan)
-    for j in range(1, machine.n_platforms + 1):
+    n, P = modules.shape[0], machine.n_platforms
+    out = np.full((n, P, 3), np.nan)
+    q = np.full((n, P, 3, 6), np.nan)
+    for j in range(1, P + 1):
         if j == exact:
             out[:, j - 1] = guess[:, j - 1]
+            if exact_q is not None:
+                q[:, j - 1] = exact_q
             continue
         fk = forward_kinematics(machine, errors, modules, platform=j, guess=guess[:, j - 1])
         out[:, j - 1] = fk.attitudes
-    return out
+        ok = fk.status == 0
+        q[ok, j - 1] = fk.q[ok]
+    return out, q
 
 
 def command_modules(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
@@ -111,12 +124,13 @@ def command_modules(machine: Machine, errors: ErrorParameters | None, attitudes:
         desired[:] = att[:, None]
         ik = inverse_kinematics(machine, errors, att, platform=platform)
         ik.raise_on_failure()
-        modules = ik.modules
+        modules, exact_q = ik.modules, ik.q
     else:
         raise InputError(f"platform must be 1, 2 or both (machine has {P}), got {platform!r}")
     exact = platform if platform in (1, 2) else None
-    return Commands(modules, _reach(machine, errors, modules, desired, exact), desired,
-                    platform)
+    reached, q = _reach(machine, errors, modules, desired, exact,
+                        exact_q if exact is not None else None)
+    return Commands(modules, reached, desired, platform, q)
 
 
 def _both(machine: Machine, errors: ErrorParameters, att1: np.ndarray, att2: np.ndarray,

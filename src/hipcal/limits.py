@@ -211,7 +211,8 @@ def _angle_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def joint_usage(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray, *,
-                platform: int = 1, axes: tuple[np.ndarray, np.ndarray] | None = None
+                platform: int = 1, axes: tuple[np.ndarray, np.ndarray] | None = None,
+                q: np.ndarray | None = None, modules: np.ndarray | None = None
                 ) -> JointUsage:
     """S-joint rotation, U-joint deflection and angles, stroke, conditioning, IK status.
 
@@ -231,6 +232,10 @@ def joint_usage(machine: Machine, errors: ErrorParameters | None, attitudes: np.
         1 or 2.
     axes : (socket axes (3, 3), U neutral axes (3, 3)), optional
         Precomputed joint axes (to save their IK in a loop); default computed.
+    q, modules : ndarray, shapes (N, 3, 6) and (N, 3), optional
+        The joint variables of every leg at ``attitudes`` and the module
+        displacements, all finite, when the caller has them (from its IK or FK):
+        the IK is then not solved again.
 
     Returns
     -------
@@ -239,7 +244,14 @@ def joint_usage(machine: Machine, errors: ErrorParameters | None, attitudes: np.
     """
     errors = check_errors(machine, errors)
     att = check_attitudes(attitudes)
-    ik = inverse_kinematics(machine, errors, att, platform=platform)
+    if q is not None:
+        from types import SimpleNamespace
+
+        q = np.asarray(q, dtype=float)
+        ik = SimpleNamespace(q=q, leg_status=np.full(q.shape[:2], OK),
+                             modules=np.asarray(modules, dtype=float))
+    else:
+        ik = inverse_kinematics(machine, errors, att, platform=platform)
     if axes is None:
         sock, neutral_of = _joint_axes(machine, (platform,))
         axes = (sock, neutral_of[platform])
@@ -545,7 +557,8 @@ def _row(name: str, unit: str, values: np.ndarray, labels: Sequence[str], t: np.
 def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.ndarray,
                      attitudes: np.ndarray, *, modules: np.ndarray | None = None,
                      platforms: Sequence[int] | None = None, period_s: float | None = None,
-                     reached: np.ndarray | None = None) -> CheckResult:
+                     reached: np.ndarray | None = None, joints: np.ndarray | None = None
+                     ) -> CheckResult:
     """Check every sample of a trajectory against the machine's limits.
 
     Module commands are the platform-1 IK of ``attitudes`` with the model (or
@@ -576,6 +589,9 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
         With ``modules``: the attitudes every platform reaches with them (rad, NaN
         where its FK failed), e.g. :attr:`hipcal.compensate.Commands.reached`, so that
         the forward kinematics is not solved again.
+    joints : array-like, shape (N, P, 3, 6), optional
+        With ``reached``: the joint variables there (:attr:`hipcal.compensate.Commands.q`,
+        NaN where FK failed); a platform whose joints are all known skips its IK.
 
     Returns
     -------
@@ -618,7 +634,12 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
         # Where FK failed, evaluate at the desired attitude: reachability flags the leg.
         fk_ok = np.isfinite(at_j).all(axis=1)
         at_j[~fk_ok] = att[~fk_ok]
-        usage[j] = joint_usage(machine, errors, at_j, platform=j, axes=(sock, neutral[j]))
+        qj = None
+        if joints is not None and reached is not None and modules is not None:
+            qj = np.asarray(joints, dtype=float)[:, j - 1]
+            qj = qj if fk_ok.all() and np.isfinite(qj).all() else None
+        usage[j] = joint_usage(machine, errors, at_j, platform=j, axes=(sock, neutral[j]),
+                               q=qj, modules=cmd)
         if (~fk_ok).any():
             # The pose cannot be reached with these commands: not converged at least.
             st = usage[j].status.copy()
@@ -674,7 +695,8 @@ def _replace_status(u: JointUsage, status: np.ndarray) -> JointUsage:
 
 def check_poses(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray, *,
                 modules: np.ndarray | None = None, platforms: Sequence[int] | None = None,
-                reached: np.ndarray | None = None) -> CheckResult:
+                reached: np.ndarray | None = None, joints: np.ndarray | None = None
+                ) -> CheckResult:
     """Check independent poses (not a timed trajectory) against the machine's limits.
 
     :func:`check_trajectory` with the same arguments but no times: every limit except
@@ -688,4 +710,5 @@ def check_poses(machine: Machine, errors: ErrorParameters | None, attitudes: np.
     static = replace(machine, limits=replace(machine.limits, velocity_mm_s=None,
                                              acceleration_mm_s2=None))
     return check_trajectory(static, errors, np.arange(att.shape[0], dtype=float), att,
-                            modules=modules, platforms=platforms, reached=reached)
+                            modules=modules, platforms=platforms, reached=reached,
+                            joints=joints)

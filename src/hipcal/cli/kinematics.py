@@ -74,7 +74,7 @@ def _run_ik(args: argparse.Namespace) -> int:
                                attitudes2=att[1] if len(att) > 1 else None)
     modules = cmd.modules
     check = check_poses(model.machine, model.errors, att[0], modules=modules,
-                        reached=cmd.reached)
+                        reached=cmd.reached, joints=cmd.q)
     if not check.ok:
         print_violations(check, "warning: " if args.force else "")
         if not args.force:
