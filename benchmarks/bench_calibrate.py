@@ -5,14 +5,15 @@ Run:  python benchmarks/bench_calibrate.py
 Not a test (pytest collects only tests/). Times
 ``calibrate(machine, dataset, method="map", compare=())``: the identifiability
 analysis, the map estimation over all 123 parameters and leave-one-group-out
-cross-validation (one refit per group), on a simulated dataset of 20 groups of
+cross-validation (linearised folds, the default; ``--loo exact`` of the CLI refits
+per group), one BLAS thread (:func:`hipcal.blas.small_algebra`, as the CLI), on a simulated dataset of 20 groups of
 the ``iso14242-paper`` gait (``gait:20``), both platforms measured, 5 repeats,
 attitude noise 0.003 deg, displacement noise 0.001 mm, true errors drawn from
 the priors (seed 1). A warm-up run comes first so numba compile (or cache load)
 time is excluded; the figure is the best of 3 runs.
 
-Target: <= 1 s wall on the 2-core development machine (the paper's MATLAB run
-took 20 min). Exit status 1 if the target is missed.
+Target: <= 0.3 s wall on the 2-core development machine (issue 13; the paper's
+MATLAB run took 20 min). Exit status 1 if the target is missed.
 """
 
 from __future__ import annotations
@@ -21,12 +22,13 @@ import math
 import sys
 import time
 
+from hipcal.blas import small_algebra
 from hipcal.calibrate import calibrate
 from hipcal.machine import default_machine
 from hipcal.motion import poses_from_spec
 from hipcal.simulate import random_errors, simulate
 
-TARGET_S = 1.0
+TARGET_S = 0.3
 REPEATS = 3
 POSES = "gait:20"
 
@@ -38,7 +40,8 @@ def main() -> int:
     dataset = sim.dataset
 
     def run():
-        return calibrate(machine, dataset, method="map", compare=())
+        with small_algebra():
+            return calibrate(machine, dataset, method="map", compare=())
 
     cal = run()                                   # warm-up: numba compile / cache load
     best, stages = math.inf, {}

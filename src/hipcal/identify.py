@@ -240,13 +240,17 @@ def identifiability_from_jacobian(jac_scaled: np.ndarray, names: tuple[str, ...]
                                   rtol: float = 1e-7) -> Identifiability:
     """Identifiability classes from a prior-scaled Jacobian, shape (M, P)."""
     m, p = jac_scaled.shape
-    _, s, vt = np.linalg.svd(jac_scaled, full_matrices=True)
+    # One pivoted QR without Q (memory O(M P), never M x M), then the SVD of the small
+    # R: J = Q R P^T has the singular values and right vectors of R P^T.
+    r_fac, piv = scipy.linalg.qr(jac_scaled, mode="r", pivoting=True)
+    r_unpiv = np.empty_like(r_fac)
+    r_unpiv[:, piv] = r_fac
+    _, s, vt = np.linalg.svd(r_unpiv, full_matrices=True)
     s_full = np.zeros(p)
     s_full[: s.size] = s
     smax = s_full[0] if s_full.size else 0.0
     rank = int(np.sum(s_full > rtol * smax)) if smax > 0 else 0
     cond = float(smax / s_full[rank - 1]) if rank else math.inf
-    _, _, piv = scipy.linalg.qr(jac_scaled, mode="economic", pivoting=True)
     base = tuple(names[k] for k in piv[:rank])
     null = vt[rank:].T                                    # (P, P - rank)
     col_norm = np.linalg.norm(jac_scaled, axis=0)

@@ -214,6 +214,12 @@ def _fk_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_iter: 
 # numba backend: the same kernels in compiled per-leg loops
 
 if numba is not None:
+    # cache=True: compiled once, then loaded from __pycache__ at every later run (a
+    # user's first command after install still compiles, ~10 s: pip cannot run a
+    # warm-up at install). Caveat: numba keys its cache on THIS file (path, mtime,
+    # size) only; the chain.py kernels it inlines are not part of the key, so after
+    # an edit of chain.py alone, touch kinematics.py (or delete
+    # src/hipcal/__pycache__/kinematics.*.nbi/.nbc) or the old code is loaded.
     _njit = numba.njit(cache=True, nogil=True)
 
     @_njit
