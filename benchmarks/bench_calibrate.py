@@ -6,8 +6,9 @@ Not a test (pytest collects only tests/). Times
 ``calibrate(machine, dataset, method="map", compare=())``: the identifiability
 analysis, the map estimation over all 123 parameters and leave-one-group-out
 cross-validation (linearised folds, the default; ``--loo exact`` of the CLI refits
-per group), one BLAS thread (:func:`hipcal.blas.small_algebra`, as the CLI), on a simulated dataset of 20 groups of
-the ``iso14242-paper`` gait (``gait:20``), both platforms measured, 5 repeats,
+per group), one BLAS thread (:func:`hipcal.blas.small_algebra`, as the CLI), on a
+simulated dataset of 20 groups of the ``iso14242-paper`` gait (``gait:20``), both
+platforms measured, 5 repeats,
 attitude noise 0.003 deg, displacement noise 0.001 mm, true errors drawn from
 the priors (seed 1). A warm-up run comes first so numba compile (or cache load)
 time is excluded; the figure is the best of 3 runs.
