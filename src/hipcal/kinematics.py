@@ -311,30 +311,13 @@ if numba is not None:
                     break
                 if it == max_iter:
                     break
-                step = _solve3(jac, res)
+                step = np.linalg.solve(jac, res)
                 th0 -= step[0]
                 th1 -= step[1]
                 th2 -= step[2]
             theta_out[n, 0], theta_out[n, 1], theta_out[n, 2] = th0, th1, th2
             status[n] = st
 
-
-    @_njit
-    def _solve3(A, b):
-        """x of A x = b for one 3 x 3 system, closed form (Cramer's rule by cofactors):
-        1.46x faster FK than LAPACK's solve inside the kernel; a singular A gives
-        non-finite x, which the Newton loop reports as NOT_CONVERGED."""
-        c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
-        c01 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
-        c02 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
-        inv = 1.0 / (A[0, 0] * c00 + A[0, 1] * c01 + A[0, 2] * c02)
-        x0 = (b[0] * c00 + A[0, 1] * (A[1, 2] * b[2] - b[1] * A[2, 2])
-              + A[0, 2] * (b[1] * A[2, 1] - A[1, 1] * b[2])) * inv
-        x1 = (A[0, 0] * (b[1] * A[2, 2] - A[1, 2] * b[2]) + b[0] * c01
-              + A[0, 2] * (A[1, 0] * b[2] - b[1] * A[2, 0])) * inv
-        x2 = (A[0, 0] * (A[1, 1] * b[2] - b[1] * A[2, 1])
-              + A[0, 1] * (b[1] * A[2, 0] - A[1, 0] * b[2]) + b[0] * c02) * inv
-        return x0, x1, x2
 
     @_njit
     def _fk_leg_linearisation(k, q, rp, e, target):
@@ -405,7 +388,8 @@ if numba is not None:
                 for m in range(3):
                     A[0, m], A[1, m], A[2, m] = r0[m], r1[m], r2[m]
                 bv[0], bv[1], bv[2] = b0, b1, b2
-                dt = _solve3(A, bv)
+                dth = np.linalg.solve(A, bv)
+                dt = (dth[0], dth[1], dth[2])
                 q0 = _fk_leg_step(q0, bl0, dp0, do0, e, dt)
                 q1 = _fk_leg_step(q1, bl1, dp1, do1, e, dt)
                 q2 = _fk_leg_step(q2, bl2, dp2, do2, e, dt)

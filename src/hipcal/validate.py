@@ -159,7 +159,11 @@ def _linear_folds(machine: Machine, dataset: Dataset, full: Estimate, held: np.n
     names = full.names
     sp = prior_std(machine, names)
     free = full.estimated
-    res = attitude_residuals(machine, full.errors, dataset, noise=full.noise)
+    try:
+        res = attitude_residuals(machine, full.errors, dataset, noise=full.noise)
+    except InputError:      # FK from measurements far from the model (e.g. a heading)
+        res = attitude_residuals(machine, full.errors, dataset, noise=full.noise,
+                                 guess=np.zeros_like(dataset.attitudes))
     j = res.jac[:, free] * sp[free]
     x = full.errors.values[free] / sp[free]
     n = j.shape[1]
@@ -237,10 +241,17 @@ def leave_one_group_out(machine: Machine, dataset: Dataset, full: Estimate, *,
         raise InputError(f"linearised leave-one-group-out needs the map or paper method with "
                          f"ideal sensors (got {full.method}, {full.sensor_kind})", option="loo")
     if loo != "exact" and _linear_ok(full):
-        out = _linear_folds(machine, dataset, full, held, options)
-        if progress is not None:
-            progress(held.size, held.size)
-        return out
+        try:
+            out = _linear_folds(machine, dataset, full, held, options)
+        except InputError as exc:   # the full estimate cannot be evaluated: refit instead
+            if loo == "linear":
+                raise
+            log.info("leave-one-group-out: linearised folds impossible (%s); exact refits",
+                     exc.reason)
+        else:
+            if progress is not None:
+                progress(held.size, held.size)
+            return out
     method = estimator(full.method)
     for n_done, k in enumerate(held):
         keep = np.ones(K, dtype=bool)
