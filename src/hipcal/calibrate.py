@@ -277,7 +277,7 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
               compare: tuple[str, ...] = ("paper",), sensor: str | SensorModel | None = None,
               progress: Callable[[str, int, int], None] | None = None,
               priors: str = "machine", target_deg: float = DEFAULT_TARGET_DEG,
-              prior_model: ErrorParameters | Model | None = None,
+              prior_model: ErrorParameters | Model | None = None, loo: str = "auto",
               **options: object) -> Calibration:
     """Calibrate ``machine`` on ``dataset`` (SPEC §7).
 
@@ -310,6 +310,9 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     prior_model : ErrorParameters or Model, optional
         A previous model (e.g. ``hipcal adjust``'s): its errors become the prior mean
         and the start, so a short verification run refines it.
+    loo : str
+        Leave-one-group-out mode (:data:`hipcal.validate.LOO_MODES`): ``auto`` (linearised
+        folds for map and paper with ideal sensors, else exact refits) or ``exact``.
     options :
         Passed to :func:`hipcal.estimators.estimate` (``max_nfev``, ``paper_iterations``,
         ``paper_lambda``).
@@ -354,7 +357,7 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
         cb = None if progress is None else (lambda k, n: progress(f"cross-validation ({m})",
                                                                    k, n))
         val = validate(machine, dataset, est, validation=validation, noise_deg=noise_deg,
-                       progress=cb, **options)
+                       progress=cb, loo=loo, **options)
         timings[f"validate_{m}"] = time.perf_counter() - t
         return val
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hipcal.blas import small_algebra
 from hipcal.bundled import EXAMPLES, PAPER_NOTE, example_path
 from hipcal.cli.common import Command, at_rows, check_io, count_type, noise_type, seed_type
 from hipcal.data import Dataset, read_dataset, write_dataset
@@ -83,6 +84,9 @@ def _configure_calibrate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--compare", default="paper",
                    help="comma-separated methods also run and validated for comparison "
                         "(default paper; 'none' for none)")
+    p.add_argument("--loo", choices=("auto", "exact"), default="auto",
+                   help="leave-one-group-out: auto = one linearised step per fold for map "
+                        "and paper with ideal sensors (fast), exact = a full refit per fold")
     p.add_argument("--paper-iterations", type=count_type(1, 1000), default=7, metavar="N",
                    help="iterations of the paper method, 1 to 1000 (default 7, as the paper)")
     p.add_argument("--paper-lambda", metavar="X", type=float, default=1.0,
@@ -154,12 +158,13 @@ def _run_calibrate(args: argparse.Namespace) -> int:
             raise InputError(f"the prior model has {prior_model.machine.n_platforms} "
                              f"platform(s), the machine {machine.n_platforms}",
                              file=args.prior_model)
-    cal = calibrate(machine, dataset, method=args.method, validation=validation,
-                    target_deg=args.target_deg, prior_model=prior_model,
-                    noise_deg=args.noise_deg, compare=_compare(args.compare, args.method),
-                    progress=_progress, paper_iterations=args.paper_iterations,
-                    paper_lambda=args.paper_lambda, sensor=args.sensor,
-                    max_nfev=args.max_nfev, priors=args.priors)
+    with small_algebra():       # one BLAS thread for 123 x 123 algebra (issue 13)
+        cal = calibrate(machine, dataset, method=args.method, validation=validation,
+                        target_deg=args.target_deg, prior_model=prior_model,
+                        noise_deg=args.noise_deg, compare=_compare(args.compare, args.method),
+                        progress=_progress, paper_iterations=args.paper_iterations,
+                        paper_lambda=args.paper_lambda, sensor=args.sensor,
+                        max_nfev=args.max_nfev, priors=args.priors, loo=args.loo)
     if args.dataset is None and name == "paper":
         import dataclasses
 

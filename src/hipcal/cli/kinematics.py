@@ -78,7 +78,7 @@ def _run_ik(args: argparse.Namespace) -> int:
                                row_number=table.row_number)
     modules = cmd.modules
     check = check_poses(model.machine, model.errors, att[0], modules=modules,
-                        reached=cmd.reached)
+                        reached=cmd.reached, joints=cmd.q)
     if not check.ok:
         print_violations(check, "warning: " if args.force else "", file=table.path)
         if not args.force:
