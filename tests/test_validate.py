@@ -190,3 +190,15 @@ def test_linear_leave_one_group_out_paper_and_modes(case):
     base = dataclasses.replace(paper, method="base")     # base folds are exact refits only
     with pytest.raises(InputError, match="map or paper"):
         leave_one_group_out(machine, sub, base, loo="linear")
+
+
+def test_linear_leave_one_group_out_with_a_prior_mean(case):
+    """With --prior-model the prior pulls towards its mean in the folds too."""
+    machine, truth, data, val, est = case
+    mean = truth.with_values(truth.values * 0.9)
+    near = estimate(machine, data, "map", prior_mean=mean)
+    exact = leave_one_group_out(machine, data, near, loo="exact", prior_mean=mean)
+    linear = leave_one_group_out(machine, data, near, loo="linear", prior_mean=mean)
+    diff = np.rad2deg(np.abs(linear - exact)).max()
+    held_err = np.rad2deg(np.abs(exact - data.attitudes)).max()
+    assert diff < 0.05 * held_err and diff < 5e-4

@@ -179,7 +179,11 @@ def _linear_folds(machine: Machine, dataset: Dataset, full: Estimate, held: np.n
         damp, g = float(options.get("paper_lambda", 1.0)), j.T @ res.r
         steps = int(options.get("paper_iterations", 7))
     else:
-        damp, g = 1.0, j.T @ res.r + x
+        # MAP: the prior pulls towards its mean (0, or the --prior-model errors)
+        mean = options.get("prior_mean")
+        mu = (np.zeros(n) if mean is None
+              else np.asarray(mean.values, dtype=float)[free] / sp[free])
+        damp, g = 1.0, j.T @ res.r + (x - mu)
     nm = j.T @ j
     a = np.linalg.inv(nm + damp * np.eye(n))
     group_of_row = res.rows[:, 0]
