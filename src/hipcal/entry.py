@@ -38,6 +38,14 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt as exc:
         print(interrupted_message(exc), file=sys.stderr)
         code = getattr(exc, "exit_code", 130)
+    except Exception as exc:
+        # A signal inside a C-extension import (numpy) surfaces as an ImportError: it was
+        # still the interruption, not a broken install.
+        if not received:
+            raise
+        print(interrupted_message(Interrupted(received[-1])), file=sys.stderr)
+        code = 128 + received[-1]
+        del exc
     if received and code == 130:
         code = 128 + received[-1]
     return code

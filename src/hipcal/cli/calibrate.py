@@ -208,7 +208,7 @@ true machine reaches the attitudes its FK gives; every repeat adds attitude nois
 Pose sets: gait:K (the gait law at t = 0, 1/K, ..., (K-1)/K s), random:K (uniform in
 the workspace box), or a trajectory CSV (t_s, alpha_deg, beta_deg, gamma_deg).
 
---dynamic measures while the machine runs the gait at 1 Hz (SPEC §12): the K gait
+--dynamic measures while the machine runs the gait at 1 Hz (docs/formats.md): the K gait
 samples are the groups, each repeat is one cycle (t_s), the rows carry the commanded
 module velocities (v1_mm_s, v2_mm_s, v3_mm_s) and each IMU reports the attitude of
 t - its latency (--latency-ms).

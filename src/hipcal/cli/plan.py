@@ -40,7 +40,8 @@ uncertainty of the error parameters, prior part included. --monte-carlo N checks
 it against N simulated calibrations. When the CSV goes to standard output, the
 report goes to standard error.
 
-With a gait:N pool the report also says what measuring on the run costs (SPEC §12):
+With a gait:N pool the report also says what measuring on the run costs
+(docs/calibration-guide.md):
 the poses read while the machine runs the gait at 1 Hz, a latency per IMU estimated
 from the gait velocities (sensor imu+latency), against stopping at each pose (sensor
 imu; latency then does not matter). --static leaves that out: the machine stops.
