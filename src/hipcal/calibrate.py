@@ -396,26 +396,30 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
         severe.append(notes[0])
         flagged.append(Reason("do-not-use", "convergence", f"{est.message}",
                               "a larger --max-nfev, or check the data"))
+    def doubt(note: str, reason: Reason) -> None:
+        """A severe note, and the verdict's reason for it."""
+        notes.append(note)
+        severe.append(note)
+        flagged.append(reason)
+
     missed = int((dataset.measured & ~np.isfinite(val.predicted_in).all(axis=2)).sum())
     if missed:
-        notes.append(f"the calibrated model cannot reach {missed} of the measured "
-                     "(group, platform) configurations at their measured module displacements; "
-                     "the in-sample metrics leave them out")
-        severe.append(notes[-1])
-        flagged.append(Reason("check", "unreachable", f"the model cannot reach {missed} "
-                              "measured configurations", "check those rows", missed))
+        doubt(f"the calibrated model cannot reach {missed} of the measured (group, platform) "
+              "configurations at their measured module displacements; the in-sample metrics "
+              "leave them out",
+              Reason("check", "unreachable", f"the model cannot reach {missed} measured "
+                     "configurations", "check those rows", missed))
     held_measured = np.isfinite(val.heldout_measured).all(axis=2)
     if validation is None:      # leave-one-group-out never holds out reference rows
         held_measured &= ~dataset.reference[:, None]
     unpredicted = int((held_measured & ~np.isfinite(val.predicted_out).all(axis=2)).sum())
     if unpredicted:
-        notes.append(f"{unpredicted} held-out (group, platform) predictions failed: the refit "
-                     "without that group did not converge or cannot reach it; the held-out "
-                     "metrics leave them out, which flatters them")
-        severe.append(notes[-1])
-        flagged.append(Reason("check", "unpredicted", f"{unpredicted} held-out predictions "
-                              "failed, which flatters the held-out metrics",
-                              "measure more groups", unpredicted))
+        doubt(f"{unpredicted} held-out (group, platform) predictions failed: the refit "
+              "without that group did not converge or cannot reach it; the held-out metrics "
+              "leave them out, which flatters them",
+              Reason("check", "unpredicted", f"{unpredicted} held-out predictions failed, "
+                     "which flatters the held-out metrics", "measure more groups",
+                     unpredicted))
     if skipped:
         notes.append(f"comparison method(s) {', '.join(skipped)} not run: they have no sensor "
                      "model")

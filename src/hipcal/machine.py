@@ -247,12 +247,9 @@ class Machine:
         lim = self.limits
         limits: dict = {"stroke_mm": list(lim.stroke_mm),
                         "min_condition_inverse": lim.min_condition_inverse}
-        if lim.velocity_mm_s is not None:
-            limits["velocity_mm_s"] = lim.velocity_mm_s
-        if lim.acceleration_mm_s2 is not None:
-            limits["acceleration_mm_s2"] = lim.acceleration_mm_s2
-        if lim.u_joint_limit_deg is not None:
-            limits["u_joint_limit_deg"] = lim.u_joint_limit_deg
+        limits.update({k: getattr(lim, k) for k in ("velocity_mm_s", "acceleration_mm_s2",
+                                                     "u_joint_limit_deg")
+                       if getattr(lim, k) is not None})       # optional limits: only if set
         if lim.socket_axes is not None:
             limits["socket_axes"] = [list(a) for a in lim.socket_axes]
         priors: dict = {"length_mm": self.prior_length,

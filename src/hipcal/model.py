@@ -50,12 +50,8 @@ class Model:
     def to_dict(self) -> dict:
         d = {"format": "hipcal-model", "version": 1, "machine": self.machine.to_dict(),
              "errors": self.errors.to_file_dict(), "units": {"length": "mm", "angle": "deg"}}
-        if self.calibration is not None:
-            d["calibration"] = self.calibration
-        if self.simulation is not None:
-            d["simulation"] = self.simulation
-        if self.sensor is not None:
-            d["sensor"] = self.sensor
+        d.update({k: getattr(self, k) for k in ("calibration", "simulation", "sensor")
+                  if getattr(self, k) is not None})        # provenance: only what exists
         return d
 
 
