@@ -173,3 +173,14 @@ def test_prior_model_makes_a_short_verification_run_suffice(machine):
     assert near.validation.out_after.rms.max() < 0.5 * zero.validation.out_after.rms.max()
     # the prior check measures the distance from the prior mean, not from zero
     assert "prior" not in {r.code for r in near.verdict.reasons}
+
+
+def test_summary_has_no_nan_lines_for_an_unmeasured_platform(machine):
+    # One IMU (platform 1 only): platform 2 has no statistics and says so once.
+    truth = random_errors(machine, seed=3)
+    sim = simulate(machine, truth, poses_from_spec("random:8", seed=3), seed=3, platforms=(1,))
+    cal = calibrate(machine, sim.dataset, compare=())
+    text = "\n".join(cal.summary_lines())
+    assert "nan" not in text.replace("nan / nan", "") and "nan / nan" not in text
+    assert "platform 2: not measured in this dataset" in text
+    assert "termination condition" not in text      # scipy's words translated

@@ -146,21 +146,26 @@ class Calibration:
             *self.verdict_lines(),
             f"identifiability: rank {idn.rank} of {len(idn.names)} parameters, condition "
             f"number {idn.condition:.3g}",
-            f"method: {self.method} ({self.estimate.message}; {self.estimate.iterations} "
-            f"Jacobian evaluations); attitude sensors: {self.sensor}",
+            f"method: {self.method} ({solver_words(self.estimate.message)}; "
+            f"{self.estimate.iterations} Jacobian evaluations); attitude sensors: {self.sensor}",
         ]
+        # A platform without measurements has no statistics: say so once, no nan lines.
+        measured = [j for j in range(self.dataset.n_platforms)
+                    if self.dataset.measured[:, j].any()]
+        lines += [f"platform {j + 1}: not measured in this dataset (no accuracy to report)"
+                  for j in range(self.dataset.n_platforms) if j not in measured]
         if self.prior_fit is not None:
             lines.append(self.prior_fit.summary_line())
         def fmt(m, j):
             return " / ".join(f"{x:.4f}" for x in m.rms[j])
 
-        for j in range(self.dataset.n_platforms):
+        for j in measured:
             lines.append(f"platform {j + 1} RMS error alpha/beta/gamma (deg): in-sample "
                          f"{fmt(v.in_before, j)} -> {fmt(v.in_after, j)}; held-out at the "
                          f"measured poses ({v.heldout}) "
                          f"{fmt(v.out_before, j)} -> {fmt(v.out_after, j)}")
         if self.prediction is not None and self.prediction.heldout is not None:
-            for j in range(self.dataset.n_platforms):
+            for j in measured:
                 pr = " / ".join(f"{x:.4f}" for x in self.prediction.heldout.rms_deg[j])
                 lines.append(f"platform {j + 1} predicted held-out RMS at the measured poses "
                              f"(deg, from the design alone): {pr}; achieved {fmt(v.out_after, j)}")
@@ -172,7 +177,7 @@ class Calibration:
                          "pose sets)")
         for name, (_, val) in self.comparison.items():
             rms = "; ".join(f"p{j + 1} " + " / ".join(f"{x:.4f}" for x in val.out_after.rms[j])
-                            for j in range(self.dataset.n_platforms))
+                            for j in measured)
             lines.append(f"for comparison, method {name}: held-out RMS (deg) {rms}")
         if self.frame_uncertainty_deg is not None:
             qualifier = "" if self.estimate.sensor_model.has_parameters else \
@@ -518,6 +523,24 @@ def paper_comparison(dataset: Dataset) -> PaperComparison | None:
     t = paper_tables()
     return PaperComparison(dict(t["table_iii"]["values"]),
                            {k: v for k, v in t["table_v"].items() if k.startswith("platform_")})
+
+
+#: scipy's stop messages in words a rig engineer reads (the raw one stays in model.json).
+_SOLVER_WORDS = {
+    "`ftol` termination condition is satisfied.":
+        "converged: the fit stopped improving",
+    "`xtol` termination condition is satisfied.":
+        "converged: the parameters stopped changing",
+    "`gtol` termination condition is satisfied.":
+        "converged: the slope of the fit reached zero",
+    "Both `ftol` and `xtol` termination conditions are satisfied.":
+        "converged: the fit and the parameters stopped changing",
+}
+
+
+def solver_words(message: str) -> str:
+    """The solver's stop message in plain words (unchanged when not one of scipy's)."""
+    return _SOLVER_WORDS.get(message, message)
 
 
 #: In-sample residual RMS (in units of the attitude noise) above which the model does not
