@@ -405,3 +405,18 @@ def test_dataset_checks_sigma_reference_only_and_row_numbers(capsys, tmp_path):
                                        str(tmp_path / "cal")])
         assert code == 2 and fragment in err, (name, err)
     assert not (tmp_path / "cal").exists()
+
+
+def test_simulate_keeps_a_plans_reference_rows(tmp_path):
+    """`hipcal plan --reference home` writes reference rows; simulating the plan keeps them
+    as reference measurements (issue 11 item 7), not as poses to command."""
+    from hipcal.cli import main
+    from hipcal.data import read_dataset
+
+    plan = tmp_path / "plan.csv"
+    assert main(["plan", "--groups", "3", "--pool", "random:60", "--sensor", "imu",
+                 "--reference", "home", "-o", str(plan)]) == 0
+    data = tmp_path / "d.csv"
+    assert main(["simulate", "--random-errors", "--poses", str(plan), "-o", str(data)]) == 0
+    ds = read_dataset(data)
+    assert int(ds.reference.sum()) == 2 and ds.n_groups == 5

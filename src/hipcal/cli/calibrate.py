@@ -308,13 +308,14 @@ def _run_simulate(args: argparse.Namespace) -> int:
         errors = random_errors(machine, error_seed)
     with _poses_file(args.poses):
         targets = poses_from_spec(args.poses, law=args.law, seed=pose_seed)
+        targets, reference = _plan_references(args.poses, targets, args.reference)
         sim = simulate(machine, errors, targets, noise_deg=args.noise_deg,
                        noise_mm=args.noise_mm,
                        repeats=args.repeats, seed=noise_seed,
                        platforms=_platform_list(args.platforms, machine),
                        imu_mount_deg=args.imu_mount_deg, runs=args.runs,
                        drift_deg_per_s=args.drift_deg_per_s,
-                       base_tilt_deg=args.base_tilt_deg, reference=args.reference,
+                       base_tilt_deg=args.base_tilt_deg, reference=reference,
                        reference_sigma_deg=args.reference_sigma_deg,
                        dynamic=args.dynamic, law=args.law,
                        latency_ms=_latency_list(args.latency_ms))
@@ -328,6 +329,29 @@ def _run_simulate(args: argparse.Namespace) -> int:
     print(f"wrote {out}: {ds.n_groups} groups x {args.repeats} repeats, "
           f"{machine.n_platforms} platform(s); truth in {truth_path}")
     return 0
+
+
+def _plan_references(spec: str, targets: np.ndarray, reference: str | None
+                     ) -> tuple[np.ndarray, str | None]:
+    """A plan CSV's reference rows (``reference`` = 1, written by ``hipcal plan --reference
+    home``) are reference measurements at home, not poses to command: they become
+    ``--reference home`` and leave the pose set."""
+    if not spec.lower().endswith(".csv"):
+        return targets, reference
+    from hipcal.csvio import read_table
+
+    table = read_table(spec)
+    if not table.has("reference"):
+        return targets, reference
+    ref = table.integer_column("reference", default=0) == 1
+    if not ref.any():
+        return targets, reference
+    away = np.flatnonzero(ref & (np.abs(targets).max(axis=1) > 1e-9))
+    if away.size:
+        raise InputError("reference rows must be at the home pose (0, 0, 0): a fixture "
+                         "reference elsewhere cannot be simulated", file=table.path,
+                         row=table.row_number(int(away[0])))
+    return targets[~ref], "home"
 
 
 @contextlib.contextmanager
