@@ -122,12 +122,16 @@ def table_v(cal: Calibration) -> list[Block]:
     for j in range(P):
         header += [f"p{j + 1} δ{a} (deg)" for a in AXES] + [f"p{j + 1} geodesic (deg)"]
     held = "held-out" + (" (LOGO)" if v.heldout == "leave-one-group-out" else "")
+    # With a sensor model "before" is the nominal machine seen through the fitted sensor
+    # parameters (mounts, headings), else it would mix the sensors into the machine error.
+    before = ("before (nominal machine, sensor parameters fitted)"
+              if cal.estimate.sensor_model.has_parameters else "before (nominal)")
     rows = []
     for stat, label in (("abs_max", "absolute maximum"), ("abs_mean", "absolute mean"),
                         ("rms", "RMS")):
-        entries = [("in-sample", "before (nominal)", v.in_before),
+        entries = [("in-sample", before, v.in_before),
                    ("in-sample", f"after ({cal.method})", v.in_after),
-                   (held, "before (nominal)", v.out_before),
+                   (held, before, v.out_before),
                    (held, f"after ({cal.method})", v.out_after)]
         entries += [(held, f"after ({m}, comparison)", val.out_after)
                     for m, (_, val) in cal.comparison.items()]
