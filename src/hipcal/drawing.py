@@ -51,7 +51,7 @@ __all__ = ["MachinePoses", "machine_poses", "draw_machine", "animate", "ANIMATIO
 #: Size of the :func:`draw_machine` image, inches (at :data:`hipcal.mpl.DPI`).
 MACHINE_FIGSIZE = (13.0, 6.5)
 #: Size of each :func:`animate` frame, inches, and its resolution.
-ANIMATION_FIGSIZE = (11.0, 5.5)
+ANIMATION_FIGSIZE = (11.0, 6.0)
 ANIMATION_DPI = 80
 
 _PLATFORM_COLOURS = ("tab:purple", "tab:orange")
@@ -505,7 +505,7 @@ def animate(path: str | os.PathLike[str], machine: Machine, errors: ErrorParamet
     n = len(poses)
 
     fig = new_figure(ANIMATION_FIGSIZE, dpi)
-    ax3 = fig.add_axes((0.0, 0.0, 0.52, 0.92), projection="3d")
+    ax3 = fig.add_axes((0.0, 0.06, 0.52, 0.84), projection="3d")   # room for the 3D ticks
     drawn = _Machine3D(ax3, machine, poses, 0)
     ax_att = fig.add_axes((0.61, 0.56, 0.37, 0.34))
     ax_mod = fig.add_axes((0.61, 0.10, 0.37, 0.34), sharex=ax_att)
