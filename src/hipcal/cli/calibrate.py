@@ -326,7 +326,9 @@ def _run_simulate(args: argparse.Namespace) -> int:
                        truth_path: model_json(Model(machine, errors, simulation=settings))
                        .encode("utf-8")})
     ds = sim.dataset
-    print(f"wrote {out}: {ds.n_groups} groups x {args.repeats} repeats, "
+    n_ref = int(ds.reference.sum())
+    refs = f" and {n_ref} reference row(s)" if n_ref else ""
+    print(f"wrote {out}: {ds.n_groups - n_ref} groups x {args.repeats} repeats{refs}, "
           f"{machine.n_platforms} platform(s); truth in {truth_path}")
     return 0
 
