@@ -420,3 +420,13 @@ def test_simulate_keeps_a_plans_reference_rows(tmp_path):
     assert main(["simulate", "--random-errors", "--poses", str(plan), "-o", str(data)]) == 0
     ds = read_dataset(data)
     assert int(ds.reference.sum()) == 2 and ds.n_groups == 5
+
+
+def test_shim_advice_names_the_folder_it_wrote(tmp_path, capsys):
+    from hipcal.cli import main
+
+    out = tmp_path / "cal"
+    assert main(["calibrate", "--compare", "none", "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert f"hipcal adjust --model {out}/model.json" in text
+    assert f"{out}/model.json" in (out / "summary.json").read_text()

@@ -165,10 +165,14 @@ def _run_calibrate(args: argparse.Namespace) -> int:
                         progress=_progress, paper_iterations=args.paper_iterations,
                         paper_lambda=args.paper_lambda, sensor=args.sensor,
                         max_nfev=args.max_nfev, priors=args.priors, loo=args.loo)
-    if args.dataset is None and name == "paper":
-        import dataclasses
+    import dataclasses
 
+    if args.dataset is None and name == "paper":
         cal = dataclasses.replace(cal, notes=(PAPER_NOTE,) + cal.notes)
+    if cal.shim_advice is not None:      # name the folder this run writes, not "DIR"
+        cal = dataclasses.replace(cal, shim_advice=dataclasses.replace(
+            cal.shim_advice, action=cal.shim_advice.action.replace(
+                "DIR/model.json", f"{out}/model.json")))
 
     if not cal.estimate.success and not args.force:
         raise SolveError(f"{cal.estimate.message}; nothing written (a larger --max-nfev may "
