@@ -315,5 +315,5 @@ def both_commands(machine: Machine, errors: ErrorParameters | None,
     """
     machine_errors = check_errors(machine, errors)
     if machine.n_platforms != 2:
-        raise InputError("--platform both needs a two-platform machine")
+        raise InputError("both needs a two-platform machine", option="platform")
     return solve_both(machine, machine_errors, check_attitudes(attitudes))[0]

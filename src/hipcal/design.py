@@ -31,7 +31,7 @@ import numpy as np
 # hipcal.sensor by its module name: every use is in the last section of this module.
 from hipcal import sensor as sensor_model
 from hipcal.data import Dataset, dataset_from_arrays
-from hipcal.errors import InputError
+from hipcal.errors import InputError, check_noise_deg
 from hipcal.kinematics import OK, forward_kinematics, inverse_kinematics
 from hipcal.machine import Machine
 
@@ -223,11 +223,9 @@ def design_from_dataset(machine: Machine, dataset: Dataset, *, noise_deg: float,
     ------
     InputError
         A bad noise or sensor, or a platform count that is not the machine's.
-    SolveError
-        The nominal machine cannot reach a group's displacements.
+        Also the nominal machine that cannot reach a group's displacements.
     """
-    if not (math.isfinite(noise_deg) and noise_deg > 0):
-        raise InputError(f"must be > 0, got {noise_deg}", option="noise_deg")
+    check_noise_deg(noise_deg)
     check_sensor(sensor, planned=False)
     if dataset.n_platforms != machine.n_platforms:
         raise InputError(f"the dataset has {dataset.n_platforms} platform(s), the machine "
@@ -293,8 +291,7 @@ def design_dataset(machine: Machine, design: Design) -> Dataset:
 
 def check_noise(noise_deg: float, repeats: int) -> tuple[float, int]:
     """``(noise_deg, repeats)`` as float and int, checked (> 0, a positive integer)."""
-    if not (isinstance(noise_deg, int | float) and math.isfinite(noise_deg) and noise_deg > 0):
-        raise InputError(f"must be > 0, got {noise_deg}", option="noise_deg")
+    check_noise_deg(noise_deg)          # the estimator's own check, floor included
     if isinstance(repeats, bool) or int(repeats) != repeats or repeats < 1:
         raise InputError(f"must be a positive integer, got {repeats}", option="repeats")
     return float(noise_deg), int(repeats)
