@@ -8,9 +8,9 @@ the listing of the run folder and of the corpus is the same before and after.
 The files are in tests/corpus/ (``{c}`` in a command line); ``{w}`` is the run folder.
 The cases run in parallel in one fixture (each hipcal start costs ~1 s of imports).
 
-``PENDING_CLI`` lists cases that fail today because their fix belongs to a module
-outside the input/output layer (the CLI, data, kinematics, drawing, ...): each with
-the module and the reason. They are not run; the lead enables them as the fixes land.
+Swapped ``p1_*``/``p2_*`` columns are not a corpus case: they cannot be detected from
+the data (tests/test_estimators.py shows the swapped fit is as good, the platforms'
+errors relabelled; docs/formats.md tells the user).
 """
 
 from __future__ import annotations
@@ -226,26 +226,6 @@ EXTRA = [c for c in CASES if c.id in EXTRA_IDS]
 CASES = [c for c in CASES if c.id not in EXTRA_IDS]
 
 
-@dataclass(frozen=True)
-class Pending:
-    """A corpus case that fails today: where its fix belongs and why it fails."""
-
-    case: Case
-    module: str
-    reason: str
-
-
-PENDING_CLI: list[Pending] = [
-    Pending(Case("csv-swapped-platform-columns", "calibrate {c}/swapped_platforms.csv", 2,
-                 "p1"),
-            "data", "not detectable: the nominal machine gives both platforms the same "
-                    "attitude at the same module displacements (the platform-2 sliders sit "
-                    "at L - slider_spacing on an identical geometry), so which platform a "
-                    "column set belongs to shows only through the unknown errors; a swap "
-                    "is the same data as a relabelling of the two platforms' errors"),
-]
-
-
 def _prepare(case: Case, work: Path) -> None:
     for name, src in case.setup:
         dest = work / name
@@ -327,10 +307,9 @@ def outcomes(tmp_path_factory) -> dict[str, Outcome]:
 
 
 def test_case_ids_are_unique():
-    ids = [c.id for c in CASES + EXTRA] + [p.case.id for p in PENDING_CLI]
+    ids = [c.id for c in CASES + EXTRA]
     assert len(ids) == len(set(ids))
     assert len(EXTRA) == len(EXTRA_IDS)
-    assert all(p.module and p.reason for p in PENDING_CLI)
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
@@ -345,12 +324,11 @@ def test_corpus_success_cases_write_their_output(outcomes):
 
 
 if __name__ == "__main__":
-    # python tests/test_corpus.py [pending|extra]: run the cases (or the pending or extra
-    # ones) and print
+    # python tests/test_corpus.py [extra]: run the cases (or the extra ones) and print
     # what each does today.
     import tempfile
 
-    todo = {"pending": [p.case for p in PENDING_CLI], "extra": EXTRA}.get(
+    todo = {"extra": EXTRA}.get(
         (sys.argv[1:] or [""])[0], CASES)
     base = Path(tempfile.mkdtemp())
     def attempt(c: Case) -> tuple[Case, Outcome | None]:

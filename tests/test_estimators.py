@@ -188,3 +188,39 @@ def test_paper_refit_restarts_from_zero(machine, gait10_noisy):
     fresh = estimate(machine, train, "paper", covariance=False)
     np.testing.assert_array_equal(refit.errors.values, fresh.errors.values)
     assert refit.success and refit.method == "paper" and np.isnan(refit.std).all()
+
+
+# ----------------------------------------------------------------------------------------
+# why swapped platform columns cannot be detected (issue 10)
+
+def test_swapped_platform_columns_are_a_relabelling_of_the_platforms(machine):
+    # Both platforms have the same nominal geometry on the same modules (platform 2's
+    # sliders sit a fixed spacing below), so a dataset whose p1_* and p2_* columns are
+    # exchanged fits as well as the true one: it is the dataset of a machine whose two
+    # platforms' errors are (nearly) exchanged. hipcal cannot tell the two apart from the
+    # data, which docs/formats.md says.
+    import dataclasses
+
+    truth = random_errors(machine, seed=5)
+    ds = simulate(machine, truth, poses_from_spec("random:12", seed=5), seed=5).dataset
+    swap = dataclasses.replace(ds, attitudes=ds.attitudes[:, ::-1].copy(),
+                               spread=ds.spread[:, ::-1].copy(),
+                               counts=ds.counts[:, ::-1].copy())
+    a = estimate(machine, ds, "map", covariance=False)
+    b = estimate(machine, swap, "map", covariance=False)
+    # The data cannot discriminate: the two fits are equally good.
+    assert abs(a.cost - b.cost) < 0.05 * a.cost
+    names = a.errors.names
+    relabel = {n: n for n in names}
+    for n in names:
+        base, idx = n.rsplit("_", 1)
+        if idx[0] in "12" and not base.startswith("dd"):      # leg blocks: dL_11 <-> dL_21
+            relabel[n] = f"{base}_{'21'[int(idx[0]) - 1]}{idx[1:]}"
+        elif idx in ("o1", "o2"):                             # platform centres
+            relabel[n] = f"{base}_o{'21'[int(idx[1]) - 1]}"
+    order = [names.index(relabel[n]) for n in names]
+    assert sorted(order) == list(range(len(names)))
+    # The swapped fit is the relabelled one, far from the original labelling.
+    near = np.linalg.norm(b.errors.values - a.errors.values[order])
+    far = np.linalg.norm(b.errors.values - a.errors.values)
+    assert near < 0.3 * far
