@@ -18,15 +18,18 @@ from __future__ import annotations
 import json
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from hipcal.data import Dataset, write_dataset
 from hipcal.errors import InputError
-from hipcal.kinematics import inverse_kinematics
-from hipcal.machine import default_machine
-from hipcal.motion import poses_from_spec
-from hipcal.simulate import Simulation, random_errors, simulate, write_simulation
+
+if TYPE_CHECKING:
+    from hipcal.data import Dataset
+    from hipcal.simulate import Simulation
+
+# The pipeline modules are imported by the functions that run them: `hipcal calibrate`
+# reads EXAMPLES and example_path at start-up (issue 13, cold start).
 
 __all__ = ["EXAMPLES", "example_path", "make_gait_example", "paper_rows", "write_examples",
            "paper_tables", "matches_paper", "PAPER_MATCH_DEG"]
@@ -55,6 +58,10 @@ def example_path(name: str) -> Path:
 
 def make_gait_example() -> Simulation:
     """The simulated ``gait`` example (deterministic)."""
+    from hipcal.machine import default_machine
+    from hipcal.motion import poses_from_spec
+    from hipcal.simulate import random_errors, simulate
+
     m = default_machine()
     return simulate(m, random_errors(m, GAIT_SEED), poses_from_spec("gait:10"), repeats=5,
                     seed=GAIT_SEED)
@@ -94,6 +101,9 @@ def matches_paper(dataset: Dataset) -> bool:
 
 def paper_rows() -> dict:
     """Rows of the ``paper`` example, the arguments of :func:`hipcal.data.write_dataset`."""
+    from hipcal.kinematics import inverse_kinematics
+    from hipcal.machine import default_machine
+
     t4 = paper_tables()["table_iv"]
     theo = np.deg2rad(np.array(t4["platform_1"]["theoretical"], dtype=float))
     ik = inverse_kinematics(default_machine(), None, theo, platform=1)
@@ -106,6 +116,9 @@ def paper_rows() -> dict:
 
 def write_examples(folder: Path) -> None:
     """Write the example files into ``folder``."""
+    from hipcal.data import write_dataset
+    from hipcal.simulate import write_simulation
+
     write_simulation(make_gait_example(), str(folder / EXAMPLES["gait"][0]),
                      str(folder / GAIT_TRUTH))
     write_dataset(folder / EXAMPLES["paper"][0], **paper_rows())

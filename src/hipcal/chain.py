@@ -16,15 +16,10 @@ import math
 
 import numpy as np
 
+from hipcal.jit import kernel  # registered with numba at its first use, if installed
 from hipcal.machine import Machine
 from hipcal.names import LEG_PARAMETERS
 from hipcal.params import ErrorParameters
-
-try:  # numba compiles the kernels when it is there; without it they stay plain Python.
-    from numba.extending import register_jitable as kernel
-except ImportError:  # pragma: no cover - exercised only on machines without numba
-    def kernel(f):  # type: ignore[no-redef]
-        return f
 
 __all__ = ["N_CONST", "leg_constants", "leg_constants_batch", "platform_centres", "leg_frames",
            "loop_residual", "joint_blocks", "solve_newton_step", "slider_wrench", "ideal_start",

@@ -3,7 +3,8 @@
 All functions are batched over poses (leading axis N) and take the machine and
 an error vector; nothing is cached between calls. Two backends run the same
 kernels of :mod:`hipcal.chain`: ``"numba"`` (compiled per-leg loops, the
-default when numba is installed) and ``"numpy"`` (vectorised over all poses);
+default when numba is installed and the batch is large, see
+:func:`default_backend`) and ``"numpy"`` (vectorised over all poses);
 the tests check that they agree.
 """
 
@@ -14,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hipcal import jit
 from hipcal.chain import (
     euler_matrix,
     euler_rates,
@@ -30,11 +32,6 @@ from hipcal.errors import InputError
 from hipcal.geometry import dl_deps, leg_geometry
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters
-
-try:
-    import numba
-except ImportError:  # pragma: no cover
-    numba = None
 
 log = logging.getLogger(__name__)
 
@@ -61,15 +58,27 @@ MAX_ITER = 30
 MAX_ITER_FK = 40
 
 
-def default_backend() -> str:
-    return "numba" if numba is not None else "numpy"
+#: Fewest poses for which the default backend of IK / FK is numba. Below, numpy takes
+#: less time than importing numba and loading its cached kernels (~0.5 s), and numba is
+#: not even imported (issue 13, cold start; benchmarks/bench_commands.py --threshold).
+NUMBA_MIN_POSES_IK = 20_000
+NUMBA_MIN_POSES_FK = 5_000
 
 
-def _backend(backend: str | None) -> str:
-    b = backend or default_backend()
+def default_backend(n: int | None = None, min_poses: int = NUMBA_MIN_POSES_IK) -> str:
+    """The backend for ``n`` poses: numba when installed and ``n >= min_poses`` (any
+    ``n`` when None), else numpy."""
+    if not jit.available() or (n is not None and n < min_poses):
+        return "numpy"
+    return "numba"
+
+
+def _backend(backend: str | None, n: int | None = None,
+             min_poses: int = NUMBA_MIN_POSES_IK) -> str:
+    b = backend or default_backend(n, min_poses)
     if b not in ("numba", "numpy"):
         raise ValueError(f"backend must be 'numba' or 'numpy', got {b!r}")
-    if b == "numba" and numba is None:
+    if b == "numba" and not jit.available():
         raise ValueError("backend 'numba' requested but numba is not installed")
     return b
 
@@ -213,14 +222,15 @@ def _fk_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_iter: 
 # ----------------------------------------------------------------------------------------
 # numba backend: the same kernels in compiled per-leg loops
 
-if numba is not None:
-    # cache=True: compiled once, then loaded from __pycache__ at every later run (a
-    # user's first command after install still compiles, ~10 s: pip cannot run a
-    # warm-up at install). Caveat: numba keys its cache on THIS file (path, mtime,
-    # size) only; the chain.py kernels it inlines are not part of the key, so after
-    # an edit of chain.py alone, touch kinematics.py (or delete
+if jit.available():
+    # Compiled at the first call, not at import (hipcal.jit). cache=True: compiled
+    # once, then loaded from __pycache__ at every later run (a user's first large
+    # command after install still compiles, ~10 s, unless `python -m hipcal.jit`
+    # ran). Caveat: numba keys its cache on THIS file (path, mtime, size) only; the
+    # chain.py kernels it inlines are not part of the key, so after an edit of chain.py
+    # alone, touch kinematics.py (or delete
     # src/hipcal/__pycache__/kinematics.*.nbi/.nbc) or the old code is loaded.
-    _njit = numba.njit(cache=True, nogil=True)
+    _njit = jit.Kernels(globals(), cache=True, nogil=True)
 
     @_njit
     def _newton_leg(k, rp, q, max_iter):
@@ -524,7 +534,7 @@ def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitud
     platform = _platform(machine, platform)
     att = check_attitudes(attitudes)
     K3 = leg_constants(machine, errors, platform)
-    if _backend(backend) == "numba":
+    if _backend(backend, att.shape[0]) == "numba":
         n = att.shape[0]
         q = np.full((n, 3, 6), np.nan)
         leg_status = np.zeros((n, 3), dtype=np.int64)
@@ -566,7 +576,9 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
     else:
         theta0 = np.broadcast_to(check_attitudes(guess, "guess"), (n, 3)).copy()
     K3 = leg_constants(machine, errors, platform)
-    if _backend(backend) == "numba":
+    # Chosen once: the retry from home below stays on the same backend.
+    backend = _backend(backend, n, NUMBA_MIN_POSES_FK)
+    if backend == "numba":
         theta = theta0.copy()
         status = np.zeros(n, dtype=np.int64)
         iters = np.zeros(n, dtype=np.int64)

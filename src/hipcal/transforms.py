@@ -3,18 +3,22 @@
 Attitudes are (alpha, beta, gamma) in rad with R = Rz(gamma) Ry(beta) Rx(alpha)
 (SPEC §2, Eq. 14); arrays are batched over a leading pose axis. scipy's
 :class:`~scipy.spatial.transform.Rotation` does the conversions that it does
-fast; the Euler-rate matrix and the closed-form matrix come from the chain
-kernels so that every path agrees to the last bit.
+fast (imported by the functions that use it: ``scipy.spatial`` costs ~0.3 s of
+start-up, issue 13); the Euler-rate matrix and the closed-form matrix come from
+the chain kernels, in numpy, so that every path agrees to the last bit.
 """
 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from hipcal.chain import euler_matrix, euler_rates
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
 
 __all__ = ["matrices_from_euler", "euler_from_matrices", "rotation_log", "body_rates",
            "euler_rate_matrices", "wrap_angle", "rotations_from_euler"]
@@ -24,6 +28,8 @@ _TWO_PI = 2.0 * math.pi
 
 def rotations_from_euler(att: np.ndarray) -> Rotation:
     """scipy Rotations of attitudes ``att`` (..., 3) rad (alpha, beta, gamma)."""
+    from scipy.spatial.transform import Rotation
+
     att = np.asarray(att, dtype=float)
     return Rotation.from_euler("ZYX", att[..., ::-1])
 
@@ -38,6 +44,8 @@ def matrices_from_euler(att: np.ndarray) -> np.ndarray:
 
 def euler_from_matrices(rot: np.ndarray) -> np.ndarray:
     """Attitudes (alpha, beta, gamma) rad, (..., 3), of rotation matrices (..., 3, 3)."""
+    from scipy.spatial.transform import Rotation
+
     rot = np.asarray(rot, dtype=float)
     shape = rot.shape[:-2]
     att = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_euler("ZYX")[:, ::-1]

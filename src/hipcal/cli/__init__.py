@@ -16,8 +16,11 @@ array -> row ``k`` of the file); :mod:`~hipcal.cli.main` holds :data:`COMMANDS`.
 
 Adding a sub-command
 --------------------
-Write two small functions in the module of its group and add its :class:`Command` to
-:data:`COMMANDS` in :mod:`hipcal.cli.main`::
+Write two small functions in the module of its group, make its :class:`Command`, and
+list it in :data:`COMMANDS` (:mod:`hipcal.cli.main`) by name, one-line help and
+``"module:ATTRIBUTE"``: the module is imported only when the sub-command is parsed, so
+that every other command starts without it (``COMMANDS.add(...)`` from outside the
+package; a test checks that the listed help equals the Command's)::
 
     def _configure_show(p: argparse.ArgumentParser) -> None:
         add_model_options(p)            # --model / --machine, if the command needs a machine
@@ -32,20 +35,32 @@ Write two small functions in the module of its group and add its :class:`Command
 
     SHOW = Command("show", "one-line help", DESCRIPTION, _configure_show, _run_show)
 
+    # hipcal/cli/main.py
+    ("show", "one-line help", "hipcal.cli.check:SHOW"),
+
+Import what the command needs at the top of its module; what only one action needs
+(matplotlib, scipy, the calibration) inside that action, so that ``--help`` stays fast.
+
 No science here: anything beyond parsing and formatting belongs in the library, and
 library errors carry ``option=`` / ``index=`` rather than text to rewrite.
 """
 
 from __future__ import annotations
 
-from hipcal.cli.common import (
-    Command,
-    add_model_options,
-    add_output_option,
-    load_model,
-    write_output,
-)
+import importlib
+
+from hipcal.cli.command import Command
 from hipcal.cli.main import COMMANDS, main, run
 
 __all__ = ["main", "run", "Command", "COMMANDS", "add_model_options", "add_output_option",
            "load_model", "write_output"]
+
+# The helpers of hipcal.cli.common import numpy and the model: loaded at first use, so
+# that `hipcal --help` does not (issue 13, cold start).
+_FROM_COMMON = ("add_model_options", "add_output_option", "load_model", "write_output")
+
+
+def __getattr__(name: str) -> object:
+    if name in _FROM_COMMON:
+        return getattr(importlib.import_module("hipcal.cli.common"), name)
+    raise AttributeError(f"module 'hipcal.cli' has no attribute {name!r}")

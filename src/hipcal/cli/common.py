@@ -11,15 +11,14 @@ one line ``hipcal`` prints for any :class:`~hipcal.errors.InputError`.
 from __future__ import annotations
 
 import argparse
-import difflib
 import math
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from hipcal.cli.command import Command, Parser
 from hipcal.csvio import Table, check_writable, write_table
 from hipcal.errors import InputError
 from hipcal.machine import Machine, machine_or_default
@@ -55,38 +54,6 @@ EXIT_LIMIT = 3
 def platform_columns(j: int) -> tuple[str, str, str]:
     """``p{j}_alpha_deg, p{j}_beta_deg, p{j}_gamma_deg``."""
     return tuple(f"p{j}_{c}" for c in ATTITUDE_COLUMNS)
-
-
-@dataclass(frozen=True)
-class Command:
-    """One sub-command: its name, help texts, option set-up and action."""
-
-    name: str
-    help: str
-    description: str
-    configure: Callable[[argparse.ArgumentParser], None]
-    run: Callable[[argparse.Namespace], int]
-
-
-class Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (exit 2), like every other hipcal error."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        hint = _suggestion(self, message)
-        self.exit(2, f"hipcal: error: {message}{hint} (see '{self.prog} --help')\n")
-
-
-def _suggestion(parser: argparse.ArgumentParser, message: str) -> str:
-    """"; did you mean --noise-deg?" for a mistyped option in argparse's ``message``."""
-    if not message.startswith("unrecognized arguments:"):
-        return ""
-    known = [o for a in parser._actions for o in a.option_strings if o.startswith("--")]
-    for word in message.split(":", 1)[1].split():
-        if word.startswith("-"):
-            close = difflib.get_close_matches(word.split("=")[0], known, n=1, cutoff=0.6)
-            if close:
-                return f"; did you mean {close[0]}?"
-    return ""
 
 
 # ----------------------------------------------------------------------------------------

@@ -1,4 +1,10 @@
-"""``main(argv)`` and the table of sub-commands (SPEC §11)."""
+"""``main(argv)`` and the table of sub-commands (SPEC §11).
+
+A sub-command's module is imported only when that sub-command is parsed (issue 13,
+cold start): ``hipcal --help`` lists the one-line helps of :data:`COMMANDS` without
+importing any of them (nor numpy), and ``hipcal ik`` imports :mod:`hipcal.cli.kinematics`
+and what it needs, not the calibration.
+"""
 
 from __future__ import annotations
 
@@ -8,26 +14,54 @@ import sys
 import traceback
 import warnings
 
-import numpy as np
-
 import hipcal
-from hipcal.cli.adjust import ADJUST
-from hipcal.cli.calibrate import CALIBRATE, IDENTIFIABILITY, SIMULATE
-from hipcal.cli.check import ANIMATE, CHECK, SHOW
-from hipcal.cli.common import Command, Parser, cli_message
-from hipcal.cli.ingest import INGEST
-from hipcal.cli.kinematics import FK, IK, TRAJECTORY
-from hipcal.cli.plan import PLAN
+from hipcal.cli.command import CommandTable, Parser
 from hipcal.errors import InputError, SolveError
 from hipcal.outputs import interrupted_message
 
 __all__ = ["main", "run", "COMMANDS"]
 
-#: The sub-commands, in the order ``hipcal --help`` lists them.
-COMMANDS: dict[str, Command] = {
-    c.name: c for c in (IK, FK, TRAJECTORY, CALIBRATE, SIMULATE, IDENTIFIABILITY, PLAN, CHECK,
-                        SHOW, ANIMATE, ADJUST, INGEST)
-}
+#: The sub-commands, in the order ``hipcal --help`` lists them: name -> Command, each
+#: module imported at first look-up. A new one: ``COMMANDS.add(name, one-line help,
+#: "module:ATTRIBUTE")`` (or assign a Command).
+COMMANDS = CommandTable([
+    ("ik", "attitudes (deg) -> module displacements (mm)", "hipcal.cli.kinematics:IK"),
+    ("fk", "module displacements (mm) -> attitudes (deg)", "hipcal.cli.kinematics:FK"),
+    ("trajectory", "module displacement curves (mm) of a gait or trajectory",
+     "hipcal.cli.kinematics:TRAJECTORY"),
+    ("calibrate", "calibrate from measured attitudes and write a report",
+     "hipcal.cli.calibrate:CALIBRATE"),
+    ("simulate", "simulate a measured dataset from a known machine",
+     "hipcal.cli.calibrate:SIMULATE"),
+    ("identifiability", "what a dataset or pose set can determine",
+     "hipcal.cli.calibrate:IDENTIFIABILITY"),
+    ("plan", "plan calibration poses and predict the accuracy they give",
+     "hipcal.cli.plan:PLAN"),
+    ("check", "check a trajectory against the machine's limits (exit 3 if exceeded)",
+     "hipcal.cli.check:CHECK"),
+    ("show", "draw the machine at a pose (PNG)", "hipcal.cli.check:SHOW"),
+    ("animate", "animate the machine through a trajectory (GIF/MP4)",
+     "hipcal.cli.check:ANIMATE"),
+    ("adjust", "platform-2 slider shims so that both platforms follow one command",
+     "hipcal.cli.adjust:ADJUST"),
+    ("ingest", "turn raw transducer and IMU logs into a calibration dataset",
+     "hipcal.cli.ingest:INGEST"),
+])
+
+
+class _Subcommands(argparse._SubParsersAction):
+    """Sub-parsers set up when chosen: the command's options are added (its module
+    imported) only once argparse reaches its name."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: list[str], option_string: str | None = None) -> None:
+        sp = self._name_parser_map.get(values[0])
+        if sp is not None and not getattr(sp, "_hipcal_configured", False):
+            c = COMMANDS[values[0]]
+            sp.description = c.description
+            c.configure(sp)
+            sp._hipcal_configured = True  # type: ignore[attr-defined]
+        super().__call__(parser, namespace, values, option_string)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -35,12 +69,11 @@ def _parser() -> argparse.ArgumentParser:
                description="Kinematics, calibration and compensation of 2(3HUS+S) hip "
                            "simulators. Files use mm and deg.")
     p.add_argument("--version", action="version", version=f"hipcal {hipcal.__version__}")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for c in COMMANDS.values():
-        sp = sub.add_parser(c.name, help=c.help, description=c.description,
-                            formatter_class=argparse.RawDescriptionHelpFormatter)
-        c.configure(sp)
-        sp.set_defaults(_run=c.run)
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True,
+                           action=_Subcommands)
+    for name in COMMANDS:
+        sub.add_parser(name, help=COMMANDS.help(name),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     return p
 
 
@@ -56,20 +89,25 @@ def main(argv: list[str] | None = None) -> int:
             sub.choices[args.command].error(f"unrecognized arguments: {' '.join(extra)}")
     except SystemExit as exc:        # --help, --version, usage errors
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    # The action: set by a test or tool on the sub-parser (set_defaults(_run=...)), else
+    # the table's.
+    action = getattr(args, "_run", None) or COMMANDS[args.command].run
     try:
+        import numpy as np
+
         # numpy's RuntimeWarnings (overflow, invalid value) never appear beside the one
         # line of an error: bad values are refused by the input checks, and what remains
         # is reported through results (NaN, status), not warnings.
         with np.errstate(all="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            code = args._run(args)
+            code = action(args)
         sys.stdout.flush()      # a closed pipe shows up here, not at interpreter exit
         return code
     except InputError as exc:
-        print(f"hipcal: error: {cli_message(exc)}", file=sys.stderr)
+        print(f"hipcal: error: {_message(exc)}", file=sys.stderr)
         return 2
     except SolveError as exc:       # a solve that did not converge: not bad input
-        print(f"hipcal: error: {cli_message(exc)}", file=sys.stderr)
+        print(f"hipcal: error: {_message(exc)}", file=sys.stderr)
         return 1
     except BrokenPipeError:
         # The reader went away (`hipcal trajectory | head`): stop quietly.
@@ -86,6 +124,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hipcal: {type(exc).__name__}: {text} (internal error; please report)",
               file=sys.stderr)
         return 1
+
+
+def _message(exc: InputError) -> str:
+    from hipcal.cli.common import cli_message
+
+    return cli_message(exc)
 
 
 def run() -> None:

@@ -1,0 +1,174 @@
+"""numba on demand: imported, and its kernels compiled or loaded, at their first call.
+
+``import numba`` costs ~0.25 s and loading the cached kinematics kernels as much
+again: more than a command on a few poses takes in numpy. So nothing here imports
+numba until a kernel is called (issue 13, cold start):
+
+- :func:`kernel` marks a scalar function of :mod:`hipcal.chain` that the compiled
+  loops may inline (``numba.extending.register_jitable``); the registration is
+  made when numba is first loaded.
+- :class:`Kernels` is the ``njit`` decorator of one module: the decorated
+  functions stay :class:`LazyKernel` placeholders until one of them is called;
+  then numba is imported, every kernel of the module is compiled with the options
+  given (``cache=True``: loaded from ``__pycache__`` when it is fresh), and the
+  module's names are rebound to the numba dispatchers, so the kernels call each
+  other compiled and later calls go straight to numba.
+
+Where the cache is cold (first run after install or after an edit of the module),
+one line is logged on stderr before compiling (:data:`COMPILE_NOTE`).
+``python -m hipcal.jit`` compiles the kinematics kernels ahead of time.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.util
+import logging
+import sys
+from collections.abc import Callable
+from typing import Any
+
+__all__ = ["available", "kernel", "Kernels", "LazyKernel", "COMPILE_NOTE", "is_cached",
+           "warm"]
+
+log = logging.getLogger(__name__)
+
+#: Logged (WARNING, so it shows on stderr without any logging set-up) before a kernel
+#: whose cache is cold is compiled.
+COMPILE_NOTE = "hipcal: compiling the kinematics kernels once, ~10 s"
+
+# Scalar kernels waiting for numba.extending.register_jitable (hipcal.chain's, in order).
+_JITABLE: list[Callable] = []
+
+
+@functools.cache
+def available() -> bool:
+    """True when numba is installed (found, not imported)."""
+    return importlib.util.find_spec("numba") is not None
+
+
+def kernel(f: Callable) -> Callable:
+    """Mark ``f`` as a scalar kernel the compiled loops may call; ``f`` is returned as it
+    is (numpy calls it on arrays) and registered with numba when numba is first loaded."""
+    _JITABLE.append(f)
+    return f
+
+
+def _register_jitables() -> None:
+    from numba.extending import register_jitable
+
+    while _JITABLE:
+        register_jitable(_JITABLE.pop(0))
+
+
+def is_cached(dispatcher: Any) -> bool:
+    """True when numba's cache holds a fresh compiled version of ``dispatcher``.
+
+    Reads the cache index only (numba's private layout, numba 0.5x-0.6x); True when it
+    cannot tell, so that a change of numba never prints a false note.
+    """
+    try:
+        return bool(dispatcher._cache._cache_file._load_index())
+    except Exception:  # noqa: BLE001 - any numba layout change: say nothing
+        return True
+
+
+class LazyKernel:
+    """The placeholder of one kernel until its module's kernels are loaded.
+
+    Calling it loads them (:meth:`Kernels.load`) and calls the numba dispatcher.
+    """
+
+    def __init__(self, group: Kernels, py_func: Callable) -> None:
+        self.group = group
+        self.py_func = py_func
+        functools.update_wrapper(self, py_func)
+
+    def __call__(self, *args: Any) -> Any:
+        return self.group.load(self.py_func.__name__)(*args)
+
+    def __repr__(self) -> str:
+        return f"<lazy numba kernel {self.py_func.__qualname__}>"
+
+
+class Kernels:
+    """``numba.njit(**options)`` for the kernels of one module, applied at first call.
+
+    Parameters
+    ----------
+    namespace : dict
+        The module's ``globals()``: the decorated names are rebound there to the
+        numba dispatchers when they are loaded.
+    **options
+        Passed to ``numba.njit`` (``cache=True``, ``nogil=True``, ...).
+    """
+
+    def __init__(self, namespace: dict[str, Any], **options: Any) -> None:
+        self.namespace = namespace
+        self.options = options
+        self._functions: list[Callable] = []
+        self._dispatchers: dict[str, Any] = {}
+
+    def __call__(self, f: Callable) -> LazyKernel:
+        self._functions.append(f)
+        return LazyKernel(self, f)
+
+    @property
+    def loaded(self) -> bool:
+        """True once numba has been imported for these kernels."""
+        return bool(self._dispatchers)
+
+    def load(self, name: str | None = None) -> Any:
+        """Import numba, make every kernel a dispatcher, rebind the module's names.
+
+        Returns the dispatcher of kernel ``name`` (None: of none); logs
+        :data:`COMPILE_NOTE` when that kernel's cache is cold.
+        """
+        if not self._dispatchers:
+            import numba
+
+            _register_jitables()
+            jit = numba.njit(**self.options)
+            for f in self._functions:
+                self._dispatchers[f.__name__] = jit(f)
+            # The kernels find each other (and numba.prange) in the module's namespace
+            # when numba types them.
+            self.namespace.update(self._dispatchers)
+            if self.namespace.get("numba") is None:
+                self.namespace["numba"] = numba
+        if name is None:
+            return None
+        d = self._dispatchers[name]
+        if self.options.get("cache") and not d.signatures and not is_cached(d):
+            log.warning(COMPILE_NOTE)
+        return d
+
+
+def warm() -> None:
+    """Compile (or load) the kinematics kernels: IK and both FK schemes, both platforms."""
+    import numpy as np
+
+    from hipcal import kinematics
+    from hipcal.chain import leg_constants
+    from hipcal.machine import default_machine
+    from hipcal.params import ErrorParameters
+
+    m = default_machine()
+    errors = ErrorParameters.zeros(m.n_platforms)
+    K3 = leg_constants(m, errors, 1)
+    att = np.zeros((1, 3))
+    kinematics.inverse_kinematics(m, errors, att, backend="numba")
+    ik = kinematics.inverse_kinematics(m, errors, att, backend="numba")
+    kinematics.forward_kinematics(m, errors, ik.modules, backend="numba")
+    # The nested FK scheme runs only for poses the joint scheme misses: compile it too.
+    sliders = ik.modules - m.slider_offset(1)
+    theta = np.zeros((1, 3))
+    kinematics._fk_numba(K3, np.ascontiguousarray(sliders), theta, np.zeros(1, np.int64),
+                         np.zeros(1, np.int64), np.full((1, 3, 6), np.nan),
+                         kinematics.MAX_ITER_FK)
+
+
+if __name__ == "__main__":  # pragma: no cover - python -m hipcal.jit
+    logging.basicConfig(format="%(message)s")
+    warm()
+    print("hipcal: kinematics kernels compiled and cached", file=sys.stderr)
