@@ -15,7 +15,8 @@ numba until a kernel is called (issue 13, cold start):
   other compiled and later calls go straight to numba.
 
 Where the cache is cold (first run after install or after an edit of the module),
-one line is logged on stderr before compiling (:data:`COMPILE_NOTE`).
+one line goes to stderr before compiling (:data:`COMPILE_NOTE`), when stderr is a
+terminal, like every progress line of hipcal (logged at INFO otherwise).
 ``python -m hipcal.jit`` compiles the kinematics kernels ahead of time.
 """
 
@@ -29,12 +30,11 @@ from collections.abc import Callable
 from typing import Any
 
 __all__ = ["available", "kernel", "Kernels", "LazyKernel", "COMPILE_NOTE", "is_cached",
-           "warm"]
+           "note_if_cold", "warm"]
 
 log = logging.getLogger(__name__)
 
-#: Logged (WARNING, so it shows on stderr without any logging set-up) before a kernel
-#: whose cache is cold is compiled.
+#: Said before a kernel whose cache is cold is compiled.
 COMPILE_NOTE = "hipcal: compiling the kinematics kernels once, ~10 s"
 
 # Scalar kernels waiting for numba.extending.register_jitable (hipcal.chain's, in order).
@@ -139,9 +139,21 @@ class Kernels:
         if name is None:
             return None
         d = self._dispatchers[name]
-        if self.options.get("cache") and not d.signatures and not is_cached(d):
-            log.warning(COMPILE_NOTE)
+        if self.options.get("cache"):
+            note_if_cold(d)
         return d
+
+
+def note_if_cold(dispatcher: Any) -> bool:
+    """Say :data:`COMPILE_NOTE` (stderr if a terminal, else the INFO log) when
+    ``dispatcher`` is not compiled in this process and not in the cache; True if so."""
+    if getattr(dispatcher, "signatures", None) or is_cached(dispatcher):
+        return False
+    if sys.stderr.isatty():
+        print(COMPILE_NOTE, file=sys.stderr, flush=True)
+    else:
+        log.info(COMPILE_NOTE)
+    return True
 
 
 def warm() -> None:
@@ -169,6 +181,6 @@ def warm() -> None:
 
 
 if __name__ == "__main__":  # pragma: no cover - python -m hipcal.jit
-    logging.basicConfig(format="%(message)s")
+    logging.basicConfig(format="%(message)s", level=logging.INFO)
     warm()
     print("hipcal: kinematics kernels compiled and cached", file=sys.stderr)

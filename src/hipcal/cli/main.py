@@ -49,19 +49,27 @@ COMMANDS = CommandTable([
 ])
 
 
-class _Subcommands(argparse._SubParsersAction):
-    """Sub-parsers set up when chosen: the command's options are added (its module
-    imported) only once argparse reaches its name."""
+class _SubParser(Parser):
+    """A sub-command's parser: its options are added (its module imported) only when it
+    is used, at the first parse or help."""
 
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
-                 values: list[str], option_string: str | None = None) -> None:
-        sp = self._name_parser_map.get(values[0])
-        if sp is not None and not getattr(sp, "_hipcal_configured", False):
-            c = COMMANDS[values[0]]
-            sp.description = c.description
-            c.configure(sp)
-            sp._hipcal_configured = True  # type: ignore[attr-defined]
-        super().__call__(parser, namespace, values, option_string)
+    command: str = ""
+    configured: bool = False
+
+    def _configure(self) -> None:
+        if not self.configured and self.command:
+            c = COMMANDS[self.command]
+            self.description = c.description
+            c.configure(self)
+            self.configured = True
+
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[no-untyped-def]
+        self._configure()
+        return super().parse_known_args(args, namespace)
+
+    def format_help(self) -> str:
+        self._configure()
+        return super().format_help()
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -70,10 +78,11 @@ def _parser() -> argparse.ArgumentParser:
                            "simulators. Files use mm and deg.")
     p.add_argument("--version", action="version", version=f"hipcal {hipcal.__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True,
-                           action=_Subcommands)
+                           parser_class=_SubParser)
     for name in COMMANDS:
-        sub.add_parser(name, help=COMMANDS.help(name),
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+        sp = sub.add_parser(name, help=COMMANDS.help(name),
+                            formatter_class=argparse.RawDescriptionHelpFormatter)
+        sp.command = name
     return p
 
 
