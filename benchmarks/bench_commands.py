@@ -1,6 +1,14 @@
 """Whole-command wall time and peak memory: what the user waits for (issue 13).
 
 Run:  python benchmarks/bench_commands.py [--quick] [--only NAME[,NAME]]
+      python benchmarks/bench_commands.py --cold-start [--repeats 5]
+      python benchmarks/bench_commands.py --threshold
+
+``--cold-start`` runs only the start-up figures (``--help``, one pose, one row,
+each sub-command's ``--help``), with their small inputs; ``--threshold`` measures,
+in fresh processes, numpy against numba (import and cache load included) for IK
+and FK at growing N: where they cross is ``hipcal.kinematics.NUMBA_MIN_POSES_*``.
+Before/after: run it under ``PYTHONPATH=<checkout>/src`` for each checkout.
 
 Not a test (pytest collects only tests/). Every figure is a subprocess running
 the installed ``hipcal`` console script, CSV in and out, report and figures
@@ -38,6 +46,62 @@ def _attitudes_csv(path: Path, n: int, seed: int = 0) -> None:
     write_table(path, ["alpha_deg", "beta_deg", "gamma_deg"], list(att.T))
 
 
+def _cold_start(folder: Path) -> dict[str, tuple[list[str], float | None]]:
+    """The start-up benchmarks (issue 13, cold start) and their one-pose inputs."""
+    _attitudes_csv(folder / "att1.csv", 1, seed=2)
+    subprocess.run([HIPCAL, "ik", str(folder / "att1.csv"), "-o", str(folder / "mod1.csv"),
+                    "--force"], check=True, capture_output=True)
+    f = str(folder)
+    benches: dict[str, tuple[list[str], float | None]] = {
+        "help (cold start)": ([HIPCAL, "--help"], 0.3),
+        "ik, 1 pose": ([HIPCAL, "ik", f + "/att1.csv", "-o", f + "/o1.csv"], 0.6),
+        "fk, 1 row": ([HIPCAL, "fk", f + "/mod1.csv", "-o", f + "/f1.csv"], None),
+        "check --pose (1 pose)": ([HIPCAL, "check", "--pose", "0", "0", "0"], None),
+    }
+    for name in ("ik", "calibrate", "plan", "check", "show", "ingest"):
+        benches[f"{name} --help"] = ([HIPCAL, name, "--help"], None)
+    return benches
+
+
+_THRESHOLD_CODE = """
+import sys, time
+t0 = time.perf_counter()
+import numpy as np
+from hipcal.kinematics import forward_kinematics, inverse_kinematics
+from hipcal.machine import default_machine
+from hipcal.motion import random_attitudes
+from hipcal.simulate import random_errors
+kind, backend, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
+m = default_machine()
+e = random_errors(m, seed=1)
+att = random_attitudes(n, seed=0)
+mods = inverse_kinematics(m, e, att, backend="numpy").modules if kind == "fk" else None
+t0 = time.perf_counter()
+if kind == "ik":
+    inverse_kinematics(m, e, att, backend=backend)
+else:
+    forward_kinematics(m, e, mods, backend=backend)
+print(time.perf_counter() - t0)
+"""
+
+
+def _threshold(repeats: int) -> None:
+    """numpy vs numba (numba imported and its cached kernels loaded in the timing) in
+    fresh processes, best of ``repeats``: the N where numba starts to pay."""
+    run = [sys.executable, "-c", _THRESHOLD_CODE]
+    for kind in ("ik", "fk"):
+        subprocess.run([*run, kind, "numba", "10"], check=True, capture_output=True)  # cache
+        print(f"{kind}: {'N':>8s} {'numpy s':>8s} {'numba s':>8s}  (numba: import + load + run)")
+        for n in (100, 1_000, 3_000, 10_000, 30_000, 100_000):
+            best = {}
+            for backend in ("numpy", "numba"):
+                best[backend] = min(float(subprocess.run([*run, kind, backend, str(n)],
+                                                         check=True, capture_output=True,
+                                                         text=True).stdout)
+                                    for _ in range(repeats))
+            print(f"{kind}: {n:8d} {best['numpy']:8.3f} {best['numba']:8.3f}", flush=True)
+
+
 def _prepare(folder: Path) -> dict[str, list[str]]:
     """Input files, and the command line of each benchmark."""
     from hipcal.machine import default_machine
@@ -48,7 +112,6 @@ def _prepare(folder: Path) -> dict[str, list[str]]:
     write_model(folder / "model.json", Model(m, random_errors(m, seed=1)))
     _attitudes_csv(folder / "att100k.csv", 100_000)
     _attitudes_csv(folder / "att1m.csv", 1_000_000, seed=1)
-    _attitudes_csv(folder / "att1.csv", 1, seed=2)
     subprocess.run([HIPCAL, "ik", str(folder / "att100k.csv"), "-o", str(folder / "mod100k.csv"),
                     "--force"], check=True, capture_output=True)
     subprocess.run([HIPCAL, "simulate", "--random-errors", "--seed", "1", "--poses", "gait:20",
@@ -58,8 +121,6 @@ def _prepare(folder: Path) -> dict[str, list[str]]:
                    capture_output=True)
     f = str(folder)
     return {
-        "help (cold start)": ([HIPCAL, "--help"], 0.3),
-        "ik, 1 pose": ([HIPCAL, "ik", f + "/att1.csv", "-o", f + "/o1.csv"], 0.6),
         "ik --model, 100k poses": ([HIPCAL, "ik", "--model", f + "/model.json", "--platform",
                                     "1", f + "/att100k.csv", "-o", f + "/o100k.csv",
                                     "--force"], 1.0),
@@ -94,10 +155,19 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", help="comma-separated benchmark names (substring match)")
     ap.add_argument("--repeats", type=int, default=REPEATS)
+    ap.add_argument("--cold-start", action="store_true",
+                    help="only the start-up figures (help, one pose, one row)")
+    ap.add_argument("--threshold", action="store_true",
+                    help="numpy vs cached numba by N, in fresh processes")
     args = ap.parse_args()
+    if args.threshold:
+        _threshold(args.repeats)
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        benches = _prepare(folder)
+        benches = _cold_start(folder)
+        if not args.cold_start:
+            benches.update(_prepare(folder))
         print(f"hipcal {HIPCAL}; {os.cpu_count()} cores; load average "
               f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
         print(f"{'command':45s} {'goal s':>7s} {'best s':>7s} {'peak MB':>8s}  exit")
@@ -108,7 +178,8 @@ def main() -> int:
             runs = [_time(cmd, folder) for _ in range(args.repeats)]
             wall = min(r[0] for r in runs)
             peak = max(r[1] for r in runs)
-            print(f"{name:45s} {goal:7.2f} {wall:7.2f} {peak:8.0f}  {runs[-1][2]}", flush=True)
+            goal_s = f"{goal:7.2f}" if goal is not None else f"{'-':>7s}"
+            print(f"{name:45s} {goal_s} {wall:7.2f} {peak:8.0f}  {runs[-1][2]}", flush=True)
         print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 0
 

@@ -59,22 +59,25 @@ MAX_ITER_FK = 40
 
 
 #: Fewest poses for which the default backend of IK / FK is numba. Below, numpy takes
-#: less time than importing numba and loading its cached kernels (~0.5 s), and numba is
-#: not even imported (issue 13, cold start; benchmarks/bench_commands.py --threshold).
-NUMBA_MIN_POSES_IK = 20_000
-NUMBA_MIN_POSES_FK = 5_000
+#: less time than importing numba and loading its cached kernels (0.7-1.0 s on the
+#: 2-core machine under load), and numba is not even imported (issue 13, cold start).
+#: Measured with ``benchmarks/bench_commands.py --threshold``: IK numpy 0.50 s vs numba
+#: 1.08 s at 10k poses, 2.2 vs 1.0 s at 30k; FK 0.57 vs 0.70 s at 10k, 2.3 vs 1.2 s at 30k.
+NUMBA_MIN_POSES_IK = 15_000
+NUMBA_MIN_POSES_FK = 10_000
 
 
-def default_backend(n: int | None = None, min_poses: int = NUMBA_MIN_POSES_IK) -> str:
-    """The backend for ``n`` poses: numba when installed and ``n >= min_poses`` (any
-    ``n`` when None), else numpy."""
+def default_backend(n: int | None = None, min_poses: int | None = None) -> str:
+    """The backend for ``n`` poses: numba when installed and ``n >= min_poses`` (default
+    :data:`NUMBA_MIN_POSES_IK`; any ``n`` when None), else numpy."""
+    if min_poses is None:
+        min_poses = NUMBA_MIN_POSES_IK
     if not jit.available() or (n is not None and n < min_poses):
         return "numpy"
     return "numba"
 
 
-def _backend(backend: str | None, n: int | None = None,
-             min_poses: int = NUMBA_MIN_POSES_IK) -> str:
+def _backend(backend: str | None, n: int | None = None, min_poses: int | None = None) -> str:
     b = backend or default_backend(n, min_poses)
     if b not in ("numba", "numpy"):
         raise ValueError(f"backend must be 'numba' or 'numpy', got {b!r}")
@@ -216,6 +219,72 @@ def _fk_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_iter: 
         step = np.zeros_like(theta)
         step[active] = -np.linalg.solve(jac[active], resid[active][..., None])[..., 0]
         theta = theta + step
+    return theta, status, iters, q.T.reshape(n, 3, 6)
+
+
+def _fk_joint_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_iter: int):
+    """numpy twin of :func:`_fk_joint_numba`: Newton on the 18 loop equations of a pose.
+
+    The same operations in the same order, vectorised over the poses still iterating, so
+    that small batches (which skip numba, issue 13) get the numba backend's results.
+    Returns theta (N, 3) (the guess where not OK), status, iters, q (N, 3, 6) (NaN where
+    not OK); NOT_CONVERGED poses are for the caller to retry with :func:`_fk_numpy`.
+    """
+    n = sliders.shape[0]
+    K = leg_constants_batch(K3, n)
+    target = sliders.reshape(-1)
+    theta = guess.copy()
+    status = np.full(n, NOT_CONVERGED, dtype=np.int64)
+    iters = np.zeros(n, dtype=np.int64)
+    *q0, disc = ideal_start(K, _leg_rotations(theta))
+    q = np.array(q0)                                            # (6, 3N)
+    reach = (np.asarray(disc).reshape(n, 3) > 0.0).all(axis=1)
+    status[~reach] = UNREACHABLE
+    active = reach.copy()
+    legs = np.arange(3)
+    for it in range(max_iter + 1):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        cols = (3 * idx[:, None] + legs).ravel()
+        k, qi, th = K[:, cols], q[:, cols], theta[idx]
+        rp = _leg_rotations(th)
+        e = tuple(tuple(np.repeat(x, 3) for x in row)
+                  for row in euler_rates(th[:, 0], th[:, 1], th[:, 2]))
+        origins, rots, p_end, r_end = leg_frames(k, *qi)
+        dp, do = loop_residual(k, p_end, r_end, rp)
+        a, b, c, d = joint_blocks(origins, rots, p_end)
+        yp, yo = slider_wrench(a, b, c, d)
+        tgt = target[cols]
+        closed = ((dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2] < TOL_POSITION_MM**2)
+                  & (do[0] * do[0] + do[1] * do[1] + do[2] * do[2] < TOL_ORIENTATION_RAD**2)
+                  & (np.abs(qi[0] - tgt) < TOL_SLIDER_MM)).reshape(-1, 3).all(axis=1)
+        status[idx[closed]] = OK
+        iters[idx[closed]] = it
+        active[idx[closed]] = False
+        go = ~closed
+        if it == max_iter or not go.any():
+            break
+        row = [yo[0] * e[m][0] + yo[1] * e[m][1] + yo[2] * e[m][2] for m in range(3)]
+        rhs = (tgt - qi[0] + yp[0] * dp[0] + yp[1] * dp[1] + yp[2] * dp[2]
+               + yo[0] * do[0] + yo[1] * do[1] + yo[2] * do[2])
+        A = np.stack(row, axis=-1).reshape(-1, 3, 3)            # (pose, leg, m)
+        dth = np.linalg.solve(A, rhs.reshape(-1, 3)[..., None])[..., 0]
+        dt = np.repeat(dth, 3, axis=0)                          # per column
+        w = [e[0][j] * dt[:, 0] + e[1][j] * dt[:, 1] + e[2][j] * dt[:, 2] for j in range(3)]
+        step = solve_newton_step(a, b, c, d, dp, (do[0] - w[0], do[1] - w[1], do[2] - w[2]))
+        gc = np.repeat(go, 3)
+        q[:, cols[gc]] = qi[:, gc] + np.array(step)[:, gc]
+        theta[idx[go]] = th[go] + dth[go]
+    ok = status == OK
+    # |beta| < 90 deg always (SPEC §2); then the working branch of every leg.
+    status[ok & (np.abs(theta[:, 1]) >= 0.5 * np.pi)] = NOT_CONVERGED
+    ok = status == OK
+    branch = ((np.sin(q[2]) >= 0.0) | (np.sin(q[4]) <= 0.0)).reshape(n, 3).any(axis=1)
+    status[ok & branch] = WRONG_BRANCH
+    ok = status == OK
+    theta = np.where(ok[:, None], theta, guess)
+    q = np.where(np.repeat(ok, 3)[None, :], q, np.nan)
     return theta, status, iters, q.T.reshape(n, 3, 6)
 
 
@@ -595,7 +664,12 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
             _fk_numba(K3, np.ascontiguousarray(sliders[again]), th, st, it, qq, max_iter)
             theta[again], status[again], iters[again], q[again] = th, st, it, qq
     else:
-        theta, status, iters, q = _fk_numpy(K3, sliders, theta0, max_iter)
+        # The numba scheme in numpy, the nested one for the poses it misses, as above.
+        theta, status, iters, q = _fk_joint_numpy(K3, sliders, theta0, max_iter)
+        again = np.flatnonzero(status != OK)
+        if again.size:
+            theta[again], status[again], iters[again], q[again] = _fk_numpy(
+                K3, sliders[again], theta0[again], max_iter)
     # An attitude with |beta| >= 90 deg is not one of this machine's (SPEC §2).
     status[(status == OK) & (np.abs(theta[:, 1]) >= 0.5 * np.pi)] = WRONG_BRANCH
     retry = (status != OK) & (np.abs(theta0).max(axis=1) > 0)
