@@ -87,6 +87,12 @@ class CommandTable(MutableMapping[str, Command]):
             return self._lazy[name][0]
         raise KeyError(name)
 
+    def target(self, name: str) -> str | None:
+        """``"module:ATTRIBUTE"`` of a lazily listed ``name`` (None if assigned)."""
+        if name not in self._order:
+            raise KeyError(name)
+        return self._lazy[name][1] if name in self._lazy else None
+
     def is_loaded(self, name: str) -> bool:
         """True when ``name``'s module has been imported (or its Command assigned)."""
         return name in self._loaded

@@ -1,0 +1,239 @@
+"""jit: numba imported and the kernels compiled only at their first call; the default
+backend by batch size (numpy below a threshold, the same results as numba); the
+numpy twin of the joint FK scheme (issue 13, cold start)."""
+
+from __future__ import annotations
+
+import io
+import logging
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from hipcal import jit, kinematics
+from hipcal.chain import leg_constants
+from hipcal.kinematics import (
+    NOT_CONVERGED,
+    OK,
+    UNREACHABLE,
+    default_backend,
+    forward_kinematics,
+    inverse_kinematics,
+)
+from hipcal.machine import default_machine
+from hipcal.motion import random_attitudes
+from hipcal.params import ErrorParameters
+
+SRC = str(Path(__file__).resolve().parents[1] / "src")
+needs_numba = pytest.mark.skipif(not jit.available(), reason="numba not installed")
+
+
+@pytest.fixture(scope="module")
+def machine():
+    return default_machine()
+
+
+@pytest.fixture(scope="module")
+def errors(machine):
+    z = ErrorParameters.zeros(machine.n_platforms)
+    std = np.where(z.is_angle, math.radians(0.2), 0.5)
+    return z.with_values(np.random.default_rng(7).normal(0.0, std))
+
+
+def _python(code: str) -> str:
+    env = dict(os.environ, PYTHONPATH=SRC, MPLBACKEND="Agg")
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=env, check=True).stdout
+
+
+# ----------------------------------------------------------------------------------------
+# Kernels, LazyKernel, kernel
+
+
+_TOY = """
+@kernel
+def twice(x):
+    return 2.0 * x
+
+@njit
+def inner(x):
+    return twice(x) + 1.0
+
+@njit
+def outer(a):
+    s = 0.0
+    for v in a:
+        s += inner(v)
+    return s
+"""
+
+
+@needs_numba
+def test_kernels_compile_at_first_call_and_rebind_the_module_names():
+    namespace: dict = {"kernel": jit.kernel}
+    group = jit.Kernels(namespace, cache=False)
+    namespace["njit"] = group
+    exec(_TOY, namespace)            # a toy module: its functions' globals are `namespace`
+    lazy = namespace["outer"]
+    assert isinstance(lazy, jit.LazyKernel) and not group.loaded
+    assert "lazy numba kernel" in repr(lazy) and lazy.__name__ == "outer"
+    assert namespace["twice"](1.5) == 3.0           # a kernel stays a Python function
+    assert lazy(np.array([1.0, 2.0])) == pytest.approx(8.0)
+    assert group.loaded
+    assert not isinstance(namespace["outer"], jit.LazyKernel)
+    assert namespace["outer"].signatures and namespace["inner"].signatures   # compiled
+    assert namespace["numba"] is sys.modules["numba"]
+    assert lazy(np.array([3.0])) == pytest.approx(7.0)  # the placeholder still works
+
+
+def test_kinematics_import_does_not_import_numba():
+    out = _python("import sys, hipcal.kinematics, hipcal.limits, hipcal.compensate; "
+                  "print('numba' in sys.modules, 'scipy' in sys.modules)")
+    assert out.split() == ["False", "False"]
+
+
+@needs_numba
+def test_small_batches_never_import_numba_large_ones_do():
+    code = ("import sys, numpy as np\n"
+            "from hipcal.kinematics import inverse_kinematics, forward_kinematics, "
+            "NUMBA_MIN_POSES_IK\n"
+            "from hipcal.machine import default_machine\n"
+            "m = default_machine()\n"
+            "ik = inverse_kinematics(m, None, np.zeros((100, 3)))\n"
+            "forward_kinematics(m, None, ik.modules)\n"
+            "print('numba' in sys.modules)\n"
+            "inverse_kinematics(m, None, np.zeros((NUMBA_MIN_POSES_IK, 3)))\n"
+            "print('numba' in sys.modules)\n")
+    assert _python(code).split() == ["False", "True"]
+
+
+def test_is_cached_and_the_compile_note(monkeypatch, caplog):
+    cold = SimpleNamespace(signatures=[], _cache=SimpleNamespace(
+        _cache_file=SimpleNamespace(_load_index=lambda: {})))
+    warm = SimpleNamespace(signatures=[], _cache=SimpleNamespace(
+        _cache_file=SimpleNamespace(_load_index=lambda: {"sig": "file"})))
+    assert not jit.is_cached(cold) and jit.is_cached(warm)
+    assert jit.is_cached(object())                  # unknown layout: no false note
+    compiled = SimpleNamespace(signatures=["f8(f8)"], _cache=cold._cache)
+    assert not jit.note_if_cold(compiled) and not jit.note_if_cold(warm)
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    term = Terminal()
+    monkeypatch.setattr(sys, "stderr", term)
+    assert jit.note_if_cold(cold)
+    assert term.getvalue() == jit.COMPILE_NOTE + "\n"
+    pipe = io.StringIO()                            # not a terminal: the INFO log only
+    monkeypatch.setattr(sys, "stderr", pipe)
+    with caplog.at_level(logging.INFO, logger="hipcal.jit"):
+        assert jit.note_if_cold(cold)
+    assert pipe.getvalue() == ""
+    assert jit.COMPILE_NOTE in caplog.text
+
+
+# ----------------------------------------------------------------------------------------
+# the default backend by batch size
+
+
+def test_default_backend_by_size(monkeypatch):
+    if not jit.available():
+        assert default_backend(10**9) == "numpy"
+        return
+    assert default_backend() == "numba"
+    assert default_backend(kinematics.NUMBA_MIN_POSES_IK - 1) == "numpy"
+    assert default_backend(kinematics.NUMBA_MIN_POSES_IK) == "numba"
+    assert default_backend(50, min_poses=50) == "numba"
+    monkeypatch.setattr(kinematics, "NUMBA_MIN_POSES_IK", 10)
+    assert default_backend(10) == "numba" and default_backend(9) == "numpy"
+    monkeypatch.setattr(jit, "available", lambda: False)
+    assert default_backend(10**9) == "numpy"
+    with pytest.raises(ValueError, match="not installed"):
+        inverse_kinematics(default_machine(), None, np.zeros((1, 3)), backend="numba")
+
+
+@needs_numba
+@pytest.mark.parametrize("platform", (1, 2))
+def test_small_and_large_batches_agree(machine, errors, platform, monkeypatch):
+    """Below the thresholds numpy, at them numba: the same modules and attitudes (to the
+    last bits), statuses and iterations, failures included."""
+    att = random_attitudes(400, seed=11)
+    att[7] = (0.0, 0.0, math.radians(170.0))        # out of reach
+    monkeypatch.setattr(kinematics, "NUMBA_MIN_POSES_IK", 100)
+    monkeypatch.setattr(kinematics, "NUMBA_MIN_POSES_FK", 100)
+    large = inverse_kinematics(machine, errors, att, platform=platform)
+    assert kinematics._backend(None, att.shape[0]) == "numba"
+    parts = [inverse_kinematics(machine, errors, att[i:i + 50], platform=platform)
+             for i in range(0, 400, 50)]
+    small_modules = np.concatenate([p.modules for p in parts])
+    np.testing.assert_array_equal(np.concatenate([p.status for p in parts]), large.status)
+    assert large.status[7] == UNREACHABLE
+    np.testing.assert_allclose(small_modules, large.modules, rtol=0, atol=1e-11)
+    ok = large.status == OK
+    mods = large.modules[ok]
+    guess = att[ok] + 0.02                          # a guess off the solution
+    fk_large = forward_kinematics(machine, errors, mods, platform=platform, guess=guess)
+    fk_parts = [forward_kinematics(machine, errors, mods[i:i + 50], platform=platform,
+                                   guess=guess[i:i + 50]) for i in range(0, mods.shape[0], 50)]
+    theta = np.concatenate([f.attitudes for f in fk_parts])
+    np.testing.assert_array_equal(np.concatenate([f.status for f in fk_parts]),
+                                  fk_large.status)
+    np.testing.assert_array_equal(np.concatenate([f.iterations for f in fk_parts]),
+                                  fk_large.iterations)
+    np.testing.assert_allclose(theta, fk_large.attitudes, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(theta, att[ok], rtol=0, atol=1e-10)
+
+
+# ----------------------------------------------------------------------------------------
+# the numpy twin of the joint FK scheme
+
+
+@needs_numba
+@pytest.mark.parametrize("platform", (1, 2))
+def test_fk_joint_numpy_is_the_numba_scheme(machine, errors, platform):
+    att = random_attitudes(300, seed=5)
+    ik = inverse_kinematics(machine, errors, att, platform=platform, backend="numba")
+    sliders = np.ascontiguousarray(ik.modules[ik.status == OK] - machine.slider_offset(platform))
+    sliders[3] = (-400.0, -400.0, -400.0)           # no attitude gives these
+    sliders[4] += (60.0, -60.0, 0.0)                # far from home: may need the retry
+    n = sliders.shape[0]
+    guess = np.zeros((n, 3))
+    guess[5] = (0.3, 0.3, 0.3)
+    guess[6] = (0.0, 0.0, math.radians(170.0))      # a start out of reach
+    K3 = leg_constants(machine, errors, platform)
+    for max_iter in (40, 3):                        # 3: many poses stop NOT_CONVERGED
+        theta, status = guess.copy(), np.zeros(n, dtype=np.int64)
+        iters, q = np.zeros(n, dtype=np.int64), np.full((n, 3, 6), np.nan)
+        kinematics._fk_joint_numba(K3, sliders, theta, status, iters, q, max_iter)
+        t2, s2, i2, q2 = kinematics._fk_joint_numpy(K3, sliders, guess, max_iter)
+        np.testing.assert_array_equal(s2, status)
+        np.testing.assert_array_equal(i2, iters)
+        np.testing.assert_allclose(t2, theta, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(q2, q, rtol=0, atol=1e-10)   # NaN where not OK, both
+        assert status[3] != OK and status[6] == UNREACHABLE
+        if max_iter == 3:
+            assert (status == NOT_CONVERGED).any()
+        else:
+            assert (status == OK).mean() > 0.9
+
+
+@needs_numba
+def test_both_platforms_command_converges_on_small_batches(machine, errors, monkeypatch):
+    """The least-squares command of both platforms needs FK to 1e-10 mm steps: the numpy
+    FK of small batches gives it (the nested scheme alone did not), as numba does."""
+    from hipcal.compensate import command_modules
+
+    att = random_attitudes(8, seed=3) * 0.5
+    small = command_modules(machine, errors, att, platform="both").modules
+    monkeypatch.setattr(kinematics, "NUMBA_MIN_POSES_IK", 1)
+    monkeypatch.setattr(kinematics, "NUMBA_MIN_POSES_FK", 1)
+    assert kinematics._backend(None, 8) == "numba"
+    big = command_modules(machine, errors, att, platform="both").modules
+    np.testing.assert_allclose(small, big, rtol=0, atol=1e-9)
