@@ -51,12 +51,14 @@ def _cold_start(folder: Path) -> dict[str, tuple[list[str], float | None]]:
     _attitudes_csv(folder / "att1.csv", 1, seed=2)
     subprocess.run([HIPCAL, "ik", str(folder / "att1.csv"), "-o", str(folder / "mod1.csv"),
                     "--force"], check=True, capture_output=True)
+    (folder / "traj3.csv").write_text("t_s,alpha_deg,beta_deg,gamma_deg\n0,0,0,0\n"
+                                      "0.1,1,-2,3\n0.2,2,-4,6\n")
     f = str(folder)
     benches: dict[str, tuple[list[str], float | None]] = {
         "help (cold start)": ([HIPCAL, "--help"], 0.3),
         "ik, 1 pose": ([HIPCAL, "ik", f + "/att1.csv", "-o", f + "/o1.csv"], 0.6),
         "fk, 1 row": ([HIPCAL, "fk", f + "/mod1.csv", "-o", f + "/f1.csv"], None),
-        "check --pose (1 pose)": ([HIPCAL, "check", "--pose", "0", "0", "0"], None),
+        "check, 3 samples": ([HIPCAL, "check", f + "/traj3.csv"], None),
     }
     for name in ("ik", "calibrate", "plan", "check", "show", "ingest"):
         benches[f"{name} --help"] = ([HIPCAL, name, "--help"], None)
