@@ -342,10 +342,12 @@ class ScaledProblem:
 
 
 def _levenberg_marquardt(setup: FitSetup, prob: ScaledProblem, *, ftol: float,
-                         warnings: list[str] | tuple[str, ...] = ()) -> Estimate:
+                         warnings: list[str] | tuple[str, ...] = (),
+                         x_scale: str | float = "jac") -> Estimate:
     try:
         sol = least_squares(prob.fun, prob.x0, jac=prob.jac, method="lm", xtol=setup.tol,
-                            ftol=ftol, gtol=setup.tol, max_nfev=setup.max_nfev)
+                            ftol=ftol, gtol=setup.tol, max_nfev=setup.max_nfev,
+                            x_scale=x_scale)
     except InputError as exc:
         # Only at the start (the solver evaluates the Jacobian at accepted points): the
         # starting model cannot reach the data.
@@ -365,7 +367,11 @@ def fit_map(setup: FitSetup) -> Estimate:
     """All parameters with their Gaussian priors (and the sensor parameters with theirs),
     Levenberg-Marquardt to ``tol``; with ``fix_machine`` the sensor parameters only."""
     free = np.full(len(setup.names), not setup.fix_machine)
-    return _levenberg_marquardt(setup, setup.problem(free, prior=True), ftol=setup.tol)
+    # The variables are prior-scaled (unit prior std), so unit scaling is the natural one:
+    # MINPACK's default (the Jacobian's column norms, ~1e3 here) starts with a trust region
+    # of ~0.1 prior std and takes ~40 iterations on 1,000 groups instead of ~6 (issue 13).
+    return _levenberg_marquardt(setup, setup.problem(free, prior=True), ftol=setup.tol,
+                                x_scale=1.0)
 
 
 def fit_base(setup: FitSetup) -> Estimate:

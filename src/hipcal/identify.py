@@ -33,15 +33,50 @@ from hipcal.transforms import body_rates, rotation_log, rotations_from_euler
 
 __all__ = ["DEFAULT_NOISE_DEG", "Residuals", "attitude_residuals", "Identifiability",
            "identifiability", "identifiability_from_jacobian", "group_sigma",
-           "structural_rank", "IDENTIFIABLE", "COMBINED", "NOT_OBSERVABLE"]
+           "structural_rank", "attitude_sensitivity", "IDENTIFIABLE", "COMBINED",
+           "NOT_OBSERVABLE", "BLOCK_ROWS", "identifiability_from_r"]
 
 DEFAULT_NOISE_DEG = 0.003
+#: Jacobian rows above which :func:`identifiability` stacks the data in blocks of about
+#: this many rows (QR of [R; J_block]): memory O(BLOCK_ROWS x P), never O(M x P) at once.
+BLOCK_ROWS = 60_000
 
 
 def group_sigma(dataset: Dataset, noise: float) -> np.ndarray:
     """Std of each group-mean attitude, shape (K, P), rad (row std / sqrt(rows))."""
     row = np.where(np.isnan(dataset.sigma), noise, dataset.sigma)
     return row[:, None] / np.sqrt(np.maximum(dataset.counts, 1))
+
+
+def attitude_sensitivity(dl_dtheta: np.ndarray, dl_deps: np.ndarray) -> np.ndarray:
+    """dtheta/deps = -(dL/dtheta)^-1 dL/deps (SPEC §5), closed-form 3 x 3 inverse.
+
+    Parameters
+    ----------
+    dl_dtheta : ndarray, shape (N, 3, 3)
+        Module displacements by attitude, mm/rad.
+    dl_deps : ndarray, shape (N, 3, n)
+        Module displacements by error parameter (per mm, per rad).
+
+    Returns
+    -------
+    ndarray, shape (N, 3, n)
+        Attitude by error parameter. The same numbers as ``-np.linalg.solve`` (to
+        rounding) at a fraction of its per-matrix call cost; a singular pose gives inf/NaN
+        rows as the solve's would be meaningless there too.
+    """
+    m = dl_dtheta
+    a, b, c = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
+    d, e, f = m[:, 1, 0], m[:, 1, 1], m[:, 1, 2]
+    g, h, i = m[:, 2, 0], m[:, 2, 1], m[:, 2, 2]
+    adj = np.empty_like(m)             # adjugate: inverse times the determinant
+    adj[:, 0, 0], adj[:, 0, 1], adj[:, 0, 2] = e * i - f * h, c * h - b * i, b * f - c * e
+    adj[:, 1, 0], adj[:, 1, 1], adj[:, 1, 2] = f * g - d * i, a * i - c * g, c * d - a * f
+    adj[:, 2, 0], adj[:, 2, 1], adj[:, 2, 2] = d * h - e * g, b * g - a * h, a * e - b * d
+    det = a * adj[:, 0, 0] + b * adj[:, 1, 0] + c * adj[:, 2, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = adj / -det[:, None, None]
+    return np.einsum("nij,njp->nip", inv, dl_deps)
 
 
 def _right_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
@@ -143,7 +178,7 @@ def attitude_residuals(machine: Machine, errors: ErrorParameters, dataset: Datas
         if jacobian:
             # dtheta/deps = -(dL/dtheta)^-1 dL/deps at the FK solution (SPEC §5)
             _, dl_dth, dl_de = ik_jacobians(machine, errors, th, platform=j + 1)
-            dth = -np.linalg.solve(dl_dth, dl_de)
+            dth = attitude_sensitivity(dl_dth, dl_de)
         predicted[sel, j] = th
         rm = rotations_from_euler(meas)
         if use_sensor:
@@ -169,7 +204,7 @@ def attitude_residuals(machine: Machine, errors: ErrorParameters, dataset: Datas
                 body = reading.platform_map @ body
                 js_parts.append((reading.residual_jacobian(jr) / s[:, :, None])
                                 .reshape(-1, sensor.size))
-            d = jr @ body @ dth
+            d = np.einsum("nij,njp->nip", jr @ body, dth)
             j_parts.append((d / s[:, :, None]).reshape(-1, len(names)))
         row_parts.append(np.stack(np.broadcast_arrays(sel[:, None], j, np.arange(3)), axis=-1)
                          .reshape(-1, 3))
@@ -246,10 +281,42 @@ class Identifiability:
 def identifiability_from_jacobian(jac_scaled: np.ndarray, names: tuple[str, ...],
                                   rtol: float = 1e-7) -> Identifiability:
     """Identifiability classes from a prior-scaled Jacobian, shape (M, P)."""
-    m, p = jac_scaled.shape
+    m = jac_scaled.shape[0]
     # One pivoted QR without Q (memory O(M P), never M x M), then the SVD of the small
     # R: J = Q R P^T has the singular values and right vectors of R P^T.
     r_fac, piv = scipy.linalg.qr(jac_scaled, mode="r", pivoting=True)
+    return _classes(r_fac, piv, np.linalg.norm(jac_scaled, axis=0), names, rtol, m)
+
+
+def identifiability_from_r(r_factor: np.ndarray, col_norm: np.ndarray, names: tuple[str, ...],
+                           n_residuals: int, rtol: float = 1e-7) -> Identifiability:
+    """Identifiability classes from the R factor of a prior-scaled Jacobian J = Q R.
+
+    Parameters
+    ----------
+    r_factor : ndarray, shape (k, P)
+        Any R with R^T R = J^T J (e.g. of a QR of J built in blocks, unpivoted).
+    col_norm : ndarray, shape (P,)
+        Column norms of J (those of R, passed to keep the caller's exact values).
+    n_residuals : int
+        Rows M of J.
+
+    Notes
+    -----
+    J and R have the same singular values and right singular vectors, and column
+    pivoting on R picks the columns it picks on J (it depends only on the norms of
+    the projected columns, which Q does not change), so the result is that of
+    :func:`identifiability_from_jacobian` up to rounding.
+    """
+    r_fac, piv = scipy.linalg.qr(r_factor, mode="r", pivoting=True)
+    return _classes(r_fac, piv, col_norm, names, rtol, n_residuals)
+
+
+def _classes(r_fac: np.ndarray, piv: np.ndarray, col_norm: np.ndarray, names: tuple[str, ...],
+             rtol: float, m: int) -> Identifiability:
+    """Rank, spectrum, base set and classes from a pivoted R factor (SPEC §7.3)."""
+    p = r_fac.shape[1]
+    r_fac = r_fac[: min(r_fac.shape[0], p)]         # the rows below P are zeros
     r_unpiv = np.empty_like(r_fac)
     r_unpiv[:, piv] = r_fac
     _, s, vt = np.linalg.svd(r_unpiv, full_matrices=True)
@@ -260,7 +327,6 @@ def identifiability_from_jacobian(jac_scaled: np.ndarray, names: tuple[str, ...]
     cond = float(smax / s_full[rank - 1]) if rank else math.inf
     base = tuple(names[k] for k in piv[:rank])
     null = vt[rank:].T                                    # (P, P - rank)
-    col_norm = np.linalg.norm(jac_scaled, axis=0)
     proj = null @ null.T                                   # projector on the null space
     tol = 1e-6
     classes, combined = [], []
@@ -294,7 +360,8 @@ def structural_rank(machine: Machine) -> int:
 
 def identifiability(machine: Machine, dataset: Dataset, errors: ErrorParameters | None = None,
                     *, noise: float = math.radians(DEFAULT_NOISE_DEG), rtol: float = 1e-7,
-                    sensor: str | SensorModel = "ideal") -> Identifiability:
+                    sensor: str | SensorModel = "ideal",
+                    block_groups: int | None = None) -> Identifiability:
     """Identifiability of the error parameters from ``dataset`` at ``errors`` (default nominal).
 
     Stacks d e/d eps over the dataset with columns scaled by the prior std
@@ -303,11 +370,21 @@ def identifiability(machine: Machine, dataset: Dataset, errors: ErrorParameters 
     parameters are free in the data, so the machine Jacobian is projected on the
     complement of their columns first, and what they make indistinguishable is
     stated in ``sensor_notes``.
+
+    ``block_groups``: with ideal sensors, stack the Jacobian this many groups at a
+    time into the R factor of its QR (memory of one block, the same rank, spectrum,
+    base set and classes to rounding); default: blocks of about :data:`BLOCK_ROWS`
+    rows once the data have more rows than that, else one piece.
     """
     if np.ndim(noise) == 0:     # refused: non-positive, non-finite or denormal noise
         check_noise_deg(math.degrees(float(noise)))
     errors = errors or ErrorParameters.zeros(machine.n_platforms)
     layout = sensor_layout(sensor, dataset)
+    rows = 3 * int(dataset.measured.sum())
+    if layout.size == 0 and np.ndim(noise) == 0 and (
+            block_groups is not None or rows > BLOCK_ROWS):
+        per = block_groups or max(1, BLOCK_ROWS // (3 * dataset.n_platforms))
+        return _blocked(machine, errors, dataset, float(noise), rtol, int(per))
     res = attitude_residuals(machine, errors, dataset, noise=noise, sensor=layout)
     j_eps = res.jac * prior_std(machine, errors.names)
     if res.jac_sensor is None:
@@ -321,3 +398,25 @@ def identifiability(machine: Machine, dataset: Dataset, errors: ErrorParameters 
     notes = layout.model.confusion_notes(layout, j_eps, j_n, errors.names, ideal.rank, out.rank)
     return dataclasses.replace(out, sensor=layout.kind, rank_ideal=ideal.rank,
                                sensor_notes=notes)
+
+
+def _blocked(machine: Machine, errors: ErrorParameters, dataset: Dataset, noise: float,
+             rtol: float, per: int) -> Identifiability:
+    """:func:`identifiability` with ideal sensors, ``per`` groups of rows at a time:
+    R <- R of the QR of [R; J_block] (SPEC §7.3; J^T J = R^T R throughout)."""
+    sp = prior_std(machine, errors.names)
+    p = sp.size
+    r_acc = np.zeros((0, p))
+    sq = np.zeros(p)
+    m = 0
+    for start in range(0, dataset.n_groups, per):
+        part = dataset.subset(np.arange(start, min(start + per, dataset.n_groups)))
+        if not part.measured.any():
+            continue
+        jb = attitude_residuals(machine, errors, part, noise=noise).jac * sp
+        m += jb.shape[0]
+        sq += np.einsum("ij,ij->j", jb, jb)
+        r_acc = scipy.linalg.qr(np.vstack([r_acc, jb]), mode="r", overwrite_a=True)[0][:p]
+    if m == 0:
+        raise InputError("the dataset has no measured attitude", file=dataset.source)
+    return identifiability_from_r(r_acc, np.sqrt(sq), errors.names, m, rtol)
