@@ -37,6 +37,7 @@ Predicted accuracy
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -59,6 +60,7 @@ from hipcal.errors import InputError
 from hipcal.identify import (
     DEFAULT_NOISE_DEG,
     attitude_residuals,
+    attitude_sensitivity,
     group_sigma,
     identifiability_from_jacobian,
 )
@@ -81,6 +83,8 @@ DEFAULT_EVALUATION: tuple[str, ...] = ("random:500", "gait:100")
 EVALUATION_SEED = 7919
 #: Relative rank threshold on singular values (as :func:`hipcal.identify.identifiability`).
 _RTOL = 1e-7
+#: Jacobian entries per block of groups in the leave-one-group-out prediction (memory).
+_HELDOUT_BLOCK = 2_000_000
 
 
 # ----------------------------------------------------------------------------------------
@@ -322,17 +326,42 @@ def _abs_quantile(std: np.ndarray, q: float = 0.95) -> np.ndarray:
     return 0.5 * (lo + hi)
 
 
-def _std_deg(machine: Machine, cov: np.ndarray, platform_attitudes: np.ndarray) -> np.ndarray:
-    """Posterior std of each platform's model attitude, (N, P, 3), deg: the root of the
-    diagonal of ``G cov G^T`` with ``G = dtheta_j/deps`` at the nominal machine."""
-    n = platform_attitudes.shape[0]
-    out = np.zeros((n, machine.n_platforms, 3))
+def _sensitivities(machine: Machine, platform_attitudes: np.ndarray) -> np.ndarray:
+    """G = dtheta_j/deps of every platform at the nominal machine, (N, P, 3, n_params)."""
+    out = np.zeros((platform_attitudes.shape[0], machine.n_platforms, 3,
+                    len(parameter_names(machine.n_platforms))))
     for j in range(machine.n_platforms):
         _, dl_dth, dl_deps = ik_jacobians(machine, None, platform_attitudes[:, j],
                                           platform=j + 1)
-        g = -np.linalg.solve(dl_dth, dl_deps)                      # (N, 3, n_params)
-        out[:, j] = np.sqrt(np.clip(np.einsum("nap,nap->na", g @ cov, g), 0.0, None))
-    return np.rad2deg(out)
+        out[:, j] = attitude_sensitivity(dl_dth, dl_deps)
+    return out
+
+
+def _std_deg(g: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Posterior std of each platform's model attitude, (N, P, 3), deg: the root of the
+    diagonal of ``G cov G^T`` for the sensitivities ``g`` (:func:`_sensitivities`)."""
+    flat = g.reshape(-1, g.shape[-1])
+    var = np.einsum("ip,ip->i", flat @ cov, flat).reshape(g.shape[:-1])
+    return np.rad2deg(np.sqrt(np.clip(var, 0.0, None)))
+
+
+@functools.lru_cache(maxsize=4)
+def _evaluation_set(machine: Machine, specs: tuple[str, ...], seed: int, law: str
+                    ) -> tuple[tuple[tuple[str, np.ndarray, np.ndarray], ...], np.ndarray | None]:
+    """The evaluation poses of a prediction and their nominal sensitivities, and those of
+    home (None when unreachable): they depend on the machine and the sets only, so one
+    process computes them once (a memo of a pure function; arrays read-only)."""
+    sets = []
+    for name, pool in evaluation_pools(machine, specs, seed, law):
+        att, g = pool.attitudes.copy(), _sensitivities(machine, pool.platform_attitudes)
+        att.setflags(write=False)
+        g.setflags(write=False)
+        sets.append((name, att, g))
+    _, home, ok = home_pose(machine)
+    g_home = _sensitivities(machine, home) if ok else None
+    if g_home is not None:
+        g_home.setflags(write=False)
+    return tuple(sets), g_home
 
 
 def evaluation_pools(machine: Machine, evaluation: str | Sequence[str], seed: int,
@@ -362,12 +391,10 @@ def _prediction(machine: Machine, design: Design, ds: Dataset, jac: DesignJacobi
     """The prediction of ``design`` from its dataset ``ds`` and Jacobian ``jac``."""
     cov, log_det, m = _posterior(machine, jac)
     rank, condition = _rank_condition(machine, jac)
-    evals = []
-    for name, pool in evaluation_pools(machine, evaluation, evaluation_seed, law):
-        evals.append(_accuracy_from_std(name, pool.attitudes,
-                                        _std_deg(machine, cov, pool.platform_attitudes)))
-    _, home, ok = home_pose(machine)
-    home_std = _std_deg(machine, cov, home)[0] if ok else \
+    specs = (evaluation,) if isinstance(evaluation, str) else tuple(evaluation)
+    sets, g_home = _evaluation_set(machine, specs, evaluation_seed, law)
+    evals = [_accuracy_from_std(name, att, _std_deg(g, cov)) for name, att, g in sets]
+    home_std = _std_deg(g_home, cov)[0] if g_home is not None else \
         np.full((machine.n_platforms, 3), np.nan)
     return Prediction(
         evaluations=tuple(evals), covariance=cov,
@@ -522,24 +549,29 @@ def _heldout(ds: Dataset, jac: DesignJacobian) -> PoseSetAccuracy:
     info = np.einsum("kra,krb->ab", a, a) + np.diag(
         np.concatenate([np.ones(p), sprior.astype(float)]))
     sig = sym_inv(info)
-    # Sigma without group k (Sherman-Morrison-Woodbury), all groups at once.
-    u = sig @ np.swapaxes(a, 1, 2)                                 # (K, n, R)
-    d = np.eye(R) - a @ u                                          # (K, R, R)
-    d = d + 1e-12 * np.eye(R)
-    sig_k = sig[None] + u @ np.linalg.solve(d, np.swapaxes(u, 1, 2))
-    # Predicted whitened residual covariance a Sigma_-k a^T, back to rad by the group std,
-    # then to Euler angles through the body-rate matrix (rows are body-frame rotations).
+    # Sigma without group k (Sherman-Morrison-Woodbury), only as the group's own rows see
+    # it: with H_k = a_k Sigma a_k^T (R x R), a_k Sigma_-k a_k^T = H_k + H_k D_k^-1 H_k,
+    # D_k = I - H_k. Never a (K, n, n) stack: O(K R n) memory, in blocks of groups.
     sigma = group_sigma(ds, jac.noise)                             # (K, P)
     var = np.full((K, ds.n_platforms, 3), np.nan)
-    for j in range(ds.n_platforms):
-        sel = ds.measured[:, j]
-        if not sel.any():
-            continue
-        rows = a[sel][:, 3 * j:3 * j + 3]                          # (k, 3, n)
-        cov = rows @ sig_k[sel] @ np.swapaxes(rows, 1, 2) * (sigma[sel, j] ** 2)[:, None, None]
-        w_inv = np.linalg.inv(body_rates(ds.attitudes[sel, j]))
-        cov = w_inv @ cov @ np.swapaxes(w_inv, 1, 2)
-        var[sel, j] = np.diagonal(cov, axis1=1, axis2=2) + (sigma[sel, j] ** 2)[:, None]
+    step = max(1, _HELDOUT_BLOCK // max(R * a.shape[2], 1))
+    for lo in range(0, K, step):
+        ak = a[lo:lo + step]
+        h = ak @ sig @ np.swapaxes(ak, 1, 2)                       # (k, R, R)
+        d = np.eye(R) - h + 1e-12 * np.eye(R)
+        hk = h + h @ np.linalg.solve(d, h)
+        for j in range(ds.n_platforms):
+            sel = ds.measured[lo:lo + step, j]
+            if not sel.any():
+                continue
+            # Predicted whitened residual covariance, back to rad by the group std, then
+            # to Euler angles through the body-rate matrix (rows are body-frame rotations).
+            s2 = sigma[lo:lo + step, j][sel] ** 2
+            cov = hk[sel][:, 3 * j:3 * j + 3, 3 * j:3 * j + 3] * s2[:, None, None]
+            idx = np.flatnonzero(sel) + lo
+            wi = np.linalg.inv(body_rates(ds.attitudes[idx, j]))
+            cov = wi @ cov @ np.swapaxes(wi, 1, 2)
+            var[idx, j] = np.diagonal(cov, axis1=1, axis2=2) + s2[:, None]
     std = np.rad2deg(np.sqrt(var))
     rms = np.full((ds.n_platforms, 3), np.nan)
     p95 = np.full_like(rms, np.nan)
