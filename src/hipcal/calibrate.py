@@ -21,17 +21,24 @@ from hipcal import __version__
 from hipcal.data import Dataset
 from hipcal.errors import InputError, SolveError
 from hipcal.estimators import ESTIMATORS, Estimate, estimate, estimator, frame_uncertainty
-from hipcal.identify import DEFAULT_NOISE_DEG, Identifiability, identifiability
+from hipcal.identify import (
+    DEFAULT_NOISE_DEG,
+    Identifiability,
+    attitude_residuals,
+    check_memory,
+    identifiability,
+)
 from hipcal.machine import Machine
 from hipcal.model import Model
-from hipcal.sensor import SensorModel, default_sensor, sensor_model
+from hipcal.names import parameter_names
+from hipcal.params import ErrorParameters
+from hipcal.sensor import SensorModel, default_sensor, sensor_layout, sensor_model
 from hipcal.validate import Validation, validate
 from hipcal.verdict import DEFAULT_TARGET_DEG, Reason, Verdict
 
 if TYPE_CHECKING:
     from hipcal.assess import ShimAdvice, TwoStation
     from hipcal.limits import CheckResult
-    from hipcal.params import ErrorParameters
     from hipcal.priors import PriorFit
 
 log = logging.getLogger(__name__)
@@ -338,6 +345,9 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     sensor = sensor_model(sensor or default_sensor(dataset))
     if not (math.isfinite(target_deg) and target_deg > 0):
         raise InputError(f"must be > 0, got {target_deg}", option="target_deg")
+    # Refused before any work when the Jacobians would not fit in memory (issue 10).
+    check_memory(dataset, len(parameter_names(machine.n_platforms))
+                 + sensor_layout(sensor, dataset).size)
     prior_mean = prior_model.errors if isinstance(prior_model, Model) else prior_model
     if prior_mean is not None:
         options = {**options, "prior_mean": prior_mean}
@@ -347,13 +357,18 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     if prior_fit is not None:
         machine = prior_fit.machine
     t0 = time.perf_counter()
-    idn = identifiability(machine, dataset, noise=np.deg2rad(noise_deg), sensor=sensor)
+    # The nominal Jacobian once: identifiability and each fit's first evaluation share it.
+    nominal = None if sensor.has_parameters else attitude_residuals(
+        machine, ErrorParameters.zeros(machine.n_platforms), dataset,
+        noise=math.radians(noise_deg))
+    idn = identifiability(machine, dataset, noise=np.deg2rad(noise_deg), sensor=sensor,
+                          residuals=nominal)
     timings["identifiability"] = time.perf_counter() - t0
 
     def fit(m: str) -> Estimate:
         t = time.perf_counter()
         est = estimate(machine, dataset, m, noise_deg=noise_deg, ident=idn, sensor=sensor,
-                       **options)
+                       nominal=nominal, **options)
         timings[f"estimate_{m}"] = time.perf_counter() - t
         return est
 

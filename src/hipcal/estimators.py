@@ -94,6 +94,10 @@ class Estimate:
         parameters, never used for compensation.
     covariance : ndarray, shape (P, P) or None
         Posterior covariance of the machine parameters (mm, rad).
+    residuals : Residuals or None
+        The residuals and Jacobian at the estimate (whitened; ideal-sensor machine
+        columns unscaled), as the solver last evaluated them; reused by the linearised
+        cross-validation (:mod:`hipcal.validate`). None when not kept.
     """
 
     errors: ErrorParameters
@@ -115,6 +119,7 @@ class Estimate:
     sensor_values: np.ndarray | None = None
     sensor_std: np.ndarray | None = None
     covariance: np.ndarray | None = None
+    residuals: Residuals | None = field(default=None, repr=False, compare=False)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -170,6 +175,10 @@ class FitSetup:
     prior_mean : ndarray, shape (n,) or None
         Mean of the machine-error prior in prior-scaled units (None: 0, the nominal
         machine); a previous model's errors when recalibrating from it.
+    nominal : Residuals or None
+        :func:`hipcal.identify.attitude_residuals` of the dataset at the nominal machine
+        (ideal sensors, this noise), when the caller has them: the first evaluation of a
+        problem started there reuses them instead of building the same Jacobian again.
     """
 
     method: str
@@ -185,6 +194,7 @@ class FitSetup:
     fix_machine: bool
     options: Mapping[str, object]
     prior_mean: np.ndarray | None = None
+    nominal: Residuals | None = None
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -209,7 +219,8 @@ class FitSetup:
         covariance of ``x`` (scaled units, or None)."""
         sp, free, nf = self.prior_std, problem.free, problem.nf
         names = self.names
-        r = problem.evaluate(x).r
+        res = problem.evaluate(x)
+        r = res.r
         std = np.zeros(len(names))
         scale = np.concatenate([sp[free], self.sensor.scale])
         if covariance is not None:
@@ -230,7 +241,8 @@ class FitSetup:
                         else 0.0),
             n_residuals=int(r.size), noise=self.noise, warnings=tuple(warnings),
             sensor=self.sensor, sensor_values=problem.sensor_values(x),
-            sensor_std=full_std[nf:], covariance=cov_eps)
+            sensor_std=full_std[nf:], covariance=cov_eps,
+            residuals=res if res.jac is not None else None)
 
 
 class ScaledProblem:
@@ -266,6 +278,10 @@ class ScaledProblem:
         self._failure: InputError | None = None
         self.njev = 0
         self.x0 = np.concatenate([self.x_full[free], self._sensor_start()])
+        if setup.nominal is not None and not self.nq and not self.x_full.any():
+            # Started at the nominal machine: its residuals are the caller's, not rebuilt.
+            self._key, self._res = self.x0.tobytes(), setup.nominal
+            self._guess = setup.nominal.predicted
 
     def _sensor_start(self) -> np.ndarray:
         if not self.nq:
@@ -537,7 +553,8 @@ def estimate(machine: Machine, dataset: Dataset, method: str | Method = "map", *
              ident: Identifiability | None = None, tol: float = 1e-10,
              covariance: bool = True, sensor: str | SensorModel = "ideal",
              fix_machine: bool = False, max_nfev: int = 200,
-             prior_mean: ErrorParameters | None = None, **options: object) -> Estimate:
+             prior_mean: ErrorParameters | None = None, nominal: Residuals | None = None,
+             **options: object) -> Estimate:
     """Estimate the error parameters from attitude measurements (SPEC §7.4).
 
     Parameters
@@ -570,6 +587,9 @@ def estimate(machine: Machine, dataset: Dataset, method: str | Method = "map", *
         Mean of the Gaussian prior of the machine errors (default 0, the nominal
         machine): a previous (e.g. adjusted) model's errors, so a short verification
         run refines it instead of starting again; also the default ``start``.
+    nominal : Residuals, optional
+        :func:`hipcal.identify.attitude_residuals` of ``dataset`` at the nominal machine
+        with ideal sensors and this noise, to reuse (:attr:`FitSetup.nominal`).
     options :
         The methods' own options (:attr:`Method.options`): ``paper_iterations``
         (default 7) and ``paper_lambda`` (default 1) of ``paper``. Options of other
@@ -625,7 +645,8 @@ def estimate(machine: Machine, dataset: Dataset, method: str | Method = "map", *
     setup = FitSetup(m.name, machine, dataset, noise, ident, layout, x0, tol, max_nfev,
                      covariance, fix_machine,
                      MappingProxyType({**m.options, **{k: options[k] for k in m.options
-                                                       if k in options}}), mean)
+                                                       if k in options}}), mean,
+                     nominal if not layout.size else None)
     return m.fit(setup)
 
 

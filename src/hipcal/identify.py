@@ -34,9 +34,17 @@ from hipcal.transforms import body_rates, rotation_log, rotations_from_euler
 __all__ = ["DEFAULT_NOISE_DEG", "Residuals", "attitude_residuals", "Identifiability",
            "identifiability", "identifiability_from_jacobian", "group_sigma",
            "structural_rank", "attitude_sensitivity", "IDENTIFIABLE", "COMBINED",
-           "NOT_OBSERVABLE", "BLOCK_ROWS", "identifiability_from_r"]
+           "NOT_OBSERVABLE", "BLOCK_ROWS", "identifiability_from_r", "MEMORY_LIMIT_BYTES",
+           "CALIBRATION_COPIES", "check_memory", "residuals_match"]
 
 DEFAULT_NOISE_DEG = 0.003
+#: Memory bound of one analysis or calibration, bytes (4 GiB, issue 10): a request whose
+#: estimated peak (:func:`check_memory`) exceeds it is refused before it starts.
+MEMORY_LIMIT_BYTES = 4 * 2**30
+#: Jacobian-sized arrays alive at once in a calibration (measured: a 20,000-group,
+#: 2-platform calibration peaks at ~9 times its 118 MB Jacobian, interpreter included).
+CALIBRATION_COPIES = 10
+
 #: Jacobian rows above which :func:`identifiability` stacks the data in blocks of about
 #: this many rows (QR of [R; J_block]): memory O(BLOCK_ROWS x P), never O(M x P) at once.
 BLOCK_ROWS = 60_000
@@ -46,6 +54,45 @@ def group_sigma(dataset: Dataset, noise: float) -> np.ndarray:
     """Std of each group-mean attitude, shape (K, P), rad (row std / sqrt(rows))."""
     row = np.where(np.isnan(dataset.sigma), noise, dataset.sigma)
     return row[:, None] / np.sqrt(np.maximum(dataset.counts, 1))
+
+
+def check_memory(dataset: Dataset, n_params: int, *, copies: int = CALIBRATION_COPIES,
+                 what: str = "calibrating", limit: int = MEMORY_LIMIT_BYTES) -> int:
+    """Refuse a request whose Jacobians would not fit in memory, before it starts.
+
+    Parameters
+    ----------
+    dataset : Dataset
+    n_params : int
+        Columns of the Jacobian (machine and sensor parameters).
+    copies : int
+        Jacobian-sized arrays the computation keeps alive at once.
+    what : str
+        The request, for the message.
+    limit : int
+        Bound, bytes (default :data:`MEMORY_LIMIT_BYTES`).
+
+    Returns
+    -------
+    int
+        The estimated peak, bytes: rows x params x 8 bytes x copies.
+
+    Raises
+    ------
+    InputError
+        The estimate exceeds ``limit`` (names the limit and the largest dataset that fits).
+    """
+    rows = 3 * int(dataset.measured.sum())
+    need = rows * n_params * 8 * copies
+    if need > limit:
+        per_group = 3 * max(dataset.n_platforms, 1) * n_params * 8 * copies
+        raise InputError(
+            f"{what} {dataset.n_groups} groups x {dataset.n_platforms} platform(s) "
+            f"({rows} scalar measurements x {n_params} parameters) needs about "
+            f"{need / 2**30:.1f} GiB, more than hipcal's limit of {limit / 2**30:.0f} GiB; "
+            f"split the data into parts of at most {max(limit // per_group, 1)} groups",
+            file=dataset.source)
+    return need
 
 
 def attitude_sensitivity(dl_dtheta: np.ndarray, dl_deps: np.ndarray) -> np.ndarray:
@@ -215,6 +262,23 @@ def attitude_residuals(machine: Machine, errors: ErrorParameters, dataset: Datas
                      np.concatenate(js_parts) if (jacobian and use_sensor) else None)
 
 
+def residuals_match(res: Residuals, dataset: Dataset, noise: float) -> bool:
+    """Whether ideal-sensor residuals ``res`` belong to ``dataset`` at attitude noise
+    ``noise`` (rad): the same rows, and r = log(R_measured^T R_predicted) / sigma again
+    from its predictions (O(M), no FK), so a Jacobian can be reused safely."""
+    expect = np.argwhere(dataset.measured)
+    rows = res.rows[::3, :2]
+    if rows.shape != expect.shape:
+        return False
+    order = np.lexsort((rows[:, 0], rows[:, 1]))          # platform-major, as built
+    if not np.array_equal(rows[order], expect[np.lexsort((expect[:, 0], expect[:, 1]))]):
+        return False
+    g, j = rows[:, 0], rows[:, 1]
+    e = rotation_log(dataset.attitudes[g, j], res.predicted[g, j])
+    r = (e / group_sigma(dataset, noise)[g, j][:, None]).ravel()
+    return bool(np.allclose(r, res.r, rtol=1e-9, atol=1e-9))
+
+
 # ----------------------------------------------------------------------------------------
 # identifiability (SPEC §7.3)
 
@@ -361,7 +425,8 @@ def structural_rank(machine: Machine) -> int:
 def identifiability(machine: Machine, dataset: Dataset, errors: ErrorParameters | None = None,
                     *, noise: float = math.radians(DEFAULT_NOISE_DEG), rtol: float = 1e-7,
                     sensor: str | SensorModel = "ideal",
-                    block_groups: int | None = None) -> Identifiability:
+                    block_groups: int | None = None,
+                    residuals: Residuals | None = None) -> Identifiability:
     """Identifiability of the error parameters from ``dataset`` at ``errors`` (default nominal).
 
     Stacks d e/d eps over the dataset with columns scaled by the prior std
@@ -381,10 +446,14 @@ def identifiability(machine: Machine, dataset: Dataset, errors: ErrorParameters 
     errors = errors or ErrorParameters.zeros(machine.n_platforms)
     layout = sensor_layout(sensor, dataset)
     rows = 3 * int(dataset.measured.sum())
+    if layout.size == 0 and residuals is not None:
+        return identifiability_from_jacobian(residuals.jac * prior_std(machine, errors.names),
+                                             errors.names, rtol)
     if layout.size == 0 and np.ndim(noise) == 0 and (
             block_groups is not None or rows > BLOCK_ROWS):
         per = block_groups or max(1, BLOCK_ROWS // (3 * dataset.n_platforms))
         return _blocked(machine, errors, dataset, float(noise), rtol, int(per))
+    check_memory(dataset, len(errors.names) + layout.size, copies=8, what="analysing")
     res = attitude_residuals(machine, errors, dataset, noise=noise, sensor=layout)
     j_eps = res.jac * prior_std(machine, errors.names)
     if res.jac_sensor is None:

@@ -83,6 +83,8 @@ DEFAULT_EVALUATION: tuple[str, ...] = ("random:500", "gait:100")
 EVALUATION_SEED = 7919
 #: Relative rank threshold on singular values (as :func:`hipcal.identify.identifiability`).
 _RTOL = 1e-7
+#: Groups per chunk of a design Jacobian with ideal sensors (bounded temporaries).
+JACOBIAN_CHUNK = 10_000
 #: Jacobian entries per block of groups in the leave-one-group-out prediction (memory).
 _HELDOUT_BLOCK = 2_000_000
 
@@ -144,19 +146,35 @@ def design_jacobian(machine: Machine, dataset: Dataset, noise: float, sensor: st
     """
     names = parameter_names(machine.n_platforms)
     layout = sensor_part(sensor, dataset)
-    res = attitude_residuals(machine, ErrorParameters.zeros(machine.n_platforms), dataset,
-                             noise=noise, sensor=layout)
+    zero = ErrorParameters.zeros(machine.n_platforms)
     K, P = dataset.n_groups, dataset.n_platforms
-    je = res.jac * prior_std(machine, names)
     q = layout.size
+    if q or K <= JACOBIAN_CHUNK:
+        res = attitude_residuals(machine, zero, dataset, noise=noise, sensor=layout)
+        je, index = res.jac * prior_std(machine, names), res.rows
+    else:       # ideal sensors, many groups: the same rows, a chunk of groups at a time
+        parts = []
+        for lo in range(0, K, JACOBIAN_CHUNK):
+            part = dataset.subset(np.arange(lo, min(lo + JACOBIAN_CHUNK, K)))
+            if part.measured.any():
+                r = attitude_residuals(machine, zero, part, noise=noise)
+                parts.append((r.jac * prior_std(machine, names), r.rows + [lo, 0, 0]))
+        if not parts:
+            raise InputError("the dataset has no measured attitude", file=dataset.source)
+        index = np.concatenate([p[1] for p in parts])
+        # attitude_residuals' order: platform-major, then group, then axis
+        order = np.lexsort((index[:, 2], index[:, 0], index[:, 1]))
+        je = np.concatenate([p[0] for p in parts])[order]
+        index = index[order]
+        parts.clear()
     js = res.jac_sensor * layout.scale if q else np.zeros((je.shape[0], 0))
     b = np.zeros((K, 3 * P, len(names)))
     bs = np.zeros((K, 3 * P, q))
-    g, j, a = res.rows.T
+    g, j, a = index.T
     b[g, 3 * j + a] = je
     if q:
         bs[g, 3 * j + a] = js
-    return DesignJacobian(rows=je, sensor_rows=js, index=res.rows, blocks=b, sensor_blocks=bs,
+    return DesignJacobian(rows=je, sensor_rows=js, index=index, blocks=b, sensor_blocks=bs,
                           sensor_names=layout.names, sensor_prior=np.isfinite(layout.prior),
                           noise=float(noise))
 

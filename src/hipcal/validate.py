@@ -16,7 +16,7 @@ import numpy as np
 from hipcal.data import Dataset
 from hipcal.errors import InputError
 from hipcal.estimators import Estimate, estimate, estimator
-from hipcal.identify import DEFAULT_NOISE_DEG, attitude_residuals
+from hipcal.identify import DEFAULT_NOISE_DEG, attitude_residuals, residuals_match
 from hipcal.kinematics import forward_kinematics
 from hipcal.latency import euler_rates
 from hipcal.machine import Machine
@@ -166,11 +166,13 @@ def _linear_folds(machine: Machine, dataset: Dataset, full: Estimate, held: np.n
     names = full.names
     sp = prior_std(machine, names)
     free = full.estimated
-    try:
-        res = attitude_residuals(machine, full.errors, dataset, noise=full.noise)
-    except InputError:      # FK from measurements far from the model (e.g. a heading)
-        res = attitude_residuals(machine, full.errors, dataset, noise=full.noise,
-                                 guess=np.zeros_like(dataset.attitudes))
+    res = full.residuals        # the solver's last evaluation, at the estimate
+    if res is None or res.jac is None or not residuals_match(res, dataset, full.noise):
+        try:
+            res = attitude_residuals(machine, full.errors, dataset, noise=full.noise)
+        except InputError:      # FK from measurements far from the model (e.g. a heading)
+            res = attitude_residuals(machine, full.errors, dataset, noise=full.noise,
+                                     guess=np.zeros_like(dataset.attitudes))
     j = res.jac[:, free] * sp[free]
     x = full.errors.values[free] / sp[free]
     n = j.shape[1]
@@ -186,7 +188,10 @@ def _linear_folds(machine: Machine, dataset: Dataset, full: Estimate, held: np.n
         damp, g = 1.0, j.T @ res.r + (x - mu)
     nm = j.T @ j
     a = np.linalg.inv(nm + damp * np.eye(n))
-    group_of_row = res.rows[:, 0]
+    # The rows of each group by one stable sort (in their original order), not a mask
+    # over all M rows per fold: O(M log M) once instead of O(K M).
+    order = np.argsort(res.rows[:, 0], kind="stable")
+    bounds = np.searchsorted(res.rows[order, 0], np.arange(K + 1))
     base = full.errors.values.copy()
 
     def damped_path(jk: np.ndarray, rk: np.ndarray, w: np.ndarray, inner: np.ndarray,
@@ -203,8 +208,8 @@ def _linear_folds(machine: Machine, dataset: Dataset, full: Estimate, held: np.n
         e0 = np.zeros((0, n))
         x_lin = damped_path(e0, np.zeros(0), e0, np.eye(0))
     for k in held:
-        rows = group_of_row == k
-        if not rows.any():
+        rows = order[bounds[k]:bounds[k + 1]]
+        if not rows.size:
             continue
         jk, rk = j[rows], res.r[rows]
         w = jk @ a                                             # (m_k, n)

@@ -32,6 +32,8 @@ __all__ = ["DEFAULT_POOL", "PAPER_PLAN", "PAPER_LAW", "REJECTION_REASONS", "Pool
            "candidate_pool"]
 
 DEFAULT_POOL = "random:2000"
+#: Poses per chunk of the feasibility checks (bounded memory for large pools).
+POOL_CHUNK = 20_000
 #: The paper's calibration poses (10 samples of the gait), for comparison.
 PAPER_PLAN = "gait:10"
 PAPER_LAW = "iso14242-paper"
@@ -137,24 +139,12 @@ def candidate_pool(machine: Machine, spec: str = DEFAULT_POOL, *, seed: int = 0,
     if not (math.isfinite(min_ic) and 0 <= min_ic <= 1):
         raise InputError(f"the smallest allowed 1/cond must be in [0, 1], got {min_ic}")
     att = poses_from_spec(spec, law=law, seed=seed)
-    n, P = att.shape[0], machine.n_platforms
-    sock = socket_axes(machine)
-    u1 = joint_usage(machine, None, att, platform=1, axes=(sock, u_neutral_axes(machine, 1)))
-    modules = u1.modules
-    plat, reach = nominal_platform_attitudes(machine, modules, att)
-    usages = [u1]
-    for j in range(2, P + 1):
-        guess = np.where(reach[:, None], plat[:, j - 1], att)
-        usages.append(joint_usage(machine, None, guess, platform=j,
-                                  axes=(sock, u_neutral_axes(machine, j))))
-    for u in usages:
-        reach &= (u.status == OK).all(axis=1)
+    n = att.shape[0]
+    # Per-pose checks, in chunks: memory of one chunk's joint geometry, not the pool's.
+    parts = [_feasibility(machine, att[k:k + POOL_CHUNK]) for k in range(0, n, POOL_CHUNK)]
+    modules, plat, reach, s_max, u_max, inv_c = (
+        np.concatenate([p[i] for p in parts]) for i in range(6))
     with np.errstate(invalid="ignore"):
-        s_max = np.max([np.nanmax(np.where(reach[:, None], u.s_angle, 0.0), axis=1)
-                        for u in usages], axis=0)
-        u_max = np.max([np.nanmax(np.where(reach[:, None], u.u_deflection, 0.0), axis=1)
-                        for u in usages], axis=0)
-        inv_c = np.min([np.where(reach, u.inv_condition, np.inf) for u in usages], axis=0)
         bad = {
             "unreachable": ~reach,
             "S-joint rotation": reach & (s_max > machine.s_joint_limit),
@@ -177,3 +167,26 @@ def candidate_pool(machine: Machine, spec: str = DEFAULT_POOL, *, seed: int = 0,
                 platform_attitudes=plat[keep], index=np.flatnonzero(keep), n_candidates=n,
                 rejected=rejected, n_rejected=int((~keep).sum()), s_angle_max=s_max[keep],
                 inv_condition=inv_c[keep], limits=limits)
+
+
+def _feasibility(machine: Machine, att: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Nominal modules (N, 3), platform attitudes (N, P, 3), reached (N,), largest S-joint
+    rotation and U-joint deflection (N,) rad, smaller 1/cond (N,) of poses ``att``."""
+    sock = socket_axes(machine)
+    u1 = joint_usage(machine, None, att, platform=1, axes=(sock, u_neutral_axes(machine, 1)))
+    modules = u1.modules
+    plat, reach = nominal_platform_attitudes(machine, modules, att)
+    usages = [u1]
+    for j in range(2, machine.n_platforms + 1):
+        guess = np.where(reach[:, None], plat[:, j - 1], att)
+        usages.append(joint_usage(machine, None, guess, platform=j,
+                                  axes=(sock, u_neutral_axes(machine, j))))
+    for u in usages:
+        reach &= (u.status == OK).all(axis=1)
+    with np.errstate(invalid="ignore"):
+        s_max = np.max([np.nanmax(np.where(reach[:, None], u.s_angle, 0.0), axis=1)
+                        for u in usages], axis=0)
+        u_max = np.max([np.nanmax(np.where(reach[:, None], u.u_deflection, 0.0), axis=1)
+                        for u in usages], axis=0)
+        inv_c = np.min([np.where(reach, u.inv_condition, np.inf) for u in usages], axis=0)
+    return modules, plat, reach, s_max, u_max, inv_c

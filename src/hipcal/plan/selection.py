@@ -24,6 +24,8 @@ from hipcal.design import Design, check_settings, home_pose
 from hipcal.errors import InputError
 from hipcal.identify import DEFAULT_NOISE_DEG
 from hipcal.machine import Machine
+from hipcal.motion import poses_from_spec
+from hipcal.names import parameter_names
 from hipcal.plan.criteria import (
     CRITERIA,
     DesignScores,
@@ -34,7 +36,15 @@ from hipcal.plan.criteria import (
 )
 from hipcal.plan.pool import DEFAULT_POOL, PAPER_LAW, Pool, candidate_pool
 
-__all__ = ["Progress", "Selection", "select_poses", "Plan", "plan_poses"]
+__all__ = ["Progress", "Selection", "select_poses", "Plan", "plan_poses",
+           "PLAN_MEMORY_BYTES", "check_pool_size"]
+
+#: Memory bound of a plan, bytes (2 GiB, issue 13): a pool whose information would not
+#: fit is refused before any work (:func:`check_pool_size`).
+PLAN_MEMORY_BYTES = 2 * 2**30
+#: Jacobian-block-sized arrays per pool pose alive at once (the pose blocks and rows of
+#: :func:`hipcal.plan.criteria.pose_information`, the engine's reduced rows, temporaries).
+_PLAN_COPIES = 5
 
 #: Relative tolerance below which two criterion values count as equal.
 _TIE = 1e-9
@@ -363,6 +373,7 @@ def plan_poses(machine: Machine, groups: int, *, pool: str | Pool = DEFAULT_POOL
         raise InputError(f"must be a positive integer, got {groups}", option="groups")
     check_settings(noise_deg, repeats, sensor, reference)
     if not isinstance(pool, Pool):
+        check_pool_size(machine, len(poses_from_spec(pool, law=law, seed=seed)), str(pool))
         say(progress, "candidate pool", 0, 1)
         pool = candidate_pool(machine, pool, seed=seed, law=law, stroke=stroke,
                               min_inv_condition=min_inv_condition)
@@ -370,6 +381,7 @@ def plan_poses(machine: Machine, groups: int, *, pool: str | Pool = DEFAULT_POOL
     if groups > len(pool):
         raise InputError(f"{groups} exceeds the {len(pool)} feasible poses of pool "
                          f"{pool.spec}", option="groups")
+    check_pool_size(machine, len(pool), pool.spec)
     say(progress, "information", 0, 1)
     info = pose_information(machine, pool, noise_deg=noise_deg, repeats=repeats, sensor=sensor,
                             reference=reference)
@@ -380,3 +392,24 @@ def plan_poses(machine: Machine, groups: int, *, pool: str | Pool = DEFAULT_POOL
                     platform_attitudes=pool.platform_attitudes[idx], noise_deg=float(noise_deg),
                     repeats=int(repeats), sensor=sensor, reference=reference)
     return Plan(design=design, selection=sel, pool=pool, time_s=time.perf_counter() - t0)
+
+
+def check_pool_size(machine: Machine, n_poses: int, spec: str,
+                    limit: int = PLAN_MEMORY_BYTES) -> int:
+    """Refuse a pool of ``n_poses`` candidates whose information would exceed ``limit``
+    bytes (default :data:`PLAN_MEMORY_BYTES`); returns the estimate, bytes.
+
+    Raises
+    ------
+    InputError
+        Naming the limit and the largest pool that fits (``option="pool"``).
+    """
+    per_pose = 3 * machine.n_platforms * len(parameter_names(machine.n_platforms)) * 8 \
+        * _PLAN_COPIES
+    need = int(n_poses) * per_pose
+    if need > limit:
+        raise InputError(f"{spec}: {n_poses} candidate poses need about "
+                         f"{need / 2**30:.1f} GiB for their information, more than the plan "
+                         f"limit of {limit / 2**30:.0f} GiB; use at most {limit // per_pose} "
+                         "candidates (e.g. random:50000)", option="pool")
+    return need
