@@ -184,3 +184,35 @@ def test_summary_has_no_nan_lines_for_an_unmeasured_platform(machine):
     assert "nan" not in text.replace("nan / nan", "") and "nan / nan" not in text
     assert "platform 2: not measured in this dataset" in text
     assert "termination condition" not in text      # scipy's words translated
+
+
+def test_calibrate_refuses_data_beyond_the_memory_bound_before_any_work(machine, gait10,
+                                                                        monkeypatch):
+    """Issue 10: a dataset whose Jacobians would not fit is refused at once, naming the
+    limit, never a MemoryError after minutes of work."""
+    import hipcal.identify as idmod
+    from hipcal.errors import InputError
+
+    monkeypatch.setattr(idmod, "MEMORY_LIMIT_BYTES", 2**16)
+    with pytest.raises(InputError, match="more than hipcal's limit of 0 GiB") as e:
+        calibrate(machine, gait10, compare=())
+    assert e.value.file == gait10.source
+
+
+def test_calibrate_shares_the_nominal_jacobian(machine, gait10, monkeypatch):
+    """The nominal residuals are built once: identifiability and both fits (map, paper)
+    start from them (one nominal evaluation instead of three)."""
+    import hipcal.calibrate as calmod
+    import hipcal.estimators as estmod
+
+    calls = []
+    real = estmod.attitude_residuals
+
+    def counting(machine_, errors, *a, **k):
+        calls.append(bool(np.any(errors.values)))
+        return real(machine_, errors, *a, **k)
+
+    monkeypatch.setattr(estmod, "attitude_residuals", counting)
+    monkeypatch.setattr(calmod, "attitude_residuals", counting)
+    calibrate(machine, gait10, compare=("paper",))
+    assert calls.count(False) == 1

@@ -188,3 +188,36 @@ def test_paper_refit_restarts_from_zero(machine, gait10_noisy):
     fresh = estimate(machine, train, "paper", covariance=False)
     np.testing.assert_array_equal(refit.errors.values, fresh.errors.values)
     assert refit.success and refit.method == "paper" and np.isnan(refit.std).all()
+
+
+# ----------------------------------------------------------------------------------------
+# shared Jacobians (issue 13)
+
+
+@pytest.mark.parametrize("method", ["map", "paper"])
+def test_nominal_residuals_reused_give_the_same_estimate(machine, gait10_noisy, method):
+    """A fit started at the nominal machine reuses the caller's nominal residuals for its
+    first evaluation: the estimate is the one it computes itself."""
+    noise = math.radians(0.003)
+    nominal = attitude_residuals(machine, ErrorParameters.zeros(), gait10_noisy, noise=noise)
+    a = estimate(machine, gait10_noisy, method)
+    b = estimate(machine, gait10_noisy, method, nominal=nominal)
+    np.testing.assert_array_equal(b.errors.values, a.errors.values)
+    assert b.iterations == a.iterations and b.cost == a.cost
+
+
+def test_estimate_keeps_the_residuals_at_the_estimate(machine, gait10_noisy):
+    est = estimate(machine, gait10_noisy, "map")
+    fresh = attitude_residuals(machine, est.errors, gait10_noisy, noise=est.noise)
+    np.testing.assert_allclose(est.residuals.r, fresh.r, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(est.residuals.jac, fresh.jac, rtol=1e-7,
+                               atol=1e-9 * np.abs(fresh.jac).max())
+
+
+def test_map_converges_in_few_iterations_with_unit_scaling(machine):
+    """Prior-scaled variables with unit x_scale: 300 random groups converge in a handful
+    of Levenberg-Marquardt iterations (the Jacobian-norm scaling took ~40 on such data)."""
+    ds = simulate(machine, random_errors(machine, seed=2), poses_from_spec("random:300"),
+                  seed=2).dataset
+    est = estimate(machine, ds, "map")
+    assert est.success and est.iterations <= 12

@@ -159,3 +159,95 @@ def test_residuals_zero_at_truth_without_noise(machine):
     assert np.abs(attitude_residuals(machine, truth, ds, jacobian=False).r).max() < 1e-6
     nominal = attitude_residuals(machine, ErrorParameters.zeros(), ds, jacobian=False).r
     assert np.abs(nominal).max() > 100      # > 0.3 deg against a 0.003 deg noise
+
+
+# ----------------------------------------------------------------------------------------
+# many rows (issue 13): R factor in blocks, closed-form sensitivity, memory bound
+
+
+@pytest.fixture(scope="module")
+def noisy_random60(machine):
+    return simulate(machine, random_errors(machine, seed=3), poses_from_spec("random:60"),
+                    noise_deg=0.003, seed=3).dataset
+
+
+@pytest.mark.parametrize("per", [1, 7, 25])
+def test_blocked_identifiability_matches_one_piece(machine, noisy_random60, per):
+    """QR of [R; J_block] block by block gives the analysis of the whole Jacobian: same
+    rank, spectrum, condition number and classes; partner sets and the base set's span
+    agree too (ties between symmetric legs may order them differently)."""
+    from hipcal.identify import identifiability as ident
+
+    a = ident(machine, noisy_random60)
+    b = ident(machine, noisy_random60, block_groups=per)
+    assert b.rank == a.rank == 54 and b.n_residuals == a.n_residuals
+    np.testing.assert_allclose(b.singular_values, a.singular_values, rtol=1e-9,
+                               atol=1e-12 * a.singular_values[0])
+    assert b.condition == pytest.approx(a.condition, rel=1e-8)
+    assert b.classes == a.classes
+    assert [set(x) for x in b.combined_with] == [set(x) for x in a.combined_with]
+    res = attitude_residuals(machine, ErrorParameters.zeros(), noisy_random60)
+    j = res.jac * prior_std(machine, parameter_names())
+    cols = [parameter_names().index(n) for n in b.base]
+    assert np.linalg.matrix_rank(j[:, cols], tol=1e-7 * a.singular_values[0]) == a.rank
+
+
+def test_blocked_identifiability_is_automatic_above_block_rows(machine, noisy_random60,
+                                                               monkeypatch):
+    import hipcal.identify as idmod
+
+    a = identifiability(machine, noisy_random60)
+    monkeypatch.setattr(idmod, "BLOCK_ROWS", 60)
+    b = identifiability(machine, noisy_random60)
+    assert b.rank == a.rank and b.classes == a.classes
+    np.testing.assert_allclose(b.singular_values, a.singular_values, rtol=1e-9,
+                               atol=1e-12 * a.singular_values[0])
+
+
+def test_identifiability_spectrum_is_that_of_the_jacobian(machine, noisy_random60):
+    """Many more rows than parameters: the spectrum equals the Jacobian's own SVD (the R
+    factor is cut to P rows, never an M x M factor)."""
+    from hipcal.identify import identifiability_from_jacobian
+
+    res = attitude_residuals(machine, ErrorParameters.zeros(), noisy_random60)
+    j = res.jac * prior_std(machine, parameter_names())
+    idn = identifiability_from_jacobian(j, parameter_names())
+    s = np.linalg.svd(j, compute_uv=False)
+    np.testing.assert_allclose(idn.singular_values, s, rtol=1e-9, atol=1e-12 * s[0])
+
+
+def test_attitude_sensitivity_equals_the_linear_solve():
+    from hipcal.identify import attitude_sensitivity
+
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(50, 3, 3)) + 3.0 * np.eye(3)
+    b = rng.normal(size=(50, 3, 123))
+    np.testing.assert_allclose(attitude_sensitivity(a, b), -np.linalg.solve(a, b),
+                               rtol=1e-12, atol=1e-12)
+
+
+def test_check_memory_refuses_before_starting(machine, noisy_random60, monkeypatch):
+    import hipcal.identify as idmod
+    from hipcal.errors import InputError
+    from hipcal.identify import check_memory
+
+    need = check_memory(noisy_random60, 123)
+    assert need == 3 * int(noisy_random60.measured.sum()) * 123 * 8 * idmod.CALIBRATION_COPIES
+    monkeypatch.setattr(idmod, "MEMORY_LIMIT_BYTES", need - 1)
+    with pytest.raises(InputError, match=r"limit of 0 GiB; split the data into parts of at "
+                                         r"most \d+ groups"):
+        check_memory(noisy_random60, 123)
+
+
+def test_residuals_match_only_their_own_dataset(machine, noisy_random60):
+    import dataclasses
+
+    from hipcal.identify import residuals_match
+
+    noise = np.deg2rad(0.003)
+    res = attitude_residuals(machine, ErrorParameters.zeros(), noisy_random60, noise=noise)
+    assert residuals_match(res, noisy_random60, noise)
+    assert not residuals_match(res, noisy_random60, 2 * noise)
+    moved = dataclasses.replace(noisy_random60, attitudes=noisy_random60.attitudes + 1e-4)
+    assert not residuals_match(res, moved, noise)
+    assert not residuals_match(res, noisy_random60.subset(np.arange(30)), noise)

@@ -399,3 +399,39 @@ def test_cli_plan_bad_input_exits_2_with_one_line(argv, message, capsys, tmp_pat
     assert code == 2
     assert len(err.strip().splitlines()) == 1 and message in err
     assert not out.exists()
+
+
+# ----------------------------------------------------------------------------------------
+# large pools (issue 13): feasibility in chunks, memory bound refused before any work
+
+
+def test_candidate_pool_in_chunks_equals_one_piece(machine, monkeypatch):
+    import hipcal.plan.pool as pool_mod
+
+    one = candidate_pool(machine, "random:300", seed=3)
+    monkeypatch.setattr(pool_mod, "POOL_CHUNK", 37)
+    chunked = candidate_pool(machine, "random:300", seed=3)
+    assert chunked.rejected == one.rejected and chunked.n_candidates == one.n_candidates
+    np.testing.assert_array_equal(chunked.index, one.index)
+    for name in ("attitudes", "modules", "platform_attitudes", "s_angle_max", "inv_condition"):
+        np.testing.assert_array_equal(getattr(chunked, name), getattr(one, name))
+
+
+def test_plan_refuses_a_pool_beyond_its_memory_bound_at_once(machine, capsys, tmp_path):
+    """random:1000000 would need ~27 GiB of pose information: refused before the pool is
+    built (well under a second of work), naming the limit; the CLI exits 2, one line."""
+    import time
+
+    from hipcal.errors import InputError
+    from hipcal.plan.selection import check_pool_size
+
+    t0 = time.perf_counter()
+    with pytest.raises(InputError, match=r"limit of 2 GiB; use at most \d+ candidates") as e:
+        plan_poses(machine, 10, pool="random:1000000")
+    assert e.value.option == "pool" and time.perf_counter() - t0 < 5.0
+    assert check_pool_size(machine, 2000, "random:2000") < 2 * 2**30
+    out = tmp_path / "never-written.csv"
+    code = main(["plan", "--pool", "random:1000000", "-o", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "--pool" in err and "GiB" in err
+    assert not out.exists() and not list(tmp_path.iterdir())

@@ -176,3 +176,74 @@ def test_predicted_for_dataset(machine, dplan):
     assert h is not None and h.n == 10
     floor = DEFAULT_NOISE_DEG / math.sqrt(4)
     assert np.all(h.rms_deg[0] > floor) and np.all(np.isnan(h.rms_deg[1]))
+
+
+# ----------------------------------------------------------------------------------------
+# many groups (issue 13): no (K, n, n) stack, chunked Jacobian
+
+
+def _heldout_dense(ds, jac):
+    """The leave-one-group-out variance with a full Sigma_-k per group (the reference)."""
+    from hipcal.identify import group_sigma
+    from hipcal.predict import sym_inv
+    from hipcal.transforms import body_rates
+
+    a = np.concatenate([jac.blocks, jac.sensor_blocks], axis=2)
+    K, R, p = jac.blocks.shape
+    info = np.einsum("kra,krb->ab", a, a) + np.diag(
+        np.concatenate([np.ones(p), jac.sensor_prior.astype(float)]))
+    sig = sym_inv(info)
+    u = sig @ np.swapaxes(a, 1, 2)
+    d = np.eye(R) - a @ u + 1e-12 * np.eye(R)
+    sig_k = sig[None] + u @ np.linalg.solve(d, np.swapaxes(u, 1, 2))
+    sigma = group_sigma(ds, jac.noise)
+    var = np.full((K, ds.n_platforms, 3), np.nan)
+    for j in range(ds.n_platforms):
+        sel = ds.measured[:, j]
+        rows = a[sel][:, 3 * j:3 * j + 3]
+        cov = rows @ sig_k[sel] @ np.swapaxes(rows, 1, 2) * (sigma[sel, j] ** 2)[:, None, None]
+        w = np.linalg.inv(body_rates(ds.attitudes[sel, j]))
+        var[sel, j] = np.diagonal(w @ cov @ np.swapaxes(w, 1, 2), axis1=1, axis2=2) \
+            + (sigma[sel, j] ** 2)[:, None]
+    return np.rad2deg(np.sqrt(var))
+
+
+@pytest.mark.parametrize("sensor", ["ideal", "imu"])
+def test_heldout_prediction_equals_the_dense_downdate(machine, monkeypatch, sensor):
+    import hipcal.predict as pm
+
+    ds0 = simulate(machine, random_errors(machine, seed=5), poses_from_spec("random:25"),
+                   seed=5, repeats=2).dataset
+    design = design_from_dataset(machine, ds0, noise_deg=0.003, sensor=sensor)
+    ds = design_dataset(machine, design)
+    jac = pm.design_jacobian(machine, ds, design.noise, sensor)
+    monkeypatch.setattr(pm, "_HELDOUT_BLOCK", 3000)        # several blocks of groups
+    got = pm._heldout(ds, jac)
+    np.testing.assert_allclose(got.std_deg, _heldout_dense(ds, jac), rtol=1e-9)
+
+
+def test_design_jacobian_in_chunks_equals_one_piece(machine, monkeypatch):
+    import hipcal.predict as pm
+
+    ds0 = simulate(machine, random_errors(machine, seed=6), poses_from_spec("random:30"),
+                   seed=6).dataset
+    ds = design_dataset(machine, design_from_dataset(machine, ds0, noise_deg=0.003))
+    one = pm.design_jacobian(machine, ds, 1e-4, "ideal")
+    monkeypatch.setattr(pm, "JACOBIAN_CHUNK", 7)
+    chunked = pm.design_jacobian(machine, ds, 1e-4, "ideal")
+    np.testing.assert_array_equal(chunked.index, one.index)
+    np.testing.assert_allclose(chunked.rows, one.rows, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(chunked.blocks, one.blocks, rtol=1e-12, atol=1e-12)
+
+
+def test_evaluation_sensitivities_computed_once(machine):
+    """The evaluation sets depend on the machine only: a second prediction reuses them
+    (read-only), with the same numbers."""
+    import hipcal.predict as pm
+
+    pm._evaluation_set.cache_clear()
+    a = predict_accuracy(machine, poses_from_spec("gait:10"))
+    b = predict_accuracy(machine, poses_from_spec("gait:10"))
+    assert pm._evaluation_set.cache_info().hits >= 1
+    np.testing.assert_array_equal(a.evaluations[0].rms_deg, b.evaluations[0].rms_deg)
+    assert not a.evaluations[0].attitudes.flags.writeable

@@ -202,3 +202,15 @@ def test_linear_leave_one_group_out_with_a_prior_mean(case):
     diff = np.rad2deg(np.abs(linear - exact)).max()
     held_err = np.rad2deg(np.abs(exact - data.attitudes)).max()
     assert diff < 0.05 * held_err and diff < 5e-4
+
+
+def test_linear_folds_reuse_the_estimates_residuals(case):
+    """The linearised folds read the Jacobian the solver left at the estimate; without it
+    they build it again, with the same held-out predictions."""
+    machine, _, ds, _, est = case
+    assert est.residuals is not None
+    a = leave_one_group_out(machine, ds, est, loo="linear")
+    b = leave_one_group_out(machine, ds, dataclasses.replace(est, residuals=None),
+                            loo="linear")
+    # the solver's FK started from its previous prediction: the same solution to ~1e-12 rad
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)

@@ -57,7 +57,7 @@ def group_sigma(dataset: Dataset, noise: float) -> np.ndarray:
 
 
 def check_memory(dataset: Dataset, n_params: int, *, copies: int = CALIBRATION_COPIES,
-                 what: str = "calibrating", limit: int = MEMORY_LIMIT_BYTES) -> int:
+                 what: str = "calibrating", limit: int | None = None) -> int:
     """Refuse a request whose Jacobians would not fit in memory, before it starts.
 
     Parameters
@@ -69,8 +69,8 @@ def check_memory(dataset: Dataset, n_params: int, *, copies: int = CALIBRATION_C
         Jacobian-sized arrays the computation keeps alive at once.
     what : str
         The request, for the message.
-    limit : int
-        Bound, bytes (default :data:`MEMORY_LIMIT_BYTES`).
+    limit : int, optional
+        Bound, bytes (default :data:`MEMORY_LIMIT_BYTES`, read at the call).
 
     Returns
     -------
@@ -82,6 +82,7 @@ def check_memory(dataset: Dataset, n_params: int, *, copies: int = CALIBRATION_C
     InputError
         The estimate exceeds ``limit`` (names the limit and the largest dataset that fits).
     """
+    limit = MEMORY_LIMIT_BYTES if limit is None else int(limit)
     rows = 3 * int(dataset.measured.sum())
     need = rows * n_params * 8 * copies
     if need > limit:

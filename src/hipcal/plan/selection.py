@@ -395,7 +395,7 @@ def plan_poses(machine: Machine, groups: int, *, pool: str | Pool = DEFAULT_POOL
 
 
 def check_pool_size(machine: Machine, n_poses: int, spec: str,
-                    limit: int = PLAN_MEMORY_BYTES) -> int:
+                    limit: int | None = None) -> int:
     """Refuse a pool of ``n_poses`` candidates whose information would exceed ``limit``
     bytes (default :data:`PLAN_MEMORY_BYTES`); returns the estimate, bytes.
 
@@ -404,6 +404,7 @@ def check_pool_size(machine: Machine, n_poses: int, spec: str,
     InputError
         Naming the limit and the largest pool that fits (``option="pool"``).
     """
+    limit = PLAN_MEMORY_BYTES if limit is None else int(limit)
     per_pose = 3 * machine.n_platforms * len(parameter_names(machine.n_platforms)) * 8 \
         * _PLAN_COPIES
     need = int(n_poses) * per_pose
