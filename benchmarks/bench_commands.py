@@ -1,6 +1,6 @@
 """Whole-command wall time and peak memory: what the user waits for (issue 13).
 
-Run:  python benchmarks/bench_commands.py [--quick] [--only NAME[,NAME]]
+Run:  python benchmarks/bench_commands.py [--quick] [--only NAME[,NAME]] [--large]
 
 Not a test (pytest collects only tests/). Every figure is a subprocess running
 the installed ``hipcal`` console script, CSV in and out, report and figures
@@ -8,6 +8,10 @@ included, measured with ``/usr/bin/time`` (wall seconds, peak resident memory).
 Inputs are made first (outside the timing) in a temporary folder. Each command
 runs once to warm the numba cache, then ``REPEATS`` times; the best is printed
 beside the goal, with the machine's load average at the time.
+
+The ``--large`` entries (20,000-group calibration, 100,000-group identifiability,
+the refused 10^6-pose plan; their goal is peak memory as much as time) take minutes:
+they run only with ``--large``, once each, without a warm-up.
 
 Exit status 0 always: this prints figures, it does not judge them; the README
 table is copied from its output.
@@ -27,6 +31,9 @@ from pathlib import Path
 import numpy as np
 
 REPEATS = 3
+#: Entries run only with --large, once (minutes each; memory goals: 4 GB, refusal).
+LARGE = ("calibrate, 20000 groups, --compare none", "identifiability, 100000 groups",
+         "plan --pool random:1000000 (refused)")
 HIPCAL = shutil.which("hipcal") or "hipcal"
 
 
@@ -38,7 +45,7 @@ def _attitudes_csv(path: Path, n: int, seed: int = 0) -> None:
     write_table(path, ["alpha_deg", "beta_deg", "gamma_deg"], list(att.T))
 
 
-def _prepare(folder: Path) -> dict[str, list[str]]:
+def _prepare(folder: Path, large: bool = False) -> dict[str, list[str]]:
     """Input files, and the command line of each benchmark."""
     from hipcal.machine import default_machine
     from hipcal.model import Model, write_model
@@ -56,6 +63,11 @@ def _prepare(folder: Path) -> dict[str, list[str]]:
     subprocess.run([HIPCAL, "simulate", "--random-errors", "--seed", "1",
                     "--poses", "random:1000", "-o", str(folder / "d1000.csv")], check=True,
                    capture_output=True)
+    if large:
+        for n in (20_000, 100_000):
+            subprocess.run([HIPCAL, "simulate", "--random-errors", "--seed", "1", "--poses",
+                            f"random:{n}", "-o", str(folder / f"d{n}.csv")], check=True,
+                           capture_output=True)
     f = str(folder)
     return {
         "help (cold start)": ([HIPCAL, "--help"], 0.3),
@@ -76,6 +88,10 @@ def _prepare(folder: Path) -> dict[str, list[str]]:
                                                     f + "/c1000"], 10.0),
         "plan, 10 of random:2000": ([HIPCAL, "plan", "--groups", "10", "-o",
                                      f + "/plan.csv"], 5.0),
+        LARGE[0]: ([HIPCAL, "calibrate", f + "/d20000.csv", "--compare", "none", "--out",
+                    f + "/c20000"], 180.0),
+        LARGE[1]: ([HIPCAL, "identifiability", f + "/d100000.csv"], 60.0),
+        LARGE[2]: ([HIPCAL, "plan", "--pool", "random:1000000", "-o", f + "/p1m.csv"], 2.0),
     }
 
 
@@ -94,18 +110,22 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", help="comma-separated benchmark names (substring match)")
     ap.add_argument("--repeats", type=int, default=REPEATS)
+    ap.add_argument("--large", action="store_true", help="also the minutes-long entries")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        benches = _prepare(folder)
+        benches = _prepare(folder, args.large)
         print(f"hipcal {HIPCAL}; {os.cpu_count()} cores; load average "
               f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
         print(f"{'command':45s} {'goal s':>7s} {'best s':>7s} {'peak MB':>8s}  exit")
         for name, (cmd, goal) in benches.items():
             if args.only and not any(s in name for s in args.only.split(",")):
                 continue
-            _time(cmd, folder)                        # warm-up (numba cache, page cache)
-            runs = [_time(cmd, folder) for _ in range(args.repeats)]
+            if name in LARGE and not args.large:
+                continue
+            if name not in LARGE:
+                _time(cmd, folder)                    # warm-up (numba cache, page cache)
+            runs = [_time(cmd, folder) for _ in range(1 if name in LARGE else args.repeats)]
             wall = min(r[0] for r in runs)
             peak = max(r[1] for r in runs)
             print(f"{name:45s} {goal:7.2f} {wall:7.2f} {peak:8.0f}  {runs[-1][2]}", flush=True)
