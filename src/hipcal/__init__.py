@@ -50,6 +50,7 @@ _WHERE = {
     "random_errors": "simulate",
     "sensor_model": "sensor", "register_sensor_model": "sensor",
     "identifiability": "identify", "attitude_residuals": "identify",
+    "check_memory": "identify",
     "estimate": "estimators", "register_estimator": "estimators", "fit_priors": "priors",
     "attitude_rates": "latency",
     "command_modules": "compensate",

@@ -34,12 +34,14 @@ if TYPE_CHECKING:
     from hipcal.data import Dataset
     from hipcal.estimators import Estimate
     from hipcal.identify import Identifiability
+    from hipcal.limits import CheckResult
     from hipcal.machine import Machine
     from hipcal.params import ErrorParameters
     from hipcal.validate import Validation
 
 __all__ = ["calibration_verdict", "determined", "heldout_rates", "TwoStation", "two_station",
-           "ShimAdvice", "shim_advice", "TRADEOFF_CASES", "ADVICE_RATE_HZ"]
+           "ShimAdvice", "shim_advice", "TRADEOFF_CASES", "ADVICE_RATE_HZ", "GAIT_LAW",
+           "GAIT_FREQUENCY_HZ", "GAIT_RATE_HZ", "GaitCheck", "gait_check"]
 
 #: Command cases of the two-station trade-off: the platform the commands compensate.
 TRADEOFF_CASES: tuple[str, str, str] = ("1", "2", "both")
@@ -313,3 +315,122 @@ def shim_advice(machine: Machine, errors: ErrorParameters, trade: TwoStation | N
     b, a = adj.stats["both_no_shims"], adj.stats["both_with_shims"]
     return ShimAdvice(True, adj.shim_mm.copy(), b.max_deg, a.max_deg, b.rms_deg, a.rms_deg,
                       seconds, adj.message, action)
+
+
+# ----------------------------------------------------------------------------------------
+# the gait check the report shows (Fig. 4, joint usage); re-exported by hipcal.calibrate
+
+#: Gait law of the gait check: one cycle at :data:`GAIT_FREQUENCY_HZ`, sampled at
+#: :data:`GAIT_RATE_HZ`.
+GAIT_LAW = "iso14242-paper"
+GAIT_FREQUENCY_HZ = 1.0
+GAIT_RATE_HZ = 100.0
+
+
+@dataclass(frozen=True, eq=False)
+class GaitCheck:
+    """The identified model along one gait cycle: commands and their limit check (SPEC §7.6).
+
+    Every computation that can fail has its outcome here: a value, or the reason
+    it could not be made (``None`` and a ``*_failure`` message).
+
+    Attributes
+    ----------
+    law : str
+        Gait law (:data:`hipcal.motion.GAIT_LAWS`).
+    frequency_hz, rate_hz : float
+        Gait frequency and sample rate, Hz (one cycle).
+    t_s : ndarray, shape (N,)
+        Sample times, s.
+    attitudes : ndarray, shape (N, 3)
+        Desired platform attitudes (alpha, beta, gamma), rad.
+    nominal : ndarray, shape (N, 3) or None
+        Nominal module commands (IK of the nominal machine, platform 1), mm.
+    compensated : ndarray, shape (N, 3) or None
+        Commands compensated for platform 1 with the identified model, mm.
+    max_correction_mm : float or None
+        Largest ``|compensated - nominal|``, mm.
+    platform2_miss_deg : float or None
+        Two platforms: largest Euler-angle error of platform 2 on the compensated
+        commands (identified model), deg; None otherwise.
+    check : hipcal.limits.CheckResult or None
+        Every limit along the ``checked`` commands, with the identified model.
+    checked : str
+        "compensated", or "nominal" when the compensation failed; "" without commands.
+    nominal_failure, compensation_failure, check_failure : str or None
+        Why the nominal commands, the compensated commands or the check could not
+        be computed; None when they were.
+    """
+
+    law: str
+    frequency_hz: float
+    rate_hz: float
+    t_s: np.ndarray
+    attitudes: np.ndarray
+    nominal: np.ndarray | None
+    compensated: np.ndarray | None
+    max_correction_mm: float | None
+    platform2_miss_deg: float | None
+    check: CheckResult | None
+    checked: str
+    nominal_failure: str | None = None
+    compensation_failure: str | None = None
+    check_failure: str | None = None
+
+
+def gait_check(machine: Machine, errors: ErrorParameters | None, law: str = GAIT_LAW, *,
+               frequency_hz: float = GAIT_FREQUENCY_HZ,
+               rate_hz: float = GAIT_RATE_HZ) -> GaitCheck:
+    """Compensated commands along one cycle of a gait law and their limit check.
+
+    Platform 1 is compensated (:func:`hipcal.compensate.command_modules`); the
+    compensated commands, or the nominal ones when compensation fails, are checked
+    against every limit with the identified model
+    (:func:`hipcal.limits.check_trajectory`, periodic over the cycle). Failures are
+    recorded in the result, not raised.
+
+    Parameters
+    ----------
+    machine : Machine
+    errors : ErrorParameters or None
+        Identified error vector (mm, rad); None = nominal.
+    law : str
+        Gait law (:data:`hipcal.motion.GAIT_LAWS`).
+    frequency_hz, rate_hz : float
+        Gait frequency and sample rate, Hz.
+
+    Raises
+    ------
+    InputError
+        Unknown law or bad frequency / rate.
+    """
+    from hipcal.compensate import command_modules
+    from hipcal.limits import check_trajectory
+    from hipcal.motion import gait_attitudes, sample_times
+
+    t = sample_times(rate_hz, 1.0, frequency_hz)
+    att = gait_attitudes(t, law, frequency_hz)
+    out = {"law": law, "frequency_hz": frequency_hz, "rate_hz": rate_hz, "t_s": t,
+           "attitudes": att, "nominal": None, "compensated": None, "max_correction_mm": None,
+           "platform2_miss_deg": None, "check": None, "checked": ""}
+    try:
+        nominal = command_modules(machine, None, att, platform=1).modules
+    except (InputError, SolveError) as exc:
+        return GaitCheck(**out, nominal_failure=str(exc))
+    out.update(nominal=nominal, checked="nominal")
+    try:
+        comp = command_modules(machine, errors, att, platform=1)
+    except (InputError, SolveError) as exc:
+        out["compensation_failure"] = str(exc)
+    else:
+        out.update(compensated=comp.modules, checked="compensated",
+                   max_correction_mm=float(np.abs(comp.modules - nominal).max()))
+        if machine.n_platforms == 2:
+            out["platform2_miss_deg"] = float(np.nanmax(np.abs(comp.residual_deg()[:, 1])))
+    commands = nominal if out["compensated"] is None else out["compensated"]
+    try:
+        out["check"] = check_trajectory(machine, errors, t, att, modules=commands,
+                                        period_s=1.0 / frequency_hz)
+    except (InputError, SolveError) as exc:
+        out["check_failure"] = str(exc)
+    return GaitCheck(**out)

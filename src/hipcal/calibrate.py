@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from hipcal import __version__
+from hipcal.assess import GAIT_LAW, GaitCheck, gait_check
 from hipcal.data import Dataset
 from hipcal.errors import InputError, SolveError
 from hipcal.estimators import ESTIMATORS, Estimate, estimate, estimator, frame_uncertainty
@@ -38,7 +39,6 @@ from hipcal.verdict import DEFAULT_TARGET_DEG, Reason, Verdict
 
 if TYPE_CHECKING:
     from hipcal.assess import ShimAdvice, TwoStation
-    from hipcal.limits import CheckResult
     from hipcal.priors import PriorFit
 
 log = logging.getLogger(__name__)
@@ -582,122 +582,8 @@ def _fit_warning(est: Estimate) -> str | None:
 
 
 # ----------------------------------------------------------------------------------------
-# what the report shows beyond the estimate: the gait check (Fig. 4, joint usage), Fig. 7
-
-#: Gait law of the gait check: one cycle at :data:`GAIT_FREQUENCY_HZ`, sampled at
-#: :data:`GAIT_RATE_HZ`.
-GAIT_LAW = "iso14242-paper"
-GAIT_FREQUENCY_HZ = 1.0
-GAIT_RATE_HZ = 100.0
-
-
-@dataclass(frozen=True, eq=False)
-class GaitCheck:
-    """The identified model along one gait cycle: commands and their limit check (SPEC §7.6).
-
-    Every computation that can fail has its outcome here: a value, or the reason
-    it could not be made (``None`` and a ``*_failure`` message).
-
-    Attributes
-    ----------
-    law : str
-        Gait law (:data:`hipcal.motion.GAIT_LAWS`).
-    frequency_hz, rate_hz : float
-        Gait frequency and sample rate, Hz (one cycle).
-    t_s : ndarray, shape (N,)
-        Sample times, s.
-    attitudes : ndarray, shape (N, 3)
-        Desired platform attitudes (alpha, beta, gamma), rad.
-    nominal : ndarray, shape (N, 3) or None
-        Nominal module commands (IK of the nominal machine, platform 1), mm.
-    compensated : ndarray, shape (N, 3) or None
-        Commands compensated for platform 1 with the identified model, mm.
-    max_correction_mm : float or None
-        Largest ``|compensated - nominal|``, mm.
-    platform2_miss_deg : float or None
-        Two platforms: largest Euler-angle error of platform 2 on the compensated
-        commands (identified model), deg; None otherwise.
-    check : hipcal.limits.CheckResult or None
-        Every limit along the ``checked`` commands, with the identified model.
-    checked : str
-        "compensated", or "nominal" when the compensation failed; "" without commands.
-    nominal_failure, compensation_failure, check_failure : str or None
-        Why the nominal commands, the compensated commands or the check could not
-        be computed; None when they were.
-    """
-
-    law: str
-    frequency_hz: float
-    rate_hz: float
-    t_s: np.ndarray
-    attitudes: np.ndarray
-    nominal: np.ndarray | None
-    compensated: np.ndarray | None
-    max_correction_mm: float | None
-    platform2_miss_deg: float | None
-    check: CheckResult | None
-    checked: str
-    nominal_failure: str | None = None
-    compensation_failure: str | None = None
-    check_failure: str | None = None
-
-
-def gait_check(machine: Machine, errors: ErrorParameters | None, law: str = GAIT_LAW, *,
-               frequency_hz: float = GAIT_FREQUENCY_HZ,
-               rate_hz: float = GAIT_RATE_HZ) -> GaitCheck:
-    """Compensated commands along one cycle of a gait law and their limit check.
-
-    Platform 1 is compensated (:func:`hipcal.compensate.command_modules`); the
-    compensated commands, or the nominal ones when compensation fails, are checked
-    against every limit with the identified model
-    (:func:`hipcal.limits.check_trajectory`, periodic over the cycle). Failures are
-    recorded in the result, not raised.
-
-    Parameters
-    ----------
-    machine : Machine
-    errors : ErrorParameters or None
-        Identified error vector (mm, rad); None = nominal.
-    law : str
-        Gait law (:data:`hipcal.motion.GAIT_LAWS`).
-    frequency_hz, rate_hz : float
-        Gait frequency and sample rate, Hz.
-
-    Raises
-    ------
-    InputError
-        Unknown law or bad frequency / rate.
-    """
-    from hipcal.compensate import command_modules
-    from hipcal.limits import check_trajectory
-    from hipcal.motion import gait_attitudes, sample_times
-
-    t = sample_times(rate_hz, 1.0, frequency_hz)
-    att = gait_attitudes(t, law, frequency_hz)
-    out = {"law": law, "frequency_hz": frequency_hz, "rate_hz": rate_hz, "t_s": t,
-           "attitudes": att, "nominal": None, "compensated": None, "max_correction_mm": None,
-           "platform2_miss_deg": None, "check": None, "checked": ""}
-    try:
-        nominal = command_modules(machine, None, att, platform=1).modules
-    except (InputError, SolveError) as exc:
-        return GaitCheck(**out, nominal_failure=str(exc))
-    out.update(nominal=nominal, checked="nominal")
-    try:
-        comp = command_modules(machine, errors, att, platform=1)
-    except (InputError, SolveError) as exc:
-        out["compensation_failure"] = str(exc)
-    else:
-        out.update(compensated=comp.modules, checked="compensated",
-                   max_correction_mm=float(np.abs(comp.modules - nominal).max()))
-        if machine.n_platforms == 2:
-            out["platform2_miss_deg"] = float(np.nanmax(np.abs(comp.residual_deg()[:, 1])))
-    commands = nominal if out["compensated"] is None else out["compensated"]
-    try:
-        out["check"] = check_trajectory(machine, errors, t, att, modules=commands,
-                                        period_s=1.0 / frequency_hz)
-    except (InputError, SolveError) as exc:
-        out["check_failure"] = str(exc)
-    return GaitCheck(**out)
+# what the report shows beyond the estimate: the gait check (Fig. 4, joint usage,
+# :func:`hipcal.assess.gait_check`), the attitude errors (Fig. 7)
 
 
 @dataclass(frozen=True, eq=False)

@@ -30,6 +30,7 @@ _WHERE = {
     "DesignScores": "plan.criteria", "design_scores": "plan.criteria",
     "Progress": "plan.selection", "Selection": "plan.selection",
     "select_poses": "plan.selection", "Plan": "plan.selection", "plan_poses": "plan.selection",
+    "check_pool_size": "plan.selection", "PLAN_MEMORY_BYTES": "plan.selection",
     "MonteCarloAccuracy": "plan.montecarlo", "monte_carlo_accuracy": "plan.montecarlo",
     "REFERENCE_SIGMA_DEG": "design", "PLAN_SENSORS": "design",
     "DEFAULT_EVALUATION": "predict", "EVALUATION_SEED": "predict",
