@@ -41,9 +41,10 @@ DEFAULT_NOISE_DEG = 0.003
 #: Memory bound of one analysis or calibration, bytes (4 GiB, issue 10): a request whose
 #: estimated peak (:func:`check_memory`) exceeds it is refused before it starts.
 MEMORY_LIMIT_BYTES = 4 * 2**30
-#: Jacobian-sized arrays alive at once in a calibration (measured: a 20,000-group,
-#: 2-platform calibration peaks at ~9 times its 118 MB Jacobian, interpreter included).
-CALIBRATION_COPIES = 10
+#: Jacobian-sized arrays alive at once in a calibration, with a margin (measured: a
+#: 20,000-group, 2-platform ``hipcal calibrate`` peaks at 1.39 GB, ~10 times its 118 MB
+#: Jacobian plus the interpreter): the 4 GiB bound then admits ~60,000 such groups.
+CALIBRATION_COPIES = 12
 
 #: Jacobian rows above which :func:`identifiability` stacks the data in blocks of about
 #: this many rows (QR of [R; J_block]): memory O(BLOCK_ROWS x P), never O(M x P) at once.
