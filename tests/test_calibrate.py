@@ -214,5 +214,7 @@ def test_calibrate_shares_the_nominal_jacobian(machine, gait10, monkeypatch):
 
     monkeypatch.setattr(estmod, "attitude_residuals", counting)
     monkeypatch.setattr(calmod, "attitude_residuals", counting)
-    calibrate(machine, gait10, compare=("paper",))
+    cal = calibrate(machine, gait10, compare=("paper",))
     assert calls.count(False) == 1
+    # the result keeps no Jacobian (memory of large datasets)
+    assert cal.estimate.residuals is None and cal.comparison["paper"][0].residuals is None

@@ -383,6 +383,7 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
 
     est = fit(chosen.name)
     val = check(chosen.name, est)
+    est = replace(est, residuals=None)      # its Jacobian served the folds; not kept
     # With sensor parameters only the methods that estimate them can be compared.
     others = [m for m in compare if m != chosen.name]
     skipped = [m for m in others if sensor.has_parameters and m in ESTIMATORS
@@ -395,11 +396,13 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
         try:
             other = fit(m)
             if other.success:
-                comparison[m] = (other, check(m, other))
+                checked = check(m, other)
+                comparison[m] = (replace(other, residuals=None), checked)
             else:
                 failed.append(f"comparison method {m} failed on this data: {other.message}")
         except InputError as exc:   # a comparison must not sink the calibration itself
             failed.append(f"comparison method {m} failed on this data: {exc.reason}")
+    nominal = None          # every fit has started: the nominal Jacobian can go
     frame = (np.rad2deg(frame_uncertainty(machine, est)) if est.covariance is not None
              else None)
     sensor_notes, sensor_severe = sensor.calibration_notes(dataset, idn, frame)

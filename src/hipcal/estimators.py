@@ -274,6 +274,7 @@ class ScaledProblem:
         self.mean = (np.zeros(self.nf) if setup.prior_mean is None
                      else np.asarray(setup.prior_mean, dtype=float)[free])
         self._key: bytes | None = None
+        self._good: tuple[bytes, Residuals] | None = None
         self._guess: np.ndarray | None = None
         self._failure: InputError | None = None
         self.njev = 0
@@ -281,7 +282,7 @@ class ScaledProblem:
         if setup.nominal is not None and not self.nq and not self.x_full.any():
             # Started at the nominal machine: its residuals are the caller's, not rebuilt.
             self._key, self._res = self.x0.tobytes(), setup.nominal
-            self._guess = setup.nominal.predicted
+            self._good, self._guess = (self._key, self._res), setup.nominal.predicted
 
     def _sensor_start(self) -> np.ndarray:
         if not self.nq:
@@ -309,6 +310,10 @@ class ScaledProblem:
         """Residuals (and Jacobian) at x; a model that cannot be assembled there gives
         huge residuals and no Jacobian."""
         key = x.tobytes()
+        if key != self._key and self._good is not None and key == self._good[0]:
+            # Back at the last point that could be evaluated (the solver's iterate after a
+            # rejected trial): its residuals, not a new FK from another start.
+            self._key, self._res = self._good
         if key != self._key:
             ds = self.setup.dataset
             try:
@@ -316,6 +321,7 @@ class ScaledProblem:
                     self.setup.machine, self.errors(x), ds, noise=self.setup.noise,
                     guess=self._guess, sensor=self.layout, sensor_values=self.sensor_values(x))
                 self._guess = self._res.predicted
+                self._good = (key, self._res)
             except InputError as exc:
                 # A trial step so large that the model cannot be assembled: a huge
                 # residual makes the trust-region solver reject the step and shrink.
