@@ -46,10 +46,13 @@ CORE = ("identifiability", "estimate_map", "validate_map", "prediction")
 
 
 def _best(machine, dataset, compare):
-    from hipcal.predict import _evaluation_set
+    import hipcal.predict
+
+    clear = getattr(getattr(hipcal.predict, "_evaluation_set", None), "cache_clear", None)
 
     def run():
-        _evaluation_set.cache_clear()         # what one CLI process pays
+        if clear is not None:
+            clear()                           # what one CLI process pays
         with small_algebra():
             return calibrate(machine, dataset, method="map", compare=compare)
 

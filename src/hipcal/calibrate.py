@@ -334,6 +334,13 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     Calibration
         An estimate that did not converge is a result too: ``estimate.success`` is
         False and the first (severe) note says so.
+
+    Raises
+    ------
+    InputError
+        Bad requests or data; a dataset whose Jacobians would exceed
+        :data:`hipcal.identify.MEMORY_LIMIT_BYTES` is refused before any work
+        (:func:`hipcal.identify.check_memory`).
     """
     chosen = estimator(method)
     if validation is not None and validation.n_platforms != dataset.n_platforms:
@@ -345,9 +352,13 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     sensor = sensor_model(sensor or default_sensor(dataset))
     if not (math.isfinite(target_deg) and target_deg > 0):
         raise InputError(f"must be > 0, got {target_deg}", option="target_deg")
-    # Refused before any work when the Jacobians would not fit in memory (issue 10).
-    check_memory(dataset, len(parameter_names(machine.n_platforms))
-                 + sensor_layout(sensor, dataset).size)
+    # Refused before any work when the Jacobians would not fit in memory (issue 10); a
+    # sensor model the data cannot carry is reported where it always was, below.
+    try:
+        n_sensor = sensor_layout(sensor, dataset).size
+    except InputError:
+        n_sensor = 0
+    check_memory(dataset, len(parameter_names(machine.n_platforms)) + n_sensor)
     prior_mean = prior_model.errors if isinstance(prior_model, Model) else prior_model
     if prior_mean is not None:
         options = {**options, "prior_mean": prior_mean}
