@@ -22,9 +22,16 @@ x 2 platforms (``--compare none``) in process, one run.
 Target: core <= 0.3 s wall on the 2-core development machine (issue 13; the paper's
 MATLAB run took 20 min). Exit status 1 if the target is missed.
 
-Measured 2026-12-15 (load average 4-5 from other jobs; base = dbe1ef3, back to back):
-core 0.159 s -> 0.085 s, calibrate() 0.318 s -> 0.250 s; 1,000 groups in process
-17.9 s (42 LM iterations, 908 MB peak) -> 1.8 s (6 iterations, 267 MB).
+Measured 2026-12-15 on the 2-core machine shared with other jobs (base = dbe1ef3, back
+to back; timings swing 2x with the load):
+- load 4-5, evaluation sets warm: core 0.159 s -> 0.085 s, calibrate() 0.318 -> 0.250 s;
+- load 6-8, evaluation sets cold (as here): core 0.41-0.54 s -> 0.25-0.36 s, calibrate()
+  0.75-1.05 s -> 0.61-0.85 s (the rest is the two-station trade-off and shim advice);
+- 1,000 random groups x 2 platforms in process (load 5): 20.5 s (42 LM iterations,
+  843 MB peak) -> 3.3 s (6 iterations, 264 MB); the whole ``hipcal calibrate --compare
+  none`` 29.2 s / 887 MB -> 11.8 s / 299 MB (report figures and imports are most of it);
+- 20,000 groups: MemoryError -> ``hipcal calibrate --compare none`` 131 s, 1.39 GB peak
+  (load 5-7); ``hipcal identifiability`` on 100,000 groups: MemoryError -> 21 s, 628 MB.
 """
 
 from __future__ import annotations
