@@ -1,6 +1,6 @@
 """Whole-command wall time and peak memory: what the user waits for (issue 13).
 
-Run:  python benchmarks/bench_commands.py [--quick] [--only NAME[,NAME]]
+Run:  python benchmarks/bench_commands.py [--quick] [--only NAME[,NAME]] [--large]
       python benchmarks/bench_commands.py --cold-start [--repeats 5]
       python benchmarks/bench_commands.py --threshold
 
@@ -16,6 +16,10 @@ included, measured with ``/usr/bin/time`` (wall seconds, peak resident memory).
 Inputs are made first (outside the timing) in a temporary folder. Each command
 runs once to warm the numba cache, then ``REPEATS`` times; the best is printed
 beside the goal, with the machine's load average at the time.
+
+The ``--large`` entries (20,000-group calibration, 100,000-group identifiability,
+the refused 10^6-pose plan; their goal is peak memory as much as time) take minutes:
+they run only with ``--large``, once each, without a warm-up.
 
 Exit status 0 always: this prints figures, it does not judge them; the README
 table is copied from its output.
@@ -35,6 +39,9 @@ from pathlib import Path
 import numpy as np
 
 REPEATS = 3
+#: Entries run only with --large, once (minutes each; memory goals: 4 GB, refusal).
+LARGE = ("calibrate, 20000 groups, --compare none", "identifiability, 100000 groups",
+         "plan --pool random:1000000 (refused)")
 HIPCAL = shutil.which("hipcal") or "hipcal"
 
 
@@ -104,7 +111,7 @@ def _threshold(repeats: int) -> None:
             print(f"{kind}: {n:8d} {best['numpy']:8.3f} {best['numba']:8.3f}", flush=True)
 
 
-def _prepare(folder: Path) -> dict[str, list[str]]:
+def _prepare(folder: Path, large: bool = False) -> dict[str, list[str]]:
     """Input files, and the command line of each benchmark."""
     from hipcal.machine import default_machine
     from hipcal.model import Model, write_model
@@ -121,6 +128,11 @@ def _prepare(folder: Path) -> dict[str, list[str]]:
     subprocess.run([HIPCAL, "simulate", "--random-errors", "--seed", "1",
                     "--poses", "random:1000", "-o", str(folder / "d1000.csv")], check=True,
                    capture_output=True)
+    if large:
+        for n in (20_000, 100_000):
+            subprocess.run([HIPCAL, "simulate", "--random-errors", "--seed", "1", "--poses",
+                            f"random:{n}", "-o", str(folder / f"d{n}.csv")], check=True,
+                           capture_output=True)
     f = str(folder)
     return {
         "ik --model, 100k poses": ([HIPCAL, "ik", "--model", f + "/model.json", "--platform",
@@ -139,6 +151,10 @@ def _prepare(folder: Path) -> dict[str, list[str]]:
                                                     f + "/c1000"], 10.0),
         "plan, 10 of random:2000": ([HIPCAL, "plan", "--groups", "10", "-o",
                                      f + "/plan.csv"], 5.0),
+        LARGE[0]: ([HIPCAL, "calibrate", f + "/d20000.csv", "--compare", "none", "--out",
+                    f + "/c20000"], 180.0),
+        LARGE[1]: ([HIPCAL, "identifiability", f + "/d100000.csv"], 60.0),
+        LARGE[2]: ([HIPCAL, "plan", "--pool", "random:1000000", "-o", f + "/p1m.csv"], 2.0),
     }
 
 
@@ -161,6 +177,7 @@ def main() -> int:
                     help="only the start-up figures (help, one pose, one row)")
     ap.add_argument("--threshold", action="store_true",
                     help="numpy vs cached numba by N, in fresh processes")
+    ap.add_argument("--large", action="store_true", help="also the minutes-long entries")
     args = ap.parse_args()
     if args.threshold:
         _threshold(args.repeats)
@@ -169,15 +186,18 @@ def main() -> int:
         folder = Path(tmp)
         benches = _cold_start(folder)
         if not args.cold_start:
-            benches.update(_prepare(folder))
+            benches.update(_prepare(folder, args.large))
         print(f"hipcal {HIPCAL}; {os.cpu_count()} cores; load average "
               f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
         print(f"{'command':45s} {'goal s':>7s} {'best s':>7s} {'peak MB':>8s}  exit")
         for name, (cmd, goal) in benches.items():
             if args.only and not any(s in name for s in args.only.split(",")):
                 continue
-            _time(cmd, folder)                        # warm-up (numba cache, page cache)
-            runs = [_time(cmd, folder) for _ in range(args.repeats)]
+            if name in LARGE and not args.large:
+                continue
+            if name not in LARGE:
+                _time(cmd, folder)                    # warm-up (numba cache, page cache)
+            runs = [_time(cmd, folder) for _ in range(1 if name in LARGE else args.repeats)]
             wall = min(r[0] for r in runs)
             peak = max(r[1] for r in runs)
             goal_s = f"{goal:7.2f}" if goal is not None else f"{'-':>7s}"

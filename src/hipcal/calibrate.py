@@ -18,20 +18,27 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from hipcal import __version__
+from hipcal.assess import GAIT_LAW, GaitCheck, gait_check
 from hipcal.data import Dataset
 from hipcal.errors import InputError, SolveError
 from hipcal.estimators import ESTIMATORS, Estimate, estimate, estimator, frame_uncertainty
-from hipcal.identify import DEFAULT_NOISE_DEG, Identifiability, identifiability
+from hipcal.identify import (
+    DEFAULT_NOISE_DEG,
+    Identifiability,
+    attitude_residuals,
+    check_memory,
+    identifiability,
+)
 from hipcal.machine import Machine
 from hipcal.model import Model
-from hipcal.sensor import SensorModel, default_sensor, sensor_model
+from hipcal.names import parameter_names
+from hipcal.params import ErrorParameters
+from hipcal.sensor import SensorModel, default_sensor, sensor_layout, sensor_model
 from hipcal.validate import Validation, validate
 from hipcal.verdict import DEFAULT_TARGET_DEG, Reason, Verdict
 
 if TYPE_CHECKING:
     from hipcal.assess import ShimAdvice, TwoStation
-    from hipcal.limits import CheckResult
-    from hipcal.params import ErrorParameters
     from hipcal.priors import PriorFit
 
 log = logging.getLogger(__name__)
@@ -327,6 +334,13 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     Calibration
         An estimate that did not converge is a result too: ``estimate.success`` is
         False and the first (severe) note says so.
+
+    Raises
+    ------
+    InputError
+        Bad requests or data; a dataset whose Jacobians would exceed
+        :data:`hipcal.identify.MEMORY_LIMIT_BYTES` is refused before any work
+        (:func:`hipcal.identify.check_memory`).
     """
     chosen = estimator(method)
     if validation is not None and validation.n_platforms != dataset.n_platforms:
@@ -338,6 +352,13 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     sensor = sensor_model(sensor or default_sensor(dataset))
     if not (math.isfinite(target_deg) and target_deg > 0):
         raise InputError(f"must be > 0, got {target_deg}", option="target_deg")
+    # Refused before any work when the Jacobians would not fit in memory (issue 10); a
+    # sensor model the data cannot carry is reported where it always was, below.
+    try:
+        n_sensor = sensor_layout(sensor, dataset).size
+    except InputError:
+        n_sensor = 0
+    check_memory(dataset, len(parameter_names(machine.n_platforms)) + n_sensor)
     prior_mean = prior_model.errors if isinstance(prior_model, Model) else prior_model
     if prior_mean is not None:
         options = {**options, "prior_mean": prior_mean}
@@ -347,13 +368,18 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     if prior_fit is not None:
         machine = prior_fit.machine
     t0 = time.perf_counter()
-    idn = identifiability(machine, dataset, noise=np.deg2rad(noise_deg), sensor=sensor)
+    # The nominal Jacobian once: identifiability and each fit's first evaluation share it.
+    nominal = None if sensor.has_parameters else attitude_residuals(
+        machine, ErrorParameters.zeros(machine.n_platforms), dataset,
+        noise=math.radians(noise_deg))
+    idn = identifiability(machine, dataset, noise=np.deg2rad(noise_deg), sensor=sensor,
+                          residuals=nominal)
     timings["identifiability"] = time.perf_counter() - t0
 
     def fit(m: str) -> Estimate:
         t = time.perf_counter()
         est = estimate(machine, dataset, m, noise_deg=noise_deg, ident=idn, sensor=sensor,
-                       **options)
+                       nominal=nominal, **options)
         timings[f"estimate_{m}"] = time.perf_counter() - t
         return est
 
@@ -368,6 +394,7 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
 
     est = fit(chosen.name)
     val = check(chosen.name, est)
+    est = replace(est, residuals=None)      # its Jacobian served the folds; not kept
     # With sensor parameters only the methods that estimate them can be compared.
     others = [m for m in compare if m != chosen.name]
     skipped = [m for m in others if sensor.has_parameters and m in ESTIMATORS
@@ -380,11 +407,13 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
         try:
             other = fit(m)
             if other.success:
-                comparison[m] = (other, check(m, other))
+                checked = check(m, other)
+                comparison[m] = (replace(other, residuals=None), checked)
             else:
                 failed.append(f"comparison method {m} failed on this data: {other.message}")
         except InputError as exc:   # a comparison must not sink the calibration itself
             failed.append(f"comparison method {m} failed on this data: {exc.reason}")
+    nominal = None          # every fit has started: the nominal Jacobian can go
     frame = (np.rad2deg(frame_uncertainty(machine, est)) if est.covariance is not None
              else None)
     sensor_notes, sensor_severe = sensor.calibration_notes(dataset, idn, frame)
@@ -567,122 +596,8 @@ def _fit_warning(est: Estimate) -> str | None:
 
 
 # ----------------------------------------------------------------------------------------
-# what the report shows beyond the estimate: the gait check (Fig. 4, joint usage), Fig. 7
-
-#: Gait law of the gait check: one cycle at :data:`GAIT_FREQUENCY_HZ`, sampled at
-#: :data:`GAIT_RATE_HZ`.
-GAIT_LAW = "iso14242-paper"
-GAIT_FREQUENCY_HZ = 1.0
-GAIT_RATE_HZ = 100.0
-
-
-@dataclass(frozen=True, eq=False)
-class GaitCheck:
-    """The identified model along one gait cycle: commands and their limit check (SPEC §7.6).
-
-    Every computation that can fail has its outcome here: a value, or the reason
-    it could not be made (``None`` and a ``*_failure`` message).
-
-    Attributes
-    ----------
-    law : str
-        Gait law (:data:`hipcal.motion.GAIT_LAWS`).
-    frequency_hz, rate_hz : float
-        Gait frequency and sample rate, Hz (one cycle).
-    t_s : ndarray, shape (N,)
-        Sample times, s.
-    attitudes : ndarray, shape (N, 3)
-        Desired platform attitudes (alpha, beta, gamma), rad.
-    nominal : ndarray, shape (N, 3) or None
-        Nominal module commands (IK of the nominal machine, platform 1), mm.
-    compensated : ndarray, shape (N, 3) or None
-        Commands compensated for platform 1 with the identified model, mm.
-    max_correction_mm : float or None
-        Largest ``|compensated - nominal|``, mm.
-    platform2_miss_deg : float or None
-        Two platforms: largest Euler-angle error of platform 2 on the compensated
-        commands (identified model), deg; None otherwise.
-    check : hipcal.limits.CheckResult or None
-        Every limit along the ``checked`` commands, with the identified model.
-    checked : str
-        "compensated", or "nominal" when the compensation failed; "" without commands.
-    nominal_failure, compensation_failure, check_failure : str or None
-        Why the nominal commands, the compensated commands or the check could not
-        be computed; None when they were.
-    """
-
-    law: str
-    frequency_hz: float
-    rate_hz: float
-    t_s: np.ndarray
-    attitudes: np.ndarray
-    nominal: np.ndarray | None
-    compensated: np.ndarray | None
-    max_correction_mm: float | None
-    platform2_miss_deg: float | None
-    check: CheckResult | None
-    checked: str
-    nominal_failure: str | None = None
-    compensation_failure: str | None = None
-    check_failure: str | None = None
-
-
-def gait_check(machine: Machine, errors: ErrorParameters | None, law: str = GAIT_LAW, *,
-               frequency_hz: float = GAIT_FREQUENCY_HZ,
-               rate_hz: float = GAIT_RATE_HZ) -> GaitCheck:
-    """Compensated commands along one cycle of a gait law and their limit check.
-
-    Platform 1 is compensated (:func:`hipcal.compensate.command_modules`); the
-    compensated commands, or the nominal ones when compensation fails, are checked
-    against every limit with the identified model
-    (:func:`hipcal.limits.check_trajectory`, periodic over the cycle). Failures are
-    recorded in the result, not raised.
-
-    Parameters
-    ----------
-    machine : Machine
-    errors : ErrorParameters or None
-        Identified error vector (mm, rad); None = nominal.
-    law : str
-        Gait law (:data:`hipcal.motion.GAIT_LAWS`).
-    frequency_hz, rate_hz : float
-        Gait frequency and sample rate, Hz.
-
-    Raises
-    ------
-    InputError
-        Unknown law or bad frequency / rate.
-    """
-    from hipcal.compensate import command_modules
-    from hipcal.limits import check_trajectory
-    from hipcal.motion import gait_attitudes, sample_times
-
-    t = sample_times(rate_hz, 1.0, frequency_hz)
-    att = gait_attitudes(t, law, frequency_hz)
-    out = {"law": law, "frequency_hz": frequency_hz, "rate_hz": rate_hz, "t_s": t,
-           "attitudes": att, "nominal": None, "compensated": None, "max_correction_mm": None,
-           "platform2_miss_deg": None, "check": None, "checked": ""}
-    try:
-        nominal = command_modules(machine, None, att, platform=1).modules
-    except (InputError, SolveError) as exc:
-        return GaitCheck(**out, nominal_failure=str(exc))
-    out.update(nominal=nominal, checked="nominal")
-    try:
-        comp = command_modules(machine, errors, att, platform=1)
-    except (InputError, SolveError) as exc:
-        out["compensation_failure"] = str(exc)
-    else:
-        out.update(compensated=comp.modules, checked="compensated",
-                   max_correction_mm=float(np.abs(comp.modules - nominal).max()))
-        if machine.n_platforms == 2:
-            out["platform2_miss_deg"] = float(np.nanmax(np.abs(comp.residual_deg()[:, 1])))
-    commands = nominal if out["compensated"] is None else out["compensated"]
-    try:
-        out["check"] = check_trajectory(machine, errors, t, att, modules=commands,
-                                        period_s=1.0 / frequency_hz)
-    except (InputError, SolveError) as exc:
-        out["check_failure"] = str(exc)
-    return GaitCheck(**out)
+# what the report shows beyond the estimate: the gait check (Fig. 4, joint usage,
+# :func:`hipcal.assess.gait_check`), the attitude errors (Fig. 7)
 
 
 @dataclass(frozen=True, eq=False)

@@ -94,6 +94,10 @@ class Estimate:
         parameters, never used for compensation.
     covariance : ndarray, shape (P, P) or None
         Posterior covariance of the machine parameters (mm, rad).
+    residuals : Residuals or None
+        The residuals and Jacobian at the estimate (whitened; ideal-sensor machine
+        columns unscaled), as the solver last evaluated them; reused by the linearised
+        cross-validation (:mod:`hipcal.validate`). None when not kept.
     """
 
     errors: ErrorParameters
@@ -115,6 +119,7 @@ class Estimate:
     sensor_values: np.ndarray | None = None
     sensor_std: np.ndarray | None = None
     covariance: np.ndarray | None = None
+    residuals: Residuals | None = field(default=None, repr=False, compare=False)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -170,6 +175,10 @@ class FitSetup:
     prior_mean : ndarray, shape (n,) or None
         Mean of the machine-error prior in prior-scaled units (None: 0, the nominal
         machine); a previous model's errors when recalibrating from it.
+    nominal : Residuals or None
+        :func:`hipcal.identify.attitude_residuals` of the dataset at the nominal machine
+        (ideal sensors, this noise), when the caller has them: the first evaluation of a
+        problem started there reuses them instead of building the same Jacobian again.
     """
 
     method: str
@@ -185,6 +194,7 @@ class FitSetup:
     fix_machine: bool
     options: Mapping[str, object]
     prior_mean: np.ndarray | None = None
+    nominal: Residuals | None = None
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -209,7 +219,8 @@ class FitSetup:
         covariance of ``x`` (scaled units, or None)."""
         sp, free, nf = self.prior_std, problem.free, problem.nf
         names = self.names
-        r = problem.evaluate(x).r
+        res = problem.evaluate(x)
+        r = res.r
         std = np.zeros(len(names))
         scale = np.concatenate([sp[free], self.sensor.scale])
         if covariance is not None:
@@ -230,7 +241,8 @@ class FitSetup:
                         else 0.0),
             n_residuals=int(r.size), noise=self.noise, warnings=tuple(warnings),
             sensor=self.sensor, sensor_values=problem.sensor_values(x),
-            sensor_std=full_std[nf:], covariance=cov_eps)
+            sensor_std=full_std[nf:], covariance=cov_eps,
+            residuals=res if res.jac is not None else None)
 
 
 class ScaledProblem:
@@ -262,10 +274,15 @@ class ScaledProblem:
         self.mean = (np.zeros(self.nf) if setup.prior_mean is None
                      else np.asarray(setup.prior_mean, dtype=float)[free])
         self._key: bytes | None = None
+        self._good: tuple[bytes, Residuals] | None = None
         self._guess: np.ndarray | None = None
         self._failure: InputError | None = None
         self.njev = 0
         self.x0 = np.concatenate([self.x_full[free], self._sensor_start()])
+        if setup.nominal is not None and not self.nq and not self.x_full.any():
+            # Started at the nominal machine: its residuals are the caller's, not rebuilt.
+            self._key, self._res = self.x0.tobytes(), setup.nominal
+            self._good, self._guess = (self._key, self._res), setup.nominal.predicted
 
     def _sensor_start(self) -> np.ndarray:
         if not self.nq:
@@ -293,6 +310,10 @@ class ScaledProblem:
         """Residuals (and Jacobian) at x; a model that cannot be assembled there gives
         huge residuals and no Jacobian."""
         key = x.tobytes()
+        if key != self._key and self._good is not None and key == self._good[0]:
+            # Back at the last point that could be evaluated (the solver's iterate after a
+            # rejected trial): its residuals, not a new FK from another start.
+            self._key, self._res = self._good
         if key != self._key:
             ds = self.setup.dataset
             try:
@@ -300,6 +321,7 @@ class ScaledProblem:
                     self.setup.machine, self.errors(x), ds, noise=self.setup.noise,
                     guess=self._guess, sensor=self.layout, sensor_values=self.sensor_values(x))
                 self._guess = self._res.predicted
+                self._good = (key, self._res)
             except InputError as exc:
                 # A trial step so large that the model cannot be assembled: a huge
                 # residual makes the trust-region solver reject the step and shrink.
@@ -342,10 +364,12 @@ class ScaledProblem:
 
 
 def _levenberg_marquardt(setup: FitSetup, prob: ScaledProblem, *, ftol: float,
-                         warnings: list[str] | tuple[str, ...] = ()) -> Estimate:
+                         warnings: list[str] | tuple[str, ...] = (),
+                         x_scale: str | float = "jac") -> Estimate:
     try:
         sol = least_squares(prob.fun, prob.x0, jac=prob.jac, method="lm", xtol=setup.tol,
-                            ftol=ftol, gtol=setup.tol, max_nfev=setup.max_nfev)
+                            ftol=ftol, gtol=setup.tol, max_nfev=setup.max_nfev,
+                            x_scale=x_scale)
     except InputError as exc:
         # Only at the start (the solver evaluates the Jacobian at accepted points): the
         # starting model cannot reach the data.
@@ -365,7 +389,11 @@ def fit_map(setup: FitSetup) -> Estimate:
     """All parameters with their Gaussian priors (and the sensor parameters with theirs),
     Levenberg-Marquardt to ``tol``; with ``fix_machine`` the sensor parameters only."""
     free = np.full(len(setup.names), not setup.fix_machine)
-    return _levenberg_marquardt(setup, setup.problem(free, prior=True), ftol=setup.tol)
+    # The variables are prior-scaled (unit prior std), so unit scaling is the natural one:
+    # MINPACK's default (the Jacobian's column norms, ~1e3 here) starts with a trust region
+    # of ~0.1 prior std and takes ~40 iterations on 1,000 groups instead of ~6 (issue 13).
+    return _levenberg_marquardt(setup, setup.problem(free, prior=True), ftol=setup.tol,
+                                x_scale=1.0)
 
 
 def fit_base(setup: FitSetup) -> Estimate:
@@ -531,7 +559,8 @@ def estimate(machine: Machine, dataset: Dataset, method: str | Method = "map", *
              ident: Identifiability | None = None, tol: float = 1e-10,
              covariance: bool = True, sensor: str | SensorModel = "ideal",
              fix_machine: bool = False, max_nfev: int = 200,
-             prior_mean: ErrorParameters | None = None, **options: object) -> Estimate:
+             prior_mean: ErrorParameters | None = None, nominal: Residuals | None = None,
+             **options: object) -> Estimate:
     """Estimate the error parameters from attitude measurements (SPEC §7.4).
 
     Parameters
@@ -564,6 +593,9 @@ def estimate(machine: Machine, dataset: Dataset, method: str | Method = "map", *
         Mean of the Gaussian prior of the machine errors (default 0, the nominal
         machine): a previous (e.g. adjusted) model's errors, so a short verification
         run refines it instead of starting again; also the default ``start``.
+    nominal : Residuals, optional
+        :func:`hipcal.identify.attitude_residuals` of ``dataset`` at the nominal machine
+        with ideal sensors and this noise, to reuse (:attr:`FitSetup.nominal`).
     options :
         The methods' own options (:attr:`Method.options`): ``paper_iterations``
         (default 7) and ``paper_lambda`` (default 1) of ``paper``. Options of other
@@ -619,7 +651,8 @@ def estimate(machine: Machine, dataset: Dataset, method: str | Method = "map", *
     setup = FitSetup(m.name, machine, dataset, noise, ident, layout, x0, tol, max_nfev,
                      covariance, fix_machine,
                      MappingProxyType({**m.options, **{k: options[k] for k in m.options
-                                                       if k in options}}), mean)
+                                                       if k in options}}), mean,
+                     nominal if not layout.size else None)
     return m.fit(setup)
 
 
