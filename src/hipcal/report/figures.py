@@ -26,6 +26,9 @@ from hipcal.csvio import check_writable
 from hipcal.mpl import DPI, new_figure, save_png
 
 if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.axis import Axis
+
     from hipcal.limits import CheckResult, JointUsage
     from hipcal.machine import Machine
 
@@ -51,6 +54,26 @@ def _check_series(name: str, values: object, n: int | None, width: int | None) -
     if not ok:
         raise ValueError(f"{name}: expected shape {want}, got {a.shape}")
     return a
+
+
+def _title(ax: Axes, text: str, *twins: Axes, **kwargs: object) -> None:
+    """Set the title of ``ax`` at the top of the axes, after its data are drawn.
+
+    Matplotlib places a title clear of an offset text (``1e-7`` above the y
+    axis) by laying out every tick label of the axes and its twins at each draw;
+    the title is fixed at the top instead unless ``ax`` or a twin shows such a text.
+    """
+    shifted = any(_offset_text(a.yaxis) for a in (ax, *twins))
+    ax.set_title(text, y=None if shifted else 1.0, **kwargs)
+
+
+def _offset_text(axis: Axis) -> str:
+    """The offset or scale text (``1e-7``, ``+6.1e2``) the axis will show, or ''."""
+    fmt = axis.get_major_formatter()
+    if not hasattr(fmt, "get_offset"):
+        return ""
+    fmt.set_locs(axis.get_majorticklocs())
+    return fmt.get_offset()
 
 
 def plot_trajectory(path: str | os.PathLike[str], t_s: np.ndarray, attitudes_rad: np.ndarray,
@@ -90,17 +113,17 @@ def plot_trajectory(path: str | os.PathLike[str], t_s: np.ndarray, attitudes_rad
     comp = None if compensated_mm is None else _check_series("compensated_mm", compensated_mm,
                                                              t.size, 3)
 
-    if comp is None:
-        fig = new_figure((10.0, 4.0), layout="constrained")
-        ax_att, ax_mod = fig.subplots(1, 2)
-        axes = (ax_att, ax_mod)
-    else:
-        fig = new_figure((15.0, 4.0), layout="constrained")
-        ax_att, ax_mod, ax_cor = fig.subplots(1, 3)
-        axes = (ax_att, ax_mod, ax_cor)
+    width = 10.0 if comp is None else 15.0
+    fig = new_figure((width, 4.0))
+    # Fixed margins, in inches (no layout engine: it lays every text out twice).
+    fig.subplots_adjust(left=0.75 / width, right=1.0 - 0.2 / width, bottom=0.55 / 4.0,
+                        top=1.0 - (0.75 if title else 0.4) / 4.0, wspace=0.85 * 3 / width)
+    axes = tuple(fig.subplots(1, 2 if comp is None else 3))
+    ax_att, ax_mod = axes[:2]
+    ax_cor = axes[2] if comp is not None else None
     for k, label in enumerate(_ATTITUDE_LABELS):
         ax_att.plot(t, att[:, k], label=label)
-    ax_att.set(xlabel="time t (s)", ylabel="attitude (deg)", title="(a) platform attitudes")
+    ax_att.set(xlabel="time t (s)", ylabel="attitude (deg)")
     for i in range(3):
         line, = ax_mod.plot(t, mod[:, i],
                             label=f"$L_{i + 1}$" + ("" if comp is None else " nominal"))
@@ -109,18 +132,20 @@ def plot_trajectory(path: str | os.PathLike[str], t_s: np.ndarray, attitudes_rad
                         label=f"$L_{i + 1}$ compensated")
             ax_cor.plot(t, comp[:, i] - mod[:, i], color=line.get_color(),
                         label=f"$\\Delta L_{i + 1}$")
-    ax_mod.set(xlabel="time t (s)", ylabel="module displacement (mm)",
-               title="(b) module displacements")
-    if comp is not None:
+    ax_mod.set(xlabel="time t (s)", ylabel="module displacement (mm)")
+    if ax_cor is not None:
         ax_cor.axhline(0.0, color="0.5", linewidth=0.8)
-        ax_cor.set(xlabel="time t (s)", ylabel="compensated $-$ nominal (mm)",
-                   title="(c) compensation of the module commands")
+        ax_cor.set(xlabel="time t (s)", ylabel="compensated $-$ nominal (mm)")
     for ax in axes:
         ax.grid(True, alpha=0.4)
         ax.legend(loc="best", fontsize="small" if comp is None or ax is not ax_mod else "x-small",
                   ncols=1 if comp is None or ax is not ax_mod else 3)
         if t.size > 1:
             ax.set_xlim(t[0], t[-1])
+    _title(ax_att, "(a) platform attitudes")
+    _title(ax_mod, "(b) module displacements")
+    if ax_cor is not None:
+        _title(ax_cor, "(c) compensation of the module commands")
     if title:
         fig.suptitle(title)
     save_png(fig, path)
@@ -182,8 +207,10 @@ def _error_panel(ax: object, names: list[str], values: np.ndarray, std: np.ndarr
     # One label per block of like parameters (dra_x..z of a leg), a minor tick per bar:
     # 123 rotated labels per panel are unreadable at page width and slow to lay out.
     starts, labels = _blocks(names)
-    ax.set_xticks(x, minor=True)
     ax.set_xticks(starts, labels, rotation=90, fontsize=7)
+    # The minor tick of every bar as one marker line, not one Tick artist per bar.
+    ax.plot(x, np.zeros(len(names)), transform=ax.get_xaxis_transform(), linestyle="none",
+            marker=3, markersize=2.0, markeredgewidth=0.6, color="k", clip_on=False)
     ax.set_xlim(-0.7, len(names) - 0.3)
     ax.set_ylabel(f"identified error ({unit})")
     ax.grid(True, axis="y", alpha=0.4)
@@ -251,7 +278,7 @@ def plot_errors(path: str | os.PathLike[str], names: list[str] | tuple[str, ...]
         if idx.size:
             _error_panel(ax, [names[k] for k in idx], v[idx], s[idx],
                          [classes[k] for k in idx], unit)
-        ax.set_title(title, loc="left", fontsize="medium", pad=14)
+        _title(ax, title, loc="left", fontsize="medium", pad=14)
     handles = [Patch(color=c, label=_CLASS_LABELS[k]) for k, c in _CLASS_COLOURS.items()]
     fig.legend(handles=handles, loc="upper right", fontsize="small", ncols=3,
                title="bar: identified value (diamond: exactly 0); error bar: posterior std",
@@ -321,7 +348,11 @@ def plot_attitude_errors(path: str | os.PathLike[str], groups: np.ndarray,
     h = 3.6 * P
     fig.subplots_adjust(left=0.05, right=0.99, bottom=0.55 / h, top=1.0 - 0.75 / h,
                         wspace=0.22, hspace=0.9 / 3.6)
-    axes = np.asarray(fig.subplots(P, 3, squeeze=False))
+    # One x axis for all panels (the groups): tick labels and "group" on the bottom row.
+    axes = np.asarray(fig.subplots(P, 3, squeeze=False, sharex=True))
+    ticks = None
+    if g.size and np.all(g == np.round(g)) and g.size <= 30:
+        ticks = np.unique(np.concatenate([g] if gh is None else [g, gh]))
     for j in range(P):
         ax_b, ax_a, ax_s = axes[j]
         for k in range(3):
@@ -331,19 +362,21 @@ def plot_attitude_errors(path: str | os.PathLike[str], groups: np.ndarray,
                 if held is not None:
                     ax.plot(gh, held[:, j, k], marker="x", markersize=5, linestyle="--",
                             color=_AXIS_COLOURS[k])
-        p = f"platform {j + 1}"
-        ax_b.set_title(f"({chr(97 + 3 * j)}) {p}, before calibration (nominal model)",
-                       fontsize="medium")
-        ax_a.set_title(f"({chr(98 + 3 * j)}) {p}, after calibration", fontsize="medium")
-        ax_s.set_title(f"({chr(99 + 3 * j)}) {p}, after, on the scale of "
-                       f"({chr(97 + 3 * j)})", fontsize="medium")
         for ax in (ax_b, ax_a, ax_s):
             ax.axhline(0.0, color="0.4", linewidth=0.7)
             ax.grid(True, alpha=0.4)
-            ax.set(xlabel="group", ylabel="model $-$ measurement (deg)")
-            if g.size and np.all(g == np.round(g)) and g.size <= 30:
-                ax.set_xticks(np.unique(np.concatenate([g] if gh is None else [g, gh])))
+            ax.set_ylabel("model $-$ measurement (deg)")
+            if j == P - 1:
+                ax.set_xlabel("group")
+        if j == 0 and ticks is not None:
+            ax_b.set_xticks(ticks)
         ax_s.set_ylim(*ax_b.get_ylim())
+        p = f"platform {j + 1}"
+        _title(ax_b, f"({chr(97 + 3 * j)}) {p}, before calibration (nominal model)",
+               fontsize="medium")
+        _title(ax_a, f"({chr(98 + 3 * j)}) {p}, after calibration", fontsize="medium")
+        _title(ax_s, f"({chr(99 + 3 * j)}) {p}, after, on the scale of "
+               f"({chr(97 + 3 * j)})", fontsize="medium")
     handles = [Line2D([], [], color=c, linewidth=6, label=lab)
                for c, lab in zip(_AXIS_COLOURS, _AXIS_SYMBOLS, strict=True)]
     handles.append(Line2D([], [], color="0.3", marker="o", markersize=4,
@@ -410,9 +443,9 @@ def plot_spectrum(path: str | os.PathLike[str], singular_values: np.ndarray, ran
         ax.annotate(f"rank {rank} of {n}", xy=(rank + 0.5, thr), xytext=(8, 12),
                     textcoords="offset points", color="tab:red", fontsize="medium")
     ax.set_ylim(bottom=floor / 3.0)
-    ax.set(xlabel="index", ylabel="singular value (prior-scaled, whitened)",
-           title="Singular values of the prior-scaled attitude Jacobian")
+    ax.set(xlabel="index", ylabel="singular value (prior-scaled, whitened)")
     ax.set_xlim(0, n + 1)
+    _title(ax, "Singular values of the prior-scaled attitude Jacobian")
     ax.grid(True, which="major", alpha=0.4)
     ax.legend(loc="upper right", fontsize="small")
     save_png(fig, path)
@@ -548,12 +581,20 @@ def plot_joint_usage(path: str | os.PathLike[str],
     else:
         ax_v.text(0.5, 0.5, "velocity and acceleration\nneed sample times", ha="center",
                   va="center", transform=ax_v.transAxes)
-    ax_s.set(ylabel="S-joint rotation (deg)", title="(a) S joints: lever vs socket axis")
-    ax_u.set(ylabel="U-joint deflection (deg)", title="(b) U joints: lever vs neutral axis")
-    ax_q.set(ylabel="U-joint angle (deg)", title=r"(c) U-joint angles $\theta_1$, $\theta_2$")
-    ax_l.set(ylabel="module displacement (mm)", title="(d) slider stroke")
-    ax_v.set(title="(e) module velocity and acceleration")
-    ax_c.set(ylabel="1 / cond(dL/d$\\theta$)", title="(f) conditioning of the IK Jacobian")
+    ax_s.set_ylabel("S-joint rotation (deg)")
+    ax_u.set_ylabel("U-joint deflection (deg)")
+    ax_q.set_ylabel("U-joint angle (deg)")
+    ax_l.set_ylabel("module displacement (mm)")
+    ax_c.set_ylabel("1 / cond(dL/d$\\theta$)")
+    for ax in axs.ravel():
+        if t.size > 1:
+            ax.set_xlim(t[0], t[-1])
+    _title(ax_s, "(a) S joints: lever vs socket axis")
+    _title(ax_u, "(b) U joints: lever vs neutral axis")
+    _title(ax_q, r"(c) U-joint angles $\theta_1$, $\theta_2$")
+    _title(ax_l, "(d) slider stroke")
+    _title(ax_v, "(e) module velocity and acceleration", *([ax_a] if vel is not None else []))
+    _title(ax_c, "(f) conditioning of the IK Jacobian")
     from matplotlib.lines import Line2D
 
     # One legend for the figure: colour = leg (module), line style = platform / angle.
@@ -572,8 +613,6 @@ def plot_joint_usage(path: str | os.PathLike[str],
                fontsize="small", bbox_to_anchor=(0.5, 0.955 if title else 0.995))
     for ax in axs.ravel():
         ax.grid(True, alpha=0.4)
-        if t.size > 1:
-            ax.set_xlim(t[0], t[-1])
     for ax in axs[1]:
         ax.set_xlabel(xlabel)
     if title:
