@@ -8,19 +8,24 @@ a display. A PNG is rendered in memory and then written atomically
 (:func:`hipcal.csvio.atomic_write_bytes`), so a failure leaves any earlier file
 untouched.
 
-To add a figure: ``fig = new_figure(size)``, draw, ``save_png(fig, path)``.
+To add a figure: ``fig = new_figure(size)``, draw, ``save_png(fig, path)``
+(or :func:`png_bytes` for the bytes). Matplotlib is imported at the first figure,
+not with this module: a process that only sends figures to a worker
+(:mod:`hipcal.report.workers`) never loads it.
 """
 
 from __future__ import annotations
 
 import io
 import os
-
-from matplotlib.figure import Figure
+from typing import TYPE_CHECKING
 
 from hipcal.csvio import atomic_write_bytes
 
-__all__ = ["DPI", "new_figure", "save_png"]
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+__all__ = ["DPI", "new_figure", "save_png", "png_bytes"]
 
 #: Resolution of every PNG figure, dots per inch.
 DPI = 120
@@ -40,6 +45,7 @@ def new_figure(figsize: tuple[float, float], dpi: float = DPI, *,
         Layout engine; None places the axes where the caller puts them.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     fig = Figure(figsize=figsize, dpi=dpi, layout=layout)
     FigureCanvasAgg(fig)
@@ -54,6 +60,11 @@ def save_png(fig: Figure, path: str | os.PathLike[str], dpi: float = DPI) -> Non
     hipcal.errors.InputError
         The output folder does not exist or is not writable.
     """
+    atomic_write_bytes(path, png_bytes(fig, dpi))
+
+
+def png_bytes(fig: Figure, dpi: float = DPI) -> bytes:
+    """``fig`` rendered to PNG at ``dpi``, in memory (the same bytes :func:`save_png` writes)."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
-    atomic_write_bytes(path, buf.getvalue())
+    return buf.getvalue()

@@ -131,6 +131,13 @@ def _compare(text: str, method: str) -> tuple[str, ...]:
 
 
 def _run_calibrate(args: argparse.Namespace) -> int:
+    from hipcal.report.workers import FigureWorkers
+
+    with FigureWorkers() as workers:    # load matplotlib while calibrating (issue 13)
+        return _calibrate(args, workers)
+
+
+def _calibrate(args: argparse.Namespace, workers: object) -> int:
     from hipcal.calibrate import calibrate, fit_ratio
     from hipcal.report import write_report
 
@@ -188,7 +195,7 @@ def _run_calibrate(args: argparse.Namespace) -> int:
 
     def write(tmp: Path) -> None:
         atomic_write_text(tmp / "model.json", model_json(cal.model))
-        write_report(cal, tmp)     # report.md, report.html, figures and summary.json
+        write_report(cal, tmp, workers=workers)   # report.md, .html, figures, summary.json
 
     write_folder(out, write, inputs=[v for v in (*inputs.values(), args.machine) if v])
     print("\n".join(cal.summary_lines()))

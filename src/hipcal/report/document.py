@@ -6,9 +6,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from hipcal.csvio import atomic_write_text
+from hipcal.csvio import atomic_write_bytes, atomic_write_text
 from hipcal.errors import InputError
-from hipcal.report.blocks import Block, Figure, Heading, Table
+from hipcal.report.blocks import Block, Heading, Table
 from hipcal.report.render import render_html, render_markdown
 from hipcal.report.sections import (
     FIGURE_FILES,
@@ -24,15 +24,18 @@ from hipcal.report.sections import (
 )
 from hipcal.report.tables import table_iii, table_iv, table_v
 from hipcal.report.trust import accuracy_section, verdict_section, write_summary
+from hipcal.report.workers import render
 
 if TYPE_CHECKING:
     from hipcal.calibrate import Calibration
+    from hipcal.report.workers import FigureWorkers
 
 __all__ = ["write_report"]
 
 
 def write_report(cal: Calibration, out_dir: str | Path, *,
-                 trajectory_law: str | None = None) -> list[Path]:
+                 trajectory_law: str | None = None,
+                 workers: FigureWorkers | None = None) -> list[Path]:
     """Write the calibration report into an existing folder (SPEC §9).
 
     Writes ``report.md``, a self-contained ``report.html`` (inline CSS, figures
@@ -59,6 +62,10 @@ def write_report(cal: Calibration, out_dir: str | Path, *,
         Gait law of Fig. 4 and the joint usage (one of
         :data:`hipcal.motion.GAIT_LAWS`); default the law of ``cal.gait``. Another
         law is checked first by :meth:`Calibration.with_gait_law`.
+    workers : FigureWorkers, optional
+        Started :class:`hipcal.report.workers.FigureWorkers` that render the figures
+        while this process writes the text (the CLI starts them before calibrating);
+        default: rendered here, one after the other. The files are the same.
 
     Also writes ``summary.json`` (:func:`hipcal.report.trust.summary_dict`; strict
     JSON, documented in docs/formats.md): the verdict, the accuracy, the two-station
@@ -79,7 +86,9 @@ def write_report(cal: Calibration, out_dir: str | Path, *,
         raise InputError("output folder does not exist", file=str(out))
     if trajectory_law is not None and (cal.gait is None or trajectory_law != cal.gait.law):
         cal = cal.with_gait_law(trajectory_law)   # unknown law -> InputError, before any file
-    fig_blocks, fig_warnings = figures(cal, out)
+    fig_blocks, fig_warnings, jobs = figures(cal)
+    if workers is not None:
+        workers.submit(jobs)        # the workers draw while the text is assembled
     # What to do with the result first (issue 11): the verdict and the accuracy to expect,
     # then what the data determine, then tables and figures; Table III last (collapsed).
     title, *provenance = header(cal)
@@ -100,10 +109,12 @@ def write_report(cal: Calibration, out_dir: str | Path, *,
     blocks += [replace(b, collapsed=True) if isinstance(b, Table) else b
                for b in table_iii(cal)]
     md_path, html_path = out / "report.md", out / "report.html"
-    atomic_write_text(md_path, render_markdown(blocks))
-    shown = {b.file for b in blocks if isinstance(b, Figure)}
-    files = [out / f for f in FIGURE_FILES.values() if f in shown]
-    images = {p.name: p.read_bytes() for p in files}
+    markdown = render_markdown(blocks)
+    images = dict(zip((j.file for j in jobs), render(jobs, workers), strict=True))
+    files = [out / f for f in FIGURE_FILES.values() if f in images]
+    for p in files:
+        atomic_write_bytes(p, images[p.name])
+    atomic_write_text(md_path, markdown)
     atomic_write_text(html_path, render_html(
         blocks, images, f"hipcal calibration report: {cal.dataset.source}"))
     summary = write_summary(cal, out)

@@ -28,12 +28,13 @@ from hipcal.mpl import DPI, new_figure, save_png
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.axis import Axis
+    from matplotlib.figure import Figure
 
     from hipcal.limits import CheckResult, JointUsage
     from hipcal.machine import Machine
 
 __all__ = ["plot_trajectory", "plot_errors", "plot_attitude_errors", "plot_spectrum",
-           "plot_joint_usage", "DPI", "JOINT_USAGE_FIGSIZE"]
+           "plot_joint_usage", "DPI", "JOINT_USAGE_FIGSIZE", "DRAW"]
 
 #: Size of the :func:`plot_joint_usage` image, inches (at :data:`hipcal.mpl.DPI`).
 JOINT_USAGE_FIGSIZE = (13.0, 7.0)
@@ -107,6 +108,14 @@ def plot_trajectory(path: str | os.PathLike[str], t_s: np.ndarray, attitudes_rad
     hipcal.errors.InputError
         The output folder does not exist.
     """
+    save_png(_draw_trajectory(t_s, attitudes_rad, modules_mm, title,
+                              compensated_mm=compensated_mm), path)
+
+
+def _draw_trajectory(t_s: np.ndarray, attitudes_rad: np.ndarray,
+                     modules_mm: np.ndarray, title: str | None = None, *,
+                     compensated_mm: np.ndarray | None = None) -> Figure:
+    """The figure of :func:`plot_trajectory`, drawn and not yet rendered."""
     t = _check_series("t_s", t_s, None, None)
     att = np.rad2deg(_check_series("attitudes_rad", attitudes_rad, t.size, 3))
     mod = _check_series("modules_mm", modules_mm, t.size, 3)
@@ -148,7 +157,7 @@ def plot_trajectory(path: str | os.PathLike[str], t_s: np.ndarray, attitudes_rad
         _title(ax_cor, "(c) compensation of the module commands")
     if title:
         fig.suptitle(title)
-    save_png(fig, path)
+    return fig
 
 
 #: Bar colours of the identifiability classes (SPEC §7.3).
@@ -254,6 +263,13 @@ def plot_errors(path: str | os.PathLike[str], names: list[str] | tuple[str, ...]
     hipcal.errors.InputError
         The output folder does not exist.
     """
+    save_png(_draw_errors(names, values, std, classes), path)
+
+
+def _draw_errors(names: list[str] | tuple[str, ...],
+                 values: np.ndarray, std: np.ndarray,
+                 classes: list[str] | tuple[str, ...]) -> Figure:
+    """The figure of :func:`plot_errors`, drawn and not yet rendered."""
     from matplotlib.patches import Patch
 
     from hipcal.names import is_angle_name
@@ -283,7 +299,7 @@ def plot_errors(path: str | os.PathLike[str], names: list[str] | tuple[str, ...]
     fig.legend(handles=handles, loc="upper right", fontsize="small", ncols=3,
                title="bar: identified value (diamond: exactly 0); error bar: posterior std",
                title_fontsize="small")
-    save_png(fig, path)
+    return fig
 
 
 _AXIS_SYMBOLS = (r"$\delta\alpha$", r"$\delta\beta$", r"$\delta\gamma$")
@@ -325,6 +341,16 @@ def plot_attitude_errors(path: str | os.PathLike[str], groups: np.ndarray,
     hipcal.errors.InputError
         The output folder does not exist.
     """
+    save_png(_draw_attitude_errors(groups, before_rad, after_rad, heldout_rad, heldout_groups,
+                                   heldout_label=heldout_label), path)
+
+
+def _draw_attitude_errors(groups: np.ndarray,
+                          before_rad: np.ndarray, after_rad: np.ndarray,
+                          heldout_rad: np.ndarray | None = None,
+                          heldout_groups: np.ndarray | None = None, *,
+                          heldout_label: str = "held-out") -> Figure:
+    """The figure of :func:`plot_attitude_errors`, drawn and not yet rendered."""
     from matplotlib.lines import Line2D
 
     g = _check_series("groups", groups, None, None)
@@ -386,7 +412,7 @@ def plot_attitude_errors(path: str | os.PathLike[str], groups: np.ndarray,
                               label=f"identified model, {heldout_label}"))
     fig.legend(handles=handles, loc="upper center", ncols=len(handles),
                fontsize="small")
-    save_png(fig, path)
+    return fig
 
 
 def plot_spectrum(path: str | os.PathLike[str], singular_values: np.ndarray, rank: int,
@@ -415,6 +441,12 @@ def plot_spectrum(path: str | os.PathLike[str], singular_values: np.ndarray, ran
     hipcal.errors.InputError
         The output folder does not exist.
     """
+    save_png(_draw_spectrum(singular_values, rank, rtol), path)
+
+
+def _draw_spectrum(singular_values: np.ndarray, rank: int,
+                   rtol: float) -> Figure:
+    """The figure of :func:`plot_spectrum`, drawn and not yet rendered."""
     s = _check_series("singular_values", singular_values, None, None)
     n = s.size
     idx = np.arange(1, n + 1)
@@ -448,7 +480,7 @@ def plot_spectrum(path: str | os.PathLike[str], singular_values: np.ndarray, ran
     _title(ax, "Singular values of the prior-scaled attitude Jacobian")
     ax.grid(True, which="major", alpha=0.4)
     ax.legend(loc="upper right", fontsize="small")
-    save_png(fig, path)
+    return fig
 
 # ------------------------------------------------------------------------------ joint usage
 
@@ -494,6 +526,13 @@ def plot_joint_usage(path: str | os.PathLike[str],
         The output folder does not exist.
     """
     check_writable(path)
+    save_png(_draw_joint_usage(result, t_s=t_s, machine=machine, title=title), path)
+
+
+def _draw_joint_usage(result: CheckResult | JointUsage | Sequence[JointUsage], *,
+                      t_s: np.ndarray | None = None, machine: Machine | None = None,
+                      title: str | None = None) -> Figure:
+    """The figure of :func:`plot_joint_usage`, drawn and not yet rendered."""
     if hasattr(result, "margins"):      # a CheckResult: times, rates and limits included
         usages = list(result.usage.values())
         t = result.t_s
@@ -617,4 +656,12 @@ def plot_joint_usage(path: str | os.PathLike[str],
         ax.set_xlabel(xlabel)
     if title:
         fig.suptitle(title)
-    save_png(fig, path, DPI)
+    return fig
+
+
+
+#: The drawing function of each figure kind a :class:`hipcal.report.workers.FigureJob`
+#: names; each returns the figure, unrendered.
+DRAW = {"trajectory": _draw_trajectory, "errors": _draw_errors,
+        "attitude_errors": _draw_attitude_errors, "spectrum": _draw_spectrum,
+        "joint_usage": _draw_joint_usage}

@@ -1,8 +1,9 @@
 """The report's sections in words: header, statement, identifiability, prediction, sensors.
 
 Each function takes a :class:`hipcal.calibrate.Calibration` and returns its
-blocks (:mod:`hipcal.report.blocks`); :func:`figures` also writes the PNG
-figures (:mod:`hipcal.report.figures`). Everything shown is read from the
+blocks (:mod:`hipcal.report.blocks`); :func:`figures` also returns the figures
+to render (:class:`hipcal.report.workers.FigureJob`, drawn by
+:mod:`hipcal.report.figures`). Everything shown is read from the
 calibration result: nothing here evaluates the model.
 """
 
@@ -10,7 +11,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -31,14 +31,8 @@ from hipcal.report.blocks import (
     unit_of,
 )
 from hipcal.report.compact import compact_names
-from hipcal.report.figures import (
-    plot_attitude_errors,
-    plot_errors,
-    plot_joint_usage,
-    plot_spectrum,
-    plot_trajectory,
-)
 from hipcal.report.tables import AXES
+from hipcal.report.workers import FigureJob
 
 if TYPE_CHECKING:
     from hipcal.calibrate import Calibration, GaitCheck
@@ -328,16 +322,19 @@ def timings(cal: Calibration) -> list[Block]:
             Table("", ["stage", "wall time (s)"], rows, ["l", "r"])]
 
 
-def figures(cal: Calibration, out: Path) -> tuple[list[Block], list[str]]:
-    """Write the figures into ``out``; return their blocks (Figs. 4, 6, 7, joint usage)
-    and the warnings they raise (for the statement).
+def figures(cal: Calibration) -> tuple[list[Block], list[str], list[FigureJob]]:
+    """The figures' blocks (Figs. 4, 6, 7, joint usage), the warnings they raise (for
+    the statement) and the figures to render, one job per file; the spectrum's block
+    is in :func:`identifiability`.
 
     Fig. 4 and the joint usage show :attr:`Calibration.gait`; what it could not
-    compute is stated as a warning and its figure left out.
+    compute is stated as a warning and its figure left out. A job's ``cost`` is its
+    measured relative rendering time (to share the jobs between workers).
     """
     warnings: list[str] = []
     est, idn, v, gait = cal.estimate, cal.identifiability, cal.validation, cal.gait
     blocks: list[Block] = [Heading(2, "Figures", "figures")]
+    jobs: list[FigureJob] = []
     joints: list[Block] = []
     if gait is None or gait.nominal is None:
         reason = ("this calibration carries no gait check" if gait is None else
@@ -345,12 +342,13 @@ def figures(cal: Calibration, out: Path) -> tuple[list[Block], list[str]]:
                   f"{gait.nominal_failure}")
         warnings.append(f"{reason}; Fig. 4 and the joint usage are not shown")
     else:
-        blocks.append(_gait_figure(gait, out, warnings))
-        joints = _joint_usage_figure(gait, out, warnings)
+        blocks.append(_gait_figure(gait, jobs, warnings))
+        joints = _joint_usage_figure(gait, jobs, warnings)
     # Fig. 6
-    plot_errors(out / FIGURE_FILES["fig6"], est.names, est.errors.values,
-                np.where(est.estimated, est.std, 0.0),
-                [dict(zip(idn.names, idn.classes, strict=True)).get(n, "?") for n in est.names])
+    jobs.append(FigureJob(FIGURE_FILES["fig6"], "errors", (
+        est.names, est.errors.values, np.where(est.estimated, est.std, 0.0),
+        [dict(zip(idn.names, idn.classes, strict=True)).get(n, "?") for n in est.names]),
+        cost=0.28))
     blocks.append(Figure(FIGURE_FILES["fig6"],
                          "Fig. 6. Identified errors with posterior-std error bars, (a) lengths "
                          "in mm, (b) angles in deg, in SPEC order; colour = identifiability "
@@ -360,29 +358,31 @@ def figures(cal: Calibration, out: Path) -> tuple[list[Block], list[str]]:
     if err is None:
         warnings.append("this calibration carries no attitude errors; Fig. 7 is not shown")
     else:
-        plot_attitude_errors(out / FIGURE_FILES["fig7"], err.groups, err.before, err.after,
-                             err.heldout, err.heldout_groups,
-                             heldout_label="held-out (LOGO)"
-                             if v.heldout == "leave-one-group-out" else "held-out")
+        jobs.append(FigureJob(FIGURE_FILES["fig7"], "attitude_errors", (
+            err.groups, err.before, err.after, err.heldout, err.heldout_groups),
+            {"heldout_label": "held-out (LOGO)" if v.heldout == "leave-one-group-out"
+             else "held-out"}, cost=0.2 * err.before.shape[1]))
         blocks.append(Figure(FIGURE_FILES["fig7"],
                              "Fig. 7. Attitude errors (model − measurement) per group: before "
                              "calibration (nominal model), after calibration in-sample (solid) "
                              f"and held-out ({v.heldout}, dashed), and after on the "
                              "before-scale."))
     # spectrum (shown in the identifiability section)
-    plot_spectrum(out / FIGURE_FILES["spectrum"], idn.singular_values, idn.rank, idn.rtol)
-    return blocks + joints, warnings
+    jobs.append(FigureJob(FIGURE_FILES["spectrum"], "spectrum",
+                          (idn.singular_values, idn.rank, idn.rtol), cost=0.12))
+    return blocks + joints, warnings, jobs
 
 
-def _gait_figure(gait: GaitCheck, out: Path, warnings: list[str]) -> Figure:
+def _gait_figure(gait: GaitCheck, jobs: list[FigureJob], warnings: list[str]) -> Figure:
     """Fig. 4: the gait law over one cycle, nominal and compensated commands."""
     law = gait.law
     if gait.compensation_failure is not None:
         warnings.append(f"compensated commands for Fig. 4 could not be computed: "
                         f"{gait.compensation_failure}")
-    plot_trajectory(out / FIGURE_FILES["fig4"], gait.t_s, gait.attitudes, gait.nominal,
-                    title=f"gait law {law}, one {gait.frequency_hz:g} Hz cycle at "
-                          f"{gait.rate_hz:g} Hz", compensated_mm=gait.compensated)
+    jobs.append(FigureJob(FIGURE_FILES["fig4"], "trajectory", (
+        gait.t_s, gait.attitudes, gait.nominal,
+        f"gait law {law}, one {gait.frequency_hz:g} Hz cycle at {gait.rate_hz:g} Hz"),
+        {"compensated_mm": gait.compensated}, cost=0.22))
     text = ""
     if gait.max_correction_mm is not None:
         text = f" The largest correction is {gait.max_correction_mm:.4f} mm."
@@ -397,7 +397,8 @@ def _gait_figure(gait: GaitCheck, out: Path, warnings: list[str]) -> Figure:
                   "− nominal." + text)
 
 
-def _joint_usage_figure(gait: GaitCheck, out: Path, warnings: list[str]) -> list[Block]:
+def _joint_usage_figure(gait: GaitCheck, jobs: list[FigureJob],
+                        warnings: list[str]) -> list[Block]:
     """Joint usage of the checked gait commands (issue 5): every limit along the cycle."""
     law, check = gait.law, gait.check
     if check is None:
@@ -406,10 +407,10 @@ def _joint_usage_figure(gait: GaitCheck, out: Path, warnings: list[str]) -> list
                         "joint-usage figure is not shown")
         return []
     compensated = gait.checked == "compensated"
-    plot_joint_usage(out / FIGURE_FILES["joints"], check,
-                     title=f"joint usage, {law}, " + (
-                         "commands compensated with the identified model" if compensated else
-                         "nominal commands on the identified model (compensation failed)"))
+    jobs.append(FigureJob(FIGURE_FILES["joints"], "joint_usage", (check,), {
+        "title": f"joint usage, {law}, " + (
+            "commands compensated with the identified model" if compensated else
+            "nominal commands on the identified model (compensation failed)")}, cost=0.31))
     worst = "; ".join(f"{mg.name} {fixed(mg.minimum, 3)}..{fixed(mg.maximum, 3)} {mg.unit}"
                       for mg in check.margins)
     if check.violations:

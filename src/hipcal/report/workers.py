@@ -1,0 +1,293 @@
+"""The report's figures rendered in forked worker processes (issue 13).
+
+A report's five PNGs cost more than the calibration on this project's 2-core
+machine, most of it matplotlib's Python-level drawing, and loading matplotlib
+itself costs a few tenths of a second. :class:`FigureWorkers` forks a process
+*before* the calibration; it loads matplotlib and draws one small figure
+(fonts, mathtext) while the main process calibrates, then forks a second, warm
+worker. :func:`render` later hands each worker half of the figures (by
+:attr:`FigureJob.cost`) and gets PNG bytes back, while the main process writes
+the tables; the main process never loads matplotlib.
+
+Workers write no file: the main process writes every PNG (atomically, into the
+folder being filled by :mod:`hipcal.outputs`), so the output safety layer is
+unchanged. Workers ignore SIGINT (the main process cleans up and stops them) and
+exit when their pipe closes, so an interrupted or killed main process leaves no
+worker behind. A job a worker could not render (it died, or drawing raised) is
+rendered again in the main process, which then raises the real error. The bytes
+are the same either way: the same drawing code on the same numbers.
+
+Without ``os.fork`` or with one usable CPU, :class:`FigureWorkers` starts
+nothing and :func:`render` draws in process.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import signal
+import struct
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["FigureJob", "FigureWorkers", "render", "render_png"]
+
+_HEADER = struct.Struct("<Q")       # length of the pickled message that follows
+
+
+@dataclass(frozen=True)
+class FigureJob:
+    """One figure to render: the file it goes to and how to draw it.
+
+    Attributes
+    ----------
+    file : str
+        File name inside the report folder (``fig4_trajectory.png``).
+    kind : str
+        Key of :data:`hipcal.report.figures.DRAW`.
+    args : tuple
+        Positional arguments of the drawing function (arrays in mm, rad).
+    kwargs : dict
+        Its keyword arguments.
+    cost : float
+        Relative rendering time, to share the jobs between workers.
+    """
+
+    file: str
+    kind: str
+    args: tuple[Any, ...] = ()
+    kwargs: dict[str, Any] = field(default_factory=dict)
+    cost: float = 1.0
+
+
+def render_png(job: FigureJob) -> bytes:
+    """Draw ``job`` and render it to PNG bytes, in this process."""
+    from hipcal.mpl import png_bytes
+    from hipcal.report.figures import DRAW
+
+    return png_bytes(DRAW[job.kind](*job.args, **job.kwargs))
+
+
+# ------------------------------------------------------------------------------ pipes
+
+def _write_message(fd: int, obj: object) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    view = memoryview(_HEADER.pack(len(data)) + data)
+    while view:
+        view = view[os.write(fd, view):]
+
+
+def _read_exactly(fd: int, n: int) -> bytes | None:
+    chunks, left = [], n
+    while left:
+        chunk = os.read(fd, min(left, 1 << 20))
+        if not chunk:
+            return None                        # the other end closed
+        chunks.append(chunk)
+        left -= len(chunk)
+    return b"".join(chunks)
+
+
+def _read_message(fd: int) -> object | None:
+    head = _read_exactly(fd, _HEADER.size)
+    if head is None:
+        return None
+    data = _read_exactly(fd, _HEADER.unpack(head)[0])
+    return None if data is None else pickle.loads(data)
+
+
+# ------------------------------------------------------------------------------ workers
+
+def _warm_up() -> None:
+    """Load matplotlib, its fonts and the mathtext parser: one small figure."""
+    from hipcal.mpl import new_figure, png_bytes
+
+    fig = new_figure((2.0, 1.0), 20)
+    ax = fig.subplots()
+    ax.plot([0.0, 1.0], [0.0, 1.0], label=r"$\alpha$")
+    ax.set_title(r"$\delta\gamma$ (deg)")
+    ax.legend()
+    png_bytes(fig, 20)
+
+
+def _serve(request_fd: int, result_fd: int) -> None:
+    """A worker's life: one request (a list of jobs), one reply (PNG bytes or None each)."""
+    jobs = _read_message(request_fd)
+    if not isinstance(jobs, list):
+        return                                 # the main process is gone or needs nothing
+    out: list[bytes | None] = []
+    for job in jobs:
+        try:
+            out.append(render_png(job))
+        except Exception:                      # the main process renders it again, and raises
+            out.append(None)
+    _write_message(result_fd, out)
+
+
+def _worker_main(fds: list[tuple[int, int]]) -> None:
+    """Body of the first forked worker; never returns (``os._exit``).
+
+    It leads its own process group (so that the main process can stop all workers
+    at once), warms up, forks the others warm, serves its own request and reaps them.
+    """
+    code = 0
+    try:
+        os.setpgid(0, 0)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C: the main process cleans up
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        _warm_up()
+        children = []
+        for k in range(1, len(fds)):
+            pid = os.fork()
+            if pid == 0:
+                _only(fds, k)
+                _serve(*fds[k])
+                os._exit(0)
+            children.append(pid)
+        _only(fds, 0)
+        _serve(*fds[0])
+        for pid in children:
+            os.waitpid(pid, 0)
+    except BaseException:        # noqa: BLE001 - a worker never raises into the caller's code
+        code = 1
+    finally:
+        os._exit(code)           # no atexit handlers, no flush of the parent's buffers
+
+
+def _only(fds: list[tuple[int, int]], k: int) -> None:
+    """Close every worker's pipe ends but those of worker ``k``."""
+    for j, (r, w) in enumerate(fds):
+        if j != k and r >= 0:
+            os.close(r)
+            os.close(w)
+            fds[j] = (-1, -1)
+
+
+def _usable_cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+class FigureWorkers:
+    """Worker processes for the report's figures, started at once (see the module notes).
+
+    Use as a context manager around the calibration and :func:`render`; leaving
+    it stops every worker still running. The workers serve one :func:`render`.
+
+    Parameters
+    ----------
+    n : int, optional
+        Number of workers; default 2 when at least 2 CPUs are usable, else none.
+    """
+
+    def __init__(self, n: int | None = None) -> None:
+        if n is None:
+            n = 2 if _usable_cpus() >= 2 else 0
+        self._n = n if hasattr(os, "fork") else 0
+        self._pid: int | None = None
+        self._pipes: list[tuple[int, int]] = []     # (request write end, result read end)
+        self._shares: list[list[int]] | None = None
+        self._done = False
+
+    @property
+    def count(self) -> int:
+        """How many workers serve :func:`render` (0: none was started)."""
+        return len(self._pipes)
+
+    def __enter__(self) -> FigureWorkers:
+        if self._n <= 0 or self._pid is not None:
+            return self
+        # Worker k reads its request from req[k][0] and writes its reply to res[k][1].
+        req = [os.pipe() for _ in range(self._n)]
+        res = [os.pipe() for _ in range(self._n)]
+        worker_fds = [(req[k][0], res[k][1]) for k in range(self._n)]
+        pid = os.fork()
+        if pid == 0:
+            for k in range(self._n):
+                os.close(req[k][1])
+                os.close(res[k][0])
+            _worker_main(worker_fds)
+        try:
+            os.setpgid(pid, pid)               # also done by the child; whichever runs first
+        except OSError:
+            pass
+        for r, w in worker_fds:
+            os.close(r)
+            os.close(w)
+        self._pid = pid
+        self._pipes = [(req[k][1], res[k][0]) for k in range(self._n)]
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop the workers: close their pipes (they exit at end of file) and reap them;
+        workers still busy (an interrupted or failed run) are killed."""
+        for w, r in self._pipes:
+            for fd in (w, r):
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self._pipes = []
+        if self._pid is None:
+            return
+        pid, self._pid = self._pid, None
+        try:
+            if not self._done:
+                os.killpg(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+        except (ChildProcessError, ProcessLookupError, PermissionError):
+            pass
+
+    def submit(self, jobs: list[FigureJob]) -> None:
+        """Send the jobs to the workers (once), largest cost first to the least loaded."""
+        if self._shares is not None or not self._pipes:
+            return
+        loads = [0.0] * len(self._pipes)
+        shares: list[list[int]] = [[] for _ in self._pipes]
+        for i in sorted(range(len(jobs)), key=lambda i: -jobs[i].cost):
+            k = loads.index(min(loads))
+            shares[k].append(i)
+            loads[k] += jobs[i].cost
+        self._shares = shares
+        try:
+            for (w, _), share in zip(self._pipes, shares, strict=True):
+                _write_message(w, [jobs[i] for i in share])
+        except OSError:              # a worker died (BrokenPipe): collect() gets what came
+            pass
+
+    def collect(self, n: int) -> list[bytes | None]:
+        """The PNG bytes of the ``n`` submitted jobs, None where a worker gave none."""
+        out: list[bytes | None] = [None] * n
+        if self._shares is None:
+            return out
+        try:
+            for (_, r), share in zip(self._pipes, self._shares, strict=True):
+                got = _read_message(r)
+                if isinstance(got, list) and len(got) == len(share):
+                    for i, data in zip(share, got, strict=True):
+                        out[i] = data if isinstance(data, bytes) else None
+        except (OSError, EOFError, pickle.UnpicklingError):
+            return out
+        self._done = all(d is not None for d in out)
+        return out
+
+
+def render(jobs: list[FigureJob], workers: FigureWorkers | None = None) -> list[bytes]:
+    """PNG bytes of each job, in order: by the workers if given and running, else here.
+
+    Raises
+    ------
+    ValueError
+        A job whose data the drawing refuses (raised by the in-process rendering).
+    """
+    done: list[bytes | None] = [None] * len(jobs)
+    if workers is not None and workers.count:
+        workers.submit(jobs)
+        done = workers.collect(len(jobs))
+    return [data if data is not None else render_png(job) for job, data in zip(jobs, done,
+                                                                               strict=True)]
