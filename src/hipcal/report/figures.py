@@ -24,10 +24,9 @@ import numpy as np
 
 from hipcal.csvio import check_writable
 from hipcal.mpl import DPI, new_figure, save_png
+from hipcal.report.marks import title_at_top, x_marks
 
 if TYPE_CHECKING:
-    from matplotlib.axes import Axes
-    from matplotlib.axis import Axis
     from matplotlib.figure import Figure
 
     from hipcal.limits import CheckResult, JointUsage
@@ -57,26 +56,6 @@ def _check_series(name: str, values: object, n: int | None, width: int | None) -
     return a
 
 
-def _title(ax: Axes, text: str, *twins: Axes, **kwargs: object) -> None:
-    """Set the title of ``ax`` at the top of the axes, after its data are drawn.
-
-    Matplotlib places a title clear of an offset text (``1e-7`` above the y
-    axis) by laying out every tick label of the axes and its twins at each draw;
-    the title is fixed at the top instead unless ``ax`` or a twin shows such a text.
-    """
-    shifted = any(_offset_text(a.yaxis) for a in (ax, *twins))
-    ax.set_title(text, y=None if shifted else 1.0, **kwargs)
-
-
-def _offset_text(axis: Axis) -> str:
-    """The offset or scale text (``1e-7``, ``+6.1e2``) the axis will show, or ''."""
-    fmt = axis.get_major_formatter()
-    if not hasattr(fmt, "get_offset"):
-        return ""
-    fmt.set_locs(axis.get_majorticklocs())
-    return fmt.get_offset()
-
-
 def plot_trajectory(path: str | os.PathLike[str], t_s: np.ndarray, attitudes_rad: np.ndarray,
                     modules_mm: np.ndarray, title: str | None = None, *,
                     compensated_mm: np.ndarray | None = None) -> None:
@@ -86,7 +65,7 @@ def plot_trajectory(path: str | os.PathLike[str], t_s: np.ndarray, attitudes_rad
     ----------
     path : path-like
         Output PNG file, written atomically. The image is 10 x 4 in at
-        :data:`DPI` (1200 x 480 pixels).
+        :data:`DPI` (1000 x 400 pixels).
     t_s : array-like, shape (N,)
         Times in s.
     attitudes_rad : array-like, shape (N, 3)
@@ -99,7 +78,7 @@ def plot_trajectory(path: str | os.PathLike[str], t_s: np.ndarray, attitudes_rad
         Compensated module commands (SPEC §7.6), mm. When given they are drawn
         dashed over the nominal ``modules_mm`` and a third panel shows the
         correction, compensated minus nominal; the image is then 15 x 4 in
-        (1800 x 480 pixels).
+        (1500 x 400 pixels).
 
     Raises
     ------
@@ -151,10 +130,10 @@ def _draw_trajectory(t_s: np.ndarray, attitudes_rad: np.ndarray,
                   ncols=1 if comp is None or ax is not ax_mod else 3)
         if t.size > 1:
             ax.set_xlim(t[0], t[-1])
-    _title(ax_att, "(a) platform attitudes")
-    _title(ax_mod, "(b) module displacements")
+    title_at_top(ax_att, "(a) platform attitudes")
+    title_at_top(ax_mod, "(b) module displacements")
     if ax_cor is not None:
-        _title(ax_cor, "(c) compensation of the module commands")
+        title_at_top(ax_cor, "(c) compensation of the module commands")
     if title:
         fig.suptitle(title)
     return fig
@@ -216,11 +195,9 @@ def _error_panel(ax: object, names: list[str], values: np.ndarray, std: np.ndarr
     # One label per block of like parameters (dra_x..z of a leg), a minor tick per bar:
     # 123 rotated labels per panel are unreadable at page width and slow to lay out.
     starts, labels = _blocks(names)
-    ax.set_xticks(starts, labels, rotation=90, fontsize=7)
-    # The minor tick of every bar as one marker line, not one Tick artist per bar.
-    ax.plot(x, np.zeros(len(names)), transform=ax.get_xaxis_transform(), linestyle="none",
-            marker=3, markersize=2.0, markeredgewidth=0.6, color="k", clip_on=False)
     ax.set_xlim(-0.7, len(names) - 0.3)
+    x_marks(ax, x, size=2.0)
+    x_marks(ax, np.asarray(starts), labels, rotation=90, fontsize=7)
     ax.set_ylabel(f"identified error ({unit})")
     ax.grid(True, axis="y", alpha=0.4)
     # Light separators and labels between the legs.
@@ -248,7 +225,7 @@ def plot_errors(path: str | os.PathLike[str], names: list[str] | tuple[str, ...]
     ----------
     path : path-like
         Output PNG file, written atomically; 14 x 8 in at :data:`DPI`
-        (1680 x 960 pixels).
+        (1400 x 800 pixels).
     names : sequence of str, length P
         Parameter names (SPEC §4); angle parameters are told by name.
     values, std : array-like, shape (P,)
@@ -294,7 +271,7 @@ def _draw_errors(names: list[str] | tuple[str, ...],
         if idx.size:
             _error_panel(ax, [names[k] for k in idx], v[idx], s[idx],
                          [classes[k] for k in idx], unit)
-        _title(ax, title, loc="left", fontsize="medium", pad=14)
+        title_at_top(ax, title, loc="left", fontsize="medium", pad=14)
     handles = [Patch(color=c, label=_CLASS_LABELS[k]) for k, c in _CLASS_COLOURS.items()]
     fig.legend(handles=handles, loc="upper right", fontsize="small", ncols=3,
                title="bar: identified value (diamond: exactly 0); error bar: posterior std",
@@ -322,7 +299,7 @@ def plot_attitude_errors(path: str | os.PathLike[str], groups: np.ndarray,
     ----------
     path : path-like
         Output PNG file, written atomically; 15 x 3.6 P in at :data:`DPI`
-        (1800 x 432 P pixels).
+        (1500 x 360 P pixels).
     groups : array-like, shape (K,)
         Group ids of the calibration groups (the x axis).
     before_rad, after_rad : array-like, shape (K, P, 3)
@@ -397,11 +374,20 @@ def _draw_attitude_errors(groups: np.ndarray,
         if j == 0 and ticks is not None:
             ax_b.set_xticks(ticks)
         ax_s.set_ylim(*ax_b.get_ylim())
+    # Upper rows: the bottom row's marks and grid, drawn once per panel as two artists.
+    if P > 1:
+        lo, hi = axes[-1, 0].get_xlim()
+        locs = axes[-1, 0].get_xticks()
+        locs = locs[(locs >= min(lo, hi)) & (locs <= max(lo, hi))]
+        for ax in axes[:-1].ravel():
+            x_marks(ax, locs, grid=True)
+    for j in range(P):
+        ax_b, ax_a, ax_s = axes[j]
         p = f"platform {j + 1}"
-        _title(ax_b, f"({chr(97 + 3 * j)}) {p}, before calibration (nominal model)",
+        title_at_top(ax_b, f"({chr(97 + 3 * j)}) {p}, before calibration (nominal model)",
                fontsize="medium")
-        _title(ax_a, f"({chr(98 + 3 * j)}) {p}, after calibration", fontsize="medium")
-        _title(ax_s, f"({chr(99 + 3 * j)}) {p}, after, on the scale of "
+        title_at_top(ax_a, f"({chr(98 + 3 * j)}) {p}, after calibration", fontsize="medium")
+        title_at_top(ax_s, f"({chr(99 + 3 * j)}) {p}, after, on the scale of "
                f"({chr(97 + 3 * j)})", fontsize="medium")
     handles = [Line2D([], [], color=c, linewidth=6, label=lab)
                for c, lab in zip(_AXIS_COLOURS, _AXIS_SYMBOLS, strict=True)]
@@ -426,7 +412,7 @@ def plot_spectrum(path: str | os.PathLike[str], singular_values: np.ndarray, ran
     Parameters
     ----------
     path : path-like
-        Output PNG file, written atomically; 8 x 4 in at :data:`DPI` (960 x 480 pixels).
+        Output PNG file, written atomically; 8 x 4 in at :data:`DPI` (800 x 400 pixels).
     singular_values : array-like, shape (P,)
         Descending, >= 0 (zeros are allowed).
     rank : int
@@ -477,7 +463,7 @@ def _draw_spectrum(singular_values: np.ndarray, rank: int,
     ax.set_ylim(bottom=floor / 3.0)
     ax.set(xlabel="index", ylabel="singular value (prior-scaled, whitened)")
     ax.set_xlim(0, n + 1)
-    _title(ax, "Singular values of the prior-scaled attitude Jacobian")
+    title_at_top(ax, "Singular values of the prior-scaled attitude Jacobian")
     ax.grid(True, which="major", alpha=0.4)
     ax.legend(loc="upper right", fontsize="small")
     return fig
@@ -505,7 +491,7 @@ def plot_joint_usage(path: str | os.PathLike[str],
     ----------
     path : path-like
         Output PNG, written atomically; :data:`JOINT_USAGE_FIGSIZE` inches at
-        :data:`hipcal.mpl.DPI` (1560 x 840 pixels).
+        :data:`hipcal.mpl.DPI` (1300 x 700 pixels).
     result : CheckResult, JointUsage or sequence of JointUsage
         A :func:`hipcal.limits.check_trajectory` result (times, both platforms,
         velocities and limits included), or joint usages of one or more platforms
@@ -628,12 +614,12 @@ def _draw_joint_usage(result: CheckResult | JointUsage | Sequence[JointUsage], *
     for ax in axs.ravel():
         if t.size > 1:
             ax.set_xlim(t[0], t[-1])
-    _title(ax_s, "(a) S joints: lever vs socket axis")
-    _title(ax_u, "(b) U joints: lever vs neutral axis")
-    _title(ax_q, r"(c) U-joint angles $\theta_1$, $\theta_2$")
-    _title(ax_l, "(d) slider stroke")
-    _title(ax_v, "(e) module velocity and acceleration", *([ax_a] if vel is not None else []))
-    _title(ax_c, "(f) conditioning of the IK Jacobian")
+    title_at_top(ax_s, "(a) S joints: lever vs socket axis")
+    title_at_top(ax_u, "(b) U joints: lever vs neutral axis")
+    title_at_top(ax_q, r"(c) U-joint angles $\theta_1$, $\theta_2$")
+    title_at_top(ax_l, "(d) slider stroke")
+    title_at_top(ax_v, "(e) module velocity and acceleration", *([ax_a] if vel is not None else []))
+    title_at_top(ax_c, "(f) conditioning of the IK Jacobian")
     from matplotlib.lines import Line2D
 
     # One legend for the figure: colour = leg (module), line style = platform / angle.
@@ -654,6 +640,11 @@ def _draw_joint_usage(result: CheckResult | JointUsage | Sequence[JointUsage], *
         ax.grid(True, alpha=0.4)
     for ax in axs[1]:
         ax.set_xlabel(xlabel)
+    # The upper row repeats the lower row's time ticks without labels: drawn as marks.
+    locs = axs[1, 0].get_xticks()
+    lo, hi = sorted(axs[1, 0].get_xlim())
+    for ax in axs[0]:
+        x_marks(ax, locs[(locs >= lo) & (locs <= hi)], grid=True)
     if title:
         fig.suptitle(title)
     return fig
