@@ -1,0 +1,60 @@
+"""Tests of hipcal.report.marks: titles fixed at the top unless an offset text is there;
+tick marks, grid lines and labels drawn as single artists in the tick style."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hipcal.mpl import new_figure, png_bytes
+from hipcal.report.marks import offset_text, title_at_top, x_marks
+
+
+def _axes(y: np.ndarray):
+    fig = new_figure((4.0, 3.0))
+    ax = fig.subplots()
+    ax.plot(np.arange(y.size), y)
+    return fig, ax
+
+
+def test_title_fixed_at_the_top_without_offset_text():
+    fig, ax = _axes(np.array([0.0, 1.0, 2.0]))
+    assert offset_text(ax.yaxis) == ""
+    title_at_top(ax, "plain")
+    png_bytes(fig)
+    assert ax.title.get_position()[1] == 1.0 and ax.get_title() == "plain"
+
+
+def test_title_clears_an_offset_text():
+    fig, ax = _axes(np.array([0.0, 1e-7, 2e-7]))
+    assert offset_text(ax.yaxis) != ""                   # "1e-7" above the y axis
+    title_at_top(ax, "a title long enough to reach the left corner of the axes, and more")
+    png_bytes(fig)
+    r = fig.canvas.get_renderer()
+    title, off = ax.title.get_window_extent(r), ax.yaxis.offsetText.get_window_extent(r)
+    assert title.y0 >= off.y1 - 0.5                      # placed above it, as matplotlib does
+    # and a twin's offset text counts too
+    fig, ax = _axes(np.array([0.0, 1.0, 2.0]))
+    twin = ax.twinx()
+    twin.plot([0, 1, 2], [0.0, 1e-8, 2e-8])
+    title_at_top(ax, "a title long enough to reach the right corner of the axes, and more", twin)
+    png_bytes(fig)
+    assert ax.title.get_position()[1] > 1.0
+
+
+def test_x_marks_are_single_artists():
+    fig, ax = _axes(np.linspace(0.0, 1.0, 30))
+    n_lines, n_texts = len(ax.lines), len(ax.texts)
+    x_marks(ax, np.arange(30), size=2.0)
+    x_marks(ax, np.array([0.0, 10.0, 20.0]), ["a", "b", "c"], rotation=90, fontsize=7)
+    x_marks(ax, np.array([5.0, 15.0]), grid=True)
+    assert not ax.xaxis.get_visible()
+    assert len(ax.lines) == n_lines + 3                  # one marker line per call
+    assert [t.get_text() for t in ax.texts[n_texts:]] == ["a", "b", "c"]
+    assert len(ax.collections) == 1                      # the grid lines, one collection
+    assert ax.lines[-2].get_marker() == 3 and ax.lines[-2].get_markersize() == 3.5
+    # labels below the spine, clear of the marks: tick size + pad, as a tick label sits
+    png_bytes(fig)
+    r = fig.canvas.get_renderer()
+    spine_y = ax.get_window_extent(r).y0
+    for t in ax.texts[n_texts:]:
+        assert t.get_window_extent(r).y1 <= spine_y - 3.5 / 72 * fig.dpi

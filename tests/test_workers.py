@@ -1,0 +1,141 @@
+"""Tests of hipcal.report.workers: figures rendered in forked workers, the same bytes as
+in process; a dead or failing worker falls back to the main process; nothing left over."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hipcal.calibrate import calibrate
+from hipcal.machine import default_machine
+from hipcal.motion import poses_from_spec
+from hipcal.report import FIGURE_FILES, write_report
+from hipcal.report.sections import figures
+from hipcal.report.workers import FigureJob, FigureWorkers, render, render_png
+from hipcal.simulate import random_errors, simulate
+
+pytestmark = pytest.mark.skipif(not hasattr(os, "fork"), reason="workers need os.fork")
+
+
+@pytest.fixture(scope="module")
+def cal():
+    m = default_machine()
+    sim = simulate(m, random_errors(m, 3), poses_from_spec("gait:6"), repeats=2)
+    return calibrate(m, sim.dataset, compare=())
+
+
+def _spectrum_job(k: int = 0) -> FigureJob:
+    s = np.r_[np.logspace(3, -2, 10 + k), 1e-12, 0.0]
+    return FigureJob(f"s{k}.png", "spectrum", (s, 10, 1e-7), cost=1.0 + k)
+
+
+def _gone(pid: int) -> bool:
+    """No process of the group ``pid`` is left (a zombie counts as left)."""
+    try:
+        os.killpg(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+def test_workers_write_the_same_folder_as_in_process(cal, tmp_path):
+    serial, forked = tmp_path / "serial", tmp_path / "forked"
+    serial.mkdir()
+    forked.mkdir()
+    files = write_report(cal, serial)
+    with FigureWorkers(2) as workers:
+        assert workers.count == 2
+        files2 = write_report(cal, forked, workers=workers)
+    assert [p.name for p in files] == [p.name for p in files2]
+    for p in files:                       # PNGs, report.md/.html and summary.json alike
+        assert (forked / p.name).read_bytes() == p.read_bytes(), p.name
+    assert {p.name for p in files} >= set(FIGURE_FILES.values())
+
+
+def test_jobs_are_shared_by_cost_and_returned_in_order(cal):
+    _, _, jobs = figures(cal)
+    with FigureWorkers(2) as workers:
+        workers.submit(jobs)
+        shares = workers._shares
+        got = workers.collect(len(jobs))
+    assert sorted(i for s in shares for i in s) == list(range(len(jobs)))
+    assert all(shares)                                   # both workers have work
+    loads = [sum(jobs[i].cost for i in s) for s in shares]
+    assert max(loads) <= sum(loads) / 2 + max(j.cost for j in jobs)
+    assert got == [render_png(j) for j in jobs]
+
+
+def test_workers_leave_no_process_behind():
+    w = FigureWorkers(2)
+    with w:
+        pid = w._pid
+        assert render([_spectrum_job(0), _spectrum_job(1)], w)[0][:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)                      # reaped
+    assert _gone(pid)
+    # Stopped before any figure (an input error after the fork): killed and reaped at once.
+    t0 = time.perf_counter()
+    with FigureWorkers(2) as w:
+        pid = w._pid
+    assert time.perf_counter() - t0 < 5.0
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)
+
+
+def test_a_dead_worker_is_replaced_by_the_main_process():
+    jobs = [_spectrum_job(0), _spectrum_job(1), _spectrum_job(2)]
+    want = [render_png(j) for j in jobs]
+    with FigureWorkers(2) as w:
+        os.killpg(w._pid, signal.SIGKILL)
+        os.waitpid(w._pid, 0)
+        assert render(jobs, w) == want
+    with FigureWorkers(2) as w:
+        assert render([], w) == []
+
+
+def test_a_figure_that_fails_raises_in_the_main_process():
+    bad = FigureJob("x.png", "spectrum", (np.zeros((2, 2)), 1, 1e-7))
+    with FigureWorkers(2) as w, pytest.raises(ValueError, match="singular_values"):
+        render([_spectrum_job(0), bad], w)
+
+
+def test_workers_ignore_sigint():
+    # Ctrl-C reaches the whole process group of a terminal: the main process cleans up
+    # and stops the workers; a worker must not die half-way on its own.
+    with FigureWorkers(2) as w:
+        time.sleep(0.2)
+        os.killpg(w._pid, signal.SIGINT)
+        assert render([_spectrum_job(0), _spectrum_job(1)], w) == [
+            render_png(_spectrum_job(0)), render_png(_spectrum_job(1))]
+        assert w._done                               # both came from the workers
+
+
+def test_no_workers_renders_in_process():
+    with FigureWorkers(0) as w:
+        assert w.count == 0
+        assert render([_spectrum_job(0)], w) == [render_png(_spectrum_job(0))]
+    assert render([_spectrum_job(0)]) == [render_png(_spectrum_job(0))]
+
+
+def test_the_main_process_never_loads_matplotlib():
+    # The CLI's parent sends jobs only: matplotlib loads in the workers, while it calibrates.
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np\n"
+            "from hipcal.report.workers import FigureJob, FigureWorkers, render\n"
+            "with FigureWorkers(2) as w:\n"
+            "    out = render([FigureJob('s.png', 'spectrum', (np.r_[3.0, 1.0, 0.0], 2, 1e-7))]"
+            ", w)\n"
+            "assert out[0][:4] == b'\\x89PNG' and w._done\n"
+            "print('matplotlib' in sys.modules)\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                       env=dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(
+                           Path(__file__).resolve().parents[1] / "src")))
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == "False"
