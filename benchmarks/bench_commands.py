@@ -1,6 +1,6 @@
 """Whole-command wall time and peak memory: what the user waits for (issue 13).
 
-Run:  python benchmarks/bench_commands.py [--quick] [--only NAME[,NAME]]
+Run:  python benchmarks/bench_commands.py [--quick] [--only NAME[,NAME]] [--figures]
 
 Not a test (pytest collects only tests/). Every figure is a subprocess running
 the installed ``hipcal`` console script, CSV in and out, report and figures
@@ -8,6 +8,11 @@ included, measured with ``/usr/bin/time`` (wall seconds, peak resident memory).
 Inputs are made first (outside the timing) in a temporary folder. Each command
 runs once to warm the numba cache, then ``REPEATS`` times; the best is printed
 beside the goal, with the machine's load average at the time.
+
+``--figures`` prints instead, in process, each report figure's rendering time
+(20 groups x 2 platforms, best of ``REPEATS``) and the whole set rendered here
+and by :class:`hipcal.report.workers.FigureWorkers` (what ``hipcal calibrate``
+waits for after the calibration).
 
 Exit status 0 always: this prints figures, it does not judge them; the README
 table is copied from its output.
@@ -90,13 +95,54 @@ def _time(cmd: list[str], cwd: Path) -> tuple[float, float, int]:
     return wall, peak_kb / 1024.0, p.returncode
 
 
+def _figures(folder: Path, repeats: int) -> None:
+    """Each report figure's rendering time in process, then the set serially and forked."""
+    from hipcal.calibrate import calibrate
+    from hipcal.data import read_dataset
+    from hipcal.machine import default_machine
+    from hipcal.report.sections import figures
+    from hipcal.report.workers import FigureWorkers, render, render_png
+
+    subprocess.run([HIPCAL, "simulate", "--random-errors", "--seed", "1", "--poses",
+                    "random:20", "--platforms", "1,2", "-o", str(folder / "d20.csv")],
+                   check=True, capture_output=True)
+    m = default_machine()
+    cal = calibrate(m, read_dataset(folder / "d20.csv", m.n_platforms), compare=())
+    _, _, jobs = figures(cal)
+    render_png(jobs[-1])                                  # load matplotlib and its fonts
+    print(f"report figures in process; load average "
+          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    for job in jobs:
+        best = min(_wall(lambda job=job: render_png(job)) for _ in range(repeats))
+        print(f"  {job.file:28s} {best:6.3f} s")
+    serial = min(_wall(lambda: render(jobs)) for _ in range(repeats))
+    forked = []
+    for _ in range(repeats):
+        with FigureWorkers() as workers:
+            time.sleep(1.0)                               # the calibration, in the CLI
+            forked.append(_wall(lambda workers=workers: render(jobs, workers)))
+    print(f"  {'all, one after the other':28s} {serial:6.3f} s")
+    print(f"  {'all, by the workers':28s} {min(forked):6.3f} s")
+
+
+def _wall(f: object) -> float:
+    t0 = time.perf_counter()
+    f()
+    return time.perf_counter() - t0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", help="comma-separated benchmark names (substring match)")
     ap.add_argument("--repeats", type=int, default=REPEATS)
+    ap.add_argument("--figures", action="store_true",
+                    help="time each report figure in process instead")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
+        if args.figures:
+            _figures(folder, args.repeats)
+            return 0
         benches = _prepare(folder)
         print(f"hipcal {HIPCAL}; {os.cpu_count()} cores; load average "
               f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")

@@ -139,3 +139,16 @@ def test_the_main_process_never_loads_matplotlib():
                            Path(__file__).resolve().parents[1] / "src")))
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == "False"
+
+
+def test_workers_only_where_a_cpu_is_free(monkeypatch):
+    from hipcal.report import workers as w
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.3, 0.2, 0.1))
+    assert w._default_count() == 2
+    monkeypatch.setattr(os, "getloadavg", lambda: (2.4, 2.0, 1.0))    # busy: take turns
+    assert w._default_count() == 0 and FigureWorkers().count == 0
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})      # one CPU
+    assert w._default_count() == 0

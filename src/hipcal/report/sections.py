@@ -329,7 +329,8 @@ def figures(cal: Calibration) -> tuple[list[Block], list[str], list[FigureJob]]:
 
     Fig. 4 and the joint usage show :attr:`Calibration.gait`; what it could not
     compute is stated as a warning and its figure left out. A job's ``cost`` is its
-    measured relative rendering time (to share the jobs between workers).
+    relative rendering time (matplotlib calls in millions, measured on the example
+    data), to share the jobs between workers.
     """
     warnings: list[str] = []
     est, idn, v, gait = cal.estimate, cal.identifiability, cal.validation, cal.gait
@@ -348,7 +349,7 @@ def figures(cal: Calibration) -> tuple[list[Block], list[str], list[FigureJob]]:
     jobs.append(FigureJob(FIGURE_FILES["fig6"], "errors", (
         est.names, est.errors.values, np.where(est.estimated, est.std, 0.0),
         [dict(zip(idn.names, idn.classes, strict=True)).get(n, "?") for n in est.names]),
-        cost=0.28))
+        cost=0.38))
     blocks.append(Figure(FIGURE_FILES["fig6"],
                          "Fig. 6. Identified errors with posterior-std error bars, (a) lengths "
                          "in mm, (b) angles in deg, in SPEC order; colour = identifiability "
@@ -361,7 +362,7 @@ def figures(cal: Calibration) -> tuple[list[Block], list[str], list[FigureJob]]:
         jobs.append(FigureJob(FIGURE_FILES["fig7"], "attitude_errors", (
             err.groups, err.before, err.after, err.heldout, err.heldout_groups),
             {"heldout_label": "held-out (LOGO)" if v.heldout == "leave-one-group-out"
-             else "held-out"}, cost=0.2 * err.before.shape[1]))
+             else "held-out"}, cost=0.37 * err.before.shape[1]))
         blocks.append(Figure(FIGURE_FILES["fig7"],
                              "Fig. 7. Attitude errors (model − measurement) per group: before "
                              "calibration (nominal model), after calibration in-sample (solid) "
@@ -369,7 +370,7 @@ def figures(cal: Calibration) -> tuple[list[Block], list[str], list[FigureJob]]:
                              "before-scale."))
     # spectrum (shown in the identifiability section)
     jobs.append(FigureJob(FIGURE_FILES["spectrum"], "spectrum",
-                          (idn.singular_values, idn.rank, idn.rtol), cost=0.12))
+                          (idn.singular_values, idn.rank, idn.rtol), cost=0.23))
     return blocks + joints, warnings, jobs
 
 
@@ -382,7 +383,7 @@ def _gait_figure(gait: GaitCheck, jobs: list[FigureJob], warnings: list[str]) ->
     jobs.append(FigureJob(FIGURE_FILES["fig4"], "trajectory", (
         gait.t_s, gait.attitudes, gait.nominal,
         f"gait law {law}, one {gait.frequency_hz:g} Hz cycle at {gait.rate_hz:g} Hz"),
-        {"compensated_mm": gait.compensated}, cost=0.22))
+        {"compensated_mm": gait.compensated}, cost=0.41))
     text = ""
     if gait.max_correction_mm is not None:
         text = f" The largest correction is {gait.max_correction_mm:.4f} mm."
@@ -410,7 +411,7 @@ def _joint_usage_figure(gait: GaitCheck, jobs: list[FigureJob],
     jobs.append(FigureJob(FIGURE_FILES["joints"], "joint_usage", (check,), {
         "title": f"joint usage, {law}, " + (
             "commands compensated with the identified model" if compensated else
-            "nominal commands on the identified model (compensation failed)")}, cost=0.31))
+            "nominal commands on the identified model (compensation failed)")}, cost=0.57))
     worst = "; ".join(f"{mg.name} {fixed(mg.minimum, 3)}..{fixed(mg.maximum, 3)} {mg.unit}"
                       for mg in check.margins)
     if check.violations:

@@ -17,8 +17,10 @@ worker behind. A job a worker could not render (it died, or drawing raised) is
 rendered again in the main process, which then raises the real error. The bytes
 are the same either way: the same drawing code on the same numbers.
 
-Without ``os.fork`` or with one usable CPU, :class:`FigureWorkers` starts
-nothing and :func:`render` draws in process.
+Without ``os.fork``, with one usable CPU, or on a machine already busy (load
+average at least the number of usable CPUs: the workers would only take turns
+with the main process, measured slower), :class:`FigureWorkers` starts nothing
+and :func:`render` draws in process.
 """
 
 from __future__ import annotations
@@ -170,6 +172,16 @@ def _usable_cpus() -> int:
         return os.cpu_count() or 1
 
 
+def _default_count() -> int:
+    """2 workers where a second CPU is free, else none (see the module notes)."""
+    cpus = _usable_cpus()
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):
+        load = 0.0
+    return 2 if cpus >= 2 and load < cpus else 0
+
+
 class FigureWorkers:
     """Worker processes for the report's figures, started at once (see the module notes).
 
@@ -179,12 +191,13 @@ class FigureWorkers:
     Parameters
     ----------
     n : int, optional
-        Number of workers; default 2 when at least 2 CPUs are usable, else none.
+        Number of workers; default 2 when at least 2 CPUs are usable and the
+        1-minute load average is below their number, else none.
     """
 
     def __init__(self, n: int | None = None) -> None:
         if n is None:
-            n = 2 if _usable_cpus() >= 2 else 0
+            n = _default_count()
         self._n = n if hasattr(os, "fork") else 0
         self._pid: int | None = None
         self._pipes: list[tuple[int, int]] = []     # (request write end, result read end)
