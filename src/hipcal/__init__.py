@@ -23,7 +23,7 @@ called as ``hipcal.simulate.simulate``, ``hipcal.validate.validate`` and
 - adjust (platform-2 slider shims, issue 14): ``adjust_sliders``, ``write_adjustment``
 - limits / plan / predict: ``joint_usage``, ``check_trajectory``, ``check_poses``,
   ``candidate_pool``, ``plan_poses``, ``predict_accuracy``, ``predict_dynamic``
-- report: ``write_report``
+- report: ``write_report``, ``FigureWorkers``
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ _WHERE = {
     "joint_usage": "limits", "check_trajectory": "limits", "check_poses": "limits",
     "candidate_pool": "plan.pool", "plan_poses": "plan.selection", "predict_accuracy": "predict",
     "predict_dynamic": "predict",
-    "write_report": "report",
+    "write_report": "report", "FigureWorkers": "report.workers",
 }
 
 __all__ = ["InputError", "SolveError", "__version__", *_WHERE]

@@ -8,6 +8,7 @@ import math
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +25,9 @@ from hipcal.motion import GAIT_LAWS, poses_from_spec
 from hipcal.outputs import atomic_write_many, atomic_write_text, write_folder
 from hipcal.sensor import SENSOR_MODELS, default_sensor
 from hipcal.verdict import DEFAULT_TARGET_DEG
+
+if TYPE_CHECKING:
+    from hipcal.report.workers import FigureWorkers
 
 __all__ = ["CALIBRATE", "SIMULATE", "IDENTIFIABILITY"]
 
@@ -137,7 +141,7 @@ def _run_calibrate(args: argparse.Namespace) -> int:
         return _calibrate(args, workers)
 
 
-def _calibrate(args: argparse.Namespace, workers: object) -> int:
+def _calibrate(args: argparse.Namespace, workers: FigureWorkers) -> int:
     from hipcal.calibrate import calibrate, fit_ratio
     from hipcal.report import write_report
 

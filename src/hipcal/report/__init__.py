@@ -10,7 +10,10 @@ Modules, in the order the data pass through them:
   table, figure) and the formatting of numbers in mm and deg;
 - :mod:`~hipcal.report.sections` and :mod:`~hipcal.report.tables`: the sections,
   each a function of the calibration returning its blocks;
-- :mod:`~hipcal.report.figures`: the PNG figures, one function each;
+- :mod:`~hipcal.report.figures`: the PNG figures, one function each (drawn with
+  the helpers of :mod:`~hipcal.report.marks`);
+- :mod:`~hipcal.report.workers`: the figures rendered in forked processes, started
+  before the calibration (:class:`FigureWorkers`);
 - :mod:`~hipcal.report.render`: the Markdown and HTML renderers;
 - :mod:`~hipcal.report.document`: :func:`write_report`, which assembles them.
 """
@@ -22,6 +25,7 @@ import importlib
 #: Public names and their modules; imported on first use, so that a caller of one
 #: figure (``hipcal trajectory --plot``) does not load the calibration machinery.
 _WHERE = {"write_report": "document", "summary_dict": "trust", "compact_names": "compact",
+          "FigureWorkers": "workers",
           "FIGURE_FILES": "sections", "PAPER_PARAMETERS": "sections",
           "PAPER_MEASUREMENTS": "sections"}
 
