@@ -152,3 +152,25 @@ def test_workers_only_where_a_cpu_is_free(monkeypatch):
     monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})      # one CPU
     assert w._default_count() == 0
+
+
+def test_a_hanging_worker_times_out(monkeypatch):
+    from hipcal.report import figures as f
+    from hipcal.report import workers as w
+
+    parent = os.getpid()
+
+    def slow_in_a_worker(*args):
+        if os.getpid() != parent:
+            time.sleep(60)
+        return f.DRAW["spectrum"](*args)
+
+    monkeypatch.setitem(f.DRAW, "slow", slow_in_a_worker)
+    monkeypatch.setattr(w, "TIMEOUT_S", 1.5)
+    job = FigureJob("x.png", "slow", _spectrum_job(0).args)
+    t0 = time.perf_counter()
+    with FigureWorkers(2) as workers:
+        assert render([job, _spectrum_job(1)], workers) == [render_png(_spectrum_job(0)),
+                                                            render_png(_spectrum_job(1))]
+        assert not workers._done
+    assert time.perf_counter() - t0 < 30.0        # not the worker's 60 s

@@ -27,14 +27,17 @@ from __future__ import annotations
 
 import os
 import pickle
+import select
 import signal
 import struct
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
 __all__ = ["FigureJob", "FigureWorkers", "render", "render_png"]
 
 _HEADER = struct.Struct("<Q")       # length of the pickled message that follows
+_PIPE_CHUNK = 4096                  # at most this much per write when select says "ready"
 
 
 @dataclass(frozen=True)
@@ -72,16 +75,38 @@ def render_png(job: FigureJob) -> bytes:
 
 # ------------------------------------------------------------------------------ pipes
 
-def _write_message(fd: int, obj: object) -> None:
+#: Seconds the main process waits for the workers before rendering the rest itself
+#: (a worker that hangs must not hang the command; rendering takes a few seconds).
+TIMEOUT_S = 120.0
+
+
+class _Late(OSError):
+    """A worker did not answer within :data:`TIMEOUT_S`."""
+
+
+def _wait(fd: int, deadline: float | None, write: bool = False) -> None:
+    """Block until ``fd`` is ready (for writing if ``write``), or raise _Late at ``deadline``."""
+    if deadline is None:
+        return
+    left = deadline - time.monotonic()
+    ready = select.select([], [fd], [], max(left, 0.0))[1] if write else \
+        select.select([fd], [], [], max(left, 0.0))[0]
+    if not ready:
+        raise _Late("worker timed out")
+
+
+def _write_message(fd: int, obj: object, deadline: float | None = None) -> None:
     data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
     view = memoryview(_HEADER.pack(len(data)) + data)
     while view:
-        view = view[os.write(fd, view):]
+        _wait(fd, deadline, write=True)
+        view = view[os.write(fd, view[:_PIPE_CHUNK] if deadline is not None else view):]
 
 
-def _read_exactly(fd: int, n: int) -> bytes | None:
+def _read_exactly(fd: int, n: int, deadline: float | None) -> bytes | None:
     chunks, left = [], n
     while left:
+        _wait(fd, deadline)
         chunk = os.read(fd, min(left, 1 << 20))
         if not chunk:
             return None                        # the other end closed
@@ -90,11 +115,11 @@ def _read_exactly(fd: int, n: int) -> bytes | None:
     return b"".join(chunks)
 
 
-def _read_message(fd: int) -> object | None:
-    head = _read_exactly(fd, _HEADER.size)
+def _read_message(fd: int, deadline: float | None = None) -> object | None:
+    head = _read_exactly(fd, _HEADER.size, deadline)
     if head is None:
         return None
-    data = _read_exactly(fd, _HEADER.unpack(head)[0])
+    data = _read_exactly(fd, _HEADER.unpack(head)[0], deadline)
     return None if data is None else pickle.loads(data)
 
 
@@ -202,6 +227,7 @@ class FigureWorkers:
         self._pid: int | None = None
         self._pipes: list[tuple[int, int]] = []     # (request write end, result read end)
         self._shares: list[list[int]] | None = None
+        self._deadline = 0.0
         self._done = False
 
     @property
@@ -267,11 +293,12 @@ class FigureWorkers:
             shares[k].append(i)
             loads[k] += jobs[i].cost
         self._shares = shares
+        self._deadline = time.monotonic() + TIMEOUT_S
         try:
             for (w, _), share in zip(self._pipes, shares, strict=True):
-                _write_message(w, [jobs[i] for i in share])
-        except OSError:              # a worker died (BrokenPipe): collect() gets what came
-            pass
+                _write_message(w, [jobs[i] for i in share], self._deadline)
+        except OSError:              # a worker died (BrokenPipe) or hangs: collect() gets
+            self._shares = None      # nothing, the main process renders everything
 
     def collect(self, n: int) -> list[bytes | None]:
         """The PNG bytes of the ``n`` submitted jobs, None where a worker gave none."""
@@ -280,7 +307,7 @@ class FigureWorkers:
             return out
         try:
             for (_, r), share in zip(self._pipes, self._shares, strict=True):
-                got = _read_message(r)
+                got = _read_message(r, self._deadline)
                 if isinstance(got, list) and len(got) == len(share):
                     for i, data in zip(share, got, strict=True):
                         out[i] = data if isinstance(data, bytes) else None
