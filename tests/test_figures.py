@@ -31,7 +31,7 @@ def test_plot_trajectory_size(tmp_path):
 def test_plot_trajectory_single_sample(tmp_path):
     t, att, mod = _series(1)
     plot_trajectory(tmp_path / "one.png", t, att, mod)
-    assert imread(tmp_path / "one.png").shape[:2] == (4 * DPI, 10 * DPI)
+    assert imread(tmp_path / "one.png").shape[:2] == (480, 1200)
 
 
 def test_plot_trajectory_replaces_atomically(tmp_path):

@@ -22,13 +22,19 @@ from hipcal.motion import poses_from_spec
 from hipcal.mpl import DPI
 from hipcal.names import parameter_names
 from hipcal.report import FIGURE_FILES, compact_names, write_report
-from hipcal.report.figures import plot_attitude_errors, plot_errors, plot_spectrum
+from hipcal.report.figures import (
+    REPORT_DPI,
+    plot_attitude_errors,
+    plot_errors,
+    plot_spectrum,
+)
 from hipcal.simulate import random_errors, simulate
 
 #: Expected (height, width) in pixels of each figure for the two-platform machine.
-_SIZES = {"fig4_trajectory.png": (4 * DPI, 15 * DPI), "fig6_errors.png": (8 * DPI, 14 * DPI),
-          "fig7_attitude_errors.png": (round(2 * 3.6 * DPI), 15 * DPI),
-          "spectrum.png": (4 * DPI, 8 * DPI)}
+_R = REPORT_DPI
+_SIZES = {"fig4_trajectory.png": (4 * _R, 15 * _R), "fig6_errors.png": (8 * _R, 14 * _R),
+          "fig7_attitude_errors.png": (round(2 * 3.6 * _R), 15 * _R),
+          "spectrum.png": (4 * _R, 8 * _R), "joint_usage.png": (7 * _R, 13 * _R)}
 
 
 @pytest.fixture(scope="module")

@@ -395,7 +395,7 @@ def draw_machine(path: str | os.PathLike[str], machine: Machine, errors: ErrorPa
         Output figure, written atomically in the format its extension names (.png,
         .pdf, .svg: :data:`FIGURE_FORMATS`; other extensions are refused);
         :data:`MACHINE_FIGSIZE` inches at
-        :data:`hipcal.mpl.DPI` (1300 x 650 pixels).
+        :data:`hipcal.mpl.DPI` (1560 x 780 pixels).
     machine : Machine
     errors : ErrorParameters or None
         Error vector (mm, rad) of the geometry to draw; None = nominal.

@@ -27,10 +27,9 @@ if TYPE_CHECKING:
 
 __all__ = ["DPI", "new_figure", "save_png", "png_bytes"]
 
-#: Resolution of every PNG figure, dots per inch: chosen for the report page, whose
-#: text column is 1104 CSS pixels wide (report/render.py); a 15-inch figure is 1500
-#: pixels, sharp when the page is zoomed, without rendering more than it shows.
-DPI = 100
+#: Resolution of a PNG figure written on its own, dots per inch (the report's figures
+#: are rendered at :data:`hipcal.report.figures.REPORT_DPI`).
+DPI = 120
 
 
 def new_figure(figsize: tuple[float, float], dpi: float = DPI, *,

@@ -33,7 +33,13 @@ if TYPE_CHECKING:
     from hipcal.machine import Machine
 
 __all__ = ["plot_trajectory", "plot_errors", "plot_attitude_errors", "plot_spectrum",
-           "plot_joint_usage", "DPI", "JOINT_USAGE_FIGSIZE", "DRAW"]
+           "plot_joint_usage", "DPI", "JOINT_USAGE_FIGSIZE", "DRAW", "REPORT_DPI"]
+
+#: Resolution of the report's figures, dots per inch: chosen for the report page, whose
+#: text column is 1104 CSS pixels wide (:mod:`hipcal.report.render`): a 15-inch figure
+#: is 1500 pixels, still sharp when the page is zoomed, and no more is rendered. The
+#: ``plot_*`` functions, used on their own, write at :data:`hipcal.mpl.DPI`.
+REPORT_DPI = 100
 
 #: Size of the :func:`plot_joint_usage` image, inches (at :data:`hipcal.mpl.DPI`).
 JOINT_USAGE_FIGSIZE = (13.0, 7.0)
@@ -65,7 +71,7 @@ def plot_trajectory(path: str | os.PathLike[str], t_s: np.ndarray, attitudes_rad
     ----------
     path : path-like
         Output PNG file, written atomically. The image is 10 x 4 in at
-        :data:`DPI` (1000 x 400 pixels).
+        :data:`DPI` (1200 x 480 pixels).
     t_s : array-like, shape (N,)
         Times in s.
     attitudes_rad : array-like, shape (N, 3)
@@ -78,7 +84,7 @@ def plot_trajectory(path: str | os.PathLike[str], t_s: np.ndarray, attitudes_rad
         Compensated module commands (SPEC §7.6), mm. When given they are drawn
         dashed over the nominal ``modules_mm`` and a third panel shows the
         correction, compensated minus nominal; the image is then 15 x 4 in
-        (1500 x 400 pixels).
+        (1800 x 480 pixels).
 
     Raises
     ------
@@ -225,7 +231,7 @@ def plot_errors(path: str | os.PathLike[str], names: list[str] | tuple[str, ...]
     ----------
     path : path-like
         Output PNG file, written atomically; 14 x 8 in at :data:`DPI`
-        (1400 x 800 pixels).
+        (1680 x 960 pixels).
     names : sequence of str, length P
         Parameter names (SPEC §4); angle parameters are told by name.
     values, std : array-like, shape (P,)
@@ -299,7 +305,7 @@ def plot_attitude_errors(path: str | os.PathLike[str], groups: np.ndarray,
     ----------
     path : path-like
         Output PNG file, written atomically; 15 x 3.6 P in at :data:`DPI`
-        (1500 x 360 P pixels).
+        (1800 x 432 P pixels).
     groups : array-like, shape (K,)
         Group ids of the calibration groups (the x axis).
     before_rad, after_rad : array-like, shape (K, P, 3)
@@ -412,7 +418,7 @@ def plot_spectrum(path: str | os.PathLike[str], singular_values: np.ndarray, ran
     Parameters
     ----------
     path : path-like
-        Output PNG file, written atomically; 8 x 4 in at :data:`DPI` (800 x 400 pixels).
+        Output PNG file, written atomically; 8 x 4 in at :data:`DPI` (960 x 480 pixels).
     singular_values : array-like, shape (P,)
         Descending, >= 0 (zeros are allowed).
     rank : int
@@ -491,7 +497,7 @@ def plot_joint_usage(path: str | os.PathLike[str],
     ----------
     path : path-like
         Output PNG, written atomically; :data:`JOINT_USAGE_FIGSIZE` inches at
-        :data:`hipcal.mpl.DPI` (1300 x 700 pixels).
+        :data:`hipcal.mpl.DPI` (1560 x 840 pixels).
     result : CheckResult, JointUsage or sequence of JointUsage
         A :func:`hipcal.limits.check_trajectory` result (times, both platforms,
         velocities and limits included), or joint usages of one or more platforms

@@ -66,11 +66,11 @@ class FigureJob:
 
 
 def render_png(job: FigureJob) -> bytes:
-    """Draw ``job`` and render it to PNG bytes, in this process."""
+    """Draw ``job`` and render it to PNG bytes at the report's resolution, in this process."""
     from hipcal.mpl import png_bytes
-    from hipcal.report.figures import DRAW
+    from hipcal.report.figures import DRAW, REPORT_DPI
 
-    return png_bytes(DRAW[job.kind](*job.args, **job.kwargs))
+    return png_bytes(DRAW[job.kind](*job.args, **job.kwargs), REPORT_DPI)
 
 
 # ------------------------------------------------------------------------------ pipes
