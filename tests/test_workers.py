@@ -145,13 +145,22 @@ def test_workers_only_where_a_cpu_is_free(monkeypatch):
     from hipcal.report import workers as w
 
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
-    monkeypatch.setattr(os, "getloadavg", lambda: (0.3, 0.2, 0.1))
+    monkeypatch.setattr(w, "_others_running", lambda: 0.0)
     assert w._default_count() == 2
-    monkeypatch.setattr(os, "getloadavg", lambda: (2.4, 2.0, 1.0))    # busy: take turns
+    monkeypatch.setattr(w, "_others_running", lambda: 1.0)        # busy: take turns
     assert w._default_count() == 0 and FigureWorkers().count == 0
-    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(4)))
+    assert w._default_count() == 2
+    monkeypatch.setattr(w, "_others_running", lambda: 0.0)
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})      # one CPU
     assert w._default_count() == 0
+
+
+def test_others_running_reads_the_run_queue():
+    from hipcal.report import workers as w
+
+    n = w._others_running()
+    assert n >= 0.0 and n == int(n) or not os.path.exists("/proc/loadavg")
 
 
 def test_a_hanging_worker_times_out(monkeypatch):

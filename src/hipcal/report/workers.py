@@ -17,10 +17,10 @@ worker behind. A job a worker could not render (it died, or drawing raised) is
 rendered again in the main process, which then raises the real error. The bytes
 are the same either way: the same drawing code on the same numbers.
 
-Without ``os.fork``, with one usable CPU, or on a machine already busy (load
-average at least the number of usable CPUs: the workers would only take turns
-with the main process, measured slower), :class:`FigureWorkers` starts nothing
-and :func:`render` draws in process.
+Without ``os.fork``, with one usable CPU, or on a machine already busy (no CPU
+free beside the main process when the command starts: the workers would only
+take turns with it, measured slower), :class:`FigureWorkers` starts nothing and
+:func:`render` draws in process.
 """
 
 from __future__ import annotations
@@ -197,14 +197,23 @@ def _usable_cpus() -> int:
         return os.cpu_count() or 1
 
 
-def _default_count() -> int:
-    """2 workers where a second CPU is free, else none (see the module notes)."""
-    cpus = _usable_cpus()
+def _others_running() -> float:
+    """Processes running or ready to run besides this one, now (Linux ``/proc/loadavg``;
+    elsewhere the 1-minute load average, which lags and counts this process too)."""
     try:
-        load = os.getloadavg()[0]
-    except (AttributeError, OSError):
-        load = 0.0
-    return 2 if cpus >= 2 and load < cpus else 0
+        with open("/proc/loadavg", encoding="ascii") as fh:
+            return float(int(fh.read().split()[3].split("/")[0]) - 1)
+    except (OSError, ValueError, IndexError):
+        try:
+            return os.getloadavg()[0]
+        except (AttributeError, OSError):
+            return 0.0
+
+
+def _default_count() -> int:
+    """2 workers where a CPU is free beside the main process, else none (module notes)."""
+    cpus = _usable_cpus()
+    return 2 if cpus >= 2 and _others_running() + 2 <= cpus else 0
 
 
 class FigureWorkers:
@@ -216,8 +225,8 @@ class FigureWorkers:
     Parameters
     ----------
     n : int, optional
-        Number of workers; default 2 when at least 2 CPUs are usable and the
-        1-minute load average is below their number, else none.
+        Number of workers; default 2 when a usable CPU is free beside this
+        process (no other process running on a 2-CPU machine), else none.
     """
 
     def __init__(self, n: int | None = None) -> None:
