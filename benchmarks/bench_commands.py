@@ -118,7 +118,7 @@ def _figures(folder: Path, repeats: int) -> None:
     serial = min(_wall(lambda: render(jobs)) for _ in range(repeats))
     forked = []
     for _ in range(repeats):
-        with FigureWorkers() as workers:
+        with FigureWorkers(2) as workers:                # started even on a busy machine
             time.sleep(1.0)                               # the calibration, in the CLI
             forked.append(_wall(lambda workers=workers: render(jobs, workers)))
     print(f"  {'all, one after the other':28s} {serial:6.3f} s")
