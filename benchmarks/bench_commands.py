@@ -1,6 +1,6 @@
 """Whole-command wall time and peak memory: what the user waits for (issue 13).
 
-Run:  python benchmarks/bench_commands.py [--quick] [--only NAME[,NAME]] [--large]
+Run:  python benchmarks/bench_commands.py [--quick] [--only NAME[,NAME]] [--large] [--figures]
       python benchmarks/bench_commands.py --cold-start [--repeats 5]
       python benchmarks/bench_commands.py --threshold
 
@@ -20,6 +20,11 @@ beside the goal, with the machine's load average at the time.
 The ``--large`` entries (20,000-group calibration, 100,000-group identifiability,
 the refused 10^6-pose plan; their goal is peak memory as much as time) take minutes:
 they run only with ``--large``, once each, without a warm-up.
+
+``--figures`` prints instead, in process, each report figure's rendering time
+(20 groups x 2 platforms, best of ``REPEATS``) and the whole set rendered here
+and by :class:`hipcal.report.workers.FigureWorkers` (what ``hipcal calibrate``
+waits for after the calibration).
 
 Exit status 0 always: this prints figures, it does not judge them; the README
 table is copied from its output.
@@ -169,6 +174,42 @@ def _time(cmd: list[str], cwd: Path) -> tuple[float, float, int]:
     return wall, peak_kb / 1024.0, p.returncode
 
 
+def _figures(folder: Path, repeats: int) -> None:
+    """Each report figure's rendering time in process, then the set serially and forked."""
+    from hipcal.calibrate import calibrate
+    from hipcal.data import read_dataset
+    from hipcal.machine import default_machine
+    from hipcal.report.sections import figures
+    from hipcal.report.workers import FigureWorkers, render, render_png
+
+    subprocess.run([HIPCAL, "simulate", "--random-errors", "--seed", "1", "--poses",
+                    "random:20", "--platforms", "1,2", "-o", str(folder / "d20.csv")],
+                   check=True, capture_output=True)
+    m = default_machine()
+    cal = calibrate(m, read_dataset(folder / "d20.csv", m.n_platforms), compare=())
+    _, _, jobs = figures(cal)
+    render_png(jobs[-1])                                  # load matplotlib and its fonts
+    print(f"report figures in process; load average "
+          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    for job in jobs:
+        best = min(_wall(lambda job=job: render_png(job)) for _ in range(repeats))
+        print(f"  {job.file:28s} {best:6.3f} s")
+    serial = min(_wall(lambda: render(jobs)) for _ in range(repeats))
+    forked = []
+    for _ in range(repeats):
+        with FigureWorkers(2) as workers:                # started even on a busy machine
+            time.sleep(1.0)                               # the calibration, in the CLI
+            forked.append(_wall(lambda workers=workers: render(jobs, workers)))
+    print(f"  {'all, one after the other':28s} {serial:6.3f} s")
+    print(f"  {'all, by the workers':28s} {min(forked):6.3f} s")
+
+
+def _wall(f: object) -> float:
+    t0 = time.perf_counter()
+    f()
+    return time.perf_counter() - t0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", help="comma-separated benchmark names (substring match)")
@@ -178,12 +219,17 @@ def main() -> int:
     ap.add_argument("--threshold", action="store_true",
                     help="numpy vs cached numba by N, in fresh processes")
     ap.add_argument("--large", action="store_true", help="also the minutes-long entries")
+    ap.add_argument("--figures", action="store_true",
+                    help="time each report figure in process instead")
     args = ap.parse_args()
     if args.threshold:
         _threshold(args.repeats)
         return 0
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
+        if args.figures:
+            _figures(folder, args.repeats)
+            return 0
         benches = _cold_start(folder)
         if not args.cold_start:
             benches.update(_prepare(folder, args.large))

@@ -24,13 +24,22 @@ import numpy as np
 
 from hipcal.csvio import check_writable
 from hipcal.mpl import DPI, new_figure, save_png
+from hipcal.report.marks import title_at_top, x_marks
 
 if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
     from hipcal.limits import CheckResult, JointUsage
     from hipcal.machine import Machine
 
 __all__ = ["plot_trajectory", "plot_errors", "plot_attitude_errors", "plot_spectrum",
-           "plot_joint_usage", "DPI", "JOINT_USAGE_FIGSIZE"]
+           "plot_joint_usage", "DPI", "JOINT_USAGE_FIGSIZE", "DRAW", "REPORT_DPI"]
+
+#: Resolution of the report's figures, dots per inch: chosen for the report page, whose
+#: text column is 1104 CSS pixels wide (:mod:`hipcal.report.render`): a 15-inch figure
+#: is 1500 pixels, still sharp when the page is zoomed, and no more is rendered. The
+#: ``plot_*`` functions, used on their own, write at :data:`hipcal.mpl.DPI`.
+REPORT_DPI = 100
 
 #: Size of the :func:`plot_joint_usage` image, inches (at :data:`hipcal.mpl.DPI`).
 JOINT_USAGE_FIGSIZE = (13.0, 7.0)
@@ -84,23 +93,31 @@ def plot_trajectory(path: str | os.PathLike[str], t_s: np.ndarray, attitudes_rad
     hipcal.errors.InputError
         The output folder does not exist.
     """
+    save_png(_draw_trajectory(t_s, attitudes_rad, modules_mm, title,
+                              compensated_mm=compensated_mm), path)
+
+
+def _draw_trajectory(t_s: np.ndarray, attitudes_rad: np.ndarray,
+                     modules_mm: np.ndarray, title: str | None = None, *,
+                     compensated_mm: np.ndarray | None = None) -> Figure:
+    """The figure of :func:`plot_trajectory`, drawn and not yet rendered."""
     t = _check_series("t_s", t_s, None, None)
     att = np.rad2deg(_check_series("attitudes_rad", attitudes_rad, t.size, 3))
     mod = _check_series("modules_mm", modules_mm, t.size, 3)
     comp = None if compensated_mm is None else _check_series("compensated_mm", compensated_mm,
                                                              t.size, 3)
 
-    if comp is None:
-        fig = new_figure((10.0, 4.0), layout="constrained")
-        ax_att, ax_mod = fig.subplots(1, 2)
-        axes = (ax_att, ax_mod)
-    else:
-        fig = new_figure((15.0, 4.0), layout="constrained")
-        ax_att, ax_mod, ax_cor = fig.subplots(1, 3)
-        axes = (ax_att, ax_mod, ax_cor)
+    width = 10.0 if comp is None else 15.0
+    fig = new_figure((width, 4.0))
+    # Fixed margins, in inches (no layout engine: it lays every text out twice).
+    fig.subplots_adjust(left=0.75 / width, right=1.0 - 0.2 / width, bottom=0.55 / 4.0,
+                        top=1.0 - (0.75 if title else 0.4) / 4.0, wspace=0.85 * 3 / width)
+    axes = tuple(fig.subplots(1, 2 if comp is None else 3))
+    ax_att, ax_mod = axes[:2]
+    ax_cor = axes[2] if comp is not None else None
     for k, label in enumerate(_ATTITUDE_LABELS):
         ax_att.plot(t, att[:, k], label=label)
-    ax_att.set(xlabel="time t (s)", ylabel="attitude (deg)", title="(a) platform attitudes")
+    ax_att.set(xlabel="time t (s)", ylabel="attitude (deg)")
     for i in range(3):
         line, = ax_mod.plot(t, mod[:, i],
                             label=f"$L_{i + 1}$" + ("" if comp is None else " nominal"))
@@ -109,21 +126,23 @@ def plot_trajectory(path: str | os.PathLike[str], t_s: np.ndarray, attitudes_rad
                         label=f"$L_{i + 1}$ compensated")
             ax_cor.plot(t, comp[:, i] - mod[:, i], color=line.get_color(),
                         label=f"$\\Delta L_{i + 1}$")
-    ax_mod.set(xlabel="time t (s)", ylabel="module displacement (mm)",
-               title="(b) module displacements")
-    if comp is not None:
+    ax_mod.set(xlabel="time t (s)", ylabel="module displacement (mm)")
+    if ax_cor is not None:
         ax_cor.axhline(0.0, color="0.5", linewidth=0.8)
-        ax_cor.set(xlabel="time t (s)", ylabel="compensated $-$ nominal (mm)",
-                   title="(c) compensation of the module commands")
+        ax_cor.set(xlabel="time t (s)", ylabel="compensated $-$ nominal (mm)")
     for ax in axes:
         ax.grid(True, alpha=0.4)
         ax.legend(loc="best", fontsize="small" if comp is None or ax is not ax_mod else "x-small",
                   ncols=1 if comp is None or ax is not ax_mod else 3)
         if t.size > 1:
             ax.set_xlim(t[0], t[-1])
+    title_at_top(ax_att, "(a) platform attitudes")
+    title_at_top(ax_mod, "(b) module displacements")
+    if ax_cor is not None:
+        title_at_top(ax_cor, "(c) compensation of the module commands")
     if title:
         fig.suptitle(title)
-    save_png(fig, path)
+    return fig
 
 
 #: Bar colours of the identifiability classes (SPEC §7.3).
@@ -182,9 +201,9 @@ def _error_panel(ax: object, names: list[str], values: np.ndarray, std: np.ndarr
     # One label per block of like parameters (dra_x..z of a leg), a minor tick per bar:
     # 123 rotated labels per panel are unreadable at page width and slow to lay out.
     starts, labels = _blocks(names)
-    ax.set_xticks(x, minor=True)
-    ax.set_xticks(starts, labels, rotation=90, fontsize=7)
     ax.set_xlim(-0.7, len(names) - 0.3)
+    x_marks(ax, x, size=2.0)
+    x_marks(ax, np.asarray(starts), labels, rotation=90, fontsize=7)
     ax.set_ylabel(f"identified error ({unit})")
     ax.grid(True, axis="y", alpha=0.4)
     # Light separators and labels between the legs.
@@ -227,6 +246,13 @@ def plot_errors(path: str | os.PathLike[str], names: list[str] | tuple[str, ...]
     hipcal.errors.InputError
         The output folder does not exist.
     """
+    save_png(_draw_errors(names, values, std, classes), path)
+
+
+def _draw_errors(names: list[str] | tuple[str, ...],
+                 values: np.ndarray, std: np.ndarray,
+                 classes: list[str] | tuple[str, ...]) -> Figure:
+    """The figure of :func:`plot_errors`, drawn and not yet rendered."""
     from matplotlib.patches import Patch
 
     from hipcal.names import is_angle_name
@@ -251,12 +277,12 @@ def plot_errors(path: str | os.PathLike[str], names: list[str] | tuple[str, ...]
         if idx.size:
             _error_panel(ax, [names[k] for k in idx], v[idx], s[idx],
                          [classes[k] for k in idx], unit)
-        ax.set_title(title, loc="left", fontsize="medium", pad=14)
+        title_at_top(ax, title, loc="left", fontsize="medium", pad=14)
     handles = [Patch(color=c, label=_CLASS_LABELS[k]) for k, c in _CLASS_COLOURS.items()]
     fig.legend(handles=handles, loc="upper right", fontsize="small", ncols=3,
                title="bar: identified value (diamond: exactly 0); error bar: posterior std",
                title_fontsize="small")
-    save_png(fig, path)
+    return fig
 
 
 _AXIS_SYMBOLS = (r"$\delta\alpha$", r"$\delta\beta$", r"$\delta\gamma$")
@@ -298,6 +324,16 @@ def plot_attitude_errors(path: str | os.PathLike[str], groups: np.ndarray,
     hipcal.errors.InputError
         The output folder does not exist.
     """
+    save_png(_draw_attitude_errors(groups, before_rad, after_rad, heldout_rad, heldout_groups,
+                                   heldout_label=heldout_label), path)
+
+
+def _draw_attitude_errors(groups: np.ndarray,
+                          before_rad: np.ndarray, after_rad: np.ndarray,
+                          heldout_rad: np.ndarray | None = None,
+                          heldout_groups: np.ndarray | None = None, *,
+                          heldout_label: str = "held-out") -> Figure:
+    """The figure of :func:`plot_attitude_errors`, drawn and not yet rendered."""
     from matplotlib.lines import Line2D
 
     g = _check_series("groups", groups, None, None)
@@ -321,7 +357,11 @@ def plot_attitude_errors(path: str | os.PathLike[str], groups: np.ndarray,
     h = 3.6 * P
     fig.subplots_adjust(left=0.05, right=0.99, bottom=0.55 / h, top=1.0 - 0.75 / h,
                         wspace=0.22, hspace=0.9 / 3.6)
-    axes = np.asarray(fig.subplots(P, 3, squeeze=False))
+    # One x axis for all panels (the groups): tick labels and "group" on the bottom row.
+    axes = np.asarray(fig.subplots(P, 3, squeeze=False, sharex=True))
+    ticks = None
+    if g.size and np.all(g == np.round(g)) and g.size <= 30:
+        ticks = np.unique(np.concatenate([g] if gh is None else [g, gh]))
     for j in range(P):
         ax_b, ax_a, ax_s = axes[j]
         for k in range(3):
@@ -331,19 +371,30 @@ def plot_attitude_errors(path: str | os.PathLike[str], groups: np.ndarray,
                 if held is not None:
                     ax.plot(gh, held[:, j, k], marker="x", markersize=5, linestyle="--",
                             color=_AXIS_COLOURS[k])
-        p = f"platform {j + 1}"
-        ax_b.set_title(f"({chr(97 + 3 * j)}) {p}, before calibration (nominal model)",
-                       fontsize="medium")
-        ax_a.set_title(f"({chr(98 + 3 * j)}) {p}, after calibration", fontsize="medium")
-        ax_s.set_title(f"({chr(99 + 3 * j)}) {p}, after, on the scale of "
-                       f"({chr(97 + 3 * j)})", fontsize="medium")
         for ax in (ax_b, ax_a, ax_s):
             ax.axhline(0.0, color="0.4", linewidth=0.7)
             ax.grid(True, alpha=0.4)
-            ax.set(xlabel="group", ylabel="model $-$ measurement (deg)")
-            if g.size and np.all(g == np.round(g)) and g.size <= 30:
-                ax.set_xticks(np.unique(np.concatenate([g] if gh is None else [g, gh])))
+            ax.set_ylabel("model $-$ measurement (deg)")
+            if j == P - 1:
+                ax.set_xlabel("group")
+        if j == 0 and ticks is not None:
+            ax_b.set_xticks(ticks)
         ax_s.set_ylim(*ax_b.get_ylim())
+    # Upper rows: the bottom row's marks and grid, drawn once per panel as two artists.
+    if P > 1:
+        lo, hi = axes[-1, 0].get_xlim()
+        locs = axes[-1, 0].get_xticks()
+        locs = locs[(locs >= min(lo, hi)) & (locs <= max(lo, hi))]
+        for ax in axes[:-1].ravel():
+            x_marks(ax, locs, grid=True)
+    for j in range(P):
+        ax_b, ax_a, ax_s = axes[j]
+        p = f"platform {j + 1}"
+        title_at_top(ax_b, f"({chr(97 + 3 * j)}) {p}, before calibration (nominal model)",
+               fontsize="medium")
+        title_at_top(ax_a, f"({chr(98 + 3 * j)}) {p}, after calibration", fontsize="medium")
+        title_at_top(ax_s, f"({chr(99 + 3 * j)}) {p}, after, on the scale of "
+               f"({chr(97 + 3 * j)})", fontsize="medium")
     handles = [Line2D([], [], color=c, linewidth=6, label=lab)
                for c, lab in zip(_AXIS_COLOURS, _AXIS_SYMBOLS, strict=True)]
     handles.append(Line2D([], [], color="0.3", marker="o", markersize=4,
@@ -353,7 +404,7 @@ def plot_attitude_errors(path: str | os.PathLike[str], groups: np.ndarray,
                               label=f"identified model, {heldout_label}"))
     fig.legend(handles=handles, loc="upper center", ncols=len(handles),
                fontsize="small")
-    save_png(fig, path)
+    return fig
 
 
 def plot_spectrum(path: str | os.PathLike[str], singular_values: np.ndarray, rank: int,
@@ -382,6 +433,12 @@ def plot_spectrum(path: str | os.PathLike[str], singular_values: np.ndarray, ran
     hipcal.errors.InputError
         The output folder does not exist.
     """
+    save_png(_draw_spectrum(singular_values, rank, rtol), path)
+
+
+def _draw_spectrum(singular_values: np.ndarray, rank: int,
+                   rtol: float) -> Figure:
+    """The figure of :func:`plot_spectrum`, drawn and not yet rendered."""
     s = _check_series("singular_values", singular_values, None, None)
     n = s.size
     idx = np.arange(1, n + 1)
@@ -410,12 +467,12 @@ def plot_spectrum(path: str | os.PathLike[str], singular_values: np.ndarray, ran
         ax.annotate(f"rank {rank} of {n}", xy=(rank + 0.5, thr), xytext=(8, 12),
                     textcoords="offset points", color="tab:red", fontsize="medium")
     ax.set_ylim(bottom=floor / 3.0)
-    ax.set(xlabel="index", ylabel="singular value (prior-scaled, whitened)",
-           title="Singular values of the prior-scaled attitude Jacobian")
+    ax.set(xlabel="index", ylabel="singular value (prior-scaled, whitened)")
     ax.set_xlim(0, n + 1)
+    title_at_top(ax, "Singular values of the prior-scaled attitude Jacobian")
     ax.grid(True, which="major", alpha=0.4)
     ax.legend(loc="upper right", fontsize="small")
-    save_png(fig, path)
+    return fig
 
 # ------------------------------------------------------------------------------ joint usage
 
@@ -461,6 +518,13 @@ def plot_joint_usage(path: str | os.PathLike[str],
         The output folder does not exist.
     """
     check_writable(path)
+    save_png(_draw_joint_usage(result, t_s=t_s, machine=machine, title=title), path)
+
+
+def _draw_joint_usage(result: CheckResult | JointUsage | Sequence[JointUsage], *,
+                      t_s: np.ndarray | None = None, machine: Machine | None = None,
+                      title: str | None = None) -> Figure:
+    """The figure of :func:`plot_joint_usage`, drawn and not yet rendered."""
     if hasattr(result, "margins"):      # a CheckResult: times, rates and limits included
         usages = list(result.usage.values())
         t = result.t_s
@@ -548,12 +612,20 @@ def plot_joint_usage(path: str | os.PathLike[str],
     else:
         ax_v.text(0.5, 0.5, "velocity and acceleration\nneed sample times", ha="center",
                   va="center", transform=ax_v.transAxes)
-    ax_s.set(ylabel="S-joint rotation (deg)", title="(a) S joints: lever vs socket axis")
-    ax_u.set(ylabel="U-joint deflection (deg)", title="(b) U joints: lever vs neutral axis")
-    ax_q.set(ylabel="U-joint angle (deg)", title=r"(c) U-joint angles $\theta_1$, $\theta_2$")
-    ax_l.set(ylabel="module displacement (mm)", title="(d) slider stroke")
-    ax_v.set(title="(e) module velocity and acceleration")
-    ax_c.set(ylabel="1 / cond(dL/d$\\theta$)", title="(f) conditioning of the IK Jacobian")
+    ax_s.set_ylabel("S-joint rotation (deg)")
+    ax_u.set_ylabel("U-joint deflection (deg)")
+    ax_q.set_ylabel("U-joint angle (deg)")
+    ax_l.set_ylabel("module displacement (mm)")
+    ax_c.set_ylabel("1 / cond(dL/d$\\theta$)")
+    for ax in axs.ravel():
+        if t.size > 1:
+            ax.set_xlim(t[0], t[-1])
+    title_at_top(ax_s, "(a) S joints: lever vs socket axis")
+    title_at_top(ax_u, "(b) U joints: lever vs neutral axis")
+    title_at_top(ax_q, r"(c) U-joint angles $\theta_1$, $\theta_2$")
+    title_at_top(ax_l, "(d) slider stroke")
+    title_at_top(ax_v, "(e) module velocity and acceleration", *([ax_a] if vel is not None else []))
+    title_at_top(ax_c, "(f) conditioning of the IK Jacobian")
     from matplotlib.lines import Line2D
 
     # One legend for the figure: colour = leg (module), line style = platform / angle.
@@ -572,10 +644,21 @@ def plot_joint_usage(path: str | os.PathLike[str],
                fontsize="small", bbox_to_anchor=(0.5, 0.955 if title else 0.995))
     for ax in axs.ravel():
         ax.grid(True, alpha=0.4)
-        if t.size > 1:
-            ax.set_xlim(t[0], t[-1])
     for ax in axs[1]:
         ax.set_xlabel(xlabel)
+    # The upper row repeats the lower row's time ticks without labels: drawn as marks.
+    locs = axs[1, 0].get_xticks()
+    lo, hi = sorted(axs[1, 0].get_xlim())
+    for ax in axs[0]:
+        x_marks(ax, locs[(locs >= lo) & (locs <= hi)], grid=True)
     if title:
         fig.suptitle(title)
-    save_png(fig, path, DPI)
+    return fig
+
+
+
+#: The drawing function of each figure kind a :class:`hipcal.report.workers.FigureJob`
+#: names; each returns the figure, unrendered.
+DRAW = {"trajectory": _draw_trajectory, "errors": _draw_errors,
+        "attitude_errors": _draw_attitude_errors, "spectrum": _draw_spectrum,
+        "joint_usage": _draw_joint_usage}
