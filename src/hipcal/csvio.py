@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 import math
 import os
 import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +24,8 @@ from hipcal import outputs as _outputs
 from hipcal.errors import InputError
 from hipcal.outputs import check_output, umask
 
-__all__ = ["Table", "read_table", "write_table", "atomic_write_text",
+__all__ = ["Table", "read_table", "write_table", "format_rows", "write_text_blocks",
+           "atomic_write_text",
            "atomic_write_bytes", "format_number", "read_text_file",
            "check_writable", "umask", "MAX_MAGNITUDE", "MAX_CELL_CHARS"]
 
@@ -35,7 +38,7 @@ MAX_CELL_CHARS = 1000
 _MAX_INTEGER = 2 ** 53
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Table:
     """A CSV table as read: header, text cells, and where it came from.
 
@@ -46,7 +49,8 @@ class Table:
     header : tuple of str
         Column names, stripped of surrounding blanks.
     rows : tuple of tuple of str
-        Text cells, one tuple per data row, same length as ``header``.
+        Text cells, one tuple per data row, same length as ``header`` (split from
+        the lines on first use when the table was read by the numeric fast path).
     line_rows : tuple of int or None
         The row number of each data row as a spreadsheet shows it below the header
         (blank lines count); None means 1, 2, 3, ...
@@ -54,11 +58,35 @@ class Table:
 
     path: str
     header: tuple[str, ...]
-    rows: tuple[tuple[str, ...], ...] = field(repr=False)
-    line_rows: tuple[int, ...] | None = field(default=None, repr=False, compare=False)
+    _rows: tuple[tuple[str, ...], ...] | None = field(default=None, repr=False)
+    line_rows: tuple[int, ...] | None = field(default=None, repr=False)
+    # Numeric fast path (:func:`_read_numeric`): every data line's text as in the file
+    # and all cells parsed, shape (N, len(header)), already checked as column() checks.
+    _lines: list[str] | None = field(default=None, repr=False)
+    _values: np.ndarray | None = field(default=None, repr=False)
+
+    @cached_property
+    def rows(self) -> tuple[tuple[str, ...], ...]:
+        if self._rows is not None:
+            return self._rows
+        return tuple(tuple(ln.split(",")) for ln in self._lines or ())
+
+    def row_texts(self, digits: int = 10) -> list[str] | None:
+        """Each data row as :func:`write_table` (with ``digits``) writes its cells: the
+        cells joined by ','. None when a cell needs CSV quoting or could be rewritten
+        (a '-0.000' cell loses its sign): write those cell by cell."""
+        zero = _signed_zero(digits)
+        if self._lines is not None:
+            lines = self._lines
+        else:
+            text = "\x1f".join(c for r in self.rows for c in r)
+            if any(ch in text for ch in ',"\n\r'):
+                return None
+            lines = [",".join(r) for r in self.rows]
+        return None if any(zero in ln for ln in lines) else lines
 
     def __len__(self) -> int:
-        return len(self.rows)
+        return len(self._lines) if self._lines is not None else len(self.rows)
 
     def row_number(self, k: int) -> int:
         """The row number to show in a message for data row index ``k`` (0-based)."""
@@ -89,6 +117,8 @@ class Table:
         over :data:`MAX_MAGNITUDE`.
         """
         k = self.header.index(name)
+        if self._values is not None:
+            return self._values[:, k].copy()
         cells = [r[k] for r in self.rows]
         # Fast path: numpy parses the whole column at once; only a column that fails (or
         # holds a non-finite or huge number) is walked cell by cell, for the row-numbered
@@ -210,10 +240,34 @@ def read_table(path: str | os.PathLike[str], *, text: str | None = None) -> Tabl
         text = text[1:]
     if "\x00" in text:
         raise InputError("not a text file (it holds NUL bytes)", file=name)
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    fast = _read_numeric(text)
+    if fast is not None:
+        header, lines, values = fast
+        _check_header(header, name)
+        return Table(name, tuple(header), _lines=lines, _values=values)
     numbered = _split_lines(text, name)
     if not numbered:
         raise InputError("empty file, expected a header row and data rows", file=name)
     first, header = numbered[0]
+    _check_header(header, name)
+    width = len(header)
+    rows = [tuple(cells) for _, cells in numbered[1:]]
+    line_rows = tuple(i - first for i, _ in numbered[1:])
+    if any(len(r) != width for r in rows):
+        k = next(k for k, r in enumerate(rows) if len(r) != width)
+        found = "; it has ';' in it (a European CSV?)" if any(";" in c for c in rows[k]) else ""
+        raise InputError(f"{len(rows[k])} cells, the header has {width}{found}", file=name,
+                         row=line_rows[k])
+    if not rows:
+        raise InputError("no data rows below the header", file=name)
+    plain = line_rows == tuple(range(1, len(rows) + 1))
+    return Table(name, tuple(header), tuple(rows), None if plain else line_rows)
+
+
+def _check_header(header: list[str], name: str) -> None:
+    """Refuse a header that is not one row of distinct column names (naming ``name``)."""
     if len(header) == 1:
         for sep, shown in _SEPARATORS.items():
             if sep in header[0]:
@@ -231,18 +285,37 @@ def read_table(path: str | os.PathLike[str], *, text: str | None = None) -> Tabl
     dup = sorted({h for h in header if header.count(h) > 1})
     if dup:
         raise InputError(f"duplicate column(s) {', '.join(dup)} in the header", file=name)
-    width = len(header)
-    rows = [tuple(cells) for _, cells in numbered[1:]]
-    line_rows = tuple(i - first for i, _ in numbered[1:])
-    if any(len(r) != width for r in rows):
-        k = next(k for k, r in enumerate(rows) if len(r) != width)
-        found = "; it has ';' in it (a European CSV?)" if any(";" in c for c in rows[k]) else ""
-        raise InputError(f"{len(rows[k])} cells, the header has {width}{found}", file=name,
-                         row=line_rows[k])
-    if not rows:
-        raise InputError("no data rows below the header", file=name)
-    plain = line_rows == tuple(range(1, len(rows) + 1))
-    return Table(name, tuple(header), tuple(rows), None if plain else line_rows)
+
+
+def _read_numeric(text: str) -> tuple[list[str], list[str], np.ndarray] | None:
+    """The fast path for a plain numeric table (LF line ends): (header cells, data lines,
+    values (N, W)), or None to take the general path.
+
+    Taken only when the general path would read exactly these cells and accept every
+    one of them: ASCII text without quotes, blanks or blank lines, lines of no more
+    than :data:`MAX_CELL_CHARS` characters, every cell a finite number within
+    :data:`MAX_MAGNITUDE` (numpy's parser accepts a subset of what ``float`` does and
+    gives the same doubles). Anything else -- including every error -- goes through
+    the general path, which says what is wrong and where.
+    """
+    if not text.isascii() or any(ch in text for ch in '" \t\x0b\x0c'):
+        return None
+    lines = text.split("\n")
+    while lines and lines[-1] == "":
+        lines.pop()
+    if len(lines) < 2 or "" in lines:
+        return None
+    header, body = lines[0].split(","), lines[1:]
+    if max(map(len, body)) > MAX_CELL_CHARS:
+        return None
+    try:
+        values = np.loadtxt(body, delimiter=",", comments=None, dtype=float, ndmin=2)
+    except ValueError:
+        return None
+    if values.shape != (len(body), len(header)) or not np.isfinite(values).all() or \
+            (np.abs(values) > MAX_MAGNITUDE).any():
+        return None
+    return header, body, values
 
 
 def _split_lines(text: str, name: str = "") -> list[tuple[int, list[str]]]:
@@ -252,7 +325,7 @@ def _split_lines(text: str, name: str = "") -> list[tuple[int, list[str]]]:
     Text without quotes is split directly (5x faster than the csv module on large
     numeric tables); quoted text goes through :mod:`csv`.
     """
-    if "\r" in text:
+    if "\r" in text:  # (read_table has done this already)
         text = text.replace("\r\n", "\n").replace("\r", "\n")
     if '"' in text:
         reader = csv.reader(io.StringIO(text))
@@ -316,13 +389,18 @@ def check_writable(path: str | os.PathLike[str] | None) -> None:
     check_output(path)
 
 
+def _signed_zero(digits: int) -> str:
+    """How ``%.{digits}f`` prints a negative number that rounds to zero."""
+    return "-0." + "0" * digits if digits else "-0"
+
+
 def _format_column(c: Sequence[object], digits: int) -> tuple[list[str], bool]:
     """Cells of one column as text, floats with ``digits`` decimals (no '-0'), others as is;
     and whether every cell is plain (needs no CSV quoting)."""
     fmt = f"%.{digits}f"
     # A negative number that rounds to zero prints as '-0.000…'; drop the sign, as
     # format_number does.
-    zero = "-0." + "0" * digits if digits else "-0"
+    zero = _signed_zero(digits)
     if isinstance(c, np.ndarray) and c.dtype.kind == "f":
         return [v[1:] if v == zero else v for v in (fmt % x for x in c.tolist())], True
     # Other cells as text, as the csv module writes them (str of ints and labels).
@@ -336,7 +414,52 @@ def _format_column(c: Sequence[object], digits: int) -> tuple[list[str], bool]:
     return cells, plain
 
 
+#: Rows formatted in one pass by :func:`format_rows` (bounds its temporaries).
+_FORMAT_BLOCK = 65_536
+
+
+def format_rows(columns: Sequence[Sequence[object]], digits: int = 10) -> str | None:
+    """The data rows of a table as CSV text (no header), as :func:`write_table` writes
+    them: floats with ``digits`` decimals (no '-0'), other cells as text.
+
+    None when a cell needs CSV quoting (a ',' or '"' in it), or a text cell holds what
+    the '-0' rule would rewrite: :func:`write_table` then writes cell by cell. Float
+    array columns are formatted whole, one ``%`` pass per block of rows (several times
+    faster than cell by cell).
+    """
+    zero = _signed_zero(digits)
+    cells: list[str] = []
+    args: list[Sequence[object]] = []
+    for c in columns:
+        if isinstance(c, np.ndarray) and c.dtype.kind == "f":
+            cells.append(f"%.{digits}f")
+            args.append(c)
+            continue
+        text, plain = _format_column(c, digits)
+        joined = "\x1f".join(v for v in text if isinstance(v, str))
+        if not plain or zero in joined:
+            return None
+        cells.append("%s")
+        args.append(text)
+    if not args:
+        return ""
+    n = len(args[0])
+    line = ",".join(cells) + "\n"
+    out = []
+    for k0 in range(0, n, _FORMAT_BLOCK):
+        part = [a[k0:k0 + _FORMAT_BLOCK] for a in args]
+        part = [a.tolist() if isinstance(a, np.ndarray) else a for a in part]
+        flat = itertools.chain.from_iterable(zip(*part, strict=True))
+        out.append((line * len(part[0])) % tuple(flat))
+    text = "".join(out)
+    # Only a whole float cell can read '-0.000' (text cells holding it were refused).
+    return text.replace(zero, zero[1:]) if zero in text else text
+
+
 def _table_text(header: Sequence[str], columns: Sequence[Sequence[object]], digits: int) -> str:
+    rows = format_rows(columns, digits)
+    if rows is not None:
+        return ",".join(header) + "\n" + rows
     formatted = [_format_column(c, digits) for c in columns]
     cols = [f[0] for f in formatted]
     if not all(f[1] for f in formatted):
@@ -356,11 +479,17 @@ def write_table(path: str | os.PathLike[str] | None, header: Sequence[str],
 
     Files are written atomically: a failure leaves any earlier file untouched.
     """
-    text = _table_text(header, columns, digits)
+    write_text_blocks(path, [_table_text(header, columns, digits)])
+
+
+def write_text_blocks(path: str | os.PathLike[str] | None, blocks: Iterable[str]) -> None:
+    """Write the concatenation of ``blocks`` (e.g. a header line and blocks of
+    :func:`format_rows`): atomically to a file, or to standard output (``None``, ``"-"``)."""
     if path is None or str(path) == "-":
-        sys.stdout.write(text)
+        for b in blocks:
+            sys.stdout.write(b)
     else:
-        atomic_write_text(path, text)
+        atomic_write_bytes(path, b"".join(b.encode("utf-8") for b in blocks))
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
