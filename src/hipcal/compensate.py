@@ -60,6 +60,16 @@ class Commands:
         """Reached minus desired attitudes, shape (N, P, 3), deg."""
         return np.rad2deg(self.reached - self.desired)
 
+    def worst_miss_deg(self) -> np.ndarray:
+        """Largest |reached - desired| of each platform and angle, shape (P, 3), deg; NaN
+        for a platform with no finite residual (no target, or every FK failed)."""
+        res = np.abs(self.residual_deg())
+        worst = np.full(res.shape[1:], np.nan)
+        seen = np.isfinite(res).any(axis=0)
+        with np.errstate(invalid="ignore"):
+            worst[seen] = np.nanmax(np.where(np.isfinite(res), res, -np.inf), axis=0)[seen]
+        return worst
+
 
 def _reach(machine: Machine, errors: ErrorParameters, modules: np.ndarray,
            guess: np.ndarray, exact: int | None = None, exact_q: np.ndarray | None = None

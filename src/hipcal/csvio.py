@@ -418,18 +418,23 @@ def _format_column(c: Sequence[object], digits: int) -> tuple[list[str], bool]:
 _FORMAT_BLOCK = 65_536
 
 
-def format_rows(columns: Sequence[Sequence[object]], digits: int = 10) -> str | None:
+def format_rows(columns: Sequence[Sequence[object]], digits: int = 10, *,
+                prefix: Sequence[str] | None = None) -> str | None:
     """The data rows of a table as CSV text (no header), as :func:`write_table` writes
     them: floats with ``digits`` decimals (no '-0'), other cells as text.
 
     None when a cell needs CSV quoting (a ',' or '"' in it), or a text cell holds what
     the '-0' rule would rewrite: :func:`write_table` then writes cell by cell. Float
     array columns are formatted whole, one ``%`` pass per block of rows (several times
-    faster than cell by cell).
+    faster than cell by cell). ``prefix``: text that starts each row, cells already
+    joined (:meth:`Table.row_texts` of carried-through columns), then a ','.
     """
     zero = _signed_zero(digits)
     cells: list[str] = []
     args: list[Sequence[object]] = []
+    if prefix is not None:
+        cells.append("%s")
+        args.append(prefix)
     for c in columns:
         if isinstance(c, np.ndarray) and c.dtype.kind == "f":
             cells.append(f"%.{digits}f")
@@ -452,7 +457,8 @@ def format_rows(columns: Sequence[Sequence[object]], digits: int = 10) -> str | 
         flat = itertools.chain.from_iterable(zip(*part, strict=True))
         out.append((line * len(part[0])) % tuple(flat))
     text = "".join(out)
-    # Only a whole float cell can read '-0.000' (text cells holding it were refused).
+    # Only a whole float cell can read '-0.000' (text cells holding it were refused; the
+    # prefix must not hold it: row_texts() says None then).
     return text.replace(zero, zero[1:]) if zero in text else text
 
 

@@ -35,14 +35,20 @@ from hipcal.transforms import euler_rate_matrices, matrices_from_euler
 __all__ = ["LegGeometry", "leg_geometry", "dl_deps"]
 
 
+#: Poses per pass of the numpy chain: its ~100 temporaries of 3 x block doubles stay in
+#: the CPU cache (2-3x faster than one pass over 10^5 poses, the same numbers).
+BLOCK = 4096
+
+
 @dataclass(frozen=True, eq=False)
 class LegGeometry:
     """The legs of one platform at N poses (:func:`leg_geometry`).
 
     Arrays are (N, 3 legs, ...); NaN where the joint values are NaN (a failed leg),
-    except ``rotations`` and ``reach``, which depend on the attitude only. The
-    slider wrench and ``dl_dtheta`` are computed on first use (drawings need
-    neither).
+    except ``rotations`` and ``reach``, which depend on the attitude only. Joint
+    centres, levers and the slider wrench are computed together on first use, in
+    blocks of :data:`BLOCK` poses (or by the compiled twin, ``backend="numba"``);
+    ``dl_dtheta`` from them.
 
     Attributes
     ----------
@@ -74,33 +80,57 @@ class LegGeometry:
     attitudes: np.ndarray
     q: np.ndarray
     rotations: np.ndarray
-    u_centres: np.ndarray
-    s_centres: np.ndarray
-    levers: np.ndarray
     reach: np.ndarray
-    # The chain frames as the kernels return them, columns ordered (pose, leg): the
-    # wrench and dl_deps start from them without restacking all seven frames.
-    _chain: tuple = field(repr=False)
+    _constants: np.ndarray = field(repr=False)      # leg_constants, (3, N_CONST)
+    _backend: str = field(default="numpy", repr=False)
 
     def __len__(self) -> int:
         return int(self.attitudes.shape[0])
 
     @cached_property
-    def _wrench(self) -> tuple[np.ndarray, np.ndarray]:
-        origins, rots, p_end, _ = self._chain
-        with np.errstate(invalid="ignore", divide="ignore"):
-            yp, yo = slider_wrench(*joint_blocks(origins, rots, p_end))
+    def _chain(self) -> tuple:
+        # The chain frames as the kernels return them, columns ordered (pose, leg):
+        # dl_deps starts from them without restacking all seven frames.
+        return _frames(self._constants, self.q)
+
+    @cached_property
+    def _points(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """U centres, S centres, y_p, y_o, each (N, 3, 3)."""
         n = len(self)
-        # (3, M) as the kernels give them, seen as (N, 3, 3): dl_deps sums over this layout.
-        return np.array(yp).T.reshape(n, 3, 3), np.array(yo).T.reshape(n, 3, 3)
+        if "_chain" in self.__dict__ or (self._backend == "numpy" and n <= BLOCK):
+            return _points_of(self._chain, n)
+        if self._backend == "numba":
+            from hipcal.geometry_numba import leg_points
+
+            out = np.empty((4, n, 3, 3))
+            leg_points(np.ascontiguousarray(self._constants), np.ascontiguousarray(self.q),
+                       out[0], out[1], out[2], out[3])
+            return out[0], out[1], out[2], out[3]
+        parts = [_points_of(_frames(self._constants, self.q[k:k + BLOCK]),
+                            min(BLOCK, n - k)) for k in range(0, n, BLOCK)]
+        return tuple(np.concatenate([p[c] for p in parts]) for c in range(4))
+
+    @property
+    def u_centres(self) -> np.ndarray:
+        return self._points[0]
+
+    @property
+    def s_centres(self) -> np.ndarray:
+        return self._points[1]
+
+    @cached_property
+    def levers(self) -> np.ndarray:
+        d = self.s_centres - self.u_centres
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
     @property
     def wrench_position(self) -> np.ndarray:
-        return self._wrench[0]
+        return self._points[2]
 
     @property
     def wrench_orientation(self) -> np.ndarray:
-        return self._wrench[1]
+        return self._points[3]
 
     @cached_property
     def dl_dtheta(self) -> np.ndarray:
@@ -108,11 +138,29 @@ class LegGeometry:
                          euler_rate_matrices(self.attitudes))
 
 
+def _frames(K3: np.ndarray, q: np.ndarray) -> tuple:
+    """:func:`hipcal.chain.leg_frames` of every (pose, leg) column of joint values q."""
+    n = q.shape[0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return leg_frames(leg_constants_batch(K3, n), *q.reshape(n * 3, 6).T)
+
+
+def _points_of(chain: tuple, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """U centres, S centres and the slider wrench (y_p, y_o) of ``n`` poses' chains."""
+    origins, rots, p_end, _ = chain
+    with np.errstate(invalid="ignore", divide="ignore"):
+        yp, yo = slider_wrench(*joint_blocks(origins, rots, p_end))
+    # (3, M) as the kernels give them, seen as (N, 3, 3): dl_deps sums over this layout.
+    return (np.stack(origins[0], axis=-1).reshape(n, 3, 3),
+            np.stack(origins[6], axis=-1).reshape(n, 3, 3),
+            np.array(yp).T.reshape(n, 3, 3), np.array(yo).T.reshape(n, 3, 3))
+
+
 def leg_geometry(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
-                 q: np.ndarray, *, platform: int = 1) -> LegGeometry:
+                 q: np.ndarray, *, platform: int = 1, backend: str = "numpy") -> LegGeometry:
     """Joint centres, levers, slider wrench, dL/dtheta and reach of every leg (SPEC §3, §5).
 
-    One pass of the chain kernels over all (pose, leg) pairs.
+    The chain kernels over all (pose, leg) pairs, on first use of what needs them.
 
     Parameters
     ----------
@@ -126,6 +174,9 @@ def leg_geometry(machine: Machine, errors: ErrorParameters | None, attitudes: np
         (failed legs) give NaN geometry.
     platform : int
         1 or 2.
+    backend : {"numpy", "numba"}
+        "numba": the joint centres and the wrench from the compiled twin of the numpy
+        pass (:mod:`hipcal.geometry_numba`, equal to rounding; for large N).
 
     Returns
     -------
@@ -135,6 +186,8 @@ def leg_geometry(machine: Machine, errors: ErrorParameters | None, attitudes: np
         errors = ErrorParameters.zeros(machine.n_platforms)
     if platform not in range(1, machine.n_platforms + 1):
         raise InputError(f"platform must be 1..{machine.n_platforms}, got {platform!r}")
+    if backend not in ("numpy", "numba"):
+        raise ValueError(f"backend must be 'numpy' or 'numba', got {backend!r}")
     att = np.asarray(attitudes, dtype=float)
     qq = np.asarray(q, dtype=float)
     n = att.shape[0]
@@ -142,22 +195,13 @@ def leg_geometry(machine: Machine, errors: ErrorParameters | None, attitudes: np
         raise ValueError(f"expected attitudes (N, 3) and q (N, 3, 6), got {att.shape} and "
                          f"{qq.shape}")
     K3 = leg_constants(machine, errors, platform)
-    K = leg_constants_batch(K3, n)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        chain = leg_frames(K, *qq.reshape(n * 3, 6).T)
-        origins = chain[0]
-        u_centre = np.stack(origins[0], axis=-1).reshape(n, 3, 3)
-        s_centre = np.stack(origins[6], axis=-1).reshape(n, 3, 3)
-        d = s_centre - u_centre
-        levers = d / np.linalg.norm(d, axis=-1, keepdims=True)
     rot = matrices_from_euler(att)
     # Reach: S centre from the platform pose (valid even where the IK failed).
     u0 = K3[:, K_FRAME0_ORIGIN]
     s_plat = K3[:, K_PLATFORM_CENTRE][None] + np.einsum("nab,ib->nia", rot, K3[:, K_S_JOINT])
     reach = K3[:, K_LEVER][None] - np.hypot(s_plat[..., 0] - u0[:, 0], s_plat[..., 1] - u0[:, 1])
-    return LegGeometry(platform=platform, attitudes=att, q=qq, rotations=rot,
-                       u_centres=u_centre, s_centres=s_centre, levers=levers, reach=reach,
-                       _chain=chain)
+    return LegGeometry(platform=platform, attitudes=att, q=qq, rotations=rot, reach=reach,
+                       _constants=K3, _backend=backend)
 
 
 def dl_deps(machine: Machine, errors: ErrorParameters | None, geometry: LegGeometry

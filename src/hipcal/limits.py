@@ -69,17 +69,20 @@ from hipcal.kinematics import (
     inverse_kinematics,
 )
 from hipcal.machine import Machine
+from hipcal.margins import (
+    LIMIT_NAMES,
+    CheckResult,
+    LimitMargin,
+    Violation,
+    _legs,
+    _row,
+    combine_checks,
+)
 from hipcal.params import ErrorParameters
 
 __all__ = ["JointUsage", "LimitMargin", "Violation", "CheckResult", "mean_gait_attitude",
            "socket_axes", "u_neutral_axes", "joint_usage", "check_trajectory",
-           "module_rates", "check_poses", "LIMIT_NAMES"]
-
-#: Names of the rows of :attr:`CheckResult.margins`, in order.
-LIMIT_NAMES: tuple[str, ...] = (
-    "reachability", "S-joint rotation", "U-joint deflection", "U-joint theta1",
-    "U-joint theta2", "stroke", "velocity", "acceleration", "conditioning",
-)
+           "module_rates", "check_poses", "LIMIT_NAMES", "combine_checks"]
 
 #: Samples of one cycle used to average the gait law for the mean attitude.
 _MEAN_SAMPLES = 3600
@@ -245,35 +248,69 @@ def joint_usage(machine: Machine, errors: ErrorParameters | None, attitudes: np.
     errors = check_errors(machine, errors)
     att = check_attitudes(attitudes)
     if q is not None:
-        from types import SimpleNamespace
-
         q = np.asarray(q, dtype=float)
-        ik = SimpleNamespace(q=q, leg_status=np.full(q.shape[:2], OK),
-                             modules=np.asarray(modules, dtype=float))
+        status = np.full(q.shape[:2], OK)
+        mods = np.asarray(modules, dtype=float)
     else:
         ik = inverse_kinematics(machine, errors, att, platform=platform)
+        q, status, mods = ik.q, ik.leg_status, ik.modules
     if axes is None:
         sock, neutral_of = _joint_axes(machine, (platform,))
         axes = (sock, neutral_of[platform])
+    return _usage(machine, errors, att, q, status, mods, platform, axes)
+
+
+#: Poses per block of the joint-usage pass: the leg geometry and the angles of a block
+#: stay in the CPU cache (the numbers do not depend on it: every operation is per pose).
+_BLOCK = 4096
+#: From this many poses on, the leg geometry comes from its compiled twin (numba).
+_NUMBA_MIN = 16384
+
+
+def _geometry_backend(n: int) -> str:
+    """"numba" for a large batch when numba is installed (its import and cache load cost
+    more than the numpy pass below :data:`_NUMBA_MIN` poses), else "numpy"."""
+    if n < _NUMBA_MIN:
+        return "numpy"
+    import importlib.util
+
+    return "numba" if importlib.util.find_spec("numba") is not None else "numpy"
+
+
+def _usage(machine: Machine, errors: ErrorParameters, att: np.ndarray, q: np.ndarray,
+           status: np.ndarray, modules: np.ndarray, platform: int,
+           axes: tuple[np.ndarray, np.ndarray]) -> JointUsage:
+    """:func:`joint_usage` of joint values ``q`` (NaN on failed legs) with leg status
+    ``status`` (N, 3): the leg geometry once per pose, in blocks of :data:`_BLOCK`."""
     sock, neutral = (np.asarray(a, dtype=float) for a in axes)
-    geo = leg_geometry(machine, errors, att, ik.q, platform=platform)
-    leg_ok = ik.leg_status == OK
-    with np.errstate(invalid="ignore"):
-        s_to_u_plat = -np.einsum("nba,nib->nia", geo.rotations, geo.levers)  # R^T (U - S)
-        s_angle = _angle_between(s_to_u_plat, sock[None])
-        u_defl = _angle_between(geo.levers, neutral[None])
+    n = att.shape[0]
+    backend = _geometry_backend(n)
+    leg_ok = status == OK
     pose_ok = leg_ok.all(axis=1)
-    jac = np.where(pose_ok[:, None, None], geo.dl_dtheta, np.eye(3)[None])
-    sv = np.linalg.svd(jac, compute_uv=False)
-    inv_cond = np.where(pose_ok, sv[:, -1] / sv[:, 0], np.nan)
+    s_angle, u_defl, reach = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+    inv_cond = np.empty(n)
+    for k in range(0, n, _BLOCK):
+        b = slice(k, k + _BLOCK)
+        geo = leg_geometry(machine, errors, att[b], q[b], platform=platform, backend=backend)
+        with np.errstate(invalid="ignore"):
+            s_to_u_plat = -np.einsum("nba,nib->nia", geo.rotations, geo.levers)  # R^T (U - S)
+            s_angle[b] = _angle_between(s_to_u_plat, sock[None])
+            u_defl[b] = _angle_between(geo.levers, neutral[None])
+        reach[b] = geo.reach
+        jac = geo.dl_dtheta
+        # A singular joint Jacobian gives a non-finite dL/dtheta: that pose is singular.
+        good = pose_ok[b] & np.isfinite(jac).all(axis=(1, 2))
+        sv = np.linalg.svd(np.where(good[:, None, None], jac, np.eye(3)[None]),
+                           compute_uv=False)
+        inv_cond[b] = np.where(good, sv[:, -1] / sv[:, 0], np.where(pose_ok[b], 0.0, np.nan))
 
     def masked(a: np.ndarray) -> np.ndarray:
         return np.where(leg_ok, a, np.nan)
 
     return JointUsage(
         attitudes=att, s_angle=masked(s_angle), u_deflection=masked(u_defl),
-        theta1=masked(ik.q[..., 1]), theta2=masked(ik.q[..., 2]), modules=ik.modules,
-        inv_condition=inv_cond, status=ik.leg_status.copy(), reach_margin=geo.reach,
+        theta1=masked(q[..., 1]), theta2=masked(q[..., 2]), modules=modules,
+        inv_condition=inv_cond, status=status.copy(), reach_margin=reach,
         platform=platform)
 
 
@@ -320,245 +357,11 @@ def module_rates(t_s: np.ndarray, modules: np.ndarray, period_s: float | None = 
     return vel, diff(vel)
 
 
-@dataclass(frozen=True)
-class LimitMargin:
-    """The worst case of one limit along a trajectory (a row of the check table).
-
-    Values are in display units (``unit``: deg, mm, mm/s, mm/s^2 or 1).
-
-    Attributes
-    ----------
-    name : str
-        One of :data:`LIMIT_NAMES`.
-    unit : str
-    lower, upper : float or None
-        Allowed range; both None = reported only (no limit set).
-    minimum, maximum : float
-        Range of the quantity along the trajectory (NaN if never computed).
-    margin : float or None
-        Smallest distance inside the allowed range over all samples and legs
-        (negative = exceeded); None when reported only.
-    sample : int or None
-        0-based sample index where the margin is smallest (or, reported only, where
-        the largest magnitude occurs).
-    t_s : float or None
-        Time of that sample, s.
-    where : str
-        Leg ("leg 12"), module ("module 2") or platform ("platform 1") of that case.
-    exceeded : int
-        Number of (sample, leg/module/platform) cases outside the range.
-    magnitude : bool
-        The range applies to the absolute value (velocity, acceleration).
-    """
-
-    name: str
-    unit: str
-    lower: float | None
-    upper: float | None
-    minimum: float
-    maximum: float
-    margin: float | None
-    sample: int | None
-    t_s: float | None
-    where: str
-    exceeded: int
-    magnitude: bool = False
-
-    @property
-    def limited(self) -> bool:
-        return self.lower is not None or self.upper is not None
-
-    def allowed(self) -> str:
-        """The allowed range as text ("<= 30", ">= 0.02", "450..800", "|value| <= 200", "-")."""
-        if self.magnitude and self.upper is not None:
-            return f"|value| <= {self.upper:g}"
-        if self.lower is not None and self.upper is not None:
-            return f"{self.lower:g}..{self.upper:g}"
-        if self.upper is not None:
-            return f"<= {self.upper:g}"
-        if self.lower is not None:
-            return f">= {self.lower:g}"
-        return "-"
-
-
-@dataclass(frozen=True)
-class Violation:
-    """One sample where one leg (module, platform) exceeds one limit.
-
-    Attributes
-    ----------
-    sample : int
-        0-based sample index.
-    t_s : float
-        Its time, s.
-    leg : str
-        "leg 12", "module 2" or "platform 1".
-    limit : str
-        Limit name (:data:`LIMIT_NAMES`).
-    value : float
-        The quantity there, display units (for reachability the reach margin, mm).
-    allowed : str
-        The allowed range, display units (:meth:`LimitMargin.allowed`).
-    unit : str
-    note : str
-        Extra text (the IK status message for reachability), else "".
-    """
-
-    sample: int
-    t_s: float
-    leg: str
-    limit: str
-    value: float
-    allowed: str
-    unit: str
-    note: str = ""
-
-    def message(self) -> str:
-        """One line: limit, time and sample, leg, value against the allowed range."""
-        text = (f"{self.limit} exceeded at t = {self.t_s:.4g} s (sample {self.sample + 1}), "
-                f"{self.leg}: {self.value:.4g} {self.unit}, allowed {self.allowed} {self.unit}")
-        return f"{text} ({self.note})" if self.note else text
-
-
-@dataclass(frozen=True)
-class CheckResult:
-    """Result of :func:`check_trajectory`.
-
-    Attributes
-    ----------
-    t_s : ndarray, shape (N,)
-        Sample times, s.
-    modules : ndarray, shape (N, 3)
-        Module displacement commands, mm.
-    velocity, acceleration : ndarray, shape (N, 3)
-        Module velocity (mm/s) and acceleration (mm/s^2), :func:`module_rates`.
-    usage : dict of int to JointUsage
-        Joint usage of each checked platform at the attitude it reaches.
-    margins : tuple of LimitMargin
-        One row per limit, in :data:`LIMIT_NAMES` order.
-    violations : tuple of Violation
-        Every (sample, leg, limit) outside its range, sorted by sample.
-    machine : Machine
-        The machine whose limits were checked.
-    """
-
-    t_s: np.ndarray
-    modules: np.ndarray
-    velocity: np.ndarray
-    acceleration: np.ndarray
-    usage: dict[int, JointUsage]
-    margins: tuple[LimitMargin, ...]
-    violations: tuple[Violation, ...]
-    machine: Machine
-
-    @property
-    def ok(self) -> bool:
-        """True when every sample is within every limit."""
-        return not self.violations
-
-    def margin(self, name: str) -> LimitMargin:
-        """The row of limit ``name``."""
-        for m in self.margins:
-            if m.name == name:
-                return m
-        raise KeyError(name)
-
-    def first_violations(self) -> list[Violation]:
-        """The earliest violation of each exceeded limit, in :data:`LIMIT_NAMES` order."""
-        out = []
-        for name in LIMIT_NAMES:
-            v = [x for x in self.violations if x.limit == name]
-            if v:
-                out.append(v[0])
-        return out
-
-    def table(self) -> str:
-        """The margins as a fixed-width text table (one row per limit)."""
-        head = ("limit", "unit", "min", "max", "allowed", "worst margin", "t_s", "where",
-                "status")
-        rows = [head]
-        for m in self.margins:
-            if m.limited:
-                status = "EXCEEDED" if m.exceeded else "ok"
-                if m.exceeded:
-                    status += f" ({m.exceeded} samples)"
-            else:
-                status = "reported"
-            rows.append((m.name, m.unit, _fmt(m.minimum), _fmt(m.maximum), m.allowed(),
-                         "-" if m.margin is None else _fmt(m.margin),
-                         "-" if m.t_s is None else f"{m.t_s:.4g}", m.where or "-", status))
-        widths = [max(len(r[k]) for r in rows) for k in range(len(head))]
-        lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip()
-                 for r in rows]
-        return "\n".join(lines) + "\n"
-
-
-def _fmt(v: float) -> str:
-    return "nan" if not math.isfinite(v) else f"{v:.4g}"
-
-
-def _legs(platforms: Sequence[int]) -> list[str]:
-    return [f"leg {j}{i}" for j in platforms for i in (1, 2, 3)]
-
-
-def _row(name: str, unit: str, values: np.ndarray, labels: Sequence[str], t: np.ndarray,
-         lower: float | None, upper: float | None, *, magnitude: bool = False,
-         extra_bad: np.ndarray | None = None, notes: np.ndarray | None = None
-         ) -> tuple[LimitMargin, list[Violation]]:
-    """Margin row and violations of ``values`` (N, K) with column labels ``labels``.
-
-    ``magnitude``: the limit applies to |value| (velocity, acceleration).
-    ``extra_bad``: (N, K) cases that violate whatever the value (IK failures).
-    """
-    v = np.asarray(values, dtype=float)
-    finite = np.isfinite(v)
-    a = np.abs(v) if magnitude else v
-    if finite.any():
-        vmin, vmax = float(np.nanmin(v)), float(np.nanmax(v))
-    else:
-        vmin = vmax = math.nan
-    m = np.full(v.shape, np.inf)
-    if lower is not None:
-        m = np.minimum(m, np.where(finite, a - lower, np.inf))
-    if upper is not None:
-        m = np.minimum(m, np.where(finite, upper - a, np.inf))
-    if extra_bad is not None:
-        m = np.where(extra_bad, np.minimum(m, 0.0), m)
-        bad = (m < 0) | extra_bad
-    else:
-        bad = m < 0
-    limited = lower is not None or upper is not None
-    k: tuple[int, ...] | None
-    margin: float | None
-    if limited and np.isfinite(m).any():
-        k = tuple(int(x) for x in np.unravel_index(int(np.argmin(m)), m.shape))
-        margin = float(m[k])
-    elif limited:
-        k, margin = None, math.nan
-    elif finite.any():
-        mag = np.where(finite, np.abs(v), -np.inf)
-        k = tuple(int(x) for x in np.unravel_index(int(np.argmax(mag)), v.shape))
-        margin = None
-    else:
-        k, margin = None, None
-    shown = LimitMargin(name=name, unit=unit, lower=lower, upper=upper, minimum=vmin,
-                        maximum=vmax, margin=margin,
-                        sample=None if k is None else int(k[0]),
-                        t_s=None if k is None else float(t[k[0]]),
-                        where="" if k is None else labels[int(k[1])],
-                        exceeded=int(bad.sum()), magnitude=magnitude)
-    allowed = shown.allowed()
-    viol = [Violation(int(n), float(t[n]), labels[int(c)], name, float(v[n, c]), allowed, unit,
-                      "" if notes is None else str(notes[n, c]))
-            for n, c in np.argwhere(bad)]
-    return shown, viol
-
-
 def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.ndarray,
                      attitudes: np.ndarray, *, modules: np.ndarray | None = None,
                      platforms: Sequence[int] | None = None, period_s: float | None = None,
-                     reached: np.ndarray | None = None, joints: np.ndarray | None = None
-                     ) -> CheckResult:
+                     reached: np.ndarray | None = None, joints: np.ndarray | None = None,
+                     sample_offset: int = 0) -> CheckResult:
     """Check every sample of a trajectory against the machine's limits.
 
     Module commands are the platform-1 IK of ``attitudes`` with the model (or
@@ -591,7 +394,10 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
         the forward kinematics is not solved again.
     joints : array-like, shape (N, P, 3, 6), optional
         With ``reached``: the joint variables there (:attr:`hipcal.compensate.Commands.q`,
-        NaN where FK failed); a platform whose joints are all known skips its IK.
+        NaN where FK failed): the poses whose joints are known skip their IK.
+    sample_offset : int
+        Index of the first sample in a longer input that is checked block by block
+        (:func:`combine_checks`): violations and margins count samples from it.
 
     Returns
     -------
@@ -620,31 +426,23 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
         cmd = np.asarray(modules, dtype=float)
         if cmd.shape != att.shape:
             raise InputError(f"modules: expected shape {att.shape}, got {cmd.shape}")
+    given_q = joints is not None and reached is not None and modules is not None
     for j in plats:
         if j in usage:
             continue
+        qj = np.full((att.shape[0], 3, 6), np.nan)
         if reached is not None and modules is not None:
             at_j = np.array(np.asarray(reached, dtype=float)[:, j - 1])
+            if given_q:
+                qj[:] = np.asarray(joints, dtype=float)[:, j - 1]
         else:
             at_j = np.full_like(att, np.nan)
             ok = np.isfinite(cmd).all(axis=1)
             if ok.any():
                 fk = forward_kinematics(machine, errors, cmd[ok], platform=j, guess=att[ok])
                 at_j[ok] = fk.attitudes
-        # Where FK failed, evaluate at the desired attitude: reachability flags the leg.
-        fk_ok = np.isfinite(at_j).all(axis=1)
-        at_j[~fk_ok] = att[~fk_ok]
-        qj = None
-        if joints is not None and reached is not None and modules is not None:
-            qj = np.asarray(joints, dtype=float)[:, j - 1]
-            qj = qj if fk_ok.all() and np.isfinite(qj).all() else None
-        usage[j] = joint_usage(machine, errors, at_j, platform=j, axes=(sock, neutral[j]),
-                               q=qj, modules=cmd)
-        if (~fk_ok).any():
-            # The pose cannot be reached with these commands: not converged at least.
-            st = usage[j].status.copy()
-            st[~fk_ok] = np.maximum(st[~fk_ok], NOT_CONVERGED)
-            usage[j] = _replace_status(usage[j], st)
+                qj[ok] = fk.q       # the joints at the solution: no IK again
+        usage[j] = _platform_usage(machine, errors, att, at_j, qj, cmd, j, (sock, neutral[j]))
 
     vel, acc = module_rates(t, cmd, period_s)
     legs = _legs(plats)
@@ -659,21 +457,25 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
     lim = machine.limits
     deg = np.rad2deg
     mods = ["module 1", "module 2", "module 3"]
+    def row(name: str, unit: str, values: np.ndarray, labels: Sequence[str],
+            lower: float | None, upper: float | None, **kw) -> tuple[LimitMargin, list]:
+        return _row(name, unit, values, labels, t, lower, upper, offset=sample_offset, **kw)
+
     results = [
-        _row("reachability", "mm", legcat("reach_margin"), legs, t, 0.0, None,
-             extra_bad=status != OK, notes=notes),
-        _row("S-joint rotation", "deg", deg(legcat("s_angle")), legs, t, None,
-             round(math.degrees(machine.s_joint_limit), 12)),
-        _row("U-joint deflection", "deg", deg(legcat("u_deflection")), legs, t, None,
-             lim.u_joint_limit_deg),
-        _row("U-joint theta1", "deg", deg(legcat("theta1")), legs, t, None, None),
-        _row("U-joint theta2", "deg", deg(legcat("theta2")), legs, t, None, None),
-        _row("stroke", "mm", cmd, mods, t, lim.stroke_mm[0], lim.stroke_mm[1]),
-        _row("velocity", "mm/s", vel, mods, t, None, lim.velocity_mm_s, magnitude=True),
-        _row("acceleration", "mm/s^2", acc, mods, t, None, lim.acceleration_mm_s2,
-             magnitude=True),
-        _row("conditioning", "1", np.stack([x.inv_condition for x in u], axis=1),
-             [f"platform {j}" for j in plats], t, lim.min_condition_inverse, None),
+        row("reachability", "mm", legcat("reach_margin"), legs, 0.0, None,
+            extra_bad=status != OK, notes=notes),
+        row("S-joint rotation", "deg", deg(legcat("s_angle")), legs, None,
+            round(math.degrees(machine.s_joint_limit), 12)),
+        row("U-joint deflection", "deg", deg(legcat("u_deflection")), legs, None,
+            lim.u_joint_limit_deg),
+        row("U-joint theta1", "deg", deg(legcat("theta1")), legs, None, None),
+        row("U-joint theta2", "deg", deg(legcat("theta2")), legs, None, None),
+        row("stroke", "mm", cmd, mods, lim.stroke_mm[0], lim.stroke_mm[1]),
+        row("velocity", "mm/s", vel, mods, None, lim.velocity_mm_s, magnitude=True),
+        row("acceleration", "mm/s^2", acc, mods, None, lim.acceleration_mm_s2,
+            magnitude=True),
+        row("conditioning", "1", np.stack([x.inv_condition for x in u], axis=1),
+            [f"platform {j}" for j in plats], lim.min_condition_inverse, None),
     ]
     # Legs that failed have no joint values: only reachability speaks for them.
     margins = tuple(r[0] for r in results)
@@ -682,33 +484,44 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
                        margins=margins, violations=violations, machine=machine)
 
 
-def _replace_status(u: JointUsage, status: np.ndarray) -> JointUsage:
-    from dataclasses import replace
-
-    bad = status != OK
-    nan = np.nan
-    return replace(u, status=status, s_angle=np.where(bad, nan, u.s_angle),
-                   u_deflection=np.where(bad, nan, u.u_deflection),
-                   theta1=np.where(bad, nan, u.theta1), theta2=np.where(bad, nan, u.theta2),
-                   inv_condition=np.where(bad.any(axis=1), nan, u.inv_condition))
+def _platform_usage(machine: Machine, errors: ErrorParameters, att: np.ndarray,
+                    at_j: np.ndarray, qj: np.ndarray, cmd: np.ndarray, j: int,
+                    axes: tuple[np.ndarray, np.ndarray]) -> JointUsage:
+    """Joint usage of platform ``j`` at the attitudes ``at_j`` it reaches (NaN where its FK
+    failed) with joints ``qj`` (NaN where not known): the IK runs only where the joints
+    are not known. Where FK failed the pose is evaluated at the desired attitude ``att``
+    and is at least NOT_CONVERGED, with no joint values: reachability flags the leg."""
+    fk_ok = np.isfinite(at_j).all(axis=1)
+    at_j[~fk_ok] = att[~fk_ok]
+    status = np.full((att.shape[0], 3), OK)
+    todo = ~(fk_ok & np.isfinite(qj).all(axis=(1, 2)))
+    if todo.any():
+        ik = inverse_kinematics(machine, errors, at_j[todo], platform=j)
+        qj[todo], status[todo] = ik.q, ik.leg_status
+    failed = ~fk_ok
+    status[failed] = np.maximum(status[failed], NOT_CONVERGED)
+    qj[failed] = np.nan
+    return _usage(machine, errors, at_j, qj, status, cmd, j, axes)
 
 
 def check_poses(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray, *,
                 modules: np.ndarray | None = None, platforms: Sequence[int] | None = None,
-                reached: np.ndarray | None = None, joints: np.ndarray | None = None
-                ) -> CheckResult:
+                reached: np.ndarray | None = None, joints: np.ndarray | None = None,
+                sample_offset: int = 0) -> CheckResult:
     """Check independent poses (not a timed trajectory) against the machine's limits.
 
     :func:`check_trajectory` with the same arguments but no times: every limit except
     velocity and acceleration, which need a timed trajectory and are reported only.
     Pose ``k`` (0-based) is sample ``k`` of the result, at ``t_s = k``; its
-    ``machine`` has no velocity and acceleration limits.
+    ``machine`` has no velocity and acceleration limits. A long input can be checked
+    in blocks, each with ``sample_offset`` = its first pose's index, then joined by
+    :func:`combine_checks`.
     """
     from dataclasses import replace
 
     att = check_attitudes(attitudes)
     static = replace(machine, limits=replace(machine.limits, velocity_mm_s=None,
                                              acceleration_mm_s2=None))
-    return check_trajectory(static, errors, np.arange(att.shape[0], dtype=float), att,
-                            modules=modules, platforms=platforms, reached=reached,
-                            joints=joints)
+    t = np.arange(sample_offset, sample_offset + att.shape[0], dtype=float)
+    return check_trajectory(static, errors, t, att, modules=modules, platforms=platforms,
+                            reached=reached, joints=joints, sample_offset=sample_offset)

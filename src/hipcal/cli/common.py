@@ -14,7 +14,7 @@ import argparse
 import difflib
 import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -37,7 +37,8 @@ __all__ = ["MODULE_COLUMNS", "ATTITUDE_COLUMNS", "EXIT_LIMIT", "Command", "Parse
            "load_model", "platform_arg", "write_output", "refuse_columns", "attitudes_from_table",
            "flag", "cli_message", "at_rows", "compensated_commands", "limits_check",
            "print_violations", "trajectory_period", "check_io", "seed_type", "noise_type",
-           "count_type", "positive_type", "check_samples", "MAX_SAMPLES"]
+           "count_type", "positive_type", "check_samples", "MAX_SAMPLES", "compensated_blocks",
+           "BLOCK"]
 
 #: Most samples a gait law may be cut into (``--rate-hz`` x cycles / frequency): bounds
 #: the memory and time of ``check``, ``trajectory`` and ``animate``.
@@ -303,6 +304,12 @@ def attitudes_from_table(table: Table, columns: Sequence[str]) -> np.ndarray:
 # commands and limits (hipcal.compensate, hipcal.limits)
 
 
+#: Poses per block of the compensated commands and their limit check in ``ik``: bounds
+#: the memory of 10^6 poses (joints of both platforms: 2.3 KB per pose, plus the leg
+#: geometry) without slowing the kernels.
+BLOCK = 65_536
+
+
 def compensated_commands(model: Model, attitudes: np.ndarray, platform: int | str, file: str,
                          attitudes2: np.ndarray | None = None,
                          row_number: Callable[[int], int] | None = None) -> Commands:
@@ -312,30 +319,88 @@ def compensated_commands(model: Model, attitudes: np.ndarray, platform: int | st
 
     The limits (stroke included) are the caller's: :func:`hipcal.limits.check_poses` or
     :func:`hipcal.limits.check_trajectory`."""
-    from hipcal.compensate import command_modules
-
-    try:
-        cmd = command_modules(model.machine, model.errors, attitudes, platform=platform,
-                              attitudes2=attitudes2)
-    except InputError as exc:
-        raise at_rows(exc, file, row_number) from None
-    _report_other_platform(cmd)
+    ((_, cmd),) = compensated_blocks(model, attitudes, platform, file, attitudes2,
+                                     row_number, block=max(1, len(attitudes)))
     return cmd
 
 
-def _report_other_platform(cmd: Commands) -> None:
-    """SPEC §7.6: say how far the platform that is not fully corrected will be off."""
-    res = cmd.residual_deg()
-    if res.shape[1] < 2 or not np.isfinite(res).any():
+def compensated_blocks(model: Model, attitudes: np.ndarray, platform: int | str, file: str,
+                       attitudes2: np.ndarray | None = None,
+                       row_number: Callable[[int], int] | None = None, *,
+                       block: int = BLOCK) -> Iterator[tuple[int, Commands]]:
+    """:func:`compensated_commands` block by block: yields (first row index, commands of
+    the rows from there, ``block`` at most), then prints the other platform's largest
+    miss over all blocks. An unreachable row is reported as for the whole input: the
+    first such row and how many rows failed in the whole file."""
+    from hipcal.compensate import command_modules
+    from hipcal.errors import SolveError
+
+    worst = None
+    n = len(attitudes)
+    for k in range(0, n, block):
+        b = slice(k, k + block)
+        try:
+            cmd = command_modules(model.machine, model.errors, attitudes[b], platform=platform,
+                                  attitudes2=None if attitudes2 is None else attitudes2[b])
+        except InputError as exc:
+            raise at_rows(_whole_input_error(exc, model, attitudes, platform, attitudes2,
+                                             k, block), file, row_number) from None
+        except SolveError:
+            if n <= block:
+                raise
+            # ("both" did not converge): the pose of the whole input's error
+            command_modules(model.machine, model.errors, attitudes, platform=platform,
+                            attitudes2=attitudes2)
+            raise
+        worst = cmd.worst_miss_deg() if worst is None else np.fmax(worst,
+                                                                   cmd.worst_miss_deg())
+        yield k, cmd
+    if worst is not None:
+        _report_other_platform(worst, platform)
+
+
+def _whole_input_error(exc: InputError, model: Model, attitudes: np.ndarray,
+                       platform: int | str, attitudes2: np.ndarray | None, start: int,
+                       block: int) -> InputError:
+    """The error :func:`hipcal.compensate.command_modules` raises for the whole input,
+    from ``exc``, its error on the block at ``start`` (the first block that failed)."""
+    from hipcal.compensate import command_modules
+    from hipcal.kinematics import inverse_kinematics
+
+    if start == 0 and len(attitudes) <= block:
+        return exc
+    if platform in (1, 2) and exc.index is not None:
+        # The corrected platform's IK failed (its only error here): count the failed rows
+        # of the blocks after this one with the same IK.
+        more = 0
+        for k in range(start + block, len(attitudes), block):
+            ik = inverse_kinematics(model.machine, model.errors, attitudes[k:k + block],
+                                    platform=platform)
+            more += int((ik.status != 0).sum())
+        return InputError(exc.detail, file=exc.file, row=exc.row, column=exc.column,
+                          option=exc.option, index=start + exc.index,
+                          count=(exc.count or 1) + more, item=exc.item)
+    try:   # "both": the stages fail in order over the whole input; rare, so solve it whole
+        command_modules(model.machine, model.errors, attitudes, platform=platform,
+                        attitudes2=attitudes2)
+    except InputError as whole:
+        return whole
+    return exc
+
+
+def _report_other_platform(worst: np.ndarray, platform: int | str) -> None:
+    """SPEC §7.6: say how far the platform that is not fully corrected will be off, from
+    its largest miss per angle (P, 3) deg (:meth:`hipcal.compensate.Commands.worst_miss_deg`)."""
+    if worst.shape[0] < 2:
         return
-    for j in range(res.shape[1]):
-        if cmd.platform == j + 1 or not np.isfinite(res[:, j]).any():
+    for j in range(worst.shape[0]):
+        if platform == j + 1 or not np.isfinite(worst[j]).any():
             continue
-        worst = np.nanmax(np.abs(res[:, j]), axis=0)
-        if worst.max() < 1e-6:
+        w = worst[j]
+        if w.max() < 1e-6:
             continue
         print(f"hipcal: note: with these commands platform {j + 1} is predicted to miss the "
-              f"same attitudes by up to {worst[0]:.4f} / {worst[1]:.4f} / {worst[2]:.4f} deg "
+              f"same attitudes by up to {w[0]:.4f} / {w[1]:.4f} / {w[2]:.4f} deg "
               "(alpha / beta / gamma; docs/calibration-guide.md)", file=sys.stderr)
 
 
@@ -350,14 +415,15 @@ def trajectory_period(tr: Trajectory, args: argparse.Namespace) -> float | None:
 
 
 def limits_check(model: Model, tr: Trajectory, args: argparse.Namespace,
-                 modules: np.ndarray | None = None, reached: np.ndarray | None = None
-                 ) -> CheckResult:
-    """:func:`hipcal.limits.check_trajectory` of trajectory ``tr`` for the model."""
+                 modules: np.ndarray | None = None, reached: np.ndarray | None = None,
+                 joints: np.ndarray | None = None) -> CheckResult:
+    """:func:`hipcal.limits.check_trajectory` of trajectory ``tr`` for the model (with the
+    joints of the commands, :attr:`hipcal.compensate.Commands.q`, no IK is solved again)."""
     from hipcal.limits import check_trajectory
 
     return check_trajectory(model.machine, model.errors, tr.t_s, tr.attitudes,
                             modules=modules, period_s=trajectory_period(tr, args),
-                            reached=reached)
+                            reached=reached, joints=joints)
 
 
 def print_violations(check: CheckResult, prefix: str = "", file: str | None = None) -> None:

@@ -60,7 +60,9 @@ def _configure_ik(p: argparse.ArgumentParser) -> None:
 
 
 def _run_ik(args: argparse.Namespace) -> int:
-    from hipcal.limits import check_poses
+    from hipcal.cli.common import BLOCK, compensated_blocks
+    from hipcal.csvio import check_writable, format_rows, write_text_blocks
+    from hipcal.limits import check_poses, combine_checks
 
     check_io(args, {"-o": args.output}, {"INPUT": args.input})
     model = load_model(args)
@@ -73,21 +75,35 @@ def _run_ik(args: argparse.Namespace) -> int:
     table.require([c for cols in targets for c in cols])
     refuse_columns(table.header, MODULE_COLUMNS, table.path)
     att = [attitudes_from_table(table, cols) for cols in targets]
-    cmd = compensated_commands(model, att[0], platform, table.path,
-                               attitudes2=att[1] if len(att) > 1 else None,
-                               row_number=table.row_number)
-    modules = cmd.modules
-    check = check_poses(model.machine, model.errors, att[0], modules=modules,
-                        reached=cmd.reached, joints=cmd.q)
+    header = [*table.header, *MODULE_COLUMNS]
+    carried = table.row_texts()
+    # Blocks of rows: commands, their limit check and their output text, in bounded
+    # memory; the check's margins, counts and first violations are the whole file's.
+    checks, text, modules = [], [",".join(header) + "\n"], []
+    for k, cmd in compensated_blocks(model, att[0], platform, table.path,
+                                     attitudes2=att[1] if len(att) > 1 else None,
+                                     row_number=table.row_number):
+        b = slice(k, k + BLOCK)
+        checks.append(check_poses(model.machine, model.errors, att[0][b], modules=cmd.modules,
+                                  reached=cmd.reached, joints=cmd.q,
+                                  sample_offset=k).summary())
+        if carried is None:
+            modules.append(cmd.modules)
+        else:
+            text.append(format_rows(list(cmd.modules.T), prefix=carried[b]))
+    check = combine_checks(checks)
     if not check.ok:
         print_violations(check, "warning: " if args.force else "", file=table.path)
         if not args.force:
             print(f"hipcal: {table.path}: refusing to write commands that exceed the machine's "
                   "limits (--force writes them anyway)", file=sys.stderr)
             return EXIT_LIMIT
-    header = [*table.header, *MODULE_COLUMNS]
-    columns = [table.text(h) for h in table.header] + list(modules.T)
-    write_output(args.output, header, columns)
+    if carried is None:     # cells that need quoting: the general writer, cell by cell
+        mods = np.concatenate(modules)
+        write_output(args.output, header, [table.text(h) for h in table.header] + list(mods.T))
+        return 0
+    check_writable(args.output)
+    write_text_blocks(args.output, text)
     return 0
 
 
@@ -109,6 +125,7 @@ def _configure_fk(p: argparse.ArgumentParser) -> None:
 
 
 def _run_fk(args: argparse.Namespace) -> int:
+    from hipcal.csvio import check_writable, format_rows, write_text_blocks
     from hipcal.kinematics import forward_kinematics
 
     check_io(args, {"-o": args.output}, {"INPUT": args.input})
@@ -119,7 +136,7 @@ def _run_fk(args: argparse.Namespace) -> int:
     added = [c for j in platforms for c in platform_columns(j)]
     refuse_columns(table.header, added, table.path)
     modules = np.column_stack([table.column(c) for c in MODULE_COLUMNS])
-    columns = [table.text(h) for h in table.header]
+    columns = []
     for j in platforms:
         fk = forward_kinematics(model.machine, model.errors, modules, platform=j)
         try:
@@ -128,7 +145,14 @@ def _run_fk(args: argparse.Namespace) -> int:
             _refuse_beyond_stroke(model.machine, modules, fk.status, table)
             raise at_rows(exc, table.path, table.row_number) from None
         columns += list(np.rad2deg(fk.attitudes).T)
-    write_output(args.output, [*table.header, *added], columns)
+    header = [*table.header, *added]
+    carried = table.row_texts()
+    if carried is None:     # cells that need quoting: the general writer, cell by cell
+        write_output(args.output, header, [table.text(h) for h in table.header] + columns)
+        return 0
+    check_writable(args.output)
+    write_text_blocks(args.output, [",".join(header) + "\n",
+                                    format_rows(columns, prefix=carried)])
     return 0
 
 
@@ -195,7 +219,7 @@ def _run_trajectory(args: argparse.Namespace) -> int:
                     frequency_hz=args.frequency_hz)
     cmd = compensated_commands(model, tr.attitudes, platform, tr.name)
     modules = cmd.modules
-    check = limits_check(model, tr, args, modules=modules, reached=cmd.reached)
+    check = limits_check(model, tr, args, modules=modules, reached=cmd.reached, joints=cmd.q)
     if not check.ok:
         print_violations(check, "warning: " if args.force else "")
         if not args.force:
