@@ -47,8 +47,7 @@ class LegGeometry:
     Arrays are (N, 3 legs, ...); NaN where the joint values are NaN (a failed leg),
     except ``rotations`` and ``reach``, which depend on the attitude only. Joint
     centres, levers and the slider wrench are computed together on first use, in
-    blocks of :data:`BLOCK` poses (or by the compiled twin, ``backend="numba"``);
-    ``dl_dtheta`` from them.
+    blocks of :data:`BLOCK` poses; ``dl_dtheta`` from them.
 
     Attributes
     ----------
@@ -82,7 +81,6 @@ class LegGeometry:
     rotations: np.ndarray
     reach: np.ndarray
     _constants: np.ndarray = field(repr=False)      # leg_constants, (3, N_CONST)
-    _backend: str = field(default="numpy", repr=False)
 
     def __len__(self) -> int:
         return int(self.attitudes.shape[0])
@@ -97,15 +95,8 @@ class LegGeometry:
     def _points(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """U centres, S centres, y_p, y_o, each (N, 3, 3)."""
         n = len(self)
-        if "_chain" in self.__dict__ or (self._backend == "numpy" and n <= BLOCK):
+        if "_chain" in self.__dict__ or n <= BLOCK:
             return _points_of(self._chain, n)
-        if self._backend == "numba":
-            from hipcal.geometry_numba import leg_points
-
-            out = np.empty((4, n, 3, 3))
-            leg_points(np.ascontiguousarray(self._constants), np.ascontiguousarray(self.q),
-                       out[0], out[1], out[2], out[3])
-            return out[0], out[1], out[2], out[3]
         parts = [_points_of(_frames(self._constants, self.q[k:k + BLOCK]),
                             min(BLOCK, n - k)) for k in range(0, n, BLOCK)]
         return tuple(np.concatenate([p[c] for p in parts]) for c in range(4))
@@ -157,7 +148,7 @@ def _points_of(chain: tuple, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 def leg_geometry(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
-                 q: np.ndarray, *, platform: int = 1, backend: str = "numpy") -> LegGeometry:
+                 q: np.ndarray, *, platform: int = 1) -> LegGeometry:
     """Joint centres, levers, slider wrench, dL/dtheta and reach of every leg (SPEC §3, §5).
 
     The chain kernels over all (pose, leg) pairs, on first use of what needs them.
@@ -174,9 +165,6 @@ def leg_geometry(machine: Machine, errors: ErrorParameters | None, attitudes: np
         (failed legs) give NaN geometry.
     platform : int
         1 or 2.
-    backend : {"numpy", "numba"}
-        "numba": the joint centres and the wrench from the compiled twin of the numpy
-        pass (:mod:`hipcal.geometry_numba`, equal to rounding; for large N).
 
     Returns
     -------
@@ -186,8 +174,6 @@ def leg_geometry(machine: Machine, errors: ErrorParameters | None, attitudes: np
         errors = ErrorParameters.zeros(machine.n_platforms)
     if platform not in range(1, machine.n_platforms + 1):
         raise InputError(f"platform must be 1..{machine.n_platforms}, got {platform!r}")
-    if backend not in ("numpy", "numba"):
-        raise ValueError(f"backend must be 'numpy' or 'numba', got {backend!r}")
     att = np.asarray(attitudes, dtype=float)
     qq = np.asarray(q, dtype=float)
     n = att.shape[0]
@@ -201,7 +187,7 @@ def leg_geometry(machine: Machine, errors: ErrorParameters | None, attitudes: np
     s_plat = K3[:, K_PLATFORM_CENTRE][None] + np.einsum("nab,ib->nia", rot, K3[:, K_S_JOINT])
     reach = K3[:, K_LEVER][None] - np.hypot(s_plat[..., 0] - u0[:, 0], s_plat[..., 1] - u0[:, 1])
     return LegGeometry(platform=platform, attitudes=att, q=qq, rotations=rot, reach=reach,
-                       _constants=K3, _backend=backend)
+                       _constants=K3)
 
 
 def dl_deps(machine: Machine, errors: ErrorParameters | None, geometry: LegGeometry

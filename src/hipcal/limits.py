@@ -57,6 +57,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hipcal.chain import leg_constants
 from hipcal.errors import InputError
 from hipcal.geometry import leg_geometry
 from hipcal.kinematics import (
@@ -289,9 +290,16 @@ def _usage(machine: Machine, errors: ErrorParameters, att: np.ndarray, q: np.nda
     pose_ok = leg_ok.all(axis=1)
     s_angle, u_defl, reach = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
     inv_cond = np.empty(n)
-    for k in range(0, n, _BLOCK):
+    if backend == "numba":
+        from hipcal.limits_numba import leg_usage
+
+        K3 = leg_constants(machine, errors, platform)
+        leg_usage(K3, np.ascontiguousarray(att), np.ascontiguousarray(q), leg_ok,
+                  np.ascontiguousarray(sock), np.ascontiguousarray(neutral), s_angle, u_defl,
+                  reach, inv_cond)
+    for k in range(0, n if backend == "numpy" else 0, _BLOCK):
         b = slice(k, k + _BLOCK)
-        geo = leg_geometry(machine, errors, att[b], q[b], platform=platform, backend=backend)
+        geo = leg_geometry(machine, errors, att[b], q[b], platform=platform)
         with np.errstate(invalid="ignore"):
             s_to_u_plat = -np.einsum("nba,nib->nia", geo.rotations, geo.levers)  # R^T (U - S)
             s_angle[b] = _angle_between(s_to_u_plat, sock[None])

@@ -1,0 +1,138 @@
+"""Compiled twin of the per-pose joint-usage pass of :mod:`hipcal.limits` (numba).
+
+For large batches (``hipcal ik`` on 10^5-10^6 poses) the numpy pass spends its time
+in temporaries and in one LAPACK call per pose for the condition number; this loop
+computes the same quantities per (pose, leg) from the :mod:`hipcal.chain` kernels
+with no temporaries: the S-joint rotation, the U-joint deflection, the reach margin
+and 1/cond(dL/dtheta) (SPEC §5; definitions in :mod:`hipcal.limits`). The singular
+values come from the eigenvalues of the 3x3 matrix J^T J in closed form, the
+smallest refined as det(J)^2 / (lambda_1 lambda_2): equal to the SVD to ~1e-13
+for the conditioning any machine is allowed (tests/test_limits.py checks the twins).
+
+Imported only for large batches, so that small commands never load numba. numba
+keys its cache on this file only: after editing chain.py alone, touch this file.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from hipcal.chain import (
+    K_FRAME0_ORIGIN,
+    K_LEVER,
+    K_PLATFORM_CENTRE,
+    K_S_JOINT,
+    euler_matrix,
+    euler_rates,
+    joint_blocks,
+    leg_frames,
+    slider_wrench,
+)
+
+__all__ = ["leg_usage", "inverse_condition_3x3"]
+
+_B0 = K_FRAME0_ORIGIN.start
+_OP = K_PLATFORM_CENTRE.start
+_SL = K_S_JOINT.start
+_D3 = K_LEVER
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _angle(u0, u1, u2, v0, v1, v2):  # pragma: no cover - compiled
+    # 2 atan2(|u - v|, |u + v|): accurate at small angles (limits._angle_between)
+    d = math.sqrt((u0 - v0) ** 2 + (u1 - v1) ** 2 + (u2 - v2) ** 2)
+    s = math.sqrt((u0 + v0) ** 2 + (u1 + v1) ** 2 + (u2 + v2) ** 2)
+    return 2.0 * math.atan2(d, s)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def inverse_condition_3x3(j):  # pragma: no cover - compiled
+    """sigma_min / sigma_max of a 3x3 matrix ``j`` (0 for a singular one)."""
+    a00 = j[0, 0] * j[0, 0] + j[1, 0] * j[1, 0] + j[2, 0] * j[2, 0]
+    a11 = j[0, 1] * j[0, 1] + j[1, 1] * j[1, 1] + j[2, 1] * j[2, 1]
+    a22 = j[0, 2] * j[0, 2] + j[1, 2] * j[1, 2] + j[2, 2] * j[2, 2]
+    a01 = j[0, 0] * j[0, 1] + j[1, 0] * j[1, 1] + j[2, 0] * j[2, 1]
+    a02 = j[0, 0] * j[0, 2] + j[1, 0] * j[1, 2] + j[2, 0] * j[2, 2]
+    a12 = j[0, 1] * j[0, 2] + j[1, 1] * j[1, 2] + j[2, 1] * j[2, 2]
+    det = (j[0, 0] * (j[1, 1] * j[2, 2] - j[1, 2] * j[2, 1])
+           - j[0, 1] * (j[1, 0] * j[2, 2] - j[1, 2] * j[2, 0])
+           + j[0, 2] * (j[1, 0] * j[2, 1] - j[1, 1] * j[2, 0]))
+    # eigenvalues of the symmetric A = J^T J (Smith 1961)
+    q = (a00 + a11 + a22) / 3.0
+    p1 = a01 * a01 + a02 * a02 + a12 * a12
+    p2 = (a00 - q) ** 2 + (a11 - q) ** 2 + (a22 - q) ** 2 + 2.0 * p1
+    if p2 <= 0.0:
+        return 1.0 if q > 0.0 else 0.0          # A = q I: isotropic (or zero)
+    p = math.sqrt(p2 / 6.0)
+    b00, b11, b22 = (a00 - q) / p, (a11 - q) / p, (a22 - q) / p
+    b01, b02, b12 = a01 / p, a02 / p, a12 / p
+    r = 0.5 * (b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02)
+               + b02 * (b01 * b12 - b11 * b02))
+    r = min(1.0, max(-1.0, r))
+    phi = math.acos(r) / 3.0
+    l1 = q + 2.0 * p * math.cos(phi)
+    l3 = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    l2 = 3.0 * q - l1 - l3
+    if l1 <= 0.0:
+        return 0.0
+    if l2 > 0.0:
+        l3 = det * det / (l1 * l2)          # accurate where l3 << l1 (cancellation above)
+    return math.sqrt(max(l3, 0.0) / l1)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def leg_usage(K3, att, q, leg_ok, sock, neutral, s_angle, u_defl, reach,
+              inv_cond):  # pragma: no cover - compiled
+    """Fill s_angle, u_defl, reach (N, 3) and inv_cond (N,) of joint values q (N, 3, 6)
+    at attitudes att (N, 3) rad; ``leg_ok`` (N, 3) marks the legs with joint values.
+
+    Failed legs get NaN angles; a pose with a failed leg NaN conditioning, a pose whose
+    joint Jacobian is singular (non-finite dL/dtheta) conditioning 0.
+    """
+    jac = np.empty((3, 3))
+    for n in range(att.shape[0]):
+        a, b, g = att[n, 0], att[n, 1], att[n, 2]
+        r = euler_matrix(a, b, g)
+        e = euler_rates(a, b, g)
+        pose_ok = True
+        finite = True
+        for i in range(3):
+            k = K3[i]
+            # reach: the S centre placed by the platform pose (defined for every leg)
+            sx = k[_OP] + r[0] * k[_SL] + r[1] * k[_SL + 1] + r[2] * k[_SL + 2]
+            sy = k[_OP + 1] + r[3] * k[_SL] + r[4] * k[_SL + 1] + r[5] * k[_SL + 2]
+            reach[n, i] = k[_D3] - math.hypot(sx - k[_B0], sy - k[_B0 + 1])
+            if not leg_ok[n, i]:
+                pose_ok = False
+                s_angle[n, i] = np.nan
+                u_defl[n, i] = np.nan
+                continue
+            origins, rots, p_end, _ = leg_frames(k, q[n, i, 0], q[n, i, 1], q[n, i, 2],
+                                                 q[n, i, 3], q[n, i, 4], q[n, i, 5])
+            o0 = origins[0]
+            o6 = origins[6]
+            d0, d1, d2 = o6[0] - o0[0], o6[1] - o0[1], o6[2] - o0[2]
+            norm = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            v0, v1, v2 = d0 / norm, d1 / norm, d2 / norm
+            # lever S -> U in platform coordinates: -R^T v
+            w0 = -(r[0] * v0 + r[3] * v1 + r[6] * v2)
+            w1 = -(r[1] * v0 + r[4] * v1 + r[7] * v2)
+            w2 = -(r[2] * v0 + r[5] * v1 + r[8] * v2)
+            s_angle[n, i] = _angle(w0, w1, w2, sock[i, 0], sock[i, 1], sock[i, 2])
+            u_defl[n, i] = _angle(v0, v1, v2, neutral[i, 0], neutral[i, 1], neutral[i, 2])
+            if pose_ok:
+                bl_a, bl_b, bl_c, bl_d = joint_blocks(origins, rots, p_end)
+                _, yo = slider_wrench(bl_a, bl_b, bl_c, bl_d)
+                for m in range(3):
+                    jac[i, m] = yo[0] * e[m][0] + yo[1] * e[m][1] + yo[2] * e[m][2]
+                    if not math.isfinite(jac[i, m]):
+                        finite = False
+        if not pose_ok:
+            inv_cond[n] = np.nan
+        elif not finite:
+            inv_cond[n] = 0.0
+        else:
+            inv_cond[n] = inverse_condition_3x3(jac)
