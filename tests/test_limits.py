@@ -470,3 +470,143 @@ def test_check_poses_is_check_trajectory_without_times():
     assert [x.margin for x in r.margins] == [x.margin for x in ref.margins]
     given = check_poses(m, None, att, modules=r.modules, platforms=(2,))
     assert list(given.usage) == [2]
+
+
+# ----------------------------------------------------------------------------------------
+# large inputs (issue 13): the compiled twin, blocks, joints reused
+
+
+def _force_backend(monkeypatch, backend: str) -> None:
+    import hipcal.limits as limits
+
+    monkeypatch.setattr(limits, "_geometry_backend", lambda n: backend)
+
+
+def test_numba_usage_twin_agrees_with_the_numpy_pass(monkeypatch):
+    pytest.importorskip("numba")
+    m, err = default_machine(), _random_errors(3)
+    att = random_attitudes(3000, seed=11)
+    att[5] = np.deg2rad([0.0, 0.0, 80.0])              # unreachable: NaN rows, same flags
+    out = {}
+    for backend in ("numpy", "numba"):
+        _force_backend(monkeypatch, backend)
+        out[backend] = joint_usage(m, err, att, platform=2)
+    a, b = out["numpy"], out["numba"]
+    assert np.isnan(a.s_angle[5]).all() and np.isnan(a.inv_condition[5])
+    for f in ("s_angle", "u_deflection", "theta1", "theta2", "reach_margin", "inv_condition"):
+        x, y = getattr(a, f), getattr(b, f)
+        np.testing.assert_array_equal(np.isnan(x), np.isnan(y))
+        np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-13, err_msg=f)
+    np.testing.assert_array_equal(a.status, b.status)
+
+
+def test_closed_form_inverse_condition_matches_the_svd():
+    pytest.importorskip("numba")
+    from hipcal.limits_numba import inverse_condition_3x3
+
+    rng = np.random.default_rng(2)
+    for k in range(400):
+        u, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        v, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        s = np.sort(10.0 ** rng.uniform(-4, 3, 3))[::-1] if k % 4 else np.array([2.0, 2, 2])
+        j = (u * s) @ v.T * 10.0 ** rng.uniform(-3, 3)
+        sv = np.linalg.svd(j, compute_uv=False)
+        # rounding grows with the condition number (1e-12 x cond seen); machines stay
+        # far below cond 1e3 (min_condition_inverse)
+        ref = sv[-1] / sv[0]
+        assert inverse_condition_3x3(j) == pytest.approx(ref, rel=2e-11 / ref, abs=1e-15)
+        if ref > 1e-2:
+            assert inverse_condition_3x3(j) == pytest.approx(ref, rel=1e-12)
+    assert inverse_condition_3x3(np.zeros((3, 3))) == 0.0
+    assert inverse_condition_3x3(np.diag([1.0, 1.0, 0.0])) == 0.0
+
+
+def test_singular_joint_jacobian_is_conditioning_zero_not_a_crash(monkeypatch):
+    # A non-finite dL/dtheta (a singular joint Jacobian) is a singular pose: 0, not a
+    # LinAlgError from the SVD, in both passes.
+    import hipcal.limits as limits
+
+    m = default_machine()
+    att = random_attitudes(4, seed=1)
+    ik = inverse_kinematics(m, None, att)
+    q = ik.q.copy()
+    q[2, 1, 4] = np.inf
+    axes = (socket_axes(m), u_neutral_axes(m))
+    for backend in ("numpy", "numba"):
+        if backend == "numba":
+            pytest.importorskip("numba")
+        _force_backend(monkeypatch, backend)
+        u = limits._usage(m, ErrorParameters.zeros(2), att, q, ik.leg_status, ik.modules, 1,
+                          axes)
+        assert u.inv_condition[2] == 0.0 and np.all(u.inv_condition[[0, 1, 3]] > 0)
+
+
+@pytest.mark.parametrize("block", [1, 7, 64])
+def test_check_poses_in_blocks_combines_to_the_whole(block):
+    from hipcal.limits import combine_checks
+
+    m = _machine(u_joint_limit_deg=8.0)
+    err = _random_errors(5)
+    att = random_attitudes(150, seed=4) * 1.4
+    att[[3, 90]] = np.deg2rad([0.0, 0.0, 80.0])        # unreachable rows
+    whole = check_poses(m, err, att)
+    parts = [check_poses(m, err, att[k:k + block], sample_offset=k)
+             for k in range(0, len(att), block)]
+    got = combine_checks([p.summary() for p in parts])
+    assert not whole.ok and {v.limit for v in whole.violations} >= {"reachability",
+                                                                    "U-joint deflection"}
+    static = ("S-joint rotation", "U-joint deflection", "U-joint theta1", "U-joint theta2",
+              "stroke", "conditioning", "reachability")
+    for a, b in zip(whole.margins, got.margins, strict=True):
+        if a.name in static:
+            assert a == b or (a.name, math.isnan(a.margin)) == (b.name, math.isnan(b.margin))
+    assert got.violations == whole.violations
+    assert got.first_violations() == whole.first_violations()
+    full = combine_checks(parts)
+    np.testing.assert_array_equal(full.t_s, whole.t_s)
+    for j in whole.usage:
+        np.testing.assert_array_equal(full.usage[j].s_angle, whole.usage[j].s_angle)
+
+
+def test_check_reuses_the_fk_joints_of_platform_2():
+    # Platform 2 is evaluated with the joints its FK found, not a second IK: the same
+    # usage to the solver tolerance.
+    m, err = default_machine(), _random_errors(8)
+    t, att = _gait()
+    r = check_trajectory(m, err, t, att, period_s=1.0)
+    ik1 = inverse_kinematics(m, err, att)
+    from hipcal.kinematics import forward_kinematics
+
+    fk = forward_kinematics(m, err, ik1.modules, platform=2, guess=att)
+    u2 = joint_usage(m, err, fk.attitudes, platform=2)
+    np.testing.assert_allclose(r.usage[2].s_angle, u2.s_angle, atol=1e-9)
+    np.testing.assert_allclose(r.usage[2].inv_condition, u2.inv_condition, atol=1e-9)
+
+
+# ----------------------------------------------------------------------------------------
+# issue 10: NaN/inf never printed in check's table
+
+
+def _traj_csv(path: Path, t, deg) -> Path:
+    rows = [",".join(repr(float(x)) for x in (a, *b)) for a, b in zip(t, deg, strict=True)]
+    path.write_text("t_s,alpha_deg,beta_deg,gamma_deg\n" + "\n".join(rows) + "\n")
+    return path
+
+
+def test_check_table_never_prints_nan_for_degenerate_time_steps(tmp_path, capsys):
+    nan = re.compile(r"\b(nan|inf)\b", re.IGNORECASE)
+    # a trajectory that stops (speeds 0), a single sample, every sample unreachable
+    stop = _traj_csv(tmp_path / "stop.csv", np.arange(10) * 0.1, [[1.0, 2.0, 3.0]] * 10)
+    one = _traj_csv(tmp_path / "one.csv", [0.0], [[1.0, 2.0, 3.0]])
+    gone = _traj_csv(tmp_path / "gone.csv", np.arange(5) * 0.1, [[0.0, 0.0, 80.0]] * 5)
+    for path, code in ((stop, 0), (one, 0), (gone, 3)):
+        assert main(["check", str(path)]) == code
+        out = capsys.readouterr().out
+        assert not nan.search(out), out
+    assert "unchecked" in out and "n/a: no sample has a value" in out
+    # times so close that the rates overflow: refused with the reason, not a NaN table
+    tiny = _traj_csv(tmp_path / "tiny.csv", np.arange(5) * 1e-300,
+                     [[float(k), 0.0, 0.0] for k in range(5)])
+    assert main(["check", str(tiny)]) == 2
+    err = capsys.readouterr().err
+    assert "tiny.csv, row 1" in err and "too close together" in err

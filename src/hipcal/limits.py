@@ -361,8 +361,9 @@ def module_rates(t_s: np.ndarray, modules: np.ndarray, period_s: float | None = 
             return np.gradient(ve, te, axis=0)[1:-1]
         return np.gradient(v, t, axis=0, edge_order=2 if n >= 3 else 1)
 
-    vel = diff(y)
-    return vel, diff(vel)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        vel = diff(y)       # (times too close for float64: refused by check_trajectory)
+        return vel, diff(vel)
 
 
 def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.ndarray,
@@ -453,6 +454,18 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
         usage[j] = _platform_usage(machine, errors, att, at_j, qj, cmd, j, (sock, neutral[j]))
 
     vel, acc = module_rates(t, cmd, period_s)
+    # Rates that are not finite though no failed sample is in their stencil (the same
+    # differences of a NaN-where-failed indicator on even times say where one is): the
+    # times are too close for float64.
+    n = t.size
+    gap = np.where(np.isfinite(cmd).all(axis=1), 0.0, np.nan)[:, None]
+    gv, ga = module_rates(np.arange(n, dtype=float), gap, None if period_s is None else n)
+    over = np.isfinite(gv[:, 0] + ga[:, 0]) & ~np.isfinite(vel + acc).all(axis=1)
+    if over.any():
+        k = int(np.argmax(over))
+        raise InputError(f"the module velocity or acceleration at t = {t[k]:.4g} s is not "
+                         "finite: the sample times are too close together", index=k,
+                         count=int(over.sum()), item="sample")
     legs = _legs(plats)
     u = [usage[j] for j in plats]
 

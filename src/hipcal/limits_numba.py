@@ -5,9 +5,11 @@ in temporaries and in one LAPACK call per pose for the condition number; this lo
 computes the same quantities per (pose, leg) from the :mod:`hipcal.chain` kernels
 with no temporaries: the S-joint rotation, the U-joint deflection, the reach margin
 and 1/cond(dL/dtheta) (SPEC §5; definitions in :mod:`hipcal.limits`). The singular
-values come from the eigenvalues of the 3x3 matrix J^T J in closed form, the
-smallest refined as det(J)^2 / (lambda_1 lambda_2): equal to the SVD to ~1e-13
-for the conditioning any machine is allowed (tests/test_limits.py checks the twins).
+values come in closed form: sigma_max from the largest eigenvalue of J^T J,
+sigma_min = |det J| / (sigma_1 sigma_2) with sigma_1 sigma_2 the largest singular
+value of the cofactor matrix (:func:`inverse_condition_3x3`), equal to the SVD to
+~1e-12 x cond(J), i.e. to 1e-12 relative for any conditioning a machine is allowed
+(tests/test_limits.py checks the twins).
 
 Imported only for large batches, so that small commands never load numba. numba
 keys its cache on this file only: after editing chain.py alone, touch this file.
@@ -49,38 +51,60 @@ def _angle(u0, u1, u2, v0, v1, v2):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def inverse_condition_3x3(j):  # pragma: no cover - compiled
-    """sigma_min / sigma_max of a 3x3 matrix ``j`` (0 for a singular one)."""
-    a00 = j[0, 0] * j[0, 0] + j[1, 0] * j[1, 0] + j[2, 0] * j[2, 0]
-    a11 = j[0, 1] * j[0, 1] + j[1, 1] * j[1, 1] + j[2, 1] * j[2, 1]
-    a22 = j[0, 2] * j[0, 2] + j[1, 2] * j[1, 2] + j[2, 2] * j[2, 2]
-    a01 = j[0, 0] * j[0, 1] + j[1, 0] * j[1, 1] + j[2, 0] * j[2, 1]
-    a02 = j[0, 0] * j[0, 2] + j[1, 0] * j[1, 2] + j[2, 0] * j[2, 2]
-    a12 = j[0, 1] * j[0, 2] + j[1, 1] * j[1, 2] + j[2, 1] * j[2, 2]
-    det = (j[0, 0] * (j[1, 1] * j[2, 2] - j[1, 2] * j[2, 1])
-           - j[0, 1] * (j[1, 0] * j[2, 2] - j[1, 2] * j[2, 0])
-           + j[0, 2] * (j[1, 0] * j[2, 1] - j[1, 1] * j[2, 0]))
-    # eigenvalues of the symmetric A = J^T J (Smith 1961)
+def _top_eigenvalue(a00, a11, a22, a01, a02, a12):  # pragma: no cover - compiled
+    """Largest eigenvalue of a symmetric 3x3 matrix, closed form (Smith 1961)."""
     q = (a00 + a11 + a22) / 3.0
     p1 = a01 * a01 + a02 * a02 + a12 * a12
     p2 = (a00 - q) ** 2 + (a11 - q) ** 2 + (a22 - q) ** 2 + 2.0 * p1
     if p2 <= 0.0:
-        return 1.0 if q > 0.0 else 0.0          # A = q I: isotropic (or zero)
+        return q                                  # a multiple of the identity
     p = math.sqrt(p2 / 6.0)
     b00, b11, b22 = (a00 - q) / p, (a11 - q) / p, (a22 - q) / p
     b01, b02, b12 = a01 / p, a02 / p, a12 / p
     r = 0.5 * (b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02)
                + b02 * (b01 * b12 - b11 * b02))
-    r = min(1.0, max(-1.0, r))
-    phi = math.acos(r) / 3.0
-    l1 = q + 2.0 * p * math.cos(phi)
-    l3 = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
-    l2 = 3.0 * q - l1 - l3
-    if l1 <= 0.0:
+    return q + 2.0 * p * math.cos(math.acos(min(1.0, max(-1.0, r))) / 3.0)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _top_singular_squared(m):  # pragma: no cover - compiled
+    """sigma_max(m)^2: the largest eigenvalue of m^T m."""
+    return _top_eigenvalue(
+        m[0][0] * m[0][0] + m[1][0] * m[1][0] + m[2][0] * m[2][0],
+        m[0][1] * m[0][1] + m[1][1] * m[1][1] + m[2][1] * m[2][1],
+        m[0][2] * m[0][2] + m[1][2] * m[1][2] + m[2][2] * m[2][2],
+        m[0][0] * m[0][1] + m[1][0] * m[1][1] + m[2][0] * m[2][1],
+        m[0][0] * m[0][2] + m[1][0] * m[1][2] + m[2][0] * m[2][2],
+        m[0][1] * m[0][2] + m[1][1] * m[1][2] + m[2][1] * m[2][2])
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def inverse_condition_3x3(j):  # pragma: no cover - compiled
+    """sigma_min / sigma_max of a 3x3 matrix ``j`` (0 for a singular one).
+
+    sigma_min = |det j| / (sigma_1 sigma_2) and sigma_1 sigma_2 is the largest singular
+    value of the cofactor matrix of j: only largest eigenvalues and a determinant are
+    taken, each accurate to rounding, where the smallest eigenvalue of j^T j would lose
+    digits to cancellation.
+    """
+    r0 = (j[0, 0], j[0, 1], j[0, 2])
+    r1 = (j[1, 0], j[1, 1], j[1, 2])
+    r2 = (j[2, 0], j[2, 1], j[2, 2])
+    s1 = _top_singular_squared((r0, r1, r2))
+    if not s1 > 0.0:
         return 0.0
-    if l2 > 0.0:
-        l3 = det * det / (l1 * l2)          # accurate where l3 << l1 (cancellation above)
-    return math.sqrt(max(l3, 0.0) / l1)
+    # cofactor rows: c_i = r_(i+1) x r_(i+2)
+    c0 = (r1[1] * r2[2] - r1[2] * r2[1], r1[2] * r2[0] - r1[0] * r2[2],
+          r1[0] * r2[1] - r1[1] * r2[0])
+    c1 = (r2[1] * r0[2] - r2[2] * r0[1], r2[2] * r0[0] - r2[0] * r0[2],
+          r2[0] * r0[1] - r2[1] * r0[0])
+    c2 = (r0[1] * r1[2] - r0[2] * r1[1], r0[2] * r1[0] - r0[0] * r1[2],
+          r0[0] * r1[1] - r0[1] * r1[0])
+    s12 = _top_singular_squared((c0, c1, c2))
+    if not s12 > 0.0:
+        return 0.0
+    det = r0[0] * c0[0] + r0[1] * c0[1] + r0[2] * c0[2]
+    return abs(det) / math.sqrt(s1 * s12)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

@@ -420,10 +420,16 @@ def limits_check(model: Model, tr: Trajectory, args: argparse.Namespace,
     """:func:`hipcal.limits.check_trajectory` of trajectory ``tr`` for the model (with the
     joints of the commands, :attr:`hipcal.compensate.Commands.q`, no IK is solved again)."""
     from hipcal.limits import check_trajectory
+    from hipcal.motion import GAIT_LAWS
 
-    return check_trajectory(model.machine, model.errors, tr.t_s, tr.attitudes,
-                            modules=modules, period_s=trajectory_period(tr, args),
-                            reached=reached, joints=joints)
+    try:
+        return check_trajectory(model.machine, model.errors, tr.t_s, tr.attitudes,
+                                modules=modules, period_s=trajectory_period(tr, args),
+                                reached=reached, joints=joints)
+    except InputError as exc:
+        if tr.name in GAIT_LAWS:
+            raise
+        raise at_rows(exc, tr.name) from None
 
 
 def print_violations(check: CheckResult, prefix: str = "", file: str | None = None) -> None:

@@ -82,7 +82,7 @@ def _run_ik(args: argparse.Namespace) -> int:
     checks, text, modules = [], [",".join(header) + "\n"], []
     for k, cmd in compensated_blocks(model, att[0], platform, table.path,
                                      attitudes2=att[1] if len(att) > 1 else None,
-                                     row_number=table.row_number):
+                                     row_number=table.row_number, block=BLOCK):
         b = slice(k, k + BLOCK)
         checks.append(check_poses(model.machine, model.errors, att[0][b], modules=cmd.modules,
                                   reached=cmd.reached, joints=cmd.q,
