@@ -648,3 +648,61 @@ def test_ik_failure_rows_count_blank_lines(tmp_path, capsys):
     assert main(["ik", str(path)]) == 2
     # rows count from the first line after the header: the blank line is row 1
     assert f"{path}, row 3: leg 1" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------------------
+# ik in blocks (issue 13): the same bytes and messages as the whole file at once
+
+
+def _run_ik_blocks(monkeypatch, capsys, block: int, argv: list[str]) -> tuple[int, str, str]:
+    import hipcal.cli.common as common
+
+    monkeypatch.setattr(common, "BLOCK", block)
+    code = main(argv)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.mark.parametrize("platform", ["1", "2", "both"])
+def test_ik_in_blocks_writes_what_the_whole_file_writes(tmp_path, monkeypatch, capsys,
+                                                        random_model, platform):
+    att = np.rad2deg(random_attitudes(40, seed=9) * 1.3)     # some beyond the S limit
+    cols = ATT if platform != "both" else (*_p(1), *_p(2))
+    vals = att if platform != "both" else np.hstack([att, att])
+    src = _write_csv(tmp_path / "a.csv", ["id", *cols],
+                     [[f"r{k}", *(repr(float(v)) for v in row)] for k, row in enumerate(vals)])
+    results = []
+    for block in (1 << 20, 7, 1):
+        out = tmp_path / f"o{block}.csv"
+        argv = ["ik", str(src), "--platform", platform, "--model", str(random_model),
+                "-o", str(out), "--force"]
+        code, _, err = _run_ik_blocks(monkeypatch, capsys, block, argv)
+        refused = _run_ik_blocks(monkeypatch, capsys, block, argv[:-1])
+        results.append((code, err, out.read_bytes(), refused[0], refused[2]))
+    assert results[0][0] == 0 and results[0][3] == 3 and "[" in results[0][1]
+    assert results[1] == results[0] and results[2] == results[0]
+
+
+def test_ik_unreachable_rows_counted_over_the_whole_file_in_blocks(tmp_path, monkeypatch,
+                                                                  capsys):
+    rows = [[1.0, 2.0, 3.0]] * 20
+    for k in (5, 6, 13, 19):
+        rows[k] = [0.0, 0.0, 80.0]
+    src = _write_csv(tmp_path / "u.csv", list(ATT), rows)
+    errs = {_run_ik_blocks(monkeypatch, capsys, b, ["ik", str(src)])[2] for b in (100, 4, 1)}
+    assert errs == {f"hipcal: error: {src}, row 6: leg 11: unreachable: an S joint is farther "
+                    "than the lever length from its U joint (4 rows failed)\n"}
+
+
+def test_ik_quoted_cells_are_carried_through_in_blocks(tmp_path, monkeypatch, capsys):
+    src = tmp_path / "q.csv"
+    src.write_text('label,alpha_deg,beta_deg,gamma_deg\n"a,1",1,2,3\nb,-0.0000000000,0,0\n'
+                   'c,5,-5,20\n')
+    outs = set()
+    for block in (100, 1):
+        o = tmp_path / f"q{block}.csv"
+        assert _run_ik_blocks(monkeypatch, capsys, block, ["ik", str(src), "-o", str(o)])[0] == 0
+        outs.add(o.read_bytes())
+    (text,) = outs
+    assert text.decode().splitlines()[1].startswith('"a,1",1,2,3,')
+    assert read_table(tmp_path / "q1.csv").text("alpha_deg")[1] == "0.0000000000"

@@ -80,3 +80,100 @@ def test_wrong_cell_count_names_the_row(tmp_path) -> None:
     path.write_text("a,b\n1,2\n3\n")
     with pytest.raises(InputError, match="row 2.*1 cells, the header has 2|1 cells.*row 2"):
         read_table(path)
+
+
+# ----------------------------------------------------------------------------------------
+# the numeric fast path (issue 13) reads exactly what the general path reads
+
+
+def _both_paths(monkeypatch, path):
+    import hipcal.csvio as csvio
+
+    fast = read_table(path)
+    with monkeypatch.context() as m:
+        m.setattr(csvio, "_read_numeric", lambda text: None)
+        slow = read_table(path)
+    return fast, slow
+
+
+def _same_table(a, b) -> None:
+    assert (a.path, a.header, len(a)) == (b.path, b.header, len(b))
+    assert a.rows == b.rows
+    assert [a.row_number(k) for k in range(len(a))] == [b.row_number(k) for k in range(len(b))]
+    assert a.row_texts() == b.row_texts()
+    for h in a.header:
+        assert a.text(h) == b.text(h)
+        try:
+            want = b.column(h)
+        except InputError as exc:
+            with pytest.raises(InputError) as got:
+                a.column(h)
+            assert str(got.value) == str(exc)
+        else:
+            np.testing.assert_array_equal(a.column(h), want)
+
+
+def test_fast_path_reads_numbers_as_float_does(tmp_path, monkeypatch):
+    import hipcal.csvio as csvio
+
+    rng = np.random.default_rng(5)
+    x = (rng.normal(size=3000) * 10.0 ** rng.integers(-20, 10, 3000)).tolist()
+    spell = [repr, "{:.3e}".format, "{:.25f}".format, "{:+.17g}".format, "{:.0f}.".format,
+             lambda v: f"{v:.6f}".replace("0.", ".")]
+    cells = [f(v) for v, f in zip(x, spell * 500, strict=True)]
+    path = tmp_path / "n.csv"
+    path.write_text("a,b,c\n" + "\n".join(",".join(cells[k:k + 3])
+                                         for k in range(0, 3000, 3)) + "\n")
+    fast, slow = _both_paths(monkeypatch, path)
+    assert fast._values is not None and slow._values is None     # the two paths taken
+    _same_table(fast, slow)
+    assert csvio._read_numeric(path.read_text()) is not None
+
+
+@pytest.mark.parametrize("body", [
+    "1,2\n3,4",                    # plain: fast path
+    "1,2\r\n3,4\r\n",              # CRLF
+    "1,2\n\n3,4\n",                # a blank line shifts the row numbers
+    "1, 2\n3,4\n",                 # blanks around a cell
+    '1,"2"\n3,4\n',                # quotes
+    "1,2\n3,4,\n",                 # a trailing comma: wrong cell count
+    "1,2\n3\n",                    # too few cells
+    "1,x\n3,4\n",                  # not a number
+    "1,1_000\n3,4\n",              # float() reads it, numpy does not
+    "1,\u0661\n3,4\n",             # an Arabic-Indic digit, float() reads it
+    "1,nan\n3,4\n", "1,inf\n3,4\n", "1,1e300\n3,4\n", "1,1e-400\n3,4\n",
+    "1,,\n3,4\n", "1,2\n,\n3,4\n",
+    "1,#2\n3,4\n",                 # not a comment
+    "1," + "1" * 1200 + "\n3,4\n",  # a cell over MAX_CELL_CHARS
+    "1,-0.0000000000\n3,4\n",      # a cell the writer rewrites
+])
+def test_fast_and_general_paths_agree_on_every_kind_of_text(tmp_path, monkeypatch, body):
+    path = tmp_path / "t.csv"
+    path.write_text("a,b\n" + body, encoding="utf-8")
+    try:
+        fast, slow = _both_paths(monkeypatch, path)
+    except InputError as exc:                       # both paths refuse the same way
+        import hipcal.csvio as csvio
+
+        monkeypatch.setattr(csvio, "_read_numeric", lambda text: None)
+        with pytest.raises(InputError) as slow_exc:
+            read_table(path)
+        assert str(slow_exc.value) == str(exc)
+        return
+    _same_table(fast, slow)
+
+
+def test_format_rows_with_a_prefix_is_write_table(tmp_path):
+    from hipcal.csvio import format_rows
+
+    rng = np.random.default_rng(1)
+    x = np.concatenate([rng.normal(0, 50, 300), [-0.0, -1e-12, np.nan, 1e15]])
+    labels = [f"r{k}" for k in range(x.size)]
+    path = tmp_path / "w.csv"
+    write_table(path, ["label", "x", "y"], [labels, x, x[::-1]])
+    assert path.read_text() == "label,x,y\n" + format_rows([x, x[::-1]], prefix=labels)
+    assert format_rows([["a,b"], [1.0]]) is None            # needs quoting
+    # a text cell '-0.000..' loses its sign, as write_table always did; one that only holds
+    # it is left to the cell-by-cell writer
+    assert format_rows([["-0.0000000000"], [1.0]]) == "0.0000000000,1.0000000000\n"
+    assert format_rows([["x-0.0000000000"], [1.0]]) is None
