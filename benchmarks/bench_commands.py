@@ -10,7 +10,9 @@ runs once to warm the numba cache, then ``REPEATS`` times; the best is printed
 beside the goal, with the machine's load average at the time.
 
 Exit status 0 always: this prints figures, it does not judge them; the README
-table is copied from its output.
+table is copied from its output. For a "before" figure run it with another source
+first on the path (``PYTHONPATH=/tmp/base/src python benchmarks/bench_commands.py
+--only ik``): the subprocesses inherit it.
 """
 
 from __future__ import annotations
@@ -66,6 +68,13 @@ def _prepare(folder: Path) -> dict[str, list[str]]:
         "ik --model, 1M poses": ([HIPCAL, "ik", "--model", f + "/model.json", "--platform", "1",
                                   f + "/att1m.csv", "-o", f + "/o1m.csv", "--force"], 5.0),
         "fk, 100k rows": ([HIPCAL, "fk", f + "/mod100k.csv", "-o", f + "/f100k.csv"], 1.0),
+        # trajectory and check share the ik path (commands, FK of platform 2, limits);
+        # no goal of their own in issue 13: that of ik on as many poses
+        "trajectory --model, 100k samples": ([HIPCAL, "trajectory", "--model",
+                                              f + "/model.json", "--rate-hz", "100000",
+                                              "-o", f + "/t100k.csv", "--force"], 1.0),
+        "check --model, 100k samples": ([HIPCAL, "check", "--model", f + "/model.json",
+                                         "--rate-hz", "100000"], 1.0),
         "calibrate, 20 groups x 2 platforms": ([HIPCAL, "calibrate", f + "/d20.csv", "--out",
                                                 f + "/c20"], 2.0),
         "calibrate (bundled example)": ([HIPCAL, "calibrate", "--out", f + "/cex"], 3.0),

@@ -12,6 +12,11 @@ NUMBA_NUM_THREADS does not matter; it is set to 1 anyway before numba is importe
 
 Targets at N = 1e5 (numba backend): IK >= 250,000 poses/s, FK >= 50,000 poses/s.
 Exit status 1 if a target is missed.
+
+Then the pieces of ``hipcal ik --model M`` at N = 1e5 in process (issue 13): CSV read,
+compensated commands (IK of platform 1, FK of platform 2), the limit check of both
+platforms, CSV formatting, each the best of 3 (no targets: the whole-command figures
+are benchmarks/bench_commands.py's).
 """
 
 from __future__ import annotations
@@ -70,6 +75,35 @@ def bench(machine, errors, n: int, backend: str) -> tuple[float, float]:
     return n / t_ik, n / t_fk
 
 
+def bench_pipeline(machine, errors, n: int = 100_000) -> None:
+    """Seconds of each stage of ``hipcal ik --model`` on ``n`` poses, in process."""
+    import tempfile
+    from pathlib import Path
+
+    from hipcal.compensate import command_modules
+    from hipcal.csvio import format_rows, read_table, write_table
+    from hipcal.limits import check_poses
+
+    att = random_attitudes(n, seed=1)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "att.csv"
+        write_table(path, ["alpha_deg", "beta_deg", "gamma_deg"], list(np.rad2deg(att).T))
+        t_read = best_time(lambda: read_table(path))
+    cmd = command_modules(machine, errors, att, platform=1)
+    stages = {
+        "CSV read": t_read,
+        "commands (IK p1 + FK p2)": best_time(lambda: command_modules(machine, errors, att,
+                                                                      platform=1)),
+        "limit check (both platforms)": best_time(lambda: check_poses(
+            machine, errors, att, modules=cmd.modules, reached=cmd.reached, joints=cmd.q)),
+        "CSV format": best_time(lambda: format_rows(list(cmd.modules.T))),
+    }
+    print(f"hipcal ik --model pieces at N={n:,} (s, best of {REPEATS})")
+    for name, sec in stages.items():
+        print(f"  {name:32s} {sec:7.3f}")
+    print(f"  {'total':32s} {sum(stages.values()):7.3f}")
+
+
 def main() -> int:
     machine = default_machine()
     errors = random_errors()
@@ -89,6 +123,7 @@ def main() -> int:
     ik_rate, fk_rate = bench(machine, errors, 10_000, "numpy")
     print(f"{'numpy':>8} {10_000:>8} {ik_rate:>12,.0f} {fk_rate:>12,.0f}   (reference)")
 
+    bench_pipeline(machine, errors)
     ik_rate, fk_rate = results[100_000]
     ok_ik = ik_rate >= TARGET_IK
     ok_fk = fk_rate >= TARGET_FK

@@ -55,6 +55,7 @@ _WHERE = {
     "command_modules": "compensate",
     "adjust_sliders": "adjust", "write_adjustment": "adjust_report",
     "joint_usage": "limits", "check_trajectory": "limits", "check_poses": "limits",
+    "combine_checks": "limits",
     "candidate_pool": "plan.pool", "plan_poses": "plan.selection", "predict_accuracy": "predict",
     "predict_dynamic": "predict",
     "write_report": "report",
