@@ -498,6 +498,14 @@ def test_numba_usage_twin_agrees_with_the_numpy_pass(monkeypatch):
         np.testing.assert_array_equal(np.isnan(x), np.isnan(y))
         np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-13, err_msg=f)
     np.testing.assert_array_equal(a.status, b.status)
+    # read-only or strided inputs do not compile the kernel again (one signature)
+    from hipcal.limits_numba import leg_usage
+
+    frozen = np.array(att[::2])
+    frozen.flags.writeable = False
+    joint_usage(m, err, frozen, platform=1)
+    check_trajectory(m, err, np.arange(len(frozen)) * 0.01, frozen)
+    assert len(leg_usage.signatures) == 1
 
 
 def test_closed_form_inverse_condition_matches_the_svd():

@@ -293,10 +293,14 @@ def _usage(machine: Machine, errors: ErrorParameters, att: np.ndarray, q: np.nda
     if backend == "numba":
         from hipcal.limits_numba import leg_usage
 
-        K3 = leg_constants(machine, errors, platform)
-        leg_usage(K3, np.ascontiguousarray(att), np.ascontiguousarray(q), leg_ok,
-                  np.ascontiguousarray(sock), np.ascontiguousarray(neutral), s_angle, u_defl,
-                  reach, inv_cond)
+        def arg(a: np.ndarray) -> np.ndarray:
+            # one compiled signature: C-ordered, writeable float64 (a read-only array is
+            # another numba type and would compile the kernel again)
+            return np.require(a, np.float64, ["C", "W"])
+
+        leg_usage(arg(leg_constants(machine, errors, platform)), arg(att), arg(q),
+                  np.require(leg_ok, np.bool_, ["C", "W"]), arg(sock), arg(neutral), s_angle,
+                  u_defl, reach, inv_cond)
     for k in range(0, n if backend == "numpy" else 0, _BLOCK):
         b = slice(k, k + _BLOCK)
         geo = leg_geometry(machine, errors, att[b], q[b], platform=platform)
