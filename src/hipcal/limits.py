@@ -46,7 +46,13 @@ platform 1 by IK with the model (or given, e.g. compensated commands), platform
 displacements (:func:`check_trajectory`).
 
 Everything is vectorised over the samples; :func:`joint_usage` is the kernel
-shared with pose planning and takes ~ms for thousands of poses.
+shared with pose planning and takes ~ms for thousands of poses. Each pose's leg
+geometry is computed once, from the joint values the IK or FK already found (the
+FK of platform 2 is not followed by another IK), in blocks of a few thousand poses
+(the numpy pass) or, from :data:`_NUMBA_MIN` poses on, by its compiled twin
+(:mod:`hipcal.limits_numba`). Long inputs can be checked in blocks and the results
+joined (:func:`check_poses` with ``sample_offset``, :func:`combine_checks`): the
+result types and the table are in :mod:`hipcal.margins`.
 """
 
 from __future__ import annotations
