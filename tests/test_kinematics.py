@@ -567,7 +567,9 @@ def test_fk_joint_newton_agrees_with_the_nested_scheme():
         status = np.zeros(300, dtype=np.int64)
         iters = np.zeros(300, dtype=np.int64)
         q = np.full((300, 3, 6), np.nan)
-        _fk_numba(leg_constants(m, errors, platform), sliders, theta, status, iters, q, 40)
+        det = np.zeros(300)
+        _fk_numba(leg_constants(m, errors, platform), sliders, theta, status, iters, q, det, 40)
         assert np.all(status == OK)
+        assert np.all(det > 0) or np.all(det < 0)       # one assembly: det keeps its sign
         np.testing.assert_allclose(fk.attitudes, theta, rtol=0, atol=1e-10)
         np.testing.assert_allclose(fk.attitudes, att, rtol=0, atol=1e-10)

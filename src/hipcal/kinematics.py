@@ -29,7 +29,7 @@ from hipcal.chain import (
 from hipcal.errors import InputError
 from hipcal.geometry import dl_deps, leg_geometry
 from hipcal.machine import Machine
-from hipcal.params import ErrorParameters
+from hipcal.params import ErrorParameters, check_error_sizes
 
 try:
     import numba
@@ -40,17 +40,20 @@ log = logging.getLogger(__name__)
 
 __all__ = ["IKResult", "FKResult", "inverse_kinematics", "forward_kinematics",
            "ik_jacobians", "fk_jacobian", "STATUS_MESSAGES", "OK", "UNREACHABLE",
-           "NOT_CONVERGED", "WRONG_BRANCH", "default_backend", "check_attitudes",
-           "check_errors"]
+           "NOT_CONVERGED", "WRONG_BRANCH", "OTHER_ASSEMBLY", "default_backend",
+           "check_attitudes", "check_errors"]
 
 #: Per-pose status codes, as in ``scipy.optimize`` results.
-OK, UNREACHABLE, NOT_CONVERGED, WRONG_BRANCH = 0, 1, 2, 3
+OK, UNREACHABLE, NOT_CONVERGED, WRONG_BRANCH, OTHER_ASSEMBLY = 0, 1, 2, 3, 4
 STATUS_MESSAGES = {
     OK: "converged",
     UNREACHABLE: "unreachable: an S joint is farther than the lever length from its U joint",
     NOT_CONVERGED: "Newton iteration did not converge",
     WRONG_BRANCH: "solution left the working assembly branch (sin t2 < 0, sin t5 > 0, "
                   "|beta| < 90 deg)",
+    OTHER_ASSEMBLY: "outside the working assembly: past a singularity of dL/dtheta from "
+                    "home (det(dL/dtheta) has the opposite sign to home's), where the same "
+                    "module displacements also hold the platform at another attitude",
 }
 
 # Convergence of the leg loop (SPEC §5).
@@ -104,13 +107,19 @@ def _platform(machine: Machine, platform: int) -> int:
     return platform
 
 
-def check_errors(machine: Machine, errors: ErrorParameters | None) -> ErrorParameters:
-    """The error vector for ``machine`` (zeros for None), checked to match its platforms."""
+def check_errors(machine: Machine, errors: ErrorParameters | None, *,
+                 check_sizes: bool = True) -> ErrorParameters:
+    """The error vector for ``machine`` (zeros for None), checked to match its platforms
+    and, unless ``check_sizes`` is False, to be small against the geometry
+    (:func:`hipcal.params.check_error_sizes`: a lever error longer than the lever is
+    refused, not computed with)."""
     if errors is None:
         return ErrorParameters.zeros(machine.n_platforms)
     if errors.n_platforms != machine.n_platforms:
         raise InputError(f"error vector is for {errors.n_platforms} platform(s), the machine has "
                          f"{machine.n_platforms}")
+    if check_sizes:
+        check_error_sizes(machine, errors)
     return errors
 
 
@@ -171,10 +180,19 @@ def _wrench_numpy(K: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return np.array(yp), np.array(yo)
 
 
+def _wrench_det(K: np.ndarray, q: np.ndarray, n: int) -> np.ndarray:
+    # det of the rows y_o of each pose's three legs (columns 3 k + i), shape (n,): the
+    # sign of det(dL/dtheta), as the numba kernels give it.
+    _, yo = _wrench_numpy(K, q)
+    with np.errstate(invalid="ignore", over="ignore"):
+        return np.linalg.det(np.nan_to_num(yo.reshape(3, n, 3).transpose(1, 2, 0)))
+
+
 def _ik_numpy(K3: np.ndarray, att: np.ndarray, max_iter: int):
     n = att.shape[0]
-    q, status = _legs_numpy(leg_constants_batch(K3, n), _leg_rotations(att), None, max_iter)
-    return q.T.reshape(n, 3, 6), status.reshape(n, 3)
+    K = leg_constants_batch(K3, n)
+    q, status = _legs_numpy(K, _leg_rotations(att), None, max_iter)
+    return q.T.reshape(n, 3, 6), status.reshape(n, 3), _wrench_det(K, q, n)
 
 
 def _fk_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_iter: int):
@@ -207,7 +225,7 @@ def _fk_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_iter: 
         step = np.zeros_like(theta)
         step[active] = -np.linalg.solve(jac[active], resid[active][..., None])[..., 0]
         theta = theta + step
-    return theta, status, iters, q.T.reshape(n, 3, 6)
+    return theta, status, iters, q.T.reshape(n, 3, 6), _wrench_det(K, q, n)
 
 
 # ----------------------------------------------------------------------------------------
@@ -224,6 +242,9 @@ if numba is not None:
 
     @_njit
     def _newton_leg(k, rp, q, max_iter):
+        # Returns q, status and the orientation part y_o of the slider wrench at the
+        # solution (zeros unless OK): dL/dtheta's row of this leg is y_o . E (SPEC §5).
+        zero3 = (0.0, 0.0, 0.0)
         for it in range(max_iter + 1):
             origins, rots, p_end, r_end = leg_frames(k, q[0], q[1], q[2], q[3], q[4], q[5])
             dp, do = loop_residual(k, p_end, r_end, rp)
@@ -231,14 +252,22 @@ if numba is not None:
             eo = do[0] * do[0] + do[1] * do[1] + do[2] * do[2]
             if ep < TOL_POSITION_MM**2 and eo < TOL_ORIENTATION_RAD**2:
                 if np.sin(q[2]) >= 0.0 or np.sin(q[4]) <= 0.0:
-                    return q, WRONG_BRANCH
-                return q, OK
+                    return q, WRONG_BRANCH, zero3
+                a, b, c, d = joint_blocks(origins, rots, p_end)
+                yp, yo = slider_wrench(a, b, c, d)
+                return q, OK, yo
             if it == max_iter:
                 break
             a, b, c, d = joint_blocks(origins, rots, p_end)
             s = solve_newton_step(a, b, c, d, dp, do)
             q = (q[0] + s[0], q[1] + s[1], q[2] + s[2], q[3] + s[3], q[4] + s[4], q[5] + s[5])
-        return q, NOT_CONVERGED
+        return q, NOT_CONVERGED, zero3
+
+    @_njit
+    def _det3(y0, y1, y2):
+        # det of the matrix with rows y0, y1, y2: y0 . (y1 x y2)
+        return (y0[0] * (y1[1] * y2[2] - y1[2] * y2[1]) + y0[1] * (y1[2] * y2[0] - y1[0] * y2[2])
+                + y0[2] * (y1[0] * y2[1] - y1[1] * y2[0]))
 
     @_njit
     def _rot9(a, b, g):
@@ -250,22 +279,32 @@ if numba is not None:
         return (L, t1, t2, t4, t5, t6), disc
 
     @_njit
-    def _ik_numba(K3, att, q_out, status, max_iter):
+    def _ik_numba(K3, att, q_out, status, det, max_iter):
+        # det[n]: det of the rows y_o of the three legs, whose sign is that of
+        # det(dL/dtheta) (det E = cos beta > 0): the assembly test of the caller.
         for n in range(att.shape[0]):
             rp = _rot9(att[n, 0], att[n, 1], att[n, 2])
+            y = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             for i in range(3):
                 k = K3[i]
                 q, disc = _start_leg(k, rp)
                 if disc <= 0.0:
                     status[n, i] = UNREACHABLE
                     continue
-                q, st = _newton_leg(k, rp, q, max_iter)
+                q, st, yo = _newton_leg(k, rp, q, max_iter)
                 status[n, i] = st
+                if i == 0:
+                    y = (yo, y[1], y[2])
+                elif i == 1:
+                    y = (y[0], yo, y[2])
+                else:
+                    y = (y[0], y[1], yo)
                 for c in range(6):
                     q_out[n, i, c] = q[c]
+            det[n] = _det3(y[0], y[1], y[2])
 
     @_njit
-    def _fk_numba(K3, sliders, theta_out, status, iters, q_out, max_iter):
+    def _fk_numba(K3, sliders, theta_out, status, iters, q_out, det, max_iter):
         jac = np.empty((3, 3))
         res = np.empty(3)
         for n in range(sliders.shape[0]):
@@ -287,7 +326,7 @@ if numba is not None:
                         if disc <= 0.0:
                             leg_fail = UNREACHABLE
                             break
-                    q, lst = _newton_leg(k, rp, q, MAX_ITER)
+                    q, lst, yo = _newton_leg(k, rp, q, MAX_ITER)
                     if lst != OK:
                         leg_fail = lst
                         break
@@ -295,10 +334,6 @@ if numba is not None:
                         q_out[n, i, c] = q[c]
                     res[i] = q[0] - sliders[n, i]
                     worst = max(worst, abs(res[i]))
-                    origins, rots, p_end, r_end = leg_frames(k, q[0], q[1], q[2], q[3], q[4],
-                                                             q[5])
-                    a, b, c_, d = joint_blocks(origins, rots, p_end)
-                    yp, yo = slider_wrench(a, b, c_, d)
                     for m in range(3):
                         jac[i, m] = yo[0] * e[m][0] + yo[1] * e[m][1] + yo[2] * e[m][2]
                 if leg_fail != OK:
@@ -308,6 +343,9 @@ if numba is not None:
                 if worst < TOL_SLIDER_MM:
                     st = OK
                     iters[n] = it
+                    det[n] = _det3((jac[0, 0], jac[0, 1], jac[0, 2]),
+                                   (jac[1, 0], jac[1, 1], jac[1, 2]),
+                                   (jac[2, 0], jac[2, 1], jac[2, 2]))
                     break
                 if it == max_iter:
                     break
@@ -352,7 +390,7 @@ if numba is not None:
         return (q[0] + s[0], q[1] + s[1], q[2] + s[2], q[3] + s[3], q[4] + s[4], q[5] + s[5])
 
     @_njit
-    def _fk_joint_numba(K3, sliders, theta_out, status, iters, q_out, max_iter):
+    def _fk_joint_numba(K3, sliders, theta_out, status, iters, q_out, det, max_iter):
         """FK by Newton on all 18 loop equations of the three legs at once.
 
         One iteration costs one Newton step per leg (the nested scheme of
@@ -382,6 +420,7 @@ if numba is not None:
                 if c0 and c1 and c2:
                     st = OK
                     iters[n] = it
+                    det[n] = _det3(r0, r1, r2)      # rows of dL/dtheta (SPEC §5)
                     break
                 if it == max_iter:
                     break
@@ -496,13 +535,40 @@ class FKResult:
                              index=n, count=int(bad.size), item=what)
 
 
+def _solve_ik(K3: np.ndarray, att: np.ndarray, backend: str, max_iter: int):
+    # Joint values (N, 3, 6), leg status (N, 3) and det of the legs' y_o rows (N,).
+    n = att.shape[0]
+    if backend == "numba":
+        q = np.full((n, 3, 6), np.nan)
+        leg_status = np.zeros((n, 3), dtype=np.int64)
+        det = np.zeros(n)
+        _ik_numba(K3, att, q, leg_status, det, max_iter)
+        return q, leg_status, det
+    return _ik_numpy(K3, att, max_iter)
+
+
+def _home(K3: np.ndarray, backend: str) -> tuple[float, np.ndarray]:
+    """Sign of det(dL/dtheta) at home and the home sliders (3,) of these legs.
+
+    The sign defines the working assembly; 0 (home itself not closed) switches the
+    assembly test off rather than refusing every pose.
+    """
+    q, st, det = _solve_ik(K3, np.zeros((1, 3)), backend, MAX_ITER)
+    if (st != OK).any():
+        return 0.0, np.full(3, np.nan)
+    return float(np.sign(det[0])), q[0, :, 0]
+
+
 def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
                        *, platform: int = 1, backend: str | None = None,
-                       max_iter: int = MAX_ITER) -> IKResult:
+                       max_iter: int = MAX_ITER, check_sizes: bool = True) -> IKResult:
     """Slider displacements that put ``platform`` at ``attitudes`` (SPEC §5).
 
     Newton's method on the six loop equations of each leg, started from the
-    closed-form ideal solution with the perturbed joint centres.
+    closed-form ideal solution with the perturbed joint centres. An attitude
+    outside the machine's working assembly (module docstring) is refused with
+    status :data:`OTHER_ASSEMBLY` on its three legs: its sliders would also hold
+    the platform at another attitude, the one forward kinematics gives.
 
     Parameters
     ----------
@@ -514,23 +580,24 @@ def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitud
     platform : int
         1 (upper) or 2 (lower).
     backend : {"numba", "numpy"}, optional
+    check_sizes : bool
+        Refuse errors too large to be errors (:func:`hipcal.params.check_error_sizes`);
+        False only for an estimator's trial vectors, as scipy's ``check_finite``.
 
     Returns
     -------
     IKResult
         Failed poses are flagged in ``status`` and hold NaN, never numbers.
     """
-    errors = check_errors(machine, errors)
+    errors = check_errors(machine, errors, check_sizes=check_sizes)
     platform = _platform(machine, platform)
     att = check_attitudes(attitudes)
     K3 = leg_constants(machine, errors, platform)
-    if _backend(backend) == "numba":
-        n = att.shape[0]
-        q = np.full((n, 3, 6), np.nan)
-        leg_status = np.zeros((n, 3), dtype=np.int64)
-        _ik_numba(K3, att, q, leg_status, max_iter)
-    else:
-        q, leg_status = _ik_numpy(K3, att, max_iter)
+    b = _backend(backend)
+    q, leg_status, det = _solve_ik(K3, att, b, max_iter)
+    home_sign, _ = _home(K3, b)
+    other = (leg_status == OK).all(axis=1) & (np.sign(det) != home_sign) & (home_sign != 0)
+    leg_status[other] = OTHER_ASSEMBLY
     q = np.where((leg_status == OK)[..., None], q, np.nan)
     status = leg_status.max(axis=1)
     # A failed pose's displacements are NaN on every leg, its converged legs too (the
@@ -540,13 +607,71 @@ def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitud
                     platform)
 
 
+def _solve_fk(K3: np.ndarray, sliders: np.ndarray, theta0: np.ndarray, backend: str,
+              max_iter: int, home_sign: float):
+    """FK from ``theta0`` (N, 3): theta, status, iterations, q; a solution past a
+    singularity from home gets :data:`OTHER_ASSEMBLY`."""
+    n = sliders.shape[0]
+    if backend == "numba":
+        theta = theta0.copy()
+        status = np.zeros(n, dtype=np.int64)
+        iters = np.zeros(n, dtype=np.int64)
+        q = np.full((n, 3, 6), np.nan)
+        det = np.zeros(n)
+        _fk_joint_numba(K3, sliders, theta, status, iters, q, det, max_iter)
+        again = np.flatnonzero(status != OK)
+        if again.size:
+            # The nested scheme (legs closed at every attitude step) is slower but more
+            # forgiving far from the solution: it gets the last word on hard poses.
+            th = theta0[again].copy()
+            st = np.zeros(again.size, dtype=np.int64)
+            it = np.zeros(again.size, dtype=np.int64)
+            qq = np.full((again.size, 3, 6), np.nan)
+            dd = np.zeros(again.size)
+            _fk_numba(K3, np.ascontiguousarray(sliders[again]), th, st, it, qq, dd, max_iter)
+            theta[again], status[again], iters[again], q[again], det[again] = th, st, it, qq, dd
+    else:
+        theta, status, iters, q, det = _fk_numpy(K3, sliders, theta0, max_iter)
+    # An attitude with |beta| >= 90 deg is not one of this machine's (SPEC §2).
+    status[(status == OK) & (np.abs(theta[:, 1]) >= 0.5 * np.pi)] = WRONG_BRANCH
+    status[(status == OK) & (np.sign(det) != home_sign) & (home_sign != 0)] = OTHER_ASSEMBLY
+    return theta, status, iters, q
+
+
+def _continue_from_home(K3, sliders, home_sliders, backend, max_iter, home_sign, steps=16):
+    """FK by continuation along the straight slider path from home's sliders.
+
+    Each step starts from the last one's attitude, so the solution stays in the
+    working assembly as long as the path does; where a step fails, so does the pose.
+    Returns theta, status, iterations, q as :func:`_solve_fk`.
+    """
+    n = sliders.shape[0]
+    theta = np.zeros((n, 3))
+    status = np.zeros(n, dtype=np.int64)
+    iters = np.zeros(n, dtype=np.int64)
+    q = np.full((n, 3, 6), np.nan)
+    live = np.arange(n)
+    for k in range(1, steps + 1):
+        target = home_sliders + (k / steps) * (sliders[live] - home_sliders)
+        th, st, it, qq = _solve_fk(K3, np.ascontiguousarray(target), theta[live], backend,
+                                   max_iter, home_sign)
+        theta[live], iters[live], q[live] = th, iters[live] + it, qq
+        status[live] = st
+        live = live[st == OK]
+    return theta, status, iters, q
+
+
 def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules: np.ndarray,
                        *, platform: int = 1, guess: np.ndarray | None = None,
-                       backend: str | None = None, max_iter: int = MAX_ITER_FK) -> FKResult:
+                       backend: str | None = None, max_iter: int = MAX_ITER_FK,
+                       check_sizes: bool = True) -> FKResult:
     """Attitude of ``platform`` for given module displacements (SPEC §5).
 
     Newton on theta with the exact dL/dtheta of the implicit function theorem;
-    converged when every slider matches to 1e-9 mm.
+    converged when every slider matches to 1e-9 mm. The answer is the attitude in
+    the machine's working assembly (module docstring), the one
+    :func:`inverse_kinematics` accepts: a solution found only past a singularity
+    from home has status :data:`OTHER_ASSEMBLY`, never OK.
 
     Parameters
     ----------
@@ -554,9 +679,12 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
         Module displacements L1..L3, mm (platform-1 slider positions).
     guess : array-like, shape (N, 3) or (3,), optional
         Starting attitudes, rad. Default: the home attitude (0, 0, 0). Poses that
-        fail from the guess are solved again from home.
+        fail from the guess are solved again from home, then, if that fails too, by
+        continuation along the straight slider path from home's sliders.
+    check_sizes : bool
+        As in :func:`inverse_kinematics`.
     """
-    errors = check_errors(machine, errors)
+    errors = check_errors(machine, errors, check_sizes=check_sizes)
     platform = _platform(machine, platform)
     mod = _check_modules(modules)
     n = mod.shape[0]
@@ -566,34 +694,23 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
     else:
         theta0 = np.broadcast_to(check_attitudes(guess, "guess"), (n, 3)).copy()
     K3 = leg_constants(machine, errors, platform)
-    if _backend(backend) == "numba":
-        theta = theta0.copy()
-        status = np.zeros(n, dtype=np.int64)
-        iters = np.zeros(n, dtype=np.int64)
-        q = np.full((n, 3, 6), np.nan)
-        _fk_joint_numba(K3, sliders, theta, status, iters, q, max_iter)
-        again = np.flatnonzero(status != OK)
-        if again.size:
-            # The nested scheme (legs closed at every attitude step) is slower but more
-            # forgiving far from the solution: it gets the last word on hard poses.
-            th = theta0[again].copy()
-            st = np.zeros(again.size, dtype=np.int64)
-            it = np.zeros(again.size, dtype=np.int64)
-            qq = np.full((again.size, 3, 6), np.nan)
-            _fk_numba(K3, np.ascontiguousarray(sliders[again]), th, st, it, qq, max_iter)
-            theta[again], status[again], iters[again], q[again] = th, st, it, qq
-    else:
-        theta, status, iters, q = _fk_numpy(K3, sliders, theta0, max_iter)
-    # An attitude with |beta| >= 90 deg is not one of this machine's (SPEC §2).
-    status[(status == OK) & (np.abs(theta[:, 1]) >= 0.5 * np.pi)] = WRONG_BRANCH
-    retry = (status != OK) & (np.abs(theta0).max(axis=1) > 0)
-    if guess is not None and retry.any():
+    b = _backend(backend)
+    home_sign, home_sliders = _home(K3, b)
+    theta, status, iters, q = _solve_fk(K3, sliders, theta0, b, max_iter, home_sign)
+    retry = np.flatnonzero((status != OK) & (np.abs(theta0).max(axis=1) > 0))
+    if retry.size:
         # A poor guess (e.g. an IMU reading with a heading offset): start again from home.
-        again = forward_kinematics(machine, errors, mod[retry], platform=platform,
-                                   backend=backend, max_iter=max_iter)
-        theta[retry], status[retry], iters[retry] = again.attitudes, again.status, \
-            again.iterations
-        q[retry] = again.q
+        got = _solve_fk(K3, np.ascontiguousarray(sliders[retry]), np.zeros((retry.size, 3)),
+                        b, max_iter, home_sign)
+        theta[retry], status[retry], iters[retry], q[retry] = got
+    hard = np.flatnonzero((status == NOT_CONVERGED) | (status == OTHER_ASSEMBLY))
+    if hard.size and home_sign != 0:
+        # Far from home, or Newton jumped past a singularity: follow the working assembly.
+        got = _continue_from_home(K3, np.ascontiguousarray(sliders[hard]), home_sliders, b,
+                                  max_iter, home_sign)
+        won = got[1] == OK
+        for a, v in zip((theta, status, iters, q), got, strict=True):
+            a[hard[won]] = v[won]
     bad = status != OK
     theta = np.where(bad[:, None], np.nan, theta)
     q = np.where(bad[:, None, None], np.nan, q)
@@ -605,7 +722,7 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
 
 
 def ik_jacobians(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
-                 *, platform: int = 1, backend: str | None = None
+                 *, platform: int = 1, backend: str | None = None, check_sizes: bool = True
                  ) -> tuple[IKResult, np.ndarray, np.ndarray]:
     """IK and its exact Jacobians dL/dtheta and dL/deps (SPEC §5).
 
@@ -620,8 +737,9 @@ def ik_jacobians(machine: Machine, errors: ErrorParameters | None, attitudes: np
     dl_deps : ndarray, shape (N, 3, P)
         d(slider i)/d(parameter), mm/mm and mm/rad, P = len(errors.names).
     """
-    errors = check_errors(machine, errors)
-    ik = inverse_kinematics(machine, errors, attitudes, platform=platform, backend=backend)
+    errors = check_errors(machine, errors, check_sizes=check_sizes)
+    ik = inverse_kinematics(machine, errors, attitudes, platform=platform, backend=backend,
+                            check_sizes=False)
     ik.raise_on_failure()
     geo = leg_geometry(machine, errors, check_attitudes(attitudes), ik.q, platform=platform)
     return ik, geo.dl_dtheta, dl_deps(machine, errors, geo)
@@ -629,7 +747,8 @@ def ik_jacobians(machine: Machine, errors: ErrorParameters | None, attitudes: np
 
 def fk_jacobian(machine: Machine, errors: ErrorParameters | None, modules: np.ndarray,
                 *, platform: int = 1, guess: np.ndarray | None = None,
-                backend: str | None = None) -> tuple[FKResult, np.ndarray]:
+                backend: str | None = None, check_sizes: bool = True
+                ) -> tuple[FKResult, np.ndarray]:
     """FK and its exact Jacobian dtheta/deps = -(dL/dtheta)^-1 dL/deps (SPEC §5).
 
     Returns
@@ -638,10 +757,10 @@ def fk_jacobian(machine: Machine, errors: ErrorParameters | None, modules: np.nd
     dtheta_deps : ndarray, shape (N, 3, P)
         rad/mm and rad/rad.
     """
-    errors = check_errors(machine, errors)
+    errors = check_errors(machine, errors, check_sizes=check_sizes)
     fk = forward_kinematics(machine, errors, modules, platform=platform, guess=guess,
-                            backend=backend)
+                            backend=backend, check_sizes=False)
     fk.raise_on_failure()
     _, dl_dtheta, dl_de = ik_jacobians(machine, errors, fk.attitudes, platform=platform,
-                                       backend=backend)
+                                       backend=backend, check_sizes=False)
     return fk, -np.linalg.solve(dl_dtheta, dl_de)
