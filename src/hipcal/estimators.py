@@ -278,7 +278,7 @@ class ScaledProblem:
             sel = ds.measured[:, j]
             if sel.any():
                 pred[sel, j] = forward_kinematics(self.setup.machine, start, ds.modules_mm[sel],
-                                                  platform=j + 1).attitudes
+                                                  platform=j + 1, check_sizes=False).attitudes
         return self.layout.model.initial(self.layout, ds, pred) / self.sn
 
     def errors(self, x: np.ndarray) -> ErrorParameters:

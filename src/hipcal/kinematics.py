@@ -51,9 +51,9 @@ STATUS_MESSAGES = {
     NOT_CONVERGED: "Newton iteration did not converge",
     WRONG_BRANCH: "solution left the working assembly branch (sin t2 < 0, sin t5 > 0, "
                   "|beta| < 90 deg)",
-    OTHER_ASSEMBLY: "outside the working assembly: past a singularity of dL/dtheta from "
-                    "home (det(dL/dtheta) has the opposite sign to home's), where the same "
-                    "module displacements also hold the platform at another attitude",
+    OTHER_ASSEMBLY: "outside the working assembly: past a singularity of dL/dtheta seen "
+                    "from home (det(dL/dtheta) of the opposite sign to home's), not reached "
+                    "from home by moving the sliders",
 }
 
 # Convergence of the leg loop (SPEC §5).
@@ -697,12 +697,14 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
     b = _backend(backend)
     home_sign, home_sliders = _home(K3, b)
     theta, status, iters, q = _solve_fk(K3, sliders, theta0, b, max_iter, home_sign)
+    other = status == OTHER_ASSEMBLY           # a solution exists, in the other assembly
     retry = np.flatnonzero((status != OK) & (np.abs(theta0).max(axis=1) > 0))
     if retry.size:
         # A poor guess (e.g. an IMU reading with a heading offset): start again from home.
         got = _solve_fk(K3, np.ascontiguousarray(sliders[retry]), np.zeros((retry.size, 3)),
                         b, max_iter, home_sign)
         theta[retry], status[retry], iters[retry], q[retry] = got
+        other[retry] |= got[1] == OTHER_ASSEMBLY
     hard = np.flatnonzero((status == NOT_CONVERGED) | (status == OTHER_ASSEMBLY))
     if hard.size and home_sign != 0:
         # Far from home, or Newton jumped past a singularity: follow the working assembly.
@@ -711,6 +713,7 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
         won = got[1] == OK
         for a, v in zip((theta, status, iters, q), got, strict=True):
             a[hard[won]] = v[won]
+    status[other & (status != OK)] = OTHER_ASSEMBLY
     bad = status != OK
     theta = np.where(bad[:, None], np.nan, theta)
     q = np.where(bad[:, None, None], np.nan, q)
