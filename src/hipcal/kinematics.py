@@ -5,12 +5,23 @@ an error vector; nothing is cached between calls. Two backends run the same
 kernels of :mod:`hipcal.chain`: ``"numba"`` (compiled per-leg loops, the
 default when numba is installed) and ``"numpy"`` (vectorised over all poses);
 the tests check that they agree.
+
+Working assembly. For given sliders the platform has several attitudes (assembly
+modes); the machine's is the one reached from home (0, 0, 0) by moving the sliders
+without crossing a singularity of dL/dtheta (sliders stationary while the platform
+moves, where two assemblies meet): the attitudes whose legs close on their working
+branch and where det(dL/dtheta) has its sign at home. On the feasible workspace (IK
+plus the static limits of :mod:`hipcal.limits`) this pointwise test is the region
+connected to home: every such attitude is joined to home by a straight segment inside
+it (``tests/test_kinematics_assembly.py`` checks this, and FK(IK(x)) = x there, edges
+included). As det(dL/dtheta) = det(Y) cos(beta), Y the rows y_o of the legs' slider
+wrenches (SPEC §5), the kernels test det(Y). IK refuses an attitude outside it and FK
+never answers one (status :data:`OTHER_ASSEMBLY`).
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -28,6 +39,16 @@ from hipcal.chain import (
 )
 from hipcal.errors import InputError
 from hipcal.geometry import dl_deps, leg_geometry
+from hipcal.kinresult import (
+    NOT_CONVERGED,
+    OK,
+    OTHER_ASSEMBLY,
+    STATUS_MESSAGES,
+    UNREACHABLE,
+    WRONG_BRANCH,
+    FKResult,
+    IKResult,
+)
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters, check_error_sizes
 
@@ -42,19 +63,6 @@ __all__ = ["IKResult", "FKResult", "inverse_kinematics", "forward_kinematics",
            "ik_jacobians", "fk_jacobian", "STATUS_MESSAGES", "OK", "UNREACHABLE",
            "NOT_CONVERGED", "WRONG_BRANCH", "OTHER_ASSEMBLY", "default_backend",
            "check_attitudes", "check_errors"]
-
-#: Per-pose status codes, as in ``scipy.optimize`` results.
-OK, UNREACHABLE, NOT_CONVERGED, WRONG_BRANCH, OTHER_ASSEMBLY = 0, 1, 2, 3, 4
-STATUS_MESSAGES = {
-    OK: "converged",
-    UNREACHABLE: "unreachable: an S joint is farther than the lever length from its U joint",
-    NOT_CONVERGED: "Newton iteration did not converge",
-    WRONG_BRANCH: "solution left the working assembly branch (sin t2 < 0, sin t5 > 0, "
-                  "|beta| < 90 deg)",
-    OTHER_ASSEMBLY: "outside the working assembly: past a singularity of dL/dtheta seen "
-                    "from home (det(dL/dtheta) of the opposite sign to home's), not reached "
-                    "from home by moving the sliders",
-}
 
 # Convergence of the leg loop (SPEC §5).
 TOL_POSITION_MM = 1e-9
@@ -450,89 +458,6 @@ if numba is not None:
 
 # ----------------------------------------------------------------------------------------
 # public API
-
-
-@dataclass(frozen=True)
-class IKResult:
-    """Result of :func:`inverse_kinematics`.
-
-    Attributes
-    ----------
-    modules : ndarray, shape (N, 3)
-        Module displacements L1..L3 in mm (platform-1 slider positions; for
-        platform 2 its slider positions plus the slider spacing). NaN where the
-        pose failed.
-    sliders : ndarray, shape (N, 3)
-        This platform's slider displacements, mm (NaN where failed).
-    q : ndarray, shape (N, 3, 6)
-        Joint values per leg: (L mm, t1, t2, t4, t5, t6 rad); NaN where failed.
-    leg_status : ndarray, shape (N, 3)
-        Status code per leg (:data:`STATUS_MESSAGES`).
-    status : ndarray, shape (N,)
-        Worst leg status per pose.
-    platform : int
-    """
-
-    modules: np.ndarray
-    sliders: np.ndarray
-    q: np.ndarray
-    leg_status: np.ndarray
-    status: np.ndarray
-    platform: int
-
-    @property
-    def success(self) -> bool:
-        return bool(np.all(self.status == OK))
-
-    def failures(self) -> list[tuple[int, int, str]]:
-        """(pose index, leg number 1..3, message) for every failed leg."""
-        out = []
-        for n, i in zip(*np.nonzero(self.leg_status != OK), strict=True):
-            out.append((int(n), int(i) + 1, STATUS_MESSAGES[int(self.leg_status[n, i])]))
-        return out
-
-    def raise_on_failure(self, what: str = "pose") -> None:
-        """Raise :class:`InputError` naming the first failed pose and leg."""
-        f = self.failures()
-        if f:
-            n, i, msg = f[0]
-            poses = len({x[0] for x in f})
-            raise InputError(f"leg {self.platform}{i}: {msg}", index=n, count=poses, item=what)
-
-
-@dataclass(frozen=True)
-class FKResult:
-    """Result of :func:`forward_kinematics`.
-
-    Attributes
-    ----------
-    attitudes : ndarray, shape (N, 3)
-        (alpha, beta, gamma) in rad; NaN where the pose failed.
-    status : ndarray, shape (N,)
-        Status code per pose (:data:`STATUS_MESSAGES`).
-    iterations : ndarray, shape (N,)
-        Newton iterations on the attitude.
-    q : ndarray, shape (N, 3, 6)
-        Joint values of the three legs at the solution.
-    platform : int
-    """
-
-    attitudes: np.ndarray
-    status: np.ndarray
-    iterations: np.ndarray
-    q: np.ndarray
-    platform: int
-
-    @property
-    def success(self) -> bool:
-        return bool(np.all(self.status == OK))
-
-    def raise_on_failure(self, what: str = "pose") -> None:
-        bad = np.flatnonzero(self.status != OK)
-        if bad.size:
-            n = int(bad[0])
-            raise InputError(f"platform {self.platform}: {STATUS_MESSAGES[int(self.status[n])]}",
-                             index=n, count=int(bad.size), item=what)
 
 
 def _solve_ik(K3: np.ndarray, att: np.ndarray, backend: str, max_iter: int):

@@ -1,0 +1,112 @@
+"""Status codes and result objects of the kinematics (SPEC §5).
+
+:mod:`hipcal.kinematics` computes them and re-exports every name here; the working
+assembly that :data:`OTHER_ASSEMBLY` refers to is defined in its docstring.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hipcal.errors import InputError
+
+__all__ = ["IKResult", "FKResult", "STATUS_MESSAGES", "OK", "UNREACHABLE", "NOT_CONVERGED",
+           "WRONG_BRANCH", "OTHER_ASSEMBLY"]
+
+#: Per-pose status codes, as in ``scipy.optimize`` results.
+OK, UNREACHABLE, NOT_CONVERGED, WRONG_BRANCH, OTHER_ASSEMBLY = 0, 1, 2, 3, 4
+STATUS_MESSAGES = {
+    OK: "converged",
+    UNREACHABLE: "unreachable: an S joint is farther than the lever length from its U joint",
+    NOT_CONVERGED: "Newton iteration did not converge",
+    WRONG_BRANCH: "solution left the working assembly branch (sin t2 < 0, sin t5 > 0, "
+                  "|beta| < 90 deg)",
+    OTHER_ASSEMBLY: "outside the working assembly: past a singularity of dL/dtheta seen "
+                    "from home (det(dL/dtheta) of the opposite sign to home's), not reached "
+                    "from home by moving the sliders",
+}
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Result of :func:`inverse_kinematics`.
+
+    Attributes
+    ----------
+    modules : ndarray, shape (N, 3)
+        Module displacements L1..L3 in mm (platform-1 slider positions; for
+        platform 2 its slider positions plus the slider spacing). NaN where the
+        pose failed.
+    sliders : ndarray, shape (N, 3)
+        This platform's slider displacements, mm (NaN where failed).
+    q : ndarray, shape (N, 3, 6)
+        Joint values per leg: (L mm, t1, t2, t4, t5, t6 rad); NaN where failed.
+    leg_status : ndarray, shape (N, 3)
+        Status code per leg (:data:`STATUS_MESSAGES`).
+    status : ndarray, shape (N,)
+        Worst leg status per pose.
+    platform : int
+    """
+
+    modules: np.ndarray
+    sliders: np.ndarray
+    q: np.ndarray
+    leg_status: np.ndarray
+    status: np.ndarray
+    platform: int
+
+    @property
+    def success(self) -> bool:
+        return bool(np.all(self.status == OK))
+
+    def failures(self) -> list[tuple[int, int, str]]:
+        """(pose index, leg number 1..3, message) for every failed leg."""
+        out = []
+        for n, i in zip(*np.nonzero(self.leg_status != OK), strict=True):
+            out.append((int(n), int(i) + 1, STATUS_MESSAGES[int(self.leg_status[n, i])]))
+        return out
+
+    def raise_on_failure(self, what: str = "pose") -> None:
+        """Raise :class:`InputError` naming the first failed pose and leg."""
+        f = self.failures()
+        if f:
+            n, i, msg = f[0]
+            poses = len({x[0] for x in f})
+            raise InputError(f"leg {self.platform}{i}: {msg}", index=n, count=poses, item=what)
+
+
+@dataclass(frozen=True)
+class FKResult:
+    """Result of :func:`forward_kinematics`.
+
+    Attributes
+    ----------
+    attitudes : ndarray, shape (N, 3)
+        (alpha, beta, gamma) in rad; NaN where the pose failed.
+    status : ndarray, shape (N,)
+        Status code per pose (:data:`STATUS_MESSAGES`).
+    iterations : ndarray, shape (N,)
+        Newton iterations on the attitude.
+    q : ndarray, shape (N, 3, 6)
+        Joint values of the three legs at the solution.
+    platform : int
+    """
+
+    attitudes: np.ndarray
+    status: np.ndarray
+    iterations: np.ndarray
+    q: np.ndarray
+    platform: int
+
+    @property
+    def success(self) -> bool:
+        return bool(np.all(self.status == OK))
+
+    def raise_on_failure(self, what: str = "pose") -> None:
+        bad = np.flatnonzero(self.status != OK)
+        if bad.size:
+            n = int(bad[0])
+            raise InputError(f"platform {self.platform}: {STATUS_MESSAGES[int(self.status[n])]}",
+                             index=n, count=int(bad.size), item=what)
