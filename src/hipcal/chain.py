@@ -27,6 +27,7 @@ except ImportError:  # pragma: no cover - exercised only on machines without num
         return f
 
 __all__ = ["N_CONST", "leg_constants", "leg_constants_batch", "platform_centres", "leg_frames",
+           "leg_frames_cs",
            "loop_residual", "joint_blocks", "solve_newton_step", "slider_wrench", "ideal_start",
            "euler_matrix", "euler_rates", "LEG_INDEX", "K_FRAME0_ORIGIN", "K_FRAME0_ROTATION",
            "K_COS_TWIST", "K_SIN_TWIST", "K_DH_OFFSETS", "K_LEVER", "K_END_ROTATION",
@@ -285,24 +286,35 @@ def leg_frames(K, L, t1, t2, t4, t5, t6):
     p_end, r_end :
         Position and rotation of the chain end (the platform frame, after T_6o).
     """
+    return leg_frames_cs(K, L, np.cos(t1), np.sin(t1), np.cos(t2), np.sin(t2), np.cos(t4),
+                         np.sin(t4), np.cos(t5), np.sin(t5), np.cos(t6), np.sin(t6))
+
+
+@kernel
+def leg_frames_cs(K, L, c1, s1, c2, s2, c4, s4, c5, s5, c6, s6):
+    """:func:`leg_frames` with each passive angle given by its cosine and sine. *kernel*
+
+    For Newton loops that update cos and sin of small steps without the
+    transcendental calls (:mod:`hipcal.kinematics`).
+    """
     o0 = (K[_B0], K[_B0 + 1], K[_B0 + 2] + L)
     r0 = _mat9(K, _R0)
     # D(theta, d, a, alpha) = Rz(theta) Tz(d) Tx(a) Rx(alpha); x_k is unchanged by Rx.
-    rt = _rz_right(r0, np.cos(t1), np.sin(t1))
+    rt = _rz_right(r0, c1, s1)
     o1 = _axpy(K[_A], _col(rt, 0), o0)
     r1 = _rx_right(rt, K[_CA], K[_SA])
-    rt = _rz_right(r1, np.cos(t2), np.sin(t2))
+    rt = _rz_right(r1, c2, s2)
     o2 = _axpy(K[_A + 1], _col(rt, 0), o1)
     r2 = _rx_right(rt, K[_CA + 1], K[_SA + 1])
     o3 = _axpy(K[_A + 2], _col(r2, 0), _axpy(K[_D3], _col(r2, 2), o2))
     r3 = _rx_right(r2, K[_CA + 2], K[_SA + 2])
-    rt = _rz_right(r3, np.cos(t4), np.sin(t4))
+    rt = _rz_right(r3, c4, s4)
     o4 = _axpy(K[_A + 3], _col(rt, 0), o3)
     r4 = _rx_right(rt, K[_CA + 3], K[_SA + 3])
-    rt = _rz_right(r4, np.cos(t5), np.sin(t5))
+    rt = _rz_right(r4, c5, s5)
     o5 = _axpy(K[_A + 4], _col(rt, 0), o4)
     r5 = _rx_right(rt, K[_CA + 4], K[_SA + 4])
-    rt = _rz_right(r5, np.cos(t6), np.sin(t6))
+    rt = _rz_right(r5, c6, s6)
     r6 = _rx_right(rt, K[_CA + 5], K[_SA + 5])
     r_end = _matmul(r6, _mat9(K, _RE))
     p_end = _axpy(1.0, _matvec(r_end, _vec3(K, _TE)), o5)

@@ -33,6 +33,7 @@ from hipcal.chain import (
     leg_constants,
     leg_constants_batch,
     leg_frames,
+    leg_frames_cs,
     loop_residual,
     slider_wrench,
     solve_newton_step,
@@ -247,41 +248,108 @@ if numba is not None:
     # an edit of chain.py alone, touch kinematics.py (or delete
     # src/hipcal/__pycache__/kinematics.*.nbi/.nbc) or the old code is loaded.
     _njit = numba.njit(cache=True, nogil=True)
+    # Helpers inlined into the kernels at numba-IR level: called through LLVM, their
+    # nested-tuple results (frames: ~80 floats) go through memory and cost more than
+    # the arithmetic.
+    _inline = numba.njit(cache=True, nogil=True, inline="always")
 
-    @_njit
+    @_inline
+    def _turn(c, s, t, d):
+        """cos and sin of t + d from those (c, s) of t.
+
+        A large step is evaluated directly; a small one (|d| < 1e-2 rad: the series
+        below is exact to 3e-21) by angle addition, so Newton's last iterations, whose
+        steps are tiny, make no transcendental call. Agrees with cos, sin of t + d to
+        a few ulp.
+        """
+        if abs(d) >= 1e-2:
+            return np.cos(t + d), np.sin(t + d)
+        d2 = d * d
+        sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)))
+        cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0))
+        return c * cd - s * sd, s * cd + c * sd
+
+    @_inline
+    def _leg_cs(q):
+        # (cos, sin) of the passive angles t1, t2, t4, t5, t6 of joint values q
+        return (np.cos(q[1]), np.sin(q[1]), np.cos(q[2]), np.sin(q[2]), np.cos(q[3]),
+                np.sin(q[3]), np.cos(q[4]), np.sin(q[4]), np.cos(q[5]), np.sin(q[5]))
+
+    @_inline
+    def _step_leg(q, cs, s):
+        # q + s and its (cos, sin) by _turn
+        c1, s1 = _turn(cs[0], cs[1], q[1], s[1])
+        c2, s2 = _turn(cs[2], cs[3], q[2], s[2])
+        c4, s4 = _turn(cs[4], cs[5], q[3], s[3])
+        c5, s5 = _turn(cs[6], cs[7], q[4], s[4])
+        c6, s6 = _turn(cs[8], cs[9], q[5], s[5])
+        return ((q[0] + s[0], q[1] + s[1], q[2] + s[2], q[3] + s[3], q[4] + s[4], q[5] + s[5]),
+                (c1, s1, c2, s2, c4, s4, c5, s5, c6, s6))
+
+    @_inline
+    def _frames_cs(k, q, cs):
+        return leg_frames_cs(k, q[0], cs[0], cs[1], cs[2], cs[3], cs[4], cs[5], cs[6], cs[7],
+                             cs[8], cs[9])
+
+    @_inline
     def _newton_leg(k, rp, q, max_iter):
         # Returns q, status and the orientation part y_o of the slider wrench at the
         # solution (zeros unless OK): dL/dtheta's row of this leg is y_o . E (SPEC §5).
         zero3 = (0.0, 0.0, 0.0)
+        cs = _leg_cs(q)
         for it in range(max_iter + 1):
-            origins, rots, p_end, r_end = leg_frames(k, q[0], q[1], q[2], q[3], q[4], q[5])
+            origins, rots, p_end, r_end = _frames_cs(k, q, cs)
             dp, do = loop_residual(k, p_end, r_end, rp)
             ep = dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2]
             eo = do[0] * do[0] + do[1] * do[1] + do[2] * do[2]
+            a, b, c, d = joint_blocks(origins, rots, p_end)
             if ep < TOL_POSITION_MM**2 and eo < TOL_ORIENTATION_RAD**2:
-                if np.sin(q[2]) >= 0.0 or np.sin(q[4]) <= 0.0:
+                if cs[3] >= 0.0 or cs[7] <= 0.0:          # sin t2 < 0, sin t5 > 0
                     return q, WRONG_BRANCH, zero3
-                a, b, c, d = joint_blocks(origins, rots, p_end)
                 yp, yo = slider_wrench(a, b, c, d)
                 return q, OK, yo
             if it == max_iter:
                 break
-            a, b, c, d = joint_blocks(origins, rots, p_end)
-            s = solve_newton_step(a, b, c, d, dp, do)
-            q = (q[0] + s[0], q[1] + s[1], q[2] + s[2], q[3] + s[3], q[4] + s[4], q[5] + s[5])
+            q, cs = _step_leg(q, cs, solve_newton_step(a, b, c, d, dp, do))
         return q, NOT_CONVERGED, zero3
 
-    @_njit
+    @_inline
     def _det3(y0, y1, y2):
         # det of the matrix with rows y0, y1, y2: y0 . (y1 x y2)
         return (y0[0] * (y1[1] * y2[2] - y1[2] * y2[1]) + y0[1] * (y1[2] * y2[0] - y1[0] * y2[2])
                 + y0[2] * (y1[0] * y2[1] - y1[1] * y2[0]))
 
-    @_njit
+    @_inline
+    def _solve3(r0, r1, r2, b):
+        """x with [r0; r1; r2] x = b: Gaussian elimination with partial pivoting.
+
+        Replaces np.linalg.solve in the FK loops (a LAPACK call and two array copies per
+        step); agrees with it to rounding (1e-13 relative on ill-conditioned systems).
+        """
+        a00, a01, a02, b0 = r0[0], r0[1], r0[2], b[0]
+        a10, a11, a12, b1 = r1[0], r1[1], r1[2], b[1]
+        a20, a21, a22, b2 = r2[0], r2[1], r2[2], b[2]
+        if abs(a10) > abs(a00) and abs(a10) >= abs(a20):
+            a00, a01, a02, b0, a10, a11, a12, b1 = a10, a11, a12, b1, a00, a01, a02, b0
+        elif abs(a20) > abs(a00) and abs(a20) > abs(a10):
+            a00, a01, a02, b0, a20, a21, a22, b2 = a20, a21, a22, b2, a00, a01, a02, b0
+        l1 = a10 / a00
+        l2 = a20 / a00
+        a11, a12, b1 = a11 - l1 * a01, a12 - l1 * a02, b1 - l1 * b0
+        a21, a22, b2 = a21 - l2 * a01, a22 - l2 * a02, b2 - l2 * b0
+        if abs(a21) > abs(a11):
+            a11, a12, b1, a21, a22, b2 = a21, a22, b2, a11, a12, b1
+        l3 = a21 / a11
+        a22, b2 = a22 - l3 * a12, b2 - l3 * b1
+        x2 = b2 / a22
+        x1 = (b1 - a12 * x2) / a11
+        return (b0 - a01 * x1 - a02 * x2) / a00, x1, x2
+
+    @_inline
     def _rot9(a, b, g):
         return euler_matrix(a, b, g)
 
-    @_njit
+    @_inline
     def _start_leg(k, rp):
         L, t1, t2, t4, t5, t6, disc = ideal_start(k, rp)
         return (L, t1, t2, t4, t5, t6), disc
@@ -357,7 +425,8 @@ if numba is not None:
                     break
                 if it == max_iter:
                     break
-                step = np.linalg.solve(jac, res)
+                step = _solve3((jac[0, 0], jac[0, 1], jac[0, 2]), (jac[1, 0], jac[1, 1], jac[1, 2]),
+                               (jac[2, 0], jac[2, 1], jac[2, 2]), (res[0], res[1], res[2]))
                 th0 -= step[0]
                 th1 -= step[1]
                 th2 -= step[2]
@@ -365,15 +434,15 @@ if numba is not None:
             status[n] = st
 
 
-    @_njit
-    def _fk_leg_linearisation(k, q, rp, e, target):
+    @_inline
+    def _fk_leg_linearisation(k, q, cs, rp, e, target):
         """One leg's part of the joint Newton step of FK (all 18 loop equations at once).
 
         Returns the leg's row of A dtheta = b, the blocks and residual for its own step,
         and its convergence flags. With the slider fixed at ``target`` the first row of
         J_q^-1 (the wrench y) gives (y_o . E) dtheta = target - L + y_p . r_p + y_o . r_o.
         """
-        origins, rots, p_end, r_end = leg_frames(k, q[0], q[1], q[2], q[3], q[4], q[5])
+        origins, rots, p_end, r_end = _frames_cs(k, q, cs)
         dp, do = loop_residual(k, p_end, r_end, rp)
         a, b, c, d = joint_blocks(origins, rots, p_end)
         yp, yo = slider_wrench(a, b, c, d)
@@ -387,15 +456,15 @@ if numba is not None:
                   and abs(q[0] - target) < TOL_SLIDER_MM)
         return row, rhs, (a, b, c, d), dp, do, closed
 
-    @_njit
-    def _fk_leg_step(q, blocks, dp, do, e, dth):
+    @_inline
+    def _fk_leg_step(q, cs, blocks, dp, do, e, dth):
         # J dq = -(r + dr/dtheta dtheta), dr/dtheta = (0, -E): orientation part do - E dth
         w = (e[0][0] * dth[0] + e[1][0] * dth[1] + e[2][0] * dth[2],
              e[0][1] * dth[0] + e[1][1] * dth[1] + e[2][1] * dth[2],
              e[0][2] * dth[0] + e[1][2] * dth[1] + e[2][2] * dth[2])
         a, b, c, d = blocks
         s = solve_newton_step(a, b, c, d, dp, (do[0] - w[0], do[1] - w[1], do[2] - w[2]))
-        return (q[0] + s[0], q[1] + s[1], q[2] + s[2], q[3] + s[3], q[4] + s[4], q[5] + s[5])
+        return _step_leg(q, cs, s)
 
     @_njit
     def _fk_joint_numba(K3, sliders, theta_out, status, iters, q_out, det, max_iter):
@@ -407,8 +476,6 @@ if numba is not None:
         not converge are left NOT_CONVERGED for the caller to retry with the nested
         scheme.
         """
-        A = np.empty((3, 3))
-        bv = np.empty(3)
         for n in range(sliders.shape[0]):
             th0, th1, th2 = theta_out[n, 0], theta_out[n, 1], theta_out[n, 2]
             rp = _rot9(th0, th1, th2)
@@ -419,12 +486,16 @@ if numba is not None:
             if d0 <= 0.0 or d1 <= 0.0 or d2 <= 0.0:
                 status[n] = UNREACHABLE
                 continue
+            cs0, cs1, cs2 = _leg_cs(q0), _leg_cs(q1), _leg_cs(q2)
             for it in range(max_iter + 1):
                 rp = _rot9(th0, th1, th2)
                 e = euler_rates(th0, th1, th2)
-                r0, b0, bl0, dp0, do0, c0 = _fk_leg_linearisation(K3[0], q0, rp, e, sliders[n, 0])
-                r1, b1, bl1, dp1, do1, c1 = _fk_leg_linearisation(K3[1], q1, rp, e, sliders[n, 1])
-                r2, b2, bl2, dp2, do2, c2 = _fk_leg_linearisation(K3[2], q2, rp, e, sliders[n, 2])
+                r0, b0, bl0, dp0, do0, c0 = _fk_leg_linearisation(K3[0], q0, cs0, rp, e,
+                                                                  sliders[n, 0])
+                r1, b1, bl1, dp1, do1, c1 = _fk_leg_linearisation(K3[1], q1, cs1, rp, e,
+                                                                  sliders[n, 1])
+                r2, b2, bl2, dp2, do2, c2 = _fk_leg_linearisation(K3[2], q2, cs2, rp, e,
+                                                                  sliders[n, 2])
                 if c0 and c1 and c2:
                     st = OK
                     iters[n] = it
@@ -432,22 +503,17 @@ if numba is not None:
                     break
                 if it == max_iter:
                     break
-                for m in range(3):
-                    A[0, m], A[1, m], A[2, m] = r0[m], r1[m], r2[m]
-                bv[0], bv[1], bv[2] = b0, b1, b2
-                dth = np.linalg.solve(A, bv)
-                dt = (dth[0], dth[1], dth[2])
-                q0 = _fk_leg_step(q0, bl0, dp0, do0, e, dt)
-                q1 = _fk_leg_step(q1, bl1, dp1, do1, e, dt)
-                q2 = _fk_leg_step(q2, bl2, dp2, do2, e, dt)
+                dt = _solve3(r0, r1, r2, (b0, b1, b2))
+                q0, cs0 = _fk_leg_step(q0, cs0, bl0, dp0, do0, e, dt)
+                q1, cs1 = _fk_leg_step(q1, cs1, bl1, dp1, do1, e, dt)
+                q2, cs2 = _fk_leg_step(q2, cs2, bl2, dp2, do2, e, dt)
                 th0 += dt[0]
                 th1 += dt[1]
                 th2 += dt[2]
             if st == OK and abs(th1) >= 0.5 * np.pi:
                 st = NOT_CONVERGED        # |beta| < 90 deg always (SPEC §2): not this one
-            if st == OK and (np.sin(q0[2]) >= 0.0 or np.sin(q0[4]) <= 0.0
-                             or np.sin(q1[2]) >= 0.0 or np.sin(q1[4]) <= 0.0
-                             or np.sin(q2[2]) >= 0.0 or np.sin(q2[4]) <= 0.0):
+            if st == OK and (cs0[3] >= 0.0 or cs0[7] <= 0.0 or cs1[3] >= 0.0
+                             or cs1[7] <= 0.0 or cs2[3] >= 0.0 or cs2[7] <= 0.0):
                 st = WRONG_BRANCH
             status[n] = st
             if st == OK:

@@ -114,8 +114,10 @@ def predict_attitudes(machine: Machine, errors: ErrorParameters | None, dataset:
         sel = dataset.measured[:, j]
         if not sel.any():
             continue
+        # check_sizes=False: an estimate (a fold's refit) may exceed the file bounds.
         fk = forward_kinematics(machine, errors, dataset.modules_mm[sel], platform=j + 1,
-                                guess=None if layout.size else dataset.attitudes[sel, j])
+                                guess=None if layout.size else dataset.attitudes[sel, j],
+                                check_sizes=False)
         if not fk.success and on_failure != "nan":
             k = int(np.flatnonzero(sel)[np.flatnonzero(fk.status != 0)[0]])
             raise InputError(f"group {dataset.group[k]}: the model cannot reach the measured "
