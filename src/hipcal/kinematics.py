@@ -538,16 +538,36 @@ def _solve_ik(K3: np.ndarray, att: np.ndarray, backend: str, max_iter: int):
     return _ik_numpy(K3, att, max_iter)
 
 
-def _home(K3: np.ndarray, backend: str) -> tuple[float, np.ndarray]:
-    """Sign of det(dL/dtheta) at home and the home sliders (3,) of these legs.
+def _home(K3: np.ndarray, backend: str) -> tuple[float, np.ndarray, np.ndarray]:
+    """Sign of det(dL/dtheta) at home, the home sliders (3,) of these legs and their
+    joint values (3, 6).
 
     The sign defines the working assembly; 0 (home itself not closed) switches the
     assembly test off rather than refusing every pose.
     """
     q, st, det = _solve_ik(K3, np.zeros((1, 3)), backend, MAX_ITER)
     if (st != OK).any():
-        return 0.0, np.full(3, np.nan)
-    return float(np.sign(det[0])), q[0, :, 0]
+        return 0.0, np.full(3, np.nan), q[0]
+    return float(np.sign(det[0])), q[0, :, 0], q[0]
+
+
+#: Largest first-order prediction of the FK start from home, rad; beyond it FK starts
+#: at home itself (the prediction means little that far out).
+_MAX_PREDICTION_RAD = 0.5
+
+
+def _predicted_start(K3: np.ndarray, q_home: np.ndarray, home_sliders: np.ndarray,
+                     sliders: np.ndarray) -> np.ndarray:
+    """FK start theta = (dL/dtheta at home)^-1 (L - L_home), shape (N, 3) rad.
+
+    Newton's first step from home, computed once for all poses (E = I at home, so the
+    rows of dL/dtheta are the legs' y_o there): one attitude iteration less per pose.
+    """
+    _, yo = _wrench_numpy(leg_constants_batch(K3, 1), q_home.T)
+    theta = np.linalg.solve(yo.T, (sliders - home_sliders).T).T
+    far = ~(np.abs(theta).max(axis=1) <= _MAX_PREDICTION_RAD)
+    theta[far] = 0.0
+    return theta
 
 
 def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
@@ -586,7 +606,7 @@ def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitud
     K3 = leg_constants(machine, errors, platform)
     b = _backend(backend)
     q, leg_status, det = _solve_ik(K3, att, b, max_iter)
-    home_sign, _ = _home(K3, b)
+    home_sign, _, _ = _home(K3, b)
     other = (leg_status == OK).all(axis=1) & (np.sign(det) != home_sign) & (home_sign != 0)
     leg_status[other] = OTHER_ASSEMBLY
     q = np.where((leg_status == OK)[..., None], q, np.nan)
@@ -669,9 +689,10 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
     modules : array-like, shape (N, 3) or (3,)
         Module displacements L1..L3, mm (platform-1 slider positions).
     guess : array-like, shape (N, 3) or (3,), optional
-        Starting attitudes, rad. Default: the home attitude (0, 0, 0). Poses that
-        fail from the guess are solved again from home, then, if that fails too, by
-        continuation along the straight slider path from home's sliders.
+        Starting attitudes, rad. Default: Newton's first step from home (0, 0, 0),
+        computed once for all poses. Poses that fail from the start are solved again
+        from home, then, if that fails too, by continuation along the straight slider
+        path from home's sliders.
     check_sizes : bool
         As in :func:`inverse_kinematics`.
     """
@@ -680,13 +701,15 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
     mod = _check_modules(modules)
     n = mod.shape[0]
     sliders = mod - machine.slider_offset(platform)
-    if guess is None:
-        theta0 = np.zeros((n, 3))
-    else:
-        theta0 = np.broadcast_to(check_attitudes(guess, "guess"), (n, 3)).copy()
     K3 = leg_constants(machine, errors, platform)
     b = _backend(backend)
-    home_sign, home_sliders = _home(K3, b)
+    home_sign, home_sliders, q_home = _home(K3, b)
+    if guess is not None:
+        theta0 = np.broadcast_to(check_attitudes(guess, "guess"), (n, 3)).copy()
+    elif home_sign != 0:
+        theta0 = _predicted_start(K3, q_home, home_sliders, sliders)
+    else:
+        theta0 = np.zeros((n, 3))
     theta, status, iters, q = _solve_fk(K3, sliders, theta0, b, max_iter, home_sign)
     other = status == OTHER_ASSEMBLY           # a solution exists, in the other assembly
     retry = np.flatnonzero((status != OK) & (np.abs(theta0).max(axis=1) > 0))
