@@ -5,13 +5,15 @@ Run:  python benchmarks/bench_kinematics.py
 Not a test (pytest collects only tests/). Random workspace poses
 (``hipcal.motion.random_attitudes``), a random error vector (0.5 mm / 0.2 deg std,
 all 123 parameters), platform 1. A warm-up call comes first so numba compile
-(or cache load) time is excluded; each figure is the best of 3 runs.
+(or cache load) time is excluded; each figure is the best of 5 runs in process CPU
+time (one core; robust to the other processes of a loaded machine, whose load is
+printed).
 
 Single-threaded: the numba kernels are plain serial loops (no ``prange``), so
 NUMBA_NUM_THREADS does not matter; it is set to 1 anyway before numba is imported.
 
-Targets at N = 1e5 (numba backend): IK >= 250,000 poses/s, FK >= 50,000 poses/s.
-Exit status 1 if a target is missed.
+Targets at N = 1e5 (numba backend), issue 13: IK >= 1,000,000 poses/s, FK >= 300,000
+poses/s. Exit status 1 if a target is missed.
 """
 
 from __future__ import annotations
@@ -31,10 +33,10 @@ from hipcal.machine import default_machine  # noqa: E402
 from hipcal.motion import random_attitudes  # noqa: E402
 from hipcal.params import ErrorParameters  # noqa: E402
 
-TARGET_IK = 250_000.0
-TARGET_FK = 50_000.0
+TARGET_IK = 1_000_000.0
+TARGET_FK = 300_000.0
 SIZES = (1_000, 10_000, 100_000)
-REPEATS = 3
+REPEATS = 5
 
 
 def random_errors(seed: int = 1) -> ErrorParameters:
@@ -46,9 +48,9 @@ def random_errors(seed: int = 1) -> ErrorParameters:
 def best_time(f, repeats: int = REPEATS) -> float:
     best = math.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         f()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
     return best
 
 
@@ -79,7 +81,8 @@ def main() -> int:
         ik = inverse_kinematics(machine, errors, warm, backend=backend)
         forward_kinematics(machine, errors, ik.modules, backend=backend)
 
-    print("IK / FK with errors, platform 1, single thread, best of 3 (poses/s)")
+    print(f"IK / FK with errors, platform 1, single thread, best of {REPEATS} in CPU time "
+          f"(poses/s); load average {os.getloadavg()[0]:.1f}")
     print(f"{'backend':>8} {'N':>8} {'IK':>12} {'FK':>12}")
     results = {}
     for n in SIZES:
