@@ -43,7 +43,7 @@ from hipcal.kinematics import check_attitudes, forward_kinematics, inverse_kinem
 from hipcal.machine import Machine
 from hipcal.mpl import DPI, new_figure, save_png
 from hipcal.outputs import atomic_output, atomic_write_bytes
-from hipcal.params import ErrorParameters
+from hipcal.params import ErrorParameters, check_error_sizes
 
 __all__ = ["MachinePoses", "machine_poses", "draw_machine", "animate", "ANIMATION_DPI",
            "MACHINE_FIGSIZE", "ANIMATION_FIGSIZE"]
@@ -108,6 +108,7 @@ def _scaled(machine: Machine, errors: ErrorParameters | None, k: float) -> Error
                          f"{machine.n_platforms}")
     if not (math.isfinite(k) and k >= 0):
         raise InputError(f"exaggerate must be a number >= 0, got {k!r}")
+    check_error_sizes(machine, errors)       # the true errors; the scaled ones are a picture
     return errors.with_values(errors.values * k)
 
 
@@ -127,13 +128,13 @@ def machine_poses(machine: Machine, errors: ErrorParameters | None, attitudes: n
     """
     err = _scaled(machine, errors, exaggerate)
     att = check_attitudes(attitudes)
-    ik1 = inverse_kinematics(machine, err, att, platform=1)
+    ik1 = inverse_kinematics(machine, err, att, platform=1, check_sizes=False)
     ik1.raise_on_failure("cannot draw: attitude")
     modules = ik1.modules
     solved = [(att, ik1.q)]
     follows = True
     for j in range(2, machine.n_platforms + 1):
-        fk = forward_kinematics(machine, err, modules, platform=j, guess=att)
+        fk = forward_kinematics(machine, err, modules, platform=j, guess=att, check_sizes=False)
         if not fk.success and exaggerate != 1.0:
             # Errors scaled up so far that platform 2 cannot follow the shared modules:
             # draw it at platform 1's attitude on its own sliders (said in the title).
@@ -142,7 +143,7 @@ def machine_poses(machine: Machine, errors: ErrorParameters | None, attitudes: n
         else:
             fk.raise_on_failure("cannot draw: attitude")
             reached = fk.attitudes
-        ik = inverse_kinematics(machine, err, reached, platform=j)
+        ik = inverse_kinematics(machine, err, reached, platform=j, check_sizes=False)
         ik.raise_on_failure("cannot draw: attitude")
         solved.append((reached, ik.q))
     geos = [leg_geometry(machine, err, a, q, platform=j) for j, (a, q) in enumerate(solved, 1)]
