@@ -255,9 +255,9 @@ def test_public_kinematics_refuse_a_lever_error_longer_than_the_lever(call):
 
 
 def test_check_sizes_false_is_the_estimators_unchecked_path():
-    # 20 mm is beyond the 14.4 mm bound but a possible least-squares trial step.
+    # 80 mm is beyond the 72 mm bound (half the 144 mm ra) but a possible trial step.
     m = default_machine()
-    e = _lever_error(20.0)
+    e = _lever_error(80.0)
     att = np.radians([[1.0, -2.0, 3.0]])
     with pytest.raises(InputError, match="dl_11"):
         inverse_kinematics(m, e, att)

@@ -638,7 +638,7 @@ def frame_uncertainty(machine: Machine, est: Estimate,
     out = np.zeros((machine.n_platforms, 3))
     for j in range(machine.n_platforms):
         try:
-            _, g = fk_jacobian(machine, est.errors, modules, platform=j + 1)
+            _, g = fk_jacobian(machine, est.errors, modules, platform=j + 1, check_sizes=False)
         except InputError:      # an estimate so far off that FK fails: nothing to say
             out[j] = np.nan
             continue

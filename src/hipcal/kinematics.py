@@ -51,7 +51,12 @@ from hipcal.kinresult import (
     IKResult,
 )
 from hipcal.machine import Machine
-from hipcal.params import ErrorParameters, check_error_sizes
+from hipcal.params import (
+    KINEMATICS_ANGLE_DEG,
+    KINEMATICS_LENGTH_FRACTION,
+    ErrorParameters,
+    check_error_sizes,
+)
 
 try:
     import numba
@@ -120,15 +125,16 @@ def check_errors(machine: Machine, errors: ErrorParameters | None, *,
                  check_sizes: bool = True) -> ErrorParameters:
     """The error vector for ``machine`` (zeros for None), checked to match its platforms
     and, unless ``check_sizes`` is False, to be small against the geometry
-    (:func:`hipcal.params.check_error_sizes`: a lever error longer than the lever is
-    refused, not computed with)."""
+    (:func:`hipcal.params.check_error_sizes` with the kinematics bounds: a lever error
+    of half the lever or more is refused, not computed with)."""
     if errors is None:
         return ErrorParameters.zeros(machine.n_platforms)
     if errors.n_platforms != machine.n_platforms:
         raise InputError(f"error vector is for {errors.n_platforms} platform(s), the machine has "
                          f"{machine.n_platforms}")
     if check_sizes:
-        check_error_sizes(machine, errors)
+        check_error_sizes(machine, errors, length_fraction=KINEMATICS_LENGTH_FRACTION,
+                          angle_deg=KINEMATICS_ANGLE_DEG)
     return errors
 
 
@@ -425,8 +431,7 @@ if numba is not None:
                     break
                 if it == max_iter:
                     break
-                step = _solve3((jac[0, 0], jac[0, 1], jac[0, 2]), (jac[1, 0], jac[1, 1], jac[1, 2]),
-                               (jac[2, 0], jac[2, 1], jac[2, 2]), (res[0], res[1], res[2]))
+                step = np.linalg.solve(jac, res)
                 th0 -= step[0]
                 th1 -= step[1]
                 th2 -= step[2]
@@ -503,7 +508,11 @@ if numba is not None:
                     break
                 if it == max_iter:
                     break
-                dt = _solve3(r0, r1, r2, (b0, b1, b2))
+                A = np.empty((3, 3))
+                for m in range(3):
+                    A[0, m], A[1, m], A[2, m] = r0[m], r1[m], r2[m]
+                dth = np.linalg.solve(A, np.array([b0, b1, b2]))
+                dt = (dth[0], dth[1], dth[2])
                 q0, cs0 = _fk_leg_step(q0, cs0, bl0, dp0, do0, e, dt)
                 q1, cs1 = _fk_leg_step(q1, cs1, bl1, dp1, do1, e, dt)
                 q2, cs2 = _fk_leg_step(q2, cs2, bl2, dp2, do2, e, dt)

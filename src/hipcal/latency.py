@@ -114,7 +114,8 @@ def attitude_rates(machine: Machine, errors: ErrorParameters | None,
         sel = np.flatnonzero(dataset.measured[:, j])
         if sel.size == 0:
             continue
-        fk = forward_kinematics(machine, errors, dataset.modules_mm[sel], platform=j + 1)
+        fk = forward_kinematics(machine, errors, dataset.modules_mm[sel], platform=j + 1,
+                                check_sizes=False)     # errors may be an estimate
         ok = fk.status == 0
         rates = np.full((sel.size, 3), np.nan)
         rates[ok] = euler_rates(machine, errors, fk.attitudes[ok], fk.q[ok],

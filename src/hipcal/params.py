@@ -17,7 +17,7 @@ from hipcal.machine import Machine
 from hipcal.names import ALL_NAMES, LEG_PARAMETERS, is_angle_name, parameter_names
 
 __all__ = ["ErrorParameters", "prior_std", "check_error_sizes", "MAX_LENGTH_ERROR_FRACTION",
-           "MAX_ANGLE_ERROR_DEG"]
+           "MAX_ANGLE_ERROR_DEG", "KINEMATICS_LENGTH_FRACTION", "KINEMATICS_ANGLE_DEG"]
 
 #: Largest length error accepted in a file, as a fraction of the machine's shortest
 #: length (lever, radii): errors are small corrections (SPEC §4), and a lever error of
@@ -25,6 +25,11 @@ __all__ = ["ErrorParameters", "prior_std", "check_error_sizes", "MAX_LENGTH_ERRO
 MAX_LENGTH_ERROR_FRACTION = 0.1
 #: Largest angle error accepted in a file, deg.
 MAX_ANGLE_ERROR_DEG = 5.0
+#: Bounds of the kinematics entry points (:func:`hipcal.kinematics.check_errors`): an
+#: error that puts joints on top of each other (a lever error of half the lever) is
+#: refused; an estimate somewhat beyond the file bounds is computed with.
+KINEMATICS_LENGTH_FRACTION = 0.5
+KINEMATICS_ANGLE_DEG = 30.0
 
 def prior_std(machine: Machine, names: tuple[str, ...] | None = None) -> np.ndarray:
     """Prior standard deviation of each parameter (mm or rad), SPEC §7.4."""
@@ -34,7 +39,9 @@ def prior_std(machine: Machine, names: tuple[str, ...] | None = None) -> np.ndar
 
 
 def check_error_sizes(machine: Machine, errors: ErrorParameters,
-                      source: str | None = None) -> None:
+                      source: str | None = None, *,
+                      length_fraction: float = MAX_LENGTH_ERROR_FRACTION,
+                      angle_deg: float = MAX_ANGLE_ERROR_DEG) -> None:
     """Raise :class:`InputError` for an error value too large to be an error.
 
     Length errors must stay within :data:`MAX_LENGTH_ERROR_FRACTION` of the shortest
@@ -49,20 +56,24 @@ def check_error_sizes(machine: Machine, errors: ErrorParameters,
         Values in mm and rad.
     source : str, optional
         File the errors came from, for the message.
+    length_fraction, angle_deg : float
+        The bounds; the kinematics functions use the looser
+        :data:`KINEMATICS_LENGTH_FRACTION` and :data:`KINEMATICS_ANGLE_DEG`, since an
+        estimate may legitimately exceed the file bounds (the verdict judges it).
     """
     shortest = min((machine.l, "lever l_mm"), (machine.ra, "ra_mm"), (machine.rb, "rb_mm"))
-    bound = MAX_LENGTH_ERROR_FRACTION * shortest[0]
-    angle_bound = math.radians(MAX_ANGLE_ERROR_DEG)
+    bound = length_fraction * shortest[0]
+    angle_bound = math.radians(angle_deg)
     for n, v in zip(errors.names, errors.values, strict=True):
         if is_angle_name(n):
             if not abs(v) <= angle_bound:
                 raise InputError(
                     f"{math.degrees(v):g} deg is not a small error: angle errors must be "
-                    f"within +-{MAX_ANGLE_ERROR_DEG:g} deg", file=source, column=n)
+                    f"within +-{angle_deg:g} deg", file=source, column=n)
         elif not abs(v) <= bound:
             raise InputError(
                 f"{v:g} mm is not a small error: length errors must be within +-{bound:g} mm "
-                f"({MAX_LENGTH_ERROR_FRACTION:g} of the machine's {shortest[1]} "
+                f"({length_fraction:g} of the machine's {shortest[1]} "
                 f"{shortest[0]:g} mm)", file=source, column=n)
 
 
