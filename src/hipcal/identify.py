@@ -128,9 +128,10 @@ def attitude_residuals(machine: Machine, errors: ErrorParameters, dataset: Datas
         fallback = np.zeros_like(meas) if use_sensor else meas
         start = fallback if guess is None else np.where(np.isfinite(guess[sel, j]),
                                                         guess[sel, j], fallback)
-        # check_sizes=False: a least-squares trial vector may step beyond an error's size.
+        # A least-squares trial vector may step beyond an error's size, and FK from a
+        # reading far off (IMU heading) may close in another assembly: the fit judges.
         fk = forward_kinematics(machine, errors, dataset.modules_mm[sel], platform=j + 1,
-                                guess=start, check_sizes=False)
+                                guess=start, check_sizes=False, working_assembly=False)
         if not fk.success:
             failed = sel[np.flatnonzero(fk.status != 0)]
             more = f" (and {failed.size - 1} more groups)" if failed.size > 1 else ""
@@ -144,7 +145,7 @@ def attitude_residuals(machine: Machine, errors: ErrorParameters, dataset: Datas
         if jacobian:
             # dtheta/deps = -(dL/dtheta)^-1 dL/deps at the FK solution (SPEC §5)
             _, dl_dth, dl_de = ik_jacobians(machine, errors, th, platform=j + 1,
-                                            check_sizes=False)
+                                            check_sizes=False, working_assembly=False)
             dth = -np.linalg.solve(dl_dth, dl_de)
         predicted[sel, j] = th
         rm = rotations_from_euler(meas)

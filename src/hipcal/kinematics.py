@@ -326,32 +326,6 @@ if numba is not None:
                 + y0[2] * (y1[0] * y2[1] - y1[1] * y2[0]))
 
     @_inline
-    def _solve3(r0, r1, r2, b):
-        """x with [r0; r1; r2] x = b: Gaussian elimination with partial pivoting.
-
-        Replaces np.linalg.solve in the FK loops (a LAPACK call and two array copies per
-        step); agrees with it to rounding (1e-13 relative on ill-conditioned systems).
-        """
-        a00, a01, a02, b0 = r0[0], r0[1], r0[2], b[0]
-        a10, a11, a12, b1 = r1[0], r1[1], r1[2], b[1]
-        a20, a21, a22, b2 = r2[0], r2[1], r2[2], b[2]
-        if abs(a10) > abs(a00) and abs(a10) >= abs(a20):
-            a00, a01, a02, b0, a10, a11, a12, b1 = a10, a11, a12, b1, a00, a01, a02, b0
-        elif abs(a20) > abs(a00) and abs(a20) > abs(a10):
-            a00, a01, a02, b0, a20, a21, a22, b2 = a20, a21, a22, b2, a00, a01, a02, b0
-        l1 = a10 / a00
-        l2 = a20 / a00
-        a11, a12, b1 = a11 - l1 * a01, a12 - l1 * a02, b1 - l1 * b0
-        a21, a22, b2 = a21 - l2 * a01, a22 - l2 * a02, b2 - l2 * b0
-        if abs(a21) > abs(a11):
-            a11, a12, b1, a21, a22, b2 = a21, a22, b2, a11, a12, b1
-        l3 = a21 / a11
-        a22, b2 = a22 - l3 * a12, b2 - l3 * b1
-        x2 = b2 / a22
-        x1 = (b1 - a12 * x2) / a11
-        return (b0 - a01 * x1 - a02 * x2) / a00, x1, x2
-
-    @_inline
     def _rot9(a, b, g):
         return euler_matrix(a, b, g)
 
@@ -581,7 +555,8 @@ def _predicted_start(K3: np.ndarray, q_home: np.ndarray, home_sliders: np.ndarra
 
 def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
                        *, platform: int = 1, backend: str | None = None,
-                       max_iter: int = MAX_ITER, check_sizes: bool = True) -> IKResult:
+                       max_iter: int = MAX_ITER, check_sizes: bool = True,
+                       working_assembly: bool = True) -> IKResult:
     """Slider displacements that put ``platform`` at ``attitudes`` (SPEC §5).
 
     Newton's method on the six loop equations of each leg, started from the
@@ -603,6 +578,9 @@ def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitud
     check_sizes : bool
         Refuse errors too large to be errors (:func:`hipcal.params.check_error_sizes`);
         False only for an estimator's trial vectors, as scipy's ``check_finite``.
+    working_assembly : bool
+        Refuse attitudes outside the working assembly (default). False only inside an
+        estimation, whose trial models and readings (IMU headings) may sit anywhere.
 
     Returns
     -------
@@ -615,7 +593,7 @@ def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitud
     K3 = leg_constants(machine, errors, platform)
     b = _backend(backend)
     q, leg_status, det = _solve_ik(K3, att, b, max_iter)
-    home_sign, _, _ = _home(K3, b)
+    home_sign = _home(K3, b)[0] if working_assembly else 0.0
     other = (leg_status == OK).all(axis=1) & (np.sign(det) != home_sign) & (home_sign != 0)
     leg_status[other] = OTHER_ASSEMBLY
     q = np.where((leg_status == OK)[..., None], q, np.nan)
@@ -684,7 +662,7 @@ def _continue_from_home(K3, sliders, home_sliders, backend, max_iter, home_sign,
 def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules: np.ndarray,
                        *, platform: int = 1, guess: np.ndarray | None = None,
                        backend: str | None = None, max_iter: int = MAX_ITER_FK,
-                       check_sizes: bool = True) -> FKResult:
+                       check_sizes: bool = True, working_assembly: bool = True) -> FKResult:
     """Attitude of ``platform`` for given module displacements (SPEC §5).
 
     Newton on theta with the exact dL/dtheta of the implicit function theorem;
@@ -702,7 +680,7 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
         computed once for all poses. Poses that fail from the start are solved again
         from home, then, if that fails too, by continuation along the straight slider
         path from home's sliders.
-    check_sizes : bool
+    check_sizes, working_assembly : bool
         As in :func:`inverse_kinematics`.
     """
     errors = check_errors(machine, errors, check_sizes=check_sizes)
@@ -713,6 +691,8 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
     K3 = leg_constants(machine, errors, platform)
     b = _backend(backend)
     home_sign, home_sliders, q_home = _home(K3, b)
+    if not working_assembly:
+        home_sign = 0.0              # no assembly test, no prediction, no continuation
     if guess is not None:
         theta0 = np.broadcast_to(check_attitudes(guess, "guess"), (n, 3)).copy()
     elif home_sign != 0:
@@ -748,8 +728,8 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
 
 
 def ik_jacobians(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
-                 *, platform: int = 1, backend: str | None = None, check_sizes: bool = True
-                 ) -> tuple[IKResult, np.ndarray, np.ndarray]:
+                 *, platform: int = 1, backend: str | None = None, check_sizes: bool = True,
+                 working_assembly: bool = True) -> tuple[IKResult, np.ndarray, np.ndarray]:
     """IK and its exact Jacobians dL/dtheta and dL/deps (SPEC §5).
 
     Both come from the slider wrench of the leg geometry at the IK solution
@@ -765,7 +745,7 @@ def ik_jacobians(machine: Machine, errors: ErrorParameters | None, attitudes: np
     """
     errors = check_errors(machine, errors, check_sizes=check_sizes)
     ik = inverse_kinematics(machine, errors, attitudes, platform=platform, backend=backend,
-                            check_sizes=False)
+                            check_sizes=False, working_assembly=working_assembly)
     ik.raise_on_failure()
     geo = leg_geometry(machine, errors, check_attitudes(attitudes), ik.q, platform=platform)
     return ik, geo.dl_dtheta, dl_deps(machine, errors, geo)
