@@ -295,7 +295,7 @@ class ScaledProblem:
             sel = ds.measured[:, j]
             if sel.any():
                 pred[sel, j] = forward_kinematics(self.setup.machine, start, ds.modules_mm[sel],
-                                                  platform=j + 1).attitudes
+                                                  platform=j + 1, check_sizes=False).attitudes
         return self.layout.model.initial(self.layout, ds, pred) / self.sn
 
     def errors(self, x: np.ndarray) -> ErrorParameters:
@@ -671,7 +671,7 @@ def frame_uncertainty(machine: Machine, est: Estimate,
     out = np.zeros((machine.n_platforms, 3))
     for j in range(machine.n_platforms):
         try:
-            _, g = fk_jacobian(machine, est.errors, modules, platform=j + 1)
+            _, g = fk_jacobian(machine, est.errors, modules, platform=j + 1, check_sizes=False)
         except InputError:      # an estimate so far off that FK fails: nothing to say
             out[j] = np.nan
             continue

@@ -106,12 +106,17 @@ class Kernels:
     def __init__(self, namespace: dict[str, Any], **options: Any) -> None:
         self.namespace = namespace
         self.options = options
-        self._functions: list[Callable] = []
+        self._functions: list[tuple[Callable, dict[str, Any]]] = []
         self._dispatchers: dict[str, Any] = {}
 
-    def __call__(self, f: Callable) -> LazyKernel:
-        self._functions.append(f)
+    def __call__(self, f: Callable, **extra: Any) -> LazyKernel:
+        self._functions.append((f, extra))
         return LazyKernel(self, f)
+
+    def with_options(self, **extra: Any) -> Callable[[Callable], LazyKernel]:
+        """A decorator adding ``extra`` njit options (e.g. ``inline="always"``) for some
+        kernels of this group; they load with the others, so kernels may call them."""
+        return lambda f: self(f, **extra)
 
     @property
     def loaded(self) -> bool:
@@ -128,9 +133,8 @@ class Kernels:
             import numba
 
             _register_jitables()
-            jit = numba.njit(**self.options)
-            for f in self._functions:
-                self._dispatchers[f.__name__] = jit(f)
+            for f, extra in self._functions:
+                self._dispatchers[f.__name__] = numba.njit(**{**self.options, **extra})(f)
             # The kernels find each other (and numba.prange) in the module's namespace
             # when numba types them.
             self.namespace.update(self._dispatchers)

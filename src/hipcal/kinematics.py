@@ -6,12 +6,23 @@ kernels of :mod:`hipcal.chain`: ``"numba"`` (compiled per-leg loops, the
 default when numba is installed and the batch is large, see
 :func:`default_backend`) and ``"numpy"`` (vectorised over all poses);
 the tests check that they agree.
+
+Working assembly. For given sliders the platform has several attitudes (assembly
+modes); the machine's is the one reached from home (0, 0, 0) by moving the sliders
+without crossing a singularity of dL/dtheta (sliders stationary while the platform
+moves, where two assemblies meet): the attitudes whose legs close on their working
+branch and where det(dL/dtheta) has its sign at home. On the feasible workspace (IK
+plus the static limits of :mod:`hipcal.limits`) this pointwise test is the region
+connected to home: every such attitude is joined to home by a straight segment inside
+it (``tests/test_kinematics_assembly.py`` checks this, and FK(IK(x)) = x there, edges
+included). As det(dL/dtheta) = det(Y) cos(beta), Y the rows y_o of the legs' slider
+wrenches (SPEC §5), the kernels test det(Y). IK refuses an attitude outside it and FK
+never answers one (status :data:`OTHER_ASSEMBLY`).
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -24,31 +35,37 @@ from hipcal.chain import (
     leg_constants,
     leg_constants_batch,
     leg_frames,
+    leg_frames_cs,
     loop_residual,
     slider_wrench,
     solve_newton_step,
 )
 from hipcal.errors import InputError
 from hipcal.geometry import dl_deps, leg_geometry
+from hipcal.kinresult import (
+    NOT_CONVERGED,
+    OK,
+    OTHER_ASSEMBLY,
+    STATUS_MESSAGES,
+    UNREACHABLE,
+    WRONG_BRANCH,
+    FKResult,
+    IKResult,
+)
 from hipcal.machine import Machine
-from hipcal.params import ErrorParameters
+from hipcal.params import (
+    KINEMATICS_ANGLE_DEG,
+    KINEMATICS_LENGTH_FRACTION,
+    ErrorParameters,
+    check_error_sizes,
+)
 
 log = logging.getLogger(__name__)
 
 __all__ = ["IKResult", "FKResult", "inverse_kinematics", "forward_kinematics",
            "ik_jacobians", "fk_jacobian", "STATUS_MESSAGES", "OK", "UNREACHABLE",
-           "NOT_CONVERGED", "WRONG_BRANCH", "default_backend", "check_attitudes",
-           "check_errors"]
-
-#: Per-pose status codes, as in ``scipy.optimize`` results.
-OK, UNREACHABLE, NOT_CONVERGED, WRONG_BRANCH = 0, 1, 2, 3
-STATUS_MESSAGES = {
-    OK: "converged",
-    UNREACHABLE: "unreachable: an S joint is farther than the lever length from its U joint",
-    NOT_CONVERGED: "Newton iteration did not converge",
-    WRONG_BRANCH: "solution left the working assembly branch (sin t2 < 0, sin t5 > 0, "
-                  "|beta| < 90 deg)",
-}
+           "NOT_CONVERGED", "WRONG_BRANCH", "OTHER_ASSEMBLY", "default_backend",
+           "check_attitudes", "check_errors"]
 
 # Convergence of the leg loop (SPEC §5).
 TOL_POSITION_MM = 1e-9
@@ -116,13 +133,20 @@ def _platform(machine: Machine, platform: int) -> int:
     return platform
 
 
-def check_errors(machine: Machine, errors: ErrorParameters | None) -> ErrorParameters:
-    """The error vector for ``machine`` (zeros for None), checked to match its platforms."""
+def check_errors(machine: Machine, errors: ErrorParameters | None, *,
+                 check_sizes: bool = True) -> ErrorParameters:
+    """The error vector for ``machine`` (zeros for None), checked to match its platforms
+    and, unless ``check_sizes`` is False, to be small against the geometry
+    (:func:`hipcal.params.check_error_sizes` with the kinematics bounds: a lever error
+    of half the lever or more is refused, not computed with)."""
     if errors is None:
         return ErrorParameters.zeros(machine.n_platforms)
     if errors.n_platforms != machine.n_platforms:
         raise InputError(f"error vector is for {errors.n_platforms} platform(s), the machine has "
                          f"{machine.n_platforms}")
+    if check_sizes:
+        check_error_sizes(machine, errors, length_fraction=KINEMATICS_LENGTH_FRACTION,
+                          angle_deg=KINEMATICS_ANGLE_DEG)
     return errors
 
 
@@ -183,10 +207,19 @@ def _wrench_numpy(K: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return np.array(yp), np.array(yo)
 
 
+def _wrench_det(K: np.ndarray, q: np.ndarray, n: int) -> np.ndarray:
+    # det of the rows y_o of each pose's three legs (columns 3 k + i), shape (n,): the
+    # sign of det(dL/dtheta), as the numba kernels give it.
+    _, yo = _wrench_numpy(K, q)
+    with np.errstate(invalid="ignore", over="ignore"):
+        return np.linalg.det(np.nan_to_num(yo.reshape(3, n, 3).transpose(1, 2, 0)))
+
+
 def _ik_numpy(K3: np.ndarray, att: np.ndarray, max_iter: int):
     n = att.shape[0]
-    q, status = _legs_numpy(leg_constants_batch(K3, n), _leg_rotations(att), None, max_iter)
-    return q.T.reshape(n, 3, 6), status.reshape(n, 3)
+    K = leg_constants_batch(K3, n)
+    q, status = _legs_numpy(K, _leg_rotations(att), None, max_iter)
+    return q.T.reshape(n, 3, 6), status.reshape(n, 3), _wrench_det(K, q, n)
 
 
 def _fk_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_iter: int):
@@ -219,7 +252,7 @@ def _fk_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_iter: 
         step = np.zeros_like(theta)
         step[active] = -np.linalg.solve(jac[active], resid[active][..., None])[..., 0]
         theta = theta + step
-    return theta, status, iters, q.T.reshape(n, 3, 6)
+    return theta, status, iters, q.T.reshape(n, 3, 6), _wrench_det(K, q, n)
 
 
 def _fk_joint_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_iter: int):
@@ -228,7 +261,8 @@ def _fk_joint_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_
     The same operations in the same order, vectorised over the poses still iterating, so
     that small batches (which skip numba, issue 13) get the numba backend's results.
     Returns theta (N, 3) (the guess where not OK), status, iters, q (N, 3, 6) (NaN where
-    not OK); NOT_CONVERGED poses are for the caller to retry with :func:`_fk_numpy`.
+    not OK), det (N,) (the sign of det(dL/dtheta)); NOT_CONVERGED poses are for the
+    caller to retry with :func:`_fk_numpy`.
     """
     n = sliders.shape[0]
     K = leg_constants_batch(K3, n)
@@ -284,8 +318,9 @@ def _fk_joint_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_
     status[ok & branch] = WRONG_BRANCH
     ok = status == OK
     theta = np.where(ok[:, None], theta, guess)
+    det = _wrench_det(K, q, n)
     q = np.where(np.repeat(ok, 3)[None, :], q, np.nan)
-    return theta, status, iters, q.T.reshape(n, 3, 6)
+    return theta, status, iters, q.T.reshape(n, 3, 6), det
 
 
 # ----------------------------------------------------------------------------------------
@@ -300,51 +335,113 @@ if jit.available():
     # alone, touch kinematics.py (or delete
     # src/hipcal/__pycache__/kinematics.*.nbi/.nbc) or the old code is loaded.
     _njit = jit.Kernels(globals(), cache=True, nogil=True)
+    # Helpers inlined into the kernels at numba-IR level: called through LLVM, their
+    # nested-tuple results (frames: ~80 floats) go through memory and cost more than
+    # the arithmetic.
+    _inline = _njit.with_options(inline="always")
 
-    @_njit
+    @_inline
+    def _turn(c, s, t, d):
+        """cos and sin of t + d from those (c, s) of t.
+
+        A large step is evaluated directly; a small one (|d| < 1e-2 rad: the series
+        below is exact to 3e-21) by angle addition, so Newton's last iterations, whose
+        steps are tiny, make no transcendental call. Agrees with cos, sin of t + d to
+        a few ulp.
+        """
+        if abs(d) >= 1e-2:
+            return np.cos(t + d), np.sin(t + d)
+        d2 = d * d
+        sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)))
+        cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0))
+        return c * cd - s * sd, s * cd + c * sd
+
+    @_inline
+    def _leg_cs(q):
+        # (cos, sin) of the passive angles t1, t2, t4, t5, t6 of joint values q
+        return (np.cos(q[1]), np.sin(q[1]), np.cos(q[2]), np.sin(q[2]), np.cos(q[3]),
+                np.sin(q[3]), np.cos(q[4]), np.sin(q[4]), np.cos(q[5]), np.sin(q[5]))
+
+    @_inline
+    def _step_leg(q, cs, s):
+        # q + s and its (cos, sin) by _turn
+        c1, s1 = _turn(cs[0], cs[1], q[1], s[1])
+        c2, s2 = _turn(cs[2], cs[3], q[2], s[2])
+        c4, s4 = _turn(cs[4], cs[5], q[3], s[3])
+        c5, s5 = _turn(cs[6], cs[7], q[4], s[4])
+        c6, s6 = _turn(cs[8], cs[9], q[5], s[5])
+        return ((q[0] + s[0], q[1] + s[1], q[2] + s[2], q[3] + s[3], q[4] + s[4], q[5] + s[5]),
+                (c1, s1, c2, s2, c4, s4, c5, s5, c6, s6))
+
+    @_inline
+    def _frames_cs(k, q, cs):
+        return leg_frames_cs(k, q[0], cs[0], cs[1], cs[2], cs[3], cs[4], cs[5], cs[6], cs[7],
+                             cs[8], cs[9])
+
+    @_inline
     def _newton_leg(k, rp, q, max_iter):
+        # Returns q, status and the orientation part y_o of the slider wrench at the
+        # solution (zeros unless OK): dL/dtheta's row of this leg is y_o . E (SPEC §5).
+        zero3 = (0.0, 0.0, 0.0)
+        cs = _leg_cs(q)
         for it in range(max_iter + 1):
-            origins, rots, p_end, r_end = leg_frames(k, q[0], q[1], q[2], q[3], q[4], q[5])
+            origins, rots, p_end, r_end = _frames_cs(k, q, cs)
             dp, do = loop_residual(k, p_end, r_end, rp)
             ep = dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2]
             eo = do[0] * do[0] + do[1] * do[1] + do[2] * do[2]
+            a, b, c, d = joint_blocks(origins, rots, p_end)
             if ep < TOL_POSITION_MM**2 and eo < TOL_ORIENTATION_RAD**2:
-                if np.sin(q[2]) >= 0.0 or np.sin(q[4]) <= 0.0:
-                    return q, WRONG_BRANCH
-                return q, OK
+                if cs[3] >= 0.0 or cs[7] <= 0.0:          # sin t2 < 0, sin t5 > 0
+                    return q, WRONG_BRANCH, zero3
+                yp, yo = slider_wrench(a, b, c, d)
+                return q, OK, yo
             if it == max_iter:
                 break
-            a, b, c, d = joint_blocks(origins, rots, p_end)
-            s = solve_newton_step(a, b, c, d, dp, do)
-            q = (q[0] + s[0], q[1] + s[1], q[2] + s[2], q[3] + s[3], q[4] + s[4], q[5] + s[5])
-        return q, NOT_CONVERGED
+            q, cs = _step_leg(q, cs, solve_newton_step(a, b, c, d, dp, do))
+        return q, NOT_CONVERGED, zero3
 
-    @_njit
+    @_inline
+    def _det3(y0, y1, y2):
+        # det of the matrix with rows y0, y1, y2: y0 . (y1 x y2)
+        return (y0[0] * (y1[1] * y2[2] - y1[2] * y2[1]) + y0[1] * (y1[2] * y2[0] - y1[0] * y2[2])
+                + y0[2] * (y1[0] * y2[1] - y1[1] * y2[0]))
+
+    @_inline
     def _rot9(a, b, g):
         return euler_matrix(a, b, g)
 
-    @_njit
+    @_inline
     def _start_leg(k, rp):
         L, t1, t2, t4, t5, t6, disc = ideal_start(k, rp)
         return (L, t1, t2, t4, t5, t6), disc
 
     @_njit
-    def _ik_numba(K3, att, q_out, status, max_iter):
+    def _ik_numba(K3, att, q_out, status, det, max_iter):
+        # det[n]: det of the rows y_o of the three legs, whose sign is that of
+        # det(dL/dtheta) (det E = cos beta > 0): the assembly test of the caller.
         for n in range(att.shape[0]):
             rp = _rot9(att[n, 0], att[n, 1], att[n, 2])
+            y = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             for i in range(3):
                 k = K3[i]
                 q, disc = _start_leg(k, rp)
                 if disc <= 0.0:
                     status[n, i] = UNREACHABLE
                     continue
-                q, st = _newton_leg(k, rp, q, max_iter)
+                q, st, yo = _newton_leg(k, rp, q, max_iter)
                 status[n, i] = st
+                if i == 0:
+                    y = (yo, y[1], y[2])
+                elif i == 1:
+                    y = (y[0], yo, y[2])
+                else:
+                    y = (y[0], y[1], yo)
                 for c in range(6):
                     q_out[n, i, c] = q[c]
+            det[n] = _det3(y[0], y[1], y[2])
 
     @_njit
-    def _fk_numba(K3, sliders, theta_out, status, iters, q_out, max_iter):
+    def _fk_numba(K3, sliders, theta_out, status, iters, q_out, det, max_iter):
         jac = np.empty((3, 3))
         res = np.empty(3)
         for n in range(sliders.shape[0]):
@@ -366,7 +463,7 @@ if jit.available():
                         if disc <= 0.0:
                             leg_fail = UNREACHABLE
                             break
-                    q, lst = _newton_leg(k, rp, q, MAX_ITER)
+                    q, lst, yo = _newton_leg(k, rp, q, MAX_ITER)
                     if lst != OK:
                         leg_fail = lst
                         break
@@ -374,10 +471,6 @@ if jit.available():
                         q_out[n, i, c] = q[c]
                     res[i] = q[0] - sliders[n, i]
                     worst = max(worst, abs(res[i]))
-                    origins, rots, p_end, r_end = leg_frames(k, q[0], q[1], q[2], q[3], q[4],
-                                                             q[5])
-                    a, b, c_, d = joint_blocks(origins, rots, p_end)
-                    yp, yo = slider_wrench(a, b, c_, d)
                     for m in range(3):
                         jac[i, m] = yo[0] * e[m][0] + yo[1] * e[m][1] + yo[2] * e[m][2]
                 if leg_fail != OK:
@@ -387,6 +480,9 @@ if jit.available():
                 if worst < TOL_SLIDER_MM:
                     st = OK
                     iters[n] = it
+                    det[n] = _det3((jac[0, 0], jac[0, 1], jac[0, 2]),
+                                   (jac[1, 0], jac[1, 1], jac[1, 2]),
+                                   (jac[2, 0], jac[2, 1], jac[2, 2]))
                     break
                 if it == max_iter:
                     break
@@ -398,15 +494,15 @@ if jit.available():
             status[n] = st
 
 
-    @_njit
-    def _fk_leg_linearisation(k, q, rp, e, target):
+    @_inline
+    def _fk_leg_linearisation(k, q, cs, rp, e, target):
         """One leg's part of the joint Newton step of FK (all 18 loop equations at once).
 
         Returns the leg's row of A dtheta = b, the blocks and residual for its own step,
         and its convergence flags. With the slider fixed at ``target`` the first row of
         J_q^-1 (the wrench y) gives (y_o . E) dtheta = target - L + y_p . r_p + y_o . r_o.
         """
-        origins, rots, p_end, r_end = leg_frames(k, q[0], q[1], q[2], q[3], q[4], q[5])
+        origins, rots, p_end, r_end = _frames_cs(k, q, cs)
         dp, do = loop_residual(k, p_end, r_end, rp)
         a, b, c, d = joint_blocks(origins, rots, p_end)
         yp, yo = slider_wrench(a, b, c, d)
@@ -420,18 +516,18 @@ if jit.available():
                   and abs(q[0] - target) < TOL_SLIDER_MM)
         return row, rhs, (a, b, c, d), dp, do, closed
 
-    @_njit
-    def _fk_leg_step(q, blocks, dp, do, e, dth):
+    @_inline
+    def _fk_leg_step(q, cs, blocks, dp, do, e, dth):
         # J dq = -(r + dr/dtheta dtheta), dr/dtheta = (0, -E): orientation part do - E dth
         w = (e[0][0] * dth[0] + e[1][0] * dth[1] + e[2][0] * dth[2],
              e[0][1] * dth[0] + e[1][1] * dth[1] + e[2][1] * dth[2],
              e[0][2] * dth[0] + e[1][2] * dth[1] + e[2][2] * dth[2])
         a, b, c, d = blocks
         s = solve_newton_step(a, b, c, d, dp, (do[0] - w[0], do[1] - w[1], do[2] - w[2]))
-        return (q[0] + s[0], q[1] + s[1], q[2] + s[2], q[3] + s[3], q[4] + s[4], q[5] + s[5])
+        return _step_leg(q, cs, s)
 
     @_njit
-    def _fk_joint_numba(K3, sliders, theta_out, status, iters, q_out, max_iter):
+    def _fk_joint_numba(K3, sliders, theta_out, status, iters, q_out, det, max_iter):
         """FK by Newton on all 18 loop equations of the three legs at once.
 
         One iteration costs one Newton step per leg (the nested scheme of
@@ -440,8 +536,6 @@ if jit.available():
         not converge are left NOT_CONVERGED for the caller to retry with the nested
         scheme.
         """
-        A = np.empty((3, 3))
-        bv = np.empty(3)
         for n in range(sliders.shape[0]):
             th0, th1, th2 = theta_out[n, 0], theta_out[n, 1], theta_out[n, 2]
             rp = _rot9(th0, th1, th2)
@@ -452,34 +546,38 @@ if jit.available():
             if d0 <= 0.0 or d1 <= 0.0 or d2 <= 0.0:
                 status[n] = UNREACHABLE
                 continue
+            cs0, cs1, cs2 = _leg_cs(q0), _leg_cs(q1), _leg_cs(q2)
             for it in range(max_iter + 1):
                 rp = _rot9(th0, th1, th2)
                 e = euler_rates(th0, th1, th2)
-                r0, b0, bl0, dp0, do0, c0 = _fk_leg_linearisation(K3[0], q0, rp, e, sliders[n, 0])
-                r1, b1, bl1, dp1, do1, c1 = _fk_leg_linearisation(K3[1], q1, rp, e, sliders[n, 1])
-                r2, b2, bl2, dp2, do2, c2 = _fk_leg_linearisation(K3[2], q2, rp, e, sliders[n, 2])
+                r0, b0, bl0, dp0, do0, c0 = _fk_leg_linearisation(K3[0], q0, cs0, rp, e,
+                                                                  sliders[n, 0])
+                r1, b1, bl1, dp1, do1, c1 = _fk_leg_linearisation(K3[1], q1, cs1, rp, e,
+                                                                  sliders[n, 1])
+                r2, b2, bl2, dp2, do2, c2 = _fk_leg_linearisation(K3[2], q2, cs2, rp, e,
+                                                                  sliders[n, 2])
                 if c0 and c1 and c2:
                     st = OK
                     iters[n] = it
+                    det[n] = _det3(r0, r1, r2)      # rows of dL/dtheta (SPEC §5)
                     break
                 if it == max_iter:
                     break
+                A = np.empty((3, 3))
                 for m in range(3):
                     A[0, m], A[1, m], A[2, m] = r0[m], r1[m], r2[m]
-                bv[0], bv[1], bv[2] = b0, b1, b2
-                dth = np.linalg.solve(A, bv)
+                dth = np.linalg.solve(A, np.array([b0, b1, b2]))
                 dt = (dth[0], dth[1], dth[2])
-                q0 = _fk_leg_step(q0, bl0, dp0, do0, e, dt)
-                q1 = _fk_leg_step(q1, bl1, dp1, do1, e, dt)
-                q2 = _fk_leg_step(q2, bl2, dp2, do2, e, dt)
+                q0, cs0 = _fk_leg_step(q0, cs0, bl0, dp0, do0, e, dt)
+                q1, cs1 = _fk_leg_step(q1, cs1, bl1, dp1, do1, e, dt)
+                q2, cs2 = _fk_leg_step(q2, cs2, bl2, dp2, do2, e, dt)
                 th0 += dt[0]
                 th1 += dt[1]
                 th2 += dt[2]
             if st == OK and abs(th1) >= 0.5 * np.pi:
                 st = NOT_CONVERGED        # |beta| < 90 deg always (SPEC §2): not this one
-            if st == OK and (np.sin(q0[2]) >= 0.0 or np.sin(q0[4]) <= 0.0
-                             or np.sin(q1[2]) >= 0.0 or np.sin(q1[4]) <= 0.0
-                             or np.sin(q2[2]) >= 0.0 or np.sin(q2[4]) <= 0.0):
+            if st == OK and (cs0[3] >= 0.0 or cs0[7] <= 0.0 or cs1[3] >= 0.0
+                             or cs1[7] <= 0.0 or cs2[3] >= 0.0 or cs2[7] <= 0.0):
                 st = WRONG_BRANCH
             status[n] = st
             if st == OK:
@@ -492,96 +590,61 @@ if jit.available():
 # public API
 
 
-@dataclass(frozen=True)
-class IKResult:
-    """Result of :func:`inverse_kinematics`.
+def _solve_ik(K3: np.ndarray, att: np.ndarray, backend: str, max_iter: int):
+    # Joint values (N, 3, 6), leg status (N, 3) and det of the legs' y_o rows (N,).
+    n = att.shape[0]
+    if backend == "numba":
+        q = np.full((n, 3, 6), np.nan)
+        leg_status = np.zeros((n, 3), dtype=np.int64)
+        det = np.zeros(n)
+        _ik_numba(K3, att, q, leg_status, det, max_iter)
+        return q, leg_status, det
+    return _ik_numpy(K3, att, max_iter)
 
-    Attributes
-    ----------
-    modules : ndarray, shape (N, 3)
-        Module displacements L1..L3 in mm (platform-1 slider positions; for
-        platform 2 its slider positions plus the slider spacing). NaN where the
-        pose failed.
-    sliders : ndarray, shape (N, 3)
-        This platform's slider displacements, mm (NaN where failed).
-    q : ndarray, shape (N, 3, 6)
-        Joint values per leg: (L mm, t1, t2, t4, t5, t6 rad); NaN where failed.
-    leg_status : ndarray, shape (N, 3)
-        Status code per leg (:data:`STATUS_MESSAGES`).
-    status : ndarray, shape (N,)
-        Worst leg status per pose.
-    platform : int
+
+def _home(K3: np.ndarray, backend: str) -> tuple[float, np.ndarray, np.ndarray]:
+    """Sign of det(dL/dtheta) at home, the home sliders (3,) of these legs and their
+    joint values (3, 6).
+
+    The sign defines the working assembly; 0 (home itself not closed) switches the
+    assembly test off rather than refusing every pose.
     """
-
-    modules: np.ndarray
-    sliders: np.ndarray
-    q: np.ndarray
-    leg_status: np.ndarray
-    status: np.ndarray
-    platform: int
-
-    @property
-    def success(self) -> bool:
-        return bool(np.all(self.status == OK))
-
-    def failures(self) -> list[tuple[int, int, str]]:
-        """(pose index, leg number 1..3, message) for every failed leg."""
-        out = []
-        for n, i in zip(*np.nonzero(self.leg_status != OK), strict=True):
-            out.append((int(n), int(i) + 1, STATUS_MESSAGES[int(self.leg_status[n, i])]))
-        return out
-
-    def raise_on_failure(self, what: str = "pose") -> None:
-        """Raise :class:`InputError` naming the first failed pose and leg."""
-        f = self.failures()
-        if f:
-            n, i, msg = f[0]
-            poses = len({x[0] for x in f})
-            raise InputError(f"leg {self.platform}{i}: {msg}", index=n, count=poses, item=what)
+    q, st, det = _solve_ik(K3, np.zeros((1, 3)), backend, MAX_ITER)
+    if (st != OK).any():
+        return 0.0, np.full(3, np.nan), q[0]
+    return float(np.sign(det[0])), q[0, :, 0], q[0]
 
 
-@dataclass(frozen=True)
-class FKResult:
-    """Result of :func:`forward_kinematics`.
+#: Largest first-order prediction of the FK start from home, rad; beyond it FK starts
+#: at home itself (the prediction means little that far out).
+_MAX_PREDICTION_RAD = 0.5
 
-    Attributes
-    ----------
-    attitudes : ndarray, shape (N, 3)
-        (alpha, beta, gamma) in rad; NaN where the pose failed.
-    status : ndarray, shape (N,)
-        Status code per pose (:data:`STATUS_MESSAGES`).
-    iterations : ndarray, shape (N,)
-        Newton iterations on the attitude.
-    q : ndarray, shape (N, 3, 6)
-        Joint values of the three legs at the solution.
-    platform : int
+
+def _predicted_start(K3: np.ndarray, q_home: np.ndarray, home_sliders: np.ndarray,
+                     sliders: np.ndarray) -> np.ndarray:
+    """FK start theta = (dL/dtheta at home)^-1 (L - L_home), shape (N, 3) rad.
+
+    Newton's first step from home, computed once for all poses (E = I at home, so the
+    rows of dL/dtheta are the legs' y_o there): one attitude iteration less per pose.
     """
-
-    attitudes: np.ndarray
-    status: np.ndarray
-    iterations: np.ndarray
-    q: np.ndarray
-    platform: int
-
-    @property
-    def success(self) -> bool:
-        return bool(np.all(self.status == OK))
-
-    def raise_on_failure(self, what: str = "pose") -> None:
-        bad = np.flatnonzero(self.status != OK)
-        if bad.size:
-            n = int(bad[0])
-            raise InputError(f"platform {self.platform}: {STATUS_MESSAGES[int(self.status[n])]}",
-                             index=n, count=int(bad.size), item=what)
+    _, yo = _wrench_numpy(leg_constants_batch(K3, 1), q_home.T)
+    theta = np.linalg.solve(yo.T, (sliders - home_sliders).T).T
+    far = ~(np.abs(theta).max(axis=1) <= _MAX_PREDICTION_RAD)
+    theta[far] = 0.0
+    return theta
 
 
 def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
                        *, platform: int = 1, backend: str | None = None,
-                       max_iter: int = MAX_ITER) -> IKResult:
+                       max_iter: int = MAX_ITER, check_sizes: bool = True,
+                       working_assembly: bool = True) -> IKResult:
     """Slider displacements that put ``platform`` at ``attitudes`` (SPEC §5).
 
     Newton's method on the six loop equations of each leg, started from the
-    closed-form ideal solution with the perturbed joint centres.
+    closed-form ideal solution with the perturbed joint centres. An attitude
+    outside the machine's working assembly (module docstring) is refused with
+    status :data:`OTHER_ASSEMBLY` on its three legs: its sliders would also hold
+    the platform at another attitude, the one forward kinematics gives.
 
     Parameters
     ----------
@@ -593,23 +656,27 @@ def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitud
     platform : int
         1 (upper) or 2 (lower).
     backend : {"numba", "numpy"}, optional
+    check_sizes : bool
+        Refuse errors too large to be errors (:func:`hipcal.params.check_error_sizes`);
+        False only for an estimator's trial vectors, as scipy's ``check_finite``.
+    working_assembly : bool
+        Refuse attitudes outside the working assembly (default). False only inside an
+        estimation, whose trial models and readings (IMU headings) may sit anywhere.
 
     Returns
     -------
     IKResult
         Failed poses are flagged in ``status`` and hold NaN, never numbers.
     """
-    errors = check_errors(machine, errors)
+    errors = check_errors(machine, errors, check_sizes=check_sizes)
     platform = _platform(machine, platform)
     att = check_attitudes(attitudes)
     K3 = leg_constants(machine, errors, platform)
-    if _backend(backend, att.shape[0]) == "numba":
-        n = att.shape[0]
-        q = np.full((n, 3, 6), np.nan)
-        leg_status = np.zeros((n, 3), dtype=np.int64)
-        _ik_numba(K3, att, q, leg_status, max_iter)
-    else:
-        q, leg_status = _ik_numpy(K3, att, max_iter)
+    b = _backend(backend, att.shape[0])
+    q, leg_status, det = _solve_ik(K3, att, b, max_iter)
+    home_sign = _home(K3, b)[0] if working_assembly else 0.0
+    other = (leg_status == OK).all(axis=1) & (np.sign(det) != home_sign) & (home_sign != 0)
+    leg_status[other] = OTHER_ASSEMBLY
     q = np.where((leg_status == OK)[..., None], q, np.nan)
     status = leg_status.max(axis=1)
     # A failed pose's displacements are NaN on every leg, its converged legs too (the
@@ -619,40 +686,18 @@ def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitud
                     platform)
 
 
-def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules: np.ndarray,
-                       *, platform: int = 1, guess: np.ndarray | None = None,
-                       backend: str | None = None, max_iter: int = MAX_ITER_FK) -> FKResult:
-    """Attitude of ``platform`` for given module displacements (SPEC §5).
-
-    Newton on theta with the exact dL/dtheta of the implicit function theorem;
-    converged when every slider matches to 1e-9 mm.
-
-    Parameters
-    ----------
-    modules : array-like, shape (N, 3) or (3,)
-        Module displacements L1..L3, mm (platform-1 slider positions).
-    guess : array-like, shape (N, 3) or (3,), optional
-        Starting attitudes, rad. Default: the home attitude (0, 0, 0). Poses that
-        fail from the guess are solved again from home.
-    """
-    errors = check_errors(machine, errors)
-    platform = _platform(machine, platform)
-    mod = _check_modules(modules)
-    n = mod.shape[0]
-    sliders = mod - machine.slider_offset(platform)
-    if guess is None:
-        theta0 = np.zeros((n, 3))
-    else:
-        theta0 = np.broadcast_to(check_attitudes(guess, "guess"), (n, 3)).copy()
-    K3 = leg_constants(machine, errors, platform)
-    # Chosen once: the retry from home below stays on the same backend.
-    backend = _backend(backend, n, NUMBA_MIN_POSES_FK)
+def _solve_fk(K3: np.ndarray, sliders: np.ndarray, theta0: np.ndarray, backend: str,
+              max_iter: int, home_sign: float):
+    """FK from ``theta0`` (N, 3): theta, status, iterations, q; a solution past a
+    singularity from home gets :data:`OTHER_ASSEMBLY`."""
+    n = sliders.shape[0]
     if backend == "numba":
         theta = theta0.copy()
         status = np.zeros(n, dtype=np.int64)
         iters = np.zeros(n, dtype=np.int64)
         q = np.full((n, 3, 6), np.nan)
-        _fk_joint_numba(K3, sliders, theta, status, iters, q, max_iter)
+        det = np.zeros(n)
+        _fk_joint_numba(K3, sliders, theta, status, iters, q, det, max_iter)
         again = np.flatnonzero(status != OK)
         if again.size:
             # The nested scheme (legs closed at every attitude step) is slower but more
@@ -661,25 +706,104 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
             st = np.zeros(again.size, dtype=np.int64)
             it = np.zeros(again.size, dtype=np.int64)
             qq = np.full((again.size, 3, 6), np.nan)
-            _fk_numba(K3, np.ascontiguousarray(sliders[again]), th, st, it, qq, max_iter)
-            theta[again], status[again], iters[again], q[again] = th, st, it, qq
+            dd = np.zeros(again.size)
+            _fk_numba(K3, np.ascontiguousarray(sliders[again]), th, st, it, qq, dd, max_iter)
+            theta[again], status[again], iters[again], q[again], det[again] = th, st, it, qq, dd
     else:
         # The numba scheme in numpy, the nested one for the poses it misses, as above.
-        theta, status, iters, q = _fk_joint_numpy(K3, sliders, theta0, max_iter)
+        theta, status, iters, q, det = _fk_joint_numpy(K3, sliders, theta0, max_iter)
         again = np.flatnonzero(status != OK)
         if again.size:
-            theta[again], status[again], iters[again], q[again] = _fk_numpy(
+            theta[again], status[again], iters[again], q[again], det[again] = _fk_numpy(
                 K3, sliders[again], theta0[again], max_iter)
     # An attitude with |beta| >= 90 deg is not one of this machine's (SPEC §2).
     status[(status == OK) & (np.abs(theta[:, 1]) >= 0.5 * np.pi)] = WRONG_BRANCH
-    retry = (status != OK) & (np.abs(theta0).max(axis=1) > 0)
-    if guess is not None and retry.any():
+    status[(status == OK) & (np.sign(det) != home_sign) & (home_sign != 0)] = OTHER_ASSEMBLY
+    return theta, status, iters, q
+
+
+def _continue_from_home(K3, sliders, home_sliders, backend, max_iter, home_sign, steps=16):
+    """FK by continuation along the straight slider path from home's sliders.
+
+    Each step starts from the last one's attitude, so the solution stays in the
+    working assembly as long as the path does; where a step fails, so does the pose.
+    Returns theta, status, iterations, q as :func:`_solve_fk`.
+    """
+    n = sliders.shape[0]
+    theta = np.zeros((n, 3))
+    status = np.zeros(n, dtype=np.int64)
+    iters = np.zeros(n, dtype=np.int64)
+    q = np.full((n, 3, 6), np.nan)
+    live = np.arange(n)
+    for k in range(1, steps + 1):
+        target = home_sliders + (k / steps) * (sliders[live] - home_sliders)
+        th, st, it, qq = _solve_fk(K3, np.ascontiguousarray(target), theta[live], backend,
+                                   max_iter, home_sign)
+        theta[live], iters[live], q[live] = th, iters[live] + it, qq
+        status[live] = st
+        live = live[st == OK]
+    return theta, status, iters, q
+
+
+def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules: np.ndarray,
+                       *, platform: int = 1, guess: np.ndarray | None = None,
+                       backend: str | None = None, max_iter: int = MAX_ITER_FK,
+                       check_sizes: bool = True, working_assembly: bool = True) -> FKResult:
+    """Attitude of ``platform`` for given module displacements (SPEC §5).
+
+    Newton on theta with the exact dL/dtheta of the implicit function theorem;
+    converged when every slider matches to 1e-9 mm. The answer is the attitude in
+    the machine's working assembly (module docstring), the one
+    :func:`inverse_kinematics` accepts: a solution found only past a singularity
+    from home has status :data:`OTHER_ASSEMBLY`, never OK.
+
+    Parameters
+    ----------
+    modules : array-like, shape (N, 3) or (3,)
+        Module displacements L1..L3, mm (platform-1 slider positions).
+    guess : array-like, shape (N, 3) or (3,), optional
+        Starting attitudes, rad. Default: Newton's first step from home (0, 0, 0),
+        computed once for all poses. Poses that fail from the start are solved again
+        from home, then, if that fails too, by continuation along the straight slider
+        path from home's sliders.
+    check_sizes, working_assembly : bool
+        As in :func:`inverse_kinematics`.
+    """
+    errors = check_errors(machine, errors, check_sizes=check_sizes)
+    platform = _platform(machine, platform)
+    mod = _check_modules(modules)
+    n = mod.shape[0]
+    sliders = mod - machine.slider_offset(platform)
+    K3 = leg_constants(machine, errors, platform)
+    # Chosen once: the retries below stay on the same backend.
+    b = _backend(backend, n, NUMBA_MIN_POSES_FK)
+    home_sign, home_sliders, q_home = _home(K3, b)
+    if not working_assembly:
+        home_sign = 0.0              # no assembly test, no prediction, no continuation
+    if guess is not None:
+        theta0 = np.broadcast_to(check_attitudes(guess, "guess"), (n, 3)).copy()
+    elif home_sign != 0:
+        theta0 = _predicted_start(K3, q_home, home_sliders, sliders)
+    else:
+        theta0 = np.zeros((n, 3))
+    theta, status, iters, q = _solve_fk(K3, sliders, theta0, b, max_iter, home_sign)
+    other = status == OTHER_ASSEMBLY           # a solution exists, in the other assembly
+    retry = np.flatnonzero((status != OK) & (np.abs(theta0).max(axis=1) > 0))
+    if retry.size:
         # A poor guess (e.g. an IMU reading with a heading offset): start again from home.
-        again = forward_kinematics(machine, errors, mod[retry], platform=platform,
-                                   backend=backend, max_iter=max_iter)
-        theta[retry], status[retry], iters[retry] = again.attitudes, again.status, \
-            again.iterations
-        q[retry] = again.q
+        got = _solve_fk(K3, np.ascontiguousarray(sliders[retry]), np.zeros((retry.size, 3)),
+                        b, max_iter, home_sign)
+        theta[retry], status[retry], iters[retry], q[retry] = got
+        other[retry] |= got[1] == OTHER_ASSEMBLY
+    hard = np.flatnonzero((status == NOT_CONVERGED) | (status == OTHER_ASSEMBLY))
+    if hard.size and home_sign != 0:
+        # Far from home, or Newton jumped past a singularity: follow the working assembly.
+        got = _continue_from_home(K3, np.ascontiguousarray(sliders[hard]), home_sliders, b,
+                                  max_iter, home_sign)
+        won = got[1] == OK
+        for a, v in zip((theta, status, iters, q), got, strict=True):
+            a[hard[won]] = v[won]
+    status[other & (status != OK)] = OTHER_ASSEMBLY
     bad = status != OK
     theta = np.where(bad[:, None], np.nan, theta)
     q = np.where(bad[:, None, None], np.nan, q)
@@ -691,8 +815,8 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
 
 
 def ik_jacobians(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
-                 *, platform: int = 1, backend: str | None = None
-                 ) -> tuple[IKResult, np.ndarray, np.ndarray]:
+                 *, platform: int = 1, backend: str | None = None, check_sizes: bool = True,
+                 working_assembly: bool = True) -> tuple[IKResult, np.ndarray, np.ndarray]:
     """IK and its exact Jacobians dL/dtheta and dL/deps (SPEC §5).
 
     Both come from the slider wrench of the leg geometry at the IK solution
@@ -706,8 +830,9 @@ def ik_jacobians(machine: Machine, errors: ErrorParameters | None, attitudes: np
     dl_deps : ndarray, shape (N, 3, P)
         d(slider i)/d(parameter), mm/mm and mm/rad, P = len(errors.names).
     """
-    errors = check_errors(machine, errors)
-    ik = inverse_kinematics(machine, errors, attitudes, platform=platform, backend=backend)
+    errors = check_errors(machine, errors, check_sizes=check_sizes)
+    ik = inverse_kinematics(machine, errors, attitudes, platform=platform, backend=backend,
+                            check_sizes=False, working_assembly=working_assembly)
     ik.raise_on_failure()
     geo = leg_geometry(machine, errors, check_attitudes(attitudes), ik.q, platform=platform)
     return ik, geo.dl_dtheta, dl_deps(machine, errors, geo)
@@ -715,7 +840,8 @@ def ik_jacobians(machine: Machine, errors: ErrorParameters | None, attitudes: np
 
 def fk_jacobian(machine: Machine, errors: ErrorParameters | None, modules: np.ndarray,
                 *, platform: int = 1, guess: np.ndarray | None = None,
-                backend: str | None = None) -> tuple[FKResult, np.ndarray]:
+                backend: str | None = None, check_sizes: bool = True
+                ) -> tuple[FKResult, np.ndarray]:
     """FK and its exact Jacobian dtheta/deps = -(dL/dtheta)^-1 dL/deps (SPEC §5).
 
     Returns
@@ -724,10 +850,10 @@ def fk_jacobian(machine: Machine, errors: ErrorParameters | None, modules: np.nd
     dtheta_deps : ndarray, shape (N, 3, P)
         rad/mm and rad/rad.
     """
-    errors = check_errors(machine, errors)
+    errors = check_errors(machine, errors, check_sizes=check_sizes)
     fk = forward_kinematics(machine, errors, modules, platform=platform, guess=guess,
-                            backend=backend)
+                            backend=backend, check_sizes=False)
     fk.raise_on_failure()
     _, dl_dtheta, dl_de = ik_jacobians(machine, errors, fk.attitudes, platform=platform,
-                                       backend=backend)
+                                       backend=backend, check_sizes=False)
     return fk, -np.linalg.solve(dl_dtheta, dl_de)
