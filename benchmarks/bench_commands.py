@@ -7,7 +7,7 @@ Run:  python benchmarks/bench_commands.py [--quick] [--only NAME[,NAME]] [--larg
 ``--cold-start`` runs only the start-up figures (``--help``, one pose, one row,
 each sub-command's ``--help``), with their small inputs; ``--threshold`` measures,
 in fresh processes, numpy against numba (import and cache load included) for IK
-and FK at growing N: where they cross is ``hipcal.kinematics.NUMBA_MIN_POSES_*``.
+and FK at growing N: where they cross is ``hipcal.backend.NUMBA_MIN_POSES_*``.
 Before/after: run it under ``PYTHONPATH=<checkout>/src`` for each checkout.
 
 Not a test (pytest collects only tests/). Every figure is a subprocess running

@@ -16,7 +16,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from hipcal import jit, kinematics
+from hipcal import backend, jit, kinematics
 from hipcal.chain import leg_constants
 from hipcal.kinematics import (
     NOT_CONVERGED,
@@ -151,7 +151,7 @@ def test_default_backend_by_size(monkeypatch):
     assert default_backend(kinematics.NUMBA_MIN_POSES_IK - 1) == "numpy"
     assert default_backend(kinematics.NUMBA_MIN_POSES_IK) == "numba"
     assert default_backend(50, min_poses=50) == "numba"
-    monkeypatch.setattr(kinematics, "NUMBA_MIN_POSES_IK", 10)
+    monkeypatch.setattr(backend, "NUMBA_MIN_POSES_IK", 10)
     assert default_backend(10) == "numba" and default_backend(9) == "numpy"
     monkeypatch.setattr(jit, "available", lambda: False)
     assert default_backend(10**9) == "numpy"
@@ -166,8 +166,8 @@ def test_small_and_large_batches_agree(machine, errors, platform, monkeypatch):
     last bits), statuses and iterations, failures included."""
     att = random_attitudes(400, seed=11)
     att[7] = (0.0, 0.0, math.radians(170.0))        # out of reach
-    monkeypatch.setattr(kinematics, "NUMBA_MIN_POSES_IK", 100)
-    monkeypatch.setattr(kinematics, "NUMBA_MIN_POSES_FK", 100)
+    monkeypatch.setattr(backend, "NUMBA_MIN_POSES_IK", 100)
+    monkeypatch.setattr(backend, "NUMBA_MIN_POSES_FK", 100)
     large = inverse_kinematics(machine, errors, att, platform=platform)
     assert kinematics._backend(None, att.shape[0]) == "numba"
     parts = [inverse_kinematics(machine, errors, att[i:i + 50], platform=platform)
@@ -211,8 +211,12 @@ def test_fk_joint_numpy_is_the_numba_scheme(machine, errors, platform):
     for max_iter in (40, 3):                        # 3: many poses stop NOT_CONVERGED
         theta, status = guess.copy(), np.zeros(n, dtype=np.int64)
         iters, q = np.zeros(n, dtype=np.int64), np.full((n, 3, 6), np.nan)
-        kinematics._fk_joint_numba(K3, sliders, theta, status, iters, q, max_iter)
-        t2, s2, i2, q2 = kinematics._fk_joint_numpy(K3, sliders, guess, max_iter)
+        det = np.zeros(n)
+        kinematics._fk_joint_numba(K3, sliders, theta, status, iters, q, det, max_iter)
+        t2, s2, i2, q2, d2 = kinematics._fk_joint_numpy(K3, sliders, guess, max_iter)
+        ok = status == OK
+        # the assembly test: numba takes det at its last step, numpy at the solution
+        np.testing.assert_array_equal(np.sign(d2[ok]), np.sign(det[ok]))
         np.testing.assert_array_equal(s2, status)
         np.testing.assert_array_equal(i2, iters)
         np.testing.assert_allclose(t2, theta, rtol=0, atol=1e-13)
@@ -232,8 +236,8 @@ def test_both_platforms_command_converges_on_small_batches(machine, errors, monk
 
     att = random_attitudes(8, seed=3) * 0.5
     small = command_modules(machine, errors, att, platform="both").modules
-    monkeypatch.setattr(kinematics, "NUMBA_MIN_POSES_IK", 1)
-    monkeypatch.setattr(kinematics, "NUMBA_MIN_POSES_FK", 1)
+    monkeypatch.setattr(backend, "NUMBA_MIN_POSES_IK", 1)
+    monkeypatch.setattr(backend, "NUMBA_MIN_POSES_FK", 1)
     assert kinematics._backend(None, 8) == "numba"
     big = command_modules(machine, errors, att, platform="both").modules
     np.testing.assert_allclose(small, big, rtol=0, atol=1e-9)

@@ -17,7 +17,6 @@ from hipcal.cli.main import main
 from hipcal.errors import InputError
 from hipcal.identify import attitude_residuals
 from hipcal.kinematics import (
-    NOT_CONVERGED,
     OK,
     OTHER_ASSEMBLY,
     STATUS_MESSAGES,
@@ -175,12 +174,12 @@ OTHER_MODULES = [535.929007, 725.012295, 668.399692]
 def test_fk_reports_a_solution_in_another_assembly(backend):
     m = default_machine()
     fk = forward_kinematics(m, None, [OTHER_MODULES], backend=backend)
-    # numpy's Newton (no nested fallback) does not reach the other solution from home
-    assert fk.status.tolist() == [OTHER_ASSEMBLY if backend == "numba" else NOT_CONVERGED]
+    # Both backends run the same joint scheme: Newton from home lands on the other
+    # solution, which is reported, not returned.
+    assert fk.status.tolist() == [OTHER_ASSEMBLY]
     assert np.isnan(fk.attitudes).all() and not fk.success
-    if backend == "numba":
-        with pytest.raises(InputError, match="outside the working assembly"):
-            fk.raise_on_failure()
+    with pytest.raises(InputError, match="outside the working assembly"):
+        fk.raise_on_failure()
     # The same modules from a guess at that attitude: still not OK.
     fk = forward_kinematics(m, None, [OTHER_MODULES], backend=backend,
                             guess=np.radians([34.774, 37.289, -64.842]))
@@ -274,7 +273,9 @@ def test_check_sizes_false_is_the_estimators_unchecked_path():
     assert np.isfinite(r.r).all() and np.abs(r.r).max() > 0
 
 
-def test_not_converged_stays_distinct_from_other_assembly():
-    # beyond every reach: unreachable or not converged, never the assembly status
-    fk = forward_kinematics(default_machine(), None, [[450.0, 800.0, 450.0]])
-    assert fk.status[0] in (NOT_CONVERGED, 1)
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_not_converged_stays_distinct_from_other_assembly(backend):
+    # beyond every reach: a failure (numba's nested scheme stops NOT_CONVERGED, numpy's
+    # on a leg's wrong branch), never OK and never the assembly status
+    fk = forward_kinematics(default_machine(), None, [[450.0, 800.0, 450.0]], backend=backend)
+    assert fk.status[0] not in (OK, OTHER_ASSEMBLY)

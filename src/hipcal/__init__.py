@@ -50,7 +50,7 @@ _WHERE = {
     "random_errors": "simulate",
     "sensor_model": "sensor", "register_sensor_model": "sensor",
     "identifiability": "identify", "attitude_residuals": "identify",
-    "check_memory": "identify",
+    "check_memory": "identify", "compiled_kernels": "backend",
     "estimate": "estimators", "register_estimator": "estimators", "fit_priors": "priors",
     "attitude_rates": "latency",
     "command_modules": "compensate",

@@ -43,6 +43,7 @@ from hipcal.kinematics import (
     check_errors,
     forward_kinematics,
     inverse_kinematics,
+    many_small_calls,
 )
 from hipcal.limits import CheckResult, check_trajectory
 from hipcal.machine import Machine
@@ -494,6 +495,7 @@ def _solve_shims(problem: _Problem, machine: Machine, u: np.ndarray, ref: np.nda
     return u, res, bounds, reasons, nfev
 
 
+@many_small_calls
 def adjust_sliders(machine: Machine, errors: ErrorParameters | None,
                    attitudes: np.ndarray | Trajectory | None = None, *,
                    weights: tuple[float, float, float] | np.ndarray = (1.0, 1.0, 1.0),

@@ -29,6 +29,7 @@ from hipcal.identify import (
     check_memory,
     identifiability,
 )
+from hipcal.kinematics import many_small_calls
 from hipcal.machine import Machine
 from hipcal.model import Model
 from hipcal.names import parameter_names
@@ -284,6 +285,7 @@ def _provenance(dataset: Dataset, idn: Identifiability, est: Estimate,
     }
 
 
+@many_small_calls
 def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
               validation: Dataset | None = None, noise_deg: float = DEFAULT_NOISE_DEG,
               compare: tuple[str, ...] = ("paper",), sensor: str | SensorModel | None = None,

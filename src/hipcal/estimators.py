@@ -37,7 +37,7 @@ from hipcal.identify import (
     identifiability,
     structural_rank,
 )
-from hipcal.kinematics import fk_jacobian, forward_kinematics, inverse_kinematics
+from hipcal.kinematics import fk_jacobian, forward_kinematics, inverse_kinematics, many_small_calls
 from hipcal.machine import Machine
 from hipcal.names import parameter_names
 from hipcal.params import ErrorParameters, prior_std
@@ -554,6 +554,7 @@ register_estimator("paper", fit_paper, summary="the paper's damped Gauss-Newton,
                    check=_check_paper)
 
 
+@many_small_calls
 def estimate(machine: Machine, dataset: Dataset, method: str | Method = "map", *,
              noise_deg: float = DEFAULT_NOISE_DEG, start: ErrorParameters | None = None,
              ident: Identifiability | None = None, tol: float = 1e-10,

@@ -22,11 +22,21 @@ never answers one (status :data:`OTHER_ASSEMBLY`).
 
 from __future__ import annotations
 
+import functools
 import logging
 
 import numpy as np
 
+from hipcal import backend as _backends
 from hipcal import jit
+from hipcal.backend import (  # noqa: F401 - re-exported
+    NUMBA_MIN_POSES_FK,
+    NUMBA_MIN_POSES_IK,
+    compiled_kernels,
+    default_backend,
+    many_small_calls,
+)
+from hipcal.backend import resolve as _backend
 from hipcal.chain import (
     euler_matrix,
     euler_rates,
@@ -34,7 +44,6 @@ from hipcal.chain import (
     joint_blocks,
     leg_constants,
     leg_constants_batch,
-    leg_frames,
     leg_frames_cs,
     loop_residual,
     slider_wrench,
@@ -42,11 +51,25 @@ from hipcal.chain import (
 )
 from hipcal.errors import InputError
 from hipcal.geometry import dl_deps, leg_geometry
-from hipcal.kinresult import (
+from hipcal.kinematics_numpy import (  # noqa: F401 - the numpy twins, tested against numba
+    _fk_joint_numpy,
+    _fk_numpy,
+    _ik_numpy,
+    _leg_rotations,
+    _legs_numpy,
+    _wrench_det,
+    _wrench_numpy,
+)
+from hipcal.kinresult import (  # noqa: F401 - re-exported
+    MAX_ITER,
+    MAX_ITER_FK,
     NOT_CONVERGED,
     OK,
     OTHER_ASSEMBLY,
     STATUS_MESSAGES,
+    TOL_ORIENTATION_RAD,
+    TOL_POSITION_MM,
+    TOL_SLIDER_MM,
     UNREACHABLE,
     WRONG_BRANCH,
     FKResult,
@@ -65,42 +88,8 @@ log = logging.getLogger(__name__)
 __all__ = ["IKResult", "FKResult", "inverse_kinematics", "forward_kinematics",
            "ik_jacobians", "fk_jacobian", "STATUS_MESSAGES", "OK", "UNREACHABLE",
            "NOT_CONVERGED", "WRONG_BRANCH", "OTHER_ASSEMBLY", "default_backend",
-           "check_attitudes", "check_errors"]
+           "compiled_kernels", "many_small_calls", "check_attitudes", "check_errors"]
 
-# Convergence of the leg loop (SPEC §5).
-TOL_POSITION_MM = 1e-9
-TOL_ORIENTATION_RAD = 1e-12
-TOL_SLIDER_MM = 1e-9
-MAX_ITER = 30
-MAX_ITER_FK = 40
-
-
-#: Fewest poses for which the default backend of IK / FK is numba. Below, numpy takes
-#: less time than importing numba and loading its cached kernels (0.7-1.0 s on the
-#: 2-core machine under load), and numba is not even imported (issue 13, cold start).
-#: Measured with ``benchmarks/bench_commands.py --threshold``: IK numpy 0.50 s vs numba
-#: 1.08 s at 10k poses, 2.2 vs 1.0 s at 30k; FK 0.57 vs 0.70 s at 10k, 2.3 vs 1.2 s at 30k.
-NUMBA_MIN_POSES_IK = 15_000
-NUMBA_MIN_POSES_FK = 10_000
-
-
-def default_backend(n: int | None = None, min_poses: int | None = None) -> str:
-    """The backend for ``n`` poses: numba when installed and ``n >= min_poses`` (default
-    :data:`NUMBA_MIN_POSES_IK`; any ``n`` when None), else numpy."""
-    if min_poses is None:
-        min_poses = NUMBA_MIN_POSES_IK
-    if not jit.available() or (n is not None and n < min_poses):
-        return "numpy"
-    return "numba"
-
-
-def _backend(backend: str | None, n: int | None = None, min_poses: int | None = None) -> str:
-    b = backend or default_backend(n, min_poses)
-    if b not in ("numba", "numpy"):
-        raise ValueError(f"backend must be 'numba' or 'numpy', got {b!r}")
-    if b == "numba" and not jit.available():
-        raise ValueError("backend 'numba' requested but numba is not installed")
-    return b
 
 
 def check_attitudes(attitudes: np.ndarray, name: str = "attitudes") -> np.ndarray:
@@ -148,179 +137,6 @@ def check_errors(machine: Machine, errors: ErrorParameters | None, *,
         check_error_sizes(machine, errors, length_fraction=KINEMATICS_LENGTH_FRACTION,
                           angle_deg=KINEMATICS_ANGLE_DEG)
     return errors
-
-
-def _leg_rotations(att: np.ndarray) -> tuple[np.ndarray, ...]:
-    # Platform rotations as a kernel 9-tuple, each entry repeated for the three legs.
-    return tuple(np.repeat(c, 3) for c in euler_matrix(att[:, 0], att[:, 1], att[:, 2]))
-
-
-# ----------------------------------------------------------------------------------------
-# numpy backend: the kernels vectorised over all (pose, leg) pairs
-
-
-def _legs_numpy(K: np.ndarray, rp: tuple, q: np.ndarray | None, max_iter: int):
-    """Newton on the loop of every (pose, leg) column.
-
-    K : (N_CONST, M) constants, rp : 9-tuple of (M,) platform rotations,
-    q : (6, M) start or None for the closed-form start. Returns q (6, M), status (M,).
-    """
-    m = K.shape[1]
-    status = np.zeros(m, dtype=np.int64)
-    if q is None:
-        *q0, disc = ideal_start(K, rp)
-        q = np.array(q0)
-        status[disc <= 0.0] = UNREACHABLE
-    else:
-        q = np.array(q, dtype=float)
-    todo = status == OK
-    for _ in range(max_iter + 1):
-        idx = np.flatnonzero(todo)
-        if idx.size == 0:
-            break
-        k = K[:, idx]
-        r = tuple(c[idx] for c in rp)
-        qi = q[:, idx]
-        origins, rots, p_end, r_end = leg_frames(k, *qi)
-        dp, do = loop_residual(k, p_end, r_end, r)
-        ep = np.sqrt(dp[0] ** 2 + dp[1] ** 2 + dp[2] ** 2)
-        eo = np.sqrt(do[0] ** 2 + do[1] ** 2 + do[2] ** 2)
-        done = (ep < TOL_POSITION_MM) & (eo < TOL_ORIENTATION_RAD)
-        todo[idx[done]] = False
-        go = ~done
-        if not go.any():
-            break
-        blocks = joint_blocks(origins, rots, p_end)
-        step = np.array(solve_newton_step(*blocks, dp, do))
-        q[:, idx[go]] = qi[:, go] + step[:, go]
-    status[todo] = NOT_CONVERGED
-    ok = status == OK
-    bad_branch = ok & ((np.sin(q[2]) >= 0) | (np.sin(q[4]) <= 0))
-    status[bad_branch] = WRONG_BRANCH
-    return q, status
-
-
-def _wrench_numpy(K: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    # The slider wrench (y_p, y_o), (3, M) each, of every column at joint values q (6, M).
-    origins, rots, p_end, _ = leg_frames(K, *q)
-    yp, yo = slider_wrench(*joint_blocks(origins, rots, p_end))
-    return np.array(yp), np.array(yo)
-
-
-def _wrench_det(K: np.ndarray, q: np.ndarray, n: int) -> np.ndarray:
-    # det of the rows y_o of each pose's three legs (columns 3 k + i), shape (n,): the
-    # sign of det(dL/dtheta), as the numba kernels give it.
-    _, yo = _wrench_numpy(K, q)
-    with np.errstate(invalid="ignore", over="ignore"):
-        return np.linalg.det(np.nan_to_num(yo.reshape(3, n, 3).transpose(1, 2, 0)))
-
-
-def _ik_numpy(K3: np.ndarray, att: np.ndarray, max_iter: int):
-    n = att.shape[0]
-    K = leg_constants_batch(K3, n)
-    q, status = _legs_numpy(K, _leg_rotations(att), None, max_iter)
-    return q.T.reshape(n, 3, 6), status.reshape(n, 3), _wrench_det(K, q, n)
-
-
-def _fk_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_iter: int):
-    n = sliders.shape[0]
-    K = leg_constants_batch(K3, n)
-    theta = guess.copy()
-    status = np.full(n, NOT_CONVERGED, dtype=np.int64)
-    q = None
-    iters = np.zeros(n, dtype=np.int64)
-    active = np.ones(n, dtype=bool)
-    for it in range(max_iter + 1):
-        q, leg_status = _legs_numpy(K, _leg_rotations(theta), q, MAX_ITER)
-        leg_status = leg_status.reshape(n, 3)
-        failed = active & (leg_status != OK).any(axis=1)
-        status[failed] = leg_status.max(axis=1)[failed]
-        active &= ~failed
-        resid = q[0].reshape(n, 3) - sliders
-        conv = active & (np.abs(resid).max(axis=1) < TOL_SLIDER_MM)
-        status[conv] = OK
-        iters[conv] = it
-        active &= ~conv
-        if not active.any() or it == max_iter:
-            break
-        # Rows of dL/dtheta: y_o . E (SPEC §5).
-        _, yo = _wrench_numpy(K, q)
-        e = euler_rates(theta[:, 0], theta[:, 1], theta[:, 2])
-        yo = yo.reshape(3, n, 3)
-        jac = np.stack([np.stack([sum(yo[c][:, i] * e[k][c] for c in range(3))
-                                  for k in range(3)], axis=-1) for i in range(3)], axis=1)
-        step = np.zeros_like(theta)
-        step[active] = -np.linalg.solve(jac[active], resid[active][..., None])[..., 0]
-        theta = theta + step
-    return theta, status, iters, q.T.reshape(n, 3, 6), _wrench_det(K, q, n)
-
-
-def _fk_joint_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_iter: int):
-    """numpy twin of :func:`_fk_joint_numba`: Newton on the 18 loop equations of a pose.
-
-    The same operations in the same order, vectorised over the poses still iterating, so
-    that small batches (which skip numba, issue 13) get the numba backend's results.
-    Returns theta (N, 3) (the guess where not OK), status, iters, q (N, 3, 6) (NaN where
-    not OK), det (N,) (the sign of det(dL/dtheta)); NOT_CONVERGED poses are for the
-    caller to retry with :func:`_fk_numpy`.
-    """
-    n = sliders.shape[0]
-    K = leg_constants_batch(K3, n)
-    target = sliders.reshape(-1)
-    theta = guess.copy()
-    status = np.full(n, NOT_CONVERGED, dtype=np.int64)
-    iters = np.zeros(n, dtype=np.int64)
-    *q0, disc = ideal_start(K, _leg_rotations(theta))
-    q = np.array(q0)                                            # (6, 3N)
-    reach = (np.asarray(disc).reshape(n, 3) > 0.0).all(axis=1)
-    status[~reach] = UNREACHABLE
-    active = reach.copy()
-    legs = np.arange(3)
-    for it in range(max_iter + 1):
-        idx = np.flatnonzero(active)
-        if idx.size == 0:
-            break
-        cols = (3 * idx[:, None] + legs).ravel()
-        k, qi, th = K[:, cols], q[:, cols], theta[idx]
-        rp = _leg_rotations(th)
-        e = tuple(tuple(np.repeat(x, 3) for x in row)
-                  for row in euler_rates(th[:, 0], th[:, 1], th[:, 2]))
-        origins, rots, p_end, r_end = leg_frames(k, *qi)
-        dp, do = loop_residual(k, p_end, r_end, rp)
-        a, b, c, d = joint_blocks(origins, rots, p_end)
-        yp, yo = slider_wrench(a, b, c, d)
-        tgt = target[cols]
-        closed = ((dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2] < TOL_POSITION_MM**2)
-                  & (do[0] * do[0] + do[1] * do[1] + do[2] * do[2] < TOL_ORIENTATION_RAD**2)
-                  & (np.abs(qi[0] - tgt) < TOL_SLIDER_MM)).reshape(-1, 3).all(axis=1)
-        status[idx[closed]] = OK
-        iters[idx[closed]] = it
-        active[idx[closed]] = False
-        go = ~closed
-        if it == max_iter or not go.any():
-            break
-        row = [yo[0] * e[m][0] + yo[1] * e[m][1] + yo[2] * e[m][2] for m in range(3)]
-        rhs = (tgt - qi[0] + yp[0] * dp[0] + yp[1] * dp[1] + yp[2] * dp[2]
-               + yo[0] * do[0] + yo[1] * do[1] + yo[2] * do[2])
-        A = np.stack(row, axis=-1).reshape(-1, 3, 3)            # (pose, leg, m)
-        dth = np.linalg.solve(A, rhs.reshape(-1, 3)[..., None])[..., 0]
-        dt = np.repeat(dth, 3, axis=0)                          # per column
-        w = [e[0][j] * dt[:, 0] + e[1][j] * dt[:, 1] + e[2][j] * dt[:, 2] for j in range(3)]
-        step = solve_newton_step(a, b, c, d, dp, (do[0] - w[0], do[1] - w[1], do[2] - w[2]))
-        gc = np.repeat(go, 3)
-        q[:, cols[gc]] = qi[:, gc] + np.array(step)[:, gc]
-        theta[idx[go]] = th[go] + dth[go]
-    ok = status == OK
-    # |beta| < 90 deg always (SPEC §2); then the working branch of every leg.
-    status[ok & (np.abs(theta[:, 1]) >= 0.5 * np.pi)] = NOT_CONVERGED
-    ok = status == OK
-    branch = ((np.sin(q[2]) >= 0.0) | (np.sin(q[4]) <= 0.0)).reshape(n, 3).any(axis=1)
-    status[ok & branch] = WRONG_BRANCH
-    ok = status == OK
-    theta = np.where(ok[:, None], theta, guess)
-    det = _wrench_det(K, q, n)
-    q = np.where(np.repeat(ok, 3)[None, :], q, np.nan)
-    return theta, status, iters, q.T.reshape(n, 3, 6), det
 
 
 # ----------------------------------------------------------------------------------------
@@ -609,10 +425,23 @@ def _home(K3: np.ndarray, backend: str) -> tuple[float, np.ndarray, np.ndarray]:
     The sign defines the working assembly; 0 (home itself not closed) switches the
     assembly test off rather than refusing every pose.
     """
-    q, st, det = _solve_ik(K3, np.zeros((1, 3)), backend, MAX_ITER)
+    # Asked at every IK/FK call (a calibration makes hundreds) for a few distinct models:
+    # solved once per leg-constant array (issue 13: never compute the same thing twice).
+    return _home_cached(np.ascontiguousarray(K3, dtype=float).tobytes(), K3.shape, backend)
+
+
+@functools.lru_cache(maxsize=256)
+def _home_cached(key: bytes, shape: tuple[int, ...], backend: str
+                 ) -> tuple[float, np.ndarray, np.ndarray]:
+    K3 = np.frombuffer(key, dtype=float).reshape(shape)
+    q, st, det = _solve_ik(np.ascontiguousarray(K3), np.zeros((1, 3)), backend, MAX_ITER)
+    q = q[0]
+    q.setflags(write=False)             # shared by every caller with these constants
     if (st != OK).any():
-        return 0.0, np.full(3, np.nan), q[0]
-    return float(np.sign(det[0])), q[0, :, 0], q[0]
+        sliders = np.full(3, np.nan)
+        sliders.setflags(write=False)
+        return 0.0, sliders, q
+    return float(np.sign(det[0])), q[:, 0], q
 
 
 #: Largest first-order prediction of the FK start from home, rad; beyond it FK starts
@@ -776,7 +605,7 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
     sliders = mod - machine.slider_offset(platform)
     K3 = leg_constants(machine, errors, platform)
     # Chosen once: the retries below stay on the same backend.
-    b = _backend(backend, n, NUMBA_MIN_POSES_FK)
+    b = _backend(backend, n, _backends.NUMBA_MIN_POSES_FK)
     home_sign, home_sliders, q_home = _home(K3, b)
     if not working_assembly:
         home_sign = 0.0              # no assembly test, no prediction, no continuation

@@ -13,7 +13,15 @@ import numpy as np
 from hipcal.errors import InputError
 
 __all__ = ["IKResult", "FKResult", "STATUS_MESSAGES", "OK", "UNREACHABLE", "NOT_CONVERGED",
-           "WRONG_BRANCH", "OTHER_ASSEMBLY"]
+           "WRONG_BRANCH", "OTHER_ASSEMBLY", "TOL_POSITION_MM", "TOL_ORIENTATION_RAD",
+           "TOL_SLIDER_MM", "MAX_ITER", "MAX_ITER_FK"]
+
+# Convergence of the leg loop (SPEC §5).
+TOL_POSITION_MM = 1e-9
+TOL_ORIENTATION_RAD = 1e-12
+TOL_SLIDER_MM = 1e-9
+MAX_ITER = 30
+MAX_ITER_FK = 40
 
 #: Per-pose status codes, as in ``scipy.optimize`` results.
 OK, UNREACHABLE, NOT_CONVERGED, WRONG_BRANCH, OTHER_ASSEMBLY = 0, 1, 2, 3, 4

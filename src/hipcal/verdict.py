@@ -27,7 +27,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import stats
+
+# The tail probabilities are scipy.special's, which scipy.stats' chi2/norm/f.sf call:
+# the same numbers without importing scipy.stats (~0.4 s at every start, issue 13).
+from scipy import special
 
 __all__ = ["LEVELS", "Reason", "Verdict", "decide", "fit_reason", "heldout_reason",
            "prior_reason", "structure_reasons", "latency_fit", "latency_score",
@@ -146,7 +149,7 @@ def fit_reason(chi2: float, n_residuals: int, n_determined: float, noise_deg: fl
         return Reason("check", "fit", f"the data leave no degrees of freedom to test the fit "
                       f"({n_residuals} scalar measurements, {n_determined:.4g} determined "
                       "combinations)", "measure more poses (hipcal plan)")
-    p = float(stats.chi2.sf(chi2, dof))
+    p = float(special.chdtrc(dof, chi2))
     ratio = math.sqrt(chi2 / dof)
     what = (f"in-sample residual {ratio:.3g} times the assumed noise of {noise_deg:.3g} deg "
             f"(chi-square {chi2:.4g} on {dof:.4g} degrees of freedom, p = {p:.2g})")
@@ -186,7 +189,7 @@ def heldout_reason(achieved_rms: np.ndarray, predicted_rms: np.ndarray, n: np.nd
     if not ok.any():
         return None
     ratio = np.where(ok, a / np.where(ok, p_, 1.0), np.nan)
-    pv = np.where(ok, stats.chi2.sf(n * ratio**2, np.maximum(n, 1)), 1.0)
+    pv = np.where(ok, special.chdtrc(np.maximum(n, 1), n * ratio**2), 1.0)
     pv = np.minimum(pv * ok.sum(), 1.0)
     k = np.unravel_index(np.argmin(np.where(ok, pv, np.inf)), a.shape)
     worst = float(np.nanmax(ratio))
@@ -213,7 +216,7 @@ def prior_reason(names: Sequence[str], values: np.ndarray, prior_std: np.ndarray
     """
     z = np.abs(np.asarray(values, dtype=float)) / np.asarray(prior_std, dtype=float)
     far = np.flatnonzero(z > limit)
-    expected = len(names) * 2 * stats.norm.sf(limit)
+    expected = len(names) * 2 * special.ndtr(-limit)
     if far.size == 0 or (far.size <= max(1.0, expected) and z.max() <= 5.0):
         return None
     order = far[np.argsort(-z[far])]
@@ -283,7 +286,7 @@ def latency_score(residual: np.ndarray, direction: np.ndarray, design: np.ndarra
     rest = max(float(r @ r) - drop, 0.0)
     s2 = max(rest / (dof - 1.0), 1.0)
     f = drop / s2
-    return tau, math.sqrt(s2 / cc), float(stats.f.sf(f, 1, dof - 1.0))
+    return tau, math.sqrt(s2 / cc), float(special.fdtrc(1, dof - 1.0, f))
 
 
 def latency_reason(tau: float, tau_std: float, p: float, *, min_ms: float = 0.5
@@ -314,7 +317,7 @@ def _f_test(r: np.ndarray, x: np.ndarray) -> tuple[float, float]:
     if rss1 <= 0.0:
         return 0.0, 1.0
     f = ((rss0 - rss1) / k) / (rss1 / (m - k))
-    return float(stats.f.sf(f, k, m - k)), 1.0 - rss1 / rss0
+    return float(special.fdtrc(k, m - k, f)), 1.0 - rss1 / rss0
 
 
 def structure_reasons(residual_deg: np.ndarray, *, rate_deg_s: np.ndarray | None = None,

@@ -21,7 +21,7 @@ from hipcal.design import Design, simulated_sensor
 from hipcal.errors import InputError, SolveError
 from hipcal.estimators import estimate
 from hipcal.identify import identifiability
-from hipcal.kinematics import OK, forward_kinematics, inverse_kinematics
+from hipcal.kinematics import OK, forward_kinematics, inverse_kinematics, many_small_calls
 from hipcal.machine import Machine
 from hipcal.names import parameter_names
 from hipcal.params import ErrorParameters, prior_std
@@ -85,6 +85,7 @@ class MonteCarloAccuracy:
         raise KeyError(name)
 
 
+@many_small_calls
 def monte_carlo_accuracy(machine: Machine, poses_or_modules: Design | Designed | np.ndarray, *,
                          modules: bool = False, n_machines: int = 10, seed: int = 0,
                          noise_deg: float | None = None, noise_mm: float = 0.001,
