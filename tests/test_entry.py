@@ -52,10 +52,11 @@ def test_signal_during_imports_is_one_line(tmp_path, sig, code):
 
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc")
 def test_sigterm_while_computing_leaves_nothing(tmp_path):
-    p = _start(["simulate", "--random-errors", "--poses", "random:50000", "-o", "d.csv"],
+    # ~10 s of work (400,000 poses): the signal comes 1 s in, while it computes
+    p = _start(["simulate", "--random-errors", "--poses", "random:400000", "-o", "d.csv"],
                tmp_path)
     _wait_for_handler(p)
-    time.sleep(2.0)
+    time.sleep(1.0)
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 143, err

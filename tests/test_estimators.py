@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from hipcal.backend import compiled_kernels
 from hipcal.errors import InputError
 from hipcal.estimators import ESTIMATORS, METHODS, estimate, estimator, register_estimator
 from hipcal.identify import attitude_residuals
@@ -199,7 +200,9 @@ def test_nominal_residuals_reused_give_the_same_estimate(machine, gait10_noisy, 
     """A fit started at the nominal machine reuses the caller's nominal residuals for its
     first evaluation: the estimate is the one it computes itself."""
     noise = math.radians(0.003)
-    nominal = attitude_residuals(machine, ErrorParameters.zeros(), gait10_noisy, noise=noise)
+    with compiled_kernels():        # the backend estimate() runs its kinematics on
+        nominal = attitude_residuals(machine, ErrorParameters.zeros(), gait10_noisy,
+                                     noise=noise)
     a = estimate(machine, gait10_noisy, method)
     b = estimate(machine, gait10_noisy, method, nominal=nominal)
     np.testing.assert_array_equal(b.errors.values, a.errors.values)
