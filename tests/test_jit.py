@@ -241,3 +241,12 @@ def test_both_platforms_command_converges_on_small_batches(machine, errors, monk
     assert kinematics._backend(None, 8) == "numba"
     big = command_modules(machine, errors, att, platform="both").modules
     np.testing.assert_allclose(small, big, rtol=0, atol=1e-9)
+
+
+@needs_numba
+def test_warm_compiles_every_kinematics_kernel():
+    """``python -m hipcal.jit`` (what an install script can run): IK and both FK schemes
+    compiled (or loaded from the cache) for the signatures the commands use."""
+    jit.warm()
+    for name in ("_ik_numba", "_fk_joint_numba", "_fk_numba"):
+        assert getattr(kinematics, name).signatures, name

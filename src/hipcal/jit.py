@@ -180,7 +180,7 @@ def warm() -> None:
     sliders = ik.modules - m.slider_offset(1)
     theta = np.zeros((1, 3))
     kinematics._fk_numba(K3, np.ascontiguousarray(sliders), theta, np.zeros(1, np.int64),
-                         np.zeros(1, np.int64), np.full((1, 3, 6), np.nan),
+                         np.zeros(1, np.int64), np.full((1, 3, 6), np.nan), np.zeros(1),
                          kinematics.MAX_ITER_FK)
 
 
