@@ -470,7 +470,7 @@ def _toml_value(v: object) -> str:
 
 def machine_to_toml(m: Machine) -> str:
     """The machine as TOML text (SPEC §10.1)."""
-    lines = ["# hipcal machine file (SPEC §10.1): lengths in mm, angles in degrees"]
+    lines = ["# hipcal machine file (docs/formats.md): lengths in mm, angles in degrees"]
     d = m.to_dict()
     for table in ("geometry", "priors", "limits"):
         lines.append(f"\n[{table}]")

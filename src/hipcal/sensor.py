@@ -293,7 +293,7 @@ IDEAL_SENSOR_NOTE = (
     "indistinguishable from a rotation of the platform's S-joint triangle, so a 1 deg mount "
     "error ignored puts about 1 deg of error into every compensated command while the fit "
     "residuals look perfect. Record a run column and reference rows and use --sensor imu to "
-    "model the sensors (SPEC §7.7)")
+    "model the sensors (docs/calibration-guide.md)")
 
 
 class IdealSensor(SensorModel):
@@ -454,7 +454,7 @@ class ImuSensor(SensorModel):
             "their own sigma."
             + (" Each IMU also has a latency (ms, flat prior): it reads the platform attitude "
                "of t - latency, the attitude rate coming from the module velocities through "
-               "the kinematics (SPEC §12)." if latency else ""))
+               "the kinematics." if latency else ""))
 
     def layout(self, dataset: Dataset) -> ImuLayout:
         K, P = dataset.n_groups, dataset.n_platforms

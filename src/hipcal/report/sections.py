@@ -155,7 +155,7 @@ def identifiability(cal: Calibration) -> list[Block]:
                 for c in (IDENTIFIABLE, COMBINED, NOT_OBSERVABLE)]
     return [Heading(2, "Identifiability", "identifiability"),
             Para("Jacobian of the whitened attitude residuals at the nominal machine, columns "
-                 "scaled by each parameter's prior std (SPEC §7.3). Per-parameter classes "
+                 "scaled by each parameter's prior std. Per-parameter classes "
                  "and partners are in Table III."),
             Table("", ["quantity", "value"], rows, ["l", "l"]),
             Table("Identifiability classes.", ["class", "parameters (count)", "which"],
@@ -237,7 +237,7 @@ def paper_comparison(cal: Calibration) -> list[Block]:
         "(4) The paper counts 36 equations per attitude; a measured attitude is 3 "
         "independent numbers per platform, so one group gives 6 measurements, not 36. "
         "Table III's values are the paper's error model: the paper pairs the S joints with "
-        "the modules differently from hipcal (SPEC §2), so a value need not match hipcal's "
+        "the modules differently from hipcal, so a value need not match hipcal's "
         "parameter of the same name one to one (`examples/paper_tables.json` says how the "
         "rows were mapped).")
     return [Heading(2, "The paper side by side", "paper"),
