@@ -250,3 +250,18 @@ def test_warm_compiles_every_kinematics_kernel():
     jit.warm()
     for name in ("_ik_numba", "_fk_joint_numba", "_fk_numba"):
         assert getattr(kinematics, name).signatures, name
+
+
+@needs_numba
+def test_compiled_kernels_is_scoped_and_nests():
+    """Inside compiled_kernels() every batch size takes numba; the choice is restored
+    on leaving, nested blocks included; many_small_calls applies it to a function."""
+    assert backend.default_backend(10) == "numpy"
+    with backend.compiled_kernels():
+        assert backend.default_backend(10) == "numba"
+        with backend.compiled_kernels():
+            assert backend.default_backend(1) == "numba"
+        assert backend.default_backend(10) == "numba"
+    assert backend.default_backend(10) == "numpy"
+    assert backend.many_small_calls(lambda: backend.default_backend(10))() == "numba"
+    assert backend.default_backend(10) == "numpy"

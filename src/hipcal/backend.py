@@ -9,6 +9,7 @@ runs compiled. The two backends agree to ~1e-12 (tests/test_jit.py).
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import functools
 from collections.abc import Callable, Iterator
 from typing import TypeVar
@@ -29,8 +30,9 @@ NUMBA_MIN_POSES_FK = 10_000
 
 T = TypeVar("T")
 
-# Set inside compiled_kernels(): numba for every batch size.
-_COMPILED_FOR_ALL = [False]
+# True inside compiled_kernels(): numba for every batch size.
+_COMPILED_FOR_ALL: contextvars.ContextVar[bool] = contextvars.ContextVar(
+    "hipcal_compiled_for_all", default=False)
 
 
 def default_backend(n: int | None = None, min_poses: int | None = None) -> str:
@@ -41,7 +43,7 @@ def default_backend(n: int | None = None, min_poses: int | None = None) -> str:
         min_poses = NUMBA_MIN_POSES_IK
     if not jit.available():
         return "numpy"
-    if _COMPILED_FOR_ALL[0] or n is None or n >= min_poses:
+    if _COMPILED_FOR_ALL.get() or n is None or n >= min_poses:
         return "numba"
     return "numpy"
 
@@ -56,12 +58,11 @@ def compiled_kernels() -> Iterator[None]:
     stay in numpy so that a command on a few poses never loads numba (issue 13). The
     two backends agree to ~1e-12 (tests/test_jit.py).
     """
-    before = _COMPILED_FOR_ALL[0]
-    _COMPILED_FOR_ALL[0] = True
+    token = _COMPILED_FOR_ALL.set(True)
     try:
         yield
     finally:
-        _COMPILED_FOR_ALL[0] = before
+        _COMPILED_FOR_ALL.reset(token)
 
 
 def many_small_calls(f: Callable[..., T]) -> Callable[..., T]:

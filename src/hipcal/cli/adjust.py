@@ -58,7 +58,6 @@ def _run(args: argparse.Namespace) -> int:
     from hipcal.adjust import adjust_sliders
     from hipcal.adjust_report import write_adjustment
     from hipcal.cli.common import check_io, check_samples
-    from hipcal.kinematics import compiled_kernels
     from hipcal.model import read_model
     from hipcal.motion import GAIT_LAWS, trajectory
 
@@ -70,9 +69,8 @@ def _run(args: argparse.Namespace) -> int:
     model = read_model(args.model)
     tr = trajectory(args.trajectory, rate_hz=args.rate_hz, cycles=args.cycles,
                     frequency_hz=args.frequency_hz)
-    with compiled_kernels():        # hundreds of small FK calls in the shim solve
-        a = adjust_sliders(model.machine, model.errors, tr, weights=weights,
-                           max_shim_mm=args.max_shim_mm, period_s=trajectory_period(tr, args))
+    a = adjust_sliders(model.machine, model.errors, tr, weights=weights,
+                       max_shim_mm=args.max_shim_mm, period_s=trajectory_period(tr, args))
     write_adjustment(out, model, a, source=args.model,
                      inputs=[args.model, *inputs.values()])
     print("\n".join(a.summary_lines()))

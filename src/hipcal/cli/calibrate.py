@@ -169,10 +169,9 @@ def _calibrate(args: argparse.Namespace, workers: FigureWorkers) -> int:
             raise InputError(f"the prior model has {prior_model.machine.n_platforms} "
                              f"platform(s), the machine {machine.n_platforms}",
                              file=args.prior_model)
-    from hipcal.kinematics import compiled_kernels
-
-    # One BLAS thread for 123 x 123 algebra; numba for the hundreds of small IK/FK calls.
-    with small_algebra(), compiled_kernels():
+    # One BLAS thread for 123 x 123 algebra (calibrate() itself runs its hundreds of
+    # small IK/FK calls compiled: hipcal.backend.many_small_calls).
+    with small_algebra():
         cal = calibrate(machine, dataset, method=args.method, validation=validation,
                         target_deg=args.target_deg, prior_model=prior_model,
                         noise_deg=args.noise_deg, compare=_compare(args.compare, args.method),
