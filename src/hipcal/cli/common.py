@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from hipcal.cli.command import Command, Parser
-from hipcal.csvio import Table, check_writable, write_table
+from hipcal.csvio import Table, check_writable, format_rows, write_table, write_text_blocks
 from hipcal.errors import InputError
 from hipcal.machine import Machine, machine_or_default
 from hipcal.model import Model, read_model
@@ -246,6 +246,25 @@ def write_output(path: str, header: Sequence[str], columns: Sequence[Sequence[ob
     """Write one table (atomically for a file; ``-`` = standard output)."""
     check_writable(path)
     write_table(path, header, columns)
+
+
+def write_input_and_columns(path: str, table: Table, header: Sequence[str],
+                            columns: Sequence[np.ndarray], block: int | None = None) -> None:
+    """Write the input ``table``'s cells as they are, then the added float ``columns``
+    (``header`` their names): the input's text copied line by line and the numbers
+    formatted :data:`BLOCK` rows at a time; cell by cell (:func:`write_output`) where an
+    input cell needs CSV quoting. The same bytes either way."""
+    block = block or BLOCK
+    full = [*table.header, *header]
+    carried = table.row_texts()
+    if carried is None:
+        write_output(path, full, [table.text(h) for h in table.header] + list(columns))
+        return
+    check_writable(path)
+    write_text_blocks(path, [",".join(full) + "\n",
+                             *(format_rows([c[k:k + block] for c in columns],
+                                           prefix=carried[k:k + block])
+                               for k in range(0, len(carried), block))])
 
 
 def refuse_columns(have: Sequence[str], adding: Sequence[str], file: str) -> None:

@@ -60,8 +60,7 @@ def _configure_ik(p: argparse.ArgumentParser) -> None:
 
 
 def _run_ik(args: argparse.Namespace) -> int:
-    from hipcal.cli.common import BLOCK, compensated_blocks
-    from hipcal.csvio import check_writable, format_rows, write_text_blocks
+    from hipcal.cli.common import BLOCK, compensated_blocks, write_input_and_columns
     from hipcal.limits import check_poses, combine_checks
 
     check_io(args, {"-o": args.output}, {"INPUT": args.input})
@@ -75,11 +74,9 @@ def _run_ik(args: argparse.Namespace) -> int:
     table.require([c for cols in targets for c in cols])
     refuse_columns(table.header, MODULE_COLUMNS, table.path)
     att = [attitudes_from_table(table, cols) for cols in targets]
-    header = [*table.header, *MODULE_COLUMNS]
-    carried = table.row_texts()
-    # Blocks of rows: commands, their limit check and their output text, in bounded
-    # memory; the check's margins, counts and first violations are the whole file's.
-    checks, text, modules = [], [",".join(header) + "\n"], []
+    # Blocks of rows: commands and their limit check in bounded memory; the check's
+    # margins, counts and first violations are the whole file's.
+    checks, modules = [], []
     for k, cmd in compensated_blocks(model, att[0], platform, table.path,
                                      attitudes2=att[1] if len(att) > 1 else None,
                                      row_number=table.row_number, block=BLOCK):
@@ -87,10 +84,7 @@ def _run_ik(args: argparse.Namespace) -> int:
         checks.append(check_poses(model.machine, model.errors, att[0][b], modules=cmd.modules,
                                   reached=cmd.reached, joints=cmd.q,
                                   sample_offset=k).summary())
-        if carried is None:
-            modules.append(cmd.modules)
-        else:
-            text.append(format_rows(list(cmd.modules.T), prefix=carried[b]))
+        modules.append(cmd.modules)
     check = combine_checks(checks)
     if not check.ok:
         print_violations(check, "warning: " if args.force else "", file=table.path)
@@ -98,12 +92,7 @@ def _run_ik(args: argparse.Namespace) -> int:
             print(f"hipcal: {table.path}: refusing to write commands that exceed the machine's "
                   "limits (--force writes them anyway)", file=sys.stderr)
             return EXIT_LIMIT
-    if carried is None:     # cells that need quoting: the general writer, cell by cell
-        mods = np.concatenate(modules)
-        write_output(args.output, header, [table.text(h) for h in table.header] + list(mods.T))
-        return 0
-    check_writable(args.output)
-    write_text_blocks(args.output, text)
+    write_input_and_columns(args.output, table, MODULE_COLUMNS, list(np.concatenate(modules).T))
     return 0
 
 
@@ -125,7 +114,7 @@ def _configure_fk(p: argparse.ArgumentParser) -> None:
 
 
 def _run_fk(args: argparse.Namespace) -> int:
-    from hipcal.csvio import check_writable, format_rows, write_text_blocks
+    from hipcal.cli.common import write_input_and_columns
     from hipcal.kinematics import forward_kinematics
 
     check_io(args, {"-o": args.output}, {"INPUT": args.input})
@@ -145,14 +134,7 @@ def _run_fk(args: argparse.Namespace) -> int:
             _refuse_beyond_stroke(model.machine, modules, fk.status, table)
             raise at_rows(exc, table.path, table.row_number) from None
         columns += list(np.rad2deg(fk.attitudes).T)
-    header = [*table.header, *added]
-    carried = table.row_texts()
-    if carried is None:     # cells that need quoting: the general writer, cell by cell
-        write_output(args.output, header, [table.text(h) for h in table.header] + columns)
-        return 0
-    check_writable(args.output)
-    write_text_blocks(args.output, [",".join(header) + "\n",
-                                    format_rows(columns, prefix=carried)])
+    write_input_and_columns(args.output, table, added, columns)
     return 0
 
 
