@@ -419,8 +419,8 @@ def _solve_ik(K3: np.ndarray, att: np.ndarray, backend: str, max_iter: int):
 
 
 def _home(K3: np.ndarray, backend: str) -> tuple[float, np.ndarray, np.ndarray]:
-    """Sign of det(dL/dtheta) at home, the home sliders (3,) of these legs and their
-    joint values (3, 6).
+    """Sign of det(dL/dtheta) at home, the home sliders (3,) of these legs and
+    dL/dtheta at home (3, 3) (NaN where home does not close).
 
     The sign defines the working assembly; 0 (home itself not closed) switches the
     assembly test off rather than refusing every pose.
@@ -433,15 +433,17 @@ def _home(K3: np.ndarray, backend: str) -> tuple[float, np.ndarray, np.ndarray]:
 @functools.lru_cache(maxsize=256)
 def _home_cached(key: bytes, shape: tuple[int, ...], backend: str
                  ) -> tuple[float, np.ndarray, np.ndarray]:
-    K3 = np.frombuffer(key, dtype=float).reshape(shape)
-    q, st, det = _solve_ik(np.ascontiguousarray(K3), np.zeros((1, 3)), backend, MAX_ITER)
-    q = q[0]
-    q.setflags(write=False)             # shared by every caller with these constants
+    K3 = np.ascontiguousarray(np.frombuffer(key, dtype=float).reshape(shape))
+    q, st, det = _solve_ik(K3, np.zeros((1, 3)), backend, MAX_ITER)
     if (st != OK).any():
-        sliders = np.full(3, np.nan)
-        sliders.setflags(write=False)
-        return 0.0, sliders, q
-    return float(np.sign(det[0])), q[:, 0], q
+        sliders, jac, sign = np.full(3, np.nan), np.full((3, 3), np.nan), 0.0
+    else:
+        # E = I at home, so the rows of dL/dtheta are the legs' y_o there.
+        sliders, jac = q[0, :, 0], _wrench_numpy(leg_constants_batch(K3, 1), q[0].T)[1].T
+        sign = float(np.sign(det[0]))
+    for a in (sliders, jac):
+        a.setflags(write=False)         # shared by every caller with these constants
+    return sign, sliders, jac
 
 
 #: Largest first-order prediction of the FK start from home, rad; beyond it FK starts
@@ -449,15 +451,14 @@ def _home_cached(key: bytes, shape: tuple[int, ...], backend: str
 _MAX_PREDICTION_RAD = 0.5
 
 
-def _predicted_start(K3: np.ndarray, q_home: np.ndarray, home_sliders: np.ndarray,
+def _predicted_start(jac_home: np.ndarray, home_sliders: np.ndarray,
                      sliders: np.ndarray) -> np.ndarray:
     """FK start theta = (dL/dtheta at home)^-1 (L - L_home), shape (N, 3) rad.
 
-    Newton's first step from home, computed once for all poses (E = I at home, so the
-    rows of dL/dtheta are the legs' y_o there): one attitude iteration less per pose.
+    Newton's first step from home, computed once for all poses: one attitude iteration
+    less per pose.
     """
-    _, yo = _wrench_numpy(leg_constants_batch(K3, 1), q_home.T)
-    theta = np.linalg.solve(yo.T, (sliders - home_sliders).T).T
+    theta = np.linalg.solve(jac_home, (sliders - home_sliders).T).T
     far = ~(np.abs(theta).max(axis=1) <= _MAX_PREDICTION_RAD)
     theta[far] = 0.0
     return theta
@@ -606,13 +607,13 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
     K3 = leg_constants(machine, errors, platform)
     # Chosen once: the retries below stay on the same backend.
     b = _backend(backend, n, _backends.NUMBA_MIN_POSES_FK)
-    home_sign, home_sliders, q_home = _home(K3, b)
+    home_sign, home_sliders, jac_home = _home(K3, b)
     if not working_assembly:
         home_sign = 0.0              # no assembly test, no prediction, no continuation
     if guess is not None:
         theta0 = np.broadcast_to(check_attitudes(guess, "guess"), (n, 3)).copy()
     elif home_sign != 0:
-        theta0 = _predicted_start(K3, q_home, home_sliders, sliders)
+        theta0 = _predicted_start(jac_home, home_sliders, sliders)
     else:
         theta0 = np.zeros((n, 3))
     theta, status, iters, q = _solve_fk(K3, sliders, theta0, b, max_iter, home_sign)
