@@ -20,12 +20,13 @@ complement of their columns.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import linalg, optimize
+from scipy import ndimage
+from scipy.linalg import lapack
 
 if TYPE_CHECKING:
     from hipcal.data import Dataset
@@ -33,8 +34,8 @@ if TYPE_CHECKING:
     from hipcal.machine import Machine
     from hipcal.sensor import SensorModel
 
-__all__ = ["PriorScales", "PriorFit", "log_evidence", "fit_prior_scales", "fit_priors",
-           "PRIOR_CHOICES", "PRIOR_CLASSES"]
+__all__ = ["PriorScales", "PriorFit", "log_evidence", "log_evidence_derivatives",
+           "fit_prior_scales", "fit_priors", "PRIOR_CHOICES", "PRIOR_CLASSES"]
 
 #: What ``calibrate(priors=...)`` accepts: the machine's priors, or scales fitted to the data.
 PRIOR_CHOICES = ("machine", "fit")
@@ -43,6 +44,20 @@ PRIOR_CLASSES = ("kind",)
 
 #: Scales searched, relative to the nominal prior (log-uniform box).
 SCALE_BOUNDS = (1e-2, 1e3)
+#: Most evidence evaluations of the global grid search, and most grid points per axis
+#: (21 over the box: quarter decades, for one or two classes; 11 for three).
+GRID_BUDGET = 1500
+GRID_MAX_PER_AXIS = 21
+#: Local refinements, from the best grid maxima.
+N_STARTS = 4
+#: Relative difference of two log evidences below which they count as equal (rounding).
+_TIE = 1e-9
+#: Newton refinement: most steps, longest step and the step of convergence (log scale),
+#: gradient zero to rounding (relative to 1 + |log evidence|).
+_MAX_ITER = 100
+_MAX_STEP = 1.0
+_XTOL = 1e-6
+_GTOL = 1e-14
 
 
 @dataclass(frozen=True)
@@ -90,6 +105,16 @@ def _profile_flat(jac: np.ndarray, y: np.ndarray, flat: np.ndarray
     return jac[:, ~flat] - q @ (q.T @ jac[:, ~flat]), y - q @ (q.T @ y)
 
 
+def _factor(ata: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Lower Cholesky factor of I + S A S (S = diag(s)); LinAlgError if not positive."""
+    b = (s[:, None] * ata) * s[None, :]
+    b.flat[:: s.size + 1] += 1.0
+    chol, info = lapack.dpotrf(b, lower=1, clean=1, overwrite_a=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"I + S A S is not positive definite (dpotrf info {info})")
+    return chol
+
+
 def log_evidence(ata: np.ndarray, aty: np.ndarray, yty: float, prior_std: np.ndarray) -> float:
     """log p(y | prior) of the linear Gaussian model, up to a constant.
 
@@ -105,19 +130,145 @@ def log_evidence(ata: np.ndarray, aty: np.ndarray, yty: float, prior_std: np.nda
         Prior std of every parameter (> 0).
     """
     s = np.asarray(prior_std, dtype=float)
-    b = np.eye(s.size) + (s[:, None] * ata) * s[None, :]      # I + S A S
-    cho = linalg.cho_factor(b, lower=True)
-    logdet = 2.0 * float(np.sum(np.log(np.diag(cho[0]))))
-    # y^T C^-1 y = y^T y - (S b)^T (I + S A S)^-1 (S b)
-    sb = s * aty
-    quad = float(yty - sb @ linalg.cho_solve(cho, sb))
-    return -0.5 * quad - 0.5 * logdet
+    chol = _factor(np.asarray(ata, dtype=float), s)
+    # y^T C^-1 y = y^T y - u^T (I + S A S)^-1 u with u = S J^T y: |L^-1 u|^2 for B = L L^T
+    w = lapack.dtrtrs(chol, s * aty, lower=1)[0]
+    return -0.5 * float(yty - w @ w) - float(np.sum(np.log(np.diag(chol))))
+
+
+def log_evidence_derivatives(ata: np.ndarray, aty: np.ndarray, yty: float,
+                             prior_std: np.ndarray, classes: Sequence[int] | np.ndarray,
+                             n_classes: int) -> tuple[float, np.ndarray, np.ndarray]:
+    """:func:`log_evidence` and its exact gradient and Hessian in the log scales.
+
+    The prior std of parameter i is ``prior_std[i] * exp(x[classes[i]])``; the
+    derivatives are taken with respect to x (one log scale per class) at x = 0,
+    i.e. at ``prior_std`` as given. With B = I + S A S, H = B^-1 and z = H S J^T y
+    (z_i = posterior mean / prior std), MacKay's evidence gradient becomes
+
+        dL/dx_g = sum_{i in g} (z_i^2 + H_ii - 1)
+        d2L/dx_g dx_h = sum_{i in g, j in h} (4 z_i H_ij z_j + 2 H_ij^2)
+                        - 2 delta_gh sum_{i in g} (z_i^2 + H_ii)
+
+    (from dz/dx_h = (2 H - I) E_h z and dH/dx_h = 2 H E_h H - H E_h - E_h H,
+    E_h the indicator of class h).
+
+    Parameters
+    ----------
+    ata, aty, yty, prior_std :
+        As in :func:`log_evidence`.
+    classes : ndarray of int, shape (P,)
+        Class index of each parameter (0..n_classes-1).
+    n_classes : int
+
+    Returns
+    -------
+    value : float
+        :func:`log_evidence` at ``prior_std``.
+    gradient : ndarray, shape (n_classes,)
+    hessian : ndarray, shape (n_classes, n_classes)
+    """
+    s = np.asarray(prior_std, dtype=float)
+    chol = _factor(np.asarray(ata, dtype=float), s)
+    u = s * aty
+    z = lapack.dpotrs(chol, u, lower=1)[0]
+    value = -0.5 * float(yty - u @ z) - float(np.sum(np.log(np.diag(chol))))
+    h = lapack.dpotri(chol, lower=1)[0]                  # lower triangle of B^-1
+    h = np.tril(h) + np.tril(h, -1).T
+    onehot = (np.asarray(classes)[None, :] == np.arange(n_classes)[:, None]).astype(float)
+    diag_terms = z * z + np.diag(h)
+    gradient = onehot @ (diag_terms - 1.0)
+    pair = 4.0 * (z[:, None] * h * z[None, :]) + 2.0 * h * h
+    hessian = onehot @ pair @ onehot.T - 2.0 * np.diag(onehot @ diag_terms)
+    return value, gradient, hessian
+
+
+def _grid_starts(value: Callable[[np.ndarray], float], n_free: int, lo: float, hi: float,
+                 n_starts: int) -> tuple[list[np.ndarray], int]:
+    """Best local maxima of the log evidence on a grid of the log-scale box.
+
+    Returns up to ``n_starts`` grid points (log scales of the searched classes), the
+    best first, and the number of evaluations. Every axis holds 0 (the nominal
+    prior); among grid values within rounding of the best, the point nearest 0
+    comes first, so a direction the data do not see stays at the nominal prior.
+    """
+    n = max(3, min(GRID_MAX_PER_AXIS, int(GRID_BUDGET ** (1.0 / n_free))))
+    axis = np.union1d(np.linspace(lo, hi, n), [0.0])
+    points = np.stack(np.meshgrid(*[axis] * n_free, indexing="ij"), axis=-1)
+    values = np.full(points.shape[:-1], -np.inf)
+    for idx in np.ndindex(values.shape):
+        try:
+            values[idx] = value(points[idx])
+        except np.linalg.LinAlgError:       # I + S A S singular in rounding at the box edge
+            pass
+    peak = values == ndimage.maximum_filter(values, size=3, mode="nearest")
+    cand = points[peak]
+    vals = values[peak]
+    tol = _TIE * (1.0 + np.abs(vals.max()))
+    # best value first; values within tol of each other count as equal, nearest 0 first
+    rank = np.lexsort((np.sum(cand * cand, axis=1), -np.floor((vals - vals.max()) / tol)))
+    return [cand[k] for k in rank[:n_starts]], values.size
+
+
+def _ascend(derivs: Callable[[np.ndarray], tuple[float, np.ndarray, np.ndarray]],
+            x0: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, float, bool, str]:
+    """Maximise a smooth function in the box [lo, hi]^n by projected Newton steps.
+
+    Newton on the coordinates not held at a bound, the Hessian shifted to negative
+    definite where it is not (Levenberg), steps at most ``_MAX_STEP`` long and
+    halved until the value rises. Exact derivatives make the stopping point the
+    stationary point itself, not where a quasi-Newton path through a flat function
+    happened to lose progress.
+
+    Returns the point, its value, whether the projected gradient vanished, and a
+    message.
+    """
+    x = np.clip(np.asarray(x0, dtype=float), lo, hi)
+    v, grad, hess = derivs(x)
+    for it in range(_MAX_ITER):
+        # held: at a bound with the gradient pointing out of the box
+        free = ~(((x <= lo) & (grad < 0)) | ((x >= hi) & (grad > 0)))
+        if not free.any() or np.max(np.abs(grad[free])) <= _GTOL * (1.0 + abs(v)):
+            return x, v, True, f"projected gradient zero to rounding after {it} Newton steps"
+        h = -hess[np.ix_(free, free)]
+        lowest = float(np.linalg.eigvalsh(h)[0])
+        # not concave: shift the curvature to positive and by |g| / _MAX_STEP, so that
+        # the step is at most ~_MAX_STEP long and leans to the gradient
+        shift = 0.0 if lowest > 0.0 else (
+            1e-9 - lowest + float(np.linalg.norm(grad[free])) / _MAX_STEP)
+        step = np.zeros_like(x)
+        step[free] = np.linalg.solve(h + shift * np.eye(h.shape[0]), grad[free])
+        newton = shift == 0.0 and float(np.max(np.abs(step))) <= _XTOL
+        norm = float(np.linalg.norm(step))
+        if norm > _MAX_STEP:
+            step *= _MAX_STEP / norm
+        for _ in range(60):
+            trial = np.clip(x + step, lo, hi)
+            v_new, grad_new, hess_new = derivs(trial)
+            if v_new >= v - _TIE * (1.0 + abs(v)):        # a rise, or level to rounding
+                break
+            step *= 0.5
+        else:
+            return x, v, False, f"no ascent along the Newton step after {it} steps"
+        x, v, grad, hess = trial, v_new, grad_new, hess_new
+        if newton:      # quadratic convergence: this last step was below _XTOL
+            return x, v, True, f"Newton step below {_XTOL:g} after {it + 1} steps"
+    return x, v, False, f"no convergence in {_MAX_ITER} Newton steps"
 
 
 def fit_prior_scales(jac: np.ndarray, y: np.ndarray, prior_std: np.ndarray,
                      classes: Sequence[int] | np.ndarray, class_names: Sequence[str], *,
                      flat: np.ndarray | None = None) -> PriorScales:
     """Prior scale per class maximising the evidence of linearised data.
+
+    The maximum is global over the box ``SCALE_BOUNDS`` (log-uniform): a grid of
+    at most ``GRID_BUDGET`` evidence evaluations (quarter decades for two classes)
+    finds the best basins, and L-BFGS-B with the exact gradient
+    (:func:`log_evidence_derivatives`) refines the best few of their grid maxima to
+    a stationary point. So the result depends on the data, not on the path of a
+    local search through a flat evidence (rounding-level changes of the data move
+    it by rounding-level amounts), and of two separated maxima the higher is
+    returned. The std of each scale is from the exact Hessian in log scale there.
 
     Parameters
     ----------
@@ -142,24 +293,36 @@ def fit_prior_scales(jac: np.ndarray, y: np.ndarray, prior_std: np.ndarray,
     a, yp = _profile_flat(jac, y, flat)
     ata, aty, yty = a.T @ a, a.T @ yp, float(yp @ yp)
     g = len(class_names)
-    present = np.array([np.any(cls == k) for k in range(g)])
-
-    def neg(logs: np.ndarray) -> float:
-        return -log_evidence(ata, aty, yty, sigma * np.exp(logs[cls]))
-
+    free = np.flatnonzero([np.any(cls == k) for k in range(g)])   # classes with parameters
     lo, hi = (math.log(b) for b in SCALE_BOUNDS)
-    x0 = np.zeros(g)
-    res = optimize.minimize(neg, x0, method="L-BFGS-B", bounds=[(lo, hi)] * g)
-    x = np.where(present, res.x, 0.0)
-    # Curvature in log scale by central differences (G is 2 or 3: cheap) -> delta method.
-    h = 1e-3
-    hess = np.zeros((g, g))
-    for i in range(g):
-        for k in range(g):
-            ei, ek = np.eye(g)[i] * h, np.eye(g)[k] * h
-            hess[i, k] = (neg(x + ei + ek) - neg(x + ei - ek) - neg(x - ei + ek)
-                          + neg(x - ei - ek)) / (4 * h * h)
+
+    def full(xf: np.ndarray) -> np.ndarray:
+        x = np.zeros(g)
+        x[free] = xf
+        return x
+
+    def value(xf: np.ndarray) -> float:
+        return log_evidence(ata, aty, yty, sigma * np.exp(full(xf)[cls]))
+
+    def derivs(xf: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        v, grad, hess = log_evidence_derivatives(ata, aty, yty, sigma * np.exp(full(xf)[cls]),
+                                                 cls, g)
+        return v, grad[free], hess[np.ix_(free, free)]
+
+    starts, n_grid = _grid_starts(value, free.size, lo, hi, N_STARTS)
+    best = None
+    for x0 in starts:
+        xf, v, ok, msg = _ascend(derivs, x0, lo, hi)
+        tol = _TIE * (1.0 + abs(v))
+        # the higher maximum; of two equal within rounding, the one nearer the nominal prior
+        if best is None or v > best[1] + tol or (v >= best[1] - tol
+                                                 and xf @ xf < best[0] @ best[0]):
+            best = (xf, v, ok, msg)
+    x = full(best[0])
+    value_at, _, hess_l = log_evidence_derivatives(ata, aty, yty, sigma * np.exp(x[cls]), cls, g)
+    hess = -hess_l
     # A class the data do not see has no curvature: its scale stays 1, its std is inf.
+    present = np.isin(np.arange(g), free)
     seen = present & (np.diag(hess) > 1e-8)
     std_log = np.full(g, np.inf)
     try:
@@ -169,8 +332,11 @@ def fit_prior_scales(jac: np.ndarray, y: np.ndarray, prior_std: np.ndarray,
         std_log[seen] = np.nan
     scale = np.exp(x)
     at_bound = present & ((x <= lo + 1e-6) | (x >= hi - 1e-6))
-    return PriorScales(tuple(class_names), scale, scale * std_log, -float(res.fun),
-                       -neg(np.zeros(g)), bool(res.success), str(res.message), at_bound)
+    message = (f"best of {len(starts)} refinements from a grid of {n_grid} evaluations: "
+               f"{best[3]}")
+    return PriorScales(tuple(class_names), scale, scale * std_log, value_at,
+                       log_evidence(ata, aty, yty, sigma), best[2], message,
+                       at_bound)
 
 
 @dataclass(frozen=True, eq=False)
