@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy import stats
 
-from hipcal.priors import fit_prior_scales, log_evidence
+from hipcal.priors import fit_prior_scales, log_evidence, log_evidence_derivatives
 
 
 def test_log_evidence_matches_the_dense_marginal_likelihood() -> None:
@@ -62,6 +63,56 @@ def test_unobservable_class_stays_at_the_nominal_prior() -> None:
     fit = fit_prior_scales(jac, y, np.ones(p), cls, ("seen", "unseen"))
     assert abs(fit.scale[1] - 1.0) < 1e-6
     assert np.isinf(fit.scale_std[1]) and np.isfinite(fit.scale_std[0])
+
+
+def test_log_evidence_derivatives_match_finite_differences() -> None:
+    rng = np.random.default_rng(5)
+    m, p, g = 30, 14, 3
+    jac = rng.standard_normal((m, p))
+    y = rng.standard_normal(m) * 3.0
+    cls = np.arange(p) % g
+    sigma = rng.uniform(0.2, 2.0, p)
+    ata, aty, yty = jac.T @ jac, jac.T @ y, float(y @ y)
+    x0 = np.array([0.4, -0.3, 0.9])
+
+    def at(x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        return log_evidence_derivatives(ata, aty, yty, sigma * np.exp(x[cls]), cls, g)
+
+    value, grad, hess = at(x0)
+    assert abs(value - log_evidence(ata, aty, yty, sigma * np.exp(x0[cls]))) < 1e-10
+    h, eye = 1e-5, np.eye(g)
+    fd_grad = [(at(x0 + h * e)[0] - at(x0 - h * e)[0]) / (2 * h) for e in eye]
+    fd_hess = np.array([(at(x0 + h * e)[1] - at(x0 - h * e)[1]) / (2 * h) for e in eye])
+    assert np.allclose(grad, fd_grad, rtol=1e-7, atol=1e-7), (grad, fd_grad)
+    assert np.allclose(hess, fd_hess, rtol=1e-6, atol=1e-7), (hess, fd_hess)
+    assert np.allclose(hess, hess.T) and np.abs(grad).min() > 1e-3   # a real test point
+
+
+def test_fit_returns_the_global_of_two_separated_evidence_maxima() -> None:
+    # Orthogonal columns: each parameter's evidence term peaks at D = (t - 1) / a
+    # (t: its squared z-score, a: J^T J). Class 0 holds 5 well-seen parameters with
+    # a peak at scale 1 and 10 barely-seen ones with a peak at ~95: a local maximum
+    # near 1 (where a local search from the nominal prior stops) and a higher one
+    # two decades away. Class 1 is plain (its maximum at scale 2 exactly).
+    rng = np.random.default_rng(4)
+    a = np.r_[np.full(5, 3.0), np.full(10, 8e-4), np.full(10, 1.0)]
+    t = np.r_[np.full(5, 4.0), np.full(10, 9.0), np.full(10, 5.0)]
+    q, _ = np.linalg.qr(rng.standard_normal((60, a.size)))
+    jac, y = q * np.sqrt(a), q @ np.sqrt(t)
+    cls = np.r_[np.zeros(15, int), np.ones(10, int)]
+    sigma = np.ones(a.size)
+    ata, aty, yty = jac.T @ jac, jac.T @ y, float(y @ y)
+
+    def ev(s0: float) -> float:
+        return log_evidence(ata, aty, yty, sigma * np.array([s0, 2.0])[cls])
+
+    assert ev(1.0) > max(ev(0.5), ev(2.0)) and ev(1.0) > ev(10.0) + 5.0   # a local maximum
+    fit = fit_prior_scales(jac, y, sigma, cls, ("two-peaked", "plain"))
+    assert fit.success
+    assert 50.0 < fit.scale[0] < 120.0, fit.scale
+    assert abs(fit.scale[1] - 2.0) < 1e-6
+    assert fit.log_evidence > ev(1.0) + 5.0
+    assert not fit.at_bound.any()
 
 
 # ----------------------------------------------------------------------------------------
@@ -169,3 +220,37 @@ def test_fit_priors_with_imu_sensors_profiles_them_out() -> None:
     assert fit.scales.success
     # errors drawn from the priors, a 1 deg mount (20x the angle prior) profiled out
     assert np.all((fit.scales.scale > 0.6) & (fit.scales.scale < 1.7)), fit.scales.scale
+
+
+@pytest.fixture(scope="module")
+def paper_linearised():
+    """fit_prior_scales' arguments of the paper test above: (jac, y, sigma, classes, flat)."""
+    from hipcal.machine import default_machine
+    from hipcal.priors import _linearised
+
+    m = default_machine().with_changes(prior_overrides={"dd_1": np.deg2rad(0.1),
+                                                        "dL_11": 0.2})
+    return _linearised(m, _example("paper"), "ideal", None, {})[1:]
+
+
+def test_fitted_scales_do_not_hinge_on_rounding_of_the_data(paper_linearised) -> None:
+    # The paper data barely see the angle scale (its evidence changes by < 0.01 over
+    # three decades below the optimum): a local search from the nominal prior stopped
+    # wherever its path lost progress, and a ~1e-16 change in the FK results moved the
+    # fitted angle scale from 10.8 to 1.30. Changes at 1e-13 of the linearised data must
+    # move the scales by a tiny fraction of their std.
+    jac, y, sigma, cls, flat = paper_linearised
+    names = ("length", "angle")
+    ref = fit_prior_scales(jac, y, sigma, cls, names, flat=flat)
+    assert ref.success and ref.scale[0] > 5.0 and ref.scale[1] > 2.0
+    rng = np.random.default_rng(6)
+    values = set()
+    for _ in range(4):
+        fit = fit_prior_scales(jac * (1.0 + 1e-13 * rng.standard_normal(jac.shape)),
+                               y * (1.0 + 1e-13 * rng.standard_normal(y.shape)), sigma,
+                               cls, names, flat=flat)
+        assert fit.success
+        assert np.all(np.abs(fit.scale - ref.scale) < 1e-4 * ref.scale_std), (
+            fit.scale, ref.scale, ref.scale_std)
+        values.add(fit.log_evidence)
+    assert len(values) > 1                                   # the perturbation did act

@@ -285,8 +285,17 @@ def fit_prior_scales(jac: np.ndarray, y: np.ndarray, prior_std: np.ndarray,
     flat : ndarray of bool, shape (P,), optional
         Nuisance parameters with a flat prior (profiled out).
     """
-    jac = np.asarray(jac, dtype=float)
-    y = np.asarray(y, dtype=float)
+    from hipcal.blas import small_algebra
+
+    with small_algebra():   # hundreds of P x P Cholesky factors: one BLAS thread is faster
+        return _fit_prior_scales(np.asarray(jac, dtype=float), np.asarray(y, dtype=float),
+                                 prior_std, classes, class_names, flat)
+
+
+def _fit_prior_scales(jac: np.ndarray, y: np.ndarray, prior_std: np.ndarray,
+                      classes: Sequence[int] | np.ndarray, class_names: Sequence[str],
+                      flat: np.ndarray | None) -> PriorScales:
+    """:func:`fit_prior_scales` on float arrays, BLAS threads already limited."""
     flat = np.zeros(jac.shape[1], dtype=bool) if flat is None else np.asarray(flat, bool)
     cls = np.asarray(classes)[~flat]
     sigma = np.asarray(prior_std, dtype=float)[~flat]
@@ -432,15 +441,39 @@ def fit_priors(machine: Machine, dataset: Dataset, *, sensor: str | SensorModel 
         Unknown ``classes``, or what :func:`hipcal.estimators.estimate` raises.
     """
     from hipcal.errors import InputError
+    from hipcal.names import is_angle_name
+
+    if classes not in PRIOR_CLASSES:
+        raise InputError(f"must be one of {', '.join(PRIOR_CLASSES)}, got {classes!r}",
+                         option="classes")
+    est, jac, y, sigma, kind, flat = _linearised(machine, dataset, sensor, noise_deg, options)
+    scales = fit_prior_scales(jac, y, sigma, kind, ("length", "angle"), flat=flat)
+    s_len, s_ang = (float(v) for v in scales.scale)
+    overrides = {n: v * (s_ang if is_angle_name(n) else s_len)
+                 for n, v in machine.prior_overrides.items()}
+    fitted = machine.with_changes(prior_length=machine.prior_length * s_len,
+                                  prior_angle=machine.prior_angle * s_ang,
+                                  prior_overrides=overrides)
+    return PriorFit(fitted, scales, machine.prior_length, math.degrees(machine.prior_angle),
+                    est)
+
+
+def _linearised(machine: Machine, dataset: Dataset, sensor: str | SensorModel,
+                noise_deg: float | None, options: dict[str, object]
+                ) -> tuple[Estimate, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The arguments of :func:`fit_prior_scales` for :func:`fit_priors`.
+
+    Returns the map estimate at the machine's priors and, there, the whitened
+    Jacobian (M, P + S) of the machine errors and the S sensor parameters, the
+    linearised data (M,), the nominal prior std (P + S,), the class of each
+    column (0 length, 1 angle) and the flat mask (the sensor columns).
+    """
     from hipcal.estimators import estimate
     from hipcal.identify import DEFAULT_NOISE_DEG, attitude_residuals
     from hipcal.names import is_angle_name
     from hipcal.params import prior_std
     from hipcal.sensor import sensor_layout
 
-    if classes not in PRIOR_CLASSES:
-        raise InputError(f"must be one of {', '.join(PRIOR_CLASSES)}, got {classes!r}",
-                         option="classes")
     noise_deg = DEFAULT_NOISE_DEG if noise_deg is None else noise_deg
     est = estimate(machine, dataset, "map", noise_deg=noise_deg, sensor=sensor,
                    covariance=False, **options)
@@ -457,12 +490,4 @@ def fit_priors(machine: Machine, dataset: Dataset, *, sensor: str | SensorModel 
     kind = np.array([1 if is_angle_name(n) else 0 for n in names] + [0] * layout.size)
     flat = np.r_[np.zeros(len(names), bool), np.ones(layout.size, bool)]
     sigma = np.r_[prior_std(machine, names), np.ones(layout.size)]
-    scales = fit_prior_scales(jac, y, sigma, kind, ("length", "angle"), flat=flat)
-    s_len, s_ang = (float(v) for v in scales.scale)
-    overrides = {n: v * (s_ang if is_angle_name(n) else s_len)
-                 for n, v in machine.prior_overrides.items()}
-    fitted = machine.with_changes(prior_length=machine.prior_length * s_len,
-                                  prior_angle=machine.prior_angle * s_ang,
-                                  prior_overrides=overrides)
-    return PriorFit(fitted, scales, machine.prior_length, math.degrees(machine.prior_angle),
-                    est)
+    return est, jac, y, sigma, kind, flat
