@@ -14,7 +14,9 @@ estimate:
 evaluated in parameter space (Woodbury, only J^T J and J^T y are needed), so the
 cost does not grow with the number of measurements. Nuisance parameters with a
 flat prior (IMU headings) are profiled out first by projecting the data on the
-complement of their columns.
+complement of their columns. The maximum is global over a box of scales (a grid,
+then Newton steps with the exact derivatives), so that a flat evidence does not
+leave the result to rounding.
 """
 
 from __future__ import annotations
@@ -206,7 +208,7 @@ def _grid_starts(value: Callable[[np.ndarray], float], n_free: int, lo: float, h
     vals = values[peak]
     tol = _TIE * (1.0 + np.abs(vals.max()))
     # best value first; values within tol of each other count as equal, nearest 0 first
-    rank = np.lexsort((np.sum(cand * cand, axis=1), -np.floor((vals - vals.max()) / tol)))
+    rank = np.lexsort((np.sum(cand * cand, axis=1), -np.ceil((vals - vals.max()) / tol)))
     return [cand[k] for k in rank[:n_starts]], values.size
 
 
@@ -216,7 +218,7 @@ def _ascend(derivs: Callable[[np.ndarray], tuple[float, np.ndarray, np.ndarray]]
 
     Newton on the coordinates not held at a bound, the Hessian shifted to negative
     definite where it is not (Levenberg), steps at most ``_MAX_STEP`` long and
-    halved until the value rises. Exact derivatives make the stopping point the
+    halved until the value rises (or stays level to rounding). Exact derivatives make the stopping point the
     stationary point itself, not where a quasi-Newton path through a flat function
     happened to lose progress.
 
@@ -263,9 +265,9 @@ def fit_prior_scales(jac: np.ndarray, y: np.ndarray, prior_std: np.ndarray,
 
     The maximum is global over the box ``SCALE_BOUNDS`` (log-uniform): a grid of
     at most ``GRID_BUDGET`` evidence evaluations (quarter decades for two classes)
-    finds the best basins, and L-BFGS-B with the exact gradient
-    (:func:`log_evidence_derivatives`) refines the best few of their grid maxima to
-    a stationary point. So the result depends on the data, not on the path of a
+    finds the best basins, and projected Newton steps with the exact gradient and
+    Hessian (:func:`log_evidence_derivatives`) refine the best few of their grid
+    maxima to a stationary point. So the result depends on the data, not on the path of a
     local search through a flat evidence (rounding-level changes of the data move
     it by rounding-level amounts), and of two separated maxima the higher is
     returned. The std of each scale is from the exact Hessian in log scale there.
