@@ -218,9 +218,9 @@ def _ascend(derivs: Callable[[np.ndarray], tuple[float, np.ndarray, np.ndarray]]
 
     Newton on the coordinates not held at a bound, the Hessian shifted to negative
     definite where it is not (Levenberg), steps at most ``_MAX_STEP`` long and
-    halved until the value rises (or stays level to rounding). Exact derivatives make the stopping point the
-    stationary point itself, not where a quasi-Newton path through a flat function
-    happened to lose progress.
+    halved until the value rises (or stays level to rounding). Exact derivatives
+    make the stopping point the stationary point itself, not where a quasi-Newton
+    path through a flat function happened to lose progress.
 
     Returns the point, its value, whether the projected gradient vanished, and a
     message.
