@@ -9,9 +9,8 @@ import pytest
 from hipcal.adjust import CASES, SHIM_NAMES, adjust_sliders, shim_jacobian, shimmed_errors
 from hipcal.adjust_report import FILES, write_adjustment
 from hipcal.bundled import example_path
-from hipcal.compensate import command_modules
+from hipcal.compensate import command_modules, solve_both
 from hipcal.compromise import (
-    both_commands,
     rotation_cost_derivatives,
     slider_hessians,
 )
@@ -112,22 +111,27 @@ def test_shim_jacobian_matches_finite_differences_of_command_modules(truth, gait
     assert np.abs(jac - fd).max() < 1e-5 * np.abs(jac).max()
 
 
-def test_both_commands_agree_with_command_modules(truth):
+def test_command_modules_both_is_the_solve_both_of_adjust(truth):
+    """One solver: `ik --platform both` (command_modules) and adjust (solve_both) give the
+    same commands, at a stationary point of the compromise (g_1 + g_2 = 0)."""
     att = trajectory("iso14242-paper").attitudes
-    a = both_commands(truth.machine, truth.errors, att)
+    a, terms = solve_both(truth.machine, truth.errors, att)
     b = command_modules(truth.machine, truth.errors, att, platform="both")
-    assert np.abs(a.modules - b.modules).max() < 1e-9
+    assert np.array_equal(a.modules, b.modules)
     assert np.abs(a.reached - b.reached).max() < 1e-11
+    grad = terms[0].grad + terms[1].grad
+    assert np.abs(grad).max() < 1e-9 * np.abs(terms[0].grad).max()
 
 
 def test_both_commands_converge_where_gauss_newton_stalls():
-    """Regression: a pure 0.5 mm slider error on the nominal machine. command_modules'
-    Gauss-Newton stalls at FK's 1e-9 mm noise floor (its test is 1e-10 mm); Newton with the
-    exact Hessian converges, and its commands are a stationary point of the compromise."""
+    """Regression: a pure 0.5 mm slider error on the nominal machine. The former
+    Gauss-Newton of command_modules stalled at FK's 1e-9 mm noise floor (its test was
+    1e-10 mm); Newton with the exact Hessian converges, and its commands are a stationary
+    point of the compromise."""
     m = default_machine()
     e = ErrorParameters.zeros(2).replace(dL_21=-0.5)
     att = trajectory("iso14242-paper").attitudes
-    cmd = both_commands(m, e, att)
+    cmd = command_modules(m, e, att, platform="both")
     r = np.rad2deg(cmd.reached - cmd.desired)
     assert np.abs(r).max() < 1.0
     # a small common change of the commands only increases the compromise cost

@@ -35,8 +35,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.optimize import OptimizeResult, least_squares
 
-from hipcal.compensate import Commands, command_modules
-from hipcal.compromise import PlatformTerms, solve_both
+from hipcal.compensate import Commands, command_modules, solve_both
+from hipcal.compromise import PlatformTerms
 from hipcal.errors import InputError, SolveError
 from hipcal.kinematics import (
     check_attitudes,

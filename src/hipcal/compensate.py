@@ -4,29 +4,33 @@ With an identified error vector, the module displacements that make the model
 reach the desired attitudes. The two platforms share the three module inputs,
 so only one can in general be corrected exactly: ``platform=1`` or ``2`` solves
 that platform's IK, ``"both"`` minimises both platforms' attitude errors in the
-least-squares sense. The attitude each platform then actually reaches (in the
+least-squares sense (:func:`solve_both`). The attitude each platform then actually reaches (in the
 model) is returned, so the residual of the platform not fully corrected can be
 reported.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from hipcal.compromise import PlatformTerms, platform_terms
 from hipcal.errors import InputError, SolveError
 from hipcal.kinematics import (
     check_attitudes,
     forward_kinematics,
-    ik_jacobians,
     inverse_kinematics,
 )
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters
-from hipcal.transforms import body_rates, rotation_log
 
-__all__ = ["Commands", "command_modules"]
+__all__ = ["Commands", "command_modules", "solve_both"]
+
+#: Convergence of the both-commands solve: the Newton step, mm. FK closes the sliders to
+#: 1e-9 mm (SPEC §5), so a step that stops shrinking below FLOOR is at that noise floor.
+_BOTH_TOL_MM, _BOTH_FLOOR_MM, _BOTH_MAX_ITER = 1e-10, 1e-8, 30
 
 
 @dataclass(frozen=True)
@@ -95,7 +99,7 @@ def _reach(machine: Machine, errors: ErrorParameters, modules: np.ndarray,
 
 def command_modules(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
                     *, platform: int | str = 1, attitudes2: np.ndarray | None = None,
-                    max_iter: int = 20) -> Commands:
+                    max_iter: int = _BOTH_MAX_ITER) -> Commands:
     """Module displacements that make the model reach the desired attitudes (SPEC §7.6).
 
     Parameters
@@ -109,11 +113,15 @@ def command_modules(machine: Machine, errors: ErrorParameters | None, attitudes:
     attitudes2 : array-like, shape (N, 3), optional
         Desired attitude of platform 2 for ``platform="both"`` (default: the same
         as ``attitudes``, the machine's normal use: both hips move alike).
+    max_iter : int
+        Most Newton steps of the ``"both"`` solve (:func:`solve_both`).
 
     Raises
     ------
     InputError
         A pose that the model cannot reach, naming the pose.
+    SolveError
+        ``"both"``: no convergence, naming the pose.
     """
     errors = errors if errors is not None else ErrorParameters.zeros(machine.n_platforms)
     att = check_attitudes(attitudes)
@@ -127,7 +135,8 @@ def command_modules(machine: Machine, errors: ErrorParameters | None, attitudes:
         if att2.shape != att.shape:
             raise InputError("platform-1 and platform-2 attitudes differ in length")
         desired[:, 0], desired[:, 1] = att, att2
-        modules = _both(machine, errors, att, att2, max_iter)
+        modules = solve_both(machine, errors, att, att2, max_iter=max_iter, terms=False)[
+            0].modules
     elif platform in (1, 2) and platform <= P:
         # Both hips normally follow the same gait: the other platform's target is the same
         # attitude, so its residual error can be reported.
@@ -143,35 +152,79 @@ def command_modules(machine: Machine, errors: ErrorParameters | None, attitudes:
     return Commands(modules, reached, desired, platform, q)
 
 
-def _both(machine: Machine, errors: ErrorParameters, att1: np.ndarray, att2: np.ndarray,
-          max_iter: int) -> np.ndarray:
-    """Gauss-Newton over the 3 module inputs on both platforms' rotation errors."""
+def solve_both(machine: Machine, errors: ErrorParameters, att: np.ndarray,
+               att2: np.ndarray | None = None, *, max_iter: int = _BOTH_MAX_ITER,
+               terms: bool = True
+               ) -> tuple[Commands, tuple[PlatformTerms, PlatformTerms] | None]:
+    """The ``--platform both`` commands (SPEC §7.6) and their derivative terms.
+
+    Per pose the commands c minimise psi_1(c) + psi_2(c), psi_j the squared rotation
+    error |log(R_desired^T R(Theta_j(c)))|^2 / 2 of platform j (SPEC §7.2), from the
+    mean of the two platforms' IK, by Newton's method with the exact Hessian of
+    :func:`hipcal.compromise.platform_terms` (quadratic convergence; its Gauss-Newton
+    part at a pose whose Hessian is not positive definite). Gauss-Newton alone
+    (the solver before) converged linearly and stalled at FK's 1e-9 mm noise floor
+    on poses where the compromise leaves a residual (it failed the nominal machine
+    with different targets for the two platforms).
+
+    Parameters
+    ----------
+    machine, errors :
+        A two-platform machine and its error vector (mm, rad), checked by the caller.
+    att : ndarray, shape (N, 3)
+        Desired attitudes of platform 1 (and of platform 2 without ``att2``), rad.
+    att2 : ndarray, shape (N, 3), optional
+        Desired attitudes of platform 2, rad.
+    max_iter : int
+        Most Newton steps.
+    terms : bool
+        Return the derivatives at the commands (for a derivative through the
+        compromise, :mod:`hipcal.adjust`); False skips their last evaluation.
+
+    Returns
+    -------
+    commands : Commands
+        Module commands (N, 3) mm and the attitudes both platforms reach (N, 2, 3) rad.
+    terms : (PlatformTerms, PlatformTerms) or None
+        The derivatives of each platform's cost at the commands (None if not asked).
+
+    Raises
+    ------
+    InputError
+        A pose one of the platforms cannot reach.
+    SolveError
+        No convergence in ``max_iter`` Newton steps, naming the pose.
+    """
+    desired = np.stack([att, att if att2 is None else att2], axis=1)
     starts = []
-    for j, target in ((1, att1), (2, att2)):
-        ik = inverse_kinematics(machine, errors, target, platform=j)
+    for j in (1, 2):
+        ik = inverse_kinematics(machine, errors, desired[:, j - 1], platform=j)
         ik.raise_on_failure()
         starts.append(ik.modules)
-    modules = 0.5 * (starts[0] + starts[1])
-    theta = np.stack([att1, att2], axis=1)
-    for _ in range(max_iter):
-        resid, jac = [], []
-        for j, target in ((1, att1), (2, att2)):
-            fk = forward_kinematics(machine, errors, modules, platform=j, guess=theta[:, j - 1])
+    c = 0.5 * (starts[0] + starts[1])
+    reached = desired.copy()
+    last, done = math.inf, False
+    for it in range(max_iter + 1):
+        for j in (1, 2):
+            fk = forward_kinematics(machine, errors, c, platform=j, guess=reached[:, j - 1])
             fk.raise_on_failure()
-            theta[:, j - 1] = fk.attitudes
-            _, dl_dth, _ = ik_jacobians(machine, errors, fk.attitudes, platform=j)
-            # log(R_desired^T R_actual), SPEC §7.2
-            resid.append(rotation_log(target, fk.attitudes))
-            # d(rotation error)/d(modules) = (body rate matrix) (dL/dtheta)^-1
-            jac.append(body_rates(fk.attitudes) @ np.linalg.inv(dl_dth))
-        r = np.concatenate(resid, axis=1)                   # (N, 6)
-        J = np.concatenate(jac, axis=1)                     # (N, 6, 3)
-        step = np.linalg.solve(np.einsum("nka,nkb->nab", J, J),
-                               np.einsum("nka,nk->na", J, r)[..., None])[..., 0]
-        modules = modules - step
-        if np.abs(step).max() < 1e-10:
-            return modules
-    worst = np.abs(step).max(axis=1)
-    n = int(np.argmax(worst))
-    raise SolveError(f"the least-squares commands for both platforms did not "
-                     f"converge in {max_iter} iterations (last step {worst[n]:.2g} mm)", index=n)
+            reached[:, j - 1] = fk.attitudes
+        if done and not terms:
+            return Commands(c, reached, desired, "both"), None
+        t = tuple(platform_terms(machine, errors, desired[:, j - 1], reached[:, j - 1], j)
+                  for j in (1, 2))
+        if done:
+            return Commands(c, reached, desired, "both"), t
+        if it == max_iter:
+            break
+        h = t[0].hess + t[1].hess
+        pd = np.all(np.linalg.eigvalsh(h) > 0, axis=1)
+        h[~pd] = (t[0].gauss_newton + t[1].gauss_newton)[~pd]
+        step = -np.linalg.solve(h, (t[0].grad + t[1].grad)[..., None])[..., 0]
+        c = c + step
+        size = float(np.abs(step).max())
+        done = size < _BOTH_TOL_MM or (size < _BOTH_FLOOR_MM and size > 0.1 * last)
+        last = size
+    n = int(np.argmax(np.abs(step).max(axis=1)))
+    raise SolveError(f"the least-squares commands for both platforms did not converge in "
+                     f"{max_iter} iterations (last step {last:.2g} mm)", index=n)

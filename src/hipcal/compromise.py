@@ -1,45 +1,32 @@
-"""The ``--platform both`` compromise with exact second derivatives (SPEC §5, §7.6).
+"""Exact second derivatives of the ``--platform both`` compromise (SPEC §5, §7.6).
 
 The two platforms share the three module inputs. Per pose the both-commands c
 minimise psi_1(c) + psi_2(c) with psi_j(s) = |log(R_desired^T R(Theta_j(s)))|^2 / 2,
 Theta_j the forward kinematics of platform j (SPEC §5) at slider input s.
-:func:`hipcal.compensate.command_modules` solves this by Gauss-Newton with the
-approximate Jacobian B (dL/dtheta)^-1 (B the body rates); it differs from the exact
-one by the right Jacobian of SO(3), which maps the rotation vector onto itself, so
-its fixed point is exactly where the gradient g_1 + g_2 vanishes: the same
-compromise as here.
+:func:`hipcal.compensate.solve_both` finds c by Newton's method with the exact
+Hessians H_j = d^2 psi_j/ds^2 of this module, and the slider shims of
+:mod:`hipcal.adjust` (issue 14) take the derivative *through* the compromise
+from them (the implicit function theorem).
 
-This module adds what a derivative *through* the compromise needs (issue 14, the
-slider shims of :mod:`hipcal.adjust`): the exact Hessians H_j = d^2 psi_j/ds^2.
-They need d^2 L/dtheta^2 of every leg, which :mod:`hipcal.kinematics` does not
+H_j needs d^2 L/dtheta^2 of every leg, which :mod:`hipcal.kinematics` does not
 provide: :func:`slider_hessians` computes it from the leg chain by differentiating
-the closure velocity equation once more. With them, :func:`solve_both` finds the
-compromise by Newton's method (quadratic convergence) and returns the terms that
-the implicit function theorem needs.
+the closure velocity equation once more; :func:`platform_terms` assembles psi_j's
+gradient, Hessian and Gauss-Newton part in s.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from hipcal.chain import N_CONST, euler_rates, joint_blocks, leg_constants, leg_frames
-from hipcal.compensate import Commands
-from hipcal.errors import InputError, SolveError
-from hipcal.kinematics import (
-    check_attitudes,
-    check_errors,
-    forward_kinematics,
-    inverse_kinematics,
-)
+from hipcal.kinematics import check_attitudes, inverse_kinematics
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters
 from hipcal.transforms import body_rates, matrices_from_euler, rotation_log
 
-__all__ = ["slider_hessians", "rotation_cost_derivatives", "PlatformTerms", "platform_terms",
-           "solve_both", "both_commands"]
+__all__ = ["slider_hessians", "rotation_cost_derivatives", "PlatformTerms", "platform_terms"]
 
 
 # ----------------------------------------------------------------------------------------
@@ -227,93 +214,3 @@ def platform_terms(machine: Machine, errors: ErrorParameters, desired: np.ndarra
     g = body_rates(reached) @ tp
     return PlatformTerms(tp, lam, 0.5 * (hess + np.swapaxes(hess, 1, 2)),
                          np.einsum("nam,nak->nmk", g, g))
-
-
-#: Convergence of the both-commands solve: the Newton step, mm. FK closes the sliders to
-#: 1e-9 mm (SPEC §5), so a step that stops shrinking below FLOOR is at that noise floor.
-_BOTH_TOL_MM, _BOTH_FLOOR_MM, _BOTH_MAX_ITER = 1e-10, 1e-8, 30
-
-
-def solve_both(machine: Machine, errors: ErrorParameters, att: np.ndarray
-               ) -> tuple[Commands, tuple[PlatformTerms, PlatformTerms]]:
-    """The ``--platform both`` commands (SPEC §7.6) and their derivative terms.
-
-    The same least-squares compromise as :func:`hipcal.compensate.command_modules`
-    (same start: the mean of the two platforms' IK; same objective: both platforms'
-    squared rotation errors, both at ``att``) solved by Newton's method with the
-    exact Hessian (quadratic convergence; Gauss-Newton at a pose whose Hessian is
-    not positive definite). Where ``command_modules`` converges the two agree to
-    FK's precision (1e-12 mm on the bundled example); it also converges where that
-    function's Gauss-Newton stalls at FK's 1e-9 mm noise floor.
-
-    Parameters
-    ----------
-    machine, errors :
-        A two-platform machine and its error vector (mm, rad), checked by the caller.
-    att : ndarray, shape (N, 3)
-        Desired attitudes of both platforms, rad.
-
-    Returns
-    -------
-    commands : Commands
-        Module commands (N, 3) mm and the attitudes both platforms reach (N, 2, 3) rad.
-    terms : (PlatformTerms, PlatformTerms)
-        The derivatives of each platform's cost at the commands.
-
-    Raises
-    ------
-    InputError
-        A pose one of the platforms cannot reach.
-    SolveError
-        No convergence in 30 Newton steps.
-    """
-    starts = []
-    for j in (1, 2):
-        ik = inverse_kinematics(machine, errors, att, platform=j)
-        ik.raise_on_failure()
-        starts.append(ik.modules)
-    c = 0.5 * (starts[0] + starts[1])
-    reached = np.stack([att, att], axis=1)
-    desired = reached.copy()
-    last, done = math.inf, False
-    for it in range(_BOTH_MAX_ITER + 1):
-        for j in (1, 2):
-            fk = forward_kinematics(machine, errors, c, platform=j, guess=reached[:, j - 1])
-            fk.raise_on_failure()
-            reached[:, j - 1] = fk.attitudes
-        terms = tuple(platform_terms(machine, errors, att, reached[:, j - 1], j)
-                      for j in (1, 2))
-        if done:
-            return Commands(c, reached, desired, "both"), terms
-        if it == _BOTH_MAX_ITER:
-            break
-        h = terms[0].hess + terms[1].hess
-        pd = np.all(np.linalg.eigvalsh(h) > 0, axis=1)
-        h[~pd] = (terms[0].gauss_newton + terms[1].gauss_newton)[~pd]
-        step = -np.linalg.solve(h, (terms[0].grad + terms[1].grad)[..., None])[..., 0]
-        c = c + step
-        size = float(np.abs(step).max())
-        done = size < _BOTH_TOL_MM or (size < _BOTH_FLOOR_MM and size > 0.1 * last)
-        last = size
-    n = int(np.argmax(np.abs(step).max(axis=1)))
-    raise SolveError(f"pose {n + 1}: the least-squares commands for both platforms did not "
-                     f"converge in {_BOTH_MAX_ITER} iterations (last step {last:.2g} mm)")
-
-
-def both_commands(machine: Machine, errors: ErrorParameters | None,
-                  attitudes: np.ndarray) -> Commands:
-    """``--platform both`` module commands by Newton with exact second derivatives.
-
-    The least-squares compromise of :func:`hipcal.compensate.command_modules`
-    (``platform="both"``, both platforms at the same ``attitudes``), computed by
-    :func:`solve_both`.
-
-    Parameters
-    ----------
-    attitudes : array-like, shape (N, 3)
-        Desired attitudes of both platforms, rad.
-    """
-    machine_errors = check_errors(machine, errors)
-    if machine.n_platforms != 2:
-        raise InputError("both needs a two-platform machine", option="platform")
-    return solve_both(machine, machine_errors, check_attitudes(attitudes))[0]
