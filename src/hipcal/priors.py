@@ -191,11 +191,13 @@ def _grid_starts(value: Callable[[np.ndarray], float], n_free: int, lo: float, h
 
     Returns up to ``n_starts`` grid points (log scales of the searched classes), the
     best first, and the number of evaluations. Every axis holds 0 (the nominal
-    prior); among grid values within rounding of the best, the point nearest 0
-    comes first, so a direction the data do not see stays at the nominal prior.
+    prior: the grid point nearest it is moved there); among grid values within
+    rounding of the best, the point nearest 0 comes first, so a direction the data
+    do not see stays at the nominal prior.
     """
     n = max(3, min(GRID_MAX_PER_AXIS, int(GRID_BUDGET ** (1.0 / n_free))))
-    axis = np.union1d(np.linspace(lo, hi, n), [0.0])
+    axis = np.linspace(lo, hi, n)
+    axis[np.argmin(np.abs(axis))] = 0.0         # the nominal prior exactly (rounding or snap)
     points = np.stack(np.meshgrid(*[axis] * n_free, indexing="ij"), axis=-1)
     values = np.full(points.shape[:-1], -np.inf)
     for idx in np.ndindex(values.shape):
