@@ -24,9 +24,12 @@ from hipcal.params import ErrorParameters
 __all__ = ["N_CONST", "leg_constants", "leg_constants_batch", "platform_centres", "leg_frames",
            "leg_frames_cs",
            "loop_residual", "joint_blocks", "solve_newton_step", "slider_wrench", "ideal_start",
+           "factor_joint_jacobian", "solve_factored", "wrench_factored",
+           "ideal_start_cs",
            "euler_matrix", "euler_rates", "LEG_INDEX", "K_FRAME0_ORIGIN", "K_FRAME0_ROTATION",
            "K_COS_TWIST", "K_SIN_TWIST", "K_DH_OFFSETS", "K_LEVER", "K_END_ROTATION",
-           "K_END_TRANSLATION", "K_PLATFORM_CENTRE", "K_S_JOINT", "K_SIGN"]
+           "K_END_TRANSLATION", "K_PLATFORM_CENTRE", "K_S_JOINT", "K_SIGN", "K_START_OFFSET",
+           "K_START_CS", "with_start_offsets"]
 
 _P = {p: k for k, p in enumerate(LEG_PARAMETERS)}
 
@@ -43,7 +46,9 @@ _TE = 39       # 3: translation of T_6o in platform-frame coordinates
 _OP = 42       # 3: platform centre o_j in the base frame
 _SL = 45       # 3: S-joint centre in platform coordinates (for the closed-form start)
 _SIGN = 48     # 1: -1 when the slider is below its S joint, +1 when above
-N_CONST = 49
+_DQ = 49       # 6: offsets added to the closed-form start (L, t1, t2, t4, t5, t6)
+_DCS = 55      # 10: cos and sin of the five angle offsets, in pairs
+N_CONST = 65
 
 #: Blocks of a row of leg constants (index the last axis of :func:`leg_constants`).
 #: Frame-0 origin (the U-joint centre) at zero slider reading, base frame, mm (3).
@@ -66,6 +71,11 @@ K_PLATFORM_CENTRE = slice(_OP, _OP + 3)
 K_S_JOINT = slice(_SL, _SL + 3)
 #: -1 when the slider is below its S joint, +1 when above (a single entry).
 K_SIGN = _SIGN
+#: Offsets added to the closed-form start of :func:`ideal_start` (6: mm, rad; zero from
+#: :func:`leg_constants`, set by :func:`with_start_offsets`) and the cos and sin of the
+#: five angle offsets (10, in pairs).
+K_START_OFFSET = slice(_DQ, _DQ + 6)
+K_START_CS = slice(_DCS, _DCS + 10)
 
 #: Leg order within a platform-pose row: (module index 0..2).
 LEG_INDEX = (0, 1, 2)
@@ -134,6 +144,24 @@ def leg_constants(machine: Machine, errors: ErrorParameters, platform: int) -> n
         k[K_PLATFORM_CENTRE] = centre
         k[K_S_JOINT] = -k[K_END_TRANSLATION]
         k[K_SIGN] = -1.0 if machine.slider_below else 1.0
+        k[_DCS:_DCS + 10:2] = 1.0                 # zero start offsets: cos 1, sin 0
+    return out
+
+
+def with_start_offsets(K3: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Leg constants ``K3`` (3, N_CONST) whose closed-form start is shifted by
+    ``offsets`` (3, 6): (L mm, t1, t2, t4, t5, t6 rad) per leg.
+
+    The closed-form start ignores the D-H offset and twist errors (SPEC §2 centres
+    only): ~1 mm off with the default priors. The kinematics shift it by the error at
+    home (:mod:`hipcal.kinematics`), which is nearly constant over the workspace: one
+    Newton step fewer for most poses, the same solution.
+    """
+    out = np.array(K3, dtype=float)
+    d = np.asarray(offsets, dtype=float)
+    out[:, K_START_OFFSET] = d
+    out[:, _DCS:_DCS + 10:2] = np.cos(d[:, 1:])
+    out[:, _DCS + 1:_DCS + 10:2] = np.sin(d[:, 1:])
     return out
 
 
@@ -235,7 +263,7 @@ def _inv_rows(c1, c2, c3):
             (n3[0] * inv_det, n3[1] * inv_det, n3[2] * inv_det))
 
 
-@kernel
+@kernel(inline=True)
 def euler_matrix(a, b, g):
     """R = Rz(g) Ry(b) Rx(a) (SPEC §2, Eq. 14) as a row-major 9-tuple. *kernel*"""
     ca, sa = np.cos(a), np.sin(a)
@@ -246,7 +274,7 @@ def euler_matrix(a, b, g):
             -sb, cb * sa, cb * ca)
 
 
-@kernel
+@kernel(inline=True)
 def euler_rates(a, b, g):
     """Angular-velocity columns of (alpha, beta, gamma): omega = E @ dtheta. *kernel*
 
@@ -285,7 +313,7 @@ def leg_frames(K, L, t1, t2, t4, t5, t6):
                          np.sin(t4), np.cos(t5), np.sin(t5), np.cos(t6), np.sin(t6))
 
 
-@kernel
+@kernel(inline=True)
 def leg_frames_cs(K, L, c1, s1, c2, s2, c4, s4, c5, s5, c6, s6):
     """:func:`leg_frames` with each passive angle given by its cosine and sine. *kernel*
 
@@ -316,7 +344,7 @@ def leg_frames_cs(K, L, c1, s1, c2, s2, c4, s4, c5, s5, c6, s6):
     return (o0, o1, o2, o3, o4, o5, o5), (r0, r1, r2, r3, r4, r5, r6), p_end, r_end
 
 
-@kernel
+@kernel(inline=True)
 def loop_residual(K, p_end, r_end, rp):
     """Loop-closure residual of SPEC §3 (Eq. 15). *kernel*
 
@@ -335,7 +363,7 @@ def loop_residual(K, p_end, r_end, rp):
     return dp, do
 
 
-@kernel
+@kernel(inline=True)
 def joint_blocks(origins, rots, p_end):
     """Blocks of the 6x6 joint Jacobian dr/dq, q = (L, t1, t2, t4, t5, t6). *kernel*
 
@@ -363,29 +391,70 @@ def _apply_rows(rows, v):
     return (_dot(rows[0], v), _dot(rows[1], v), _dot(rows[2], v))
 
 
+@kernel(inline=True)
+def factor_joint_jacobian(a, b, c, d):
+    """Block elimination of the joint Jacobian J = [[A, B], [C, D]]. *kernel*
+
+    D holds the three S-joint axes, which stay far from coplanar on the working
+    branch, so D^-1 is safe; the Schur complement S = A - B D^-1 C is the position
+    problem of (L, t1, t2). A's first column is the slider axis e_z and C's is zero
+    (:func:`joint_blocks`), so S's first column is e_z and only G's columns 1, 2 are
+    formed: the same numbers as the general elimination, without its products by 0.
+
+    Returns
+    -------
+    (dinv, g1, g2, srows) : rows of D^-1, columns 1 and 2 of G = D^-1 C, rows of S^-1.
+        Consumed by :func:`solve_factored` and :func:`wrench_factored`, which share
+        one factorisation when a loop needs both (FK).
+    """
+    dinv = _inv_rows(d[0], d[1], d[2])
+    g1 = _apply_rows(dinv, c[1])
+    g2 = _apply_rows(dinv, c[2])
+    s1 = _sub(a[1], _bmul(b, g1))
+    s2 = _sub(a[2], _bmul(b, g2))
+    # rows of [e_z, s1, s2]^-1 in the cross-product form of _inv_rows, zeros dropped
+    n1 = _cross(s1, s2)
+    inv_det = 1.0 / n1[2]
+    srows = ((n1[0] * inv_det, n1[1] * inv_det, n1[2] * inv_det),
+             (s2[1] * inv_det, -s2[0] * inv_det), (-s1[1] * inv_det, s1[0] * inv_det))
+    return dinv, g1, g2, srows
+
+
+@kernel(inline=True)
+def solve_factored(f, b, dp, do):
+    """Newton step dq solving J dq = -(dp, do) from :func:`factor_joint_jacobian`'s
+    ``f`` and the block B. *kernel*  Returns dq as a 6-tuple."""
+    dinv, g1, g2, srows = f
+    h = _apply_rows(dinv, do)
+    rhs = _sub(dp, _bmul(b, h))
+    r1, r2, r3 = srows
+    u = (_dot(r1, rhs), r2[0] * rhs[0] + r2[1] * rhs[1], r3[0] * rhs[0] + r3[1] * rhs[1])
+    w = (h[0] - g1[0] * u[1] - g2[0] * u[2],
+         h[1] - g1[1] * u[1] - g2[1] * u[2],
+         h[2] - g1[2] * u[1] - g2[2] * u[2])
+    return (-u[0], -u[1], -u[2], -w[0], -w[1], -w[2])
+
+
+@kernel(inline=True)
+def wrench_factored(f, b):
+    """:func:`slider_wrench` from :func:`factor_joint_jacobian`'s ``f`` and B. *kernel*"""
+    dinv = f[0]
+    yp = f[3][0]
+    # y_o = -D^-T B^T y_p
+    beta = (_dot(b[0], yp), _dot(b[1], yp), _dot(b[2], yp))
+    yo = (-(dinv[0][0] * beta[0] + dinv[1][0] * beta[1] + dinv[2][0] * beta[2]),
+          -(dinv[0][1] * beta[0] + dinv[1][1] * beta[1] + dinv[2][1] * beta[2]),
+          -(dinv[0][2] * beta[0] + dinv[1][2] * beta[1] + dinv[2][2] * beta[2]))
+    return yp, yo
+
+
 @kernel
 def solve_newton_step(a, b, c, d, dp, do):
     """Solve J dq = -r by block elimination on the orientation block D. *kernel*
 
-    D holds the three S-joint axes, which stay far from coplanar on the working
-    branch, so D^-1 is safe; the Schur complement S = A - B D^-1 C is the
-    position problem of (L, t1, t2). Returns dq as a 6-tuple.
+    Returns dq as a 6-tuple (:func:`factor_joint_jacobian`, :func:`solve_factored`).
     """
-    dinv = _inv_rows(d[0], d[1], d[2])
-    g0 = _apply_rows(dinv, c[0])
-    g1 = _apply_rows(dinv, c[1])
-    g2 = _apply_rows(dinv, c[2])
-    h = _apply_rows(dinv, do)
-    # S = A - B G (columns), rhs = dp - B h
-    s0 = _sub(a[0], _bmul(b, g0))
-    s1 = _sub(a[1], _bmul(b, g1))
-    s2 = _sub(a[2], _bmul(b, g2))
-    rhs = _sub(dp, _bmul(b, h))
-    u = _apply_rows(_inv_rows(s0, s1, s2), rhs)
-    w = (h[0] - g0[0] * u[0] - g1[0] * u[1] - g2[0] * u[2],
-         h[1] - g0[1] * u[0] - g1[1] * u[1] - g2[1] * u[2],
-         h[2] - g0[2] * u[0] - g1[2] * u[1] - g2[2] * u[2])
-    return (-u[0], -u[1], -u[2], -w[0], -w[1], -w[2])
+    return solve_factored(factor_joint_jacobian(a, b, c, d), b, dp, do)
 
 
 @kernel
@@ -403,18 +472,7 @@ def slider_wrench(a, b, c, d):
     For any residual column (v_p, v_o) = dr/dx, the slider moves by
     dL/dx = -(y_p . v_p + y_o . v_o) (SPEC §5, implicit function theorem).
     """
-    dinv = _inv_rows(d[0], d[1], d[2])
-    s0 = _sub(a[0], _bmul(b, _apply_rows(dinv, c[0])))
-    s1 = _sub(a[1], _bmul(b, _apply_rows(dinv, c[1])))
-    s2 = _sub(a[2], _bmul(b, _apply_rows(dinv, c[2])))
-    srows = _inv_rows(s0, s1, s2)
-    yp = srows[0]
-    # y_o = -D^-T B^T y_p
-    beta = (_dot(b[0], yp), _dot(b[1], yp), _dot(b[2], yp))
-    yo = (-(dinv[0][0] * beta[0] + dinv[1][0] * beta[1] + dinv[2][0] * beta[2]),
-          -(dinv[0][1] * beta[0] + dinv[1][1] * beta[1] + dinv[2][1] * beta[2]),
-          -(dinv[0][2] * beta[0] + dinv[1][2] * beta[1] + dinv[2][2] * beta[2]))
-    return yp, yo
+    return wrench_factored(factor_joint_jacobian(a, b, c, d), b)
 
 
 @kernel
@@ -422,8 +480,29 @@ def ideal_start(K, rp):
     """Closed-form start of SPEC §2 with the perturbed joint centres. *kernel*
 
     Returns (L, t1, t2, t4, t5, t6, disc): the slider reading and passive angles
-    on the working branch (sin t2 < 0, sin t5 > 0) of the ideal chain, and the
-    reach discriminant ``disc`` (< 0: the S joint is out of the lever's reach).
+    on the working branch (sin t2 < 0, sin t5 > 0) of the ideal chain, shifted by the
+    leg's start offsets (:data:`K_START_OFFSET`), and the reach discriminant ``disc``
+    (< 0: the S joint is out of the lever's reach).
+    """
+    q, cs, disc = ideal_start_cs(K, rp)
+    return q[0], q[1], q[2], q[3], q[4], q[5], disc
+
+
+@kernel
+def _polar(x, y):
+    # cos and sin of atan2(y, x) as x / r, y / r (cos 0, sin 0 where x = y = 0)
+    r = np.sqrt(x * x + y * y)
+    z = 1.0 * (r == 0.0)
+    return (x + z) / (r + z), y / (r + z), r
+
+
+@kernel(inline=True)
+def ideal_start_cs(K, rp):
+    """:func:`ideal_start` with the cos and sin of its angles. *kernel*
+
+    Returns ``((L, t1, t2, t4, t5, t6), (c1, s1, c2, s2, c4, s4, c5, s5, c6, s6), disc)``.
+    The cosines and sines are those of the atan2 arguments (equal to the cos and sin
+    of the angles to a few ulp), so a Newton loop starts without ten trig calls a leg.
     """
     s = _axpy(1.0, _matvec(rp, _vec3(K, _SL)), _vec3(K, _OP))
     dx = s[0] - K[_B0]
@@ -438,10 +517,11 @@ def ideal_start(K, rp):
     v = (r0[0] * u[0] + r0[3] * u[1] + r0[6] * u[2],
          r0[1] * u[0] + r0[4] * u[1] + r0[7] * u[2],
          r0[2] * u[0] + r0[5] * u[1] + r0[8] * u[2])
+    c1, s1, rho = _polar(v[0], v[1])
+    c2, s2, _ = _polar(-v[2], -rho)
     t1 = np.arctan2(v[1], v[0])
-    t2 = np.arctan2(-np.sqrt(v[0] * v[0] + v[1] * v[1]), -v[2])
-    r2 = _rz_right(_rx_right(_rz_right(r0, np.cos(t1), np.sin(t1)), K[_CA], K[_SA]),
-                   np.cos(t2), np.sin(t2))
+    t2 = np.arctan2(-rho, -v[2])
+    r2 = _rz_right(_rx_right(_rz_right(r0, c1, s1), K[_CA], K[_SA]), c2, s2)
     r3 = _rx_right(_rx_right(r2, K[_CA + 1], K[_SA + 1]), K[_CA + 2], K[_SA + 2])
     # Frame 6 = platform frame @ RE^T; V = R3^T R6 Rx(-alpha_6) = Rz(t4)Rx(90)Rz(t5)Rx(90)Rz(t6)
     re = _mat9(K, _RE)
@@ -449,7 +529,19 @@ def ideal_start(K, rp):
     r6 = _matmul(rp, re_t)
     r3_t = (r3[0], r3[3], r3[6], r3[1], r3[4], r3[7], r3[2], r3[5], r3[8])
     v6 = _rx_right(_matmul(r3_t, r6), K[_CA + 5], -K[_SA + 5])
+    c4, s4, rho4 = _polar(v6[2], v6[5])
+    c5, s5, _ = _polar(-v6[8], rho4)
+    c6, s6, _ = _polar(v6[6], -v6[7])
     t4 = np.arctan2(v6[5], v6[2])
-    t5 = np.arctan2(np.sqrt(v6[2] * v6[2] + v6[5] * v6[5]), -v6[8])
+    t5 = np.arctan2(rho4, -v6[8])
     t6 = np.arctan2(-v6[7], v6[6])
-    return L, t1, t2, t4, t5, t6, disc
+    # shifted by the start offsets, cos and sin by angle addition (exact for zero offsets)
+    o = _DQ
+    c = _DCS
+    return ((L + K[o], t1 + K[o + 1], t2 + K[o + 2], t4 + K[o + 3], t5 + K[o + 4],
+             t6 + K[o + 5]),
+            (c1 * K[c] - s1 * K[c + 1], s1 * K[c] + c1 * K[c + 1],
+             c2 * K[c + 2] - s2 * K[c + 3], s2 * K[c + 2] + c2 * K[c + 3],
+             c4 * K[c + 4] - s4 * K[c + 5], s4 * K[c + 4] + c4 * K[c + 5],
+             c5 * K[c + 6] - s5 * K[c + 7], s5 * K[c + 6] + c5 * K[c + 7],
+             c6 * K[c + 8] - s6 * K[c + 9], s6 * K[c + 8] + c6 * K[c + 9]), disc)

@@ -38,7 +38,7 @@ log = logging.getLogger(__name__)
 COMPILE_NOTE = "hipcal: compiling the kinematics kernels once, ~10 s"
 
 # Scalar kernels waiting for numba.extending.register_jitable (hipcal.chain's, in order).
-_JITABLE: list[Callable] = []
+_JITABLE: list[tuple[Callable, bool]] = []
 
 
 @functools.cache
@@ -47,10 +47,19 @@ def available() -> bool:
     return importlib.util.find_spec("numba") is not None
 
 
-def kernel(f: Callable) -> Callable:
+def kernel(f: Callable | None = None, *, inline: bool = False) -> Any:
     """Mark ``f`` as a scalar kernel the compiled loops may call; ``f`` is returned as it
-    is (numpy calls it on arrays) and registered with numba when numba is first loaded."""
-    _JITABLE.append(f)
+    is (numpy calls it on arrays) and registered with numba when numba is first loaded.
+
+    ``@kernel(inline=True)`` inlines it at numba-IR level into every caller: for the
+    few large kernels returning nested tuples (frames, Jacobian blocks: ~80 floats),
+    which otherwise go through memory at every call and cost more than their
+    arithmetic. Small helpers stay calls: LLVM inlines those, and inlining them at IR
+    level multiplies the compile time.
+    """
+    if f is None:
+        return functools.partial(kernel, inline=inline)
+    _JITABLE.append((f, inline))
     return f
 
 
@@ -58,7 +67,11 @@ def _register_jitables() -> None:
     from numba.extending import register_jitable
 
     while _JITABLE:
-        register_jitable(_JITABLE.pop(0))
+        f, inline = _JITABLE.pop(0)
+        if inline:
+            register_jitable(inline="always")(f)
+        else:
+            register_jitable(f)
 
 
 def is_cached(dispatcher: Any) -> bool:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import functools
 import logging
+from typing import NamedTuple
 
 import numpy as np
 
@@ -40,14 +41,19 @@ from hipcal.backend import resolve as _backend
 from hipcal.chain import (
     euler_matrix,
     euler_rates,
+    factor_joint_jacobian,
     ideal_start,
+    ideal_start_cs,
     joint_blocks,
     leg_constants,
     leg_constants_batch,
     leg_frames_cs,
     loop_residual,
     slider_wrench,
+    solve_factored,
     solve_newton_step,
+    with_start_offsets,
+    wrench_factored,
 )
 from hipcal.errors import InputError
 from hipcal.geometry import dl_deps, leg_geometry
@@ -150,7 +156,11 @@ if jit.available():
     # chain.py kernels it inlines are not part of the key, so after an edit of chain.py
     # alone, touch kinematics.py (or delete
     # src/hipcal/__pycache__/kinematics.*.nbi/.nbc) or the old code is loaded.
-    _njit = jit.Kernels(globals(), cache=True, nogil=True)
+    # Floating-point contraction (FMA), no signed zeros, reciprocals: ~1.2x, results
+    # within a few ulp. Not nnan/ninf: NaN must stay NaN so that a diverging Newton
+    # iteration fails its convergence test instead of passing it.
+    _njit = jit.Kernels(globals(), cache=True, nogil=True,
+                        fastmath={"contract", "nsz", "arcp"})
     # Helpers inlined into the kernels at numba-IR level: called through LLVM, their
     # nested-tuple results (frames: ~80 floats) go through memory and cost more than
     # the arithmetic.
@@ -195,11 +205,11 @@ if jit.available():
                              cs[8], cs[9])
 
     @_inline
-    def _newton_leg(k, rp, q, max_iter):
-        # Returns q, status and the orientation part y_o of the slider wrench at the
-        # solution (zeros unless OK): dL/dtheta's row of this leg is y_o . E (SPEC §5).
+    def _newton_leg(k, rp, q, cs, max_iter):
+        # From q and its (cos, sin) cs: q, status and the orientation part y_o of the
+        # slider wrench at the solution (zeros unless OK): dL/dtheta's row of this leg is
+        # y_o . E (SPEC §5).
         zero3 = (0.0, 0.0, 0.0)
-        cs = _leg_cs(q)
         for it in range(max_iter + 1):
             origins, rots, p_end, r_end = _frames_cs(k, q, cs)
             dp, do = loop_residual(k, p_end, r_end, rp)
@@ -228,8 +238,7 @@ if jit.available():
 
     @_inline
     def _start_leg(k, rp):
-        L, t1, t2, t4, t5, t6, disc = ideal_start(k, rp)
-        return (L, t1, t2, t4, t5, t6), disc
+        return ideal_start_cs(k, rp)
 
     @_njit
     def _ik_numba(K3, att, q_out, status, det, max_iter):
@@ -240,11 +249,11 @@ if jit.available():
             y = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             for i in range(3):
                 k = K3[i]
-                q, disc = _start_leg(k, rp)
+                q, cs, disc = _start_leg(k, rp)
                 if disc <= 0.0:
                     status[n, i] = UNREACHABLE
                     continue
-                q, st, yo = _newton_leg(k, rp, q, max_iter)
+                q, st, yo = _newton_leg(k, rp, q, cs, max_iter)
                 status[n, i] = st
                 if i == 0:
                     y = (yo, y[1], y[2])
@@ -274,12 +283,13 @@ if jit.available():
                     if warm:
                         q = (q_out[n, i, 0], q_out[n, i, 1], q_out[n, i, 2], q_out[n, i, 3],
                              q_out[n, i, 4], q_out[n, i, 5])
+                        cs = _leg_cs(q)
                     else:
-                        q, disc = _start_leg(k, rp)
+                        q, cs, disc = _start_leg(k, rp)
                         if disc <= 0.0:
                             leg_fail = UNREACHABLE
                             break
-                    q, lst, yo = _newton_leg(k, rp, q, MAX_ITER)
+                    q, lst, yo = _newton_leg(k, rp, q, cs, MAX_ITER)
                     if lst != OK:
                         leg_fail = lst
                         break
@@ -321,7 +331,8 @@ if jit.available():
         origins, rots, p_end, r_end = _frames_cs(k, q, cs)
         dp, do = loop_residual(k, p_end, r_end, rp)
         a, b, c, d = joint_blocks(origins, rots, p_end)
-        yp, yo = slider_wrench(a, b, c, d)
+        f = factor_joint_jacobian(a, b, c, d)       # shared with the leg's own step
+        yp, yo = wrench_factored(f, b)
         row = (yo[0] * e[0][0] + yo[1] * e[0][1] + yo[2] * e[0][2],
                yo[0] * e[1][0] + yo[1] * e[1][1] + yo[2] * e[1][2],
                yo[0] * e[2][0] + yo[1] * e[2][1] + yo[2] * e[2][2])
@@ -330,7 +341,7 @@ if jit.available():
         closed = (dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2] < TOL_POSITION_MM**2
                   and do[0] * do[0] + do[1] * do[1] + do[2] * do[2] < TOL_ORIENTATION_RAD**2
                   and abs(q[0] - target) < TOL_SLIDER_MM)
-        return row, rhs, (a, b, c, d), dp, do, closed
+        return row, rhs, (f, b), dp, do, closed
 
     @_inline
     def _fk_leg_step(q, cs, blocks, dp, do, e, dth):
@@ -338,8 +349,8 @@ if jit.available():
         w = (e[0][0] * dth[0] + e[1][0] * dth[1] + e[2][0] * dth[2],
              e[0][1] * dth[0] + e[1][1] * dth[1] + e[2][1] * dth[2],
              e[0][2] * dth[0] + e[1][2] * dth[1] + e[2][2] * dth[2])
-        a, b, c, d = blocks
-        s = solve_newton_step(a, b, c, d, dp, (do[0] - w[0], do[1] - w[1], do[2] - w[2]))
+        f, b = blocks
+        s = solve_factored(f, b, dp, (do[0] - w[0], do[1] - w[1], do[2] - w[2]))
         return _step_leg(q, cs, s)
 
     @_njit
@@ -355,14 +366,13 @@ if jit.available():
         for n in range(sliders.shape[0]):
             th0, th1, th2 = theta_out[n, 0], theta_out[n, 1], theta_out[n, 2]
             rp = _rot9(th0, th1, th2)
-            q0, d0 = _start_leg(K3[0], rp)
-            q1, d1 = _start_leg(K3[1], rp)
-            q2, d2 = _start_leg(K3[2], rp)
+            q0, cs0, d0 = _start_leg(K3[0], rp)
+            q1, cs1, d1 = _start_leg(K3[1], rp)
+            q2, cs2, d2 = _start_leg(K3[2], rp)
             st = NOT_CONVERGED
             if d0 <= 0.0 or d1 <= 0.0 or d2 <= 0.0:
                 status[n] = UNREACHABLE
                 continue
-            cs0, cs1, cs2 = _leg_cs(q0), _leg_cs(q1), _leg_cs(q2)
             for it in range(max_iter + 1):
                 rp = _rot9(th0, th1, th2)
                 e = euler_rates(th0, th1, th2)
@@ -418,32 +428,42 @@ def _solve_ik(K3: np.ndarray, att: np.ndarray, backend: str, max_iter: int):
     return _ik_numpy(K3, att, max_iter)
 
 
-def _home(K3: np.ndarray, backend: str) -> tuple[float, np.ndarray, np.ndarray]:
-    """Sign of det(dL/dtheta) at home, the home sliders (3,) of these legs and
-    dL/dtheta at home (3, 3) (NaN where home does not close).
+class _Home(NamedTuple):
+    """What the kinematics of one set of leg constants know about home (0, 0, 0)."""
 
-    The sign defines the working assembly; 0 (home itself not closed) switches the
-    assembly test off rather than refusing every pose.
-    """
+    #: Sign of det(dL/dtheta) at home: defines the working assembly; 0 (home itself
+    #: not closed) switches the assembly test off rather than refusing every pose.
+    sign: float
+    #: Home's sliders (3,), mm, and dL/dtheta there (3, 3), mm/rad (NaN if not closed).
+    sliders: np.ndarray
+    jac: np.ndarray
+    #: The leg constants with the closed-form start shifted by its error at home
+    #: (:func:`hipcal.chain.with_start_offsets`; unshifted if home is not closed).
+    constants: np.ndarray
+
+
+def _home(K3: np.ndarray, backend: str) -> _Home:
+    """Home's solution for leg constants ``K3`` (3, N_CONST), cached."""
     # Asked at every IK/FK call (a calibration makes hundreds) for a few distinct models:
     # solved once per leg-constant array (issue 13: never compute the same thing twice).
     return _home_cached(np.ascontiguousarray(K3, dtype=float).tobytes(), K3.shape, backend)
 
 
 @functools.lru_cache(maxsize=256)
-def _home_cached(key: bytes, shape: tuple[int, ...], backend: str
-                 ) -> tuple[float, np.ndarray, np.ndarray]:
+def _home_cached(key: bytes, shape: tuple[int, ...], backend: str) -> _Home:
     K3 = np.ascontiguousarray(np.frombuffer(key, dtype=float).reshape(shape))
     q, st, det = _solve_ik(K3, np.zeros((1, 3)), backend, MAX_ITER)
     if (st != OK).any():
-        sliders, jac, sign = np.full(3, np.nan), np.full((3, 3), np.nan), 0.0
+        sliders, jac, sign, shifted = np.full(3, np.nan), np.full((3, 3), np.nan), 0.0, K3
     else:
         # E = I at home, so the rows of dL/dtheta are the legs' y_o there.
         sliders, jac = q[0, :, 0], _wrench_numpy(leg_constants_batch(K3, 1), q[0].T)[1].T
         sign = float(np.sign(det[0]))
-    for a in (sliders, jac):
+        start = np.array(ideal_start(K3.T, euler_matrix(0.0, 0.0, 0.0))[:6]).T
+        shifted = with_start_offsets(K3, q[0] - start)
+    for a in (sliders, jac, shifted):
         a.setflags(write=False)         # shared by every caller with these constants
-    return sign, sliders, jac
+    return _Home(sign, sliders, jac, shifted)
 
 
 #: Largest first-order prediction of the FK start from home, rad; beyond it FK starts
@@ -503,8 +523,9 @@ def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitud
     att = check_attitudes(attitudes)
     K3 = leg_constants(machine, errors, platform)
     b = _backend(backend, att.shape[0])
-    q, leg_status, det = _solve_ik(K3, att, b, max_iter)
-    home_sign = _home(K3, b)[0] if working_assembly else 0.0
+    home = _home(K3, b)
+    q, leg_status, det = _solve_ik(home.constants, att, b, max_iter)
+    home_sign = home.sign if working_assembly else 0.0
     other = (leg_status == OK).all(axis=1) & (np.sign(det) != home_sign) & (home_sign != 0)
     leg_status[other] = OTHER_ASSEMBLY
     q = np.where((leg_status == OK)[..., None], q, np.nan)
@@ -607,7 +628,8 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
     K3 = leg_constants(machine, errors, platform)
     # Chosen once: the retries below stay on the same backend.
     b = _backend(backend, n, _backends.NUMBA_MIN_POSES_FK)
-    home_sign, home_sliders, jac_home = _home(K3, b)
+    home = _home(K3, b)
+    home_sign, home_sliders, jac_home, K3 = home
     if not working_assembly:
         home_sign = 0.0              # no assembly test, no prediction, no continuation
     if guess is not None:

@@ -13,13 +13,16 @@ import numpy as np
 from hipcal.chain import (
     euler_matrix,
     euler_rates,
+    factor_joint_jacobian,
     ideal_start,
     joint_blocks,
     leg_constants_batch,
     leg_frames,
     loop_residual,
     slider_wrench,
+    solve_factored,
     solve_newton_step,
+    wrench_factored,
 )
 from hipcal.kinresult import (
     MAX_ITER,
@@ -171,7 +174,8 @@ def _fk_joint_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_
         origins, rots, p_end, r_end = leg_frames(k, *qi)
         dp, do = loop_residual(k, p_end, r_end, rp)
         a, b, c, d = joint_blocks(origins, rots, p_end)
-        yp, yo = slider_wrench(a, b, c, d)
+        f = factor_joint_jacobian(a, b, c, d)        # shared by the wrench and the step
+        yp, yo = wrench_factored(f, b)
         tgt = target[cols]
         closed = ((dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2] < TOL_POSITION_MM**2)
                   & (do[0] * do[0] + do[1] * do[1] + do[2] * do[2] < TOL_ORIENTATION_RAD**2)
@@ -189,7 +193,7 @@ def _fk_joint_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_
         dth = np.linalg.solve(A, rhs.reshape(-1, 3)[..., None])[..., 0]
         dt = np.repeat(dth, 3, axis=0)                          # per column
         w = [e[0][j] * dt[:, 0] + e[1][j] * dt[:, 1] + e[2][j] * dt[:, 2] for j in range(3)]
-        step = solve_newton_step(a, b, c, d, dp, (do[0] - w[0], do[1] - w[1], do[2] - w[2]))
+        step = solve_factored(f, b, dp, (do[0] - w[0], do[1] - w[1], do[2] - w[2]))
         gc = np.repeat(go, 3)
         q[:, cols[gc]] = qi[:, gc] + np.array(step)[:, gc]
         theta[idx[go]] = th[go] + dth[go]
