@@ -233,6 +233,33 @@ if jit.available():
                 + y0[2] * (y1[0] * y2[1] - y1[1] * y2[0]))
 
     @_inline
+    def _solve3(r0, r1, r2, b):
+        """x with [r0; r1; r2] x = b: Gaussian elimination with partial pivoting.
+
+        Replaces np.linalg.solve in the FK loops (a LAPACK call and three array
+        allocations per attitude step); agrees with it to rounding. A singular matrix
+        gives inf/NaN, which fails the next convergence test (LAPACK would raise).
+        """
+        a00, a01, a02, b0 = r0[0], r0[1], r0[2], b[0]
+        a10, a11, a12, b1 = r1[0], r1[1], r1[2], b[1]
+        a20, a21, a22, b2 = r2[0], r2[1], r2[2], b[2]
+        if abs(a10) > abs(a00) and abs(a10) >= abs(a20):
+            a00, a01, a02, b0, a10, a11, a12, b1 = a10, a11, a12, b1, a00, a01, a02, b0
+        elif abs(a20) > abs(a00) and abs(a20) > abs(a10):
+            a00, a01, a02, b0, a20, a21, a22, b2 = a20, a21, a22, b2, a00, a01, a02, b0
+        l1 = a10 / a00
+        l2 = a20 / a00
+        a11, a12, b1 = a11 - l1 * a01, a12 - l1 * a02, b1 - l1 * b0
+        a21, a22, b2 = a21 - l2 * a01, a22 - l2 * a02, b2 - l2 * b0
+        if abs(a21) > abs(a11):
+            a11, a12, b1, a21, a22, b2 = a21, a22, b2, a11, a12, b1
+        l3 = a21 / a11
+        a22, b2 = a22 - l3 * a12, b2 - l3 * b1
+        x2 = b2 / a22
+        x1 = (b1 - a12 * x2) / a11
+        return (b0 - a01 * x1 - a02 * x2) / a00, x1, x2
+
+    @_inline
     def _rot9(a, b, g):
         return euler_matrix(a, b, g)
 
@@ -312,7 +339,8 @@ if jit.available():
                     break
                 if it == max_iter:
                     break
-                step = np.linalg.solve(jac, res)
+                step = _solve3((jac[0, 0], jac[0, 1], jac[0, 2]), (jac[1, 0], jac[1, 1], jac[1, 2]),
+                               (jac[2, 0], jac[2, 1], jac[2, 2]), (res[0], res[1], res[2]))
                 th0 -= step[0]
                 th1 -= step[1]
                 th2 -= step[2]
@@ -389,11 +417,7 @@ if jit.available():
                     break
                 if it == max_iter:
                     break
-                A = np.empty((3, 3))
-                for m in range(3):
-                    A[0, m], A[1, m], A[2, m] = r0[m], r1[m], r2[m]
-                dth = np.linalg.solve(A, np.array([b0, b1, b2]))
-                dt = (dth[0], dth[1], dth[2])
+                dt = _solve3(r0, r1, r2, (b0, b1, b2))
                 q0, cs0 = _fk_leg_step(q0, cs0, bl0, dp0, do0, e, dt)
                 q1, cs1 = _fk_leg_step(q1, cs1, bl1, dp1, do1, e, dt)
                 q2, cs2 = _fk_leg_step(q2, cs2, bl2, dp2, do2, e, dt)
