@@ -49,9 +49,7 @@ from hipcal.chain import (
     leg_constants_batch,
     leg_frames_cs,
     loop_residual,
-    slider_wrench,
     solve_factored,
-    solve_newton_step,
     with_start_offsets,
     wrench_factored,
 )
@@ -207,23 +205,32 @@ if jit.available():
     @_inline
     def _newton_leg(k, rp, q, cs, max_iter):
         # From q and its (cos, sin) cs: q, status and the orientation part y_o of the
-        # slider wrench at the solution (zeros unless OK): dL/dtheta's row of this leg is
-        # y_o . E (SPEC §5).
+        # slider wrench (zeros unless OK): dL/dtheta's row of this leg is y_o . E (SPEC §5).
+        # y_o is that of the Jacobian factorised for the last step, one step before the
+        # solution (equal to O(last step), ~1e-5 relative): the test that accepts q needs
+        # no Jacobian, and the callers use y_o only for the sign of det(dL/dtheta) and
+        # for the attitude step of the nested FK, which the slider residual verifies.
         zero3 = (0.0, 0.0, 0.0)
+        origins, rots, p_end, r_end = _frames_cs(k, q, cs)
+        dp, do = loop_residual(k, p_end, r_end, rp)
+        a, b, c, d = joint_blocks(origins, rots, p_end)
+        f = factor_joint_jacobian(a, b, c, d)
         for it in range(max_iter + 1):
-            origins, rots, p_end, r_end = _frames_cs(k, q, cs)
-            dp, do = loop_residual(k, p_end, r_end, rp)
-            ep = dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2]
-            eo = do[0] * do[0] + do[1] * do[1] + do[2] * do[2]
-            a, b, c, d = joint_blocks(origins, rots, p_end)
-            if ep < TOL_POSITION_MM**2 and eo < TOL_ORIENTATION_RAD**2:
+            if (dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2] < TOL_POSITION_MM**2
+                    and do[0] * do[0] + do[1] * do[1] + do[2] * do[2] < TOL_ORIENTATION_RAD**2):
                 if cs[3] >= 0.0 or cs[7] <= 0.0:          # sin t2 < 0, sin t5 > 0
                     return q, WRONG_BRANCH, zero3
-                yp, yo = slider_wrench(a, b, c, d)
-                return q, OK, yo
+                return q, OK, wrench_factored(f, b)[1]
             if it == max_iter:
                 break
-            q, cs = _step_leg(q, cs, solve_newton_step(a, b, c, d, dp, do))
+            q, cs = _step_leg(q, cs, solve_factored(f, b, dp, do))
+            origins, rots, p_end, r_end = _frames_cs(k, q, cs)
+            dp, do = loop_residual(k, p_end, r_end, rp)
+            if (dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2] < TOL_POSITION_MM**2
+                    and do[0] * do[0] + do[1] * do[1] + do[2] * do[2] < TOL_ORIENTATION_RAD**2):
+                continue                                # accepted at the loop's top
+            a, b, c, d = joint_blocks(origins, rots, p_end)
+            f = factor_joint_jacobian(a, b, c, d)
         return q, NOT_CONVERGED, zero3
 
     @_inline
