@@ -263,7 +263,7 @@ def _inv_rows(c1, c2, c3):
             (n3[0] * inv_det, n3[1] * inv_det, n3[2] * inv_det))
 
 
-@kernel(inline=True)
+@kernel
 def euler_matrix(a, b, g):
     """R = Rz(g) Ry(b) Rx(a) (SPEC §2, Eq. 14) as a row-major 9-tuple. *kernel*"""
     ca, sa = np.cos(a), np.sin(a)
@@ -274,7 +274,7 @@ def euler_matrix(a, b, g):
             -sb, cb * sa, cb * ca)
 
 
-@kernel(inline=True)
+@kernel
 def euler_rates(a, b, g):
     """Angular-velocity columns of (alpha, beta, gamma): omega = E @ dtheta. *kernel*
 
@@ -344,7 +344,7 @@ def leg_frames_cs(K, L, c1, s1, c2, s2, c4, s4, c5, s5, c6, s6):
     return (o0, o1, o2, o3, o4, o5, o5), (r0, r1, r2, r3, r4, r5, r6), p_end, r_end
 
 
-@kernel(inline=True)
+@kernel
 def loop_residual(K, p_end, r_end, rp):
     """Loop-closure residual of SPEC §3 (Eq. 15). *kernel*
 
@@ -420,7 +420,7 @@ def factor_joint_jacobian(a, b, c, d):
     return dinv, g1, g2, srows
 
 
-@kernel(inline=True)
+@kernel
 def solve_factored(f, b, dp, do):
     """Newton step dq solving J dq = -(dp, do) from :func:`factor_joint_jacobian`'s
     ``f`` and the block B. *kernel*  Returns dq as a 6-tuple."""
@@ -435,7 +435,7 @@ def solve_factored(f, b, dp, do):
     return (-u[0], -u[1], -u[2], -w[0], -w[1], -w[2])
 
 
-@kernel(inline=True)
+@kernel
 def wrench_factored(f, b):
     """:func:`slider_wrench` from :func:`factor_joint_jacobian`'s ``f`` and B. *kernel*"""
     dinv = f[0]
@@ -496,7 +496,7 @@ def _polar(x, y):
     return (x + z) / (r + z), y / (r + z), r
 
 
-@kernel(inline=True)
+@kernel
 def ideal_start_cs(K, rp):
     """:func:`ideal_start` with the cos and sin of its angles. *kernel*
 

@@ -35,7 +35,7 @@ __all__ = ["available", "kernel", "Kernels", "LazyKernel", "COMPILE_NOTE", "is_c
 log = logging.getLogger(__name__)
 
 #: Said before a kernel whose cache is cold is compiled.
-COMPILE_NOTE = "hipcal: compiling the kinematics kernels once, ~10 s"
+COMPILE_NOTE = "hipcal: compiling the kinematics kernels once, ~20 s"
 
 # Scalar kernels waiting for numba.extending.register_jitable (hipcal.chain's, in order).
 _JITABLE: list[tuple[Callable, bool]] = []

@@ -149,7 +149,7 @@ def check_errors(machine: Machine, errors: ErrorParameters | None, *,
 if jit.available():
     # Compiled at the first call, not at import (hipcal.jit). cache=True: compiled
     # once, then loaded from __pycache__ at every later run (a user's first large
-    # command after install still compiles, ~10 s, unless `python -m hipcal.jit`
+    # command after install still compiles, ~20 s, unless `python -m hipcal.jit`
     # ran). Caveat: numba keys its cache on THIS file (path, mtime, size) only; the
     # chain.py kernels it inlines are not part of the key, so after an edit of chain.py
     # alone, touch kinematics.py (or delete
