@@ -573,3 +573,27 @@ def test_fk_joint_newton_agrees_with_the_nested_scheme():
         assert np.all(det > 0) or np.all(det < 0)       # one assembly: det keeps its sign
         np.testing.assert_allclose(fk.attitudes, theta, rtol=0, atol=1e-10)
         np.testing.assert_allclose(fk.attitudes, att, rtol=0, atol=1e-10)
+
+
+def test_fk_closed_form_3x3_solve_matches_lapack() -> None:
+    # The FK kernels' attitude step (Gaussian elimination with partial pivoting, inline
+    # in numba) against LAPACK, on random, pivot-requiring and ill-conditioned systems.
+    from hipcal import kinematics
+
+    kinematics._njit.load()
+    solve3 = kinematics._solve3
+    rng = np.random.default_rng(0)
+    mats = list(rng.standard_normal((200, 3, 3)))
+    mats.append(np.array([[0.0, 1.0, 2.0], [3.0, 0.0, 1.0], [1.0, 4.0, 0.0]]))  # pivots
+    mats.append(np.array([[1e-14, 1.0, 0.0], [1.0, 0.0, 1.0], [0.0, 1.0, 1.0]]))
+    u, _, vt = np.linalg.svd(rng.standard_normal((3, 3)))
+    mats.append(u @ np.diag([1.0, 1e-4, 1e-8]) @ vt)                          # cond 1e8
+    for a in mats:
+        b = rng.standard_normal(3)
+        x = np.array(solve3(tuple(a[0]), tuple(a[1]), tuple(a[2]), tuple(b)))
+        ref = np.linalg.solve(a, b)
+        scale = np.linalg.cond(a) * np.abs(ref).max()
+        np.testing.assert_allclose(x, ref, rtol=0, atol=1e-14 * scale)
+    sing = np.array([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 1.0, 1.0]])
+    x = np.array(solve3(tuple(sing[0]), tuple(sing[1]), tuple(sing[2]), (1.0, 2.0, 3.0)))
+    assert not np.isfinite(x).all()           # no answer, no exception: FK fails the pose

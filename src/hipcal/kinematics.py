@@ -156,8 +156,10 @@ if jit.available():
     # src/hipcal/__pycache__/kinematics.*.nbi/.nbc) or the old code is loaded.
     # Floating-point contraction (FMA), no signed zeros, reciprocals: ~1.2x, results
     # within a few ulp. Not nnan/ninf: NaN must stay NaN so that a diverging Newton
-    # iteration fails its convergence test instead of passing it.
-    _njit = jit.Kernels(globals(), cache=True, nogil=True,
+    # iteration fails its convergence test instead of passing it. error_model="numpy":
+    # a division by zero (a singular step) gives inf/NaN, which fails that test, instead
+    # of raising out of the kernel, and divisions need no zero test.
+    _njit = jit.Kernels(globals(), cache=True, nogil=True, error_model="numpy",
                         fastmath={"contract", "nsz", "arcp"})
     # Helpers inlined into the kernels at numba-IR level: called through LLVM, their
     # nested-tuple results (frames: ~80 floats) go through memory and cost more than
