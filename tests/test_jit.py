@@ -265,3 +265,54 @@ def test_compiled_kernels_is_scoped_and_nests():
     assert backend.default_backend(10) == "numpy"
     assert backend.many_small_calls(lambda: backend.default_backend(10))() == "numba"
     assert backend.default_backend(10) == "numpy"
+
+
+_SCIPY_CODE = """
+import sys
+import numpy as np
+from hipcal import jit, kinematics
+from hipcal.machine import default_machine
+from hipcal.motion import random_attitudes
+from hipcal.simulate import random_errors
+m = default_machine()
+e = random_errors(m, seed=3)
+att = random_attitudes(50, seed=4)
+ik = kinematics.inverse_kinematics(m, e, att, backend="numba")
+fk = kinematics.forward_kinematics(m, e, ik.modules, platform=2, backend="numba")
+print("scipy.linalg" in sys.modules, "scipy.linalg.cython_lapack" in sys.modules)
+ref = kinematics.inverse_kinematics(m, e, att, backend="numpy")
+assert np.allclose(ik.modules, ref.modules, rtol=0, atol=1e-9)
+ref_fk = kinematics.forward_kinematics(m, e, ik.modules, platform=2, backend="numpy")
+assert np.allclose(fk.attitudes, ref_fk.attitudes, rtol=0, atol=1e-12)
+import numba
+@numba.njit
+def solve(a, b):
+    return np.linalg.solve(a, b)
+# LAPACK inside a freshly compiled kernel, then scipy.linalg itself: both still work
+print(solve(np.diag([2.0, 4.0, 8.0]), np.ones(3)).tolist())
+import scipy.linalg
+print(scipy.linalg.solve(np.diag([2.0, 4.0]), np.ones(2)).tolist())
+"""
+
+
+@needs_numba
+def test_numba_load_does_not_import_scipy_linalg():
+    """numba's first kernel wants scipy's cython_blas/cython_lapack: they are loaded from
+    their files, not through ``scipy.linalg`` (~0.15 s of the command), and LAPACK inside
+    kernels and scipy.linalg afterwards work as before (issue 13)."""
+    env = {**os.environ, "PYTHONPATH": SRC}
+    out = subprocess.run([sys.executable, "-c", _SCIPY_CODE], capture_output=True, text=True,
+                         env=env, check=True).stdout.splitlines()
+    assert out == ["False True", "[0.5, 0.25, 0.125]", "[0.5, 0.25]"]
+
+
+def test_scipy_preload_steps_aside_when_scipy_linalg_is_there(monkeypatch):
+    """Nothing is loaded twice: with scipy.linalg (or the modules) already imported the
+    preload does nothing and numba imports as usual."""
+    import scipy.linalg  # noqa: F401
+
+    assert jit._preload_scipy_cython() is False
+    monkeypatch.setattr(jit, "_SCIPY_CYTHON", ("scipy.linalg.no_such_module",))
+    monkeypatch.delitem(sys.modules, "scipy.linalg")
+    assert jit._preload_scipy_cython() is False
+    assert "scipy.linalg.no_such_module" not in sys.modules

@@ -23,8 +23,10 @@ terminal, like every progress line of hipcal (logged at INFO otherwise).
 from __future__ import annotations
 
 import functools
+import importlib.machinery
 import importlib.util
 import logging
+import os
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -52,6 +54,50 @@ def kernel(f: Callable) -> Callable:
     is (numpy calls it on arrays) and registered with numba when numba is first loaded."""
     _JITABLE.append(f)
     return f
+
+
+#: The two scipy extension modules numba looks for when it loads its first kernel.
+_SCIPY_CYTHON = ("scipy.linalg.cython_blas", "scipy.linalg.cython_lapack")
+
+
+def _preload_scipy_cython() -> bool:
+    """Load scipy's ``cython_blas`` and ``cython_lapack`` without ``scipy.linalg``.
+
+    numba checks at the load of its first kernel that BLAS and LAPACK are there by
+    importing ``scipy.linalg.cython_blas`` and ``cython_lapack``, which runs all of
+    ``scipy.linalg`` (~0.15 s, a third of numba's start; issue 13) though the kernels only
+    take function pointers from these two extension modules. Loaded from their files
+    first, they are what numba finds; ``scipy.linalg`` itself is then imported only by
+    code that uses it. Returns True if both were loaded here; False (numba then imports
+    scipy.linalg as usual) if scipy.linalg is already imported or anything differs.
+    """
+    if "scipy.linalg" in sys.modules or any(n in sys.modules for n in _SCIPY_CYTHON):
+        return False
+    try:
+        spec = importlib.util.find_spec("scipy")
+        if spec is None or not spec.submodule_search_locations:
+            return False
+        paths = []
+        for name in _SCIPY_CYTHON:
+            leaf = name.rsplit(".", 1)[1]
+            found = [os.path.join(d, "linalg", leaf + suffix)
+                     for d in spec.submodule_search_locations
+                     for suffix in importlib.machinery.EXTENSION_SUFFIXES]
+            found = [f for f in found if os.path.isfile(f)]
+            if not found:
+                return False
+            paths.append(found[0])
+        for name, path in zip(_SCIPY_CYTHON, paths, strict=True):
+            loader = importlib.machinery.ExtensionFileLoader(name, path)
+            mod_spec = importlib.util.spec_from_file_location(name, path, loader=loader)
+            module = importlib.util.module_from_spec(mod_spec)
+            loader.exec_module(module)
+            sys.modules[name] = module
+    except Exception:  # noqa: BLE001 - any scipy layout change: numba imports it itself
+        for name in _SCIPY_CYTHON:
+            sys.modules.pop(name, None)
+        return False
+    return True
 
 
 def _register_jitables() -> None:
@@ -130,6 +176,7 @@ class Kernels:
         :data:`COMPILE_NOTE` when that kernel's cache is cold.
         """
         if not self._dispatchers:
+            _preload_scipy_cython()
             import numba
 
             _register_jitables()
