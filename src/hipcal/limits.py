@@ -284,18 +284,45 @@ def _geometry_backend(n: int) -> str:
     return "numba" if jit.available() else "numpy"
 
 
+#: The per-leg arrays of :class:`JointUsage` that :func:`_usage` fills (the check's table
+#: reads them side by side for its platforms, :class:`_UsageArrays`).
+_LEG_FIELDS = ("s_angle", "u_deflection", "theta1", "theta2", "reach_margin")
+
+
+class _UsageArrays:
+    """The joint usage of ``n_platforms`` platforms side by side: (N, 3 P) per leg quantity
+    (platform k in columns 3 k..3 k + 2, as the check's table rows read them) and
+    (N, P) conditioning, filled in place by :func:`_usage`."""
+
+    def __init__(self, n: int, n_platforms: int) -> None:
+        self.legs = {f: np.empty((n, 3 * n_platforms)) for f in _LEG_FIELDS}
+        self.inv_condition = np.empty((n, n_platforms))
+
+    def put(self, k: int, usage: JointUsage) -> None:
+        """Copy ``usage`` (computed elsewhere) into platform slot ``k``."""
+        for f in _LEG_FIELDS:
+            self.legs[f][:, 3 * k:3 * k + 3] = getattr(usage, f)
+        self.inv_condition[:, k] = usage.inv_condition
+
+
 def _usage(machine: Machine, errors: ErrorParameters, att: np.ndarray, q: np.ndarray,
            status: np.ndarray, modules: np.ndarray, platform: int,
-           axes: tuple[np.ndarray, np.ndarray]) -> JointUsage:
+           axes: tuple[np.ndarray, np.ndarray], into: _UsageArrays | None = None,
+           slot: int = 0) -> JointUsage:
     """:func:`joint_usage` of joint values ``q`` (NaN on failed legs) with leg status
-    ``status`` (N, 3): the leg geometry once per pose, in blocks of :data:`_BLOCK`."""
+    ``status`` (N, 3): the leg geometry once per pose, in blocks of :data:`_BLOCK`.
+
+    The arrays are written into platform slot ``slot`` of ``into`` (default: arrays of
+    their own) and the result holds views of them: no copy follows.
+    """
     sock, neutral = (np.asarray(a, dtype=float) for a in axes)
     n = att.shape[0]
+    if into is None:
+        into, slot = _UsageArrays(n, 1), 0
     backend = _geometry_backend(n)
     leg_ok = status == OK
-    pose_ok = leg_ok.all(axis=1)
-    s_angle, u_defl, reach = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
-    inv_cond = np.empty(n)
+    cols = slice(3 * slot, 3 * slot + 3)
+    out = into.legs
     if backend == "numba":
         from hipcal.limits_numba import leg_usage
 
@@ -305,31 +332,34 @@ def _usage(machine: Machine, errors: ErrorParameters, att: np.ndarray, q: np.nda
             return np.require(a, np.float64, ["C", "W"])
 
         leg_usage(arg(leg_constants(machine, errors, platform)), arg(att), arg(q),
-                  np.require(leg_ok, np.bool_, ["C", "W"]), arg(sock), arg(neutral), s_angle,
-                  u_defl, reach, inv_cond)
+                  np.require(leg_ok, np.bool_, ["C", "W"]), arg(sock), arg(neutral),
+                  out["s_angle"], out["u_deflection"], out["theta1"], out["theta2"],
+                  out["reach_margin"], into.inv_condition, 3 * slot)
+    pose_ok = leg_ok.all(axis=1)
     for k in range(0, n if backend == "numpy" else 0, _BLOCK):
         b = slice(k, k + _BLOCK)
         geo = leg_geometry(machine, errors, att[b], q[b], platform=platform)
+        ok = leg_ok[b]
         with np.errstate(invalid="ignore"):
             s_to_u_plat = -np.einsum("nba,nib->nia", geo.rotations, geo.levers)  # R^T (U - S)
-            s_angle[b] = _angle_between(s_to_u_plat, sock[None])
-            u_defl[b] = _angle_between(geo.levers, neutral[None])
-        reach[b] = geo.reach
+            out["s_angle"][b, cols] = np.where(ok, _angle_between(s_to_u_plat, sock[None]),
+                                               np.nan)
+            out["u_deflection"][b, cols] = np.where(
+                ok, _angle_between(geo.levers, neutral[None]), np.nan)
+        out["theta1"][b, cols] = np.where(ok, q[b, :, 1], np.nan)
+        out["theta2"][b, cols] = np.where(ok, q[b, :, 2], np.nan)
+        out["reach_margin"][b, cols] = geo.reach
         jac = geo.dl_dtheta
         # A singular joint Jacobian gives a non-finite dL/dtheta: that pose is singular.
         good = pose_ok[b] & np.isfinite(jac).all(axis=(1, 2))
         sv = np.linalg.svd(np.where(good[:, None, None], jac, np.eye(3)[None]),
                            compute_uv=False)
-        inv_cond[b] = np.where(good, sv[:, -1] / sv[:, 0], np.where(pose_ok[b], 0.0, np.nan))
-
-    def masked(a: np.ndarray) -> np.ndarray:
-        return np.where(leg_ok, a, np.nan)
-
+        into.inv_condition[b, slot] = np.where(good, sv[:, -1] / sv[:, 0],
+                                               np.where(pose_ok[b], 0.0, np.nan))
     return JointUsage(
-        attitudes=att, s_angle=masked(s_angle), u_deflection=masked(u_defl),
-        theta1=masked(q[..., 1]), theta2=masked(q[..., 2]), modules=modules,
-        inv_condition=inv_cond, status=status.copy(), reach_margin=reach,
-        platform=platform)
+        attitudes=att, modules=modules, inv_condition=into.inv_condition[:, slot],
+        status=status.copy(), platform=platform,
+        **{f: out[f][:, cols] for f in _LEG_FIELDS})
 
 
 def module_rates(t_s: np.ndarray, modules: np.ndarray, period_s: float | None = None
@@ -446,14 +476,18 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
         if cmd.shape != att.shape:
             raise InputError(f"modules: expected shape {att.shape}, got {cmd.shape}")
     given_q = joints is not None and reached is not None and modules is not None
-    for j in plats:
+    # Every platform's usage goes straight into the side-by-side arrays the table reads.
+    side = _UsageArrays(att.shape[0], len(plats))
+    for k, j in enumerate(plats):
         if j in usage:
+            side.put(k, usage[j])
             continue
-        qj = np.full((att.shape[0], 3, 6), np.nan)
+        if given_q:
+            qj = np.array(np.asarray(joints, dtype=float)[:, j - 1])
+        else:
+            qj = np.full((att.shape[0], 3, 6), np.nan)
         if reached is not None and modules is not None:
             at_j = np.array(np.asarray(reached, dtype=float)[:, j - 1])
-            if given_q:
-                qj[:] = np.asarray(joints, dtype=float)[:, j - 1]
         else:
             at_j = np.full_like(att, np.nan)
             ok = np.isfinite(cmd).all(axis=1)
@@ -461,16 +495,21 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
                 fk = forward_kinematics(machine, errors, cmd[ok], platform=j, guess=att[ok])
                 at_j[ok] = fk.attitudes
                 qj[ok] = fk.q       # the joints at the solution: no IK again
-        usage[j] = _platform_usage(machine, errors, att, at_j, qj, cmd, j, (sock, neutral[j]))
+        usage[j] = _platform_usage(machine, errors, att, at_j, qj, cmd, j, (sock, neutral[j]),
+                                   side, k)
 
     vel, acc = module_rates(t, cmd, period_s)
     # Rates that are not finite though no failed sample is in their stencil (the same
     # differences of a NaN-where-failed indicator on even times say where one is): the
     # times are too close for float64.
     n = t.size
-    gap = np.where(np.isfinite(cmd).all(axis=1), 0.0, np.nan)[:, None]
-    gv, ga = module_rates(np.arange(n, dtype=float), gap, None if period_s is None else n)
-    over = np.isfinite(gv[:, 0] + ga[:, 0]) & ~np.isfinite(vel + acc).all(axis=1)
+    finite_rates = np.isfinite(vel + acc).all(axis=1)
+    if finite_rates.all():
+        over = finite_rates & False
+    else:
+        gap = np.where(np.isfinite(cmd).all(axis=1), 0.0, np.nan)[:, None]
+        gv, ga = module_rates(np.arange(n, dtype=float), gap, None if period_s is None else n)
+        over = np.isfinite(gv[:, 0] + ga[:, 0]) & ~finite_rates
     if over.any():
         k = int(np.argmax(over))
         raise InputError(f"the module velocity or acceleration at t = {t[k]:.4g} s is not "
@@ -480,6 +519,8 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
     u = [usage[j] for j in plats]
 
     def legcat(attr: str) -> np.ndarray:
+        if attr in side.legs:
+            return side.legs[attr]
         return np.concatenate([getattr(x, attr) for x in u], axis=1)
 
     status = legcat("status")
@@ -505,7 +546,7 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
         row("velocity", "mm/s", vel, mods, None, lim.velocity_mm_s, magnitude=True),
         row("acceleration", "mm/s^2", acc, mods, None, lim.acceleration_mm_s2,
             magnitude=True),
-        row("conditioning", "1", np.stack([x.inv_condition for x in u], axis=1),
+        row("conditioning", "1", side.inv_condition,
             [f"platform {j}" for j in plats], lim.min_condition_inverse, None),
     ]
     # Legs that failed have no joint values: only reachability speaks for them.
@@ -517,7 +558,8 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
 
 def _platform_usage(machine: Machine, errors: ErrorParameters, att: np.ndarray,
                     at_j: np.ndarray, qj: np.ndarray, cmd: np.ndarray, j: int,
-                    axes: tuple[np.ndarray, np.ndarray]) -> JointUsage:
+                    axes: tuple[np.ndarray, np.ndarray], into: _UsageArrays,
+                    slot: int) -> JointUsage:
     """Joint usage of platform ``j`` at the attitudes ``at_j`` it reaches (NaN where its FK
     failed) with joints ``qj`` (NaN where not known): the IK runs only where the joints
     are not known. Where FK failed the pose is evaluated at the desired attitude ``att``
@@ -532,7 +574,7 @@ def _platform_usage(machine: Machine, errors: ErrorParameters, att: np.ndarray,
     failed = ~fk_ok
     status[failed] = np.maximum(status[failed], NOT_CONVERGED)
     qj[failed] = np.nan
-    return _usage(machine, errors, at_j, qj, status, cmd, j, axes)
+    return _usage(machine, errors, at_j, qj, status, cmd, j, axes, into, slot)
 
 
 def check_poses(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray, *,

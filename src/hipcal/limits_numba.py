@@ -28,7 +28,6 @@ from hipcal.chain import (
     K_PLATFORM_CENTRE,
     K_S_JOINT,
     euler_matrix,
-    euler_rates,
     joint_blocks,
     leg_frames,
     slider_wrench,
@@ -113,32 +112,43 @@ def inverse_condition_3x3(j):  # pragma: no cover - compiled
 
 
 @_njit
-def leg_usage(K3, att, q, leg_ok, sock, neutral, s_angle, u_defl, reach,
-              inv_cond):  # pragma: no cover - compiled
-    """Fill s_angle, u_defl, reach (N, 3) and inv_cond (N,) of joint values q (N, 3, 6)
-    at attitudes att (N, 3) rad; ``leg_ok`` (N, 3) marks the legs with joint values.
+def leg_usage(K3, att, q, leg_ok, sock, neutral, s_angle, u_defl, theta1, theta2, reach,
+              inv_cond, col):  # pragma: no cover - compiled
+    """Fill columns ``col..col+2`` of s_angle, u_defl, theta1, theta2, reach (N, W) and
+    column ``col // 3`` of inv_cond (N, W / 3) for joint values q (N, 3, 6) at attitudes
+    att (N, 3) rad; ``leg_ok`` (N, 3) marks the legs with joint values.
 
-    Failed legs get NaN angles; a pose with a failed leg NaN conditioning, a pose whose
-    joint Jacobian is singular (non-finite dL/dtheta) conditioning 0.
+    One pass per pose, written where the check reads it (both platforms of a check side
+    by side, ``col`` = 3 (j - 1)), no temporaries. Failed legs get NaN angles; a pose
+    with a failed leg NaN conditioning, a pose whose joint Jacobian is singular
+    (non-finite dL/dtheta) conditioning 0.
     """
     jac = np.empty((3, 3))
+    c3 = col // 3
     for n in range(att.shape[0]):
         a, b, g = att[n, 0], att[n, 1], att[n, 2]
         r = euler_matrix(a, b, g)
-        e = euler_rates(a, b, g)
+        # euler_rates(a, b, g) from the cosines and sines euler_matrix took (same values)
+        cb, sb, cg, sg = math.cos(b), math.sin(b), math.cos(g), math.sin(g)
+        e0, e1 = (cg * cb, sg * cb, -sb), (-sg, cg)
         pose_ok = True
         finite = True
         for i in range(3):
             k = K3[i]
+            c = col + i
             # reach: the S centre placed by the platform pose (defined for every leg)
             sx = k[_OP] + r[0] * k[_SL] + r[1] * k[_SL + 1] + r[2] * k[_SL + 2]
             sy = k[_OP + 1] + r[3] * k[_SL] + r[4] * k[_SL + 1] + r[5] * k[_SL + 2]
-            reach[n, i] = k[_D3] - math.hypot(sx - k[_B0], sy - k[_B0 + 1])
+            reach[n, c] = k[_D3] - math.hypot(sx - k[_B0], sy - k[_B0 + 1])
             if not leg_ok[n, i]:
                 pose_ok = False
-                s_angle[n, i] = np.nan
-                u_defl[n, i] = np.nan
+                s_angle[n, c] = np.nan
+                u_defl[n, c] = np.nan
+                theta1[n, c] = np.nan
+                theta2[n, c] = np.nan
                 continue
+            theta1[n, c] = q[n, i, 1]
+            theta2[n, c] = q[n, i, 2]
             origins, rots, p_end, _ = leg_frames(k, q[n, i, 0], q[n, i, 1], q[n, i, 2],
                                                  q[n, i, 3], q[n, i, 4], q[n, i, 5])
             o0 = origins[0]
@@ -150,18 +160,21 @@ def leg_usage(K3, att, q, leg_ok, sock, neutral, s_angle, u_defl, reach,
             w0 = -(r[0] * v0 + r[3] * v1 + r[6] * v2)
             w1 = -(r[1] * v0 + r[4] * v1 + r[7] * v2)
             w2 = -(r[2] * v0 + r[5] * v1 + r[8] * v2)
-            s_angle[n, i] = _angle(w0, w1, w2, sock[i, 0], sock[i, 1], sock[i, 2])
-            u_defl[n, i] = _angle(v0, v1, v2, neutral[i, 0], neutral[i, 1], neutral[i, 2])
+            s_angle[n, c] = _angle(w0, w1, w2, sock[i, 0], sock[i, 1], sock[i, 2])
+            u_defl[n, c] = _angle(v0, v1, v2, neutral[i, 0], neutral[i, 1], neutral[i, 2])
             if pose_ok:
                 bl_a, bl_b, bl_c, bl_d = joint_blocks(origins, rots, p_end)
                 _, yo = slider_wrench(bl_a, bl_b, bl_c, bl_d)
+                # dL/dtheta row: y_o . (E columns Rz Ry X, Rz Y, Z), euler_rates
+                jac[i, 0] = yo[0] * e0[0] + yo[1] * e0[1] + yo[2] * e0[2]
+                jac[i, 1] = yo[0] * e1[0] + yo[1] * e1[1] + yo[2] * 0.0
+                jac[i, 2] = yo[0] * 0.0 + yo[1] * 0.0 + yo[2] * 1.0
                 for m in range(3):
-                    jac[i, m] = yo[0] * e[m][0] + yo[1] * e[m][1] + yo[2] * e[m][2]
                     if not math.isfinite(jac[i, m]):
                         finite = False
         if not pose_ok:
-            inv_cond[n] = np.nan
+            inv_cond[n, c3] = np.nan
         elif not finite:
-            inv_cond[n] = 0.0
+            inv_cond[n, c3] = 0.0
         else:
-            inv_cond[n] = inverse_condition_3x3(jac)
+            inv_cond[n, c3] = inverse_condition_3x3(jac)

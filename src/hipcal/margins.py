@@ -240,46 +240,59 @@ def _row(name: str, unit: str, values: np.ndarray, labels: Sequence[str], t: np.
     """
     v = np.asarray(values, dtype=float)
     finite = np.isfinite(v)
+    any_finite = bool(finite.any())
     a = np.abs(v) if magnitude else v
-    if finite.any():
+    if any_finite:
         vmin, vmax = float(np.nanmin(v)), float(np.nanmax(v))
     else:
         vmin = vmax = math.nan
-    m = np.full(v.shape, np.inf)
-    if lower is not None:
-        m = np.minimum(m, np.where(finite, a - lower, np.inf))
-    if upper is not None:
-        m = np.minimum(m, np.where(finite, upper - a, np.inf))
+    limited = lower is not None or upper is not None
+    # Distance inside the range per case, +inf where the value is not finite (or there
+    # is no limit); -inf never occurs (a finite value minus a finite limit).
+    if limited:
+        with np.errstate(invalid="ignore", over="ignore"):
+            if lower is not None and upper is not None:
+                m = np.fmin(a - lower, upper - a)
+            elif lower is not None:
+                m = a - lower
+            else:
+                m = upper - a
+        np.copyto(m, np.inf, where=~finite)
+    else:
+        m = np.full(v.shape, np.inf) if extra_bad is not None else None
     if extra_bad is not None:
         m = np.where(extra_bad, np.minimum(m, 0.0), m)
         bad = (m < 0) | extra_bad
-    else:
+    elif m is not None:
         bad = m < 0
-    limited = lower is not None or upper is not None
+    else:
+        bad = None                         # reported only: nothing can be exceeded
     k: tuple[int, ...] | None
     margin: float | None
-    if limited and np.isfinite(m).any():
-        k = tuple(int(x) for x in np.unravel_index(int(np.argmin(m)), m.shape))
+    first = int(np.argmin(m)) if limited and m.size else 0
+    if limited and m.size and m.flat[first] < np.inf:
+        k = tuple(int(x) for x in np.unravel_index(first, m.shape))
         margin = float(m[k])
     elif limited:
         k, margin = None, math.nan
-    elif finite.any():
+    elif any_finite:
         mag = np.where(finite, np.abs(v), -np.inf)
         k = tuple(int(x) for x in np.unravel_index(int(np.argmax(mag)), v.shape))
         margin = None
     else:
         k, margin = None, None
+    exceeded = 0 if bad is None else int(np.count_nonzero(bad))
     shown = LimitMargin(name=name, unit=unit, lower=lower, upper=upper, minimum=vmin,
                         maximum=vmax, margin=margin,
                         sample=None if k is None else int(k[0]) + offset,
                         t_s=None if k is None else float(t[k[0]]),
                         where="" if k is None else labels[int(k[1])],
-                        exceeded=int(bad.sum()), magnitude=magnitude)
+                        exceeded=exceeded, magnitude=magnitude)
     allowed = shown.allowed()
     viol = [Violation(int(n) + offset, float(t[n]), labels[int(c)], name, float(v[n, c]), allowed,
                       unit,
                       "" if notes is None else str(notes[n, c]))
-            for n, c in np.argwhere(bad)]
+            for n, c in (np.argwhere(bad) if exceeded else ())]
     return shown, viol
 
 
