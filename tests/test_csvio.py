@@ -177,3 +177,69 @@ def test_format_rows_with_a_prefix_is_write_table(tmp_path):
     # it is left to the cell-by-cell writer
     assert format_rows([["-0.0000000000"], [1.0]]) == "0.0000000000,1.0000000000\n"
     assert format_rows([["x-0.0000000000"], [1.0]]) is None
+
+
+def _edge_values(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Values where fixed-point rounding is delicate: exact ties (k / 2^s), the ends of
+    the compiled range, carries into the integer part, signed zeros, tiny magnitudes."""
+    ties = rng.integers(-2**22, 2**22, n) / 2.0 ** rng.integers(0, 45, n)
+    near = np.concatenate([[0.0, -0.0, 2.0**-40, -(2.0**-40), 2.0**-41, 5e-324, 0.5e-10,
+                            -0.5e-10, 4.9999999999e-11, 0.99999999995, 9.99999999995,
+                            -9.99999999995, 1e7 - 1e-3, -(1e7 - 1e-3), 2.0**-11, 3 * 2.0**-12,
+                            123.45678901235, 0.00048828125],
+                           np.nextafter(1e7, 0) * np.array([1.0, -1.0])])
+    return np.concatenate([ties, near, rng.uniform(-1e7, 1e7, n), rng.normal(0, 1e-6, n),
+                           rng.uniform(-800, 800, n)])
+
+
+def test_compiled_format_is_the_python_format(monkeypatch):
+    """csvio_numba.format_block writes the bytes of Python's '%.10f' (round half to even of
+    the exact binary value, no '-0'), with and without a carried-through prefix; a value
+    outside its range (NaN, inf, |x| >= 1e7) leaves the table to the Python path."""
+    pytest.importorskip("numba")
+    from hipcal import csvio
+
+    monkeypatch.setattr(csvio, "_COMPILED_MIN_ROWS", 1000)
+    rng = np.random.default_rng(7)
+    x = _edge_values(rng, 6000)
+    rng.shuffle(x)
+    n = x.size // 3 * 3
+    cols = [x[:n:3].copy(), x[1:n:3].copy(), x[2:n:3].copy()]
+    labels = [f"r{k},{k * 0.5}" for k in range(len(cols[0]))]
+    for prefix in (None, labels):
+        fast = csvio._format_compiled(cols, 10, prefix)
+        assert fast is not None
+        assert fast.decode("ascii") == csvio._format_rows_text(cols, 10, prefix)
+    for bad in (np.nan, np.inf, 1e7, -2e9):
+        c = cols[0].copy()
+        c[5] = bad
+        assert csvio._format_compiled([c, cols[1]], 10, None) is None
+    assert csvio._format_compiled(cols, 3, None) is None          # other digits
+    assert csvio._format_compiled([c[:100] for c in cols], 10, None) is None  # small
+
+
+def test_large_tables_are_written_the_same_either_way(tmp_path, monkeypatch):
+    """write_table and the ik/fk writer (format_rows in blocks, bytes) give the same
+    file whether the compiled formatter runs or not."""
+    pytest.importorskip("numba")
+    from hipcal import csvio
+    from hipcal.cli.common import write_input_and_columns
+
+    rng = np.random.default_rng(8)
+    n = 40_000
+    att = rng.normal(0, 10, (n, 3))
+    src = tmp_path / "in.csv"
+    src.write_text("alpha_deg,beta_deg,gamma_deg\n" + "".join(
+        f"{a!r},{b!r},{c!r}\n" for a, b, c in att.tolist()))
+    table = read_table(src)
+    out = [rng.uniform(500, 700, n) for _ in range(3)] + [np.full(n, -1e-12)]
+    written = {}
+    for threshold in (16_384, 10**9):
+        monkeypatch.setattr(csvio, "_COMPILED_MIN_ROWS", threshold)
+        write_input_and_columns(str(tmp_path / f"o{threshold}.csv"), table,
+                                ["L1_mm", "L2_mm", "L3_mm", "z"], out, block=30_000)
+        write_table(tmp_path / f"t{threshold}.csv", ["a", "b", "c", "z"], out)
+        written[threshold] = ((tmp_path / f"o{threshold}.csv").read_bytes(),
+                              (tmp_path / f"t{threshold}.csv").read_bytes())
+    assert written[16_384] == written[10**9]
+    assert all(ln.endswith(b",0.0000000000") for ln in written[16_384][0].splitlines()[1:])

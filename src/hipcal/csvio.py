@@ -83,7 +83,8 @@ class Table:
             if any(ch in text for ch in ',"\n\r'):
                 return None
             lines = [",".join(r) for r in self.rows]
-        return None if any(zero in ln for ln in lines) else lines
+        # one scan of the joined text, not a generator over 10^6 lines (no line holds '\n')
+        return None if zero in "\n".join(lines) else lines
 
     def __len__(self) -> int:
         return len(self._lines) if self._lines is not None else len(self.rows)
@@ -416,10 +417,48 @@ def _format_column(c: Sequence[object], digits: int) -> tuple[list[str], bool]:
 
 #: Rows formatted in one pass by :func:`format_rows` (bounds its temporaries).
 _FORMAT_BLOCK = 65_536
+#: From this many rows on, a table of float columns is formatted by the compiled twin
+#: (:mod:`hipcal.csvio_numba`, the same bytes): numba is loaded by then for the
+#: kinematics of ``ik``/``fk`` (hipcal.backend), and Python's ``%`` costs ~0.25 us a cell.
+_COMPILED_MIN_ROWS = 16_384
+
+
+def _format_compiled(columns: Sequence[Sequence[object]], digits: int,
+                     prefix: Sequence[str] | None) -> bytes | None:
+    """:func:`format_rows` by :func:`hipcal.csvio_numba.format_block`, or None where it
+    does not apply (small or non-float table, other digits, non-ASCII prefix, a value
+    outside its range): the caller formats in Python then."""
+    from hipcal import jit
+
+    if not columns or not all(isinstance(c, np.ndarray) and c.dtype.kind == "f" and
+                              c.ndim == 1 for c in columns):
+        return None
+    n = len(columns[0])
+    if n < _COMPILED_MIN_ROWS or any(len(c) != n for c in columns) or \
+            (prefix is not None and len(prefix) != n) or not jit.available():
+        return None
+    from hipcal import csvio_numba
+
+    if digits != csvio_numba.DIGITS:
+        return None
+    if prefix is None:
+        pre = np.empty(0, dtype=np.uint8)
+    else:
+        text = "\n".join(prefix) + "\n"
+        if not text.isascii():
+            return None
+        pre = np.frombuffer(text.encode("ascii"), dtype=np.uint8).copy()
+    values = np.ascontiguousarray(np.column_stack(columns), dtype=np.float64)
+    out = np.empty(csvio_numba.upper_bound(pre.size, n, values.shape[1]), dtype=np.uint8)
+    size = csvio_numba.format_block(pre, values, out)
+    if size < 0:
+        return None
+    return out[:size].tobytes()
 
 
 def format_rows(columns: Sequence[Sequence[object]], digits: int = 10, *,
-                prefix: Sequence[str] | None = None) -> str | None:
+                prefix: Sequence[str] | None = None, as_bytes: bool = False
+                ) -> str | bytes | None:
     """The data rows of a table as CSV text (no header), as :func:`write_table` writes
     them: floats with ``digits`` decimals (no '-0'), other cells as text.
 
@@ -428,7 +467,19 @@ def format_rows(columns: Sequence[Sequence[object]], digits: int = 10, *,
     array columns are formatted whole, one ``%`` pass per block of rows (several times
     faster than cell by cell). ``prefix``: text that starts each row, cells already
     joined (:meth:`Table.row_texts` of carried-through columns), then a ','.
+    ``as_bytes``: the text encoded (UTF-8), for :func:`write_text_blocks`; a large float
+    table is then formatted without a str in between (:mod:`hipcal.csvio_numba`).
     """
+    fast = _format_compiled(columns, digits, prefix)
+    if fast is not None:
+        return fast if as_bytes else fast.decode("ascii")
+    text = _format_rows_text(columns, digits, prefix)
+    return text.encode("utf-8") if as_bytes and text is not None else text
+
+
+def _format_rows_text(columns: Sequence[Sequence[object]], digits: int,
+                      prefix: Sequence[str] | None) -> str | None:
+    """:func:`format_rows` in Python (``%``), the twin of the compiled path."""
     zero = _signed_zero(digits)
     cells: list[str] = []
     args: list[Sequence[object]] = []
@@ -488,14 +539,18 @@ def write_table(path: str | os.PathLike[str] | None, header: Sequence[str],
     write_text_blocks(path, [_table_text(header, columns, digits)])
 
 
-def write_text_blocks(path: str | os.PathLike[str] | None, blocks: Iterable[str]) -> None:
+def write_text_blocks(path: str | os.PathLike[str] | None,
+                      blocks: Iterable[str | bytes]) -> None:
     """Write the concatenation of ``blocks`` (e.g. a header line and blocks of
-    :func:`format_rows`): atomically to a file, or to standard output (``None``, ``"-"``)."""
+    :func:`format_rows`, text or UTF-8 bytes): atomically to a file, or to standard
+    output (``None``, ``"-"``)."""
     if path is None or str(path) == "-":
         for b in blocks:
-            sys.stdout.write(b)
+            # as text: whatever sys.stdout is (a pipe, a StringIO) and its encoding
+            sys.stdout.write(b.decode("utf-8") if isinstance(b, bytes) else b)
     else:
-        atomic_write_bytes(path, b"".join(b.encode("utf-8") for b in blocks))
+        atomic_write_bytes(path, b"".join(b if isinstance(b, bytes) else b.encode("utf-8")
+                                          for b in blocks))
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:

@@ -263,7 +263,7 @@ def write_input_and_columns(path: str, table: Table, header: Sequence[str],
     check_writable(path)
     write_text_blocks(path, [",".join(full) + "\n",
                              *(format_rows([c[k:k + block] for c in columns],
-                                           prefix=carried[k:k + block])
+                                           prefix=carried[k:k + block], as_bytes=True)
                                for k in range(0, len(carried), block))])
 
 
