@@ -215,6 +215,16 @@ class JointUsage:
         return int(self.attitudes.shape[0])
 
 
+def _rows_finite(a: np.ndarray) -> np.ndarray:
+    """Whether every entry of each row (first axis) of ``a`` is finite, shape (N,).
+
+    The sum of a row is finite exactly when its entries are (angles and lengths are far
+    from overflow); one contiguous pass, where ``isfinite(a).all(axis=...)`` reduces over
+    short axes slowly at 10^6 rows."""
+    a = np.asarray(a, dtype=float)
+    return np.isfinite(a.reshape(a.shape[0], -1).sum(axis=1))
+
+
 def _angle_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Angle between unit vectors along the last axis, accurate at small angles."""
     return 2.0 * np.arctan2(np.linalg.norm(u - v, axis=-1), np.linalg.norm(u + v, axis=-1))
@@ -335,7 +345,6 @@ def _usage(machine: Machine, errors: ErrorParameters, att: np.ndarray, q: np.nda
                   np.require(leg_ok, np.bool_, ["C", "W"]), arg(sock), arg(neutral),
                   out["s_angle"], out["u_deflection"], out["theta1"], out["theta2"],
                   out["reach_margin"], into.inv_condition, 3 * slot)
-    pose_ok = leg_ok.all(axis=1)
     for k in range(0, n if backend == "numpy" else 0, _BLOCK):
         b = slice(k, k + _BLOCK)
         geo = leg_geometry(machine, errors, att[b], q[b], platform=platform)
@@ -351,11 +360,12 @@ def _usage(machine: Machine, errors: ErrorParameters, att: np.ndarray, q: np.nda
         out["reach_margin"][b, cols] = geo.reach
         jac = geo.dl_dtheta
         # A singular joint Jacobian gives a non-finite dL/dtheta: that pose is singular.
-        good = pose_ok[b] & np.isfinite(jac).all(axis=(1, 2))
+        pose_ok = ok.all(axis=1)
+        good = pose_ok & np.isfinite(jac).all(axis=(1, 2))
         sv = np.linalg.svd(np.where(good[:, None, None], jac, np.eye(3)[None]),
                            compute_uv=False)
         into.inv_condition[b, slot] = np.where(good, sv[:, -1] / sv[:, 0],
-                                               np.where(pose_ok[b], 0.0, np.nan))
+                                               np.where(pose_ok, 0.0, np.nan))
     return JointUsage(
         attitudes=att, modules=modules, inv_condition=into.inv_condition[:, slot],
         status=status.copy(), platform=platform,
@@ -503,7 +513,7 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
     # differences of a NaN-where-failed indicator on even times say where one is): the
     # times are too close for float64.
     n = t.size
-    finite_rates = np.isfinite(vel + acc).all(axis=1)
+    finite_rates = _rows_finite(vel + acc)
     if finite_rates.all():
         over = finite_rates & False
     else:
@@ -564,10 +574,10 @@ def _platform_usage(machine: Machine, errors: ErrorParameters, att: np.ndarray,
     failed) with joints ``qj`` (NaN where not known): the IK runs only where the joints
     are not known. Where FK failed the pose is evaluated at the desired attitude ``att``
     and is at least NOT_CONVERGED, with no joint values: reachability flags the leg."""
-    fk_ok = np.isfinite(at_j).all(axis=1)
+    fk_ok = _rows_finite(at_j)
     at_j[~fk_ok] = att[~fk_ok]
     status = np.full((att.shape[0], 3), OK)
-    todo = ~(fk_ok & np.isfinite(qj).all(axis=(1, 2)))
+    todo = ~(fk_ok & _rows_finite(qj))
     if todo.any():
         ik = inverse_kinematics(machine, errors, at_j[todo], platform=j)
         qj[todo], status[todo] = ik.q, ik.leg_status
