@@ -618,3 +618,46 @@ def test_check_table_never_prints_nan_for_degenerate_time_steps(tmp_path, capsys
     assert main(["check", str(tiny)]) == 2
     err = capsys.readouterr().err
     assert "tiny.csv, row 1" in err and "too close together" in err
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_check_writes_both_platforms_side_by_side_as_joint_usage_gives_them(backend,
+                                                                         monkeypatch):
+    """check_poses with the commands' joints fills the table's (N, 6) arrays in place
+    (issue 13: no per-platform copies); each platform's usage is a view of them and equals
+    joint_usage of that platform at the same attitudes and joints, NaN rows included."""
+    if backend == "numba":
+        pytest.importorskip("numba")
+    from hipcal.compensate import command_modules
+
+    _force_backend(monkeypatch, backend)
+    m, err = default_machine(), _random_errors(9)
+    att = random_attitudes(400, seed=12) * 1.3
+    cmd = command_modules(m, err, att, platform=1)
+    q = cmd.q.copy()
+    q[17, 1] = np.nan                                  # platform 2 without joints: its IK
+    r = check_poses(m, err, att, modules=cmd.modules, reached=cmd.reached, joints=q)
+    s_angle = r.usage[1].s_angle
+    assert s_angle.base is not None and s_angle.base is r.usage[2].s_angle.base
+    for j in (1, 2):
+        at_j = att if j == 1 else cmd.reached[:, 1]
+        ref = joint_usage(m, err, at_j, platform=j, q=cmd.q[:, j - 1], modules=cmd.modules)
+        for f in ("s_angle", "u_deflection", "theta1", "theta2", "reach_margin",
+                  "inv_condition"):
+            np.testing.assert_allclose(getattr(r.usage[j], f), getattr(ref, f), rtol=0,
+                                       atol=1e-9 if j == 2 else 0, err_msg=f)
+    worst = r.margin("S-joint rotation")
+    k = np.unravel_index(np.nanargmin(30.0 - np.rad2deg(np.concatenate(
+        [r.usage[1].s_angle, r.usage[2].s_angle], axis=1))), (len(att), 6))
+    assert (worst.sample, worst.where) == (k[0], f"leg {1 + k[1] // 3}{1 + k[1] % 3}")
+
+
+def test_rows_finite_is_isfinite_all():
+    from hipcal.limits import _rows_finite
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(0, 100, (500, 3, 6))
+    for v in (np.nan, np.inf, -np.inf):
+        a[rng.integers(0, 500, 20), rng.integers(0, 3, 20), rng.integers(0, 6, 20)] = v
+    np.testing.assert_array_equal(_rows_finite(a), np.isfinite(a).all(axis=(1, 2)))
+    np.testing.assert_array_equal(_rows_finite(a[:, 0]), np.isfinite(a[:, 0]).all(axis=1))
