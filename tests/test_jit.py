@@ -316,3 +316,19 @@ def test_scipy_preload_steps_aside_when_scipy_linalg_is_there(monkeypatch):
     monkeypatch.delitem(sys.modules, "scipy.linalg")
     assert jit._preload_scipy_cython() is False
     assert "scipy.linalg.no_such_module" not in sys.modules
+
+
+@needs_numba
+def test_warm_compiles_the_check_and_csv_kernels_with_the_commands_types(monkeypatch):
+    """warm() also compiles the limit check's pass and the CSV formatter, for the types the
+    commands pass them (one signature each: a command after warm() compiles nothing)."""
+    from hipcal import csvio, csvio_numba, limits, limits_numba
+
+    jit.warm()
+    m = default_machine()
+    att = random_attitudes(20, seed=2)
+    monkeypatch.setattr(limits, "_NUMBA_MIN", 1)
+    limits.check_poses(m, None, att)
+    assert csvio._format_compiled([np.ones(csvio._COMPILED_MIN_ROWS)], 10, None) is not None
+    assert len(limits_numba.leg_usage.signatures) == 1
+    assert len(csvio_numba.format_block.signatures) == 1

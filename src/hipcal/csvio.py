@@ -430,8 +430,8 @@ def _format_compiled(columns: Sequence[Sequence[object]], digits: int,
     outside its range): the caller formats in Python then."""
     from hipcal import jit
 
-    if not columns or not all(isinstance(c, np.ndarray) and c.dtype.kind == "f" and
-                              c.ndim == 1 for c in columns):
+    if not columns or not all(isinstance(c, np.ndarray) and c.ndim == 1 and
+                              c.dtype in (np.float64, np.float32) for c in columns):
         return None
     n = len(columns[0])
     if n < _COMPILED_MIN_ROWS or any(len(c) != n for c in columns) or \

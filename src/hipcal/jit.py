@@ -208,7 +208,8 @@ def note_if_cold(dispatcher: Any) -> bool:
 
 
 def warm() -> None:
-    """Compile (or load) the kinematics kernels: IK and both FK schemes, both platforms."""
+    """Compile (or load) the kernels the large-batch commands run: IK and both FK schemes,
+    the limit check's per-pose pass and the CSV number formatter."""
     import numpy as np
 
     from hipcal import kinematics
@@ -229,6 +230,14 @@ def warm() -> None:
     kinematics._fk_numba(K3, np.ascontiguousarray(sliders), theta, np.zeros(1, np.int64),
                          np.zeros(1, np.int64), np.full((1, 3, 6), np.nan), np.zeros(1),
                          kinematics.MAX_ITER_FK)
+    # The types hipcal.limits._usage and hipcal.csvio._format_compiled pass.
+    from hipcal import csvio_numba, limits_numba
+
+    legs = [np.empty((1, 3)) for _ in range(5)]
+    limits_numba.leg_usage(K3, att, np.ascontiguousarray(ik.q), np.ones((1, 3), np.bool_),
+                           np.eye(3), np.eye(3), *legs, np.empty((1, 1)), 0)
+    csvio_numba.format_block(np.empty(0, np.uint8), np.zeros((1, 1)),
+                             np.empty(csvio_numba.upper_bound(0, 1, 1), np.uint8))
 
 
 if __name__ == "__main__":  # pragma: no cover - python -m hipcal.jit
