@@ -23,8 +23,10 @@ terminal, like every progress line of hipcal (logged at INFO otherwise).
 from __future__ import annotations
 
 import functools
+import importlib.machinery
 import importlib.util
 import logging
+import os
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -61,6 +63,50 @@ def kernel(f: Callable | None = None, *, inline: bool = False) -> Any:
         return functools.partial(kernel, inline=inline)
     _JITABLE.append((f, inline))
     return f
+
+
+#: The two scipy extension modules numba looks for when it loads its first kernel.
+_SCIPY_CYTHON = ("scipy.linalg.cython_blas", "scipy.linalg.cython_lapack")
+
+
+def _preload_scipy_cython() -> bool:
+    """Load scipy's ``cython_blas`` and ``cython_lapack`` without ``scipy.linalg``.
+
+    numba checks at the load of its first kernel that BLAS and LAPACK are there by
+    importing ``scipy.linalg.cython_blas`` and ``cython_lapack``, which runs all of
+    ``scipy.linalg`` (~0.15 s, a third of numba's start; issue 13) though the kernels only
+    take function pointers from these two extension modules. Loaded from their files
+    first, they are what numba finds; ``scipy.linalg`` itself is then imported only by
+    code that uses it. Returns True if both were loaded here; False (numba then imports
+    scipy.linalg as usual) if scipy.linalg is already imported or anything differs.
+    """
+    if "scipy.linalg" in sys.modules or any(n in sys.modules for n in _SCIPY_CYTHON):
+        return False
+    try:
+        spec = importlib.util.find_spec("scipy")
+        if spec is None or not spec.submodule_search_locations:
+            return False
+        paths = []
+        for name in _SCIPY_CYTHON:
+            leaf = name.rsplit(".", 1)[1]
+            found = [os.path.join(d, "linalg", leaf + suffix)
+                     for d in spec.submodule_search_locations
+                     for suffix in importlib.machinery.EXTENSION_SUFFIXES]
+            found = [f for f in found if os.path.isfile(f)]
+            if not found:
+                return False
+            paths.append(found[0])
+        for name, path in zip(_SCIPY_CYTHON, paths, strict=True):
+            loader = importlib.machinery.ExtensionFileLoader(name, path)
+            mod_spec = importlib.util.spec_from_file_location(name, path, loader=loader)
+            module = importlib.util.module_from_spec(mod_spec)
+            loader.exec_module(module)
+            sys.modules[name] = module
+    except Exception:  # noqa: BLE001 - any scipy layout change: numba imports it itself
+        for name in _SCIPY_CYTHON:
+            sys.modules.pop(name, None)
+        return False
+    return True
 
 
 def _register_jitables() -> None:
@@ -143,6 +189,7 @@ class Kernels:
         :data:`COMPILE_NOTE` when that kernel's cache is cold.
         """
         if not self._dispatchers:
+            _preload_scipy_cython()
             import numba
 
             _register_jitables()
@@ -174,7 +221,8 @@ def note_if_cold(dispatcher: Any) -> bool:
 
 
 def warm() -> None:
-    """Compile (or load) the kinematics kernels: IK and both FK schemes, both platforms."""
+    """Compile (or load) the kernels the large-batch commands run: IK and both FK schemes,
+    the limit check's per-pose pass and the CSV number formatter."""
     import numpy as np
 
     from hipcal import kinematics
@@ -195,6 +243,14 @@ def warm() -> None:
     kinematics._fk_numba(K3, np.ascontiguousarray(sliders), theta, np.zeros(1, np.int64),
                          np.zeros(1, np.int64), np.full((1, 3, 6), np.nan), np.zeros(1),
                          kinematics.MAX_ITER_FK)
+    # The types hipcal.limits._usage and hipcal.csvio._format_compiled pass.
+    from hipcal import csvio_numba, limits_numba
+
+    legs = [np.empty((1, 3)) for _ in range(5)]
+    limits_numba.leg_usage(K3, att, np.ascontiguousarray(ik.q), np.ones((1, 3), np.bool_),
+                           np.eye(3), np.eye(3), *legs, np.empty((1, 1)), 0)
+    csvio_numba.format_block(np.empty(0, np.uint8), np.zeros((1, 1)),
+                             np.empty(csvio_numba.upper_bound(0, 1, 1), np.uint8))
 
 
 if __name__ == "__main__":  # pragma: no cover - python -m hipcal.jit
