@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -21,10 +23,14 @@ def test_small_algebra_limits_blas_to_one_thread(monkeypatch):
 
 def test_small_algebra_respects_the_users_thread_count(monkeypatch):
     threadpoolctl = pytest.importorskip("threadpoolctl")
-    before = {p["filepath"]: p["num_threads"] for p in threadpoolctl.threadpool_info()
-              if p["user_api"] == "blas"}
-    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "2")
-    with small_algebra():
-        now = {p["filepath"]: p["num_threads"] for p in threadpoolctl.threadpool_info()
-               if p["user_api"] == "blas"}
+    # Two threads first: the suite runs on one (tests/conftest.py), and a limit to one
+    # could not be told from the user's choice then.
+    with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):
+        before = {p["filepath"]: p["num_threads"] for p in threadpoolctl.threadpool_info()
+                  if p["user_api"] == "blas"}
+        assert before and all(n == min(2, os.cpu_count() or 1) for n in before.values())
+        monkeypatch.setenv("OPENBLAS_NUM_THREADS", "2")
+        with small_algebra():
+            now = {p["filepath"]: p["num_threads"] for p in threadpoolctl.threadpool_info()
+                   if p["user_api"] == "blas"}
     assert now == before

@@ -15,6 +15,7 @@ import math
 import numpy as np
 import pytest
 
+from hipcal.backend import compiled_kernels
 from hipcal.calibrate import calibrate
 from hipcal.compensate import command_modules
 from hipcal.data import read_dataset
@@ -238,12 +239,17 @@ def _compensated_rms(machine, truth, errors, test):
     """Per-axis RMS (deg) of the true machine's attitude under the compensated commands
     of the model ``errors`` vs the desired ``test`` attitudes, and the number of poses
     that failed (the model cannot reach them, or the true machine cannot reach the
-    command)."""
-    try:
-        cmd = command_modules(machine, errors, test, platform=1)
-    except InputError:
-        return np.full(3, np.inf), test.shape[0]
-    fk = forward_kinematics(machine, truth, cmd.modules, platform=1, guess=test)
+    command).
+
+    Compiled kernels: 12 calls of 200 poses each are 66x cheaper in numba than in numpy
+    (26 s of CPU), with the same failures and RMS (the backends agree to ~1e-13 here).
+    """
+    with compiled_kernels():
+        try:
+            cmd = command_modules(machine, errors, test, platform=1)
+        except InputError:
+            return np.full(3, np.inf), test.shape[0]
+        fk = forward_kinematics(machine, truth, cmd.modules, platform=1, guess=test)
     d = np.rad2deg((fk.attitudes - test + np.pi) % (2 * np.pi) - np.pi)
     ok = np.isfinite(d).all(axis=1)
     rms = np.sqrt(np.mean(d[ok] ** 2, axis=0)) if ok.any() else np.full(3, np.inf)

@@ -1,0 +1,77 @@
+"""Session-wide test settings (issue 13: the suite's time).
+
+- BLAS on one thread in the test process. The suite's dense algebra is small (123 x 123
+  normal matrices, SVDs of a few hundred rows): on this 2-core machine two OpenBLAS
+  threads contend more than they help (an ``estimate()`` on the sensor campaign: 0.1 s of
+  CPU on one thread, 0.25-0.85 s on two, with bit-identical results), and with two xdist
+  workers they would contend with each other as well. The command line does the same
+  for ``calibrate`` (:func:`hipcal.blas.small_algebra`); subprocesses are not affected.
+- Under pytest-xdist, on a cold numba cache (a fresh checkout, a changed kernel module),
+  the controller compiles the kernels once in a subprocess before the workers start, so
+  that two workers do not compile the same kernels side by side into the same cache.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _one_blas_thread() -> Iterator[None]:
+    """Every BLAS library loaded in the test process runs on one thread (scipy's own
+    OpenBLAS is loaded first so that it is limited too)."""
+    try:
+        import scipy.linalg  # noqa: F401 - loads scipy's BLAS, so that the limit covers it
+        from threadpoolctl import threadpool_limits
+    except ImportError:         # threadpoolctl is a dependency; without it, as before
+        yield
+        return
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
+def _is_xdist_controller(config: pytest.Config) -> bool:
+    n = getattr(config.option, "numprocesses", None)
+    return bool(n) and not hasattr(config, "workerinput")
+
+
+def _kernel_cache_is_warm() -> bool:
+    """True when every module with numba kernels (``jit.Kernels``) has cache index files
+    (``__pycache__/<module>.*.nbi``) newer than its source: numba rewrites them when it
+    compiles after a change of the source. A heuristic that costs no import."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return False
+    package = SRC / "hipcal"
+    for source in package.glob("*.py"):
+        if "jit.Kernels(" not in source.read_text(encoding="utf-8"):
+            continue
+        index = list((package / "__pycache__").glob(f"{source.stem}.*.nbi"))
+        if not index or min(f.stat().st_mtime for f in index) < source.stat().st_mtime:
+            return False
+    return True
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Under xdist, with a cold numba cache, compile the kernels once in a subprocess
+    before the workers start (~10 s on a fresh checkout, which the first worker to need
+    them would pay; both would, side by side, without this)."""
+    if not _is_xdist_controller(session.config) or _kernel_cache_is_warm():
+        return
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(SRC), *filter(None, [os.environ.get("PYTHONPATH")])]))
+    # jit.warm(): every kinematics kernel; a joint-usage pass above limits._NUMBA_MIN
+    # poses: the compiled limit kernels.
+    code = ("from hipcal import jit, limits, machine, motion\n"
+            "jit.warm()\n"
+            "m = machine.default_machine()\n"
+            "limits.joint_usage(m, None, motion.random_attitudes(20_000, seed=0))\n")
+    subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                   timeout=600, check=False)
