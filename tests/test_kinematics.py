@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from hipcal.backend import compiled_kernels
 from hipcal.chain import (
     joint_blocks,
     leg_constants,
@@ -315,6 +316,19 @@ def _stencil(f, x0: np.ndarray, k: int, h: float) -> np.ndarray:
     return (8.0 * (at(1) - at(-1)) - (at(2) - at(-2))) / (12.0 * h)
 
 
+def _fd(f, values: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """(..., P): the five-point difference of ``f`` along every parameter of ``values``.
+
+    The IK/FK calls inside the references are only the start of their Newton polish
+    (:func:`_ik_sliders`, :func:`_fk_attitudes`): on the compiled kernels (2x cheaper for
+    these 4-pose batches) the references move by ~1e-11 of their size, 1e-5 of the
+    tolerance.
+    """
+    with compiled_kernels():
+        return np.stack([_stencil(f, values.copy(), k, steps[k])
+                         for k in range(len(values))], axis=-1)
+
+
 def _polish(machine, errors, platform, att, q, steps: int = 2) -> np.ndarray:
     """Newton steps of the chain kernels on every leg from q (N, 3, 6); returns q."""
     K3 = leg_constants(machine, errors, platform)
@@ -399,17 +413,16 @@ def test_ik_jacobians_match_finite_differences(machine, fd_setup, platform):
                                                      platform=platform).sliders)
     # dL/dtheta
     # (the poses are independent, so one angle is stepped in all poses at once)
-    fd_theta = np.stack([
-        _stencil(lambda x: _ik_sliders(machine, errors, platform, x), att, a, H_ANGLE)
-        for a in range(3)], axis=-1)  # (pose, slider, angle)
+    with compiled_kernels():    # the references' IK starts (polished by _polish): see _fd
+        fd_theta = np.stack([
+            _stencil(lambda x: _ik_sliders(machine, errors, platform, x), att, a, H_ANGLE)
+            for a in range(3)], axis=-1)  # (pose, slider, angle)
     _check_columns(dl_dtheta, fd_theta, FLOOR_IK, "dL/dtheta")
     assert np.abs(dl_dtheta).max() > 50.0  # mm/rad: a real, non-degenerate Jacobian
     # dL/deps, every column
     steps = _steps(errors.names)
-    fd = np.stack([
-        _stencil(lambda v: _ik_sliders(machine, errors.with_values(v), platform, att),
-                 errors.values.copy(), k, steps[k])
-        for k in range(len(errors.names))], axis=-1)
+    fd = _fd(lambda v: _ik_sliders(machine, errors.with_values(v), platform, att),
+             errors.values, steps)
     _check_columns(dl_deps, fd, FLOOR_IK, f"dL/deps platform {platform}")
     mask = _structural_mask(errors.names, platform)
     for arr in (dl_deps, fd):
@@ -429,11 +442,8 @@ def test_fk_jacobian_matches_finite_differences(machine, fd_setup, platform):
     np.testing.assert_allclose(fk.attitudes, att, rtol=0, atol=1e-10)
     _, jac0, _ = ik_jacobians(machine, errors, att, platform=platform)
     steps = _steps(errors.names)
-    fd = np.stack([
-        _stencil(lambda v: _fk_attitudes(machine, errors.with_values(v), platform, modules,
-                                         jac0),
-                 errors.values.copy(), k, steps[k])
-        for k in range(len(errors.names))], axis=-1)
+    fd = _fd(lambda v: _fk_attitudes(machine, errors.with_values(v), platform, modules, jac0),
+             errors.values, steps)
     _check_columns(dth, fd, FLOOR_FK, f"dtheta/deps platform {platform}")
     # Exactly zero: the other platform's legs, and for platform 2 the platform-1 centre.
     other = 2 if platform == 1 else 1
