@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hipcal.backend import compiled_kernels
 from hipcal.cli import COMMANDS, main
 from hipcal.compensate import command_modules
 from hipcal.csvio import read_table
@@ -240,8 +241,9 @@ def _heldout_compensated(machine, design, seeds, targets):
         truth = random_errors(machine, seed=s)
         sim = simulate(machine, truth, design, noise_deg=NOISE_DEG, seed=10_000 + s)
         est = estimate(machine, sim.dataset, "map", noise_deg=NOISE_DEG, covariance=False)
-        cmd = command_modules(machine, est.errors, targets, platform=1).modules
-        fk = forward_kinematics(machine, truth, cmd, platform=1, guess=targets)
+        with compiled_kernels():    # 300 targets: numba 40x cheaper, the same to 1e-13
+            cmd = command_modules(machine, est.errors, targets, platform=1).modules
+            fk = forward_kinematics(machine, truth, cmd, platform=1, guess=targets)
         assert fk.success
         err = np.rad2deg(fk.attitudes - targets)
         out.append(np.sqrt((err**2).mean(axis=0)))
