@@ -23,6 +23,13 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 
+# Byte-code caches (__pycache__, git-ignored) for the test run even where the environment
+# says PYTHONDONTWRITEBYTECODE: without them every test process compiles the test modules
+# and their assertion rewrites again (~3 s of CPU per process) and every ``hipcal``
+# subprocess compiles the package's modules again (0.1-0.3 s each, ~200 of them).
+sys.dont_write_bytecode = False
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+
 
 @pytest.fixture(scope="session", autouse=True)
 def _one_blas_thread() -> Iterator[None]:
