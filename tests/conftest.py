@@ -6,6 +6,8 @@
   CPU on one thread, 0.25-0.85 s on two, with bit-identical results), and with two xdist
   workers they would contend with each other as well. The command line does the same
   for ``calibrate`` (:func:`hipcal.blas.small_algebra`); subprocesses are not affected.
+- Under pytest-xdist, the files holding ``slow`` cases are handed out first (longest
+  first balances the two workers' ends); in one process the order is as collected.
 - Under pytest-xdist, on a cold numba cache (a fresh checkout, a changed kernel module),
   the controller compiles the kernels once in a subprocess before the workers start, so
   that two workers do not compile the same kernels side by side into the same cache.
@@ -82,3 +84,12 @@ def pytest_sessionstart(session: pytest.Session) -> None:
             "limits.joint_usage(m, None, motion.random_attitudes(20_000, seed=0))\n")
     subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                    timeout=600, check=False)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """In an xdist worker: the test files with ``slow`` cases first (stable; every worker
+    sorts the same collection the same way, as xdist requires)."""
+    if not hasattr(config, "workerinput"):
+        return
+    slow = {item.path for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.path not in slow)

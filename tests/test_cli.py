@@ -663,6 +663,7 @@ def _run_ik_blocks(monkeypatch, capsys, block: int, argv: list[str]) -> tuple[in
     return code, out, err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("platform", ["1", "2", "both"])
 def test_ik_in_blocks_writes_what_the_whole_file_writes(tmp_path, monkeypatch, capsys,
                                                         random_model, platform):

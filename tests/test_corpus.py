@@ -313,10 +313,12 @@ def test_case_ids_are_unique():
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+@pytest.mark.slow
 def test_corpus_case(case: Case, outcomes: dict[str, Outcome]) -> None:
     check_outcome(case, outcomes[case.id])
 
 
+@pytest.mark.slow
 def test_corpus_success_cases_write_their_output(outcomes):
     for case in CASES:
         if case.code == 0 and "-o out.csv" in case.args:

@@ -88,6 +88,7 @@ def workspace_samples(machine, errors, platform: int, rng: np.random.Generator,
     return att[feasible(machine, errors, att, platform)]
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None, derandomize=True)
 @given(seed=st.integers(0, 2**31 - 1), scale=st.sampled_from([0.0, 1.0, 5.0]),
        platform=st.sampled_from([1, 2]), s_limit=st.sampled_from([30.0, 45.0]))

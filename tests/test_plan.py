@@ -185,6 +185,7 @@ def test_selection_is_deterministic_with_a_seed(machine):
     assert not np.array_equal(a.attitudes, c.attitudes)
 
 
+@pytest.mark.slow
 def test_criteria_differ_and_d_has_the_largest_log_det(small_info):
     _, info = small_info
     sels = {c: select_poses(info, 10, c, seed=1) for c in CRITERIA}
@@ -256,6 +257,7 @@ def heldout_targets(machine):
     return candidate_pool(machine, "random:300", seed=424242).attitudes
 
 
+@pytest.mark.slow
 def test_d_optimal_plan_beats_the_gait_samples_on_simulated_machines(machine, dplan, gait10,
                                                                      heldout_targets):
     seeds = range(8)
@@ -276,6 +278,7 @@ def dplan_mc(machine, dplan):
     return monte_carlo_accuracy(machine, dplan, n_machines=24, seed=11)
 
 
+@pytest.mark.slow
 def test_prediction_agrees_with_monte_carlo(machine, dplan, dplan_mc):
     pred = predict_accuracy(machine, dplan)
     mc = dplan_mc

@@ -273,6 +273,7 @@ def must_show(machine):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("spec", list(BOUNDS_DEG))
 def test_imu_model_compensates_the_true_machine(must_show, spec):
     """With ``sensor="imu"``: held-out compensated RMS of the TRUE machine on 200 random
@@ -284,6 +285,7 @@ def test_imu_model_compensates_the_true_machine(must_show, spec):
         assert np.all(rms <= bound), (spec, seed, rms.round(4), bound)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("spec", list(BOUNDS_DEG))
 def test_ideal_model_is_at_least_10x_worse(must_show, spec):
     """The same data with ``sensor="ideal"``: the worst-axis compensated RMS is at least
@@ -321,6 +323,7 @@ def test_default_calibration_of_plain_data_warns(machine):
     assert IDEAL_SENSOR_NOTE in cal.notes
 
 
+@pytest.mark.slow
 def test_mount_angles_recovered_within_3_sigma(must_show):
     """Reference case: every estimated mount angle (and heading) within 3 posterior std
     of the simulated one, on all 6 simulated campaigns; the reference rows make the mount
