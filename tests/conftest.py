@@ -6,6 +6,7 @@
   CPU on one thread, 0.25-0.85 s on two, with bit-identical results), and with two xdist
   workers they would contend with each other as well. The command line does the same
   for ``calibrate`` (:func:`hipcal.blas.small_algebra`); subprocesses are not affected.
+- Byte-code caches are written even under PYTHONDONTWRITEBYTECODE (below).
 - Under pytest-xdist, the files holding ``slow`` cases are handed out first (longest
   first balances the two workers' ends); in one process the order is as collected.
 - Under pytest-xdist, on a cold numba cache (a fresh checkout, a changed kernel module),
@@ -27,8 +28,8 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 
 # Byte-code caches (__pycache__, git-ignored) for the test run even where the environment
 # says PYTHONDONTWRITEBYTECODE: without them every test process compiles the test modules
-# and their assertion rewrites again (~3 s of CPU per process) and every ``hipcal``
-# subprocess compiles the package's modules again (0.1-0.3 s each, ~200 of them).
+# and their assertion rewrites again (collection: 6.5 s of CPU, 2.6 s cached) and every
+# ``hipcal`` subprocess compiles the package's modules again (~0.1 s of CPU each).
 sys.dont_write_bytecode = False
 os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 
