@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hipcal.backend import compiled_kernels
 from hipcal.cli import COMMANDS, main
 from hipcal.compensate import command_modules
 from hipcal.csvio import read_table
@@ -184,6 +185,7 @@ def test_selection_is_deterministic_with_a_seed(machine):
     assert not np.array_equal(a.attitudes, c.attitudes)
 
 
+@pytest.mark.slow
 def test_criteria_differ_and_d_has_the_largest_log_det(small_info):
     _, info = small_info
     sels = {c: select_poses(info, 10, c, seed=1) for c in CRITERIA}
@@ -240,8 +242,9 @@ def _heldout_compensated(machine, design, seeds, targets):
         truth = random_errors(machine, seed=s)
         sim = simulate(machine, truth, design, noise_deg=NOISE_DEG, seed=10_000 + s)
         est = estimate(machine, sim.dataset, "map", noise_deg=NOISE_DEG, covariance=False)
-        cmd = command_modules(machine, est.errors, targets, platform=1).modules
-        fk = forward_kinematics(machine, truth, cmd, platform=1, guess=targets)
+        with compiled_kernels():    # 300 targets: numba 40x cheaper, the same to 1e-13
+            cmd = command_modules(machine, est.errors, targets, platform=1).modules
+            fk = forward_kinematics(machine, truth, cmd, platform=1, guess=targets)
         assert fk.success
         err = np.rad2deg(fk.attitudes - targets)
         out.append(np.sqrt((err**2).mean(axis=0)))
@@ -254,6 +257,7 @@ def heldout_targets(machine):
     return candidate_pool(machine, "random:300", seed=424242).attitudes
 
 
+@pytest.mark.slow
 def test_d_optimal_plan_beats_the_gait_samples_on_simulated_machines(machine, dplan, gait10,
                                                                      heldout_targets):
     seeds = range(8)
@@ -274,6 +278,7 @@ def dplan_mc(machine, dplan):
     return monte_carlo_accuracy(machine, dplan, n_machines=24, seed=11)
 
 
+@pytest.mark.slow
 def test_prediction_agrees_with_monte_carlo(machine, dplan, dplan_mc):
     pred = predict_accuracy(machine, dplan)
     mc = dplan_mc

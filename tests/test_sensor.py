@@ -15,6 +15,7 @@ import math
 import numpy as np
 import pytest
 
+from hipcal.backend import compiled_kernels
 from hipcal.calibrate import calibrate
 from hipcal.compensate import command_modules
 from hipcal.data import read_dataset
@@ -238,12 +239,17 @@ def _compensated_rms(machine, truth, errors, test):
     """Per-axis RMS (deg) of the true machine's attitude under the compensated commands
     of the model ``errors`` vs the desired ``test`` attitudes, and the number of poses
     that failed (the model cannot reach them, or the true machine cannot reach the
-    command)."""
-    try:
-        cmd = command_modules(machine, errors, test, platform=1)
-    except InputError:
-        return np.full(3, np.inf), test.shape[0]
-    fk = forward_kinematics(machine, truth, cmd.modules, platform=1, guess=test)
+    command).
+
+    Compiled kernels: 12 calls of 200 poses each are 66x cheaper in numba than in numpy
+    (26 s of CPU), with the same failures and RMS (the backends agree to ~1e-13 here).
+    """
+    with compiled_kernels():
+        try:
+            cmd = command_modules(machine, errors, test, platform=1)
+        except InputError:
+            return np.full(3, np.inf), test.shape[0]
+        fk = forward_kinematics(machine, truth, cmd.modules, platform=1, guess=test)
     d = np.rad2deg((fk.attitudes - test + np.pi) % (2 * np.pi) - np.pi)
     ok = np.isfinite(d).all(axis=1)
     rms = np.sqrt(np.mean(d[ok] ** 2, axis=0)) if ok.any() else np.full(3, np.inf)
@@ -267,6 +273,7 @@ def must_show(machine):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("spec", list(BOUNDS_DEG))
 def test_imu_model_compensates_the_true_machine(must_show, spec):
     """With ``sensor="imu"``: held-out compensated RMS of the TRUE machine on 200 random
@@ -278,6 +285,7 @@ def test_imu_model_compensates_the_true_machine(must_show, spec):
         assert np.all(rms <= bound), (spec, seed, rms.round(4), bound)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("spec", list(BOUNDS_DEG))
 def test_ideal_model_is_at_least_10x_worse(must_show, spec):
     """The same data with ``sensor="ideal"``: the worst-axis compensated RMS is at least
@@ -315,6 +323,7 @@ def test_default_calibration_of_plain_data_warns(machine):
     assert IDEAL_SENSOR_NOTE in cal.notes
 
 
+@pytest.mark.slow
 def test_mount_angles_recovered_within_3_sigma(must_show):
     """Reference case: every estimated mount angle (and heading) within 3 posterior std
     of the simulated one, on all 6 simulated campaigns; the reference rows make the mount
