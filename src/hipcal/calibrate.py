@@ -44,9 +44,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Calibration", "calibrate", "fit_ratio", "POOR_FIT_FACTOR", "UNUSABLE_FIT_FACTOR",
-           "GaitCheck", "gait_check", "AttitudeErrors", "GAIT_LAW", "PaperComparison",
-           "paper_comparison"]
+__all__ = ["Calibration", "FigureData", "calibrate", "fit_ratio", "POOR_FIT_FACTOR",
+           "UNUSABLE_FIT_FACTOR", "GaitCheck", "gait_check", "AttitudeErrors", "GAIT_LAW",
+           "PaperComparison", "paper_comparison"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -292,6 +292,7 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
               progress: Callable[[str, int, int], None] | None = None,
               priors: str = "machine", target_deg: float = DEFAULT_TARGET_DEG,
               prior_model: ErrorParameters | Model | None = None, loo: str = "auto",
+              on_figures: Callable[[FigureData], None] | None = None,
               **options: object) -> Calibration:
     """Calibrate ``machine`` on ``dataset`` (SPEC §7).
 
@@ -327,6 +328,12 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     loo : str
         Leave-one-group-out mode (:data:`hipcal.validate.LOO_MODES`): ``auto`` (linearised
         folds for map and paper with ideal sensors, else exact refits) or ``exact``.
+    on_figures : callable(FigureData), optional
+        Called once, as soon as everything the report's figures show is known (after
+        the chosen method's estimate and validation, before the comparison methods,
+        the prediction and the verdict): ``hipcal calibrate`` hands the figures to
+        its rendering workers there, so that they draw while the rest is computed
+        (issue 13). The data are those the returned :class:`Calibration` holds.
     options :
         Passed to :func:`hipcal.estimators.estimate` (``max_nfev``, ``paper_iterations``,
         ``paper_lambda``).
@@ -397,6 +404,10 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     est = fit(chosen.name)
     val = check(chosen.name, est)
     est = replace(est, residuals=None)      # its Jacobian served the folds; not kept
+    # What the figures show depends on nothing computed below: known here, drawn meanwhile.
+    gait, attitude_errors = _report_results(machine, dataset, est, val, validation)
+    if on_figures is not None:
+        on_figures(FigureData(idn, est, val, gait, attitude_errors))
     # With sensor parameters only the methods that estimate them can be compared.
     others = [m for m in compare if m != chosen.name]
     skipped = [m for m in others if sensor.has_parameters and m in ESTIMATORS
@@ -497,7 +508,6 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
     model = Model(machine, est.errors, provenance,
                   sensor=est.sensor_model.model_fields(est.sensor, est.sensor_values,
                                                        est.sensor_std) if est.sensor else None)
-    gait, attitude_errors = _report_results(machine, dataset, est, val, validation)
     return Calibration(machine, dataset, idn, est, val, model, comparison, validation, timings,
                        tuple(notes), frame, tuple(severe), prediction, gait, attitude_errors,
                        prior_fit=prior_fit, paper=paper_comparison(dataset), verdict=verdict,
@@ -638,3 +648,30 @@ def _report_results(machine: Machine, dataset: Dataset, est: Estimate, val: Vali
         wrap_angle(val.predicted_out - val.heldout_measured),
         dataset.group if logo or validation is None else validation.group)
     return gait_check(machine, est.errors), errors
+
+
+@dataclass(frozen=True, eq=False)
+class FigureData:
+    """What the report's figures show, handed to ``calibrate(on_figures=...)`` before the
+    calibration ends (:func:`hipcal.report.sections.figures` takes it as it takes a
+    :class:`Calibration`: the attributes of the same names hold the same objects).
+
+    Attributes
+    ----------
+    identifiability : Identifiability
+        The spectrum and the classes of Fig. 6.
+    estimate : Estimate
+        The chosen method's estimate (Fig. 6).
+    validation : Validation
+        Its validation (the held-out kind named in Fig. 7).
+    gait : GaitCheck
+        Fig. 4 and the joint usage.
+    attitude_errors : AttitudeErrors
+        Fig. 7.
+    """
+
+    identifiability: Identifiability
+    estimate: Estimate
+    validation: Validation
+    gait: GaitCheck | None
+    attitude_errors: AttitudeErrors | None

@@ -25,7 +25,7 @@ from hipcal.csvio import atomic_write_bytes
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-__all__ = ["DPI", "new_figure", "save_png", "png_bytes"]
+__all__ = ["DPI", "FAST_COMPRESS_LEVEL", "new_figure", "save_png", "png_bytes"]
 
 #: Resolution of a PNG figure written on its own, dots per inch (the report's figures
 #: are rendered at :data:`hipcal.report.figures.REPORT_DPI`).
@@ -64,8 +64,33 @@ def save_png(fig: Figure, path: str | os.PathLike[str], dpi: float = DPI) -> Non
     atomic_write_bytes(path, png_bytes(fig, dpi))
 
 
-def png_bytes(fig: Figure, dpi: float = DPI) -> bytes:
-    """``fig`` rendered to PNG at ``dpi``, in memory (the same bytes :func:`save_png` writes)."""
+#: zlib level of :func:`png_bytes` with ``fast=True``: on the report's figures level 2
+#: encodes in half the time of matplotlib's default (6, with the alpha channel) and the
+#: files come out smaller (RGB), 669 kB against 715 kB for the five (issue 13).
+FAST_COMPRESS_LEVEL = 2
+
+
+def png_bytes(fig: Figure, dpi: float = DPI, *, fast: bool = False) -> bytes:
+    """``fig`` rendered to PNG at ``dpi``, in memory (the same bytes :func:`save_png` writes).
+
+    With ``fast``, the same pixels are encoded without matplotlib's PNG writer: RGB
+    where the image is opaque (every alpha 255, as a figure on its white face), at
+    :data:`FAST_COMPRESS_LEVEL`, with no metadata chunk. The report's figures use it.
+    """
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    return buf.getvalue()
+    if not fast:
+        fig.savefig(buf, format="png", dpi=dpi)
+        return buf.getvalue()
+    import numpy as np
+    from PIL import Image
+
+    fig.savefig(buf, format="rgba", dpi=dpi)     # the pixels the PNG writer would get
+    renderer = fig.canvas.renderer               # the one that drew at ``dpi``
+    h, w = int(renderer.height), int(renderer.width)
+    rgba = np.frombuffer(buf.getbuffer(), dtype=np.uint8).reshape(h, w, 4)
+    opaque = bool((rgba[..., 3] == 255).all())
+    image = Image.fromarray(np.ascontiguousarray(rgba[..., :3]) if opaque else rgba,
+                            "RGB" if opaque else "RGBA")
+    out = io.BytesIO()
+    image.save(out, format="png", compress_level=FAST_COMPRESS_LEVEL)
+    return out.getvalue()

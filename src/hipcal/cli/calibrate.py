@@ -6,7 +6,7 @@ import argparse
 import contextlib
 import math
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -27,6 +27,7 @@ from hipcal.sensor import SENSOR_MODELS, default_sensor
 from hipcal.verdict import DEFAULT_TARGET_DEG
 
 if TYPE_CHECKING:
+    from hipcal.calibrate import FigureData
     from hipcal.report.workers import FigureWorkers
 
 __all__ = ["CALIBRATE", "SIMULATE", "IDENTIFIABILITY"]
@@ -141,6 +142,18 @@ def _run_calibrate(args: argparse.Namespace) -> int:
         return _calibrate(args, workers)
 
 
+def _submit_figures(workers: FigureWorkers) -> Callable[[FigureData], None] | None:
+    """The workers start drawing the figures while the calibration goes on (issue 13)."""
+    if not workers.count:
+        return None
+
+    def submit(data: FigureData) -> None:
+        from hipcal.report.sections import figures
+
+        workers.submit(figures(data)[2])
+    return submit
+
+
 def _calibrate(args: argparse.Namespace, workers: FigureWorkers) -> int:
     from hipcal.calibrate import calibrate, fit_ratio
     from hipcal.report import write_report
@@ -177,7 +190,8 @@ def _calibrate(args: argparse.Namespace, workers: FigureWorkers) -> int:
                         noise_deg=args.noise_deg, compare=_compare(args.compare, args.method),
                         progress=_progress, paper_iterations=args.paper_iterations,
                         paper_lambda=args.paper_lambda, sensor=args.sensor,
-                        max_nfev=args.max_nfev, priors=args.priors, loo=args.loo)
+                        max_nfev=args.max_nfev, priors=args.priors, loo=args.loo,
+                        on_figures=_submit_figures(workers))
     import dataclasses
 
     if args.dataset is None and name == "paper":

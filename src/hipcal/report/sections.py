@@ -35,7 +35,7 @@ from hipcal.report.tables import AXES
 from hipcal.report.workers import FigureJob
 
 if TYPE_CHECKING:
-    from hipcal.calibrate import Calibration, GaitCheck
+    from hipcal.calibrate import Calibration, FigureData, GaitCheck
 
 __all__ = ["header", "statement", "identifiability", "prediction", "sensors", "timings",
            "priors", "paper_comparison", "figures", "FIGURE_FILES", "PAPER_PARAMETERS",
@@ -322,10 +322,12 @@ def timings(cal: Calibration) -> list[Block]:
             Table("", ["stage", "wall time (s)"], rows, ["l", "r"])]
 
 
-def figures(cal: Calibration) -> tuple[list[Block], list[str], list[FigureJob]]:
+def figures(cal: Calibration | FigureData
+            ) -> tuple[list[Block], list[str], list[FigureJob]]:
     """The figures' blocks (Figs. 4, 6, 7, joint usage), the warnings they raise (for
     the statement) and the figures to render, one job per file; the spectrum's block
-    is in :func:`identifiability`.
+    is in :func:`identifiability`. ``cal`` may also be the :class:`FigureData` that
+    ``calibrate(on_figures=...)`` hands over before the calibration ends: the same jobs.
 
     Fig. 4 and the joint usage show :attr:`Calibration.gait`; what it could not
     compute is stated as a warning and its figure left out. A job's ``cost`` is its

@@ -70,7 +70,12 @@ def render_png(job: FigureJob) -> bytes:
     from hipcal.mpl import png_bytes
     from hipcal.report.figures import DRAW, REPORT_DPI
 
-    return png_bytes(DRAW[job.kind](*job.args, **job.kwargs), REPORT_DPI)
+    return png_bytes(DRAW[job.kind](*job.args, **job.kwargs), REPORT_DPI, fast=True)
+
+
+def _key(job: FigureJob) -> bytes:
+    """What identifies a job's figure: its pickle (file, kind and data; a few kB)."""
+    return pickle.dumps(job, protocol=pickle.HIGHEST_PROTOCOL)
 
 
 # ------------------------------------------------------------------------------ pipes
@@ -236,6 +241,8 @@ class FigureWorkers:
         self._pid: int | None = None
         self._pipes: list[tuple[int, int]] = []     # (request write end, result read end)
         self._shares: list[list[int]] | None = None
+        self._keys: list[bytes] = []                # each submitted job, pickled
+        self._results: list[bytes | None] | None = None
         self._deadline = 0.0
         self._done = False
 
@@ -292,9 +299,16 @@ class FigureWorkers:
             pass
 
     def submit(self, jobs: list[FigureJob]) -> None:
-        """Send the jobs to the workers (once), largest cost first to the least loaded."""
+        """Send the jobs to the workers (once), largest cost first to the least loaded.
+
+        The first call sends; later calls send nothing (the CLI submits the figures
+        while it still calibrates, :func:`hipcal.calibrate.calibrate`'s ``on_figures``,
+        and the report submits them again): :func:`render` uses a worker's PNG only for
+        a job equal to the one submitted at its place (:meth:`submitted`).
+        """
         if self._shares is not None or not self._pipes:
             return
+        self._keys = [_key(job) for job in jobs]
         loads = [0.0] * len(self._pipes)
         shares: list[list[int]] = [[] for _ in self._pipes]
         for i in sorted(range(len(jobs)), key=lambda i: -jobs[i].cost):
@@ -309,9 +323,24 @@ class FigureWorkers:
         except OSError:              # a worker died (BrokenPipe) or hangs: collect() gets
             self._shares = None      # nothing, the main process renders everything
 
+    def submitted(self, jobs: list[FigureJob]) -> list[bool]:
+        """For each of ``jobs``, whether the job submitted at its place is equal to it
+        (the same figure, file and data: their pickles compare equal)."""
+        return [k < len(self._keys) and _key(job) == self._keys[k]
+                for k, job in enumerate(jobs)]
+
     def collect(self, n: int) -> list[bytes | None]:
-        """The PNG bytes of the ``n`` submitted jobs, None where a worker gave none."""
-        out: list[bytes | None] = [None] * n
+        """The PNG bytes of the first ``n`` submitted jobs, None where a worker gave none.
+
+        The workers answer once: a second call returns what the first received.
+        """
+        if self._results is None:
+            self._results = self._receive()
+        out = self._results[:n]
+        return out + [None] * (n - len(out))
+
+    def _receive(self) -> list[bytes | None]:
+        out: list[bytes | None] = [None] * len(self._keys)
         if self._shares is None:
             return out
         try:
@@ -336,7 +365,8 @@ def render(jobs: list[FigureJob], workers: FigureWorkers | None = None) -> list[
     """
     done: list[bytes | None] = [None] * len(jobs)
     if workers is not None and workers.count:
-        workers.submit(jobs)
-        done = workers.collect(len(jobs))
+        workers.submit(jobs)                 # nothing sent if submitted before
+        done = [data if same else None for data, same in
+                zip(workers.collect(len(jobs)), workers.submitted(jobs), strict=True)]
     return [data if data is not None else render_png(job) for job, data in zip(jobs, done,
                                                                                strict=True)]
