@@ -183,3 +183,41 @@ def test_a_hanging_worker_times_out(monkeypatch):
                                                             render_png(_spectrum_job(1))]
         assert not workers._done
     assert time.perf_counter() - t0 < 30.0        # not the worker's 60 s
+
+
+def test_figures_handed_over_during_the_calibration_are_the_reports(tmp_path):
+    # hipcal calibrate submits the figures from calibrate(on_figures=...), before the
+    # calibration ends: the same jobs as the report's, used as they are by write_report.
+    import pickle
+
+    m = default_machine()
+    sim = simulate(m, random_errors(m, 4), poses_from_spec("gait:6"), repeats=1)
+    got = []
+    cal = calibrate(m, sim.dataset, compare=("paper",), on_figures=got.append)
+    assert len(got) == 1
+    assert got[0].gait is cal.gait and got[0].attitude_errors is cal.attitude_errors
+    early, final = figures(got[0])[2], figures(cal)[2]
+    assert [pickle.dumps(j) for j in early] == [pickle.dumps(j) for j in final]
+    serial, forked = tmp_path / "serial", tmp_path / "forked"
+    serial.mkdir()
+    forked.mkdir()
+    files = write_report(cal, serial)
+    with FigureWorkers(2) as workers:
+        workers.submit(early)
+        assert workers.submitted(final) == [True] * len(final)
+        write_report(cal, forked, workers=workers)
+        assert workers._done                         # every PNG came from the workers
+    for p in files:
+        assert (forked / p.name).read_bytes() == p.read_bytes(), p.name
+
+
+def test_a_job_other_than_the_submitted_one_is_rendered_here():
+    jobs = [_spectrum_job(2), _spectrum_job(1)]
+    with FigureWorkers(2) as w:
+        w.submit([_spectrum_job(0), _spectrum_job(1)])
+        w.submit(jobs)                                   # sends nothing: submitted once
+        assert w.submitted(jobs) == [False, True]
+        assert w.submitted(jobs + [_spectrum_job(3)]) == [False, True, False]
+        assert render(jobs, w) == [render_png(j) for j in jobs]
+        assert w.collect(3) == w.collect(2) + [None]      # answered once, kept
+    assert render_png(_spectrum_job(2)) != render_png(_spectrum_job(0))

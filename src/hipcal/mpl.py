@@ -16,20 +16,16 @@ not with this module: a process that only sends figures to a worker
 
 from __future__ import annotations
 
-import functools
 import io
 import os
-from collections.abc import Iterable
 from typing import TYPE_CHECKING
 
 from hipcal.csvio import atomic_write_bytes
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
-    from matplotlib.mathtext import MathTextParser
 
-__all__ = ["DPI", "FAST_COMPRESS_LEVEL", "new_figure", "save_png", "png_bytes",
-           "parse_math"]
+__all__ = ["DPI", "FAST_COMPRESS_LEVEL", "new_figure", "save_png", "png_bytes"]
 
 #: Resolution of a PNG figure written on its own, dots per inch (the report's figures
 #: are rendered at :data:`hipcal.report.figures.REPORT_DPI`).
@@ -49,52 +45,12 @@ def new_figure(figsize: tuple[float, float], dpi: float = DPI, *,
     layout : {"constrained", "tight"}, optional
         Layout engine; None places the axes where the caller puts them.
     """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=figsize, dpi=dpi, layout=layout)
-    _canvas_class()(fig)
+    FigureCanvasAgg(fig)
     return fig
-
-
-@functools.cache
-def _math_parser() -> MathTextParser:
-    """The mathtext parser every figure's renderer shares in this process.
-
-    Matplotlib gives each renderer its own parser, and its results are cached per
-    parser: every ``$\\alpha$`` was parsed again (pyparsing, ~10 ms each) in each
-    figure. One parser per process keeps them across figures, and lets a report
-    worker parse the report's labels before its figures arrive (:func:`parse_math`).
-    """
-    from matplotlib.mathtext import MathTextParser
-
-    return MathTextParser("path")       # what RendererAgg makes for itself
-
-
-@functools.cache
-def _canvas_class() -> type:
-    """FigureCanvasAgg whose renderers use :func:`_math_parser` (the same drawing)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    class Canvas(FigureCanvasAgg):
-        def get_renderer(self):  # noqa: ANN202 - matplotlib's signature
-            renderer = super().get_renderer()
-            renderer.mathtext_parser = _math_parser()
-            return renderer
-
-    return Canvas
-
-
-def parse_math(texts: Iterable[tuple[str, str | float]], dpi: float) -> None:
-    """Parse each mathtext ``(text, fontsize)`` now, as a figure drawn at ``dpi`` would.
-
-    The parses are kept (matplotlib's cache, 50 entries) for every figure of this
-    process; a text that is then drawn differently is only parsed again.
-    """
-    from matplotlib.font_manager import FontProperties
-
-    parser = _math_parser()
-    for text, size in texts:
-        parser.parse(text, dpi, FontProperties(size=size))
 
 
 def save_png(fig: Figure, path: str | os.PathLike[str], dpi: float = DPI) -> None:

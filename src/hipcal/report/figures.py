@@ -33,7 +33,7 @@ if TYPE_CHECKING:
     from hipcal.machine import Machine
 
 __all__ = ["plot_trajectory", "plot_errors", "plot_attitude_errors", "plot_spectrum",
-           "plot_joint_usage", "DPI", "JOINT_USAGE_FIGSIZE", "DRAW", "REPORT_DPI", "math_texts"]
+           "plot_joint_usage", "DPI", "JOINT_USAGE_FIGSIZE", "DRAW", "REPORT_DPI"]
 
 #: Resolution of the report's figures, dots per inch: chosen for the report page, whose
 #: text column is 1104 CSS pixels wide (:mod:`hipcal.report.render`): a 15-inch figure
@@ -655,30 +655,6 @@ def _draw_joint_usage(result: CheckResult | JointUsage | Sequence[JointUsage], *
         fig.suptitle(title)
     return fig
 
-
-
-def math_texts(rtol: float = 1e-7) -> list[tuple[str, str]]:
-    """The mathtext labels of the report's figures, (text, font size) as drawn, for a
-    worker to parse while it waits for its figures (:func:`hipcal.mpl.parse_math`).
-
-    Only a speed-up: a label missing here, or drawn otherwise, is parsed when drawn.
-    ``rtol`` is the spectrum's threshold; the log-axis labels are those of a spectrum
-    from 1e6 down to 1e-18.
-    """
-    legs = [f"$L_{i}$" for i in (1, 2, 3)]
-    return ([(t, "small") for t in _ATTITUDE_LABELS]                         # Fig. 4
-            + [(f"{t} {k}", "x-small") for t in legs for k in ("nominal", "compensated")]
-            + [(t, "small") for t in legs]
-            + [(f"$\\Delta {t[1:]}", "small") for t in legs]
-            + [("compensated $-$ nominal (mm)", "medium")]
-            + [(r"(c) U-joint angles $\theta_1$, $\theta_2$", "large"),        # joint usage
-               ("1 / cond(dL/d$\\theta$)", "medium"),
-               ("acceleration (mm/s$^2$), dotted", "medium"),
-               (r"(c) $\theta_1$", "small"), (r"(c) $\theta_2$", "small")]
-            + [("model $-$ measurement (deg)", "medium")]                     # Fig. 7
-            + [(t, "small") for t in _AXIS_SYMBOLS]
-            + [(f"threshold {rtol:g} $\\times s_{{max}}$", "small")]          # spectrum
-            + [(f"$\\mathdefault{{10^{{{k}}}}}$", "medium") for k in range(-18, 7, 3)])
 
 
 #: The drawing function of each figure kind a :class:`hipcal.report.workers.FigureJob`

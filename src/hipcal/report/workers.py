@@ -131,10 +131,8 @@ def _read_message(fd: int, deadline: float | None = None) -> object | None:
 # ------------------------------------------------------------------------------ workers
 
 def _warm_up() -> None:
-    """Load matplotlib, its fonts and the mathtext parser: one small figure; then parse
-    the figures' mathtext labels (~10 ms each), all before the first job arrives."""
-    from hipcal.mpl import new_figure, parse_math, png_bytes
-    from hipcal.report.figures import REPORT_DPI, math_texts
+    """Load matplotlib, its fonts and the mathtext parser: one small figure."""
+    from hipcal.mpl import new_figure, png_bytes
 
     fig = new_figure((2.0, 1.0), 20)
     ax = fig.subplots()
@@ -142,7 +140,6 @@ def _warm_up() -> None:
     ax.set_title(r"$\delta\gamma$ (deg)")
     ax.legend()
     png_bytes(fig, 20)
-    parse_math(math_texts(), REPORT_DPI)
 
 
 def _serve(request_fd: int, result_fd: int) -> None:
