@@ -430,3 +430,48 @@ def test_shim_advice_names_the_folder_it_wrote(tmp_path, capsys):
     text = capsys.readouterr().out
     assert f"hipcal adjust --model {out}/model.json" in text
     assert f"{out}/model.json" in (out / "summary.json").read_text()
+
+
+def test_calibrate_hands_the_figures_to_its_workers_while_it_calibrates(tmp_path, capsys,
+                                                                         monkeypatch):
+    # issue 13: the workers draw while the comparison, prediction and verdict are
+    # computed; the folder is the one the main process alone writes.
+    import os
+
+    import hipcal.calibrate as hc
+    from hipcal.report import FIGURE_FILES
+    from hipcal.report import workers as w
+
+    monkeypatch.chdir(tmp_path)
+    assert _run(capsys, ["simulate", "--random-errors", "--seed", "2", "--poses", "gait:6",
+                         "-o", "d.csv"])[0] == 0
+    monkeypatch.setattr(w, "_default_count", lambda: 0)
+    assert _run(capsys, ["calibrate", "d.csv", "--out", "alone"])[0] == 0
+    calls, inside, pool = [], [], []
+    original_calibrate, original_submit = hc.calibrate, w.FigureWorkers.submit
+
+    def calibrate(*args, **kwargs):
+        inside.append(True)
+        try:
+            return original_calibrate(*args, **kwargs)
+        finally:
+            inside.pop()
+
+    def submit(self, jobs):
+        calls.append((bool(inside), sorted(j.file for j in jobs)))
+        pool.append(self)
+        original_submit(self, jobs)
+
+    monkeypatch.setattr(hc, "calibrate", calibrate)
+    monkeypatch.setattr(w.FigureWorkers, "submit", submit)
+    monkeypatch.setattr(w, "_default_count", lambda: 2 if hasattr(os, "fork") else 0)
+    assert _run(capsys, ["calibrate", "d.csv", "--out", "forked"])[0] == 0
+    if hasattr(os, "fork"):
+        files = sorted(FIGURE_FILES.values())
+        assert calls[0] == (True, files)                      # early; then the report's
+        assert calls[1:] and all(c == (False, files) for c in calls[1:])
+        assert pool[0]._done                                  # every PNG from the workers
+    alone, forked = _snapshot(tmp_path / "alone"), _snapshot(tmp_path / "forked")
+    assert sorted(alone) == sorted(forked)
+    for name in FIGURE_FILES.values():
+        assert forked[name] == alone[name], name

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import logging
 import math
 import sys
 from collections.abc import Callable, Iterator
@@ -31,6 +32,8 @@ if TYPE_CHECKING:
     from hipcal.report.workers import FigureWorkers
 
 __all__ = ["CALIBRATE", "SIMULATE", "IDENTIFIABILITY"]
+
+log = logging.getLogger(__name__)
 
 
 def _progress(stage: str, done: int, total: int) -> None:
@@ -150,7 +153,10 @@ def _submit_figures(workers: FigureWorkers) -> Callable[[FigureData], None] | No
     def submit(data: FigureData) -> None:
         from hipcal.report.sections import figures
 
-        workers.submit(figures(data)[2])
+        try:
+            workers.submit(figures(data)[2])
+        except Exception:  # noqa: BLE001 - only a head start: the report raises it, if due
+            log.debug("figures not handed over early", exc_info=True)
     return submit
 
 
