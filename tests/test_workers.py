@@ -221,3 +221,21 @@ def test_a_job_other_than_the_submitted_one_is_rendered_here():
         assert render(jobs, w) == [render_png(j) for j in jobs]
         assert w.collect(3) == w.collect(2) + [None]      # answered once, kept
     assert render_png(_spectrum_job(2)) != render_png(_spectrum_job(0))
+
+
+def test_request_pipes_hold_a_whole_report():
+    # Submitted while the workers may still be warming up: the write must not wait.
+    fcntl = pytest.importorskip("fcntl")
+    if not hasattr(fcntl, "F_GETPIPE_SZ"):
+        pytest.skip("no F_GETPIPE_SZ here")
+    from hipcal.report import workers as w
+
+    big = FigureJob("big.png", "spectrum", (np.r_[np.logspace(3, -2, 40_000), 0.0], 10, 1e-7))
+    with FigureWorkers(2) as workers:
+        sizes = [fcntl.fcntl(req, fcntl.F_GETPIPE_SZ) for req, _ in workers._pipes]
+        if min(sizes) < w.PIPE_BYTES:
+            pytest.skip("the system caps pipes below PIPE_BYTES")
+        t0 = time.perf_counter()
+        workers.submit([big, _spectrum_job(0)])         # ~320 kB: more than a default pipe
+        assert time.perf_counter() - t0 < 0.5
+        assert workers.collect(2)[1] == render_png(_spectrum_job(0))

@@ -195,6 +195,22 @@ def _only(fds: list[tuple[int, int]], k: int) -> None:
             fds[j] = (-1, -1)
 
 
+#: Bytes a request pipe holds where the system allows (Linux ``F_SETPIPE_SZ``): the
+#: figures are submitted while a worker may still be warming up, and the calibration
+#: must not wait until it reads them (one report's jobs: ~60 kB for 20 groups).
+PIPE_BYTES = 1 << 20
+
+
+def _widen(fd: int) -> None:
+    """Make the pipe of ``fd`` hold :data:`PIPE_BYTES`, if the system lets us."""
+    try:
+        import fcntl
+
+        fcntl.fcntl(fd, fcntl.F_SETPIPE_SZ, PIPE_BYTES)
+    except (ImportError, AttributeError, OSError):
+        pass                       # the default buffer: a submission may then wait
+
+
 def _usable_cpus() -> int:
     try:
         return len(os.sched_getaffinity(0))
@@ -257,6 +273,8 @@ class FigureWorkers:
         # Worker k reads its request from req[k][0] and writes its reply to res[k][1].
         req = [os.pipe() for _ in range(self._n)]
         res = [os.pipe() for _ in range(self._n)]
+        for r, _ in req:
+            _widen(r)
         worker_fds = [(req[k][0], res[k][1]) for k in range(self._n)]
         pid = os.fork()
         if pid == 0:
