@@ -288,6 +288,8 @@ if jit.available():
                 q, cs, disc = _start_leg(k, rp)
                 if disc <= 0.0:
                     status[n, i] = UNREACHABLE
+                    for c in range(6):
+                        q_out[n, i, c] = np.nan
                     continue
                 q, st, yo = _newton_leg(k, rp, q, cs, max_iter)
                 status[n, i] = st
@@ -453,12 +455,13 @@ def _solve_ik(K3: np.ndarray, att: np.ndarray, backend: str, max_iter: int):
     # Joint values (N, 3, 6), leg status (N, 3) and det of the legs' y_o rows (N,).
     n = att.shape[0]
     if backend == "numba":
-        q = np.full((n, 3, 6), np.nan)
+        q = np.empty((n, 3, 6))                 # every leg written, NaN if unreachable
         leg_status = np.zeros((n, 3), dtype=np.int64)
         det = np.zeros(n)
         _ik_numba(K3, att, q, leg_status, det, max_iter)
         return q, leg_status, det
-    return _ik_numpy(K3, att, max_iter)
+    q, leg_status, det = _ik_numpy(K3, att, max_iter)
+    return np.ascontiguousarray(q), leg_status, det
 
 
 class _Home(NamedTuple):
@@ -561,7 +564,9 @@ def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitud
     home_sign = home.sign if working_assembly else 0.0
     other = (leg_status == OK).all(axis=1) & (np.sign(det) != home_sign) & (home_sign != 0)
     leg_status[other] = OTHER_ASSEMBLY
-    q = np.where((leg_status == OK)[..., None], q, np.nan)
+    failed = leg_status != OK
+    if failed.any():
+        q[failed] = np.nan                       # in place: q is this call's own array
     status = leg_status.max(axis=1)
     # A failed pose's displacements are NaN on every leg, its converged legs too (the
     # joint values q stay per leg, for the limit checks of the legs that converged).
