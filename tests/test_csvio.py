@@ -243,3 +243,29 @@ def test_large_tables_are_written_the_same_either_way(tmp_path, monkeypatch):
                               (tmp_path / f"t{threshold}.csv").read_bytes())
     assert written[16_384] == written[10**9]
     assert all(ln.endswith(b",0.0000000000") for ln in written[16_384][0].splitlines()[1:])
+
+
+def test_compiled_format_is_the_python_format_on_any_float(monkeypatch):
+    """The same property on floats hypothesis chooses (every magnitude the compiled path
+    takes, and beyond it, where it must step aside)."""
+    pytest.importorskip("numba")
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from hipcal import csvio
+
+    monkeypatch.setattr(csvio, "_COMPILED_MIN_ROWS", 1)
+
+    @settings(max_examples=200, deadline=None)
+    @given(st.lists(st.floats(allow_nan=False, allow_infinity=False, width=64,
+                              min_value=-2e7, max_value=2e7), min_size=3, max_size=60))
+    def check(values: list[float]) -> None:
+        x = np.array(values[: len(values) // 3 * 3])
+        cols = [x[0::3].copy(), x[1::3].copy(), x[2::3].copy()]
+        fast = csvio._format_compiled(cols, 10, None)
+        if fast is not None:
+            assert fast.decode("ascii") == csvio._format_rows_text(cols, 10, None)
+        else:
+            assert (np.abs(x) >= 1e7).any()
+
+    check()
