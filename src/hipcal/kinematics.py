@@ -205,6 +205,12 @@ if jit.available():
                              cs[8], cs[9])
 
     @_inline
+    def _closed(dp, do):
+        # the loop-closure test of a leg's residual (SPEC §3, Eq. 15)
+        return (dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2] < TOL_POSITION_MM**2
+                and do[0] * do[0] + do[1] * do[1] + do[2] * do[2] < TOL_ORIENTATION_RAD**2)
+
+    @_inline
     def _newton_leg(k, rp, q, cs, max_iter):
         # From q and its (cos, sin) cs: q, status and the orientation part y_o of the
         # slider wrench (zeros unless OK): dL/dtheta's row of this leg is y_o . E (SPEC §5).
@@ -218,8 +224,7 @@ if jit.available():
         a, b, c, d = joint_blocks(origins, rots, p_end)
         f = factor_joint_jacobian(a, b, c, d)
         for it in range(max_iter + 1):
-            if (dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2] < TOL_POSITION_MM**2
-                    and do[0] * do[0] + do[1] * do[1] + do[2] * do[2] < TOL_ORIENTATION_RAD**2):
+            if _closed(dp, do):
                 if cs[3] >= 0.0 or cs[7] <= 0.0:          # sin t2 < 0, sin t5 > 0
                     return q, WRONG_BRANCH, zero3
                 return q, OK, wrench_factored(f, b)[1]
@@ -228,11 +233,9 @@ if jit.available():
             q, cs = _step_leg(q, cs, solve_factored(f, b, dp, do))
             origins, rots, p_end, r_end = _frames_cs(k, q, cs)
             dp, do = loop_residual(k, p_end, r_end, rp)
-            if (dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2] < TOL_POSITION_MM**2
-                    and do[0] * do[0] + do[1] * do[1] + do[2] * do[2] < TOL_ORIENTATION_RAD**2):
-                continue                                # accepted at the loop's top
-            a, b, c, d = joint_blocks(origins, rots, p_end)
-            f = factor_joint_jacobian(a, b, c, d)
+            if not _closed(dp, do):                       # else accepted at the top
+                a, b, c, d = joint_blocks(origins, rots, p_end)
+                f = factor_joint_jacobian(a, b, c, d)
         return q, NOT_CONVERGED, zero3
 
     @_inline
@@ -268,24 +271,16 @@ if jit.available():
         x1 = (b1 - a12 * x2) / a11
         return (b0 - a01 * x1 - a02 * x2) / a00, x1, x2
 
-    @_inline
-    def _rot9(a, b, g):
-        return euler_matrix(a, b, g)
-
-    @_inline
-    def _start_leg(k, rp):
-        return ideal_start_cs(k, rp)
-
     @_njit
     def _ik_numba(K3, att, q_out, status, det, max_iter):
         # det[n]: det of the rows y_o of the three legs, whose sign is that of
         # det(dL/dtheta) (det E = cos beta > 0): the assembly test of the caller.
         for n in range(att.shape[0]):
-            rp = _rot9(att[n, 0], att[n, 1], att[n, 2])
+            rp = euler_matrix(att[n, 0], att[n, 1], att[n, 2])
             y = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             for i in range(3):
                 k = K3[i]
-                q, cs, disc = _start_leg(k, rp)
+                q, cs, disc = ideal_start_cs(k, rp)
                 if disc <= 0.0:
                     status[n, i] = UNREACHABLE
                     for c in range(6):
@@ -312,7 +307,7 @@ if jit.available():
             st = NOT_CONVERGED
             warm = False
             for it in range(max_iter + 1):
-                rp = _rot9(th0, th1, th2)
+                rp = euler_matrix(th0, th1, th2)
                 e = euler_rates(th0, th1, th2)
                 worst = 0.0
                 leg_fail = OK
@@ -323,7 +318,7 @@ if jit.available():
                              q_out[n, i, 4], q_out[n, i, 5])
                         cs = _leg_cs(q)
                     else:
-                        q, cs, disc = _start_leg(k, rp)
+                        q, cs, disc = ideal_start_cs(k, rp)
                         if disc <= 0.0:
                             leg_fail = UNREACHABLE
                             break
@@ -377,9 +372,7 @@ if jit.available():
                yo[0] * e[2][0] + yo[1] * e[2][1] + yo[2] * e[2][2])
         rhs = (target - q[0] + yp[0] * dp[0] + yp[1] * dp[1] + yp[2] * dp[2]
                + yo[0] * do[0] + yo[1] * do[1] + yo[2] * do[2])
-        closed = (dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2] < TOL_POSITION_MM**2
-                  and do[0] * do[0] + do[1] * do[1] + do[2] * do[2] < TOL_ORIENTATION_RAD**2
-                  and abs(q[0] - target) < TOL_SLIDER_MM)
+        closed = _closed(dp, do) and abs(q[0] - target) < TOL_SLIDER_MM
         return row, rhs, (f, b), dp, do, closed
 
     @_inline
@@ -404,17 +397,16 @@ if jit.available():
         """
         for n in range(sliders.shape[0]):
             th0, th1, th2 = theta_out[n, 0], theta_out[n, 1], theta_out[n, 2]
-            rp = _rot9(th0, th1, th2)
-            q0, cs0, d0 = _start_leg(K3[0], rp)
-            q1, cs1, d1 = _start_leg(K3[1], rp)
-            q2, cs2, d2 = _start_leg(K3[2], rp)
+            rp = euler_matrix(th0, th1, th2)
+            q0, cs0, d0 = ideal_start_cs(K3[0], rp)
+            q1, cs1, d1 = ideal_start_cs(K3[1], rp)
+            q2, cs2, d2 = ideal_start_cs(K3[2], rp)
             st = NOT_CONVERGED
             if d0 <= 0.0 or d1 <= 0.0 or d2 <= 0.0:
                 status[n] = UNREACHABLE
                 continue
+            e = euler_rates(th0, th1, th2)
             for it in range(max_iter + 1):
-                rp = _rot9(th0, th1, th2)
-                e = euler_rates(th0, th1, th2)
                 r0, b0, bl0, dp0, do0, c0 = _fk_leg_linearisation(K3[0], q0, cs0, rp, e,
                                                                   sliders[n, 0])
                 r1, b1, bl1, dp1, do1, c1 = _fk_leg_linearisation(K3[1], q1, cs1, rp, e,
@@ -435,6 +427,8 @@ if jit.available():
                 th0 += dt[0]
                 th1 += dt[1]
                 th2 += dt[2]
+                rp = euler_matrix(th0, th1, th2)
+                e = euler_rates(th0, th1, th2)
             if st == OK and abs(th1) >= 0.5 * np.pi:
                 st = NOT_CONVERGED        # |beta| < 90 deg always (SPEC §2): not this one
             if st == OK and (cs0[3] >= 0.0 or cs0[7] <= 0.0 or cs1[3] >= 0.0
