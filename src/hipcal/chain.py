@@ -25,7 +25,7 @@ __all__ = ["N_CONST", "leg_constants", "leg_constants_batch", "platform_centres"
            "leg_frames_cs",
            "loop_residual", "joint_blocks", "solve_newton_step", "slider_wrench", "ideal_start",
            "factor_joint_jacobian", "solve_factored", "wrench_factored",
-           "ideal_start_cs",
+           "ideal_start_cs", "add_angle",
            "euler_matrix", "euler_rates", "LEG_INDEX", "K_FRAME0_ORIGIN", "K_FRAME0_ROTATION",
            "K_COS_TWIST", "K_SIN_TWIST", "K_DH_OFFSETS", "K_LEVER", "K_END_ROTATION",
            "K_END_TRANSLATION", "K_PLATFORM_CENTRE", "K_S_JOINT", "K_SIGN", "K_START_OFFSET",
@@ -489,6 +489,12 @@ def ideal_start(K, rp):
 
 
 @kernel
+def add_angle(c, s, cd, sd):
+    """cos and sin of t + d from (c, s) of t and (cd, sd) of d. *kernel*"""
+    return c * cd - s * sd, s * cd + c * sd
+
+
+@kernel
 def _polar(x, y):
     # cos and sin of atan2(y, x) as x / r, y / r (cos 0, sin 0 where x = y = 0)
     r = np.sqrt(x * x + y * y)
@@ -538,10 +544,10 @@ def ideal_start_cs(K, rp):
     # shifted by the start offsets, cos and sin by angle addition (exact for zero offsets)
     o = _DQ
     c = _DCS
+    c1, s1 = add_angle(c1, s1, K[c], K[c + 1])
+    c2, s2 = add_angle(c2, s2, K[c + 2], K[c + 3])
+    c4, s4 = add_angle(c4, s4, K[c + 4], K[c + 5])
+    c5, s5 = add_angle(c5, s5, K[c + 6], K[c + 7])
+    c6, s6 = add_angle(c6, s6, K[c + 8], K[c + 9])
     return ((L + K[o], t1 + K[o + 1], t2 + K[o + 2], t4 + K[o + 3], t5 + K[o + 4],
-             t6 + K[o + 5]),
-            (c1 * K[c] - s1 * K[c + 1], s1 * K[c] + c1 * K[c + 1],
-             c2 * K[c + 2] - s2 * K[c + 3], s2 * K[c + 2] + c2 * K[c + 3],
-             c4 * K[c + 4] - s4 * K[c + 5], s4 * K[c + 4] + c4 * K[c + 5],
-             c5 * K[c + 6] - s5 * K[c + 7], s5 * K[c + 6] + c5 * K[c + 7],
-             c6 * K[c + 8] - s6 * K[c + 9], s6 * K[c + 8] + c6 * K[c + 9]), disc)
+             t6 + K[o + 5]), (c1, s1, c2, s2, c4, s4, c5, s5, c6, s6), disc)

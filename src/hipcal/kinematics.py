@@ -39,6 +39,7 @@ from hipcal.backend import (  # noqa: F401 - re-exported
 )
 from hipcal.backend import resolve as _backend
 from hipcal.chain import (
+    add_angle,
     euler_matrix,
     euler_rates,
     factor_joint_jacobian,
@@ -180,7 +181,7 @@ if jit.available():
         d2 = d * d
         sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)))
         cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0))
-        return c * cd - s * sd, s * cd + c * sd
+        return add_angle(c, s, cd, sd)
 
     @_inline
     def _leg_cs(q):
