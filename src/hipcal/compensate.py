@@ -76,7 +76,7 @@ class Commands:
 
 
 def _reach(machine: Machine, errors: ErrorParameters, modules: np.ndarray,
-           guess: np.ndarray, exact: int | None = None, exact_q: np.ndarray | None = None
+           guess: np.ndarray, exact: int, exact_q: np.ndarray
            ) -> tuple[np.ndarray, np.ndarray]:
     """FK of every platform at ``modules`` and the joint variables there, (N, P, 3) rad
     and (N, P, 3, 6); platform ``exact`` is the one whose IK (joints ``exact_q``) made
@@ -87,8 +87,7 @@ def _reach(machine: Machine, errors: ErrorParameters, modules: np.ndarray,
     for j in range(1, P + 1):
         if j == exact:
             out[:, j - 1] = guess[:, j - 1]
-            if exact_q is not None:
-                q[:, j - 1] = exact_q
+            q[:, j - 1] = exact_q
             continue
         fk = forward_kinematics(machine, errors, modules, platform=j, guess=guess[:, j - 1])
         out[:, j - 1] = fk.attitudes
@@ -135,8 +134,8 @@ def command_modules(machine: Machine, errors: ErrorParameters | None, attitudes:
         if att2.shape != att.shape:
             raise InputError("platform-1 and platform-2 attitudes differ in length")
         desired[:, 0], desired[:, 1] = att, att2
-        modules = solve_both(machine, errors, att, att2, max_iter=max_iter, terms=False)[
-            0].modules
+        # its last FK of both platforms is at the commands: nothing to solve again
+        return solve_both(machine, errors, att, att2, max_iter=max_iter, terms=False)[0]
     elif platform in (1, 2) and platform <= P:
         # Both hips normally follow the same gait: the other platform's target is the same
         # attitude, so its residual error can be reported.
@@ -146,9 +145,7 @@ def command_modules(machine: Machine, errors: ErrorParameters | None, attitudes:
         modules, exact_q = ik.modules, ik.q
     else:
         raise InputError(f"platform must be 1, 2 or both (machine has {P}), got {platform!r}")
-    exact = platform if platform in (1, 2) else None
-    reached, q = _reach(machine, errors, modules, desired, exact,
-                        exact_q if exact is not None else None)
+    reached, q = _reach(machine, errors, modules, desired, platform, exact_q)
     return Commands(modules, reached, desired, platform, q)
 
 
@@ -184,7 +181,8 @@ def solve_both(machine: Machine, errors: ErrorParameters, att: np.ndarray,
     Returns
     -------
     commands : Commands
-        Module commands (N, 3) mm and the attitudes both platforms reach (N, 2, 3) rad.
+        Module commands (N, 3) mm, the attitudes both platforms reach (N, 2, 3) rad and
+        their joint values (N, 2, 3, 6).
     terms : (PlatformTerms, PlatformTerms) or None
         The derivatives of each platform's cost at the commands (None if not asked).
 
@@ -203,18 +201,19 @@ def solve_both(machine: Machine, errors: ErrorParameters, att: np.ndarray,
         starts.append(ik.modules)
     c = 0.5 * (starts[0] + starts[1])
     reached = desired.copy()
+    q = np.full((c.shape[0], 2, 3, 6), np.nan)
     last, done = math.inf, False
     for it in range(max_iter + 1):
         for j in (1, 2):
             fk = forward_kinematics(machine, errors, c, platform=j, guess=reached[:, j - 1])
             fk.raise_on_failure()
-            reached[:, j - 1] = fk.attitudes
+            reached[:, j - 1], q[:, j - 1] = fk.attitudes, fk.q
         if done and not terms:
-            return Commands(c, reached, desired, "both"), None
+            return Commands(c, reached, desired, "both", q), None
         t = tuple(platform_terms(machine, errors, desired[:, j - 1], reached[:, j - 1], j)
                   for j in (1, 2))
         if done:
-            return Commands(c, reached, desired, "both"), t
+            return Commands(c, reached, desired, "both", q), t
         if it == max_iter:
             break
         h = t[0].hess + t[1].hess
