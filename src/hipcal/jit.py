@@ -114,10 +114,7 @@ def _register_jitables() -> None:
 
     while _JITABLE:
         f, inline = _JITABLE.pop(0)
-        if inline:
-            register_jitable(inline="always")(f)
-        else:
-            register_jitable(f)
+        register_jitable(inline="always" if inline else "never")(f)
 
 
 def is_cached(dispatcher: Any) -> bool:

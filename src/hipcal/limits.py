@@ -515,7 +515,7 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
     n = t.size
     finite_rates = _rows_finite(vel + acc)
     if finite_rates.all():
-        over = finite_rates & False
+        over = np.zeros(n, dtype=bool)
     else:
         gap = np.where(np.isfinite(cmd).all(axis=1), 0.0, np.nan)[:, None]
         gv, ga = module_rates(np.arange(n, dtype=float), gap, None if period_s is None else n)
