@@ -126,13 +126,13 @@ def test_start_offsets_shift_the_start_onto_home_and_closer_everywhere(machine) 
     # the solution does not depend on the start: the same IK to within its tolerance
     # (Newton stops anywhere inside 1e-9 mm), numba and numpy
     for backend in ("numba", "numpy"):
-        a, st_a, _ = kin._solve_ik(K3, att, backend, kin.MAX_ITER)
-        b, st_b, _ = kin._solve_ik(shifted, att, backend, kin.MAX_ITER)
+        a, st_a = kin._solve_ik(K3, att, backend, kin.MAX_ITER)[:2]
+        b, st_b = kin._solve_ik(shifted, att, backend, kin.MAX_ITER)[:2]
         assert (st_a == kin.OK).all() and (st_b == kin.OK).all()
         np.testing.assert_allclose(a[..., 0], b[..., 0], rtol=0, atol=1e-9)
         np.testing.assert_allclose(a[..., 1:], b[..., 1:], rtol=0, atol=1e-10)
     # and with two Newton steps the shifted start closes nearly every leg, the plain not
-    _, two_plain, _ = kin._solve_ik(K3, att, "numba", 2)
-    _, two_shifted, _ = kin._solve_ik(shifted, att, "numba", 2)
+    two_plain = kin._solve_ik(K3, att, "numba", 2).leg_status
+    two_shifted = kin._solve_ik(shifted, att, "numba", 2).leg_status
     # (measured: 94 % of the legs against none)
     assert (two_shifted == kin.OK).mean() > 0.9 and (two_plain == kin.OK).mean() < 0.1

@@ -211,10 +211,13 @@ def test_fk_joint_numpy_is_the_numba_scheme(machine, errors, platform):
     for max_iter in (40, 3):                        # 3: many poses stop NOT_CONVERGED
         theta, status = guess.copy(), np.zeros(n, dtype=np.int64)
         iters, q = np.zeros(n, dtype=np.int64), np.full((n, 3, 6), np.nan)
-        det = np.zeros(n)
-        kinematics._fk_joint_numba(K3, sliders, theta, status, iters, q, det, max_iter)
-        t2, s2, i2, q2, d2 = kinematics._fk_joint_numpy(K3, sliders, guess, max_iter)
+        det, legs = np.zeros(n), np.full((n, 3, 6), np.nan)
+        kinematics._fk_joint_numba(K3, sliders, theta, status, iters, q, det, max_iter, legs)
+        t2, s2, i2, q2, d2, legs2 = kinematics._fk_joint_numpy(K3, sliders, guess, max_iter)
         ok = status == OK
+        # dL/dtheta rows (mm/rad) and levers at the solution, NaN where not OK, both
+        np.testing.assert_allclose(legs2[..., :3], legs[..., :3], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(legs2[..., 3:], legs[..., 3:], rtol=0, atol=1e-12)
         # the assembly test: numba takes det at its last step, numpy at the solution
         np.testing.assert_array_equal(np.sign(d2[ok]), np.sign(det[ok]))
         np.testing.assert_array_equal(s2, status)

@@ -578,11 +578,16 @@ def test_fk_joint_newton_agrees_with_the_nested_scheme():
         iters = np.zeros(300, dtype=np.int64)
         q = np.full((300, 3, 6), np.nan)
         det = np.zeros(300)
-        _fk_numba(leg_constants(m, errors, platform), sliders, theta, status, iters, q, det, 40)
+        legs = np.empty((300, 3, 6))
+        _fk_numba(leg_constants(m, errors, platform), sliders, theta, status, iters, q, det, 40,
+                  legs)
         assert np.all(status == OK)
         assert np.all(det > 0) or np.all(det < 0)       # one assembly: det keeps its sign
         np.testing.assert_allclose(fk.attitudes, theta, rtol=0, atol=1e-10)
         np.testing.assert_allclose(fk.attitudes, att, rtol=0, atol=1e-10)
+        # and the same dL/dtheta rows (mm/rad) and lever directions at the solution
+        np.testing.assert_allclose(legs[..., :3], fk.dl_dtheta, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(legs[..., 3:], fk.levers, rtol=0, atol=1e-10)
 
 
 def test_fk_closed_form_3x3_solve_matches_lapack() -> None:

@@ -42,8 +42,8 @@ def machine_s(limit_deg: float):
 def raw_sliders(machine, errors, att: np.ndarray, platform: int = 1):
     """IK without the assembly test (the kernel itself): sliders (N, 3), leg status, det."""
     K3 = leg_constants(machine, errors or ErrorParameters.zeros(), platform)
-    q, st_, det = _solve_ik(K3, np.atleast_2d(att), "numba", 30)
-    return q[..., 0], st_, det
+    ik = _solve_ik(K3, np.atleast_2d(att), "numba", 30)
+    return ik.q[..., 0], ik.leg_status, ik.det
 
 
 def feasible(machine, errors, att: np.ndarray, platform: int) -> np.ndarray:

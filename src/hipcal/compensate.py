@@ -19,6 +19,7 @@ import numpy as np
 from hipcal.compromise import PlatformTerms, platform_terms
 from hipcal.errors import InputError, SolveError
 from hipcal.kinematics import (
+    IKResult,
     check_attitudes,
     forward_kinematics,
     inverse_kinematics,
@@ -52,6 +53,10 @@ class Commands:
         Joint variables of every leg at the reached attitudes (IK of the corrected
         platform, FK of the others), NaN where FK failed: the limit check reuses them
         (:func:`hipcal.limits.check_poses`) instead of solving the IK again.
+    legs : ndarray, shape (N, P, 3, 6) or None
+        With ``q``: per leg its row of dL/dtheta and its lever direction there
+        (``IKResult.legs``, ``FKResult.legs``), NaN where FK failed: the limit check's
+        conditioning and joint angles without the leg chain again.
     """
 
     modules: np.ndarray
@@ -59,6 +64,7 @@ class Commands:
     desired: np.ndarray
     platform: int | str
     q: np.ndarray | None = None
+    legs: np.ndarray | None = None
 
     def residual_deg(self) -> np.ndarray:
         """Reached minus desired attitudes, shape (N, P, 3), deg."""
@@ -76,24 +82,22 @@ class Commands:
 
 
 def _reach(machine: Machine, errors: ErrorParameters, modules: np.ndarray,
-           guess: np.ndarray, exact: int, exact_q: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray]:
-    """FK of every platform at ``modules`` and the joint variables there, (N, P, 3) rad
-    and (N, P, 3, 6); platform ``exact`` is the one whose IK (joints ``exact_q``) made
+           guess: np.ndarray, exact: IKResult) -> Commands:
+    """The commands ``modules`` with the FK of every platform there: attitudes, joint
+    variables and legs; platform ``exact.platform`` is the one whose IK ``exact`` made
     them, so it reaches its target (to the IK tolerance) without solving FK again."""
     n, P = modules.shape[0], machine.n_platforms
-    out = np.full((n, P, 3), np.nan)
-    q = np.full((n, P, 3, 6), np.nan)
+    out = np.empty((n, P, 3))
+    q = np.empty((n, P, 3, 6))
+    legs = np.empty((n, P, 3, 6))
     for j in range(1, P + 1):
-        if j == exact:
-            out[:, j - 1] = guess[:, j - 1]
-            q[:, j - 1] = exact_q
+        if j == exact.platform:
+            out[:, j - 1], q[:, j - 1], legs[:, j - 1] = guess[:, j - 1], exact.q, exact.legs
             continue
+        # FK gives NaN attitudes, joints and legs where it failed
         fk = forward_kinematics(machine, errors, modules, platform=j, guess=guess[:, j - 1])
-        out[:, j - 1] = fk.attitudes
-        ok = fk.status == 0
-        q[ok, j - 1] = fk.q[ok]
-    return out, q
+        out[:, j - 1], q[:, j - 1], legs[:, j - 1] = fk.attitudes, fk.q, fk.legs
+    return Commands(modules, out, guess, exact.platform, q, legs)
 
 
 def command_modules(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
@@ -140,13 +144,11 @@ def command_modules(machine: Machine, errors: ErrorParameters | None, attitudes:
         # Both hips normally follow the same gait: the other platform's target is the same
         # attitude, so its residual error can be reported.
         desired[:] = att[:, None]
-        ik = inverse_kinematics(machine, errors, att, platform=platform)
+        ik = inverse_kinematics(machine, errors, att, platform=platform, jacobian=True)
         ik.raise_on_failure()
-        modules, exact_q = ik.modules, ik.q
     else:
         raise InputError(f"platform must be 1, 2 or both (machine has {P}), got {platform!r}")
-    reached, q = _reach(machine, errors, modules, desired, platform, exact_q)
-    return Commands(modules, reached, desired, platform, q)
+    return _reach(machine, errors, ik.modules, desired, ik)
 
 
 def solve_both(machine: Machine, errors: ErrorParameters, att: np.ndarray,
@@ -202,18 +204,19 @@ def solve_both(machine: Machine, errors: ErrorParameters, att: np.ndarray,
     c = 0.5 * (starts[0] + starts[1])
     reached = desired.copy()
     q = np.full((c.shape[0], 2, 3, 6), np.nan)
+    legs = np.full((c.shape[0], 2, 3, 6), np.nan)
     last, done = math.inf, False
     for it in range(max_iter + 1):
         for j in (1, 2):
             fk = forward_kinematics(machine, errors, c, platform=j, guess=reached[:, j - 1])
             fk.raise_on_failure()
-            reached[:, j - 1], q[:, j - 1] = fk.attitudes, fk.q
+            reached[:, j - 1], q[:, j - 1], legs[:, j - 1] = fk.attitudes, fk.q, fk.legs
         if done and not terms:
-            return Commands(c, reached, desired, "both", q), None
+            return Commands(c, reached, desired, "both", q, legs), None
         t = tuple(platform_terms(machine, errors, desired[:, j - 1], reached[:, j - 1], j)
                   for j in (1, 2))
         if done:
-            return Commands(c, reached, desired, "both", q), t
+            return Commands(c, reached, desired, "both", q, legs), t
         if it == max_iter:
             break
         h = t[0].hess + t[1].hess

@@ -239,13 +239,14 @@ def warm() -> None:
     theta = np.zeros((1, 3))
     kinematics._fk_numba(K3, np.ascontiguousarray(sliders), theta, np.zeros(1, np.int64),
                          np.zeros(1, np.int64), np.full((1, 3, 6), np.nan), np.zeros(1),
-                         kinematics.MAX_ITER_FK)
+                         kinematics.MAX_ITER_FK, np.empty((1, 3, 6)))
     # The types hipcal.limits._usage and hipcal.csvio._format_compiled pass.
     from hipcal import csvio_numba, limits_numba
 
     legs = [np.empty((1, 3)) for _ in range(5)]
     limits_numba.leg_usage(K3, att, np.ascontiguousarray(ik.q), np.ones((1, 3), np.bool_),
-                           np.eye(3), np.eye(3), *legs, np.empty((1, 1)), 0)
+                           np.eye(3), np.eye(3), np.empty((0, 3, 6)), *legs, np.empty((1, 1)),
+                           0)
     csvio_numba.format_block(np.empty(0, np.uint8), np.zeros((1, 1)),
                              np.empty(csvio_numba.upper_bound(0, 1, 1), np.uint8))
 

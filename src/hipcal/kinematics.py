@@ -47,7 +47,7 @@ from hipcal.chain import (
     ideal_start_cs,
     joint_blocks,
     leg_constants,
-    leg_constants_batch,
+    leg_frames,
     leg_frames_cs,
     loop_residual,
     solve_factored,
@@ -102,11 +102,12 @@ def check_attitudes(attitudes: np.ndarray, name: str = "attitudes") -> np.ndarra
     a = np.atleast_2d(np.asarray(attitudes, dtype=float))
     if a.ndim != 2 or a.shape[1] != 3:
         raise InputError(f"{name}: expected shape (N, 3), got {np.shape(attitudes)}")
-    bad = ~np.isfinite(a).all(axis=1)
-    if bad.any():
+    # whole-array tests first (an axis=1 reduction costs ~10x more); rows only on failure
+    if not np.isfinite(a).all():
+        bad = ~np.isfinite(a).all(axis=1)
         raise InputError(f"{name}: pose {int(np.argmax(bad)) + 1} is not finite")
-    big = np.abs(a[:, 1]) >= np.pi / 2
-    if big.any():
+    if not np.abs(a[:, 1]).max(initial=0.0) < np.pi / 2:
+        big = np.abs(a[:, 1]) >= np.pi / 2
         raise InputError(f"{name}: pose {int(np.argmax(big)) + 1} has |beta| >= 90 deg")
     return a
 
@@ -219,6 +220,8 @@ if jit.available():
         # solution (equal to O(last step), ~1e-5 relative): the test that accepts q needs
         # no Jacobian, and the callers use y_o only for the sign of det(dL/dtheta) and
         # for the attitude step of the nested FK, which the slider residual verifies.
+        # Also returned: the frames at q and whether y_o is q's own (no step taken), for
+        # a caller that wants the exact row and the lever (_put_leg)
         zero3 = (0.0, 0.0, 0.0)
         origins, rots, p_end, r_end = _frames_cs(k, q, cs)
         dp, do = loop_residual(k, p_end, r_end, rp)
@@ -227,8 +230,8 @@ if jit.available():
         for it in range(max_iter + 1):
             if _closed(dp, do):
                 if cs[3] >= 0.0 or cs[7] <= 0.0:          # sin t2 < 0, sin t5 > 0
-                    return q, WRONG_BRANCH, zero3
-                return q, OK, wrench_factored(f, b)[1]
+                    return q, WRONG_BRANCH, zero3, (origins, rots, p_end), False
+                return q, OK, wrench_factored(f, b)[1], (origins, rots, p_end), it == 0
             if it == max_iter:
                 break
             q, cs = _step_leg(q, cs, solve_factored(f, b, dp, do))
@@ -237,7 +240,39 @@ if jit.available():
             if not _closed(dp, do):                       # else accepted at the top
                 a, b, c, d = joint_blocks(origins, rots, p_end)
                 f = factor_joint_jacobian(a, b, c, d)
-        return q, NOT_CONVERGED, zero3
+        return q, NOT_CONVERGED, zero3, (origins, rots, p_end), False
+
+    @_inline
+    def _exact_yo(yo, frames, fresh):
+        # y_o of the Jacobian at the solution itself, from its frames (_newton_leg)
+        if fresh:
+            return yo
+        a, b, c, d = joint_blocks(frames[0], frames[1], frames[2])
+        return wrench_factored(factor_joint_jacobian(a, b, c, d), b)[1]
+
+    @_inline
+    def _put_leg(legs, n, i, yo, e, origins):
+        # legs[n, i] = (row i of dL/dtheta: y_o . E (SPEC §5), E's columns the Euler rates;
+        # the lever direction, U centre -> S centre, as geometry.LegGeometry.levers)
+        _put_rows_levers(legs, n, i, (yo[0] * e[0][0] + yo[1] * e[0][1] + yo[2] * e[0][2],
+                                      yo[0] * e[1][0] + yo[1] * e[1][1] + yo[2] * e[1][2],
+                                      yo[0] * e[2][0] + yo[1] * e[2][1] + yo[2] * e[2][2]),
+                         origins)
+
+    @_inline
+    def _put_rows_levers(legs, n, i, row, origins):
+        for m in range(3):
+            legs[n, i, m] = row[m]
+        u, s = origins[0], origins[6]
+        d0, d1, d2 = s[0] - u[0], s[1] - u[1], s[2] - u[2]
+        norm = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        legs[n, i, 3], legs[n, i, 4], legs[n, i, 5] = d0 / norm, d1 / norm, d2 / norm
+
+    @_inline
+    def _nan_legs(legs, n):
+        for i in range(3):
+            for m in range(6):
+                legs[n, i, m] = np.nan
 
     @_inline
     def _det3(y0, y1, y2):
@@ -273,22 +308,37 @@ if jit.available():
         return (b0 - a01 * x1 - a02 * x2) / a00, x1, x2
 
     @_njit
-    def _ik_numba(K3, att, q_out, status, det, max_iter):
+    def _ik_numba(K3, att, q_out, leg_status, det, status, sliders, modules, home_sign,
+                  offset, max_iter, legs):
         # det[n]: det of the rows y_o of the three legs, whose sign is that of
-        # det(dL/dtheta) (det E = cos beta > 0): the assembly test of the caller.
+        # det(dL/dtheta) (det E = cos beta > 0): the assembly test against home_sign
+        # (0: none). What _ik_finish does for the numpy twin, per pose here: a pose whose
+        # sign differs from home's is OTHER_ASSEMBLY on its three legs, failed legs hold
+        # NaN joint values, failed poses NaN sliders and modules (offset: mm per leg).
+        # legs (N, 3, 6), or (0, 3, 6) for none: dL/dtheta at the solution, exact (the
+        # assembly test keeps the y_o of _newton_leg either way), and the levers
+        # (_put_leg); NaN on failed poses.
+        want_legs = legs.shape[0] > 0
         for n in range(att.shape[0]):
             rp = euler_matrix(att[n, 0], att[n, 1], att[n, 2])
+            if want_legs:
+                e = euler_rates(att[n, 0], att[n, 1], att[n, 2])
             y = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+            worst = OK
             for i in range(3):
                 k = K3[i]
                 q, cs, disc = ideal_start_cs(k, rp)
                 if disc <= 0.0:
-                    status[n, i] = UNREACHABLE
+                    leg_status[n, i] = UNREACHABLE
+                    worst = max(worst, UNREACHABLE)
                     for c in range(6):
                         q_out[n, i, c] = np.nan
                     continue
-                q, st, yo = _newton_leg(k, rp, q, cs, max_iter)
-                status[n, i] = st
+                q, st, yo, frames, fresh = _newton_leg(k, rp, q, cs, max_iter)
+                leg_status[n, i] = st
+                worst = max(worst, st)
+                if want_legs and st == OK:
+                    _put_leg(legs, n, i, _exact_yo(yo, frames, fresh), e, frames[0])
                 if i == 0:
                     y = (yo, y[1], y[2])
                 elif i == 1:
@@ -296,14 +346,42 @@ if jit.available():
                 else:
                     y = (y[0], y[1], yo)
                 for c in range(6):
-                    q_out[n, i, c] = q[c]
-            det[n] = _det3(y[0], y[1], y[2])
+                    q_out[n, i, c] = q[c] if st == OK else np.nan
+            d = _det3(y[0], y[1], y[2])
+            det[n] = d
+            # sign(d) != home_sign, NaN or zero det included
+            if worst == OK and home_sign != 0.0 and not d * home_sign > 0.0:
+                worst = OTHER_ASSEMBLY
+                for i in range(3):
+                    leg_status[n, i] = OTHER_ASSEMBLY
+                    for c in range(6):
+                        q_out[n, i, c] = np.nan
+            status[n] = worst
+            for i in range(3):
+                L = q_out[n, i, 0] if worst == OK else np.nan
+                sliders[n, i] = L
+                modules[n, i] = L + offset[i]
+            if want_legs and worst != OK:
+                _nan_legs(legs, n)
+
+    @_inline
+    def _legs_at(K3, q_out, n, e, legs):
+        # legs[n] (_put_leg) from the joint values q_out[n] (frames and wrench anew)
+        for i in range(3):
+            origins, rots, p_end, _ = leg_frames(K3[i], q_out[n, i, 0], q_out[n, i, 1],
+                                                 q_out[n, i, 2], q_out[n, i, 3],
+                                                 q_out[n, i, 4], q_out[n, i, 5])
+            _put_leg(legs, n, i, _exact_yo((0.0, 0.0, 0.0), (origins, rots, p_end), False),
+                     e, origins)
 
     @_njit
-    def _fk_numba(K3, sliders, theta_out, status, iters, q_out, det, max_iter):
+    def _fk_numba(K3, sliders, theta_out, status, iters, q_out, det, max_iter, legs):
+        # legs (N, 3, 6): dL/dtheta at the solution (exact: the attitude steps used the
+        # y_o of _newton_leg) and the levers (_put_leg), NaN where not OK.
         jac = np.empty((3, 3))
         res = np.empty(3)
         for n in range(sliders.shape[0]):
+            _nan_legs(legs, n)
             th0, th1, th2 = theta_out[n, 0], theta_out[n, 1], theta_out[n, 2]
             st = NOT_CONVERGED
             warm = False
@@ -323,7 +401,7 @@ if jit.available():
                         if disc <= 0.0:
                             leg_fail = UNREACHABLE
                             break
-                    q, lst, yo = _newton_leg(k, rp, q, cs, MAX_ITER)
+                    q, lst, yo, _, _ = _newton_leg(k, rp, q, cs, MAX_ITER)
                     if lst != OK:
                         leg_fail = lst
                         break
@@ -343,6 +421,7 @@ if jit.available():
                     det[n] = _det3((jac[0, 0], jac[0, 1], jac[0, 2]),
                                    (jac[1, 0], jac[1, 1], jac[1, 2]),
                                    (jac[2, 0], jac[2, 1], jac[2, 2]))
+                    _legs_at(K3, q_out, n, e, legs)
                     break
                 if it == max_iter:
                     break
@@ -360,8 +439,9 @@ if jit.available():
         """One leg's part of the joint Newton step of FK (all 18 loop equations at once).
 
         Returns the leg's row of A dtheta = b, the blocks and residual for its own step,
-        and its convergence flags. With the slider fixed at ``target`` the first row of
-        J_q^-1 (the wrench y) gives (y_o . E) dtheta = target - L + y_p . r_p + y_o . r_o.
+        its convergence flag and its U and S centres. With the slider fixed at ``target``
+        the first row of J_q^-1 (the wrench y) gives
+        (y_o . E) dtheta = target - L + y_p . r_p + y_o . r_o.
         """
         origins, rots, p_end, r_end = _frames_cs(k, q, cs)
         dp, do = loop_residual(k, p_end, r_end, rp)
@@ -374,7 +454,7 @@ if jit.available():
         rhs = (target - q[0] + yp[0] * dp[0] + yp[1] * dp[1] + yp[2] * dp[2]
                + yo[0] * do[0] + yo[1] * do[1] + yo[2] * do[2])
         closed = _closed(dp, do) and abs(q[0] - target) < TOL_SLIDER_MM
-        return row, rhs, (f, b), dp, do, closed
+        return row, rhs, (f, b), dp, do, closed, origins
 
     @_inline
     def _fk_leg_step(q, cs, blocks, dp, do, e, dth):
@@ -387,14 +467,16 @@ if jit.available():
         return _step_leg(q, cs, s)
 
     @_njit
-    def _fk_joint_numba(K3, sliders, theta_out, status, iters, q_out, det, max_iter):
+    def _fk_joint_numba(K3, sliders, theta_out, status, iters, q_out, det, max_iter, legs):
         """FK by Newton on all 18 loop equations of the three legs at once.
 
         One iteration costs one Newton step per leg (the nested scheme of
         :func:`_fk_numba` solves every leg to closure at every attitude step), with
         the attitude step from the slider rows of the legs' wrenches. Poses that do
         not converge are left NOT_CONVERGED for the caller to retry with the nested
-        scheme.
+        scheme. legs (N, 3, 6): dL/dtheta at the solution, the rows of the last
+        linearisation (that of the accepted iterate), and the levers there
+        (:func:`_put_leg`), written where OK.
         """
         for n in range(sliders.shape[0]):
             th0, th1, th2 = theta_out[n, 0], theta_out[n, 1], theta_out[n, 2]
@@ -408,11 +490,11 @@ if jit.available():
                 continue
             e = euler_rates(th0, th1, th2)
             for it in range(max_iter + 1):
-                r0, b0, bl0, dp0, do0, c0 = _fk_leg_linearisation(K3[0], q0, cs0, rp, e,
+                r0, b0, bl0, dp0, do0, c0, o0 = _fk_leg_linearisation(K3[0], q0, cs0, rp, e,
                                                                   sliders[n, 0])
-                r1, b1, bl1, dp1, do1, c1 = _fk_leg_linearisation(K3[1], q1, cs1, rp, e,
+                r1, b1, bl1, dp1, do1, c1, o1 = _fk_leg_linearisation(K3[1], q1, cs1, rp, e,
                                                                   sliders[n, 1])
-                r2, b2, bl2, dp2, do2, c2 = _fk_leg_linearisation(K3[2], q2, cs2, rp, e,
+                r2, b2, bl2, dp2, do2, c2, o2 = _fk_leg_linearisation(K3[2], q2, cs2, rp, e,
                                                                   sliders[n, 2])
                 if c0 and c1 and c2:
                     st = OK
@@ -440,23 +522,68 @@ if jit.available():
                 theta_out[n, 0], theta_out[n, 1], theta_out[n, 2] = th0, th1, th2
                 for c in range(6):
                     q_out[n, 0, c], q_out[n, 1, c], q_out[n, 2, c] = q0[c], q1[c], q2[c]
+                _put_rows_levers(legs, n, 0, r0, o0)
+                _put_rows_levers(legs, n, 1, r1, o1)
+                _put_rows_levers(legs, n, 2, r2, o2)
 
 
 # ----------------------------------------------------------------------------------------
 # public API
 
 
-def _solve_ik(K3: np.ndarray, att: np.ndarray, backend: str, max_iter: int):
-    # Joint values (N, 3, 6), leg status (N, 3) and det of the legs' y_o rows (N,).
+class _IKSolution(NamedTuple):
+    """What the IK kernels return for N attitudes (arrays of this call's own)."""
+
+    #: Joint values (N, 3, 6) (L mm, t1, t2, t4, t5, t6 rad), NaN on failed legs.
+    q: np.ndarray
+    #: Status per leg (N, 3) and worst per pose (N,).
+    leg_status: np.ndarray
+    status: np.ndarray
+    #: det of the legs' y_o rows (N,): its sign is that of det(dL/dtheta).
+    det: np.ndarray
+    #: Slider displacements and module displacements (N, 3), mm, NaN on failed poses.
+    sliders: np.ndarray
+    modules: np.ndarray
+    #: Per leg (N, 3, 6): the row of dL/dtheta at the solution (mm/rad) and the lever
+    #: direction; NaN on failed poses; None unless asked.
+    legs: np.ndarray | None = None
+
+
+def _solve_ik(K3: np.ndarray, att: np.ndarray, backend: str, max_iter: int,
+              home_sign: float = 0.0, offset: float = 0.0,
+              jacobian: bool = False) -> _IKSolution:
+    """IK of ``att`` (N, 3) with leg constants K3; ``home_sign`` (0: no test) refuses the
+    other assembly, ``offset`` (mm) makes the modules from the sliders; ``jacobian``: also
+    dL/dtheta and the levers at the solution."""
     n = att.shape[0]
     if backend == "numba":
-        q = np.empty((n, 3, 6))                 # every leg written, NaN if unreachable
-        leg_status = np.zeros((n, 3), dtype=np.int64)
-        det = np.zeros(n)
-        _ik_numba(K3, att, q, leg_status, det, max_iter)
-        return q, leg_status, det
-    q, leg_status, det = _ik_numpy(K3, att, max_iter)
-    return np.ascontiguousarray(q), leg_status, det
+        out = _IKSolution(np.empty((n, 3, 6)), np.empty((n, 3), dtype=np.int64),
+                          np.empty(n, dtype=np.int64), np.empty(n), np.empty((n, 3)),
+                          np.empty((n, 3)), np.empty((n if jacobian else 0, 3, 6)))
+        _ik_numba(K3, att, out.q, out.leg_status, out.det, out.status, out.sliders,
+                  out.modules, float(home_sign), np.full(3, float(offset)), max_iter,
+                  out.legs)
+        return out if jacobian else out._replace(legs=None)
+    q, leg_status, det, legs = _ik_numpy(K3, att, max_iter, jacobian)
+    return _ik_finish(np.ascontiguousarray(q), leg_status, det, home_sign, offset, legs)
+
+
+def _ik_finish(q: np.ndarray, leg_status: np.ndarray, det: np.ndarray, home_sign: float,
+               offset: float, legs: np.ndarray | None) -> _IKSolution:
+    # The numpy twin of the end of _ik_numba's pose loop (q and leg_status in place).
+    other = (leg_status == OK).all(axis=1) & (np.sign(det) != home_sign) & (home_sign != 0)
+    leg_status[other] = OTHER_ASSEMBLY
+    failed = leg_status != OK
+    if failed.any():
+        q[failed] = np.nan
+    status = leg_status.max(axis=1)
+    # A failed pose's displacements are NaN on every leg, its converged legs too (the
+    # joint values q stay per leg, for the limit checks of the legs that converged).
+    ok = status == OK
+    sliders = np.where(ok[:, None], q[..., 0], np.nan)
+    if legs is not None:
+        legs = np.where(ok[:, None, None], legs, np.nan)
+    return _IKSolution(q, leg_status, status, det, sliders, sliders + offset, legs)
 
 
 class _Home(NamedTuple):
@@ -483,13 +610,13 @@ def _home(K3: np.ndarray, backend: str) -> _Home:
 @functools.lru_cache(maxsize=256)
 def _home_cached(key: bytes, shape: tuple[int, ...], backend: str) -> _Home:
     K3 = np.ascontiguousarray(np.frombuffer(key, dtype=float).reshape(shape))
-    q, st, det = _solve_ik(K3, np.zeros((1, 3)), backend, MAX_ITER)
-    if (st != OK).any():
+    ik = _solve_ik(K3, np.zeros((1, 3)), backend, MAX_ITER, jacobian=True)
+    q = ik.q
+    if (ik.leg_status != OK).any():
         sliders, jac, sign, shifted = np.full(3, np.nan), np.full((3, 3), np.nan), 0.0, K3
     else:
-        # E = I at home, so the rows of dL/dtheta are the legs' y_o there.
-        sliders, jac = q[0, :, 0], _wrench_numpy(leg_constants_batch(K3, 1), q[0].T)[1].T
-        sign = float(np.sign(det[0]))
+        sliders, jac = q[0, :, 0], ik.legs[0, :, :3]
+        sign = float(np.sign(ik.det[0]))
         start = np.array(ideal_start(K3.T, euler_matrix(0.0, 0.0, 0.0))[:6]).T
         shifted = with_start_offsets(K3, q[0] - start)
     for a in (sliders, jac, shifted):
@@ -518,7 +645,7 @@ def _predicted_start(jac_home: np.ndarray, home_sliders: np.ndarray,
 def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
                        *, platform: int = 1, backend: str | None = None,
                        max_iter: int = MAX_ITER, check_sizes: bool = True,
-                       working_assembly: bool = True) -> IKResult:
+                       working_assembly: bool = True, jacobian: bool = False) -> IKResult:
     """Slider displacements that put ``platform`` at ``attitudes`` (SPEC §5).
 
     Newton's method on the six loop equations of each leg, started from the
@@ -543,6 +670,10 @@ def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitud
     working_assembly : bool
         Refuse attitudes outside the working assembly (default). False only inside an
         estimation, whose trial models and readings (IMU headings) may sit anywhere.
+    jacobian : bool
+        Also dL/dtheta at the solution (:attr:`IKResult.dl_dtheta`), from the legs'
+        wrenches at their converged joints (what the limit check's conditioning needs;
+        :func:`ik_jacobians` adds dL/deps).
 
     Returns
     -------
@@ -555,25 +686,17 @@ def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitud
     K3 = leg_constants(machine, errors, platform)
     b = _backend(backend, att.shape[0])
     home = _home(K3, b)
-    q, leg_status, det = _solve_ik(home.constants, att, b, max_iter)
-    home_sign = home.sign if working_assembly else 0.0
-    other = (leg_status == OK).all(axis=1) & (np.sign(det) != home_sign) & (home_sign != 0)
-    leg_status[other] = OTHER_ASSEMBLY
-    failed = leg_status != OK
-    if failed.any():
-        q[failed] = np.nan                       # in place: q is this call's own array
-    status = leg_status.max(axis=1)
-    # A failed pose's displacements are NaN on every leg, its converged legs too (the
-    # joint values q stay per leg, for the limit checks of the legs that converged).
-    sliders = np.where((status == OK)[:, None], q[..., 0], np.nan)
-    return IKResult(sliders + machine.slider_offset(platform), sliders, q, leg_status, status,
-                    platform)
+    ik = _solve_ik(home.constants, att, b, max_iter, home.sign if working_assembly else 0.0,
+                   machine.slider_offset(platform), jacobian)
+    return IKResult(ik.modules, ik.sliders, ik.q, ik.leg_status, ik.status, platform,
+                    ik.legs)
 
 
 def _solve_fk(K3: np.ndarray, sliders: np.ndarray, theta0: np.ndarray, backend: str,
               max_iter: int, home_sign: float):
-    """FK from ``theta0`` (N, 3): theta, status, iterations, q; a solution past a
-    singularity from home gets :data:`OTHER_ASSEMBLY`."""
+    """FK from ``theta0`` (N, 3): theta, status, iterations, q, legs (N, 3, 6: dL/dtheta
+    rows and levers) at the solution; a solution past a singularity from home gets
+    :data:`OTHER_ASSEMBLY`."""
     n = sliders.shape[0]
     if backend == "numba":
         theta = theta0.copy()
@@ -581,7 +704,8 @@ def _solve_fk(K3: np.ndarray, sliders: np.ndarray, theta0: np.ndarray, backend: 
         iters = np.zeros(n, dtype=np.int64)
         q = np.full((n, 3, 6), np.nan)
         det = np.zeros(n)
-        _fk_joint_numba(K3, sliders, theta, status, iters, q, det, max_iter)
+        legs = np.full((n, 3, 6), np.nan)
+        _fk_joint_numba(K3, sliders, theta, status, iters, q, det, max_iter, legs)
         again = np.flatnonzero(status != OK)
         if again.size:
             # The nested scheme (legs closed at every attitude step) is slower but more
@@ -591,19 +715,22 @@ def _solve_fk(K3: np.ndarray, sliders: np.ndarray, theta0: np.ndarray, backend: 
             it = np.zeros(again.size, dtype=np.int64)
             qq = np.full((again.size, 3, 6), np.nan)
             dd = np.zeros(again.size)
-            _fk_numba(K3, np.ascontiguousarray(sliders[again]), th, st, it, qq, dd, max_iter)
+            ll = np.empty((again.size, 3, 6))
+            _fk_numba(K3, np.ascontiguousarray(sliders[again]), th, st, it, qq, dd, max_iter,
+                      ll)
             theta[again], status[again], iters[again], q[again], det[again] = th, st, it, qq, dd
+            legs[again] = ll
     else:
         # The numba scheme in numpy, the nested one for the poses it misses, as above.
-        theta, status, iters, q, det = _fk_joint_numpy(K3, sliders, theta0, max_iter)
+        theta, status, iters, q, det, legs = _fk_joint_numpy(K3, sliders, theta0, max_iter)
         again = np.flatnonzero(status != OK)
         if again.size:
-            theta[again], status[again], iters[again], q[again], det[again] = _fk_numpy(
-                K3, sliders[again], theta0[again], max_iter)
+            (theta[again], status[again], iters[again], q[again], det[again],
+             legs[again]) = _fk_numpy(K3, sliders[again], theta0[again], max_iter)
     # An attitude with |beta| >= 90 deg is not one of this machine's (SPEC §2).
     status[(status == OK) & (np.abs(theta[:, 1]) >= 0.5 * np.pi)] = WRONG_BRANCH
     status[(status == OK) & (np.sign(det) != home_sign) & (home_sign != 0)] = OTHER_ASSEMBLY
-    return theta, status, iters, q
+    return theta, status, iters, q, legs
 
 
 def _continue_from_home(K3, sliders, home_sliders, backend, max_iter, home_sign, steps=16):
@@ -611,22 +738,23 @@ def _continue_from_home(K3, sliders, home_sliders, backend, max_iter, home_sign,
 
     Each step starts from the last one's attitude, so the solution stays in the
     working assembly as long as the path does; where a step fails, so does the pose.
-    Returns theta, status, iterations, q as :func:`_solve_fk`.
+    Returns theta, status, iterations, q, legs as :func:`_solve_fk`.
     """
     n = sliders.shape[0]
     theta = np.zeros((n, 3))
     status = np.zeros(n, dtype=np.int64)
     iters = np.zeros(n, dtype=np.int64)
     q = np.full((n, 3, 6), np.nan)
+    legs = np.full((n, 3, 6), np.nan)
     live = np.arange(n)
     for k in range(1, steps + 1):
         target = home_sliders + (k / steps) * (sliders[live] - home_sliders)
-        th, st, it, qq = _solve_fk(K3, np.ascontiguousarray(target), theta[live], backend,
-                                   max_iter, home_sign)
-        theta[live], iters[live], q[live] = th, iters[live] + it, qq
+        th, st, it, qq, ll = _solve_fk(K3, np.ascontiguousarray(target), theta[live], backend,
+                                       max_iter, home_sign)
+        theta[live], iters[live], q[live], legs[live] = th, iters[live] + it, qq, ll
         status[live] = st
         live = live[st == OK]
-    return theta, status, iters, q
+    return theta, status, iters, q, legs
 
 
 def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules: np.ndarray,
@@ -671,28 +799,30 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
         theta0 = _predicted_start(jac_home, home_sliders, sliders)
     else:
         theta0 = np.zeros((n, 3))
-    theta, status, iters, q = _solve_fk(K3, sliders, theta0, b, max_iter, home_sign)
+    got = _solve_fk(K3, sliders, theta0, b, max_iter, home_sign)
+    theta, status, iters, q, legs = got
     other = status == OTHER_ASSEMBLY           # a solution exists, in the other assembly
     retry = np.flatnonzero((status != OK) & (np.abs(theta0).max(axis=1) > 0))
     if retry.size:
         # A poor guess (e.g. an IMU reading with a heading offset): start again from home.
-        got = _solve_fk(K3, np.ascontiguousarray(sliders[retry]), np.zeros((retry.size, 3)),
-                        b, max_iter, home_sign)
-        theta[retry], status[retry], iters[retry], q[retry] = got
-        other[retry] |= got[1] == OTHER_ASSEMBLY
+        again = _solve_fk(K3, np.ascontiguousarray(sliders[retry]), np.zeros((retry.size, 3)),
+                          b, max_iter, home_sign)
+        for a, v in zip(got, again, strict=True):
+            a[retry] = v
+        other[retry] |= again[1] == OTHER_ASSEMBLY
     hard = np.flatnonzero((status == NOT_CONVERGED) | (status == OTHER_ASSEMBLY))
     if hard.size and home_sign != 0:
         # Far from home, or Newton jumped past a singularity: follow the working assembly.
-        got = _continue_from_home(K3, np.ascontiguousarray(sliders[hard]), home_sliders, b,
-                                  max_iter, home_sign)
-        won = got[1] == OK
-        for a, v in zip((theta, status, iters, q), got, strict=True):
+        again = _continue_from_home(K3, np.ascontiguousarray(sliders[hard]), home_sliders, b,
+                                    max_iter, home_sign)
+        won = again[1] == OK
+        for a, v in zip(got, again, strict=True):
             a[hard[won]] = v[won]
     status[other & (status != OK)] = OTHER_ASSEMBLY
     bad = status != OK
-    theta = np.where(bad[:, None], np.nan, theta)
-    q = np.where(bad[:, None, None], np.nan, q)
-    return FKResult(theta, status, iters, q, platform)
+    if bad.any():                   # in place: every array is this call's own
+        theta[bad], q[bad], legs[bad] = np.nan, np.nan, np.nan
+    return FKResult(theta, status, iters, q, platform, legs)
 
 
 # ----------------------------------------------------------------------------------------

@@ -93,19 +93,35 @@ def _wrench_numpy(K: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return np.array(yp), np.array(yo)
 
 
-def _wrench_det(K: np.ndarray, q: np.ndarray, n: int) -> np.ndarray:
-    # det of the rows y_o of each pose's three legs (columns 3 k + i), shape (n,): the
-    # sign of det(dL/dtheta), as the numba kernels give it.
-    _, yo = _wrench_numpy(K, q)
+def _wrench_det(K: np.ndarray, q: np.ndarray, n: int,
+                theta: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """det of the rows y_o of each pose's three legs (columns 3 k + i), shape (n,): the
+    sign of det(dL/dtheta), as the numba kernels give it; with the attitudes ``theta``
+    (n, 3) also the legs there as the kernels write them (n, 3, 6): dL/dtheta = Y E
+    (SPEC §5) and the lever directions, U centre -> S centre. Else None."""
+    origins, rots, p_end, _ = leg_frames(K, *q)
+    _, yo = slider_wrench(*joint_blocks(origins, rots, p_end))
+    y = np.array(yo).reshape(3, n, 3).transpose(1, 2, 0)       # (pose, leg, component)
     with np.errstate(invalid="ignore", over="ignore"):
-        return np.linalg.det(np.nan_to_num(yo.reshape(3, n, 3).transpose(1, 2, 0)))
+        det = np.linalg.det(np.nan_to_num(y))
+    if theta is None:
+        return det, None
+    e = euler_rates(theta[:, 0], theta[:, 1], theta[:, 2])      # e[m][c]: column m of E
+    d = (np.array(origins[6]) - np.array(origins[0])).reshape(3, n, 3).transpose(1, 2, 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lever = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    return det, np.concatenate([np.einsum("nic,mcn->nim", y, np.array(e, dtype=float)),
+                                lever], axis=-1)
 
 
-def _ik_numpy(K3: np.ndarray, att: np.ndarray, max_iter: int):
+def _ik_numpy(K3: np.ndarray, att: np.ndarray, max_iter: int, rows: bool = False):
+    # q (N, 3, 6), leg status (N, 3), det (N,) and, if asked, the legs (N, 3, 6) as
+    # _wrench_det gives them (else None)
     n = att.shape[0]
     K = leg_constants_batch(K3, n)
     q, status = _legs_numpy(K, _leg_rotations(att), None, max_iter)
-    return q.T.reshape(n, 3, 6), status.reshape(n, 3), _wrench_det(K, q, n)
+    det, jac = _wrench_det(K, q, n, att if rows else None)
+    return q.T.reshape(n, 3, 6), status.reshape(n, 3), det, jac
 
 
 def _fk_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_iter: int):
@@ -138,7 +154,8 @@ def _fk_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_iter: 
         step = np.zeros_like(theta)
         step[active] = -np.linalg.solve(jac[active], resid[active][..., None])[..., 0]
         theta = theta + step
-    return theta, status, iters, q.T.reshape(n, 3, 6), _wrench_det(K, q, n)
+    det, legs = _wrench_det(K, q, n, theta)
+    return theta, status, iters, q.T.reshape(n, 3, 6), det, _where_ok(status == OK, legs)
 
 
 def _fk_joint_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_iter: int):
@@ -147,8 +164,9 @@ def _fk_joint_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_
     The same operations in the same order, vectorised over the poses still iterating, so
     that small batches (which skip numba, issue 13) get the numba backend's results.
     Returns theta (N, 3) (the guess where not OK), status, iters, q (N, 3, 6) (NaN where
-    not OK), det (N,) (the sign of det(dL/dtheta)); NOT_CONVERGED poses are for the
-    caller to retry with :func:`_fk_numpy`.
+    not OK), det (N,) (the sign of det(dL/dtheta)), the legs (N, 3, 6) of
+    :func:`_wrench_det` (NaN where not OK); NOT_CONVERGED poses are for the caller to
+    retry with :func:`_fk_numpy`.
     """
     n = sliders.shape[0]
     K = leg_constants_batch(K3, n)
@@ -205,6 +223,11 @@ def _fk_joint_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_
     status[ok & branch] = WRONG_BRANCH
     ok = status == OK
     theta = np.where(ok[:, None], theta, guess)
-    det = _wrench_det(K, q, n)
+    det, legs = _wrench_det(K, q, n, theta)
     q = np.where(np.repeat(ok, 3)[None, :], q, np.nan)
-    return theta, status, iters, q.T.reshape(n, 3, 6), det
+    return theta, status, iters, q.T.reshape(n, 3, 6), det, _where_ok(ok, legs)
+
+
+def _where_ok(ok: np.ndarray, legs: np.ndarray) -> np.ndarray:
+    # the legs (N, 3, 6) where the pose is OK, NaN elsewhere (as the numba kernels)
+    return np.where(ok[:, None, None], legs, np.nan)

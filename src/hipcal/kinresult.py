@@ -56,6 +56,10 @@ class IKResult:
     status : ndarray, shape (N,)
         Worst leg status per pose.
     platform : int
+    legs : ndarray, shape (N, 3, 6), or None
+        Only when asked (``inverse_kinematics(..., jacobian=True)``): per leg, its row of
+        dL/dtheta at the solution and its lever direction (:attr:`dl_dtheta`,
+        :attr:`levers`); NaN where the pose failed.
     """
 
     modules: np.ndarray
@@ -64,6 +68,19 @@ class IKResult:
     leg_status: np.ndarray
     status: np.ndarray
     platform: int
+    legs: np.ndarray | None = None
+
+    @property
+    def dl_dtheta(self) -> np.ndarray | None:
+        """d(slider i)/d(alpha, beta, gamma) at the solution, (N, 3, 3) mm/rad, from the
+        legs' slider wrenches there (SPEC §5); None unless asked."""
+        return None if self.legs is None else self.legs[..., :3]
+
+    @property
+    def levers(self) -> np.ndarray | None:
+        """Lever directions at the solution, unit vectors from the U-joint to the S-joint
+        centre, base frame, (N, 3, 3); None unless asked."""
+        return None if self.legs is None else self.legs[..., 3:]
 
     @property
     def success(self) -> bool:
@@ -100,6 +117,10 @@ class FKResult:
     q : ndarray, shape (N, 3, 6)
         Joint values of the three legs at the solution.
     platform : int
+    legs : ndarray, shape (N, 3, 6), or None
+        Per leg, its row of dL/dtheta at the solution (the rows of FK's last
+        linearisation, SPEC §5) and its lever direction there (:attr:`dl_dtheta`,
+        :attr:`levers`); NaN where the pose failed.
     """
 
     attitudes: np.ndarray
@@ -107,6 +128,18 @@ class FKResult:
     iterations: np.ndarray
     q: np.ndarray
     platform: int
+    legs: np.ndarray | None = None
+
+    @property
+    def dl_dtheta(self) -> np.ndarray | None:
+        """d(slider i)/d(alpha, beta, gamma) at the solution, (N, 3, 3) mm/rad."""
+        return None if self.legs is None else self.legs[..., :3]
+
+    @property
+    def levers(self) -> np.ndarray | None:
+        """Lever directions at the solution, unit vectors from the U-joint to the S-joint
+        centre, base frame, (N, 3, 3)."""
+        return None if self.legs is None else self.legs[..., 3:]
 
     @property
     def success(self) -> bool:

@@ -65,7 +65,7 @@ import numpy as np
 
 from hipcal.chain import leg_constants
 from hipcal.errors import InputError
-from hipcal.geometry import leg_geometry
+from hipcal.geometry import LegGeometry, leg_geometry
 from hipcal.kinematics import (
     NOT_CONVERGED,
     OK,
@@ -232,8 +232,8 @@ def _angle_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def joint_usage(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray, *,
                 platform: int = 1, axes: tuple[np.ndarray, np.ndarray] | None = None,
-                q: np.ndarray | None = None, modules: np.ndarray | None = None
-                ) -> JointUsage:
+                q: np.ndarray | None = None, modules: np.ndarray | None = None,
+                legs: np.ndarray | None = None) -> JointUsage:
     """S-joint rotation, U-joint deflection and angles, stroke, conditioning, IK status.
 
     Vectorised over poses (IK by :func:`hipcal.kinematics.inverse_kinematics`,
@@ -256,6 +256,10 @@ def joint_usage(machine: Machine, errors: ErrorParameters | None, attitudes: np.
         The joint variables of every leg at ``attitudes`` and the module
         displacements, all finite, when the caller has them (from its IK or FK):
         the IK is then not solved again.
+    legs : ndarray, shape (N, 3, 6), optional
+        With ``q``: the legs' dL/dtheta rows and lever directions there, as the
+        kinematics gives them (``IKResult.legs``, ``FKResult.legs``; NaN where not
+        known): the leg chain is not evaluated again for those poses.
 
     Returns
     -------
@@ -269,12 +273,12 @@ def joint_usage(machine: Machine, errors: ErrorParameters | None, attitudes: np.
         status = np.full(q.shape[:2], OK)
         mods = np.asarray(modules, dtype=float)
     else:
-        ik = inverse_kinematics(machine, errors, att, platform=platform)
-        q, status, mods = ik.q, ik.leg_status, ik.modules
+        ik = inverse_kinematics(machine, errors, att, platform=platform, jacobian=True)
+        q, status, mods, legs = ik.q, ik.leg_status, ik.modules, ik.legs
     if axes is None:
         sock, neutral_of = _joint_axes(machine, (platform,))
         axes = (sock, neutral_of[platform])
-    return _usage(machine, errors, att, q, status, mods, platform, axes)
+    return _usage(machine, errors, att, q, status, mods, platform, axes, legs=legs)
 
 
 #: Poses per block of the joint-usage pass: the leg geometry and the angles of a block
@@ -318,12 +322,15 @@ class _UsageArrays:
 def _usage(machine: Machine, errors: ErrorParameters, att: np.ndarray, q: np.ndarray,
            status: np.ndarray, modules: np.ndarray, platform: int,
            axes: tuple[np.ndarray, np.ndarray], into: _UsageArrays | None = None,
-           slot: int = 0) -> JointUsage:
+           slot: int = 0, legs: np.ndarray | None = None) -> JointUsage:
     """:func:`joint_usage` of joint values ``q`` (NaN on failed legs) with leg status
     ``status`` (N, 3): the leg geometry once per pose, in blocks of :data:`_BLOCK`.
 
-    The arrays are written into platform slot ``slot`` of ``into`` (default: arrays of
-    their own) and the result holds views of them: no copy follows.
+    ``legs`` (N, 3, 6), optional: the dL/dtheta rows and lever directions at q from the
+    kinematics (``IKResult.legs``, ``FKResult.legs``; NaN where not known): the poses
+    that have them skip the leg chain. The arrays are written into platform slot
+    ``slot`` of ``into`` (default: arrays of their own) and the result holds views of
+    them: no copy follows.
     """
     sock, neutral = (np.asarray(a, dtype=float) for a in axes)
     n = att.shape[0]
@@ -343,22 +350,23 @@ def _usage(machine: Machine, errors: ErrorParameters, att: np.ndarray, q: np.nda
 
         leg_usage(arg(leg_constants(machine, errors, platform)), arg(att), arg(q),
                   np.require(leg_ok, np.bool_, ["C", "W"]), arg(sock), arg(neutral),
-                  out["s_angle"], out["u_deflection"], out["theta1"], out["theta2"],
-                  out["reach_margin"], into.inv_condition, 3 * slot)
+                  arg(np.empty((0, 3, 6)) if legs is None else legs), out["s_angle"],
+                  out["u_deflection"], out["theta1"], out["theta2"], out["reach_margin"],
+                  into.inv_condition, 3 * slot)
     for k in range(0, n if backend == "numpy" else 0, _BLOCK):
         b = slice(k, k + _BLOCK)
         geo = leg_geometry(machine, errors, att[b], q[b], platform=platform)
         ok = leg_ok[b]
+        levers, jac = _known_legs(geo, None if legs is None else legs[b])
         with np.errstate(invalid="ignore"):
-            s_to_u_plat = -np.einsum("nba,nib->nia", geo.rotations, geo.levers)  # R^T (U - S)
+            s_to_u_plat = -np.einsum("nba,nib->nia", geo.rotations, levers)  # R^T (U - S)
             out["s_angle"][b, cols] = np.where(ok, _angle_between(s_to_u_plat, sock[None]),
                                                np.nan)
             out["u_deflection"][b, cols] = np.where(
-                ok, _angle_between(geo.levers, neutral[None]), np.nan)
+                ok, _angle_between(levers, neutral[None]), np.nan)
         out["theta1"][b, cols] = np.where(ok, q[b, :, 1], np.nan)
         out["theta2"][b, cols] = np.where(ok, q[b, :, 2], np.nan)
         out["reach_margin"][b, cols] = geo.reach
-        jac = geo.dl_dtheta
         # A singular joint Jacobian gives a non-finite dL/dtheta: that pose is singular.
         pose_ok = ok.all(axis=1)
         good = pose_ok & np.isfinite(jac).all(axis=(1, 2))
@@ -370,6 +378,18 @@ def _usage(machine: Machine, errors: ErrorParameters, att: np.ndarray, q: np.nda
         attitudes=att, modules=modules, inv_condition=into.inv_condition[:, slot],
         status=status.copy(), platform=platform,
         **{f: out[f][:, cols] for f in _LEG_FIELDS})
+
+
+def _known_legs(geo: LegGeometry, legs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Levers and dL/dtheta (N, 3, 3) each: from ``legs`` (N, 3, 6) where a pose has all
+    three (the numba twin's rule), from the leg chain of ``geo`` elsewhere."""
+    if legs is None:
+        return geo.levers, geo.dl_dtheta
+    known = np.isfinite(legs[:, :, 0]).all(axis=1)
+    if known.all():
+        return legs[..., 3:], legs[..., :3]
+    k = known[:, None, None]
+    return (np.where(k, legs[..., 3:], geo.levers), np.where(k, legs[..., :3], geo.dl_dtheta))
 
 
 def module_rates(t_s: np.ndarray, modules: np.ndarray, period_s: float | None = None
@@ -420,7 +440,7 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
                      attitudes: np.ndarray, *, modules: np.ndarray | None = None,
                      platforms: Sequence[int] | None = None, period_s: float | None = None,
                      reached: np.ndarray | None = None, joints: np.ndarray | None = None,
-                     sample_offset: int = 0) -> CheckResult:
+                     legs: np.ndarray | None = None, sample_offset: int = 0) -> CheckResult:
     """Check every sample of a trajectory against the machine's limits.
 
     Module commands are the platform-1 IK of ``attitudes`` with the model (or
@@ -454,6 +474,10 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
     joints : array-like, shape (N, P, 3, 6), optional
         With ``reached``: the joint variables there (:attr:`hipcal.compensate.Commands.q`,
         NaN where FK failed): the poses whose joints are known skip their IK.
+    legs : array-like, shape (N, P, 3, 6), optional
+        With ``joints``: per leg the row of dL/dtheta and the lever direction there
+        (:attr:`hipcal.compensate.Commands.legs`, NaN where not known): those poses
+        skip the leg chain of the joint-usage pass.
     sample_offset : int
         Index of the first sample in a longer input that is checked block by block
         (:func:`combine_checks`): violations and margins count samples from it.
@@ -492,8 +516,11 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
         if j in usage:
             side.put(k, usage[j])
             continue
+        lj = None
         if given_q:
             qj = np.array(np.asarray(joints, dtype=float)[:, j - 1])
+            if legs is not None:
+                lj = np.asarray(legs, dtype=float)[:, j - 1]
         else:
             qj = np.full((att.shape[0], 3, 6), np.nan)
         if reached is not None and modules is not None:
@@ -505,8 +532,10 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
                 fk = forward_kinematics(machine, errors, cmd[ok], platform=j, guess=att[ok])
                 at_j[ok] = fk.attitudes
                 qj[ok] = fk.q       # the joints at the solution: no IK again
+                lj = np.full((att.shape[0], 3, 6), np.nan)
+                lj[ok] = fk.legs
         usage[j] = _platform_usage(machine, errors, att, at_j, qj, cmd, j, (sock, neutral[j]),
-                                   side, k)
+                                   side, k, lj)
 
     vel, acc = module_rates(t, cmd, period_s)
     # Rates that are not finite though no failed sample is in their stencil (the same
@@ -569,28 +598,33 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
 def _platform_usage(machine: Machine, errors: ErrorParameters, att: np.ndarray,
                     at_j: np.ndarray, qj: np.ndarray, cmd: np.ndarray, j: int,
                     axes: tuple[np.ndarray, np.ndarray], into: _UsageArrays,
-                    slot: int) -> JointUsage:
+                    slot: int, legs: np.ndarray | None = None) -> JointUsage:
     """Joint usage of platform ``j`` at the attitudes ``at_j`` it reaches (NaN where its FK
-    failed) with joints ``qj`` (NaN where not known): the IK runs only where the joints
-    are not known. Where FK failed the pose is evaluated at the desired attitude ``att``
-    and is at least NOT_CONVERGED, with no joint values: reachability flags the leg."""
+    failed) with joints ``qj`` (NaN where not known) and their ``legs`` (N, 3, 6) (NaN
+    where not known; None: none): the IK runs only where the joints are not known.
+    Where FK failed the pose is evaluated at the desired attitude ``att`` and is at
+    least NOT_CONVERGED, with no joint values: reachability flags the leg."""
     fk_ok = _rows_finite(at_j)
     at_j[~fk_ok] = att[~fk_ok]
     status = np.full((att.shape[0], 3), OK)
     todo = ~(fk_ok & _rows_finite(qj))
     if todo.any():
-        ik = inverse_kinematics(machine, errors, at_j[todo], platform=j)
+        ik = inverse_kinematics(machine, errors, at_j[todo], platform=j, jacobian=True)
         qj[todo], status[todo] = ik.q, ik.leg_status
+        if legs is None:
+            legs = np.full(qj.shape, np.nan)
+        legs = np.array(legs)
+        legs[todo] = ik.legs
     failed = ~fk_ok
     status[failed] = np.maximum(status[failed], NOT_CONVERGED)
     qj[failed] = np.nan
-    return _usage(machine, errors, at_j, qj, status, cmd, j, axes, into, slot)
+    return _usage(machine, errors, at_j, qj, status, cmd, j, axes, into, slot, legs)
 
 
 def check_poses(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray, *,
                 modules: np.ndarray | None = None, platforms: Sequence[int] | None = None,
                 reached: np.ndarray | None = None, joints: np.ndarray | None = None,
-                sample_offset: int = 0) -> CheckResult:
+                legs: np.ndarray | None = None, sample_offset: int = 0) -> CheckResult:
     """Check independent poses (not a timed trajectory) against the machine's limits.
 
     :func:`check_trajectory` with the same arguments but no times: every limit except
@@ -607,4 +641,5 @@ def check_poses(machine: Machine, errors: ErrorParameters | None, attitudes: np.
                                              acceleration_mm_s2=None))
     t = np.arange(sample_offset, sample_offset + att.shape[0], dtype=float)
     return check_trajectory(static, errors, t, att, modules=modules, platforms=platforms,
-                            reached=reached, joints=joints, sample_offset=sample_offset)
+                            reached=reached, joints=joints, legs=legs,
+                            sample_offset=sample_offset)

@@ -112,12 +112,15 @@ def inverse_condition_3x3(j):  # pragma: no cover - compiled
 
 
 @_njit
-def leg_usage(K3, att, q, leg_ok, sock, neutral, s_angle, u_defl, theta1, theta2, reach,
+def leg_usage(K3, att, q, leg_ok, sock, neutral, legs, s_angle, u_defl, theta1, theta2, reach,
               inv_cond, col):  # pragma: no cover - compiled
     """Fill columns ``col..col+2`` of s_angle, u_defl, theta1, theta2, reach (N, W) and
     column ``col // 3`` of inv_cond (N, W / 3) for joint values q (N, 3, 6) at attitudes
     att (N, 3) rad; ``leg_ok`` (N, 3) marks the legs with joint values.
 
+    ``legs`` (N, 3, 6), or (0, 3, 6) for none: per leg the row of dL/dtheta and the lever
+    direction at q, as the IK and FK kernels give them (``IKResult.legs``); a pose whose
+    legs are given (finite) skips the leg chain, the others have it evaluated here.
     One pass per pose, written where the check reads it (both platforms of a check side
     by side, ``col`` = 3 (j - 1)), no temporaries. Failed legs get NaN angles; a pose
     with a failed leg NaN conditioning, a pose whose joint Jacobian is singular
@@ -125,6 +128,7 @@ def leg_usage(K3, att, q, leg_ok, sock, neutral, s_angle, u_defl, theta1, theta2
     """
     jac = np.empty((3, 3))
     c3 = col // 3
+    given = legs.shape[0] > 0
     for n in range(att.shape[0]):
         a, b, g = att[n, 0], att[n, 1], att[n, 2]
         r = euler_matrix(a, b, g)
@@ -133,6 +137,7 @@ def leg_usage(K3, att, q, leg_ok, sock, neutral, s_angle, u_defl, theta1, theta2
         e0, e1 = (cg * cb, sg * cb, -sb), (-sg, cg)
         pose_ok = True
         finite = True
+        known = given and math.isfinite(legs[n, 0, 0] + legs[n, 1, 0] + legs[n, 2, 0])
         for i in range(3):
             k = K3[i]
             c = col + i
@@ -149,13 +154,25 @@ def leg_usage(K3, att, q, leg_ok, sock, neutral, s_angle, u_defl, theta1, theta2
                 continue
             theta1[n, c] = q[n, i, 1]
             theta2[n, c] = q[n, i, 2]
-            origins, rots, p_end, _ = leg_frames(k, q[n, i, 0], q[n, i, 1], q[n, i, 2],
-                                                 q[n, i, 3], q[n, i, 4], q[n, i, 5])
-            o0 = origins[0]
-            o6 = origins[6]
-            d0, d1, d2 = o6[0] - o0[0], o6[1] - o0[1], o6[2] - o0[2]
-            norm = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            v0, v1, v2 = d0 / norm, d1 / norm, d2 / norm
+            if known:
+                v0, v1, v2 = legs[n, i, 3], legs[n, i, 4], legs[n, i, 5]
+                for m in range(3):
+                    jac[i, m] = legs[n, i, m]
+            else:
+                origins, rots, p_end, _ = leg_frames(k, q[n, i, 0], q[n, i, 1], q[n, i, 2],
+                                                     q[n, i, 3], q[n, i, 4], q[n, i, 5])
+                o0 = origins[0]
+                o6 = origins[6]
+                d0, d1, d2 = o6[0] - o0[0], o6[1] - o0[1], o6[2] - o0[2]
+                norm = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                v0, v1, v2 = d0 / norm, d1 / norm, d2 / norm
+                if pose_ok:
+                    bl_a, bl_b, bl_c, bl_d = joint_blocks(origins, rots, p_end)
+                    _, yo = slider_wrench(bl_a, bl_b, bl_c, bl_d)
+                    # dL/dtheta row: y_o . (E columns Rz Ry X, Rz Y, Z), euler_rates
+                    jac[i, 0] = yo[0] * e0[0] + yo[1] * e0[1] + yo[2] * e0[2]
+                    jac[i, 1] = yo[0] * e1[0] + yo[1] * e1[1] + yo[2] * 0.0
+                    jac[i, 2] = yo[0] * 0.0 + yo[1] * 0.0 + yo[2] * 1.0
             # lever S -> U in platform coordinates: -R^T v
             w0 = -(r[0] * v0 + r[3] * v1 + r[6] * v2)
             w1 = -(r[1] * v0 + r[4] * v1 + r[7] * v2)
@@ -163,12 +180,6 @@ def leg_usage(K3, att, q, leg_ok, sock, neutral, s_angle, u_defl, theta1, theta2
             s_angle[n, c] = _angle(w0, w1, w2, sock[i, 0], sock[i, 1], sock[i, 2])
             u_defl[n, c] = _angle(v0, v1, v2, neutral[i, 0], neutral[i, 1], neutral[i, 2])
             if pose_ok:
-                bl_a, bl_b, bl_c, bl_d = joint_blocks(origins, rots, p_end)
-                _, yo = slider_wrench(bl_a, bl_b, bl_c, bl_d)
-                # dL/dtheta row: y_o . (E columns Rz Ry X, Rz Y, Z), euler_rates
-                jac[i, 0] = yo[0] * e0[0] + yo[1] * e0[1] + yo[2] * e0[2]
-                jac[i, 1] = yo[0] * e1[0] + yo[1] * e1[1] + yo[2] * 0.0
-                jac[i, 2] = yo[0] * 0.0 + yo[1] * 0.0 + yo[2] * 1.0
                 for m in range(3):
                     if not math.isfinite(jac[i, m]):
                         finite = False

@@ -401,17 +401,20 @@ def trajectory_period(tr: Trajectory, args: argparse.Namespace) -> float | None:
 
 
 def limits_check(model: Model, tr: Trajectory, args: argparse.Namespace,
-                 modules: np.ndarray | None = None, reached: np.ndarray | None = None,
-                 joints: np.ndarray | None = None) -> CheckResult:
-    """:func:`hipcal.limits.check_trajectory` of trajectory ``tr`` for the model (with the
-    joints of the commands, :attr:`hipcal.compensate.Commands.q`, no IK is solved again)."""
+                 commands: Commands | None = None) -> CheckResult:
+    """:func:`hipcal.limits.check_trajectory` of trajectory ``tr`` for the model, with the
+    module commands ``commands`` if given (then their attitudes, joints and legs: no FK or
+    IK is solved again), else those of platform 1's IK."""
     from hipcal.limits import check_trajectory
     from hipcal.motion import GAIT_LAWS
 
+    c = commands
     try:
         return check_trajectory(model.machine, model.errors, tr.t_s, tr.attitudes,
-                                modules=modules, period_s=trajectory_period(tr, args),
-                                reached=reached, joints=joints)
+                                period_s=trajectory_period(tr, args),
+                                **({} if c is None else {"modules": c.modules,
+                                                         "reached": c.reached,
+                                                         "joints": c.q, "legs": c.legs}))
     except InputError as exc:
         if tr.name in GAIT_LAWS:
             raise

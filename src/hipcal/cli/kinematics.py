@@ -82,7 +82,7 @@ def _run_ik(args: argparse.Namespace) -> int:
                                      row_number=table.row_number, block=BLOCK):
         b = slice(k, k + BLOCK)
         checks.append(check_poses(model.machine, model.errors, att[0][b], modules=cmd.modules,
-                                  reached=cmd.reached, joints=cmd.q,
+                                  reached=cmd.reached, joints=cmd.q, legs=cmd.legs,
                                   sample_offset=k).summary())
         modules.append(cmd.modules)
     check = combine_checks(checks)
@@ -201,7 +201,7 @@ def _run_trajectory(args: argparse.Namespace) -> int:
                     frequency_hz=args.frequency_hz)
     cmd = compensated_commands(model, tr.attitudes, platform, tr.name)
     modules = cmd.modules
-    check = limits_check(model, tr, args, modules=modules, reached=cmd.reached, joints=cmd.q)
+    check = limits_check(model, tr, args, cmd)
     if not check.ok:
         print_violations(check, "warning: " if args.force else "")
         if not args.force:
