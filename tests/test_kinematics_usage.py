@@ -1,0 +1,109 @@
+"""The legs the kinematics hand to the limit check (issue 13): each leg's row of dL/dtheta
+and its lever direction at the solution, from the IK and FK kernels, against the leg
+geometry evaluated anew at the same joints, and the check with and without them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hipcal.compensate import command_modules
+from hipcal.geometry import leg_geometry
+from hipcal.kinematics import OK, forward_kinematics, inverse_kinematics
+from hipcal.limits import check_poses, joint_usage
+from hipcal.machine import default_machine
+from hipcal.motion import random_attitudes
+from hipcal.simulate import random_errors
+
+BACKENDS = ["numpy", pytest.param("numba", marks=pytest.mark.skipif(
+    not __import__("hipcal.jit", fromlist=["available"]).available(), reason="no numba"))]
+FIELDS = ("s_angle", "u_deflection", "theta1", "theta2", "reach_margin", "inv_condition")
+
+
+@pytest.fixture(scope="module")
+def model():
+    m = default_machine()
+    return m, random_errors(m, seed=4)
+
+
+def _poses() -> np.ndarray:
+    att = random_attitudes(500, seed=21) * 1.2
+    att[7] = np.deg2rad([0.0, 0.0, 80.0])             # unreachable
+    return att
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("platform", (1, 2))
+def test_ik_legs_are_the_leg_geometry_at_its_joints(model, backend, platform):
+    m, e = model
+    att = _poses()
+    ik = inverse_kinematics(m, e, att, platform=platform, backend=backend, jacobian=True)
+    plain = inverse_kinematics(m, e, att, platform=platform, backend=backend)
+    assert plain.legs is None and plain.dl_dtheta is None
+    # asking for the legs changes nothing else
+    for f in ("modules", "sliders", "q", "leg_status", "status"):
+        np.testing.assert_array_equal(getattr(ik, f), getattr(plain, f), err_msg=f)
+    ok = ik.status == OK
+    assert not ok[7] and ok.mean() > 0.9
+    assert np.isnan(ik.legs[~ok]).all() and np.isfinite(ik.legs[ok]).all()
+    geo = leg_geometry(m, e, att[ok], ik.q[ok], platform=platform)
+    # mm/rad, entries up to ~200: a few ulp of the chain evaluated another way
+    np.testing.assert_allclose(ik.dl_dtheta[ok], geo.dl_dtheta, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(ik.levers[ok], geo.levers, rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_fk_legs_are_the_leg_geometry_at_its_joints(model, backend):
+    m, e = model
+    att = _poses()
+    ik = inverse_kinematics(m, e, att, platform=1, backend="numpy")
+    ok = ik.status == OK
+    modules = ik.modules[ok]
+    modules[3] = (-400.0, -400.0, -400.0)             # no attitude gives these
+    fk = forward_kinematics(m, e, modules, platform=2, guess=att[ok], backend=backend)
+    good = fk.status == OK
+    assert not good[3] and good.mean() > 0.9
+    assert np.isnan(fk.legs[~good]).all() and np.isfinite(fk.legs[good]).all()
+    geo = leg_geometry(m, e, fk.attitudes[good], fk.q[good], platform=2)
+    np.testing.assert_allclose(fk.dl_dtheta[good], geo.dl_dtheta, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(fk.levers[good], geo.levers, rtol=0, atol=1e-14)
+    # from home (no guess): the retries and the nested scheme give them too
+    far = forward_kinematics(m, e, modules[:40], platform=2, backend=backend)
+    g = far.status == OK
+    geo = leg_geometry(m, e, far.attitudes[g], far.q[g], platform=2)
+    np.testing.assert_allclose(far.dl_dtheta[g], geo.dl_dtheta, rtol=0, atol=1e-11)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_check_with_the_commands_legs_is_the_check_without_them(model, backend, monkeypatch):
+    """check_poses given the commands' legs skips the leg chain and reports the same
+    margins and joint usage as when it evaluates the chain itself."""
+    import hipcal.limits as limits
+
+    monkeypatch.setattr(limits, "_geometry_backend", lambda n: backend)
+    m, e = model
+    att = random_attitudes(600, seed=22) * 1.3
+    cmd = command_modules(m, e, att, platform=1)
+    assert cmd.legs is not None and cmd.legs.shape == (600, 2, 3, 6)
+    legs = cmd.legs.copy()
+    legs[11, 1] = np.nan                               # a pose without them: chain here
+    fast = check_poses(m, e, att, modules=cmd.modules, reached=cmd.reached, joints=cmd.q,
+                       legs=legs)
+    slow = check_poses(m, e, att, modules=cmd.modules, reached=cmd.reached, joints=cmd.q)
+    for j in (1, 2):
+        for f in FIELDS:
+            np.testing.assert_allclose(getattr(fast.usage[j], f), getattr(slow.usage[j], f),
+                                       rtol=1e-12, atol=1e-13, err_msg=f"{f} platform {j}")
+    for a, b in zip(fast.margins, slow.margins, strict=True):
+        assert (a.name, a.exceeded, a.sample, a.where) == (b.name, b.exceeded, b.sample, b.where)
+        for v in ("minimum", "maximum", "margin"):
+            x, y = getattr(a, v), getattr(b, v)
+            assert (x is None) == (y is None), (a.name, v)
+            if x is not None:
+                np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=a.name)
+    # joint_usage with the IK's own legs, against the chain at the same joints
+    one = joint_usage(m, e, att, platform=1)
+    again = joint_usage(m, e, att, platform=1, q=cmd.q[:, 0], modules=cmd.modules)
+    for f in FIELDS:
+        np.testing.assert_allclose(getattr(one, f), getattr(again, f), rtol=1e-12,
+                                   atol=1e-13, err_msg=f)
