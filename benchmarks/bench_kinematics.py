@@ -97,7 +97,8 @@ def bench_pipeline(machine, errors, n: int = 100_000) -> None:
         "commands (IK p1 + FK p2)": best_time(lambda: command_modules(machine, errors, att,
                                                                       platform=1)),
         "limit check (both platforms)": best_time(lambda: check_poses(
-            machine, errors, att, modules=cmd.modules, reached=cmd.reached, joints=cmd.q)),
+            machine, errors, att, modules=cmd.modules, reached=cmd.reached, joints=cmd.q,
+            legs=cmd.legs)),
         "CSV format": best_time(lambda: format_rows(list(cmd.modules.T))),
     }
     print(f"hipcal ik --model pieces at N={n:,} (s, best of {REPEATS})")
