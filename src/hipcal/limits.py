@@ -222,9 +222,10 @@ def _rows_finite(a: np.ndarray) -> np.ndarray:
     from overflow); one contiguous pass, where ``isfinite(a).all(axis=...)`` reduces over
     short axes slowly at 10^6 rows."""
     a = np.asarray(a, dtype=float)
-    if np.isfinite(a.sum()):                 # the usual case, in one pass: all rows finite
-        return np.ones(a.shape[0], dtype=bool)
-    return np.isfinite(a.reshape(a.shape[0], -1).sum(axis=1))
+    with np.errstate(invalid="ignore", over="ignore"):          # inf - inf is NaN: not finite
+        if np.isfinite(a.sum()):             # the usual case, in one pass: all rows finite
+            return np.ones(a.shape[0], dtype=bool)
+        return np.isfinite(a.reshape(a.shape[0], -1).sum(axis=1))
 
 
 def _angle_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
