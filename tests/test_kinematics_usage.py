@@ -107,3 +107,68 @@ def test_check_with_the_commands_legs_is_the_check_without_them(model, backend, 
     for f in FIELDS:
         np.testing.assert_allclose(getattr(one, f), getattr(again, f), rtol=1e-12,
                                    atol=1e-13, err_msg=f)
+
+
+# ----------------------------------------------------------------------------------------
+# FK's start: home's second-order slider model
+
+
+def test_home_quadratic_model_is_second_order_accurate(model):
+    """L(theta) = L_home + J theta + P(theta) Q + O(theta^3): halving theta divides the
+    model's error by ~8 (the first-order model's by ~4), against the IK itself."""
+    from hipcal.chain import leg_constants
+    from hipcal.kinematics import _home
+
+    m, e = model
+    home = _home(leg_constants(m, e, 1), "numpy")
+    direction = np.array([0.6, -0.5, 0.62])
+    errs = {}
+    for scale in (0.04, 0.02):
+        th = scale * direction
+        L = inverse_kinematics(m, e, th[None], platform=1).sliders[0]
+        a, b, g = th
+        p = np.array([a * a, b * b, g * g, a * b, a * g, b * g])
+        first = home.sliders + home.jac @ th
+        errs[scale] = (np.abs(L - first).max(), np.abs(L - first - p @ home.quadratic).max())
+    (f1, s1), (f2, s2) = errs[0.04], errs[0.02]
+    assert 3.5 < f1 / f2 < 4.5 and 7.0 < s1 / s2 < 9.0, errs
+    assert s1 < f1 / 10
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_fk_from_the_second_order_start_needs_fewer_iterations(model, backend):
+    """The default start (the root of home's second-order model) is nearer the answer
+    than Newton's first step from home and saves attitude iterations; the answer is the
+    same (to FK's tolerance) as from the first step."""
+    from hipcal.chain import leg_constants
+    from hipcal.kinematics import _home, _predicted_start
+
+    m, e = model
+    att = random_attitudes(2000, seed=23)
+    modules = inverse_kinematics(m, e, att, platform=1).modules
+    sliders = modules - m.slider_offset(1)
+    home = _home(leg_constants(m, e, 1), backend)
+    start = _predicted_start(home, sliders)
+    first = np.linalg.solve(home.jac, (sliders - home.sliders).T).T
+    assert np.median(np.abs(start - att).max(axis=1)) < \
+        0.1 * np.median(np.abs(first - att).max(axis=1))
+    by_default = forward_kinematics(m, e, modules, platform=1, backend=backend)
+    from_first = forward_kinematics(m, e, modules, platform=1, guess=first, backend=backend)
+    assert by_default.success and from_first.success
+    assert by_default.iterations.mean() < from_first.iterations.mean() - 0.5
+    np.testing.assert_allclose(by_default.attitudes, from_first.attitudes, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(by_default.attitudes, att, rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_fk_answers_alpha_and_gamma_in_minus_pi_to_pi(model, backend):
+    """A start a turn away (alpha or gamma + 2 pi: the same rotation) converges to the same
+    rotation; FK answers its angles in [-pi, pi], equal to the attitude IK was given."""
+    m, e = model
+    att = random_attitudes(200, seed=24)
+    modules = inverse_kinematics(m, e, att, platform=2).modules
+    for turn in ([2 * np.pi, 0.0, 0.0], [0.0, 0.0, -2 * np.pi], [4 * np.pi, 0.0, 2 * np.pi]):
+        fk = forward_kinematics(m, e, modules, platform=2, guess=att + turn, backend=backend)
+        assert fk.success
+        assert (np.abs(fk.attitudes[:, [0, 2]]) <= np.pi).all()
+        np.testing.assert_allclose(fk.attitudes, att, rtol=0, atol=1e-9)

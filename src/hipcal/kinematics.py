@@ -598,6 +598,14 @@ class _Home(NamedTuple):
     #: The leg constants with the closed-form start shifted by its error at home
     #: (:func:`hipcal.chain.with_start_offsets`; unshifted if home is not closed).
     constants: np.ndarray
+    #: Second-order term of the sliders about home, (6, 3) mm/rad^2: L(theta) = L_home
+    #: + J theta + P(theta) Q + O(theta^3), P = (a^2, b^2, g^2, a b, a g, b g), from
+    #: central differences of dL/dtheta (zeros where those are not available).
+    quadratic: np.ndarray
+
+
+#: Step of the central differences of dL/dtheta at home for :attr:`_Home.quadratic`, rad.
+_HOME_STEP_RAD = 1e-4
 
 
 def _home(K3: np.ndarray, backend: str) -> _Home:
@@ -612,6 +620,7 @@ def _home_cached(key: bytes, shape: tuple[int, ...], backend: str) -> _Home:
     K3 = np.ascontiguousarray(np.frombuffer(key, dtype=float).reshape(shape))
     ik = _solve_ik(K3, np.zeros((1, 3)), backend, MAX_ITER, jacobian=True)
     q = ik.q
+    quadratic = np.zeros((6, 3))
     if (ik.leg_status != OK).any():
         sliders, jac, sign, shifted = np.full(3, np.nan), np.full((3, 3), np.nan), 0.0, K3
     else:
@@ -619,27 +628,54 @@ def _home_cached(key: bytes, shape: tuple[int, ...], backend: str) -> _Home:
         sign = float(np.sign(ik.det[0]))
         start = np.array(ideal_start(K3.T, euler_matrix(0.0, 0.0, 0.0))[:6]).T
         shifted = with_start_offsets(K3, q[0] - start)
-    for a in (sliders, jac, shifted):
+        # H[i, a, b] = d2 L_i / dtheta_a dtheta_b from dL/dtheta at +-h on each axis
+        h = _HOME_STEP_RAD
+        steps = np.concatenate([np.eye(3) * h, -np.eye(3) * h])
+        near = _solve_ik(shifted, steps, backend, MAX_ITER, jacobian=True)
+        if (near.status == OK).all():
+            jp, jm = near.legs[:3, :, :3], near.legs[3:, :, :3]       # (axis a, leg i, b)
+            hess = ((jp - jm) / (2 * h)).transpose(1, 0, 2)
+            hess = 0.5 * (hess + hess.transpose(0, 2, 1))
+            quadratic = 0.5 * np.stack([hess[:, 0, 0], hess[:, 1, 1], hess[:, 2, 2],
+                                        2 * hess[:, 0, 1], 2 * hess[:, 0, 2], 2 * hess[:, 1, 2]])
+    for a in (sliders, jac, shifted, quadratic):
         a.setflags(write=False)         # shared by every caller with these constants
-    return _Home(sign, sliders, jac, shifted)
+    return _Home(sign, sliders, jac, shifted, quadratic)
 
 
-#: Largest first-order prediction of the FK start from home, rad; beyond it FK starts
-#: at home itself (the prediction means little that far out).
+#: Largest prediction of the FK start from home, rad; beyond it (or where the prediction
+#: does not settle) FK starts at home itself (the prediction means little that far out).
 _MAX_PREDICTION_RAD = 0.5
+#: Fixed-point steps on the second-order model in :func:`_predicted_start` (measured on
+#: 10^5 workspace poses: the median start error 0.04 rad at first order, 1e-3 after 5
+#: steps; FK then takes ~2.6 attitude iterations instead of ~3.6).
+_PREDICTION_STEPS = 5
 
 
-def _predicted_start(jac_home: np.ndarray, home_sliders: np.ndarray,
-                     sliders: np.ndarray) -> np.ndarray:
-    """FK start theta = (dL/dtheta at home)^-1 (L - L_home), shape (N, 3) rad.
+def _predicted_start(home: _Home, sliders: np.ndarray) -> np.ndarray:
+    """FK start from home's second-order slider model, shape (N, 3) rad.
 
-    Newton's first step from home, computed once for all poses: one attitude iteration
-    less per pose.
+    Solves L - L_home = J theta + P(theta) Q (:attr:`_Home.quadratic`) by fixed-point
+    steps theta <- J^-1 (L - L_home - P(theta) Q) from Newton's first step from home,
+    all poses at once (a few array operations each): an attitude iteration or more
+    less per pose than the first step alone.
     """
-    theta = np.linalg.solve(jac_home, (sliders - home_sliders).T).T
-    far = ~(np.abs(theta).max(axis=1) <= _MAX_PREDICTION_RAD)
-    theta[far] = 0.0
-    return theta
+    jinv = np.linalg.inv(home.jac)
+    c = (home.quadratic @ jinv.T).T.tolist()                     # c[j][k]: rad per P_k
+    d = (sliders - home.sliders).T
+    # per component, no matrix product: (N, 6) @ (6, 3) through BLAS costs more than
+    # the arithmetic on this machine, and threads would contend with nothing to gain
+    first = [jinv[j, 0] * d[0] + jinv[j, 1] * d[1] + jinv[j, 2] * d[2] for j in range(3)]
+    theta = first
+    with np.errstate(over="ignore", invalid="ignore"):
+        for _ in range(_PREDICTION_STEPS):
+            a, b, g = theta
+            p = (a * a, b * b, g * g, a * b, a * g, b * g)
+            theta = [first[j] - sum(c[j][k] * p[k] for k in range(6)) for j in range(3)]
+        out = np.stack(theta, axis=1)
+        far = ~(np.abs(out).max(axis=1) <= _MAX_PREDICTION_RAD)
+    out[far] = 0.0
+    return out
 
 
 def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
@@ -730,6 +766,12 @@ def _solve_fk(K3: np.ndarray, sliders: np.ndarray, theta0: np.ndarray, backend: 
     # An attitude with |beta| >= 90 deg is not one of this machine's (SPEC §2).
     status[(status == OK) & (np.abs(theta[:, 1]) >= 0.5 * np.pi)] = WRONG_BRANCH
     status[(status == OK) & (np.sign(det) != home_sign) & (home_sign != 0)] = OTHER_ASSEMBLY
+    # Newton may land on alpha or gamma + 2 pi k, the same rotation: answer the angle in
+    # [-pi, pi] (only there: a wrap of an angle already inside would round its last bit).
+    for c in (0, 2):
+        turned = np.abs(theta[:, c]) > np.pi
+        if turned.any():
+            theta[turned, c] = np.remainder(theta[turned, c] + np.pi, 2 * np.pi) - np.pi
     return theta, status, iters, q, legs
 
 
@@ -774,8 +816,9 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
     modules : array-like, shape (N, 3) or (3,)
         Module displacements L1..L3, mm (platform-1 slider positions).
     guess : array-like, shape (N, 3) or (3,), optional
-        Starting attitudes, rad. Default: Newton's first step from home (0, 0, 0),
-        computed once for all poses. Poses that fail from the start are solved again
+        Starting attitudes, rad. Default: the root of home's second-order slider model
+        (dL/dtheta and its derivatives at (0, 0, 0)), computed for all poses at once
+        (:func:`_predicted_start`). Poses that fail from the start are solved again
         from home, then, if that fails too, by continuation along the straight slider
         path from home's sliders.
     check_sizes, working_assembly : bool
@@ -790,13 +833,13 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
     # Chosen once: the retries below stay on the same backend.
     b = _backend(backend, n, _backends.NUMBA_MIN_POSES_FK)
     home = _home(K3, b)
-    home_sign, home_sliders, jac_home, K3 = home
+    home_sign, home_sliders, K3 = home.sign, home.sliders, home.constants
     if not working_assembly:
         home_sign = 0.0              # no assembly test, no prediction, no continuation
     if guess is not None:
         theta0 = np.broadcast_to(check_attitudes(guess, "guess"), (n, 3)).copy()
     elif home_sign != 0:
-        theta0 = _predicted_start(jac_home, home_sliders, sliders)
+        theta0 = _predicted_start(home, sliders)
     else:
         theta0 = np.zeros((n, 3))
     got = _solve_fk(K3, sliders, theta0, b, max_iter, home_sign)
