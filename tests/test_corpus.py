@@ -1,4 +1,4 @@
-"""The bad-input corpus (issue 10): the whole CLI, through the ``hipcal`` console script.
+"""The bad-input corpus (issue 10): the whole CLI, as the ``hipcal`` console script runs it.
 
 Each case is a command line run in a fresh folder, with the expected exit code and a
 fragment of the one line on stderr. Every case must exit with its code, print exactly
@@ -6,7 +6,13 @@ one line on stderr (none on success) and no traceback, and on exit 2 write nothi
 the listing of the run folder and of the corpus is the same before and after.
 
 The files are in tests/corpus/ (``{c}`` in a command line); ``{w}`` is the run folder.
-The cases run in parallel in one fixture (each hipcal start costs ~1 s of imports).
+Every case runs in process through :func:`hipcal.entry.main`, the console script's own
+function, as a fresh ``hipcal`` process would run it (:func:`run_case_in_process`: its
+folder as the working directory, stdin from the file or /dev/null, stdout and stderr
+captured, warnings and log records printed to stderr as Python prints them, an escaping
+exception as its traceback). The cases of :data:`CONSOLE_IDS`, one of each kind of exit,
+also run through the real console script in subprocesses (each hipcal start costs ~1 s
+of imports; issue 13), and their outcomes equal the in-process ones.
 
 Swapped ``p1_*``/``p2_*`` columns are not a corpus case: they cannot be detected from
 the data (tests/test_estimators.py shows the swapped fit is as good, the platforms'
@@ -15,11 +21,17 @@ errors relabelled; docs/formats.md tells the user).
 
 from __future__ import annotations
 
+import contextlib
+import io
+import logging
 import os
+import re
 import shlex
 import shutil
 import subprocess
 import sys
+import traceback
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -225,6 +237,12 @@ EXTRA_IDS = frozenset({
 EXTRA = [c for c in CASES if c.id in EXTRA_IDS]
 CASES = [c for c in CASES if c.id not in EXTRA_IDS]
 
+#: Cases also run through the console script: success with an output file, success on
+#: a real stdin pipe, a bad cell (exit 2), a calibrate refusal with files in the folder
+#: (exit 2, nothing written), a mistyped option (argparse, exit 2), a limit (exit 3).
+CONSOLE_IDS = ("csv-ok", "csv-bom-on-stdin", "csv-nan", "out-calibrate-folder-with-user-files",
+               "opt-mistyped-suggests", "ik-beyond-stroke-exit-3")
+
 
 def _prepare(case: Case, work: Path) -> None:
     for name, src in case.setup:
@@ -276,6 +294,79 @@ def run_case(case: Case, work: Path, timeout: float = 120) -> Outcome:
                    _listing(CORPUS) != corpus_before)
 
 
+def _std_stream(data: io.BufferedIOBase) -> io.TextIOWrapper:
+    """A text stream as Python sets up sys.stdin/stdout/stderr on POSIX (UTF-8 here,
+    lines split at "\\n" only)."""
+    return io.TextIOWrapper(data, encoding="utf-8", newline="\n", write_through=True)
+
+
+def _text(stream: io.TextIOWrapper) -> str:
+    stream.flush()
+    return stream.buffer.getvalue().decode("utf-8")
+
+
+@contextlib.contextmanager
+def _as_a_fresh_process(stderr: io.TextIOWrapper):
+    """Warnings and log records reach ``stderr`` as in a fresh interpreter: the default
+    warning filters and printing (pytest records warnings instead), and records of level
+    WARNING and above as ``logging.lastResort`` prints them (pytest's handlers on the root
+    logger would take them)."""
+    def show(message, category, filename, lineno, file=None, line=None):
+        stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
+
+    root = logging.getLogger()
+    handler = logging.StreamHandler(stderr)
+    handler.setLevel(logging.WARNING)
+    level = root.level
+    with warnings.catch_warnings():
+        warnings.resetwarnings()
+        for category in (DeprecationWarning, PendingDeprecationWarning, ImportWarning,
+                         ResourceWarning):
+            warnings.filterwarnings("ignore", category=category)
+        warnings.filterwarnings("default", category=DeprecationWarning, module="__main__")
+        warnings.showwarning = show
+        root.addHandler(handler)
+        root.setLevel(logging.WARNING)
+        try:
+            yield
+        finally:
+            root.removeHandler(handler)
+            root.setLevel(level)
+
+
+def run_case_in_process(case: Case, work: Path) -> Outcome:
+    """Run one case in ``work`` (created) through :func:`hipcal.entry.main`, as the console
+    script would: ``work`` the working directory, stdin the case's file (else /dev/null),
+    HIPCAL_DEBUG unset; an exception that escapes is printed as its traceback, exit 1."""
+    from hipcal.entry import main
+
+    work.mkdir(parents=True, exist_ok=True)
+    _prepare(case, work)
+    before = _listing(work)
+    corpus_before = _listing(CORPUS)
+    argv = shlex.split(case.args.format(c=CORPUS, w=work))
+    stdout, stderr = _std_stream(io.BytesIO()), _std_stream(io.BytesIO())
+    source = CORPUS / case.stdin if case.stdin else Path(os.devnull)
+    with (pytest.MonkeyPatch.context() as mp, _std_stream(open(source, "rb")) as stdin,
+          _as_a_fresh_process(stderr)):
+        mp.chdir(work)
+        mp.delenv("HIPCAL_DEBUG", raising=False)
+        mp.setattr(sys, "stdin", stdin)
+        mp.setattr(sys, "stdout", stdout)
+        mp.setattr(sys, "stderr", stderr)
+        try:
+            code = main(argv)
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+            if not isinstance(exc.code, int | None):
+                print(exc.code, file=stderr)
+        except BaseException:       # what a process would print before dying: a traceback
+            traceback.print_exc(file=stderr)
+            code = 1
+    return Outcome(code, _text(stdout), _text(stderr), before, _listing(work),
+                   _listing(CORPUS) != corpus_before)
+
+
 def check_outcome(case: Case, out: Outcome) -> None:
     err = out.stderr
     assert "Traceback" not in err, err
@@ -298,11 +389,20 @@ def check_outcome(case: Case, out: Outcome) -> None:
 
 @pytest.fixture(scope="module")
 def outcomes(tmp_path_factory) -> dict[str, Outcome]:
+    """Every case, in process (one after the other: each changes the working directory)."""
+    base = tmp_path_factory.mktemp("corpus")
+    return {c.id: run_case_in_process(c, base / c.id) for c in CASES}
+
+
+@pytest.fixture(scope="module")
+def console_outcomes(tmp_path_factory) -> dict[str, Outcome]:
+    """The :data:`CONSOLE_IDS` cases through the console script, in parallel."""
     if shutil.which("hipcal") is None:
         pytest.skip("the hipcal console script is not installed")
-    base = tmp_path_factory.mktemp("corpus")
-    with ThreadPoolExecutor(max_workers=min(6, (os.cpu_count() or 2) * 2)) as pool:
-        futures = {c.id: pool.submit(run_case, c, base / c.id) for c in CASES}
+    base = tmp_path_factory.mktemp("console")
+    todo = [c for c in CASES if c.id in CONSOLE_IDS]
+    with ThreadPoolExecutor(max_workers=len(todo)) as pool:
+        futures = {c.id: pool.submit(run_case, c, base / c.id) for c in todo}
         return {k: f.result() for k, f in futures.items()}
 
 
@@ -310,15 +410,69 @@ def test_case_ids_are_unique():
     ids = [c.id for c in CASES + EXTRA]
     assert len(ids) == len(set(ids))
     assert len(EXTRA) == len(EXTRA_IDS)
+    assert set(CONSOLE_IDS) <= {c.id for c in CASES}
+    assert {c.code for c in CASES if c.id in CONSOLE_IDS} == {0, 2, 3}
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
-@pytest.mark.slow
 def test_corpus_case(case: Case, outcomes: dict[str, Outcome]) -> None:
     check_outcome(case, outcomes[case.id])
 
 
+CONSOLE = [c for c in CASES if c.id in CONSOLE_IDS]
+
+
+@pytest.mark.parametrize("case", CONSOLE, ids=[c.id for c in CONSOLE])
 @pytest.mark.slow
+def test_corpus_case_through_the_console_script(case: Case, outcomes, console_outcomes):
+    """The real console script: the same checks, and the same exit code, output, stderr
+    (run folder named alike) and files as in process."""
+    got = console_outcomes[case.id]
+    check_outcome(case, got)
+    mine = outcomes[case.id]
+    assert got.code == mine.code
+    assert _unfold(got) == _unfold(mine)
+    assert got.before.keys() == mine.before.keys() and got.after.keys() == mine.after.keys()
+
+
+def _unfold(out: Outcome) -> tuple[str, str]:
+    # The run folders differ (console/<id>, corpus/<id>): named alike.
+    return tuple(re.sub(r"\S*/(corpus|console)\d*/", "<base>/", t)
+                 for t in (out.stdout, out.stderr))
+
+
+def test_in_process_run_reports_a_traceback_and_warnings_as_a_process_would(tmp_path,
+                                                                           monkeypatch):
+    """What the in-process runner is trusted for: an escaping exception shows up as its
+    traceback (exit 1), a warning and a logged warning as lines on stderr, and stdin is
+    /dev/null unless a case names a file."""
+    # hipcal.entry.main calls hipcal.cli.main, looked up at each call
+    import hipcal.cli as cli
+
+    def boom(argv=None):
+        raise ZeroDivisionError("x")
+
+    monkeypatch.setattr(cli, "main", boom)
+    out = run_case_in_process(Case("boom", "fk x.csv", 1), tmp_path / "a")
+    assert out.code == 1 and "Traceback" in out.stderr and "ZeroDivisionError" in out.stderr
+
+    def noisy(argv=None):
+        warnings.warn("careful", UserWarning, stacklevel=1)
+        logging.getLogger("hipcal.x").warning("logged")
+        logging.getLogger("hipcal.x").info("not shown")
+        print(repr(sys.stdin.read()))
+        return 0
+
+    monkeypatch.setattr(cli, "main", noisy)
+    out = run_case_in_process(Case("noisy", "fk x.csv", 0), tmp_path / "b")
+    assert out.code == 0 and out.stdout == "''\n"
+    lines = out.stderr.splitlines()
+    assert "UserWarning: careful" in lines[0] and "logged" in lines
+    assert "not shown" not in out.stderr
+    with pytest.raises(AssertionError):
+        check_outcome(Case("noisy", "fk x.csv", 0), out)
+
+
 def test_corpus_success_cases_write_their_output(outcomes):
     for case in CASES:
         if case.code == 0 and "-o out.csv" in case.args:
