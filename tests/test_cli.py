@@ -673,7 +673,9 @@ def test_ik_in_blocks_writes_what_the_whole_file_writes(tmp_path, monkeypatch, c
     src = _write_csv(tmp_path / "a.csv", ["id", *cols],
                      [[f"r{k}", *(repr(float(v)) for v in row)] for k, row in enumerate(vals)])
     results = []
-    for block in (1 << 20, 7, 1):
+    # 40 rows: blocks of 7 end on 5 rows, blocks of 3 on one row (40 = 13 x 3 + 1), so
+    # both uneven ends and a one-row block are run (block=1 costs 40 solves per run)
+    for block in (1 << 20, 7, 3):
         out = tmp_path / f"o{block}.csv"
         argv = ["ik", str(src), "--platform", platform, "--model", str(random_model),
                 "-o", str(out), "--force"]
