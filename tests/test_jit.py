@@ -285,11 +285,13 @@ assert np.allclose(ik.modules, ref.modules, rtol=0, atol=1e-9)
 ref_fk = kinematics.forward_kinematics(m, e, ik.modules, platform=2, backend="numpy")
 assert np.allclose(fk.attitudes, ref_fk.attitudes, rtol=0, atol=1e-12)
 import numba
+# LAPACK inside a freshly compiled kernel (det: LAPACK's getrf, through the preloaded
+# cython_lapack as np.linalg.solve's gesv; a third of its compile time), then
+# scipy.linalg itself: both still work
 @numba.njit
-def solve(a, b):
-    return np.linalg.solve(a, b)
-# LAPACK inside a freshly compiled kernel, then scipy.linalg itself: both still work
-print(solve(np.diag([2.0, 4.0, 8.0]), np.ones(3)).tolist())
+def det(a):
+    return np.linalg.det(a)
+print(round(det(np.diag([2.0, 4.0, 8.0])), 9))
 import scipy.linalg
 print(scipy.linalg.solve(np.diag([2.0, 4.0]), np.ones(2)).tolist())
 """
@@ -303,7 +305,7 @@ def test_numba_load_does_not_import_scipy_linalg():
     env = {**os.environ, "PYTHONPATH": SRC}
     out = subprocess.run([sys.executable, "-c", _SCIPY_CODE], capture_output=True, text=True,
                          env=env, check=True).stdout.splitlines()
-    assert out == ["False True", "[0.5, 0.25, 0.125]", "[0.5, 0.25]"]
+    assert out == ["False True", "64.0", "[0.5, 0.25]"]
 
 
 def test_scipy_preload_steps_aside_when_scipy_linalg_is_there(monkeypatch):
