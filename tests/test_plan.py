@@ -186,8 +186,10 @@ def test_selection_is_deterministic_with_a_seed(machine):
 
 
 @pytest.mark.slow
-def test_criteria_differ_and_d_has_the_largest_log_det(small_info):
-    _, info = small_info
+def test_criteria_differ_and_d_has_the_largest_log_det(machine):
+    # A pool of 150 (small_info's 300 costs 2.4x as much: e, o1 and o3 evaluate every
+    # pool pose at every step of the exchange); rank 54 is still reached by every design.
+    info = pose_information(machine, candidate_pool(machine, "random:150", seed=3))
     sels = {c: select_poses(info, 10, c, seed=1) for c in CRITERIA}
     sets = {c: frozenset(s.indices.tolist()) for c, s in sels.items()}
     assert len(set(sets.values())) == len(CRITERIA)
