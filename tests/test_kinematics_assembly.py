@@ -62,26 +62,35 @@ def workspace_samples(machine, errors, platform: int, rng: np.random.Generator,
                       n_rays: int = 48, radius_deg: float = 70.0) -> np.ndarray:
     """Feasible attitudes on the edge of the feasible workspace and inside it.
 
-    Bisection along rays from home: ``lo`` stays feasible and ``hi`` infeasible, so after
-    40 halvings ``lo`` is within 70 deg / 2^40 of the edge (the stroke, an S joint, the
-    conditioning bound next to the singularity, or the lever's reach).
+    Multisection along rays from home: ``lo`` stays feasible and ``hi`` infeasible; each
+    pass tries 7 points evenly spaced between them and keeps the section in front of the
+    first infeasible one (3 bits per pass, as 3 halvings would), so after 14 passes
+    ``lo`` is within 70 deg / 2^42 of the edge (the stroke, an S joint, the conditioning
+    bound next to the singularity, or the lever's reach).
 
-    The 41 bisection passes run on the compiled kernels (4x cheaper than numpy on 48
-    poses; the two agree to ~1e-13, below the 1e-12 rad the bisection resolves); the
+    The 15 passes run on the compiled kernels (4x cheaper than numpy on 48 poses; the
+    two agree to ~1e-13, below the 1e-12 rad the search resolves), each on all rays'
+    points at once (a pass of 7 x 48 poses costs less than twice a pass of 48); the
     samples returned are those the default backend finds feasible.
     """
     d = rng.normal(size=(n_rays, 3))
     d *= math.radians(radius_deg) / np.linalg.norm(d, axis=1, keepdims=True)
     lo, hi = np.zeros(n_rays), np.ones(n_rays)
+    rays, frac = np.arange(n_rays), np.arange(1, 8) / 8.0
     with compiled_kernels():
         inside = feasible(machine, errors, d, platform)
         lo[inside] = 1.0
         todo = ~inside
-        for _ in range(40):
-            mid = 0.5 * (lo + hi)
-            ok = feasible(machine, errors, d * mid[:, None], platform)
-            lo = np.where(todo & ok, mid, lo)
-            hi = np.where(todo & ~ok, mid, hi)
+        for _ in range(14):
+            pts = lo[:, None] + (hi - lo)[:, None] * frac                  # (n_rays, 7)
+            ok = feasible(machine, errors, (d[:, None, :] * pts[..., None]).reshape(-1, 3),
+                          platform).reshape(n_rays, 7)
+            # grid: lo, the 7 points, hi; the section [first, first + 1] keeps lo
+            # feasible and hi infeasible (first: the point before the first infeasible)
+            grid = np.concatenate([lo[:, None], pts, hi[:, None]], axis=1)
+            first = np.where(ok.all(axis=1), 7, np.argmin(ok, axis=1))
+            lo = np.where(todo, grid[rays, first], lo)
+            hi = np.where(todo, grid[rays, first + 1], hi)
     edge = d * lo[:, None]
     interior = edge * rng.uniform(0.0, 1.0, size=(n_rays, 1))
     att = np.concatenate([edge, interior])
@@ -105,8 +114,10 @@ def test_fk_of_ik_is_the_identity_on_the_feasible_workspace(seed, scale, platfor
         np.testing.assert_allclose(fk.attitudes, att, rtol=0, atol=1e-8)
     # The working assembly is connected to home by straight segments: the pointwise
     # sign test of IK is the component of home (on the feasible workspace).
-    for t in np.linspace(0.05, 0.95, 10):
-        assert (inverse_kinematics(m, errors, t * att, platform=platform).status == OK).all()
+    # (one IK call on the 10 scaled copies: IK is pose by pose)
+    segments = np.linspace(0.05, 0.95, 10)[:, None, None] * att
+    assert (inverse_kinematics(m, errors, segments.reshape(-1, 3),
+                               platform=platform).status == OK).all()
 
 
 def test_ik_refuses_gamma_past_the_singularity_45deg_machine(tmp_path, capsys):
