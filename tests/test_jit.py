@@ -208,6 +208,7 @@ def test_fk_joint_numpy_is_the_numba_scheme(machine, errors, platform):
     guess[5] = (0.3, 0.3, 0.3)
     guess[6] = (0.0, 0.0, math.radians(170.0))      # a start out of reach
     K3 = leg_constants(machine, errors, platform)
+    K3.setflags(write=False)    # as the library passes it: the signature jit.warm() caches
     for max_iter in (40, 3):                        # 3: many poses stop NOT_CONVERGED
         theta, status = guess.copy(), np.zeros(n, dtype=np.int64)
         iters, q = np.zeros(n, dtype=np.int64), np.full((n, 3, 6), np.nan)

@@ -42,6 +42,7 @@ def machine_s(limit_deg: float):
 def raw_sliders(machine, errors, att: np.ndarray, platform: int = 1):
     """IK without the assembly test (the kernel itself): sliders (N, 3), leg status, det."""
     K3 = leg_constants(machine, errors or ErrorParameters.zeros(), platform)
+    K3.setflags(write=False)    # as the library passes it: the signature jit.warm() caches
     q, st_, det = _solve_ik(K3, np.atleast_2d(att), "numba", 30)
     return q[..., 0], st_, det
 
