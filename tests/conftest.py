@@ -7,8 +7,14 @@
   workers they would contend with each other as well. The command line does the same
   for ``calibrate`` (:func:`hipcal.blas.small_algebra`); subprocesses are not affected.
 - Byte-code caches are written even under PYTHONDONTWRITEBYTECODE (below).
-- Under pytest-xdist, the files holding ``slow`` cases are handed out first (longest
-  first balances the two workers' ends); in one process the order is as collected.
+- Under pytest-xdist, the test files are handed out longest first (a greedy longest-first
+  schedule balances the two workers' ends): each run records every test's time in
+  pytest's cache (``.pytest_cache``, key :data:`DURATIONS_KEY`) and the next run orders
+  the files by the sum over their tests; a test not yet timed counts
+  :data:`UNTIMED_SECONDS` (a ``slow`` case :data:`UNTIMED_SLOW_SECONDS`), so that a fresh
+  checkout starts with the slow files and then the files with most tests. xdist's own
+  reordering by number of tests is switched off for this. In one process the order is
+  as collected.
 - Under pytest-xdist, on a cold numba cache (a fresh checkout, a changed kernel module),
   the controller compiles the kernels once in a subprocess before the workers start, so
   that two workers do not compile the same kernels side by side into the same cache.
@@ -16,6 +22,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -87,10 +94,67 @@ def pytest_sessionstart(session: pytest.Session) -> None:
                    timeout=600, check=False)
 
 
+#: Cache key of the recorded test times: {node id: seconds of setup + call + teardown}.
+DURATIONS_KEY = "hipcal/test_seconds"
+#: Assumed time of a test not yet timed, s (the suite's median is ~0.02 s).
+UNTIMED_SECONDS = 0.05
+#: Assumed time of a ``slow`` case not yet timed, s ("seconds", pyproject's marker).
+UNTIMED_SLOW_SECONDS = 2.0
+
+
+class _TestSeconds:
+    """Adds up each test's phases as the reports arrive (in the xdist controller, from
+    both workers) and merges them into the cache at the end: tests that did not run keep
+    their earlier time, so a partial run (-k, one file) leaves the others' as they were."""
+
+    def __init__(self, cache: pytest.Cache) -> None:
+        self.cache = cache
+        self.seconds: dict[str, float] = {}
+
+    def pytest_runtest_logreport(self, report: pytest.TestReport) -> None:
+        self.seconds[report.nodeid] = self.seconds.get(report.nodeid, 0.0) + report.duration
+
+    def pytest_sessionfinish(self, session: pytest.Session) -> None:
+        if not self.seconds:
+            return
+        known = self.cache.get(DURATIONS_KEY, {})
+        if not isinstance(known, dict):
+            known = {}
+        known.update({k: round(v, 3) for k, v in self.seconds.items()})
+        self.cache.set(DURATIONS_KEY, known)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Record the test times (outside xdist workers); under xdist, keep the order the
+    workers sort (:func:`pytest_collection_modifyitems`) instead of xdist's reordering
+    of the files by their number of tests (xdist >= 3.6; older versions keep it)."""
+    if hasattr(config, "workerinput"):
+        return
+    cache = getattr(config, "cache", None)
+    if cache is not None:
+        config.pluginmanager.register(_TestSeconds(cache), "hipcal-test-seconds")
+    if _is_xdist_controller(config) and hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
+
+
+def file_order(items: list[pytest.Item], seconds: dict[str, float]) -> list[pytest.Item]:
+    """``items`` with the files longest first by the sum of their tests' ``seconds``
+    (untimed tests: :data:`UNTIMED_SECONDS`, slow ones :data:`UNTIMED_SLOW_SECONDS`);
+    the tests of a file keep their order, and equal files their collection order."""
+    cost: dict[Path, float] = {}
+    for item in items:
+        default = UNTIMED_SLOW_SECONDS if item.get_closest_marker("slow") else UNTIMED_SECONDS
+        t = seconds.get(item.nodeid, default)
+        t = t if isinstance(t, int | float) and math.isfinite(t) and t >= 0 else default
+        cost[item.path] = cost.get(item.path, 0.0) + float(t)
+    return sorted(items, key=lambda item: -cost[item.path])
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """In an xdist worker: the test files with ``slow`` cases first (stable; every worker
-    sorts the same collection the same way, as xdist requires)."""
+    """In an xdist worker: the test files longest first (:func:`file_order`; every worker
+    reads the same cache and sorts the same collection the same way, as xdist requires)."""
     if not hasattr(config, "workerinput"):
         return
-    slow = {item.path for item in items if item.get_closest_marker("slow")}
-    items.sort(key=lambda item: item.path not in slow)
+    cache = getattr(config, "cache", None)
+    seconds = cache.get(DURATIONS_KEY, {}) if cache is not None else {}
+    items[:] = file_order(items, seconds if isinstance(seconds, dict) else {})
