@@ -12,9 +12,10 @@
   pytest's cache (``.pytest_cache``, key :data:`DURATIONS_KEY`) and the next run orders
   the files by the sum over their tests; a test not yet timed counts
   :data:`UNTIMED_SECONDS` (a ``slow`` case :data:`UNTIMED_SLOW_SECONDS`), so that a fresh
-  checkout starts with the slow files and then the files with most tests. xdist's own
-  reordering by number of tests is switched off for this. In one process the order is
-  as collected.
+  checkout starts with the slow files and then the files with most tests. The controller
+  reads the times once and hands them to the workers (identical collections, whatever
+  another session writes meanwhile); xdist's own reordering by number of tests is
+  switched off for this. In one process the order is as collected.
 - Under pytest-xdist, on a cold numba cache (a fresh checkout, a changed kernel module),
   the controller compiles the kernels once in a subprocess before the workers start, so
   that two workers do not compile the same kernels side by side into the same cache.
@@ -124,6 +125,15 @@ class _TestSeconds:
         self.cache.set(DURATIONS_KEY, known)
 
 
+_SECONDS = pytest.StashKey[dict]()
+
+
+def _recorded_seconds(config: pytest.Config) -> dict[str, float]:
+    cache = getattr(config, "cache", None)
+    seconds = cache.get(DURATIONS_KEY, {}) if cache is not None else {}
+    return seconds if isinstance(seconds, dict) else {}
+
+
 def pytest_configure(config: pytest.Config) -> None:
     """Record the test times (outside xdist workers); under xdist, keep the order the
     workers sort (:func:`pytest_collection_modifyitems`) instead of xdist's reordering
@@ -135,6 +145,15 @@ def pytest_configure(config: pytest.Config) -> None:
         config.pluginmanager.register(_TestSeconds(cache), "hipcal-test-seconds")
     if _is_xdist_controller(config) and hasattr(config.option, "loadscopereorder"):
         config.option.loadscopereorder = False
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_configure_node(node) -> None:
+    """xdist controller, per worker: the recorded times, read once for all workers."""
+    stash = node.config.stash
+    if _SECONDS not in stash:
+        stash[_SECONDS] = _recorded_seconds(node.config)
+    node.workerinput[DURATIONS_KEY] = stash[_SECONDS]
 
 
 def file_order(items: list[pytest.Item], seconds: dict[str, float]) -> list[pytest.Item]:
@@ -151,10 +170,10 @@ def file_order(items: list[pytest.Item], seconds: dict[str, float]) -> list[pyte
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """In an xdist worker: the test files longest first (:func:`file_order`; every worker
-    reads the same cache and sorts the same collection the same way, as xdist requires)."""
+    """In an xdist worker: the test files longest first (:func:`file_order`, with the
+    times the controller handed over: every worker sorts the same collection the same
+    way, as xdist requires)."""
     if not hasattr(config, "workerinput"):
         return
-    cache = getattr(config, "cache", None)
-    seconds = cache.get(DURATIONS_KEY, {}) if cache is not None else {}
+    seconds = config.workerinput.get(DURATIONS_KEY)
     items[:] = file_order(items, seconds if isinstance(seconds, dict) else {})
