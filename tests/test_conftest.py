@@ -13,6 +13,7 @@ from conftest import (
     UNTIMED_SLOW_SECONDS,
     _TestSeconds,
     file_order,
+    pytest_configure_node,
 )
 
 
@@ -78,3 +79,14 @@ def test_times_add_up_the_phases_and_merge_into_the_cache(earlier):
     empty = _Cache({"x": 1.0})
     _TestSeconds(empty).pytest_sessionfinish(None)
     assert empty.data == {DURATIONS_KEY: {"x": 1.0}}
+
+
+def test_every_worker_gets_the_times_read_once():
+    cache = _Cache({"a.py::t": 1.5})
+    config = SimpleNamespace(stash=pytest.Stash(), cache=cache)
+    nodes = [SimpleNamespace(config=config, workerinput={}) for _ in range(2)]
+    pytest_configure_node(nodes[0])
+    cache.set(DURATIONS_KEY, {"a.py::t": 9.0})      # another session writes meanwhile
+    pytest_configure_node(nodes[1])
+    assert nodes[0].workerinput[DURATIONS_KEY] == {"a.py::t": 1.5}
+    assert nodes[1].workerinput[DURATIONS_KEY] == nodes[0].workerinput[DURATIONS_KEY]
