@@ -208,6 +208,7 @@ def test_fk_joint_numpy_is_the_numba_scheme(machine, errors, platform):
     guess[5] = (0.3, 0.3, 0.3)
     guess[6] = (0.0, 0.0, math.radians(170.0))      # a start out of reach
     K3 = leg_constants(machine, errors, platform)
+    K3.setflags(write=False)    # as the library passes it: the signature jit.warm() caches
     for max_iter in (40, 3):                        # 3: many poses stop NOT_CONVERGED
         theta, status = guess.copy(), np.zeros(n, dtype=np.int64)
         iters, q = np.zeros(n, dtype=np.int64), np.full((n, 3, 6), np.nan)
@@ -288,11 +289,13 @@ assert np.allclose(ik.modules, ref.modules, rtol=0, atol=1e-9)
 ref_fk = kinematics.forward_kinematics(m, e, ik.modules, platform=2, backend="numpy")
 assert np.allclose(fk.attitudes, ref_fk.attitudes, rtol=0, atol=1e-12)
 import numba
+# LAPACK inside a freshly compiled kernel (det: LAPACK's getrf, through the preloaded
+# cython_lapack as np.linalg.solve's gesv; a third of its compile time), then
+# scipy.linalg itself: both still work
 @numba.njit
-def solve(a, b):
-    return np.linalg.solve(a, b)
-# LAPACK inside a freshly compiled kernel, then scipy.linalg itself: both still work
-print(solve(np.diag([2.0, 4.0, 8.0]), np.ones(3)).tolist())
+def det(a):
+    return np.linalg.det(a)
+print(round(det(np.diag([2.0, 4.0, 8.0])), 9))
 import scipy.linalg
 print(scipy.linalg.solve(np.diag([2.0, 4.0]), np.ones(2)).tolist())
 """
@@ -306,7 +309,7 @@ def test_numba_load_does_not_import_scipy_linalg():
     env = {**os.environ, "PYTHONPATH": SRC}
     out = subprocess.run([sys.executable, "-c", _SCIPY_CODE], capture_output=True, text=True,
                          env=env, check=True).stdout.splitlines()
-    assert out == ["False True", "[0.5, 0.25, 0.125]", "[0.5, 0.25]"]
+    assert out == ["False True", "64.0", "[0.5, 0.25]"]
 
 
 def test_scipy_preload_steps_aside_when_scipy_linalg_is_there(monkeypatch):
@@ -335,3 +338,45 @@ def test_warm_compiles_the_check_and_csv_kernels_with_the_commands_types(monkeyp
     assert csvio._format_compiled([np.ones(csvio._COMPILED_MIN_ROWS)], 10, None) is not None
     assert len(limits_numba.leg_usage.signatures) == 1
     assert len(csvio_numba.format_block.signatures) == 1
+
+
+_ONE_SIGNATURE_CODE = """
+import numpy as np
+from hipcal import jit, kinematics, limits_numba
+from hipcal.backend import compiled_kernels
+from hipcal.compensate import command_modules
+from hipcal.limits import check_poses
+from hipcal.machine import default_machine
+from hipcal.motion import random_attitudes
+from hipcal.simulate import random_errors
+
+jit.warm()
+m = default_machine()
+e = random_errors(m, seed=2)
+att = np.asfortranarray(random_attitudes(64, seed=4))     # strided
+att.flags.writeable = False                               # and read-only
+with compiled_kernels():
+    kinematics.inverse_kinematics(m, e, att[::2], platform=2, jacobian=True)
+    cmd = command_modules(m, e, att, platform=1)
+    check_poses(m, e, att, modules=cmd.modules, reached=cmd.reached, joints=cmd.q,
+                legs=cmd.legs)
+    both = command_modules(m, e, att[:8], platform="both")
+    far = cmd.modules.copy()
+    far[0] += (60.0, -60.0, 0.0)                          # the nested scheme's poses
+    kinematics.forward_kinematics(m, e, far, platform=2, guess=att)
+for k in (kinematics._ik_numba, kinematics._fk_joint_numba, kinematics._fk_numba,
+          limits_numba.leg_usage):
+    print(k.__name__ if hasattr(k, "__name__") else k, len(k.signatures))
+"""
+
+
+@needs_numba
+def test_the_library_calls_the_kernels_with_the_signatures_warm_compiles():
+    """After ``python -m hipcal.jit``, IK (strided, read-only attitudes), the commands of
+    one and both platforms, their check and FK's fallback scheme compile nothing more: one
+    signature per kernel, so a user's first command never compiles (~20 s)."""
+    out = subprocess.run([sys.executable, "-c", _ONE_SIGNATURE_CODE], capture_output=True,
+                         text=True, check=True).stdout.split("\n")
+    counts = dict(line.split() for line in out if line)
+    assert counts == {"_ik_numba": "1", "_fk_joint_numba": "1", "_fk_numba": "1",
+                      "leg_usage": "1"}, counts

@@ -579,8 +579,9 @@ def test_fk_joint_newton_agrees_with_the_nested_scheme():
         q = np.full((300, 3, 6), np.nan)
         det = np.zeros(300)
         legs = np.empty((300, 3, 6))
-        _fk_numba(leg_constants(m, errors, platform), sliders, theta, status, iters, q, det, 40,
-                  legs)
+        K3 = leg_constants(m, errors, platform)
+        K3.setflags(write=False)    # as the library passes it: the signature jit.warm() caches
+        _fk_numba(K3, sliders, theta, status, iters, q, det, 40, legs)
         assert np.all(status == OK)
         assert np.all(det > 0) or np.all(det < 0)       # one assembly: det keeps its sign
         np.testing.assert_allclose(fk.attitudes, theta, rtol=0, atol=1e-10)

@@ -230,6 +230,9 @@ def warm() -> None:
     m = default_machine()
     errors = ErrorParameters.zeros(m.n_platforms)
     K3 = leg_constants(m, errors, 1)
+    # The kernels' argument types as the library passes them: leg constants read-only
+    # (kinematics' cached home constants), the rest C-ordered and writeable.
+    K3_read_only = kinematics._home(K3, "numba").constants
     att = np.zeros((1, 3))
     kinematics.inverse_kinematics(m, errors, att, backend="numba")
     ik = kinematics.inverse_kinematics(m, errors, att, backend="numba")
@@ -237,7 +240,8 @@ def warm() -> None:
     # The nested FK scheme runs only for poses the joint scheme misses: compile it too.
     sliders = ik.modules - m.slider_offset(1)
     theta = np.zeros((1, 3))
-    kinematics._fk_numba(K3, np.ascontiguousarray(sliders), theta, np.zeros(1, np.int64),
+    kinematics._fk_numba(K3_read_only, np.ascontiguousarray(sliders), theta,
+                         np.zeros(1, np.int64),
                          np.zeros(1, np.int64), np.full((1, 3, 6), np.nan), np.zeros(1),
                          kinematics.MAX_ITER_FK, np.empty((1, 3, 6)))
     # The types hipcal.limits._usage and hipcal.csvio._format_compiled pass.

@@ -531,6 +531,13 @@ if jit.available():
 # public API
 
 
+def _kernel_array(a: np.ndarray) -> np.ndarray:
+    """``a`` as the compiled kernels take it: float64, C-ordered, writeable (a strided or
+    read-only array is another numba type and would compile the kernel again at a user's
+    first call; the leg constants are the exception: always the read-only home copy)."""
+    return np.require(a, np.float64, ["C", "W"])
+
+
 class _IKSolution(NamedTuple):
     """What the IK kernels return for N attitudes (arrays of this call's own)."""
 
@@ -557,6 +564,7 @@ def _solve_ik(K3: np.ndarray, att: np.ndarray, backend: str, max_iter: int,
     dL/dtheta and the levers at the solution."""
     n = att.shape[0]
     if backend == "numba":
+        att = _kernel_array(att)
         out = _IKSolution(np.empty((n, 3, 6)), np.empty((n, 3), dtype=np.int64),
                           np.empty(n, dtype=np.int64), np.empty(n), np.empty((n, 3)),
                           np.empty((n, 3)), np.empty((n if jacobian else 0, 3, 6)))
@@ -628,6 +636,7 @@ def _home_cached(key: bytes, shape: tuple[int, ...], backend: str) -> _Home:
         sign = float(np.sign(ik.det[0]))
         start = np.array(ideal_start(K3.T, euler_matrix(0.0, 0.0, 0.0))[:6]).T
         shifted = with_start_offsets(K3, q[0] - start)
+        shifted.setflags(write=False)   # read-only, as every later kernel call sees it
         # H[i, a, b] = d2 L_i / dtheta_a dtheta_b from dL/dtheta at +-h on each axis
         h = _HOME_STEP_RAD
         steps = np.concatenate([np.eye(3) * h, -np.eye(3) * h])
@@ -735,7 +744,8 @@ def _solve_fk(K3: np.ndarray, sliders: np.ndarray, theta0: np.ndarray, backend: 
     :data:`OTHER_ASSEMBLY`."""
     n = sliders.shape[0]
     if backend == "numba":
-        theta = theta0.copy()
+        sliders = _kernel_array(sliders)
+        theta = np.array(theta0, dtype=float)
         status = np.zeros(n, dtype=np.int64)
         iters = np.zeros(n, dtype=np.int64)
         q = np.full((n, 3, 6), np.nan)
