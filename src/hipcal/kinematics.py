@@ -275,6 +275,12 @@ if jit.available():
                 legs[n, i, m] = np.nan
 
     @_inline
+    def _nan_pose(q_out, legs, n):
+        # a pose without a solution: NaN joint values and legs (the arrays come unfilled)
+        _nan_legs(q_out, n)
+        _nan_legs(legs, n)
+
+    @_inline
     def _det3(y0, y1, y2):
         # det of the matrix with rows y0, y1, y2: y0 . (y1 x y2)
         return (y0[0] * (y1[1] * y2[2] - y1[2] * y2[1]) + y0[1] * (y1[2] * y2[0] - y1[0] * y2[2])
@@ -476,7 +482,7 @@ if jit.available():
         not converge are left NOT_CONVERGED for the caller to retry with the nested
         scheme. legs (N, 3, 6): dL/dtheta at the solution, the rows of the last
         linearisation (that of the accepted iterate), and the levers there
-        (:func:`_put_leg`), written where OK.
+        (:func:`_put_leg`); q_out and legs NaN where not OK (they may come unfilled).
         """
         for n in range(sliders.shape[0]):
             th0, th1, th2 = theta_out[n, 0], theta_out[n, 1], theta_out[n, 2]
@@ -487,6 +493,7 @@ if jit.available():
             st = NOT_CONVERGED
             if d0 <= 0.0 or d1 <= 0.0 or d2 <= 0.0:
                 status[n] = UNREACHABLE
+                _nan_pose(q_out, legs, n)
                 continue
             e = euler_rates(th0, th1, th2)
             for it in range(max_iter + 1):
@@ -525,6 +532,8 @@ if jit.available():
                 _put_rows_levers(legs, n, 0, r0, o0)
                 _put_rows_levers(legs, n, 1, r1, o1)
                 _put_rows_levers(legs, n, 2, r2, o2)
+            else:
+                _nan_pose(q_out, legs, n)
 
 
 # ----------------------------------------------------------------------------------------
@@ -748,9 +757,9 @@ def _solve_fk(K3: np.ndarray, sliders: np.ndarray, theta0: np.ndarray, backend: 
         theta = np.array(theta0, dtype=float)
         status = np.zeros(n, dtype=np.int64)
         iters = np.zeros(n, dtype=np.int64)
-        q = np.full((n, 3, 6), np.nan)
+        q = np.empty((n, 3, 6))                 # every pose written, NaN where not OK
         det = np.zeros(n)
-        legs = np.full((n, 3, 6), np.nan)
+        legs = np.empty((n, 3, 6))
         _fk_joint_numba(K3, sliders, theta, status, iters, q, det, max_iter, legs)
         again = np.flatnonzero(status != OK)
         if again.size:
