@@ -88,8 +88,7 @@ def _reach(machine: Machine, errors: ErrorParameters, modules: np.ndarray,
     them, so it reaches its target (to the IK tolerance) without solving FK again."""
     n, P = modules.shape[0], machine.n_platforms
     out = np.empty((n, P, 3))
-    q = np.empty((n, P, 3, 6))
-    legs = np.empty((n, P, 3, 6))
+    q, legs = _by_platform(n, P), _by_platform(n, P)
     for j in range(1, P + 1):
         if j == exact.platform:
             out[:, j - 1], q[:, j - 1], legs[:, j - 1] = guess[:, j - 1], exact.q, exact.legs
@@ -98,6 +97,12 @@ def _reach(machine: Machine, errors: ErrorParameters, modules: np.ndarray,
         fk = forward_kinematics(machine, errors, modules, platform=j, guess=guess[:, j - 1])
         out[:, j - 1], q[:, j - 1], legs[:, j - 1] = fk.attitudes, fk.q, fk.legs
     return Commands(modules, out, guess, exact.platform, q, legs)
+
+
+def _by_platform(n: int, P: int) -> np.ndarray:
+    """An (n, P, 3, 6) array stored platform by platform: each platform's (n, 3, 6) is
+    contiguous, as the limit check's compiled pass takes it (no copy per platform)."""
+    return np.moveaxis(np.empty((P, n, 3, 6)), 0, 1)
 
 
 def command_modules(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
@@ -203,8 +208,7 @@ def solve_both(machine: Machine, errors: ErrorParameters, att: np.ndarray,
         starts.append(ik.modules)
     c = 0.5 * (starts[0] + starts[1])
     reached = desired.copy()
-    q = np.full((c.shape[0], 2, 3, 6), np.nan)
-    legs = np.full((c.shape[0], 2, 3, 6), np.nan)
+    q, legs = _by_platform(c.shape[0], 2), _by_platform(c.shape[0], 2)
     last, done = math.inf, False
     for it in range(max_iter + 1):
         for j in (1, 2):

@@ -521,7 +521,7 @@ def check_trajectory(machine: Machine, errors: ErrorParameters | None, t_s: np.n
             continue
         lj = None
         if given_q:
-            qj = np.array(np.asarray(joints, dtype=float)[:, j - 1])
+            qj = np.asarray(joints, dtype=float)[:, j - 1]      # copied only if changed
             if legs is not None:
                 lj = np.asarray(legs, dtype=float)[:, j - 1]
         else:
@@ -611,16 +611,17 @@ def _platform_usage(machine: Machine, errors: ErrorParameters, att: np.ndarray,
     at_j[~fk_ok] = att[~fk_ok]
     status = np.full((att.shape[0], 3), OK)
     todo = ~(fk_ok & _rows_finite(qj))
+    failed = ~fk_ok
+    if todo.any() or failed.any():
+        qj = np.array(qj)               # the caller's joints stay as they are
     if todo.any():
         ik = inverse_kinematics(machine, errors, at_j[todo], platform=j, jacobian=True)
         qj[todo], status[todo] = ik.q, ik.leg_status
-        if legs is None:
-            legs = np.full(qj.shape, np.nan)
-        legs = np.array(legs)
+        legs = np.full(qj.shape, np.nan) if legs is None else np.array(legs)
         legs[todo] = ik.legs
-    failed = ~fk_ok
-    status[failed] = np.maximum(status[failed], NOT_CONVERGED)
-    qj[failed] = np.nan
+    if failed.any():
+        status[failed] = np.maximum(status[failed], NOT_CONVERGED)
+        qj[failed] = np.nan
     return _usage(machine, errors, at_j, qj, status, cmd, j, axes, into, slot, legs)
 
 
