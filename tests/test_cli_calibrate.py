@@ -475,3 +475,20 @@ def test_calibrate_hands_the_figures_to_its_workers_while_it_calibrates(tmp_path
     assert sorted(alone) == sorted(forked)
     for name in FIGURE_FILES.values():
         assert forked[name] == alone[name], name
+
+
+def test_the_calibrate_command_imports_without_scipy():
+    # hipcal calibrate forks its figure workers once its module is imported: scipy (and
+    # numba, matplotlib) load after the fork, in the process that needs them (issue 13).
+    import os
+    import subprocess
+    import sys
+
+    code = ("import sys, hipcal.cli.calibrate\n"
+            "print(sorted({m.split('.')[0] for m in sys.modules} & "
+            "{'scipy', 'numba', 'matplotlib'}))")
+    src = str(Path(__file__).resolve().parents[1] / "src")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=60, env=dict(os.environ, PYTHONPATH=src))
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == "[]"

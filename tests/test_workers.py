@@ -156,6 +156,44 @@ def test_workers_only_where_a_cpu_is_free(monkeypatch):
     assert w._default_count() == 0
 
 
+def test_a_moment_of_load_does_not_count_as_busy(monkeypatch):
+    # One look at the run queue may catch a thread that runs for a millisecond; the
+    # machine is busy only if every look says so.
+    from hipcal.report import workers as w
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    monkeypatch.setattr(w, "BUSY_LOOK_INTERVAL_S", 0.0)
+    looks = iter([1.0, 0.0])
+    monkeypatch.setattr(w, "_others_running", lambda: next(looks))
+    assert w._default_count() == 2
+    seen = []
+    monkeypatch.setattr(w, "_others_running", lambda: seen.append(1) or 1.0)
+    assert w._default_count() == 0 and len(seen) == w.BUSY_LOOKS
+
+
+def test_workers_do_not_collect_cycles(monkeypatch):
+    # A worker draws a few figures and exits: no cyclic collection (each would walk the
+    # artists and the objects inherited from the main process).
+    import gc
+
+    from hipcal.report import workers as w
+
+    states = []
+    monkeypatch.setattr(w, "_warm_up", lambda: states.append(gc.isenabled()))
+    monkeypatch.setattr(w, "_serve", lambda *fds: None)
+    monkeypatch.setattr(w, "_only", lambda fds, k: None)
+    monkeypatch.setattr(w.os, "setpgid", lambda *a: None)
+    monkeypatch.setattr(w.signal, "signal", lambda *a: None)
+    monkeypatch.setattr(w.os, "_exit", lambda code: states.append(code))
+    enabled = gc.isenabled()
+    try:
+        w._worker_main([(-1, -1)])
+    finally:
+        if enabled:
+            gc.enable()
+    assert states == [False, 0]
+
+
 def test_others_running_reads_the_run_queue():
     from hipcal.report import workers as w
 

@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from hipcal.data import Dataset
 from hipcal.errors import InputError, check_noise_deg
@@ -366,6 +365,10 @@ class ScaledProblem:
 def _levenberg_marquardt(setup: FitSetup, prob: ScaledProblem, *, ftol: float,
                          warnings: list[str] | tuple[str, ...] = (),
                          x_scale: str | float = "jac") -> Estimate:
+    # Imported here: scipy.optimize takes ~0.3 s to load, and importing this module must
+    # stay cheap (``hipcal calibrate`` forks its figure workers after its imports).
+    from scipy.optimize import least_squares
+
     try:
         sol = least_squares(prob.fun, prob.x0, jac=prob.jac, method="lm", xtol=setup.tol,
                             ftol=ftol, gtol=setup.tol, max_nfev=setup.max_nfev,

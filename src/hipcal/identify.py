@@ -19,8 +19,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
-from scipy.spatial.transform import Rotation
 
 from hipcal.data import Dataset
 from hipcal.errors import InputError, check_noise_deg
@@ -243,6 +241,8 @@ def attitude_residuals(machine: Machine, errors: ErrorParameters, dataset: Datas
             reading = sensor.model.reading(
                 sensor, sv, PlatformRows(j, sel, th, rotations_from_euler(th).as_matrix(),
                                          rates), jacobian=jacobian)
+            from scipy.spatial.transform import Rotation
+
             e = (rm.inv() * Rotation.from_matrix(reading.rotations)).as_rotvec()
         else:
             e = rotation_log(meas, th)
@@ -352,7 +352,10 @@ def identifiability_from_jacobian(jac_scaled: np.ndarray, names: tuple[str, ...]
     """Identifiability classes from a prior-scaled Jacobian, shape (M, P)."""
     m = jac_scaled.shape[0]
     # One pivoted QR without Q (memory O(M P), never M x M), then the SVD of the small
-    # R: J = Q R P^T has the singular values and right vectors of R P^T.
+    # R: J = Q R P^T has the singular values and right vectors of R P^T. scipy is
+    # imported here: importing this module stays cheap (hipcal.cli.calibrate, issue 13).
+    import scipy.linalg
+
     r_fac, piv = scipy.linalg.qr(jac_scaled, mode="r", pivoting=True)
     return _classes(r_fac, piv, np.linalg.norm(jac_scaled, axis=0), names, rtol, m)
 
@@ -377,6 +380,8 @@ def identifiability_from_r(r_factor: np.ndarray, col_norm: np.ndarray, names: tu
     the projected columns, which Q does not change), so the result is that of
     :func:`identifiability_from_jacobian` up to rounding.
     """
+    import scipy.linalg
+
     r_fac, piv = scipy.linalg.qr(r_factor, mode="r", pivoting=True)
     return _classes(r_fac, piv, col_norm, names, rtol, n_residuals)
 
@@ -478,6 +483,8 @@ def _blocked(machine: Machine, errors: ErrorParameters, dataset: Dataset, noise:
              rtol: float, per: int) -> Identifiability:
     """:func:`identifiability` with ideal sensors, ``per`` groups of rows at a time:
     R <- R of the QR of [R; J_block] (SPEC §7.3; J^T J = R^T R throughout)."""
+    import scipy.linalg
+
     sp = prior_std(machine, errors.names)
     p = sp.size
     r_acc = np.zeros((0, p))

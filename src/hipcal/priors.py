@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import ndimage
 from scipy.linalg import lapack
 
 if TYPE_CHECKING:
@@ -205,6 +204,9 @@ def _grid_starts(value: Callable[[np.ndarray], float], n_free: int, lo: float, h
             values[idx] = value(points[idx])
         except np.linalg.LinAlgError:       # I + S A S singular in rounding at the box edge
             pass
+    # Imported here: ~0.05-0.5 s, and only --priors fit needs it (issue 13).
+    from scipy import ndimage
+
     peak = values == ndimage.maximum_filter(values, size=3, mode="nearest")
     cand = points[peak]
     vals = values[peak]

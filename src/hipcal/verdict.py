@@ -29,8 +29,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 # The tail probabilities are scipy.special's, which scipy.stats' chi2/norm/f.sf call:
-# the same numbers without importing scipy.stats (~0.4 s at every start, issue 13).
-from scipy import special
+# the same numbers without importing scipy.stats (~0.4 s at every start, issue 13);
+# imported in the functions that use them, so that importing this module (for
+# DEFAULT_TARGET_DEG, by the CLI before it forks its figure workers) loads no scipy.
 
 __all__ = ["LEVELS", "Reason", "Verdict", "decide", "fit_reason", "heldout_reason",
            "prior_reason", "structure_reasons", "latency_fit", "latency_score",
@@ -144,6 +145,8 @@ def fit_reason(chi2: float, n_residuals: int, n_determined: float, noise_deg: fl
         RMS ratios (residual RMS / noise) above which the fit is ``do-not-use``;
         ``unusable`` is where hipcal withholds the model altogether.
     """
+    from scipy import special
+
     dof = n_residuals - n_determined
     if dof <= 0.5:
         return Reason("check", "fit", f"the data leave no degrees of freedom to test the fit "
@@ -182,6 +185,8 @@ def heldout_reason(achieved_rms: np.ndarray, predicted_rms: np.ndarray, n: np.nd
     degrees of freedom (per platform and axis); the smallest p-value, with a
     Bonferroni factor for the axes tested, decides.
     """
+    from scipy import special
+
     a = np.asarray(achieved_rms, dtype=float)
     p_ = np.asarray(predicted_rms, dtype=float)
     n = np.broadcast_to(np.asarray(n, dtype=float)[:, None], a.shape)
@@ -214,6 +219,8 @@ def prior_reason(names: Sequence[str], values: np.ndarray, prior_std: np.ndarray
     prior, |value| > 3 sigma happens for 0.27 % of the parameters: one in 123 is
     expected by chance, two or more, or any beyond 5 sigma, are not.
     """
+    from scipy import special
+
     z = np.abs(np.asarray(values, dtype=float)) / np.asarray(prior_std, dtype=float)
     far = np.flatnonzero(z > limit)
     expected = len(names) * 2 * special.ndtr(-limit)
@@ -273,6 +280,8 @@ def latency_score(residual: np.ndarray, direction: np.ndarray, design: np.ndarra
     p : float
         p-value of the F test (1 and ``dof - 1`` degrees of freedom).
     """
+    from scipy import special
+
     r = np.asarray(residual, dtype=float)
     c = np.asarray(direction, dtype=float)
     a = np.asarray(design, dtype=float)
@@ -306,6 +315,8 @@ def latency_reason(tau: float, tau_std: float, p: float, *, min_ms: float = 0.5
 
 def _f_test(r: np.ndarray, x: np.ndarray) -> tuple[float, float]:
     """F test of regressors ``x`` (M, k) on residuals ``r`` (M,): (p-value, R^2)."""
+    from scipy import special
+
     m, k = x.shape
     if m <= k + 1:
         return 1.0, 0.0

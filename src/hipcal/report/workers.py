@@ -25,6 +25,7 @@ take turns with it, measured slower), :class:`FigureWorkers` starts nothing and
 
 from __future__ import annotations
 
+import gc
 import os
 import pickle
 import select
@@ -163,6 +164,11 @@ def _worker_main(fds: list[tuple[int, int]]) -> None:
     at once), warms up, forks the others warm, serves its own request and reaps them.
     """
     code = 0
+    # A worker imports matplotlib, draws a few figures and exits: the cyclic collector
+    # would only walk the artists (and every object inherited from the main process,
+    # copying its pages) again and again, ~10 % of the drawing time (issue 13); what
+    # the figures leave is freed at exit.
+    gc.disable()
     try:
         os.setpgid(0, 0)
         signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C: the main process cleans up
@@ -231,10 +237,28 @@ def _others_running() -> float:
             return 0.0
 
 
+#: Looks at the run queue before deciding that the machine is busy, and the seconds
+#: between them: one look can catch a thread that runs for a millisecond (a BLAS
+#: thread starting, a kernel worker); a process that keeps a CPU busy is in every look.
+BUSY_LOOKS = 3
+BUSY_LOOK_INTERVAL_S = 0.002
+
+
 def _default_count() -> int:
-    """2 workers where a CPU is free beside the main process, else none (module notes)."""
+    """2 workers where a CPU is free beside the main process, else none (module notes).
+
+    The machine counts as busy only if every one of :data:`BUSY_LOOKS` looks at the run
+    queue says so (a few milliseconds, spent only when the first look says busy).
+    """
     cpus = _usable_cpus()
-    return 2 if cpus >= 2 and _others_running() + 2 <= cpus else 0
+    if cpus < 2:
+        return 0
+    for look in range(BUSY_LOOKS):
+        if look:
+            time.sleep(BUSY_LOOK_INTERVAL_S)
+        if _others_running() + 2 <= cpus:
+            return 2
+    return 0
 
 
 class FigureWorkers:
