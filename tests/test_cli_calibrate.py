@@ -492,3 +492,37 @@ def test_the_calibrate_command_imports_without_scipy():
                        timeout=60, env=dict(os.environ, PYTHONPATH=src))
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == "[]"
+
+
+def test_calibrate_runs_every_blas_on_one_thread(tmp_path):
+    # scipy's own OpenBLAS must be loaded before the one-thread limit is set: loaded
+    # inside it (the imports are lazy), it ran on two threads. In a fresh process, where
+    # nothing has loaded scipy yet.
+    pytest.importorskip("threadpoolctl")
+    import os
+    import subprocess
+    import sys
+
+    from hipcal.blas import THREAD_VARIABLES
+
+    code = ("import sys\n"
+            "import hipcal.calibrate as c\n"
+            "from threadpoolctl import threadpool_info\n"
+            "from hipcal.cli import main\n"
+            "real, seen = c.calibrate, []\n"
+            "def spy(*a, **k):\n"
+            "    out = real(*a, **k)\n"
+            "    seen.extend(i['num_threads'] for i in threadpool_info()\n"
+            "                if i['user_api'] == 'blas')\n"
+            "    return out\n"
+            "c.calibrate = spy\n"
+            "assert main(sys.argv[1:]) == 0\n"
+            "print(seen)\n")
+    env = {k: v for k, v in os.environ.items() if k not in THREAD_VARIABLES}
+    env.update(PYTHONPATH=str(Path(__file__).resolve().parents[1] / "src"), MPLBACKEND="Agg")
+    p = subprocess.run([sys.executable, "-c", code, "calibrate", "--example", "paper",
+                        "--force", "--compare", "none", "--out", str(tmp_path / "out")],
+                       capture_output=True, text=True, timeout=120, env=env)
+    assert p.returncode == 0, p.stderr
+    seen = eval(p.stdout.strip().splitlines()[-1])       # noqa: S307 - a list of ints
+    assert seen and all(n == 1 for n in seen), seen

@@ -189,7 +189,11 @@ def _calibrate(args: argparse.Namespace, workers: FigureWorkers) -> int:
                              f"platform(s), the machine {machine.n_platforms}",
                              file=args.prior_model)
     # One BLAS thread for 123 x 123 algebra (calibrate() itself runs its hundreds of
-    # small IK/FK calls compiled: hipcal.backend.many_small_calls).
+    # small IK/FK calls compiled: hipcal.backend.many_small_calls). scipy brings its own
+    # OpenBLAS, which the limit reaches only if it is loaded first: imported here, after
+    # the figure workers were forked (loaded within the block, it ran on 2 threads: 0.3 s).
+    import scipy.linalg  # noqa: F401
+
     with small_algebra():
         cal = calibrate(machine, dataset, method=args.method, validation=validation,
                         target_deg=args.target_deg, prior_model=prior_model,
