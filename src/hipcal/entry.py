@@ -11,6 +11,7 @@ Meant as ``[project.scripts] hipcal = "hipcal.entry:run"``.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 
@@ -52,8 +53,24 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run() -> None:
-    """Console-script entry point."""
-    sys.exit(main())
+    """Console-script entry point.
+
+    Once the command has returned, the process leaves without the interpreter's
+    teardown (freeing numba's, scipy's and numpy's modules one by one: 0.1-0.2 s of
+    CPU after a ``calibrate``, issue 13): what it printed is flushed and the log
+    handlers are closed first. A flush that fails (a closed pipe) takes the ordinary
+    exit, which reports it; an exception (a bug) its traceback, as before.
+    """
+    code = main()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        sys.exit(code)
+    logging = sys.modules.get("logging")     # its handlers, if the command used any
+    if logging is not None:
+        logging.shutdown()
+    os._exit(code)
 
 
 if __name__ == "__main__":
