@@ -191,8 +191,11 @@ def _calibrate(args: argparse.Namespace, workers: FigureWorkers) -> int:
     # One BLAS thread for 123 x 123 algebra (calibrate() itself runs its hundreds of
     # small IK/FK calls compiled: hipcal.backend.many_small_calls). scipy brings its own
     # OpenBLAS, which the limit reaches only if it is loaded first: imported here, after
-    # the figure workers were forked (loaded within the block, it ran on 2 threads: 0.3 s).
+    # the figure workers were forked (loaded within the block, it ran on 2 threads: 0.3 s);
+    # scipy.optimize too, which every run uses, so that the report's stage timings are
+    # the stages' and not the imports'.
     import scipy.linalg  # noqa: F401
+    import scipy.optimize  # noqa: F401
 
     with small_algebra():
         cal = calibrate(machine, dataset, method=args.method, validation=validation,
