@@ -194,6 +194,25 @@ def test_workers_do_not_collect_cycles(monkeypatch):
     assert states == [False, 0]
 
 
+def test_rendering_in_process_pauses_the_collector(monkeypatch):
+    import gc
+
+    from hipcal.report import workers as w
+
+    states = []
+    monkeypatch.setattr(w, "render_png", lambda job: states.append(gc.isenabled()) or b"png")
+    enabled = gc.isenabled()
+    gc.enable()
+    try:
+        assert w.render([_spectrum_job(0), _spectrum_job(1)]) == [b"png", b"png"]
+        assert states == [False, False] and gc.isenabled()      # restored after
+        gc.disable()
+        w.render([_spectrum_job(0)])
+        assert not gc.isenabled()                               # as it was
+    finally:
+        (gc.enable if enabled else gc.disable)()
+
+
 def test_others_running_reads_the_run_queue():
     from hipcal.report import workers as w
 

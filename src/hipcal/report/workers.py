@@ -18,13 +18,20 @@ rendered again in the main process, which then raises the real error. The bytes
 are the same either way: the same drawing code on the same numbers.
 
 Without ``os.fork``, with one usable CPU, or on a machine already busy (no CPU
-free beside the main process when the command starts: the workers would only
-take turns with it, measured slower), :class:`FigureWorkers` starts nothing and
-:func:`render` draws in process.
+free beside the main process when the command starts, in each of a few looks at
+the run queue: the workers would only take turns with it, measured slower),
+:class:`FigureWorkers` starts nothing and :func:`render` draws in process.
+
+``hipcal calibrate`` forks the workers as soon as its module is imported, which
+loads no scipy, numba or matplotlib: the workers load matplotlib while the main
+process loads scipy and numba. Drawing runs without the cyclic garbage collector
+(in the workers for their whole life, in process for the drawing): matplotlib's
+artists would be walked again and again for nothing, ~5-10 % of the drawing time.
 """
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import os
 import pickle
@@ -32,6 +39,7 @@ import select
 import signal
 import struct
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -410,5 +418,19 @@ def render(jobs: list[FigureJob], workers: FigureWorkers | None = None) -> list[
         workers.submit(jobs)                 # nothing sent if submitted before
         done = [data if same else None for data, same in
                 zip(workers.collect(len(jobs)), workers.submitted(jobs), strict=True)]
-    return [data if data is not None else render_png(job) for job, data in zip(jobs, done,
-                                                                               strict=True)]
+    with _collector_paused():
+        return [data if data is not None else render_png(job)
+                for job, data in zip(jobs, done, strict=True)]
+
+
+@contextlib.contextmanager
+def _collector_paused() -> Iterator[None]:
+    """No cyclic garbage collection within the block (as in a worker): a report's figures
+    are a few thousand artists that it would walk again and again, for nothing."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
