@@ -89,24 +89,19 @@ def test_console_script_is_the_entry_point():
     assert p.returncode == 0 and p.stdout.startswith("hipcal ")
 
 
-def test_run_flushes_its_output_and_keeps_the_exit_code(tmp_path, monkeypatch):
+def test_run_flushes_its_output_and_keeps_the_exit_code(tmp_path):
     # run() leaves without the interpreter's teardown: what the command printed must
-    # still all arrive, and its exit code stand.
-    from hipcal.cli import main
-
-    code = "from hipcal.entry import run; run()"
-    monkeypatch.setenv("COLUMNS", "100")             # the same help text here and there
-    env = dict(os.environ, PYTHONPATH=SRC, MPLBACKEND="Agg")
-    p = subprocess.run([sys.executable, "-c", code, "calibrate", "--help"], cwd=tmp_path,
-                       env=env, capture_output=True, text=True, timeout=60)
-    assert p.returncode == 0, p.stderr
-    import contextlib
-    import io
-
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        assert main(["calibrate", "--help"]) == 0
-    assert p.stdout == buf.getvalue() and len(p.stdout) > 1000
-    p = subprocess.run([sys.executable, "-c", code, "fk", "nope.csv"], cwd=tmp_path, env=env,
-                       capture_output=True, text=True, timeout=60)
+    # still all arrive (the same as through the ordinary exit), and its exit code stand.
+    env = dict(os.environ, PYTHONPATH=SRC, MPLBACKEND="Agg", COLUMNS="100")
+    out = {}
+    for how, code in (("run", "from hipcal.entry import run; run()"),
+                      ("exit", "import sys; from hipcal.entry import main; sys.exit(main())")):
+        p = subprocess.run([sys.executable, "-c", code, "calibrate", "--help"], cwd=tmp_path,
+                           env=env, capture_output=True, text=True, timeout=60)
+        assert p.returncode == 0, p.stderr
+        out[how] = p.stdout
+    assert out["run"] == out["exit"] and len(out["run"]) > 1000
+    p = subprocess.run([sys.executable, "-c", "from hipcal.entry import run; run()", "fk",
+                        "nope.csv"], cwd=tmp_path, env=env, capture_output=True, text=True,
+                       timeout=60)
     assert p.returncode == 2 and "no such file" in p.stderr
