@@ -213,6 +213,42 @@ def test_rendering_in_process_pauses_the_collector(monkeypatch):
         (gc.enable if enabled else gc.disable)()
 
 
+def test_own_threads_do_not_count_as_other_load(monkeypatch):
+    # numpy's OpenBLAS threads spin for ~40 ms after its import: a running thread of
+    # this process is no reason to draw the figures in process.
+    import hashlib
+    import threading
+
+    from hipcal.report import workers as w
+
+    monkeypatch.setattr(w, "_run_queue", lambda: 3)
+    monkeypatch.setattr(w, "_own_running", lambda: 2)
+    assert w._others_running() == 1.0
+    monkeypatch.setattr(w, "_own_running", lambda: 4)
+    assert w._others_running() == 0.0
+    monkeypatch.undo()
+    if not os.path.exists("/proc/self/task"):
+        return
+    stop = threading.Event()
+
+    def busy() -> None:                 # hashing large data runs without the GIL
+        data = bytes(1 << 24)
+        while not stop.is_set():
+            hashlib.sha256(data).digest()
+
+    t = threading.Thread(target=busy)
+    t.start()
+    try:
+        end = time.monotonic() + 5.0
+        seen = 1
+        while seen < 2 and time.monotonic() < end:
+            seen = max(seen, w._own_running())
+    finally:
+        stop.set()
+        t.join()
+    assert seen >= 2
+
+
 def test_others_running_reads_the_run_queue():
     from hipcal.report import workers as w
 

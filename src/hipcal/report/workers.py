@@ -233,16 +233,45 @@ def _usable_cpus() -> int:
 
 
 def _others_running() -> float:
-    """Processes running or ready to run besides this one, now (Linux ``/proc/loadavg``;
-    elsewhere the 1-minute load average, which lags and counts this process too)."""
+    """Threads of other processes running or ready to run, now (Linux ``/proc/loadavg``
+    less this process's own running threads; elsewhere the 1-minute load average, which
+    lags and counts this process too).
+
+    This process's own threads do not count: right after numpy's import its OpenBLAS
+    threads spin for some 40 ms, which made the command that forks its workers early
+    think the machine busy and draw every figure itself.
+    """
     try:
-        with open("/proc/loadavg", encoding="ascii") as fh:
-            return float(int(fh.read().split()[3].split("/")[0]) - 1)
+        return float(max(_run_queue() - _own_running(), 0))
     except (OSError, ValueError, IndexError):
         try:
             return os.getloadavg()[0]
         except (AttributeError, OSError):
             return 0.0
+
+
+def _run_queue() -> int:
+    """Threads running or ready to run on the machine, now (``/proc/loadavg``, Linux)."""
+    with open("/proc/loadavg", encoding="ascii") as fh:
+        return int(fh.read().split()[3].split("/")[0])
+
+
+def _own_running() -> int:
+    """Threads of this process running or ready to run (state R in ``/proc/self/task``),
+    at least 1: the one asking."""
+    n = 0
+    try:
+        tasks = os.listdir("/proc/self/task")
+    except OSError:
+        return 1
+    for tid in tasks:
+        try:
+            with open(f"/proc/self/task/{tid}/stat", encoding="ascii", errors="replace") as fh:
+                stat = fh.read()
+        except OSError:                 # the thread ended meanwhile
+            continue
+        n += stat[stat.rfind(")") + 2:stat.rfind(")") + 3] == "R"
+    return max(n, 1)
 
 
 #: Looks at the run queue before deciding that the machine is busy, and the seconds
