@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from hipcal.mpl import new_figure, png_bytes
-from hipcal.report.marks import offset_text, title_at_top, x_marks
+from hipcal.report.marks import offset_text, title_at_top, x_label_below, x_marks
 
 
 def _axes(y: np.ndarray):
@@ -58,3 +58,30 @@ def test_x_marks_are_single_artists():
     spine_y = ax.get_window_extent(r).y0
     for t in ax.texts[n_texts:]:
         assert t.get_window_extent(r).y1 <= spine_y - 3.5 / 72 * fig.dpi
+
+
+def test_x_label_below_sits_where_matplotlib_puts_the_axis_label():
+    # The same panel twice: matplotlib's ticks and x label, and x_marks + x_label_below;
+    # the labels' tops agree within a pixel, the tick labels' too.
+    locs = np.arange(0.0, 21.0, 1.0)
+    extents = []
+    for ours in (False, True):
+        fig, ax = _axes(np.linspace(0.0, 20.0, 30))
+        ax.set_xlim(-1.0, 21.0)
+        ax.set_xticks(locs)
+        ax.set_xlabel("group")
+        if ours:
+            x_marks(ax, locs, ax.xaxis.get_major_formatter().format_ticks(locs))
+            x_label_below(ax, "group")
+        png_bytes(fig)
+        r = fig.canvas.get_renderer()
+        if ours:
+            label = ax.texts[-1].get_window_extent(r)
+            ticks = [t.get_window_extent(r) for t in ax.texts[:-1]]
+        else:
+            label = ax.xaxis.label.get_window_extent(r)
+            ticks = [t.get_window_extent(r) for t in ax.get_xticklabels()]
+        extents.append((label.y1, label.x0, [t.y1 for t in ticks], [t.x0 for t in ticks]))
+    (y_mpl, x_mpl, ty_mpl, tx_mpl), (y_ours, x_ours, ty_ours, tx_ours) = extents
+    assert abs(y_ours - y_mpl) <= 1.0 and abs(x_ours - x_mpl) <= 1.0
+    assert np.allclose(ty_ours, ty_mpl, atol=1.0) and np.allclose(tx_ours, tx_mpl, atol=1.0)

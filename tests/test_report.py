@@ -181,6 +181,28 @@ def test_plot_helpers_standalone(tmp_path):
     assert not (tmp_path / "x.png").exists()
 
 
+def test_fig7_labels_the_groups_once_per_panel():
+    # Up to 30 integer group ids: marks, grid and labels as single artists and texts on
+    # every panel (x_marks), the ids and "group" under the bottom row only; more groups,
+    # or ids that need an offset, keep matplotlib's ticks.
+    from hipcal.report.figures import DRAW
+
+    rng = np.random.default_rng(0)
+    err = np.deg2rad(rng.normal(0, 0.1, (20, 2, 3)))
+    groups = np.arange(1, 21)
+    fig = DRAW["attitude_errors"](groups, err, err / 10, err / 5)
+    axes = fig.axes
+    assert len(axes) == 6 and not any(ax.xaxis.get_visible() for ax in axes)
+    bottom = [[t.get_text() for t in ax.texts] for ax in axes[3:]]
+    assert all(b == [str(k) for k in groups] + ["group"] for b in bottom)
+    assert all(not ax.texts for ax in axes[:3])
+    assert all(len(ax.collections) == 1 for ax in axes)          # the x grid
+    for ids in (np.arange(1, 41), 100_000 + np.arange(1, 21)):
+        many = np.deg2rad(rng.normal(0, 0.1, (ids.size, 2, 3)))
+        fig = DRAW["attitude_errors"](ids, many, many / 10)
+        assert fig.axes[-1].xaxis.get_visible() and fig.axes[-1].get_xlabel() == "group"
+
+
 # ------------------------------------------------------------------------------ issue 9
 
 #: Modules that evaluate the model: the report formats what the Calibration holds instead.

@@ -24,7 +24,7 @@ import numpy as np
 
 from hipcal.csvio import check_writable
 from hipcal.mpl import DPI, new_figure, save_png
-from hipcal.report.marks import title_at_top, x_marks
+from hipcal.report.marks import title_at_top, x_label_below, x_marks
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -377,11 +377,26 @@ def _draw_attitude_errors(groups: np.ndarray,
             ax.set_ylabel("model $-$ measurement (deg)")
             if j == P - 1:
                 ax.set_xlabel("group")
-        if j == 0 and ticks is not None:
-            ax_b.set_xticks(ticks)
         ax_s.set_ylim(*ax_b.get_ylim())
+    labels = None
+    if ticks is not None:
+        fmt = axes[-1, 0].xaxis.get_major_formatter()
+        labels = fmt.format_ticks(ticks)
+        if hasattr(fmt, "get_offset") and fmt.get_offset():   # ids with an offset (+1e3):
+            labels = None                                     # matplotlib's ticks show it
+            axes[0, 0].set_xticks(ticks)
+    if labels is not None:
+        # The groups' marks, grid and labels on every panel as single artists and plain
+        # texts (x_marks; a matplotlib tick is five artists), "group" below the bottom row.
+        axes[0, 0].set_xlim(axes[0, 0].get_xlim())
+        for j in range(P):
+            for ax in axes[j]:
+                bottom = j == P - 1
+                x_marks(ax, ticks, labels if bottom else None, grid=True)
+                if bottom:
+                    x_label_below(ax, "group")
     # Upper rows: the bottom row's marks and grid, drawn once per panel as two artists.
-    if P > 1:
+    elif P > 1:
         lo, hi = axes[-1, 0].get_xlim()
         locs = axes[-1, 0].get_xticks()
         locs = locs[(locs >= min(lo, hi)) & (locs <= max(lo, hi))]

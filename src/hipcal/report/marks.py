@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.axis import Axis
 
-__all__ = ["title_at_top", "offset_text", "x_marks"]
+__all__ = ["title_at_top", "offset_text", "x_marks", "x_label_below"]
 
 
 def title_at_top(ax: Axes, text: str, *twins: Axes, **kwargs: object) -> None:
@@ -67,3 +67,21 @@ def x_marks(ax: Axes, x: np.ndarray, labels: Sequence[str] | None = None, *,
                                        ax.get_figure().dpi_scale_trans)
         for xi, label in zip(x, labels, strict=True):
             ax.text(xi, 0.0, label, transform=below, ha="center", va="top", **text)
+
+
+def x_label_below(ax: Axes, text: str, *, size: float = 3.5) -> None:
+    """The x-axis label ``text`` where matplotlib puts it, below tick labels drawn by
+    :func:`x_marks` (whose axis is hidden, and its label with it): under the marks
+    (``size``), the tick pad, one line of tick-label text and the label pad, in points."""
+    import matplotlib as mpl
+    from matplotlib.font_manager import FontProperties
+    from matplotlib.textpath import text_to_path
+    from matplotlib.transforms import ScaledTranslation
+
+    # A one-line label is as tall as "lp" (matplotlib's minimum line height).
+    _, height, _ = text_to_path.get_text_width_height_descent(
+        "lp", FontProperties(size=mpl.rcParams["xtick.labelsize"]), ismath=False)
+    drop = size + mpl.rcParams["xtick.major.pad"] + height + ax.xaxis.labelpad
+    ax.text(0.5, 0.0, text, transform=ax.transAxes + ScaledTranslation(
+        0.0, -drop / 72.0, ax.get_figure().dpi_scale_trans), ha="center", va="top",
+        fontsize=mpl.rcParams["axes.labelsize"], color=mpl.rcParams["axes.labelcolor"])
