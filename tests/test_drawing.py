@@ -138,6 +138,26 @@ def test_plot_joint_usage_from_check_and_from_usage(tmp_path):
         plot_joint_usage(tmp_path / "x.png", u, t_s=t[:-1])
 
 
+def test_joint_usage_time_axis_as_marks():
+    # The six panels share one time axis: marks on every panel, the tick labels and the
+    # x label under the lower row only, no matplotlib x ticks (each panel laid out the
+    # tick labels of all six to place its label); the labels are the formatter's.
+    from hipcal.report.figures import DRAW
+
+    m = default_machine()
+    t = sample_times(50.0)
+    fig = DRAW["joint_usage"](check_trajectory(m, None, t, gait_attitudes(t), period_s=1.0))
+    panels = fig.axes[:6]
+    assert not any(ax.xaxis.get_visible() for ax in fig.axes)
+    locs = panels[3].xaxis.get_majorticklocs()
+    shown = panels[3].xaxis.get_major_formatter().format_ticks(locs)
+    lo, hi = panels[3].get_xlim()
+    want = [s for x, s in zip(locs, shown, strict=True) if lo <= x <= hi] + ["time t (s)"]
+    for ax in panels[3:]:
+        assert [x.get_text() for x in ax.texts][-len(want):] == want
+    assert all(len(ax.collections) >= 1 for ax in panels)        # the x grid lines
+
+
 def test_png_write_is_atomic(tmp_path):
     path = tmp_path / "m.png"
     path.write_bytes(b"old")

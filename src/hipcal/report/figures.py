@@ -661,11 +661,22 @@ def _draw_joint_usage(result: CheckResult | JointUsage | Sequence[JointUsage], *
         ax.grid(True, alpha=0.4)
     for ax in axs[1]:
         ax.set_xlabel(xlabel)
-    # The upper row repeats the lower row's time ticks without labels: drawn as marks.
+    # The time ticks as marks on every panel, their labels and the x label under the
+    # lower row (x_marks, x_label_below): no matplotlib ticks on the six shared x axes,
+    # each of which laid out the tick labels of all six to place its label.
     locs = axs[1, 0].get_xticks()
+    fmt = axs[1, 0].xaxis.get_major_formatter()
+    labels = fmt.format_ticks(locs)     # as matplotlib: decimals from all the locator's
     lo, hi = sorted(axs[1, 0].get_xlim())
+    inside = (locs >= lo) & (locs <= hi)
     for ax in axs[0]:
-        x_marks(ax, locs[(locs >= lo) & (locs <= hi)], grid=True)
+        x_marks(ax, locs[inside], grid=True)
+    if not (hasattr(fmt, "get_offset") and fmt.get_offset()):   # else matplotlib's ticks
+        axs[1, 0].set_xlim(axs[1, 0].get_xlim())
+        for ax in axs[1]:
+            x_marks(ax, locs[inside], [t for t, i in zip(labels, inside, strict=True) if i],
+                    grid=True)
+            x_label_below(ax, xlabel)
     if title:
         fig.suptitle(title)
     return fig
