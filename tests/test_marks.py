@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from hipcal.mpl import new_figure, png_bytes
-from hipcal.report.marks import offset_text, title_at_top, x_label_below, x_marks
+from hipcal.report.marks import offset_text, title_at_top, x_label_below, x_marks, y_marks
 
 
 def _axes(y: np.ndarray):
@@ -85,3 +85,39 @@ def test_x_label_below_sits_where_matplotlib_puts_the_axis_label():
     (y_mpl, x_mpl, ty_mpl, tx_mpl), (y_ours, x_ours, ty_ours, tx_ours) = extents
     assert abs(y_ours - y_mpl) <= 1.0 and abs(x_ours - x_mpl) <= 1.0
     assert np.allclose(ty_ours, ty_mpl, atol=1.0) and np.allclose(tx_ours, tx_mpl, atol=1.0)
+
+
+def test_y_marks_show_what_matplotlibs_ticks_show():
+    # The same panel twice: matplotlib's y ticks, grid and label, and y_marks; the tick
+    # labels are the same strings at the same places, the axis label where it was.
+    extents = []
+    for ours in (False, True):
+        fig, ax = _axes(np.linspace(-1234.5, 980.0, 30))
+        ax.set_ylabel("velocity (mm/s)")
+        ax.grid(True, alpha=0.4)
+        if ours:
+            assert y_marks(ax, grid_alpha=0.4)
+            assert len(ax.yaxis.get_majorticklocs()) == 0
+        png_bytes(fig)
+        r = fig.canvas.get_renderer()
+        lo, hi = ax.get_ylim()
+        texts = ax.texts if ours else [t for t, y in zip(ax.get_yticklabels(), ax.get_yticks(),
+                                                         strict=True) if lo <= y <= hi]
+        extents.append(([t.get_text() for t in texts],
+                        [t.get_window_extent(r) for t in texts],
+                        ax.yaxis.label.get_window_extent(r)))
+    (s_mpl, t_mpl, l_mpl), (s_ours, t_ours, l_ours) = extents
+    assert s_ours == s_mpl and len(s_ours) >= 4
+    for a, b in zip(t_mpl, t_ours, strict=True):
+        assert abs(a.x1 - b.x1) <= 1.0 and abs(a.y0 - b.y0) <= 1.0
+    assert abs(l_ours.x1 - l_mpl.x1) <= 1.0 and abs(l_ours.y0 - l_mpl.y0) <= 1.0
+
+
+def test_y_marks_leave_what_they_cannot_show():
+    fig, ax = _axes(np.linspace(0.0, 1e-7, 30))          # an offset/scale text: 1e-7
+    assert not y_marks(ax) and len(ax.yaxis.get_majorticklocs())
+    fig, ax = _axes(np.logspace(0, 3, 30))
+    ax.set_yscale("log")
+    assert not y_marks(ax)
+    fig, ax = _axes(np.linspace(0.0, 1.0, 30))
+    assert not y_marks(ax.twinx())                        # labels on the right

@@ -193,10 +193,11 @@ def test_fig7_labels_the_groups_once_per_panel():
     fig = DRAW["attitude_errors"](groups, err, err / 10, err / 5)
     axes = fig.axes
     assert len(axes) == 6 and not any(ax.xaxis.get_visible() for ax in axes)
+    want = [str(k) for k in groups] + ["group"]
     bottom = [[t.get_text() for t in ax.texts] for ax in axes[3:]]
-    assert all(b == [str(k) for k in groups] + ["group"] for b in bottom)
-    assert all(not ax.texts for ax in axes[:3])
-    assert all(len(ax.collections) == 1 for ax in axes)          # the x grid
+    assert all(b[-len(want):] == want for b in bottom)
+    assert all("group" not in [t.get_text() for t in ax.texts] for ax in axes[:3])
+    assert all(len(ax.collections) == 2 for ax in axes)          # the x and the y grid
     for ids in (np.arange(1, 41), 100_000 + np.arange(1, 21)):
         many = np.deg2rad(rng.normal(0, 0.1, (ids.size, 2, 3)))
         fig = DRAW["attitude_errors"](ids, many, many / 10)

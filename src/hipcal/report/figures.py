@@ -24,7 +24,7 @@ import numpy as np
 
 from hipcal.csvio import check_writable
 from hipcal.mpl import DPI, new_figure, save_png
-from hipcal.report.marks import title_at_top, x_label_below, x_marks
+from hipcal.report.marks import title_at_top, x_label_below, x_marks, y_marks
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -140,6 +140,8 @@ def _draw_trajectory(t_s: np.ndarray, attitudes_rad: np.ndarray,
     title_at_top(ax_mod, "(b) module displacements")
     if ax_cor is not None:
         title_at_top(ax_cor, "(c) compensation of the module commands")
+    for ax in axes:
+        y_marks(ax, grid_alpha=0.4)
     if title:
         fig.suptitle(title)
     return fig
@@ -205,7 +207,6 @@ def _error_panel(ax: object, names: list[str], values: np.ndarray, std: np.ndarr
     x_marks(ax, x, size=2.0)
     x_marks(ax, np.asarray(starts), labels, rotation=90, fontsize=7)
     ax.set_ylabel(f"identified error ({unit})")
-    ax.grid(True, axis="y", alpha=0.4)
     # Light separators and labels between the legs.
     keys = [_leg_key(n) for n in names]
     start = 0
@@ -217,6 +218,8 @@ def _error_panel(ax: object, names: list[str], values: np.ndarray, std: np.ndarr
             ax.text((start + k - 1) / 2, 1.0, label, transform=ax.get_xaxis_transform(),
                     ha="center", va="bottom", fontsize=7, color="0.3")
             start = k
+    if not y_marks(ax, grid_alpha=0.4):
+        ax.grid(True, axis="y", alpha=0.4)
 
 
 def plot_errors(path: str | os.PathLike[str], names: list[str] | tuple[str, ...],
@@ -378,6 +381,8 @@ def _draw_attitude_errors(groups: np.ndarray,
             if j == P - 1:
                 ax.set_xlabel("group")
         ax_s.set_ylim(*ax_b.get_ylim())
+    for ax in axes.ravel():
+        y_marks(ax, grid_alpha=0.4)
     labels = None
     if ticks is not None:
         fmt = axes[-1, 0].xaxis.get_major_formatter()
@@ -661,6 +666,8 @@ def _draw_joint_usage(result: CheckResult | JointUsage | Sequence[JointUsage], *
         ax.grid(True, alpha=0.4)
     for ax in axs[1]:
         ax.set_xlabel(xlabel)
+    for ax in axs.ravel():
+        y_marks(ax, grid_alpha=0.4)
     # The time ticks as marks on every panel, their labels and the x label under the
     # lower row (x_marks, x_label_below): no matplotlib ticks on the six shared x axes,
     # each of which laid out the tick labels of all six to place its label.

@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.axis import Axis
 
-__all__ = ["title_at_top", "offset_text", "x_marks", "x_label_below"]
+__all__ = ["title_at_top", "offset_text", "x_marks", "x_label_below", "y_marks"]
 
 
 def title_at_top(ax: Axes, text: str, *twins: Axes, **kwargs: object) -> None:
@@ -85,3 +85,69 @@ def x_label_below(ax: Axes, text: str, *, size: float = 3.5) -> None:
     ax.text(0.5, 0.0, text, transform=ax.transAxes + ScaledTranslation(
         0.0, -drop / 72.0, ax.get_figure().dpi_scale_trans), ha="center", va="top",
         fontsize=mpl.rcParams["axes.labelsize"], color=mpl.rcParams["axes.labelcolor"])
+
+
+def y_marks(ax: Axes, *, grid_alpha: float | None = None) -> bool:
+    """The left y axis's ticks, labels and grid lines as single artists and plain texts.
+
+    The ticks the axis would draw (its locator and formatter, within its final
+    limits, which are fixed here) are drawn as one marker line, the grid (when
+    ``grid_alpha`` is given: drawn in the default grid style with that alpha) as one
+    line collection and the labels as texts in the default tick style; the axis keeps
+    its label, placed where matplotlib puts it (left of the widest tick label). A
+    matplotlib tick is five artists built and laid out one by one: ~15 % of a figure
+    with a few panels (issue 13). Call it last, once the data and limits are set.
+
+    Returns False, leaving the axis as it is, where the plain texts would not show
+    the same: a log axis, an offset or scale text (``1e-7``), math in the labels, or
+    an axis on the right.
+    """
+    import matplotlib as mpl
+    from matplotlib.font_manager import FontProperties
+    from matplotlib.ticker import NullLocator
+    from matplotlib.transforms import ScaledTranslation
+
+    axis = ax.yaxis
+    if (axis.get_scale() != "linear" or not axis.get_visible()
+            or axis.get_label_position() != "left"):
+        return False
+    limits = ax.get_ylim()
+    locs = np.asarray(axis.get_majorticklocs(), dtype=float)
+    fmt = axis.get_major_formatter()
+    labels = fmt.format_ticks(locs)         # decimals from all the locator's ticks
+    if (hasattr(fmt, "get_offset") and fmt.get_offset()) or any("$" in s for s in labels):
+        return False
+    lo, hi = sorted(limits)
+    tol = 1e-10 * max(hi - lo, 1e-300)      # matplotlib's own tolerance at the ends
+    inside = (locs >= lo - tol) & (locs <= hi + tol)
+    locs = locs[inside]
+    labels = [s for s, i in zip(labels, inside, strict=True) if i]
+    ax.set_ylim(limits)                     # fixed: the marks below must not move them
+    axis.set_major_locator(NullLocator())
+    rc = mpl.rcParams
+    size, pad = rc["ytick.major.size"], rc["ytick.major.pad"]
+    colour = rc["ytick.color"]
+    label_colour = colour if rc["ytick.labelcolor"] == "inherit" else rc["ytick.labelcolor"]
+    tr = ax.get_yaxis_transform()
+    ax.plot(np.zeros(locs.size), locs, transform=tr, linestyle="none", marker=0,
+            markersize=size, markeredgewidth=rc["ytick.major.width"], color=colour,
+            clip_on=False)
+    if grid_alpha is not None:
+        ax.hlines(locs, 0.0, 1.0, transform=tr, colors=rc["grid.color"],
+                  linewidths=rc["grid.linewidth"], alpha=grid_alpha, zorder=1.5)
+    dpi_tr = ax.get_figure().dpi_scale_trans
+    beside = tr + ScaledTranslation(-(size + pad) / 72.0, 0.0, dpi_tr)
+    fontsize = rc["ytick.labelsize"]
+    for y, s in zip(locs, labels, strict=True):
+        ax.text(0.0, y, s, transform=beside, ha="right", va="center_baseline",
+                fontsize=fontsize, color=label_colour)
+    # The widest label as the figure's renderer lays it out (hinted, at the figure's
+    # dpi: within a pixel of the dpi it is saved at), in points.
+    fig = ax.get_figure()
+    renderer = fig.canvas.get_renderer()
+    prop = FontProperties(size=fontsize)
+    width = max((renderer.get_text_width_height_descent(s, prop, ismath=False)[0]
+                 for s in labels), default=0.0) * 72.0 / fig.dpi
+    axis.set_label_coords(0.0, 0.5, transform=ax.transAxes + ScaledTranslation(
+        -(size + pad + width + axis.labelpad) / 72.0, 0.0, dpi_tr))
+    return True
