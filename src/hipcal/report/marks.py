@@ -5,7 +5,9 @@ artists built and laid out one by one, and an automatically placed title lays
 out every tick label of its axes at each draw. :func:`title_at_top` fixes a title at
 the top of its axes where nothing sits there; :func:`x_marks` draws repeated
 tick marks, grid lines and block labels as single artists in the default tick
-style.
+style, :func:`x_label_below` the x label under such labels, and :func:`y_marks`
+a left y axis's ticks, labels and grid the same way, its label where matplotlib
+puts it. The figures look the same (labels within a pixel of matplotlib's).
 """
 
 from __future__ import annotations
