@@ -24,7 +24,7 @@ import numpy as np
 
 from hipcal.csvio import check_writable
 from hipcal.mpl import DPI, new_figure, save_png
-from hipcal.report.marks import title_at_top, x_marks
+from hipcal.report.marks import title_at_top, x_label_below, x_marks, y_marks
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -140,6 +140,8 @@ def _draw_trajectory(t_s: np.ndarray, attitudes_rad: np.ndarray,
     title_at_top(ax_mod, "(b) module displacements")
     if ax_cor is not None:
         title_at_top(ax_cor, "(c) compensation of the module commands")
+    for ax in axes:
+        y_marks(ax, grid_alpha=0.4)
     if title:
         fig.suptitle(title)
     return fig
@@ -205,7 +207,6 @@ def _error_panel(ax: object, names: list[str], values: np.ndarray, std: np.ndarr
     x_marks(ax, x, size=2.0)
     x_marks(ax, np.asarray(starts), labels, rotation=90, fontsize=7)
     ax.set_ylabel(f"identified error ({unit})")
-    ax.grid(True, axis="y", alpha=0.4)
     # Light separators and labels between the legs.
     keys = [_leg_key(n) for n in names]
     start = 0
@@ -217,6 +218,8 @@ def _error_panel(ax: object, names: list[str], values: np.ndarray, std: np.ndarr
             ax.text((start + k - 1) / 2, 1.0, label, transform=ax.get_xaxis_transform(),
                     ha="center", va="bottom", fontsize=7, color="0.3")
             start = k
+    if not y_marks(ax, grid_alpha=0.4):
+        ax.grid(True, axis="y", alpha=0.4)
 
 
 def plot_errors(path: str | os.PathLike[str], names: list[str] | tuple[str, ...],
@@ -377,11 +380,28 @@ def _draw_attitude_errors(groups: np.ndarray,
             ax.set_ylabel("model $-$ measurement (deg)")
             if j == P - 1:
                 ax.set_xlabel("group")
-        if j == 0 and ticks is not None:
-            ax_b.set_xticks(ticks)
         ax_s.set_ylim(*ax_b.get_ylim())
+    for ax in axes.ravel():
+        y_marks(ax, grid_alpha=0.4)
+    labels = None
+    if ticks is not None:
+        fmt = axes[-1, 0].xaxis.get_major_formatter()
+        labels = fmt.format_ticks(ticks)
+        if hasattr(fmt, "get_offset") and fmt.get_offset():   # ids with an offset (+1e3):
+            labels = None                                     # matplotlib's ticks show it
+            axes[0, 0].set_xticks(ticks)
+    if labels is not None:
+        # The groups' marks, grid and labels on every panel as single artists and plain
+        # texts (x_marks; a matplotlib tick is five artists), "group" below the bottom row.
+        axes[0, 0].set_xlim(axes[0, 0].get_xlim())
+        for j in range(P):
+            for ax in axes[j]:
+                bottom = j == P - 1
+                x_marks(ax, ticks, labels if bottom else None, grid=True)
+                if bottom:
+                    x_label_below(ax, "group")
     # Upper rows: the bottom row's marks and grid, drawn once per panel as two artists.
-    if P > 1:
+    elif P > 1:
         lo, hi = axes[-1, 0].get_xlim()
         locs = axes[-1, 0].get_xticks()
         locs = locs[(locs >= min(lo, hi)) & (locs <= max(lo, hi))]
@@ -646,11 +666,24 @@ def _draw_joint_usage(result: CheckResult | JointUsage | Sequence[JointUsage], *
         ax.grid(True, alpha=0.4)
     for ax in axs[1]:
         ax.set_xlabel(xlabel)
-    # The upper row repeats the lower row's time ticks without labels: drawn as marks.
+    for ax in axs.ravel():
+        y_marks(ax, grid_alpha=0.4)
+    # The time ticks as marks on every panel, their labels and the x label under the
+    # lower row (x_marks, x_label_below): no matplotlib ticks on the six shared x axes,
+    # each of which laid out the tick labels of all six to place its label.
     locs = axs[1, 0].get_xticks()
+    fmt = axs[1, 0].xaxis.get_major_formatter()
+    labels = fmt.format_ticks(locs)     # as matplotlib: decimals from all the locator's
     lo, hi = sorted(axs[1, 0].get_xlim())
+    inside = (locs >= lo) & (locs <= hi)
     for ax in axs[0]:
-        x_marks(ax, locs[(locs >= lo) & (locs <= hi)], grid=True)
+        x_marks(ax, locs[inside], grid=True)
+    if not (hasattr(fmt, "get_offset") and fmt.get_offset()):   # else matplotlib's ticks
+        axs[1, 0].set_xlim(axs[1, 0].get_xlim())
+        for ax in axs[1]:
+            x_marks(ax, locs[inside], [t for t, i in zip(labels, inside, strict=True) if i],
+                    grid=True)
+            x_label_below(ax, xlabel)
     if title:
         fig.suptitle(title)
     return fig

@@ -18,19 +18,28 @@ rendered again in the main process, which then raises the real error. The bytes
 are the same either way: the same drawing code on the same numbers.
 
 Without ``os.fork``, with one usable CPU, or on a machine already busy (no CPU
-free beside the main process when the command starts: the workers would only
-take turns with it, measured slower), :class:`FigureWorkers` starts nothing and
-:func:`render` draws in process.
+free beside the main process when the command starts, in each of a few looks at
+the run queue: the workers would only take turns with it, measured slower),
+:class:`FigureWorkers` starts nothing and :func:`render` draws in process.
+
+``hipcal calibrate`` forks the workers as soon as its module is imported, which
+loads no scipy, numba or matplotlib: the workers load matplotlib while the main
+process loads scipy and numba. Drawing runs without the cyclic garbage collector
+(in the workers for their whole life, in process for the drawing): matplotlib's
+artists would be walked again and again for nothing, ~5-10 % of the drawing time.
 """
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import os
 import pickle
 import select
 import signal
 import struct
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -163,6 +172,11 @@ def _worker_main(fds: list[tuple[int, int]]) -> None:
     at once), warms up, forks the others warm, serves its own request and reaps them.
     """
     code = 0
+    # A worker imports matplotlib, draws a few figures and exits: the cyclic collector
+    # would only walk the artists (and every object inherited from the main process,
+    # copying its pages) again and again, ~10 % of the drawing time (issue 13); what
+    # the figures leave is freed at exit.
+    gc.disable()
     try:
         os.setpgid(0, 0)
         signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C: the main process cleans up
@@ -219,11 +233,16 @@ def _usable_cpus() -> int:
 
 
 def _others_running() -> float:
-    """Processes running or ready to run besides this one, now (Linux ``/proc/loadavg``;
-    elsewhere the 1-minute load average, which lags and counts this process too)."""
+    """Threads of other processes running or ready to run, now (Linux ``/proc/loadavg``
+    less this process's own running threads; elsewhere the 1-minute load average, which
+    lags and counts this process too).
+
+    This process's own threads do not count: right after numpy's import its OpenBLAS
+    threads spin for some 40 ms, which made the command that forks its workers early
+    think the machine busy and draw every figure itself.
+    """
     try:
-        with open("/proc/loadavg", encoding="ascii") as fh:
-            return float(int(fh.read().split()[3].split("/")[0]) - 1)
+        return float(max(_run_queue() - _own_running(), 0))
     except (OSError, ValueError, IndexError):
         try:
             return os.getloadavg()[0]
@@ -231,10 +250,52 @@ def _others_running() -> float:
             return 0.0
 
 
+def _run_queue() -> int:
+    """Threads running or ready to run on the machine, now (``/proc/loadavg``, Linux)."""
+    with open("/proc/loadavg", encoding="ascii") as fh:
+        return int(fh.read().split()[3].split("/")[0])
+
+
+def _own_running() -> int:
+    """Threads of this process running or ready to run (state R in ``/proc/self/task``),
+    at least 1: the one asking."""
+    n = 0
+    try:
+        tasks = os.listdir("/proc/self/task")
+    except OSError:
+        return 1
+    for tid in tasks:
+        try:
+            with open(f"/proc/self/task/{tid}/stat", encoding="ascii", errors="replace") as fh:
+                stat = fh.read()
+        except OSError:                 # the thread ended meanwhile
+            continue
+        n += stat[stat.rfind(")") + 2:stat.rfind(")") + 3] == "R"
+    return max(n, 1)
+
+
+#: Looks at the run queue before deciding that the machine is busy, and the seconds
+#: between them: one look can catch a thread that runs for a millisecond (a BLAS
+#: thread starting, a kernel worker); a process that keeps a CPU busy is in every look.
+BUSY_LOOKS = 3
+BUSY_LOOK_INTERVAL_S = 0.002
+
+
 def _default_count() -> int:
-    """2 workers where a CPU is free beside the main process, else none (module notes)."""
+    """2 workers where a CPU is free beside the main process, else none (module notes).
+
+    The machine counts as busy only if every one of :data:`BUSY_LOOKS` looks at the run
+    queue says so (a few milliseconds, spent only when the first look says busy).
+    """
     cpus = _usable_cpus()
-    return 2 if cpus >= 2 and _others_running() + 2 <= cpus else 0
+    if cpus < 2:
+        return 0
+    for look in range(BUSY_LOOKS):
+        if look:
+            time.sleep(BUSY_LOOK_INTERVAL_S)
+        if _others_running() + 2 <= cpus:
+            return 2
+    return 0
 
 
 class FigureWorkers:
@@ -386,5 +447,19 @@ def render(jobs: list[FigureJob], workers: FigureWorkers | None = None) -> list[
         workers.submit(jobs)                 # nothing sent if submitted before
         done = [data if same else None for data, same in
                 zip(workers.collect(len(jobs)), workers.submitted(jobs), strict=True)]
-    return [data if data is not None else render_png(job) for job, data in zip(jobs, done,
-                                                                               strict=True)]
+    with _collector_paused():
+        return [data if data is not None else render_png(job)
+                for job, data in zip(jobs, done, strict=True)]
+
+
+@contextlib.contextmanager
+def _collector_paused() -> Iterator[None]:
+    """No cyclic garbage collection within the block (as in a worker): a report's figures
+    are a few thousand artists that it would walk again and again, for nothing."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
