@@ -117,10 +117,11 @@ def test_home_quadratic_model_is_second_order_accurate(model):
     """L(theta) = L_home + J theta + P(theta) Q + O(theta^3): halving theta divides the
     model's error by ~8 (the first-order model's by ~4), against the IK itself."""
     from hipcal.chain import leg_constants
-    from hipcal.kinematics import _home
+    from hipcal.kinematics import _home, _home_quadratic
 
     m, e = model
     home = _home(leg_constants(m, e, 1), "numpy")
+    quadratic = _home_quadratic(home, "numpy")
     direction = np.array([0.6, -0.5, 0.62])
     errs = {}
     for scale in (0.04, 0.02):
@@ -129,7 +130,7 @@ def test_home_quadratic_model_is_second_order_accurate(model):
         a, b, g = th
         p = np.array([a * a, b * b, g * g, a * b, a * g, b * g])
         first = home.sliders + home.jac @ th
-        errs[scale] = (np.abs(L - first).max(), np.abs(L - first - p @ home.quadratic).max())
+        errs[scale] = (np.abs(L - first).max(), np.abs(L - first - p @ quadratic).max())
     (f1, s1), (f2, s2) = errs[0.04], errs[0.02]
     assert 3.5 < f1 / f2 < 4.5 and 7.0 < s1 / s2 < 9.0, errs
     assert s1 < f1 / 10

@@ -615,13 +615,9 @@ class _Home(NamedTuple):
     #: The leg constants with the closed-form start shifted by its error at home
     #: (:func:`hipcal.chain.with_start_offsets`; unshifted if home is not closed).
     constants: np.ndarray
-    #: Second-order term of the sliders about home, (6, 3) mm/rad^2: L(theta) = L_home
-    #: + J theta + P(theta) Q + O(theta^3), P = (a^2, b^2, g^2, a b, a g, b g), from
-    #: central differences of dL/dtheta (zeros where those are not available).
-    quadratic: np.ndarray
 
 
-#: Step of the central differences of dL/dtheta at home for :attr:`_Home.quadratic`, rad.
+#: Step of the central differences of dL/dtheta at home for :func:`_home_quadratic`, rad.
 _HOME_STEP_RAD = 1e-4
 
 
@@ -637,7 +633,6 @@ def _home_cached(key: bytes, shape: tuple[int, ...], backend: str) -> _Home:
     K3 = np.ascontiguousarray(np.frombuffer(key, dtype=float).reshape(shape))
     ik = _solve_ik(K3, np.zeros((1, 3)), backend, MAX_ITER, jacobian=True)
     q = ik.q
-    quadratic = np.zeros((6, 3))
     if (ik.leg_status != OK).any():
         sliders, jac, sign, shifted = np.full(3, np.nan), np.full((3, 3), np.nan), 0.0, K3
     else:
@@ -645,20 +640,35 @@ def _home_cached(key: bytes, shape: tuple[int, ...], backend: str) -> _Home:
         sign = float(np.sign(ik.det[0]))
         start = np.array(ideal_start(K3.T, euler_matrix(0.0, 0.0, 0.0))[:6]).T
         shifted = with_start_offsets(K3, q[0] - start)
-        shifted.setflags(write=False)   # read-only, as every later kernel call sees it
-        # H[i, a, b] = d2 L_i / dtheta_a dtheta_b from dL/dtheta at +-h on each axis
-        h = _HOME_STEP_RAD
-        steps = np.concatenate([np.eye(3) * h, -np.eye(3) * h])
-        near = _solve_ik(shifted, steps, backend, MAX_ITER, jacobian=True)
-        if (near.status == OK).all():
-            jp, jm = near.legs[:3, :, :3], near.legs[3:, :, :3]       # (axis a, leg i, b)
-            hess = ((jp - jm) / (2 * h)).transpose(1, 0, 2)
-            hess = 0.5 * (hess + hess.transpose(0, 2, 1))
-            quadratic = 0.5 * np.stack([hess[:, 0, 0], hess[:, 1, 1], hess[:, 2, 2],
-                                        2 * hess[:, 0, 1], 2 * hess[:, 0, 2], 2 * hess[:, 1, 2]])
-    for a in (sliders, jac, shifted, quadratic):
+    for a in (sliders, jac, shifted):
         a.setflags(write=False)         # shared by every caller with these constants
-    return _Home(sign, sliders, jac, shifted, quadratic)
+    return _Home(sign, sliders, jac, shifted)
+
+
+def _home_quadratic(home: _Home, backend: str) -> np.ndarray:
+    """Second-order term of the sliders about home, (6, 3) mm/rad^2, cached: L(theta) =
+    L_home + J theta + P(theta) Q + O(theta^3), P = (a^2, b^2, g^2, a b, a g, b g), from
+    central differences of dL/dtheta (zeros where those are not available). Asked only by
+    FK's default start (:func:`_predicted_start`), not by every new error vector's IK."""
+    return _home_quadratic_cached(home.constants.tobytes(), home.constants.shape, backend)
+
+
+@functools.lru_cache(maxsize=256)
+def _home_quadratic_cached(key: bytes, shape: tuple[int, ...], backend: str) -> np.ndarray:
+    K3 = np.frombuffer(key, dtype=float).reshape(shape)       # read-only, as home's
+    # H[i, a, b] = d2 L_i / dtheta_a dtheta_b from dL/dtheta at +-h on each axis
+    h = _HOME_STEP_RAD
+    steps = np.concatenate([np.eye(3) * h, -np.eye(3) * h])
+    near = _solve_ik(K3, steps, backend, MAX_ITER, jacobian=True)
+    quadratic = np.zeros((6, 3))
+    if (near.status == OK).all():
+        jp, jm = near.legs[:3, :, :3], near.legs[3:, :, :3]       # (axis a, leg i, b)
+        hess = ((jp - jm) / (2 * h)).transpose(1, 0, 2)
+        hess = 0.5 * (hess + hess.transpose(0, 2, 1))
+        quadratic = 0.5 * np.stack([hess[:, 0, 0], hess[:, 1, 1], hess[:, 2, 2],
+                                    2 * hess[:, 0, 1], 2 * hess[:, 0, 2], 2 * hess[:, 1, 2]])
+    quadratic.setflags(write=False)
+    return quadratic
 
 
 #: Largest prediction of the FK start from home, rad; beyond it (or where the prediction
@@ -670,16 +680,16 @@ _MAX_PREDICTION_RAD = 0.5
 _PREDICTION_STEPS = 5
 
 
-def _predicted_start(home: _Home, sliders: np.ndarray) -> np.ndarray:
+def _predicted_start(home: _Home, sliders: np.ndarray, backend: str = "numpy") -> np.ndarray:
     """FK start from home's second-order slider model, shape (N, 3) rad.
 
-    Solves L - L_home = J theta + P(theta) Q (:attr:`_Home.quadratic`) by fixed-point
+    Solves L - L_home = J theta + P(theta) Q (:func:`_home_quadratic`) by fixed-point
     steps theta <- J^-1 (L - L_home - P(theta) Q) from Newton's first step from home,
     all poses at once (a few array operations each): an attitude iteration or more
     less per pose than the first step alone.
     """
     jinv = np.linalg.inv(home.jac)
-    c = (home.quadratic @ jinv.T).T.tolist()                     # c[j][k]: rad per P_k
+    c = (_home_quadratic(home, backend) @ jinv.T).T.tolist()     # c[j][k]: rad per P_k
     d = (sliders - home.sliders).T
     # per component, no matrix product: (N, 6) @ (6, 3) through BLAS costs more than
     # the arithmetic on this machine, and threads would contend with nothing to gain
@@ -858,7 +868,7 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
     if guess is not None:
         theta0 = np.broadcast_to(check_attitudes(guess, "guess"), (n, 3)).copy()
     elif home_sign != 0:
-        theta0 = _predicted_start(home, sliders)
+        theta0 = _predicted_start(home, sliders, b)
     else:
         theta0 = np.zeros((n, 3))
     got = _solve_fk(K3, sliders, theta0, b, max_iter, home_sign)
