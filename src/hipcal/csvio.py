@@ -549,8 +549,9 @@ def write_text_blocks(path: str | os.PathLike[str] | None,
             # as text: whatever sys.stdout is (a pipe, a StringIO) and its encoding
             sys.stdout.write(b.decode("utf-8") if isinstance(b, bytes) else b)
     else:
-        atomic_write_bytes(path, b"".join(b if isinstance(b, bytes) else b.encode("utf-8")
-                                          for b in blocks))
+        # block by block into the temporary file: the whole table is never held at once
+        atomic_write_bytes(path, (b if isinstance(b, bytes) else b.encode("utf-8")
+                                  for b in blocks))
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
@@ -559,7 +560,7 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     _outputs.atomic_write_text(path, text)
 
 
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes | Iterable[bytes]) -> None:
     """Write ``data`` to ``path`` through a temporary file in the same folder and rename
     (:func:`hipcal.outputs.atomic_write_bytes`: FIFOs and devices are written directly)."""
     _outputs.atomic_write_bytes(path, data)

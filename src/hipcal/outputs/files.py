@@ -14,7 +14,7 @@ import shutil
 import stat
 import sys
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -259,31 +259,38 @@ def _remove_quietly(path: str) -> None:
         os.unlink(path)
 
 
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes | Iterable[bytes]) -> None:
     """Write ``data`` to ``path`` atomically (or directly, for a stream; module notes).
 
-    A regular file keeps its permission bits; a new file gets 0666 less the umask.
+    ``data`` is the bytes, or an iterable of chunks written one after the other (a large
+    table formatted block by block never needs to be held whole: issue 13). A regular
+    file keeps its permission bits; a new file gets 0666 less the umask; if producing a
+    chunk fails, the temporary file is removed and the target is untouched.
 
     Raises
     ------
     InputError
         A path that cannot be written (see :func:`check_output`).
     """
+    chunks = (data,) if isinstance(data, (bytes, bytearray, memoryview)) else data
     target = check_output(path, probe=False)
     if target is None:                       # "-": standard output
         sys.stdout.flush()
-        sys.stdout.buffer.write(data)
+        for c in chunks:
+            sys.stdout.buffer.write(c)
         sys.stdout.buffer.flush()
         return
     if target.kind == "stream":
         with open(target.path, "wb") as fh:
-            fh.write(data)
+            for c in chunks:
+                fh.write(c)
         return
     clean_stale_temps(target.path.parent, target.path.name)
     tmp = _temp_beside(target.path)
     try:
         with open(tmp, "wb") as fh:
-            fh.write(data)
+            for c in chunks:
+                fh.write(c)
         os.chmod(tmp, _new_mode(target.path))
         os.replace(tmp, target.path)
     except BaseException:
