@@ -545,3 +545,20 @@ def test_cli_writes_into_fifo_char_device_and_proc_stdout(tmp_path):
         assert p.returncode == 0 and stat.S_ISCHR(os.stat(node).st_mode)
     assert sorted(os.listdir(tmp_path)) == sorted(["in.csv", "pipe", "out"] +
                                                   (["mynull"] if ROOT else []))
+
+
+def test_atomic_write_of_chunks_writes_them_in_order_or_nothing(tmp_path):
+    """Chunks are written one after the other; if producing one fails, the target keeps
+    its old bytes and no temporary file is left."""
+    target = tmp_path / "table.csv"
+    atomic_write_bytes(target, (f"{k}\n".encode() for k in range(1000)))
+    assert target.read_bytes() == b"".join(f"{k}\n".encode() for k in range(1000))
+
+    def failing():
+        yield b"half of a table\n"
+        raise RuntimeError("formatting failed")
+
+    with pytest.raises(RuntimeError):
+        atomic_write_bytes(target, failing())
+    assert target.read_bytes().startswith(b"0\n1\n") and len(target.read_bytes()) == 3890
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["table.csv"]
