@@ -25,7 +25,7 @@ __all__ = ["N_CONST", "leg_constants", "leg_constants_batch", "platform_centres"
            "leg_frames_cs",
            "loop_residual", "joint_blocks", "solve_newton_step", "slider_wrench", "ideal_start",
            "factor_joint_jacobian", "solve_factored", "wrench_factored",
-           "ideal_start_cs", "add_angle",
+           "ideal_start_cs", "add_angle", "dl_row", "lever_direction",
            "euler_matrix", "euler_rates", "LEG_INDEX", "K_FRAME0_ORIGIN", "K_FRAME0_ROTATION",
            "K_COS_TWIST", "K_SIN_TWIST", "K_DH_OFFSETS", "K_LEVER", "K_END_ROTATION",
            "K_END_TRANSLATION", "K_PLATFORM_CENTRE", "K_S_JOINT", "K_SIGN", "K_START_OFFSET",
@@ -284,6 +284,24 @@ def euler_rates(a, b, g):
     cg, sg = np.cos(g), np.sin(g)
     zero = 0.0 * cb
     return ((cg * cb, sg * cb, -sb), (-sg, cg, zero), (zero, zero, zero + 1.0))
+
+
+@kernel
+def dl_row(yo, e):
+    """A leg's row of dL/dtheta (mm/rad): its wrench's orientation part y_o against the
+    columns e of :func:`euler_rates` (SPEC §5). *kernel*"""
+    return (yo[0] * e[0][0] + yo[1] * e[0][1] + yo[2] * e[0][2],
+            yo[0] * e[1][0] + yo[1] * e[1][1] + yo[2] * e[1][2],
+            yo[0] * e[2][0] + yo[1] * e[2][1] + yo[2] * e[2][2])
+
+
+@kernel
+def lever_direction(u, s):
+    """Unit vector from the U-joint centre u to the S-joint centre s (frames 0 and 6 of
+    :func:`leg_frames`), base frame. *kernel*"""
+    d0, d1, d2 = s[0] - u[0], s[1] - u[1], s[2] - u[2]
+    norm = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    return d0 / norm, d1 / norm, d2 / norm
 
 
 # ----------------------------------------------------------------------------------------

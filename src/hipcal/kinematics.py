@@ -40,6 +40,7 @@ from hipcal.backend import (  # noqa: F401 - re-exported
 from hipcal.backend import resolve as _backend
 from hipcal.chain import (
     add_angle,
+    dl_row,
     euler_matrix,
     euler_rates,
     factor_joint_jacobian,
@@ -49,6 +50,7 @@ from hipcal.chain import (
     leg_constants,
     leg_frames,
     leg_frames_cs,
+    lever_direction,
     loop_residual,
     solve_factored,
     with_start_offsets,
@@ -243,42 +245,32 @@ if jit.available():
         return q, NOT_CONVERGED, zero3, (origins, rots, p_end), False
 
     @_inline
-    def _exact_yo(yo, frames, fresh):
-        # y_o of the Jacobian at the solution itself, from its frames (_newton_leg)
-        if fresh:
-            return yo
+    def _wrench_yo(frames):
+        # y_o of the Jacobian at the joints of these frames (origins, rots, p_end)
         a, b, c, d = joint_blocks(frames[0], frames[1], frames[2])
         return wrench_factored(factor_joint_jacobian(a, b, c, d), b)[1]
 
     @_inline
-    def _put_leg(legs, n, i, yo, e, origins):
-        # legs[n, i] = (row i of dL/dtheta: y_o . E (SPEC §5), E's columns the Euler rates;
-        # the lever direction, U centre -> S centre, as geometry.LegGeometry.levers)
-        _put_rows_levers(legs, n, i, (yo[0] * e[0][0] + yo[1] * e[0][1] + yo[2] * e[0][2],
-                                      yo[0] * e[1][0] + yo[1] * e[1][1] + yo[2] * e[1][2],
-                                      yo[0] * e[2][0] + yo[1] * e[2][1] + yo[2] * e[2][2]),
-                         origins)
-
-    @_inline
-    def _put_rows_levers(legs, n, i, row, origins):
+    def _put_leg(legs, n, i, row, origins):
+        # legs[n, i] = (row i of dL/dtheta, the lever direction U centre -> S centre, as
+        # geometry.LegGeometry.levers)
+        lever = lever_direction(origins[0], origins[6])
         for m in range(3):
             legs[n, i, m] = row[m]
-        u, s = origins[0], origins[6]
-        d0, d1, d2 = s[0] - u[0], s[1] - u[1], s[2] - u[2]
-        norm = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        legs[n, i, 3], legs[n, i, 4], legs[n, i, 5] = d0 / norm, d1 / norm, d2 / norm
+            legs[n, i, 3 + m] = lever[m]
 
     @_inline
-    def _nan_legs(legs, n):
+    def _nan_row(a, n):
+        # a[n] = NaN for an (N, 3, 6) array: all three legs of pose n
         for i in range(3):
             for m in range(6):
-                legs[n, i, m] = np.nan
+                a[n, i, m] = np.nan
 
     @_inline
     def _nan_pose(q_out, legs, n):
         # a pose without a solution: NaN joint values and legs (the arrays come unfilled)
-        _nan_legs(q_out, n)
-        _nan_legs(legs, n)
+        _nan_row(q_out, n)
+        _nan_row(legs, n)
 
     @_inline
     def _det3(y0, y1, y2):
@@ -344,7 +336,9 @@ if jit.available():
                 leg_status[n, i] = st
                 worst = max(worst, st)
                 if want_legs and st == OK:
-                    _put_leg(legs, n, i, _exact_yo(yo, frames, fresh), e, frames[0])
+                    # the row at the solution itself: y_o is one step old unless fresh
+                    _put_leg(legs, n, i, dl_row(yo if fresh else _wrench_yo(frames), e),
+                             frames[0])
                 if i == 0:
                     y = (yo, y[1], y[2])
                 elif i == 1:
@@ -360,15 +354,14 @@ if jit.available():
                 worst = OTHER_ASSEMBLY
                 for i in range(3):
                     leg_status[n, i] = OTHER_ASSEMBLY
-                    for c in range(6):
-                        q_out[n, i, c] = np.nan
+                _nan_row(q_out, n)
             status[n] = worst
             for i in range(3):
                 L = q_out[n, i, 0] if worst == OK else np.nan
                 sliders[n, i] = L
                 modules[n, i] = L + offset[i]
             if want_legs and worst != OK:
-                _nan_legs(legs, n)
+                _nan_row(legs, n)
 
     @_inline
     def _legs_at(K3, q_out, n, e, legs):
@@ -377,8 +370,7 @@ if jit.available():
             origins, rots, p_end, _ = leg_frames(K3[i], q_out[n, i, 0], q_out[n, i, 1],
                                                  q_out[n, i, 2], q_out[n, i, 3],
                                                  q_out[n, i, 4], q_out[n, i, 5])
-            _put_leg(legs, n, i, _exact_yo((0.0, 0.0, 0.0), (origins, rots, p_end), False),
-                     e, origins)
+            _put_leg(legs, n, i, dl_row(_wrench_yo((origins, rots, p_end)), e), origins)
 
     @_njit
     def _fk_numba(K3, sliders, theta_out, status, iters, q_out, det, max_iter, legs):
@@ -387,7 +379,7 @@ if jit.available():
         jac = np.empty((3, 3))
         res = np.empty(3)
         for n in range(sliders.shape[0]):
-            _nan_legs(legs, n)
+            _nan_row(legs, n)
             th0, th1, th2 = theta_out[n, 0], theta_out[n, 1], theta_out[n, 2]
             st = NOT_CONVERGED
             warm = False
@@ -415,8 +407,9 @@ if jit.available():
                         q_out[n, i, c] = q[c]
                     res[i] = q[0] - sliders[n, i]
                     worst = max(worst, abs(res[i]))
+                    row = dl_row(yo, e)
                     for m in range(3):
-                        jac[i, m] = yo[0] * e[m][0] + yo[1] * e[m][1] + yo[2] * e[m][2]
+                        jac[i, m] = row[m]
                 if leg_fail != OK:
                     st = leg_fail
                     break
@@ -454,9 +447,7 @@ if jit.available():
         a, b, c, d = joint_blocks(origins, rots, p_end)
         f = factor_joint_jacobian(a, b, c, d)       # shared with the leg's own step
         yp, yo = wrench_factored(f, b)
-        row = (yo[0] * e[0][0] + yo[1] * e[0][1] + yo[2] * e[0][2],
-               yo[0] * e[1][0] + yo[1] * e[1][1] + yo[2] * e[1][2],
-               yo[0] * e[2][0] + yo[1] * e[2][1] + yo[2] * e[2][2])
+        row = dl_row(yo, e)
         rhs = (target - q[0] + yp[0] * dp[0] + yp[1] * dp[1] + yp[2] * dp[2]
                + yo[0] * do[0] + yo[1] * do[1] + yo[2] * do[2])
         closed = _closed(dp, do) and abs(q[0] - target) < TOL_SLIDER_MM
@@ -529,9 +520,9 @@ if jit.available():
                 theta_out[n, 0], theta_out[n, 1], theta_out[n, 2] = th0, th1, th2
                 for c in range(6):
                     q_out[n, 0, c], q_out[n, 1, c], q_out[n, 2, c] = q0[c], q1[c], q2[c]
-                _put_rows_levers(legs, n, 0, r0, o0)
-                _put_rows_levers(legs, n, 1, r1, o1)
-                _put_rows_levers(legs, n, 2, r2, o2)
+                _put_leg(legs, n, 0, r0, o0)
+                _put_leg(legs, n, 1, r1, o1)
+                _put_leg(legs, n, 2, r2, o2)
             else:
                 _nan_pose(q_out, legs, n)
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from hipcal.chain import (
+    dl_row,
     euler_matrix,
     euler_rates,
     factor_joint_jacobian,
@@ -18,6 +19,7 @@ from hipcal.chain import (
     joint_blocks,
     leg_constants_batch,
     leg_frames,
+    lever_direction,
     loop_residual,
     slider_wrench,
     solve_factored,
@@ -106,12 +108,11 @@ def _wrench_det(K: np.ndarray, q: np.ndarray, n: int,
         det = np.linalg.det(np.nan_to_num(y))
     if theta is None:
         return det, None
-    e = euler_rates(theta[:, 0], theta[:, 1], theta[:, 2])      # e[m][c]: column m of E
-    d = (np.array(origins[6]) - np.array(origins[0])).reshape(3, n, 3).transpose(1, 2, 0)
+    e = tuple(tuple(np.repeat(x, 3) for x in col)                # per (pose, leg) column
+              for col in euler_rates(theta[:, 0], theta[:, 1], theta[:, 2]))
     with np.errstate(invalid="ignore", divide="ignore"):
-        lever = d / np.linalg.norm(d, axis=-1, keepdims=True)
-    return det, np.concatenate([np.einsum("nic,mcn->nim", y, np.array(e, dtype=float)),
-                                lever], axis=-1)
+        legs = np.stack([*dl_row(yo, e), *lever_direction(origins[0], origins[6])], axis=-1)
+    return det, legs.reshape(n, 3, 6)
 
 
 def _ik_numpy(K3: np.ndarray, att: np.ndarray, max_iter: int, rows: bool = False):
@@ -204,7 +205,7 @@ def _fk_joint_numpy(K3: np.ndarray, sliders: np.ndarray, guess: np.ndarray, max_
         go = ~closed
         if it == max_iter or not go.any():
             break
-        row = [yo[0] * e[m][0] + yo[1] * e[m][1] + yo[2] * e[m][2] for m in range(3)]
+        row = dl_row(yo, e)
         rhs = (tgt - qi[0] + yp[0] * dp[0] + yp[1] * dp[1] + yp[2] * dp[2]
                + yo[0] * do[0] + yo[1] * do[1] + yo[2] * do[2])
         A = np.stack(row, axis=-1).reshape(-1, 3, 3)            # (pose, leg, m)

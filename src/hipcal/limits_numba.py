@@ -30,6 +30,7 @@ from hipcal.chain import (
     euler_matrix,
     joint_blocks,
     leg_frames,
+    lever_direction,
     slider_wrench,
 )
 
@@ -161,11 +162,7 @@ def leg_usage(K3, att, q, leg_ok, sock, neutral, legs, s_angle, u_defl, theta1, 
             else:
                 origins, rots, p_end, _ = leg_frames(k, q[n, i, 0], q[n, i, 1], q[n, i, 2],
                                                      q[n, i, 3], q[n, i, 4], q[n, i, 5])
-                o0 = origins[0]
-                o6 = origins[6]
-                d0, d1, d2 = o6[0] - o0[0], o6[1] - o0[1], o6[2] - o0[2]
-                norm = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-                v0, v1, v2 = d0 / norm, d1 / norm, d2 / norm
+                v0, v1, v2 = lever_direction(origins[0], origins[6])
                 if pose_ok:
                     bl_a, bl_b, bl_c, bl_d = joint_blocks(origins, rots, p_end)
                     _, yo = slider_wrench(bl_a, bl_b, bl_c, bl_d)
