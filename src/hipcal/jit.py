@@ -32,7 +32,7 @@ from collections.abc import Callable
 from typing import Any
 
 __all__ = ["available", "kernel", "Kernels", "LazyKernel", "COMPILE_NOTE", "is_cached",
-           "note_if_cold", "warm"]
+           "note_if_cold", "warm", "kernel_array"]
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +67,17 @@ def kernel(f: Callable | None = None, *, inline: bool = False) -> Any:
 
 #: The two scipy extension modules numba looks for when it loads its first kernel.
 _SCIPY_CYTHON = ("scipy.linalg.cython_blas", "scipy.linalg.cython_lapack")
+
+
+def kernel_array(a: Any) -> Any:
+    """``a`` as the compiled kernels take their arrays: float64, C-ordered, writeable.
+
+    A strided or read-only array is another numba type: the kernel would be compiled
+    again (~20 s) at a user's first call, for a signature :func:`warm` did not cache.
+    """
+    import numpy as np
+
+    return np.require(a, np.float64, ["C", "W"])
 
 
 def _preload_scipy_cython() -> bool:

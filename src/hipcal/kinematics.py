@@ -531,16 +531,10 @@ if jit.available():
 # public API
 
 
-def _kernel_array(a: np.ndarray) -> np.ndarray:
-    """``a`` as the compiled kernels take it: float64, C-ordered, writeable (a strided or
-    read-only array is another numba type and would compile the kernel again at a user's
-    first call; the leg constants are the exception: :func:`_kernel_constants`)."""
-    return np.require(a, np.float64, ["C", "W"])
-
-
 def _kernel_constants(K3: np.ndarray) -> np.ndarray:
     """Leg constants as the kernels take them: float64, C-ordered, read-only (as the
-    cached home copies every call passes; a writeable array would be another type)."""
+    cached home copies every call passes; a writeable array would be another type).
+    Every other array goes through :func:`hipcal.jit.kernel_array`."""
     if K3.dtype == np.float64 and K3.flags.c_contiguous and not K3.flags.writeable:
         return K3
     out = np.array(K3, dtype=np.float64, order="C")
@@ -574,7 +568,7 @@ def _solve_ik(K3: np.ndarray, att: np.ndarray, backend: str, max_iter: int,
     dL/dtheta and the levers at the solution."""
     n = att.shape[0]
     if backend == "numba":
-        K3, att = _kernel_constants(K3), _kernel_array(att)
+        K3, att = _kernel_constants(K3), jit.kernel_array(att)
         out = _IKSolution(np.empty((n, 3, 6)), np.empty((n, 3), dtype=np.int64),
                           np.empty(n, dtype=np.int64), np.empty(n), np.empty((n, 3)),
                           np.empty((n, 3)), np.empty((n if jacobian else 0, 3, 6)))
@@ -764,7 +758,7 @@ def _solve_fk(K3: np.ndarray, sliders: np.ndarray, theta0: np.ndarray, backend: 
     :data:`OTHER_ASSEMBLY`."""
     n = sliders.shape[0]
     if backend == "numba":
-        K3, sliders = _kernel_constants(K3), _kernel_array(sliders)
+        K3, sliders = _kernel_constants(K3), jit.kernel_array(sliders)
         theta = np.array(theta0, dtype=float)
         status = np.zeros(n, dtype=np.int64)
         iters = np.zeros(n, dtype=np.int64)

@@ -344,12 +344,8 @@ def _usage(machine: Machine, errors: ErrorParameters, att: np.ndarray, q: np.nda
     cols = slice(3 * slot, 3 * slot + 3)
     out = into.legs
     if backend == "numba":
+        from hipcal.jit import kernel_array as arg
         from hipcal.limits_numba import leg_usage
-
-        def arg(a: np.ndarray) -> np.ndarray:
-            # one compiled signature: C-ordered, writeable float64 (a read-only array is
-            # another numba type and would compile the kernel again)
-            return np.require(a, np.float64, ["C", "W"])
 
         leg_usage(arg(leg_constants(machine, errors, platform)), arg(att), arg(q),
                   np.require(leg_ok, np.bool_, ["C", "W"]), arg(sock), arg(neutral),
