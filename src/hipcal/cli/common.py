@@ -11,6 +11,7 @@ one line ``hipcal`` prints for any :class:`~hipcal.errors.InputError`.
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import sys
 from collections.abc import Callable, Iterator, Sequence
@@ -261,10 +262,11 @@ def write_input_and_columns(path: str, table: Table, header: Sequence[str],
         write_output(path, full, [table.text(h) for h in table.header] + list(columns))
         return
     check_writable(path)
-    write_text_blocks(path, [",".join(full) + "\n",
-                             *(format_rows([c[k:k + block] for c in columns],
-                                           prefix=carried[k:k + block], as_bytes=True)
-                               for k in range(0, len(carried), block))])
+    # a generator: each block is formatted as the file takes it, never all at once
+    write_text_blocks(path, itertools.chain(
+        [",".join(full) + "\n"],
+        (format_rows([c[k:k + block] for c in columns], prefix=carried[k:k + block],
+                     as_bytes=True) for k in range(0, len(carried), block))))
 
 
 def refuse_columns(have: Sequence[str], adding: Sequence[str], file: str) -> None:
