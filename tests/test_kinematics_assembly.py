@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from hipcal.backend import compiled_kernels
@@ -102,6 +102,7 @@ def workspace_samples(machine, errors, platform: int, rng: np.random.Generator,
 @settings(max_examples=40, deadline=None, derandomize=True)
 @given(seed=st.integers(0, 2**31 - 1), scale=st.sampled_from([0.0, 1.0, 5.0]),
        platform=st.sampled_from([1, 2]), s_limit=st.sampled_from([30.0, 45.0]))
+@example(seed=3473622, scale=1.0, platform=1, s_limit=45.0)    # CI: FK's start oscillated
 def test_fk_of_ik_is_the_identity_on_the_feasible_workspace(seed, scale, platform, s_limit):
     m = machine_s(s_limit)
     errors = random_errors(m, seed=seed, scale=scale)

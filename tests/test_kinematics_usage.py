@@ -161,6 +161,48 @@ def test_fk_from_the_second_order_start_needs_fewer_iterations(model, backend):
     np.testing.assert_allclose(by_default.attitudes, att, rtol=0, atol=1e-10)
 
 
+def test_predicted_start_is_the_model_root_or_home(monkeypatch):
+    """On a model with a known root, the start is that root; where the model has no
+    root near the first step (Newton does not settle), or the root is beyond 0.5 rad,
+    the start is home."""
+    from hipcal import kinematics
+
+    # L = theta + (alpha^2, 0, 0): alpha + alpha^2 = d has the root (-1 + sqrt(1 + 4 d)) / 2
+    # for d > -1/4 and none below; beta and gamma are linear
+    quadratic = np.zeros((6, 3))
+    quadratic[0, 0] = 1.0
+    monkeypatch.setattr(kinematics, "_home_quadratic", lambda home, backend: quadratic)
+    home = kinematics._Home(1.0, np.zeros(3), np.eye(3), np.zeros((3, 1)))
+    d = np.array([[0.1, 0.2, -0.1], [-0.2, 0.0, 0.3], [-1.0, 0.1, 0.1], [0.1, 0.6, 0.0]])
+    start = kinematics._predicted_start(home, d)
+    np.testing.assert_allclose(start[:2, 0], (-1 + np.sqrt(1 + 4 * d[:2, 0])) / 2,
+                               rtol=0, atol=1e-6)
+    np.testing.assert_allclose(start[:2, 1:], d[:2, 1:], rtol=0, atol=1e-15)
+    assert (start[2:] == 0).all()                 # no root / beyond 0.5 rad: home
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_fk_on_the_edge_of_the_45deg_workspace(backend):
+    """CI, seed 3473622: the 45 deg machine at gamma ~40 deg. Fixed-point steps on home's
+    model had oscillated between gamma ~ -9 and ~ +66 deg, and Newton from there
+    converged to (110, -40, -116) deg, another solution of the same sliders, answered as
+    OK. FK answers the attitude IK was given."""
+    from hipcal.chain import leg_constants
+    from hipcal.kinematics import _home, _predicted_start
+
+    m = default_machine().with_changes(s_joint_limit=np.radians(45.0))
+    e = random_errors(m, seed=3473622, scale=1.0)
+    att = np.radians([[20.25645979, 2.34063553, 39.87505708], [3.0, -2.0, 5.0]])
+    modules = inverse_kinematics(m, e, att, platform=1).modules
+    home = _home(leg_constants(m, e, 1), backend)
+    start = _predicted_start(home, modules - m.slider_offset(1), backend)
+    assert (start[0] == 0).all()                           # beyond 0.5 rad: home
+    assert np.abs(start[1] - att[1]).max() < 1e-3          # near home: near the answer
+    fk = forward_kinematics(m, e, modules, platform=1, backend=backend)
+    assert fk.success
+    np.testing.assert_allclose(fk.attitudes, att, rtol=0, atol=1e-9)
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_fk_answers_alpha_and_gamma_in_minus_pi_to_pi(model, backend):
     """A start a turn away (alpha or gamma + 2 pi: the same rotation) converges to the same

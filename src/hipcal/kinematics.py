@@ -669,19 +669,26 @@ def _home_quadratic_cached(key: bytes, shape: tuple[int, ...], backend: str) -> 
 #: Largest prediction of the FK start from home, rad; beyond it (or where the prediction
 #: does not settle) FK starts at home itself (the prediction means little that far out).
 _MAX_PREDICTION_RAD = 0.5
-#: Fixed-point steps on the second-order model in :func:`_predicted_start` (measured on
-#: 10^5 workspace poses: the median start error 0.04 rad at first order, 1e-3 after 5
-#: steps; FK then takes ~2.6 attitude iterations instead of ~3.6).
-_PREDICTION_STEPS = 5
+#: Newton steps on the second-order model in :func:`_predicted_start` (measured on 10^5
+#: workspace poses: all settle to 1e-2 rad in 3 steps, the start is then ~1e-3 rad from
+#: the answer, against ~0.04 for the first-order step; FK takes ~2.5 attitude iterations
+#: instead of ~3.6).
+_PREDICTION_STEPS = 3
+#: Largest last Newton step for the prediction to count as settled, rad.
+_PREDICTION_SETTLED_RAD = 1e-2
 
 
 def _predicted_start(home: _Home, sliders: np.ndarray, backend: str = "numpy") -> np.ndarray:
     """FK start from home's second-order slider model, shape (N, 3) rad.
 
-    Solves L - L_home = J theta + P(theta) Q (:func:`_home_quadratic`) by fixed-point
-    steps theta <- J^-1 (L - L_home - P(theta) Q) from Newton's first step from home,
-    all poses at once (a few array operations each): an attitude iteration or more
-    less per pose than the first step alone.
+    Solves F(theta) = theta + C P(theta) - t1 = 0, with t1 = J^-1 (L - L_home) Newton's
+    first step from home and C = J^-1 Q (:func:`_home_quadratic`), by Newton's method
+    from t1, all poses at once (a few array operations each). Poses whose prediction
+    does not settle or lies beyond :data:`_MAX_PREDICTION_RAD` start at home.
+
+    Fixed-point steps theta <- t1 - C P(theta) cost less but do not contract on the
+    edge of the 45 deg machine's workspace: they oscillated there between two far
+    points, and FK from one of them converged to another solution of the same sliders.
     """
     jinv = np.linalg.inv(home.jac)
     c = (_home_quadratic(home, backend) @ jinv.T).T.tolist()     # c[j][k]: rad per P_k
@@ -689,14 +696,28 @@ def _predicted_start(home: _Home, sliders: np.ndarray, backend: str = "numpy") -
     # per component, no matrix product: (N, 6) @ (6, 3) through BLAS costs more than
     # the arithmetic on this machine, and threads would contend with nothing to gain
     first = [jinv[j, 0] * d[0] + jinv[j, 1] * d[1] + jinv[j, 2] * d[2] for j in range(3)]
-    theta = first
-    with np.errstate(over="ignore", invalid="ignore"):
+    a, b, g = first
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         for _ in range(_PREDICTION_STEPS):
-            a, b, g = theta
             p = (a * a, b * b, g * g, a * b, a * g, b * g)
-            theta = [first[j] - sum(c[j][k] * p[k] for k in range(6)) for j in range(3)]
-        out = np.stack(theta, axis=1)
-        far = ~(np.abs(out).max(axis=1) <= _MAX_PREDICTION_RAD)
+            f = [(a, b, g)[j] + sum(c[j][k] * p[k] for k in range(6)) - first[j]
+                 for j in range(3)]
+            # dF/dtheta row by row: I + C dP/dtheta
+            m = [((j == 0) + 2 * cj[0] * a + cj[3] * b + cj[4] * g,
+                  (j == 1) + 2 * cj[1] * b + cj[3] * a + cj[5] * g,
+                  (j == 2) + 2 * cj[2] * g + cj[4] * a + cj[5] * b) for j, cj in enumerate(c)]
+            (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m
+            # Cramer: the adjugate's columns times f, over the determinant
+            k0, k1, k2 = m11 * m22 - m12 * m21, m12 * m20 - m10 * m22, m10 * m21 - m11 * m20
+            det = m00 * k0 + m01 * k1 + m02 * k2
+            da = (k0 * f[0] + (m02 * m21 - m01 * m22) * f[1] + (m01 * m12 - m02 * m11) * f[2]) / det
+            db = (k1 * f[0] + (m00 * m22 - m02 * m20) * f[1] + (m02 * m10 - m00 * m12) * f[2]) / det
+            dg = (k2 * f[0] + (m01 * m20 - m00 * m21) * f[1] + (m00 * m11 - m01 * m10) * f[2]) / det
+            a, b, g = a - da, b - db, g - dg
+        out = np.stack((a, b, g), axis=1)
+        step = np.maximum(np.maximum(np.abs(da), np.abs(db)), np.abs(dg))
+        far = ~((np.abs(out).max(axis=1) <= _MAX_PREDICTION_RAD)
+                & (step <= _PREDICTION_SETTLED_RAD))
     out[far] = 0.0
     return out
 
