@@ -312,6 +312,66 @@ def test_numba_load_does_not_import_scipy_linalg():
     assert out == ["False True", "64.0", "[0.5, 0.25]"]
 
 
+_NO_REFRESH_CODE = """
+import sys
+import numpy as np
+from hipcal.kinematics import forward_kinematics, inverse_kinematics
+from hipcal.machine import default_machine
+from hipcal.motion import random_attitudes
+from hipcal.simulate import random_errors
+m = default_machine()
+e = random_errors(m, seed=5)
+att = random_attitudes(300, seed=6)
+ik = inverse_kinematics(m, e, att, backend="numba")
+fk = forward_kinematics(m, e, ik.modules, backend="numba")
+# numba's registries, installed only by a refresh of its target context
+registries = ("numba.typed.dictimpl", "numba.np.arraymath", "numba.cpython.setobj")
+print(any(r in sys.modules for r in registries))
+ref = inverse_kinematics(m, e, att, backend="numpy")
+print(np.abs(ik.modules - ref.modules).max() < 1e-9, np.abs(fk.attitudes - att).max() < 1e-9)
+import numba
+@numba.njit
+def twice_sum(a):
+    return np.sum(a * 2.0)
+print(twice_sum(np.ones(3)), all(r in sys.modules for r in registries))
+again = inverse_kinematics(m, e, att, backend="numba")
+print(np.array_equal(again.modules, ik.modules))
+"""
+
+
+@needs_numba
+def test_cached_kernels_load_without_numbas_registries():
+    """The cached kernels load without numba's target refresh (~0.1 s of every large
+    command, issue 13): in a fresh process IK and FK load and agree with numpy without
+    numba's typing/lowering registries; a function compiled afterwards in the same
+    process (numba refreshes then) works, and so do the kernels after it."""
+    subprocess.run([sys.executable, "-m", "hipcal.jit"], check=True, capture_output=True,
+                   env={**os.environ, "PYTHONPATH": SRC})
+    out = subprocess.run([sys.executable, "-c", _NO_REFRESH_CODE], capture_output=True,
+                         text=True, env={**os.environ, "PYTHONPATH": SRC},
+                         check=True).stdout.splitlines()
+    assert out == ["False", "True True", "6.0 True", "True"], out
+
+
+def test_cached_load_falls_back_to_numbas_own(monkeypatch):
+    """A numba whose private cache layout differs: the load is numba's own."""
+    calls = []
+
+    class Cache:
+        def load_overload(self, sig, ctx):
+            calls.append(("numba", sig))
+            return "numba's"
+
+        def _load_overload(self, sig, ctx):
+            raise AttributeError("layout changed")
+
+    d = SimpleNamespace(_cache=Cache())
+    jit._load_cached_without_refresh(d)
+    assert d._cache.load_overload("sig", object()) == "numba's"
+    assert calls == [("numba", "sig")]
+    jit._load_cached_without_refresh(SimpleNamespace())      # no cache: nothing to do
+
+
 def test_scipy_preload_steps_aside_when_scipy_linalg_is_there(monkeypatch):
     """Nothing is loaded twice: with scipy.linalg (or the modules) already imported the
     preload does nothing and numba imports as usual."""

@@ -120,6 +120,35 @@ def _preload_scipy_cython() -> bool:
     return True
 
 
+def _load_cached_without_refresh(dispatcher: Any) -> None:
+    """Make ``dispatcher`` load its cached machine code without refreshing numba's target.
+
+    numba's ``Cache.load_overload`` refreshes the CPU target context before it reads the
+    cache: it imports and installs every typing and lowering registry of numba (numpy,
+    unicode, typed containers, ...), 0.08-0.1 s of a command's first kernel on this
+    machine (issue 13), though the cached code is already compiled and needs only
+    numba's runtime (NRT) for its allocations. Here the load initialises the NRT and
+    reads the cache; a cache miss compiles as usual (numba's compiler refreshes the
+    context itself), and any change of numba's private layout (``_load_overload``,
+    ``rtsys``) falls back to numba's own load.
+    """
+    cache = getattr(dispatcher, "_cache", None)
+    if cache is None or not hasattr(cache, "_load_overload"):
+        return
+    numba_load = cache.load_overload
+
+    def load_overload(sig: Any, target_context: Any) -> Any:
+        try:
+            from numba.core.runtime import rtsys
+
+            rtsys.initialize(target_context)
+            return cache._load_overload(sig, target_context)
+        except Exception:  # noqa: BLE001 - numba changed: its own (slower) load
+            return numba_load(sig, target_context)
+
+    cache.load_overload = load_overload
+
+
 def _register_jitables() -> None:
     from numba.extending import register_jitable
 
@@ -202,7 +231,9 @@ class Kernels:
 
             _register_jitables()
             for f, extra in self._functions:
-                self._dispatchers[f.__name__] = numba.njit(**{**self.options, **extra})(f)
+                d = numba.njit(**{**self.options, **extra})(f)
+                _load_cached_without_refresh(d)
+                self._dispatchers[f.__name__] = d
             # The kernels find each other (and numba.prange) in the module's namespace
             # when numba types them.
             self.namespace.update(self._dispatchers)
