@@ -686,6 +686,29 @@ def test_ik_in_blocks_writes_what_the_whole_file_writes(tmp_path, monkeypatch, c
     assert results[1] == results[0] and results[2] == results[0]
 
 
+def test_ik_in_blocks_runs_every_block_on_the_whole_inputs_backend(tmp_path, monkeypatch,
+                                                                   capsys, random_model):
+    """The backend is the whole input's: with 40 rows over the (lowered) numba threshold
+    and blocks of 7, the last block of 5 rows runs compiled too, as every other one."""
+    from hipcal import backend, kinematics
+
+    monkeypatch.setattr(backend, "NUMBA_MIN_POSES_IK", 30)
+    monkeypatch.setattr(backend, "NUMBA_MIN_POSES_FK", 30)
+    seen = []
+    for name, at in (("_solve_ik", 0), ("_solve_fk", 1)):     # backend: after att / theta0
+        solve = getattr(kinematics, name)
+
+        def spy(K3, x, *rest, _solve=solve, _at=at, **kw):
+            seen.append((len(x), rest[_at]))
+            return _solve(K3, x, *rest, **kw)
+        monkeypatch.setattr(kinematics, name, spy)
+    src = _write_csv(tmp_path / "a.csv", list(ATT),
+                     np.rad2deg(random_attitudes(40, seed=3)).tolist())
+    argv = ["ik", str(src), "--model", str(random_model), "-o", str(tmp_path / "o.csv")]
+    assert _run_ik_blocks(monkeypatch, capsys, 7, argv)[0] == 0
+    assert (5, "numba") in seen and {b for _, b in seen} == {"numba"}, seen
+
+
 def test_ik_unreachable_rows_counted_over_the_whole_file_in_blocks(tmp_path, monkeypatch,
                                                                   capsys):
     rows = [[1.0, 2.0, 3.0]] * 20

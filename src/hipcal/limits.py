@@ -57,6 +57,7 @@ result types and the table are in :mod:`hipcal.margins`.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -110,8 +111,12 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
+@functools.lru_cache(maxsize=8)
 def _nominal_levers(machine: Machine, platform: int) -> tuple[np.ndarray, np.ndarray]:
-    """Nominal lever directions at the mean gait attitude: (S->U platform frame, U->S base)."""
+    """Nominal lever directions at the mean gait attitude: (S->U platform frame, U->S base).
+
+    A memo of a function of the machine alone (arrays read-only): every block of a large
+    check asks it (issue 13: 4 ms a block, a gait mean and an IK)."""
     att = mean_gait_attitude()[None]
     errors = ErrorParameters.zeros(machine.n_platforms)
     ik = inverse_kinematics(machine, errors, att, platform=platform)
@@ -122,6 +127,8 @@ def _nominal_levers(machine: Machine, platform: int) -> tuple[np.ndarray, np.nda
     geo = leg_geometry(machine, errors, att, ik.q, platform=platform)
     u_to_s = geo.levers[0]                                       # (3 legs, 3) base frame
     s_to_u_plat = -u_to_s @ geo.rotations[0]                     # R^T v, row-wise
+    for a in (s_to_u_plat, u_to_s):
+        a.setflags(write=False)
     return s_to_u_plat, u_to_s
 
 

@@ -294,8 +294,10 @@ def attitudes_from_table(table: Table, columns: Sequence[str]) -> np.ndarray:
 
 #: Poses per block of the compensated commands and their limit check in ``ik``: bounds
 #: the memory of 10^6 poses (joints of both platforms: 2.3 KB per pose, plus the leg
-#: geometry) without slowing the kernels.
-BLOCK = 65_536
+#: geometry) without slowing the kernels. Each block's arrays stay below the 4 MB from
+#: which numpy asks for transparent huge pages: with 65,536 rows their first touch cost
+#: 0.2-0.7 s more kernel time in 3 runs of 4 on this VM (100k rows), none with 16,384.
+BLOCK = 16_384
 
 
 def compensated_commands(model: Model, attitudes: np.ndarray, platform: int | str, file: str,

@@ -60,6 +60,9 @@ def _configure_ik(p: argparse.ArgumentParser) -> None:
 
 
 def _run_ik(args: argparse.Namespace) -> int:
+    from contextlib import nullcontext
+
+    from hipcal.backend import compiled_kernels, default_backend
     from hipcal.cli.common import BLOCK, compensated_blocks, write_input_and_columns
     from hipcal.limits import check_poses, combine_checks
 
@@ -75,16 +78,20 @@ def _run_ik(args: argparse.Namespace) -> int:
     refuse_columns(table.header, MODULE_COLUMNS, table.path)
     att = [attitudes_from_table(table, cols) for cols in targets]
     # Blocks of rows: commands and their limit check in bounded memory; the check's
-    # margins, counts and first violations are the whole file's.
+    # margins, counts and first violations are the whole file's. The backend is the
+    # whole input's (a last short block would otherwise run in numpy).
     checks, modules = [], []
-    for k, cmd in compensated_blocks(model, att[0], platform, table.path,
-                                     attitudes2=att[1] if len(att) > 1 else None,
-                                     row_number=table.row_number, block=BLOCK):
-        b = slice(k, k + BLOCK)
-        checks.append(check_poses(model.machine, model.errors, att[0][b], modules=cmd.modules,
-                                  reached=cmd.reached, joints=cmd.q, legs=cmd.legs,
-                                  sample_offset=k).summary())
-        modules.append(cmd.modules)
+    whole = compiled_kernels() if default_backend(len(att[0])) == "numba" else nullcontext()
+    with whole:
+        for k, cmd in compensated_blocks(model, att[0], platform, table.path,
+                                         attitudes2=att[1] if len(att) > 1 else None,
+                                         row_number=table.row_number, block=BLOCK):
+            b = slice(k, k + BLOCK)
+            checks.append(check_poses(model.machine, model.errors, att[0][b],
+                                      modules=cmd.modules, reached=cmd.reached,
+                                      joints=cmd.q, legs=cmd.legs,
+                                      sample_offset=k).summary())
+            modules.append(cmd.modules)
     check = combine_checks(checks)
     if not check.ok:
         print_violations(check, "warning: " if args.force else "", file=table.path)
