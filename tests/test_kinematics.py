@@ -165,6 +165,43 @@ def test_fk_of_ik_with_errors(machine, backend, platform):
     np.testing.assert_allclose(fk.q[..., 0], ik.sliders, rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_ik_and_fk_write_their_joints_into_out(machine, backend):
+    """With ``out`` the result's q and legs are the caller's arrays (one platform's part
+    of a platform-by-platform array), holding what the solve without ``out`` gives; a
+    failed pose's rows NaN there too. Wrong arrays are refused."""
+    errors = random_errors(23)
+    att = random_attitudes(40, seed=24)
+    att[7] = [0.0, 0.0, 1.6]                                  # unreachable
+    store = np.full((2, 40, 3, 6), 7.0)                       # platform by platform
+    q, legs = np.moveaxis(store, 0, 1), np.moveaxis(store.copy(), 0, 1)
+    ik = inverse_kinematics(machine, errors, att, platform=1, backend=backend, jacobian=True,
+                            out=(q[:, 0], legs[:, 0]))
+    ref = inverse_kinematics(machine, errors, att, platform=1, backend=backend, jacobian=True)
+    assert np.shares_memory(ik.q, store) and np.shares_memory(ik.legs, legs)
+    np.testing.assert_array_equal(q[:, 0], ref.q)
+    np.testing.assert_array_equal(legs[:, 0], ref.legs)
+    assert np.isnan(ref.legs[7]).all()
+    modules = ik.modules[ik.status == OK]
+    n = modules.shape[0]
+    fq, fl = np.full((n, 3, 6), 7.0), np.full((n, 3, 6), 7.0)
+    fk = forward_kinematics(machine, errors, modules, platform=2, backend=backend,
+                            out=(fq, fl))
+    fref = forward_kinematics(machine, errors, modules, platform=2, backend=backend)
+    assert fk.q is fq and fk.legs is fl
+    np.testing.assert_array_equal(fq, fref.q)
+    np.testing.assert_array_equal(fl, fref.legs)
+    np.testing.assert_array_equal(fk.attitudes, fref.attitudes)
+    with pytest.raises(ValueError, match="out"):
+        forward_kinematics(machine, errors, modules, platform=2, backend=backend,
+                           out=(fq[:-1], fl[:-1]))
+    with pytest.raises(ValueError, match="out"):
+        forward_kinematics(machine, errors, modules, platform=2, backend=backend,
+                           out=(fq.transpose(0, 2, 1).copy().transpose(0, 2, 1), fl))
+    with pytest.raises(ValueError, match="jacobian"):
+        inverse_kinematics(machine, errors, att, out=(q[:, 0], legs[:, 0]))
+
+
 def _centre(machine, errors, platform):
     """o_j with the platform-centre errors of SPEC §3 (Eq. 14)."""
     c = np.array([0.0, 0.0, machine.h[platform - 1]])

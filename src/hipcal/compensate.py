@@ -82,21 +82,23 @@ class Commands:
 
 
 def _reach(machine: Machine, errors: ErrorParameters, modules: np.ndarray,
-           guess: np.ndarray, exact: IKResult) -> Commands:
+           desired: np.ndarray, exact: IKResult, q: np.ndarray, legs: np.ndarray
+           ) -> Commands:
     """The commands ``modules`` with the FK of every platform there: attitudes, joint
     variables and legs; platform ``exact.platform`` is the one whose IK ``exact`` made
-    them, so it reaches its target (to the IK tolerance) without solving FK again."""
+    them (its joints and legs already in ``q`` and ``legs``, :func:`_by_platform`), so
+    it reaches its target (to the IK tolerance) without solving FK again."""
     n, P = modules.shape[0], machine.n_platforms
     out = np.empty((n, P, 3))
-    q, legs = _by_platform(n, P), _by_platform(n, P)
     for j in range(1, P + 1):
         if j == exact.platform:
-            out[:, j - 1], q[:, j - 1], legs[:, j - 1] = guess[:, j - 1], exact.q, exact.legs
+            out[:, j - 1] = desired[:, j - 1]
             continue
-        # FK gives NaN attitudes, joints and legs where it failed
-        fk = forward_kinematics(machine, errors, modules, platform=j, guess=guess[:, j - 1])
-        out[:, j - 1], q[:, j - 1], legs[:, j - 1] = fk.attitudes, fk.q, fk.legs
-    return Commands(modules, out, guess, exact.platform, q, legs)
+        # FK gives NaN attitudes, joints and legs where it failed (written in place)
+        fk = forward_kinematics(machine, errors, modules, platform=j, guess=desired[:, j - 1],
+                                out=(q[:, j - 1], legs[:, j - 1]))
+        out[:, j - 1] = fk.attitudes
+    return Commands(modules, out, desired, exact.platform, q, legs)
 
 
 def _by_platform(n: int, P: int) -> np.ndarray:
@@ -149,11 +151,13 @@ def command_modules(machine: Machine, errors: ErrorParameters | None, attitudes:
         # Both hips normally follow the same gait: the other platform's target is the same
         # attitude, so its residual error can be reported.
         desired[:] = att[:, None]
-        ik = inverse_kinematics(machine, errors, att, platform=platform, jacobian=True)
+        q, legs = _by_platform(n, P), _by_platform(n, P)
+        ik = inverse_kinematics(machine, errors, att, platform=platform, jacobian=True,
+                                out=(q[:, platform - 1], legs[:, platform - 1]))
         ik.raise_on_failure()
     else:
         raise InputError(f"platform must be 1, 2 or both (machine has {P}), got {platform!r}")
-    return _reach(machine, errors, ik.modules, desired, ik)
+    return _reach(machine, errors, ik.modules, desired, ik, q, legs)
 
 
 def solve_both(machine: Machine, errors: ErrorParameters, att: np.ndarray,
@@ -212,9 +216,10 @@ def solve_both(machine: Machine, errors: ErrorParameters, att: np.ndarray,
     last, done = math.inf, False
     for it in range(max_iter + 1):
         for j in (1, 2):
-            fk = forward_kinematics(machine, errors, c, platform=j, guess=reached[:, j - 1])
+            fk = forward_kinematics(machine, errors, c, platform=j, guess=reached[:, j - 1],
+                                    out=(q[:, j - 1], legs[:, j - 1]))
             fk.raise_on_failure()
-            reached[:, j - 1], q[:, j - 1], legs[:, j - 1] = fk.attitudes, fk.q, fk.legs
+            reached[:, j - 1] = fk.attitudes
         if done and not terms:
             return Commands(c, reached, desired, "both", q, legs), None
         t = tuple(platform_terms(machine, errors, desired[:, j - 1], reached[:, j - 1], j)

@@ -560,24 +560,44 @@ class _IKSolution(NamedTuple):
     legs: np.ndarray | None = None
 
 
+def _joint_arrays(out: tuple[np.ndarray, np.ndarray] | None, n: int,
+                  legs: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The (N, 3, 6) arrays of joint values and legs a solve writes: ``out`` checked (C-
+    ordered writeable float64 of that shape: the kernels write them directly), or new
+    ones (legs (0, 3, 6) when not asked)."""
+    if out is None:
+        return np.empty((n, 3, 6)), np.empty((n if legs else 0, 3, 6))
+    for a in out:
+        if a.shape != (n, 3, 6) or a.dtype != np.float64 or not a.flags.c_contiguous \
+                or not a.flags.writeable:
+            raise ValueError(f"out: C-ordered writeable float64 arrays of shape ({n}, 3, 6)")
+    return out
+
+
 def _solve_ik(K3: np.ndarray, att: np.ndarray, backend: str, max_iter: int,
-              home_sign: float = 0.0, offset: float = 0.0,
-              jacobian: bool = False) -> _IKSolution:
+              home_sign: float = 0.0, offset: float = 0.0, jacobian: bool = False,
+              out: tuple[np.ndarray, np.ndarray] | None = None) -> _IKSolution:
     """IK of ``att`` (N, 3) with leg constants K3; ``home_sign`` (0: no test) refuses the
     other assembly, ``offset`` (mm) makes the modules from the sliders; ``jacobian``: also
-    dL/dtheta and the levers at the solution."""
+    dL/dtheta and the levers at the solution; ``out``: the (q, legs) arrays to fill
+    (:func:`_joint_arrays`; with ``jacobian``)."""
     n = att.shape[0]
+    q, legs = _joint_arrays(out, n, jacobian)
     if backend == "numba":
         K3, att = _kernel_constants(K3), jit.kernel_array(att)
-        out = _IKSolution(np.empty((n, 3, 6)), np.empty((n, 3), dtype=np.int64),
+        res = _IKSolution(q, np.empty((n, 3), dtype=np.int64),
                           np.empty(n, dtype=np.int64), np.empty(n), np.empty((n, 3)),
-                          np.empty((n, 3)), np.empty((n if jacobian else 0, 3, 6)))
-        _ik_numba(K3, att, out.q, out.leg_status, out.det, out.status, out.sliders,
-                  out.modules, float(home_sign), np.full(3, float(offset)), max_iter,
-                  out.legs)
-        return out if jacobian else out._replace(legs=None)
-    q, leg_status, det, legs = _ik_numpy(K3, att, max_iter, jacobian)
-    return _ik_finish(np.ascontiguousarray(q), leg_status, det, home_sign, offset, legs)
+                          np.empty((n, 3)), legs)
+        _ik_numba(K3, att, res.q, res.leg_status, res.det, res.status, res.sliders,
+                  res.modules, float(home_sign), np.full(3, float(offset)), max_iter,
+                  res.legs)
+        return res if jacobian else res._replace(legs=None)
+    qn, leg_status, det, legs_n = _ik_numpy(K3, att, max_iter, jacobian)
+    res = _ik_finish(np.ascontiguousarray(qn), leg_status, det, home_sign, offset, legs_n)
+    if out is None:
+        return res
+    q[...], legs[...] = res.q, res.legs         # (numpy: small batches)
+    return res._replace(q=q, legs=legs)
 
 
 def _ik_finish(q: np.ndarray, leg_status: np.ndarray, det: np.ndarray, home_sign: float,
@@ -678,6 +698,19 @@ _PREDICTION_STEPS = 3
 _PREDICTION_SETTLED_RAD = 1e-2
 
 
+def _cramer3(m, f):
+    """x with m x = f for many 3x3 systems given by their components, ``m[i][j]`` and
+    ``f[i]`` arrays of shape (N,) (or scalars): Cramer's rule, the adjugate's columns
+    times f over the determinant, a few array operations for all N. A singular system
+    gives inf/NaN."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m
+    k0, k1, k2 = m11 * m22 - m12 * m21, m12 * m20 - m10 * m22, m10 * m21 - m11 * m20
+    det = m00 * k0 + m01 * k1 + m02 * k2
+    return ((k0 * f[0] + (m02 * m21 - m01 * m22) * f[1] + (m01 * m12 - m02 * m11) * f[2]) / det,
+            (k1 * f[0] + (m00 * m22 - m02 * m20) * f[1] + (m02 * m10 - m00 * m12) * f[2]) / det,
+            (k2 * f[0] + (m01 * m20 - m00 * m21) * f[1] + (m00 * m11 - m01 * m10) * f[2]) / det)
+
+
 def _predicted_start(home: _Home, sliders: np.ndarray, backend: str = "numpy") -> np.ndarray:
     """FK start from home's second-order slider model, shape (N, 3) rad.
 
@@ -706,13 +739,7 @@ def _predicted_start(home: _Home, sliders: np.ndarray, backend: str = "numpy") -
             m = [((j == 0) + 2 * cj[0] * a + cj[3] * b + cj[4] * g,
                   (j == 1) + 2 * cj[1] * b + cj[3] * a + cj[5] * g,
                   (j == 2) + 2 * cj[2] * g + cj[4] * a + cj[5] * b) for j, cj in enumerate(c)]
-            (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m
-            # Cramer: the adjugate's columns times f, over the determinant
-            k0, k1, k2 = m11 * m22 - m12 * m21, m12 * m20 - m10 * m22, m10 * m21 - m11 * m20
-            det = m00 * k0 + m01 * k1 + m02 * k2
-            da = (k0 * f[0] + (m02 * m21 - m01 * m22) * f[1] + (m01 * m12 - m02 * m11) * f[2]) / det
-            db = (k1 * f[0] + (m00 * m22 - m02 * m20) * f[1] + (m02 * m10 - m00 * m12) * f[2]) / det
-            dg = (k2 * f[0] + (m01 * m20 - m00 * m21) * f[1] + (m00 * m11 - m01 * m10) * f[2]) / det
+            da, db, dg = _cramer3(m, f)
             a, b, g = a - da, b - db, g - dg
         out = np.stack((a, b, g), axis=1)
         step = np.maximum(np.maximum(np.abs(da), np.abs(db)), np.abs(dg))
@@ -725,7 +752,8 @@ def _predicted_start(home: _Home, sliders: np.ndarray, backend: str = "numpy") -
 def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitudes: np.ndarray,
                        *, platform: int = 1, backend: str | None = None,
                        max_iter: int = MAX_ITER, check_sizes: bool = True,
-                       working_assembly: bool = True, jacobian: bool = False) -> IKResult:
+                       working_assembly: bool = True, jacobian: bool = False,
+                       out: tuple[np.ndarray, np.ndarray] | None = None) -> IKResult:
     """Slider displacements that put ``platform`` at ``attitudes`` (SPEC §5).
 
     Newton's method on the six loop equations of each leg, started from the
@@ -754,6 +782,10 @@ def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitud
         Also dL/dtheta at the solution (:attr:`IKResult.dl_dtheta`), from the legs'
         wrenches at their converged joints (what the limit check's conditioning needs;
         :func:`ik_jacobians` adds dL/deps).
+    out : (ndarray, ndarray), optional
+        With ``jacobian``: the arrays, shape (N, 3, 6), C-ordered float64, that become
+        the result's ``q`` and ``legs`` (e.g. one platform's part of a larger array,
+        :class:`hipcal.compensate.Commands`: written in place, no copy).
 
     Returns
     -------
@@ -766,26 +798,28 @@ def inverse_kinematics(machine: Machine, errors: ErrorParameters | None, attitud
     K3 = leg_constants(machine, errors, platform)
     b = _backend(backend, att.shape[0])
     home = _home(K3, b)
+    if out is not None and not jacobian:
+        raise ValueError("out holds q and legs: it needs jacobian=True")
     ik = _solve_ik(home.constants, att, b, max_iter, home.sign if working_assembly else 0.0,
-                   machine.slider_offset(platform), jacobian)
+                   machine.slider_offset(platform), jacobian, out)
     return IKResult(ik.modules, ik.sliders, ik.q, ik.leg_status, ik.status, platform,
                     ik.legs)
 
 
 def _solve_fk(K3: np.ndarray, sliders: np.ndarray, theta0: np.ndarray, backend: str,
-              max_iter: int, home_sign: float):
+              max_iter: int, home_sign: float,
+              out: tuple[np.ndarray, np.ndarray] | None = None):
     """FK from ``theta0`` (N, 3): theta, status, iterations, q, legs (N, 3, 6: dL/dtheta
     rows and levers) at the solution; a solution past a singularity from home gets
-    :data:`OTHER_ASSEMBLY`."""
+    :data:`OTHER_ASSEMBLY`. ``out``: the (q, legs) arrays to fill (:func:`_joint_arrays`)."""
     n = sliders.shape[0]
     if backend == "numba":
         K3, sliders = _kernel_constants(K3), jit.kernel_array(sliders)
         theta = np.array(theta0, dtype=float)
         status = np.zeros(n, dtype=np.int64)
         iters = np.zeros(n, dtype=np.int64)
-        q = np.empty((n, 3, 6))                 # every pose written, NaN where not OK
+        q, legs = _joint_arrays(out, n)         # every pose written, NaN where not OK
         det = np.zeros(n)
-        legs = np.empty((n, 3, 6))
         _fk_joint_numba(K3, sliders, theta, status, iters, q, det, max_iter, legs)
         again = np.flatnonzero(status != OK)
         if again.size:
@@ -808,6 +842,10 @@ def _solve_fk(K3: np.ndarray, sliders: np.ndarray, theta0: np.ndarray, backend: 
         if again.size:
             (theta[again], status[again], iters[again], q[again], det[again],
              legs[again]) = _fk_numpy(K3, sliders[again], theta0[again], max_iter)
+        if out is not None:                     # (numpy: small batches)
+            oq, ol = _joint_arrays(out, n)
+            oq[...], ol[...] = q, legs
+            q, legs = oq, ol
     # An attitude with |beta| >= 90 deg is not one of this machine's (SPEC §2).
     status[(status == OK) & (np.abs(theta[:, 1]) >= 0.5 * np.pi)] = WRONG_BRANCH
     status[(status == OK) & (np.sign(det) != home_sign) & (home_sign != 0)] = OTHER_ASSEMBLY
@@ -847,7 +885,8 @@ def _continue_from_home(K3, sliders, home_sliders, backend, max_iter, home_sign,
 def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules: np.ndarray,
                        *, platform: int = 1, guess: np.ndarray | None = None,
                        backend: str | None = None, max_iter: int = MAX_ITER_FK,
-                       check_sizes: bool = True, working_assembly: bool = True) -> FKResult:
+                       check_sizes: bool = True, working_assembly: bool = True,
+                       out: tuple[np.ndarray, np.ndarray] | None = None) -> FKResult:
     """Attitude of ``platform`` for given module displacements (SPEC §5).
 
     Newton on theta with the exact dL/dtheta of the implicit function theorem;
@@ -868,6 +907,9 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
         path from home's sliders.
     check_sizes, working_assembly : bool
         As in :func:`inverse_kinematics`.
+    out : (ndarray, ndarray), optional
+        The arrays, shape (N, 3, 6), C-ordered float64, that become the result's ``q``
+        and ``legs`` (as in :func:`inverse_kinematics`).
     """
     errors = check_errors(machine, errors, check_sizes=check_sizes)
     platform = _platform(machine, platform)
@@ -887,7 +929,7 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
         theta0 = _predicted_start(home, sliders, b)
     else:
         theta0 = np.zeros((n, 3))
-    got = _solve_fk(K3, sliders, theta0, b, max_iter, home_sign)
+    got = _solve_fk(K3, sliders, theta0, b, max_iter, home_sign, out)
     theta, status, iters, q, legs = got
     other = status == OTHER_ASSEMBLY           # a solution exists, in the other assembly
     retry = np.flatnonzero((status != OK) & (np.abs(theta0).max(axis=1) > 0))
@@ -908,7 +950,7 @@ def forward_kinematics(machine: Machine, errors: ErrorParameters | None, modules
             a[hard[won]] = v[won]
     status[other & (status != OK)] = OTHER_ASSEMBLY
     bad = status != OK
-    if bad.any():                   # in place: every array is this call's own
+    if bad.any():                   # in place: this call's arrays, or the caller's out
         theta[bad], q[bad], legs[bad] = np.nan, np.nan, np.nan
     return FKResult(theta, status, iters, q, platform, legs)
 
