@@ -215,3 +215,41 @@ def test_fk_answers_alpha_and_gamma_in_minus_pi_to_pi(model, backend):
         assert fk.success
         assert (np.abs(fk.attitudes[:, [0, 2]]) <= np.pi).all()
         np.testing.assert_allclose(fk.attitudes, att, rtol=0, atol=1e-9)
+
+
+# ----------------------------------------------------------------------------------------
+# the other platform's FK start (platform 2 at the commands of platform 1, and back)
+
+
+TWINS = ("numpy", "numba")
+
+
+@pytest.mark.parametrize("source,platform", [(1, 2), (2, 1)])
+def test_other_platform_guess_is_one_newton_step_from_the_answer(model, source, platform):
+    """The start is ~100x nearer the other platform's attitude than the source's own
+    attitude, the twins agree, FK from it answers the same attitude with fewer
+    iterations; a failed pose's (NaN) legs leave its attitude as the start."""
+    pytest.importorskip("numba")
+    from hipcal.kinematics import other_platform_guess
+
+    m, e = model
+    att = random_attitudes(3000, seed=31)
+    ik = inverse_kinematics(m, e, att, platform=source, jacobian=True)
+    assert ik.success
+    ref = forward_kinematics(m, e, ik.modules, platform=platform, guess=att)
+    assert ref.success
+    starts = {b: other_platform_guess(m, e, att, ik.legs, source=source, platform=platform,
+                                      backend=b) for b in TWINS}
+    np.testing.assert_allclose(starts["numba"], starts["numpy"], rtol=0, atol=1e-12)
+    near = np.median(np.abs(starts["numpy"] - ref.attitudes).max(axis=1))
+    far = np.median(np.abs(att - ref.attitudes).max(axis=1))
+    assert far > 3e-3 and near < far / 30, (near, far)          # errors: not vacuous
+    fk = forward_kinematics(m, e, ik.modules, platform=platform, guess=starts["numba"])
+    assert fk.success
+    np.testing.assert_allclose(fk.attitudes, ref.attitudes, rtol=0, atol=1e-10)
+    assert fk.iterations.mean() < ref.iterations.mean() - 0.5
+    legs = ik.legs.copy()
+    legs[5] = np.nan
+    for b in TWINS:
+        s = other_platform_guess(m, e, att, legs, source=source, platform=platform, backend=b)
+        np.testing.assert_array_equal(s[5], att[5])

@@ -23,6 +23,7 @@ from hipcal.kinematics import (
     check_attitudes,
     forward_kinematics,
     inverse_kinematics,
+    other_platform_guess,
 )
 from hipcal.machine import Machine
 from hipcal.params import ErrorParameters
@@ -90,12 +91,16 @@ def _reach(machine: Machine, errors: ErrorParameters, modules: np.ndarray,
     it reaches its target (to the IK tolerance) without solving FK again."""
     n, P = modules.shape[0], machine.n_platforms
     out = np.empty((n, P, 3))
+    at = desired[:, exact.platform - 1]
     for j in range(1, P + 1):
         if j == exact.platform:
-            out[:, j - 1] = desired[:, j - 1]
+            out[:, j - 1] = at
             continue
-        # FK gives NaN attitudes, joints and legs where it failed (written in place)
-        fk = forward_kinematics(machine, errors, modules, platform=j, guess=desired[:, j - 1],
+        # FK gives NaN attitudes, joints and legs where it failed (written in place); it
+        # starts one Newton step from where the commands hold the exact platform
+        start = other_platform_guess(machine, errors, at, exact.legs, source=exact.platform,
+                                     platform=j)
+        fk = forward_kinematics(machine, errors, modules, platform=j, guess=start,
                                 out=(q[:, j - 1], legs[:, j - 1]))
         out[:, j - 1] = fk.attitudes
     return Commands(modules, out, desired, exact.platform, q, legs)

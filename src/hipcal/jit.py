@@ -261,7 +261,8 @@ def note_if_cold(dispatcher: Any) -> bool:
 
 def warm() -> None:
     """Compile (or load) the kernels the large-batch commands run: IK and both FK schemes,
-    the limit check's per-pose pass and the CSV number formatter."""
+    the other platform's FK start, the limit check's per-pose pass and the CSV number
+    formatter."""
     import numpy as np
 
     from hipcal import kinematics
@@ -277,8 +278,9 @@ def warm() -> None:
     K3_read_only = kinematics._home(K3, "numba").constants
     att = np.zeros((1, 3))
     kinematics.inverse_kinematics(m, errors, att, backend="numba")
-    ik = kinematics.inverse_kinematics(m, errors, att, backend="numba")
+    ik = kinematics.inverse_kinematics(m, errors, att, backend="numba", jacobian=True)
     kinematics.forward_kinematics(m, errors, ik.modules, backend="numba")
+    kinematics.other_platform_guess(m, errors, att, ik.legs, backend="numba")
     # The nested FK scheme runs only for poses the joint scheme misses: compile it too.
     sliders = ik.modules - m.slider_offset(1)
     theta = np.zeros((1, 3))
