@@ -23,6 +23,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import subprocess
@@ -128,10 +129,28 @@ class _TestSeconds:
 _SECONDS = pytest.StashKey[dict]()
 
 
+#: The times shipped with the tests (the slower ones, seconds on the 2-core machine): a
+#: fresh clone (CI) has no cache, and without them its files would go out in collection
+#: order (the suite took 87-89 s there against 76-81 s sorted). Refresh after a change
+#: of the slow tests with ``python tests/conftest.py`` (from the cache of a full run).
+SHIPPED_SECONDS = Path(__file__).with_name("test_seconds.json")
+#: Shortest time kept in :data:`SHIPPED_SECONDS` (the rest count UNTIMED_SECONDS), s.
+SHIPPED_MIN_SECONDS = 0.1
+
+
+def _shipped_seconds(path: Path = SHIPPED_SECONDS) -> dict[str, float]:
+    try:
+        seconds = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return seconds if isinstance(seconds, dict) else {}
+
+
 def _recorded_seconds(config: pytest.Config) -> dict[str, float]:
+    """The shipped times, updated by this checkout's cache (its own runs' times)."""
     cache = getattr(config, "cache", None)
     seconds = cache.get(DURATIONS_KEY, {}) if cache is not None else {}
-    return seconds if isinstance(seconds, dict) else {}
+    return {**_shipped_seconds(), **(seconds if isinstance(seconds, dict) else {})}
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -177,3 +196,12 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         return
     seconds = config.workerinput.get(DURATIONS_KEY)
     items[:] = file_order(items, seconds if isinstance(seconds, dict) else {})
+
+
+if __name__ == "__main__":  # pragma: no cover - refreshes SHIPPED_SECONDS
+    root = Path(__file__).resolve().parents[1]
+    cache_file = root / ".pytest_cache" / "v" / DURATIONS_KEY
+    recorded = json.loads(cache_file.read_text(encoding="utf-8"))
+    kept = {k: round(v, 1) for k, v in sorted(recorded.items()) if v >= SHIPPED_MIN_SECONDS}
+    SHIPPED_SECONDS.write_text(json.dumps(kept, indent=0) + "\n", encoding="utf-8")
+    print(f"{SHIPPED_SECONDS}: {len(kept)} of {len(recorded)} tests")

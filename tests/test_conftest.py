@@ -9,8 +9,12 @@ from types import SimpleNamespace
 import pytest
 from conftest import (
     DURATIONS_KEY,
+    SHIPPED_MIN_SECONDS,
+    SHIPPED_SECONDS,
     UNTIMED_SECONDS,
     UNTIMED_SLOW_SECONDS,
+    _recorded_seconds,
+    _shipped_seconds,
     _TestSeconds,
     file_order,
     pytest_configure_node,
@@ -88,5 +92,25 @@ def test_every_worker_gets_the_times_read_once():
     pytest_configure_node(nodes[0])
     cache.set(DURATIONS_KEY, {"a.py::t": 9.0})      # another session writes meanwhile
     pytest_configure_node(nodes[1])
-    assert nodes[0].workerinput[DURATIONS_KEY] == {"a.py::t": 1.5}
+    assert nodes[0].workerinput[DURATIONS_KEY] == {**_shipped_seconds(), "a.py::t": 1.5}
     assert nodes[1].workerinput[DURATIONS_KEY] == nodes[0].workerinput[DURATIONS_KEY]
+
+
+def test_a_fresh_clone_sorts_by_the_shipped_times(tmp_path):
+    """Without a cache (a fresh clone: CI) the shipped times order the files; this
+    checkout's own times take precedence where it has them. The shipped file names test
+    files of this suite and holds only the slower tests."""
+    shipped = _shipped_seconds()
+    assert len(shipped) > 50 and all(v >= SHIPPED_MIN_SECONDS for v in shipped.values())
+    root = SHIPPED_SECONDS.parents[1]
+    files = {k.split("::")[0] for k in shipped}
+    assert all((root / f).is_file() for f in files), sorted(f for f in files
+                                                             if not (root / f).is_file())
+    some = next(iter(shipped))
+    fresh = SimpleNamespace(cache=_Cache())
+    assert _recorded_seconds(fresh) == shipped
+    own = SimpleNamespace(cache=_Cache({some: 99.0, "new.py::t": 1.0}))
+    assert _recorded_seconds(own) == {**shipped, some: 99.0, "new.py::t": 1.0}
+    assert _shipped_seconds(tmp_path / "missing.json") == {}
+    (tmp_path / "bad.json").write_text("[1, 2]")
+    assert _shipped_seconds(tmp_path / "bad.json") == {}

@@ -346,8 +346,7 @@ def test_cached_kernels_load_without_numbas_registries():
     command, issue 13): in a fresh process IK and FK load and agree with numpy without
     numba's typing/lowering registries; a function compiled afterwards in the same
     process (numba refreshes then) works, and so do the kernels after it."""
-    subprocess.run([sys.executable, "-m", "hipcal.jit"], check=True, capture_output=True,
-                   env={**os.environ, "PYTHONPATH": SRC})
+    jit.warm()                        # the cache warm (here: loaded already, or compiled)
     out = subprocess.run([sys.executable, "-c", _NO_REFRESH_CODE], capture_output=True,
                          text=True, env={**os.environ, "PYTHONPATH": SRC},
                          check=True).stdout.splitlines()
