@@ -50,7 +50,7 @@ class Table:
         Column names, stripped of surrounding blanks.
     rows : tuple of tuple of str
         Text cells, one tuple per data row, same length as ``header`` (split from
-        the lines on first use when the table was read by the numeric fast path).
+        the file's text on first use when the table was read by the numeric fast path).
     line_rows : tuple of int or None
         The row number of each data row as a spreadsheet shows it below the header
         (blank lines count); None means 1, 2, 3, ...
@@ -60,38 +60,76 @@ class Table:
     header: tuple[str, ...]
     _rows: tuple[tuple[str, ...], ...] | None = field(default=None, repr=False)
     line_rows: tuple[int, ...] | None = field(default=None, repr=False)
-    # Numeric fast path (:func:`_read_numeric`): every data line's text as in the file
-    # and all cells parsed, shape (N, len(header)), already checked as column() checks.
-    _lines: list[str] | None = field(default=None, repr=False)
+    # Numeric fast path (:func:`_read_numeric`): the file's ASCII bytes, where data line k
+    # is _buf[_starts[k]:_starts[k + 1] - 1] (int64, N + 1 offsets; the last line's '\n'
+    # may be missing at the end of the buffer), and all cells parsed, shape
+    # (N, len(header)), already checked as column() checks. No str per line is made
+    # unless a caller asks for text.
+    _buf: bytes | None = field(default=None, repr=False)
+    _starts: np.ndarray | None = field(default=None, repr=False)
     _values: np.ndarray | None = field(default=None, repr=False)
+
+    @cached_property
+    def _lines(self) -> list[str]:
+        """Every data row's text as in the file (decoded from the buffer on first use),
+        or the cells joined by ',' for a table read by the general path."""
+        if self._buf is None:
+            return [",".join(r) for r in self.rows]
+        lo, hi = int(self._starts[0]), int(self._starts[-1]) - 1
+        return self._buf[lo:hi].decode("ascii").split("\n")
 
     @cached_property
     def rows(self) -> tuple[tuple[str, ...], ...]:
         if self._rows is not None:
             return self._rows
-        return tuple(tuple(ln.split(",")) for ln in self._lines or ())
+        return tuple(tuple(ln.split(",")) for ln in self._lines)
+
+    def carries_text(self, digits: int = 10) -> bool:
+        """Whether :meth:`row_texts` is not None: every row can be written as it was read
+        (one scan of the file's bytes on the fast path, no list of rows made)."""
+        zero = _signed_zero(digits)
+        if self._buf is not None:
+            lo, hi = int(self._starts[0]), int(self._starts[-1]) - 1
+            return self._buf.find(zero.encode("ascii"), lo, hi) < 0
+        text = "\x1f".join(c for r in self.rows for c in r)
+        return not any(ch in text for ch in ',"\n\r') and zero not in text
 
     def row_texts(self, digits: int = 10) -> list[str] | None:
         """Each data row as :func:`write_table` (with ``digits``) writes its cells: the
         cells joined by ','. None when a cell needs CSV quoting or could be rewritten
         (a '-0.000' cell loses its sign): write those cell by cell."""
-        zero = _signed_zero(digits)
-        if self._lines is not None:
-            lines = self._lines
-        else:
-            text = "\x1f".join(c for r in self.rows for c in r)
-            if any(ch in text for ch in ',"\n\r'):
-                return None
-            lines = [",".join(r) for r in self.rows]
-        # one scan of the joined text, not a generator over 10^6 lines (no line holds '\n')
-        return None if zero in "\n".join(lines) else lines
+        return self._lines if self.carries_text(digits) else None
+
+    def row_block(self, start: int, stop: int) -> bytes:
+        """The rows ``start:stop`` of :meth:`row_texts` as one UTF-8 text, each row ended by
+        '\n': what :func:`format_rows` takes as ``prefix`` (for a table read by the
+        numeric fast path, a slice of the file's bytes: no str per row). Meaningful only
+        where :meth:`carries_text` (the caller asks once, not per block)."""
+        if self._buf is None:
+            lines = self._lines[start:stop]
+            return ("\n".join(lines) + "\n").encode("utf-8") if lines else b""
+        stop = min(stop, len(self))
+        if start >= stop:
+            return b""
+        lo, hi = int(self._starts[start]), int(self._starts[stop])
+        if hi <= len(self._buf):
+            return self._buf[lo:hi]
+        return self._buf[lo:hi - 1] + b"\n"        # the file's last line had no '\n'
 
     def __len__(self) -> int:
-        return len(self._lines) if self._lines is not None else len(self.rows)
+        return len(self._starts) - 1 if self._starts is not None else len(self.rows)
 
     def row_number(self, k: int) -> int:
         """The row number to show in a message for data row index ``k`` (0-based)."""
         return self.line_rows[k] if self.line_rows is not None else k + 1
+
+    def cell(self, k: int, name: str) -> str:
+        """The text of one cell: data row index ``k`` (0-based), column ``name``."""
+        j = self.header.index(name)
+        if self._buf is None:
+            return self.rows[k][j]
+        line = self._buf[int(self._starts[k]):int(self._starts[k + 1]) - 1]
+        return line.decode("ascii").split(",")[j]
 
     def has(self, name: str) -> bool:
         return name in self.header
@@ -132,6 +170,16 @@ class Table:
                 not (np.abs(out) > MAX_MAGNITUDE).any():
             return out
         return self._column_slow(name, cells, allow_empty)
+
+    def columns(self, names: Sequence[str]) -> np.ndarray:
+        """Numeric columns side by side, shape (N, len(names)), checked as :meth:`column`
+        checks them (the first bad column in ``names`` order raises). A new C-ordered
+        array the caller may modify in place (one copy on the fast path)."""
+        idx = [self.header.index(n) for n in names]
+        if self._values is not None:
+            return self._values[:, idx]
+        return np.column_stack([self.column(n) for n in names]) if names else \
+            np.empty((len(self), 0))
 
     def _column_slow(self, name: str, cells: list[str], allow_empty: bool) -> np.ndarray:
         out = np.empty(len(cells))
@@ -223,12 +271,18 @@ def read_table(path: str | os.PathLike[str], *, text: str | None = None) -> Tabl
         (a European ';' CSV), or a row with the wrong number of cells.
     """
     name = "<stdin>" if str(path) == "-" else str(path)
+    fast = None
     if text is None:
         try:
             if str(path) == "-":
                 text = sys.stdin.read()
             else:
-                text = Path(path).read_text(encoding="utf-8-sig")
+                # bytes first: a plain numeric file is parsed from them, never decoded
+                data = Path(path).read_bytes()
+                fast = _read_numeric(data)
+                if fast is None:
+                    text = data.decode("utf-8-sig")
+                del data
         except FileNotFoundError:
             raise InputError("no such file", file=name) from None
         except IsADirectoryError:
@@ -237,17 +291,18 @@ def read_table(path: str | os.PathLike[str], *, text: str | None = None) -> Tabl
             raise InputError("not a text (UTF-8) file", file=name) from None
         except OSError as exc:
             raise InputError(f"cannot read: {exc.strerror}", file=name) from None
-    if text.startswith("\ufeff"):
-        text = text[1:]
-    if "\x00" in text:
-        raise InputError("not a text file (it holds NUL bytes)", file=name)
-    if "\r" in text:
-        text = text.replace("\r\n", "\n").replace("\r", "\n")
-    fast = _read_numeric(text)
+    if fast is None:
+        if text.startswith("\ufeff"):
+            text = text[1:]
+        if "\x00" in text:
+            raise InputError("not a text file (it holds NUL bytes)", file=name)
+        if "\r" in text:
+            text = text.replace("\r\n", "\n").replace("\r", "\n")
+        fast = _read_numeric(text)
     if fast is not None:
-        header, lines, values = fast
-        _check_header(header, name)
-        return Table(name, tuple(header), _lines=lines, _values=values)
+        _check_header(fast.header, name)
+        return Table(name, tuple(fast.header), _buf=fast.buf, _starts=fast.starts,
+                     _values=fast.values)
     numbered = _split_lines(text, name)
     if not numbered:
         raise InputError("empty file, expected a header row and data rows", file=name)
@@ -288,35 +343,76 @@ def _check_header(header: list[str], name: str) -> None:
         raise InputError(f"duplicate column(s) {', '.join(dup)} in the header", file=name)
 
 
-def _read_numeric(text: str) -> tuple[list[str], list[str], np.ndarray] | None:
-    """The fast path for a plain numeric table (LF line ends): (header cells, data lines,
-    values (N, W)), or None to take the general path.
+@dataclass(frozen=True, eq=False)
+class _Numeric:
+    """What :func:`_read_numeric` read: the header cells, the text's ASCII bytes ``buf``,
+    the N + 1 offsets ``starts`` (int64) of the data lines in it (line k is
+    ``buf[starts[k]:starts[k + 1] - 1]``) and the values, shape (N, W)."""
+
+    header: list[str]
+    buf: bytes
+    starts: np.ndarray
+    values: np.ndarray
+
+
+#: Bytes scanned for line ends at a time (bounds the boolean temporary to 4 MB).
+_SCAN_CHUNK = 1 << 22
+#: Bytes that send a text to the general path: quotes, blanks, and what read_table
+#: normalises or refuses (CR line ends, NUL) when reading the bytes of a file.
+_NOT_FAST = (b'"', b" ", b"\t", b"\x0b", b"\x0c", b"\r", b"\x00")
+
+
+def _line_starts(buf: bytes, lo: int, hi: int) -> np.ndarray:
+    """Offsets (int64) of the lines of ``buf[lo:hi]`` (separated by '\n'), then hi + 1."""
+    a = np.frombuffer(buf, dtype=np.uint8)
+    parts = [np.array([lo], dtype=np.int64)]
+    for k in range(lo, hi, _SCAN_CHUNK):
+        parts.append(np.flatnonzero(a[k:min(k + _SCAN_CHUNK, hi)] == 10) + (k + 1))
+    parts.append(np.array([hi + 1], dtype=np.int64))
+    return np.concatenate(parts).astype(np.int64, copy=False)
+
+
+def _read_numeric(data: bytes | str) -> _Numeric | None:
+    """The fast path for a plain numeric table (LF line ends), from the file's bytes
+    (or a text): a :class:`_Numeric`, or None to take the general path.
 
     Taken only when the general path would read exactly these cells and accept every
-    one of them: ASCII text without quotes, blanks or blank lines, lines of no more
-    than :data:`MAX_CELL_CHARS` characters, every cell a finite number within
-    :data:`MAX_MAGNITUDE` (numpy's parser accepts a subset of what ``float`` does and
-    gives the same doubles). Anything else -- including every error -- goes through
-    the general path, which says what is wrong and where.
+    one of them: ASCII text without quotes, blanks, CR or NUL, no blank lines, data
+    lines of no more than :data:`MAX_CELL_CHARS` characters, every cell a finite number
+    within :data:`MAX_MAGNITUDE` (numpy's parser accepts a subset of what ``float``
+    does and gives the same doubles). Anything else -- including every error -- goes
+    through the general path, which says what is wrong and where. No str is made per
+    line: the line ends are found on the bytes and numpy parses them as a stream.
     """
-    if not text.isascii() or any(ch in text for ch in '" \t\x0b\x0c'):
+    if isinstance(data, str):
+        if not data.isascii():
+            return None
+        data = data.encode("ascii")
+    if not data.isascii() or any(ch in data for ch in _NOT_FAST):
         return None
-    lines = text.split("\n")
-    while lines and lines[-1] == "":
-        lines.pop()
-    if len(lines) < 2 or "" in lines:
+    head = data.find(b"\n")
+    if head <= 0:                   # one line, or an empty first line
         return None
-    header, body = lines[0].split(","), lines[1:]
-    if max(map(len, body)) > MAX_CELL_CHARS:
+    end = len(data)
+    while end > head and data[end - 1] == 10:  # trailing newlines end the text
+        end -= 1
+    if end == head:                 # no data lines
         return None
+    starts = _line_starts(data, head + 1, end)
+    length = np.diff(starts) - 1
+    if length.min() == 0 or length.max() > MAX_CELL_CHARS:   # a blank or long line
+        return None
+    header = data[:head].decode("ascii").split(",")
+    stream = io.BytesIO(data)       # shares the bytes, no copy
+    stream.seek(head + 1)
     try:
-        values = np.loadtxt(body, delimiter=",", comments=None, dtype=float, ndmin=2)
+        values = np.loadtxt(stream, delimiter=",", comments=None, dtype=float, ndmin=2)
     except ValueError:
         return None
-    if values.shape != (len(body), len(header)) or not np.isfinite(values).all() or \
+    if values.shape != (len(starts) - 1, len(header)) or not np.isfinite(values).all() or \
             (np.abs(values) > MAX_MAGNITUDE).any():
         return None
-    return header, body, values
+    return _Numeric(header, data, starts, values)
 
 
 def _split_lines(text: str, name: str = "") -> list[tuple[int, list[str]]]:
@@ -424,7 +520,7 @@ _COMPILED_MIN_ROWS = 16_384
 
 
 def _format_compiled(columns: Sequence[Sequence[object]], digits: int,
-                     prefix: Sequence[str] | None) -> bytes | None:
+                     prefix: Sequence[str] | bytes | None) -> bytes | None:
     """:func:`format_rows` by :func:`hipcal.csvio_numba.format_block`, or None where it
     does not apply (small or non-float table, other digits, non-ASCII prefix, a value
     outside its range): the caller formats in Python then."""
@@ -435,7 +531,7 @@ def _format_compiled(columns: Sequence[Sequence[object]], digits: int,
         return None
     n = len(columns[0])
     if n < _COMPILED_MIN_ROWS or any(len(c) != n for c in columns) or \
-            (prefix is not None and len(prefix) != n) or not jit.available():
+            (isinstance(prefix, list | tuple) and len(prefix) != n) or not jit.available():
         return None
     from hipcal import csvio_numba
 
@@ -443,6 +539,11 @@ def _format_compiled(columns: Sequence[Sequence[object]], digits: int,
         return None
     if prefix is None:
         pre = np.empty(0, dtype=np.uint8)
+    elif isinstance(prefix, bytes):
+        # (the kernel checks that it holds n lines; a copy: it takes writeable arrays)
+        if not prefix.isascii():
+            return None
+        pre = np.frombuffer(prefix, dtype=np.uint8).copy()
     else:
         text = "\n".join(prefix) + "\n"
         if not text.isascii():
@@ -457,7 +558,7 @@ def _format_compiled(columns: Sequence[Sequence[object]], digits: int,
 
 
 def format_rows(columns: Sequence[Sequence[object]], digits: int = 10, *,
-                prefix: Sequence[str] | None = None, as_bytes: bool = False
+                prefix: Sequence[str] | bytes | None = None, as_bytes: bool = False
                 ) -> str | bytes | None:
     """The data rows of a table as CSV text (no header), as :func:`write_table` writes
     them: floats with ``digits`` decimals (no '-0'), other cells as text.
@@ -466,7 +567,8 @@ def format_rows(columns: Sequence[Sequence[object]], digits: int = 10, *,
     the '-0' rule would rewrite: :func:`write_table` then writes cell by cell. Float
     array columns are formatted whole, one ``%`` pass per block of rows (several times
     faster than cell by cell). ``prefix``: text that starts each row, cells already
-    joined (:meth:`Table.row_texts` of carried-through columns), then a ','.
+    joined (:meth:`Table.row_texts` of carried-through columns), then a ','; or those
+    rows as one UTF-8 text, each ended by '\\n' (:meth:`Table.row_block`).
     ``as_bytes``: the text encoded (UTF-8), for :func:`write_text_blocks`; a large float
     table is then formatted without a str in between (:mod:`hipcal.csvio_numba`).
     """
@@ -478,8 +580,12 @@ def format_rows(columns: Sequence[Sequence[object]], digits: int = 10, *,
 
 
 def _format_rows_text(columns: Sequence[Sequence[object]], digits: int,
-                      prefix: Sequence[str] | None) -> str | None:
+                      prefix: Sequence[str] | bytes | None) -> str | None:
     """:func:`format_rows` in Python (``%``), the twin of the compiled path."""
+    if isinstance(prefix, bytes):
+        prefix = prefix.decode("utf-8").split("\n")
+        if prefix.pop() != "":
+            raise ValueError("a prefix of bytes must end each row with '\\n'")
     zero = _signed_zero(digits)
     cells: list[str] = []
     args: list[Sequence[object]] = []

@@ -97,7 +97,8 @@ def _put_cell(x, bits, out, pos, pairs):  # pragma: no cover - compiled
 def format_block(prefix, values, out):  # pragma: no cover - compiled
     """Rows ``prefix line + ',' + cells`` (or the cells alone for an empty ``prefix``)
     into ``out`` (uint8, at least :func:`upper_bound` long); returns the bytes written,
-    or -1 (nothing usable) when a value is outside the compiled range.
+    or -1 (nothing usable) when a value is outside the compiled range or ``prefix`` does
+    not hold N lines.
 
     ``prefix`` (uint8) holds one line per row, each ended by '\\n'; ``values`` (N, K).
     """
@@ -114,13 +115,16 @@ def format_block(prefix, values, out):  # pragma: no cover - compiled
                 return -1
     pos = 0
     src = 0
-    with_prefix = prefix.shape[0] > 0
+    size = prefix.shape[0]
+    with_prefix = size > 0
     for r in range(n):
         if with_prefix:
-            while prefix[src] != 10:
+            while src < size and prefix[src] != 10:
                 out[pos] = prefix[src]
                 pos += 1
                 src += 1
+            if src == size:                    # fewer than n lines (or no last '\n')
+                return -1
             src += 1
         for c in range(k):
             if c > 0 or with_prefix:
@@ -129,6 +133,8 @@ def format_block(prefix, values, out):  # pragma: no cover - compiled
             pos = _put_cell(values[r, c], bits[r, c], out, pos, pairs)
         out[pos] = 10                          # '\n'
         pos += 1
+    if with_prefix and src != size:            # more than n lines
+        return -1
     return pos
 
 

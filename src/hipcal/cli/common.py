@@ -257,16 +257,16 @@ def write_input_and_columns(path: str, table: Table, header: Sequence[str],
     input cell needs CSV quoting. The same bytes either way."""
     block = block or BLOCK
     full = [*table.header, *header]
-    carried = table.row_texts()
-    if carried is None:
+    if not table.carries_text():
         write_output(path, full, [table.text(h) for h in table.header] + list(columns))
         return
     check_writable(path)
-    # a generator: each block is formatted as the file takes it, never all at once
+    # a generator: each block is formatted as the file takes it, never all at once; the
+    # input's lines are a slice of its bytes (Table.row_block), no str per row
     write_text_blocks(path, itertools.chain(
         [",".join(full) + "\n"],
-        (format_rows([c[k:k + block] for c in columns], prefix=carried[k:k + block],
-                     as_bytes=True) for k in range(0, len(carried), block))))
+        (format_rows([c[k:k + block] for c in columns], prefix=table.row_block(k, k + block),
+                     as_bytes=True) for k in range(0, len(table), block))))
 
 
 def refuse_columns(have: Sequence[str], adding: Sequence[str], file: str) -> None:
@@ -279,13 +279,13 @@ def refuse_columns(have: Sequence[str], adding: Sequence[str], file: str) -> Non
 
 def attitudes_from_table(table: Table, columns: Sequence[str]) -> np.ndarray:
     """Attitude columns (deg) of ``table`` as rad, shape (N, 3), |beta| < 90 deg checked."""
-    deg = np.column_stack([table.column(c) for c in columns])
+    deg = table.columns(columns)          # one copy, (N, 3), converted in place
     big = np.flatnonzero(np.abs(deg[:, 1]) >= 90.0)
     if big.size:
         k = int(big[0])
-        raise InputError(f"|beta| must be < 90 deg, got {table.text(columns[1])[k]}",
-                         file=table.path, row=k + 1, column=columns[1])
-    return np.deg2rad(deg)
+        raise InputError(f"|beta| must be < 90 deg, got {table.cell(k, columns[1])}",
+                         file=table.path, row=table.row_number(k), column=columns[1])
+    return np.deg2rad(deg, out=deg)
 
 
 # ----------------------------------------------------------------------------------------
