@@ -101,6 +101,24 @@ def _same_table(a, b) -> None:
     assert a.rows == b.rows
     assert [a.row_number(k) for k in range(len(a))] == [b.row_number(k) for k in range(len(b))]
     assert a.row_texts() == b.row_texts()
+    assert a.carries_text() == b.carries_text() == (b.row_texts() is not None)
+    n = len(b)
+    if b.carries_text():
+        for lo, hi in ((0, n), (0, 1), (n - 1, n), (n // 3, 2 * n // 3 + 1), (n, n + 5)):
+            assert a.row_block(lo, hi) == b.row_block(lo, hi) == \
+                "".join(ln + "\n" for ln in b.row_texts()[lo:hi]).encode()
+    for k in (0, n // 2, n - 1):
+        assert [a.cell(k, h) for h in a.header] == list(b.rows[k])
+    try:
+        want = b.columns(b.header)
+    except InputError as exc:
+        with pytest.raises(InputError) as got:
+            a.columns(a.header)
+        assert str(got.value) == str(exc)
+    else:
+        got = a.columns(a.header[::-1])
+        np.testing.assert_array_equal(got, want[:, ::-1])
+        assert got.flags.c_contiguous and got.flags.writeable
     for h in a.header:
         assert a.text(h) == b.text(h)
         try:
@@ -126,8 +144,10 @@ def test_fast_path_reads_numbers_as_float_does(tmp_path, monkeypatch):
                                          for k in range(0, 3000, 3)) + "\n")
     fast, slow = _both_paths(monkeypatch, path)
     assert fast._values is not None and slow._values is None     # the two paths taken
+    assert fast._buf is not None and len(fast._starts) == len(fast) + 1
     _same_table(fast, slow)
     assert csvio._read_numeric(path.read_text()) is not None
+    assert csvio._read_numeric(path.read_bytes()) is not None
 
 
 @pytest.mark.parametrize("body", [
@@ -146,6 +166,14 @@ def test_fast_path_reads_numbers_as_float_does(tmp_path, monkeypatch):
     "1,#2\n3,4\n",                 # not a comment
     "1," + "1" * 1200 + "\n3,4\n",  # a cell over MAX_CELL_CHARS
     "1,-0.0000000000\n3,4\n",      # a cell the writer rewrites
+    "1,2\n3,4\n\n\n",              # trailing blank lines: fast path
+    "1,2\n3,4\n\n\n5,6",             # blank lines before a last line without '\n'
+    "1,2\n\n",                     # one row
+    "1,2\r3,4\r",                   # CR only
+    "1,2\n3,4\x00\n",               # a NUL byte
+    "1,2\n3,4\u00e9\n",             # not ASCII
+    "\n",                           # header only
+    "1,2\n" * 20 + "1.5e3,-.5\n",  # more rows, exponents, a leading '.'
 ])
 def test_fast_and_general_paths_agree_on_every_kind_of_text(tmp_path, monkeypatch, body):
     path = tmp_path / "t.csv"
@@ -269,3 +297,120 @@ def test_compiled_format_is_the_python_format_on_any_float(monkeypatch):
             assert (np.abs(x) >= 1e7).any()
 
     check()
+
+
+# ----------------------------------------------------------------------------------------
+# the fast path's table is the file's bytes (issue 13, ik on 10^6 rows)
+
+
+def test_text_and_stdin_take_the_fast_path_as_a_file_does(tmp_path, monkeypatch):
+    import io
+
+    body = "a,b\n1,2.5\n-3,4e-3\n"
+    path = tmp_path / "t.csv"
+    path.write_bytes(("\ufeff" + body).encode("utf-8"))        # a BOM: decoded, then fast
+    monkeypatch.setattr("sys.stdin", io.StringIO(body.replace("\n", "\r\n")))
+    tables = [read_table(path), read_table("x.csv", text=body), read_table("-")]
+    assert all(t._buf is not None for t in tables)
+    for t in tables[1:]:
+        assert (t.rows, t.row_block(0, 2)) == (tables[0].rows, tables[0].row_block(0, 2))
+    assert tables[2].path == "<stdin>"
+
+
+def test_prefix_as_bytes_is_the_prefix_as_lines(monkeypatch):
+    """format_rows takes the carried rows as one text of '\\n'-ended lines (a slice of
+    the input's bytes) and writes the bytes of the list of lines, compiled or not; a
+    prefix that does not hold one line per row is refused, never read past its end."""
+    pytest.importorskip("numba")
+    from hipcal import csvio
+
+    monkeypatch.setattr(csvio, "_COMPILED_MIN_ROWS", 100)
+    rng = np.random.default_rng(3)
+    cols = [rng.normal(0, 100, 500), rng.normal(0, 1e-3, 500)]
+    lines = [f"{k},{k * 0.25}" for k in range(500)]
+    block = "".join(ln + "\n" for ln in lines).encode("ascii")
+    want = csvio._format_rows_text(cols, 10, lines)
+    assert csvio._format_rows_text(cols, 10, block) == want
+    assert csvio._format_compiled(cols, 10, block).decode("ascii") == want
+    assert csvio.format_rows(cols, prefix=block, as_bytes=True) == want.encode("ascii")
+    for bad in (block[:-1], block[:-8], block + b"9,9\n"):       # no last '\n', 499, 501 lines
+        assert csvio._format_compiled(cols, 10, bad) is None
+        with pytest.raises(ValueError):
+            csvio.format_rows(cols, prefix=bad)
+    label = [f"é{k}" for k in range(500)]                       # not ASCII: Python path
+    utf8 = "".join(ln + "\n" for ln in label).encode("utf-8")
+    assert csvio._format_compiled(cols, 10, utf8) is None
+    assert csvio.format_rows(cols, prefix=utf8) == csvio._format_rows_text(cols, 10, label)
+
+
+def test_writer_copies_the_input_lines_of_either_path(tmp_path, monkeypatch):
+    """write_input_and_columns writes the same bytes from a table of the fast path (its
+    lines sliced from the file, a file without a last '\\n' too) and of the general path."""
+    import hipcal.csvio as csvio
+    from hipcal.cli.common import write_input_and_columns
+
+    rng = np.random.default_rng(4)
+    n = 1000
+    att = rng.normal(0, 10, (n, 3))
+    src = tmp_path / "in.csv"
+    src.write_text("alpha_deg,beta_deg,gamma_deg\n" + "\n".join(
+        f"{a!r},{b:.4f},{c:.0f}." for a, b, c in att.tolist()))
+    out = [rng.uniform(500, 700, n)]
+    fast, slow = _both_paths(monkeypatch, src)
+    assert fast._buf is not None and slow._buf is None
+    for threshold in (100, 10**9):                             # compiled (if numba) or not
+        monkeypatch.setattr(csvio, "_COMPILED_MIN_ROWS", threshold)
+        for name, table in (("fast", fast), ("slow", slow)):
+            write_input_and_columns(str(tmp_path / f"{name}.csv"), table, ["L1_mm"], out,
+                                    block=300)
+        got = (tmp_path / "fast.csv").read_bytes()
+        assert got == (tmp_path / "slow.csv").read_bytes()
+        assert got.splitlines()[1:] == [
+            ln.encode() + b"," + format_number(v).encode()
+            for ln, v in zip(src.read_text().split("\n")[1:], out[0], strict=True)]
+
+
+def test_attitudes_from_table_one_copy_and_the_row_of_a_bad_beta(tmp_path):
+    from hipcal.cli.common import ATTITUDE_COLUMNS, attitudes_from_table
+
+    path = tmp_path / "a.csv"
+    path.write_text("gamma_deg,beta_deg,alpha_deg\n1,2,3\n-4.5,89.9,0.25\n")
+    table = read_table(path)
+    rad = attitudes_from_table(table, ATTITUDE_COLUMNS)
+    np.testing.assert_array_equal(rad, np.deg2rad([[3, 2, 1], [0.25, 89.9, -4.5]]))
+    assert not np.shares_memory(rad, table._values)
+    rad[:] = 0.0                                                  # the caller's own copy
+    assert table.column("beta_deg")[1] == 89.9
+    # |beta| >= 90: the cell's text and its row as a spreadsheet counts it (blank lines)
+    for text, row in (("a,b\n1,2\n3,4\n", 2), ("a,b\n\n1,2\n\n3,4\n", 4)):
+        path.write_text(text.replace("a,b", "alpha_deg,beta_deg,gamma_deg")
+                        .replace("3,4", "3,-90.00,4").replace("1,2", "1,0,2"))
+        with pytest.raises(InputError, match=rf"row {row}.*beta_deg.*got -90\.00"):
+            attitudes_from_table(read_table(path), ATTITUDE_COLUMNS)
+
+
+def test_fast_path_memory_is_the_file_and_its_numbers(tmp_path):
+    """tracemalloc peak of read_table on 200k rows: the file's bytes (1x), the values
+    (24 bytes a row), the line offsets (8 bytes a row, and as much again while they are
+    joined) and one 4 MB scan chunk -- no str per line (the list of lines cost ~5x the
+    file). The bound allows 25 % over that sum."""
+    import tracemalloc
+
+    rng = np.random.default_rng(6)
+    n = 200_000
+    path = tmp_path / "big.csv"
+    att = rng.normal(0, 10, (n, 3))
+    path.write_text("alpha_deg,beta_deg,gamma_deg\n" +
+                    "".join(f"{a:.10f},{b:.10f},{c:.10f}\n" for a, b, c in att.tolist()))
+    size = path.stat().st_size
+    tracemalloc.start()
+    try:
+        table = read_table(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert table._buf is not None and len(table) == n
+    np.testing.assert_array_equal(table.columns(["alpha_deg", "beta_deg", "gamma_deg"]),
+                                  np.array([[float(f"{v:.10f}") for v in r] for r in att]))
+    bound = 1.25 * (size + 24 * n + 16 * n + (1 << 22))
+    assert peak < bound, (peak, bound, size)
