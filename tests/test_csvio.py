@@ -389,13 +389,20 @@ def test_attitudes_from_table_one_copy_and_the_row_of_a_bad_beta(tmp_path):
             attitudes_from_table(read_table(path), ATTITUDE_COLUMNS)
 
 
-def test_fast_path_memory_is_the_file_and_its_numbers(tmp_path):
-    """tracemalloc peak of read_table on 200k rows: the file's bytes (1x), the values
-    (24 bytes a row), the line offsets (8 bytes a row, and as much again while they are
-    joined) and one 4 MB scan chunk -- no str per line (the list of lines cost ~5x the
-    file). The bound allows 25 % over that sum."""
+@pytest.mark.parametrize("compiled", [False, True])
+def test_fast_path_memory_is_the_file_and_its_numbers(tmp_path, monkeypatch, compiled):
+    """tracemalloc peak of read_table on 200k rows, by np.loadtxt or the compiled parser:
+    the file's bytes (1x), the values (24 bytes a row), the line offsets (8 bytes a row,
+    and as much again while they are joined) and one 4 MB scan chunk -- no str per line
+    (the list of lines cost ~5x the file). The bound allows 25 % over that sum."""
     import tracemalloc
 
+    import hipcal.csvio as csvio
+
+    if compiled:
+        pytest.importorskip("numba")
+    monkeypatch.setattr(csvio, "_COMPILED_PARSE_MIN_ROWS", 1 if compiled else 10**9)
+    read_table("w.csv", text="a\n1\n")          # numba and the kernel loaded before
     rng = np.random.default_rng(6)
     n = 200_000
     path = tmp_path / "big.csv"
@@ -403,6 +410,10 @@ def test_fast_path_memory_is_the_file_and_its_numbers(tmp_path):
     path.write_text("alpha_deg,beta_deg,gamma_deg\n" +
                     "".join(f"{a:.10f},{b:.10f},{c:.10f}\n" for a, b, c in att.tolist()))
     size = path.stat().st_size
+    calls = []
+    parse = csvio._parse_compiled
+    monkeypatch.setattr(csvio, "_parse_compiled",
+                        lambda *a: calls.append(parse(*a)) or calls[-1])
     tracemalloc.start()
     try:
         table = read_table(path)
@@ -410,7 +421,101 @@ def test_fast_path_memory_is_the_file_and_its_numbers(tmp_path):
     finally:
         tracemalloc.stop()
     assert table._buf is not None and len(table) == n
+    assert (calls[0] is not None) == compiled
     np.testing.assert_array_equal(table.columns(["alpha_deg", "beta_deg", "gamma_deg"]),
                                   np.array([[float(f"{v:.10f}") for v in r] for r in att]))
     bound = 1.25 * (size + 24 * n + 16 * n + (1 << 22))
     assert peak < bound, (peak, bound, size)
+
+
+# the compiled parser of large tables (csvio_numba.parse_rows): the doubles np.loadtxt reads
+
+
+def _parse(text: str) -> tuple[int, np.ndarray, np.ndarray | None]:
+    """(parse_rows' status, its values, np.loadtxt's where it took them) for the lines
+    of ``text``."""
+    from hipcal import csvio, csvio_numba
+
+    data = text.encode("ascii")
+    starts = csvio._line_starts(data, 0, len(data.rstrip(b"\n")))
+    width = text.split("\n")[0].count(",") + 1
+    out = np.empty((len(starts) - 1, width))
+    status = csvio_numba.parse_rows(np.frombuffer(data, np.uint8), starts, out)
+    if status != 0:
+        return status, out, None
+    return status, out, np.loadtxt(text.split("\n"), delimiter=",", comments=None, ndmin=2)
+
+
+def test_compiled_parser_gives_the_doubles_of_float():
+    """Plain decimals of up to 15-16 digits and 22 decimals (every spelling float reads:
+    signs, '1.', '.5', leading zeros, -0) are parsed bit for bit as np.loadtxt and float
+    parse them; the rest (exponents, 2^53 or more in the digits, 23 decimals, empty or
+    malformed cells, a wrong cell count) is refused, never misread."""
+    pytest.importorskip("numba")
+    rng = np.random.default_rng(11)
+    x = rng.normal(size=6000) * 10.0 ** rng.integers(-8, 5, 6000)       # |x| < 1e5
+    spell = ["{:.10f}".format, "{:.4f}".format, "{:+.6f}".format, "{:.0f}.".format,
+             lambda v: f"{v:.7f}".replace("0.", "."), lambda v: f"{abs(v) % 1:.15f}",
+             lambda v: f"{abs(v) % 1 * 1e-7:.22f}", lambda v: f"{v:.3f}".replace("-", "-000")]
+    cells = [f(v) for v, f in zip(x.tolist(), spell * 750, strict=True)]
+    cells[:6] = ["-0", "-0.000", "+0.", "9007199254740991", "0.9007199254740991",
+                 "-450359962737.0496"]
+    text = "\n".join(",".join(cells[k:k + 3]) for k in range(0, 6000, 3)) + "\n"
+    status, got, want = _parse(text)
+    assert status == 0
+    assert (got.view(np.int64) == want.view(np.int64)).all()           # signed zeros too
+    assert [float(c) for c in cells[:6]] == got[:2].ravel().tolist()
+    for bad in ("1e5", "9007199254740992", "0." + "0" * 22 + "1", "", ".", "-", "+-1",
+                "1.2.3", "0x10", "1 ", "nan", "1_0"):
+        assert _parse(f"1,{bad}\n2,3\n")[0] == -1, bad
+    assert _parse("1,2\n3\n")[0] == -1 and _parse("1,2\n3,4,5\n")[0] == -1
+
+
+def test_large_tables_read_the_same_compiled_or_not(tmp_path, monkeypatch):
+    """read_table of a large table (the compiled parser) is the general path's table; a
+    cell the compiled parser does not take (an exponent) leaves it to np.loadtxt."""
+    pytest.importorskip("numba")
+    import hipcal.csvio as csvio
+
+    monkeypatch.setattr(csvio, "_COMPILED_PARSE_MIN_ROWS", 1000)
+    rng = np.random.default_rng(12)
+    att = rng.normal(0, 30, (3000, 3))
+    lines = [f"{a:.10f},{b:.6f},{c:.0f}." for a, b, c in att.tolist()]
+    path = tmp_path / "a.csv"
+    parse = csvio._parse_compiled
+    for last in ("1.5,2.5,3.5", "1.5e1,2.5,3.5"):
+        path.write_text("a,b,c\n" + "\n".join(lines) + "\n" + last + "\n")
+        calls = []
+        monkeypatch.setattr(csvio, "_parse_compiled",
+                            lambda *a, c=calls, f=parse: c.append(f(*a)) or c[-1])
+        fast, slow = _both_paths(monkeypatch, path)
+        assert fast._values is not None and (calls[0] is None) == ("e" in last)
+        _same_table(fast, slow)
+
+
+def test_warm_compiles_the_parser_with_the_type_read_table_passes(tmp_path, monkeypatch):
+    pytest.importorskip("numba")
+    import hipcal.csvio as csvio
+    from hipcal import csvio_numba, jit
+
+    jit.warm()
+    monkeypatch.setattr(csvio, "_COMPILED_PARSE_MIN_ROWS", 2)
+    path = tmp_path / "a.csv"
+    path.write_text("a,b\n1.5,2\n3,4\n")
+    assert csvio._parse_compiled(path.read_bytes(), np.array([4, 10, 14]), 2) is not None
+    assert read_table(path).column("a").tolist() == [1.5, 3.0]
+    assert len(csvio_numba.parse_rows.signatures) == 1
+
+
+def test_reading_a_small_table_does_not_import_numba(tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "a.csv"
+    path.write_text("a,b\n" + "1.5,2\n" * 5000)
+    code = ("import sys; from hipcal.csvio import read_table; "
+            f"t = read_table({str(path)!r}); assert t._values is not None; "
+            "print('numba' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "False"

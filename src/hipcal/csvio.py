@@ -380,6 +380,29 @@ def _line_starts(buf: bytes, lo: int, hi: int) -> np.ndarray:
     return np.concatenate(parts).astype(np.int64, copy=False)
 
 
+#: From this many rows on, the fast path parses by :func:`hipcal.csvio_numba.parse_rows`
+#: (the same doubles, 4x faster than np.loadtxt): a command on a table this large runs
+#: its kinematics compiled anyway (hipcal.backend: numba from 15,000 poses), so loading
+#: numba here costs nothing more, and smaller tables never load it.
+_COMPILED_PARSE_MIN_ROWS = 65_536
+
+
+def _parse_compiled(data: bytes, starts: np.ndarray, width: int) -> np.ndarray | None:
+    """The values (N, width) of the lines by the compiled parser, or None where it does
+    not apply (a small table, no numba, a cell it does not read): np.loadtxt then."""
+    from hipcal import jit
+
+    n = len(starts) - 1
+    if n < _COMPILED_PARSE_MIN_ROWS or not jit.available():
+        return None
+    from hipcal import csvio_numba
+
+    out = np.empty((n, width))
+    # (read-only bytes: the one signature jit.warm() compiles)
+    ok = csvio_numba.parse_rows(np.frombuffer(data, dtype=np.uint8), starts, out) == 0
+    return out if ok else None
+
+
 def _read_numeric(data: bytes | str) -> _Numeric | None:
     """The fast path for a plain numeric table (LF line ends), from the file's bytes
     (or a text): a :class:`_Numeric`, or None to take the general path.
@@ -411,14 +434,16 @@ def _read_numeric(data: bytes | str) -> _Numeric | None:
     if length.min() == 0 or length.max() > MAX_CELL_CHARS:   # a blank or long line
         return None
     header = data[:head].decode("ascii").split(",")
-    stream = io.BytesIO(data)       # shares the bytes, no copy
-    stream.seek(head + 1)
-    try:
-        # max_rows: the result is allocated once (not grown), a third fewer page faults
-        values = np.loadtxt(stream, delimiter=",", comments=None, dtype=float, ndmin=2,
-                            max_rows=len(starts) - 1)
-    except ValueError:
-        return None
+    values = _parse_compiled(data, starts, len(header))
+    if values is None:
+        stream = io.BytesIO(data)       # shares the bytes, no copy
+        stream.seek(head + 1)
+        try:
+            # max_rows: the result is allocated once (not grown), fewer page faults
+            values = np.loadtxt(stream, delimiter=",", comments=None, dtype=float, ndmin=2,
+                                max_rows=len(starts) - 1)
+        except ValueError:
+            return None
     if values.shape != (len(starts) - 1, len(header)) or not np.isfinite(values).all() or \
             (np.abs(values) > MAX_MAGNITUDE).any():
         return None

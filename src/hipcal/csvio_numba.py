@@ -1,4 +1,5 @@
-"""Compiled twin of :func:`hipcal.csvio.format_rows` for large float tables (numba).
+"""Compiled twins of :func:`hipcal.csvio.format_rows` and of the numeric fast path's
+parser for large float tables (numba).
 
 ``"%.10f" % x`` costs ~0.25 us per cell in Python: on ``hipcal ik`` / ``fk`` of 10^5-10^6
 rows the output's numbers cost more than the kernels that computed them (issue 13). This
@@ -9,6 +10,12 @@ anywhere. Cells outside 2^-40 <= |x| < 1e7 (and not 0) are refused (the kernel r
 -1 and the caller formats in Python); below 2^-40 a cell rounds to 0 and is written
 ``0.0000000000`` (no '-0', as :func:`hipcal.csvio.format_number`).
 
+:func:`parse_rows` reads the plain decimal cells of a large input table (``[+-]d.d``:
+ik/fk's attitudes and modules) 4x faster than ``np.loadtxt`` and gives the same doubles:
+a cell of at most 2^53 - 1 in its digits m and d <= 22 decimals is m / 10^d, both exact
+doubles, and one IEEE division rounds it correctly (Clinger's fast path), as ``float``
+does. Any other cell (exponents, more digits) leaves the table to ``np.loadtxt``.
+
 Imported only for large tables, so that small commands never load numba.
 """
 
@@ -18,7 +25,7 @@ import numpy as np
 
 from hipcal import jit
 
-__all__ = ["format_block", "upper_bound", "DIGITS", "MAX_ABS"]
+__all__ = ["format_block", "upper_bound", "parse_rows", "DIGITS", "MAX_ABS"]
 
 #: Decimals the compiled path writes (the CSV default).
 DIGITS = 10
@@ -142,3 +149,55 @@ def upper_bound(n_prefix: int, n: int, k: int) -> int:
     """Bytes :func:`format_block` may write: the prefix, then per cell ',' and at most
     '-' + 7 integer digits + '.' + 10 decimals, and a newline per row."""
     return n_prefix + n * (k * 20 + 1)
+
+
+@_njit
+def parse_rows(buf, starts, out):  # pragma: no cover - compiled
+    """Parse the lines of ``buf`` (uint8; line r is ``buf[starts[r]:starts[r + 1] - 1]``)
+    into ``out`` (N, W) float64: 0, or -1 (``out`` unusable) where a line is not W cells
+    ``[+-]digits[.digits]`` (a digit at least) of fewer than 2^53 in their digits and
+    at most 22 decimals. Such a cell is exactly m / 10^d, one correctly rounded division
+    of exact doubles: the double ``float`` reads."""
+    n, w = out.shape
+    pow10 = np.empty(23)
+    p10 = 1.0
+    for d in range(23):                       # 10^0 .. 10^22, all exact in float64
+        pow10[d] = p10
+        p10 *= 10.0
+    for r in range(n):
+        p = starts[r]
+        end = starts[r + 1] - 1
+        for c in range(w):
+            neg = False
+            if p < end and (buf[p] == 45 or buf[p] == 43):    # '-' '+'
+                neg = buf[p] == 45
+                p += 1
+            m = 0
+            digits = 0
+            decimals = 0
+            dot = False
+            while p < end:
+                ch = buf[p]
+                if 48 <= ch <= 57:
+                    m = m * 10 + (ch - 48)    # < 2^57: no int64 overflow
+                    if m >= 9007199254740992:  # 2^53: no longer exact
+                        return -1
+                    digits += 1
+                    if dot:
+                        decimals += 1
+                elif ch == 46 and not dot:     # '.'
+                    dot = True
+                else:
+                    break
+                p += 1
+            if digits == 0 or decimals > 22:
+                return -1
+            v = np.float64(m) / pow10[decimals]
+            out[r, c] = -v if neg else v     # '-0' is -0.0, as float('-0')
+            if c < w - 1:
+                if p >= end or buf[p] != 44:   # ','
+                    return -1
+                p += 1
+        if p != end:
+            return -1
+    return 0

@@ -261,7 +261,7 @@ def note_if_cold(dispatcher: Any) -> bool:
 
 def warm() -> None:
     """Compile (or load) the kernels the large-batch commands run: IK and both FK schemes,
-    the limit check's per-pose pass and the CSV number formatter."""
+    the limit check's per-pose pass and the CSV number formatter and parser."""
     import numpy as np
 
     from hipcal import kinematics
@@ -295,6 +295,7 @@ def warm() -> None:
                            0)
     csvio_numba.format_block(np.empty(0, np.uint8), np.zeros((1, 1)),
                              np.empty(csvio_numba.upper_bound(0, 1, 1), np.uint8))
+    csvio_numba.parse_rows(np.frombuffer(b"0\n", np.uint8), np.array([0, 2]), np.empty((1, 1)))
 
 
 if __name__ == "__main__":  # pragma: no cover - python -m hipcal.jit
