@@ -430,9 +430,10 @@ def _read_numeric(data: bytes | str) -> _Numeric | None:
     if end == head:                 # no data lines
         return None
     starts = _line_starts(data, head + 1, end)
-    length = np.diff(starts) - 1
-    if length.min() == 0 or length.max() > MAX_CELL_CHARS:   # a blank or long line
+    length = np.diff(starts)        # of each line, its '\n' included
+    if length.min() == 1 or length.max() > MAX_CELL_CHARS + 1:   # a blank or long line
         return None
+    del length
     header = data[:head].decode("ascii").split(",")
     values = _parse_compiled(data, starts, len(header))
     if values is None:
@@ -444,8 +445,9 @@ def _read_numeric(data: bytes | str) -> _Numeric | None:
                                 max_rows=len(starts) - 1)
         except ValueError:
             return None
-    if values.shape != (len(starts) - 1, len(header)) or not np.isfinite(values).all() or \
-            (np.abs(values) > MAX_MAGNITUDE).any():
+    # finite and within MAX_MAGNITUDE, without (N, W) temporaries (a NaN makes min NaN)
+    if values.shape != (len(starts) - 1, len(header)) or values.size == 0 or \
+            not (-MAX_MAGNITUDE <= values.min() and values.max() <= MAX_MAGNITUDE):
         return None
     return _Numeric(header, data, starts, values)
 
