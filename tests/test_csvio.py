@@ -246,6 +246,13 @@ def test_compiled_format_is_the_python_format(monkeypatch):
     assert csvio._format_compiled([c[:100] for c in cols], 10, None) is None  # small
 
 
+def _attitude_csv(path, att: np.ndarray, spell: str = "{!r},{!r},{!r}",
+                  last_newline: bool = True) -> None:
+    """Write the attitudes (N, 3) deg under the ik header, each row as ``spell``."""
+    text = "\n".join(spell.format(*r) for r in att.tolist())
+    path.write_text("alpha_deg,beta_deg,gamma_deg\n" + text + ("\n" if last_newline else ""))
+
+
 def test_large_tables_are_written_the_same_either_way(tmp_path, monkeypatch):
     """write_table and the ik/fk writer (format_rows in blocks, bytes) give the same
     file whether the compiled formatter runs or not."""
@@ -255,10 +262,8 @@ def test_large_tables_are_written_the_same_either_way(tmp_path, monkeypatch):
 
     rng = np.random.default_rng(8)
     n = 40_000
-    att = rng.normal(0, 10, (n, 3))
     src = tmp_path / "in.csv"
-    src.write_text("alpha_deg,beta_deg,gamma_deg\n" + "".join(
-        f"{a!r},{b!r},{c!r}\n" for a, b, c in att.tolist()))
+    _attitude_csv(src, rng.normal(0, 10, (n, 3)))
     table = read_table(src)
     out = [rng.uniform(500, 700, n) for _ in range(3)] + [np.full(n, -1e-12)]
     written = {}
@@ -351,10 +356,8 @@ def test_writer_copies_the_input_lines_of_either_path(tmp_path, monkeypatch):
 
     rng = np.random.default_rng(4)
     n = 1000
-    att = rng.normal(0, 10, (n, 3))
     src = tmp_path / "in.csv"
-    src.write_text("alpha_deg,beta_deg,gamma_deg\n" + "\n".join(
-        f"{a!r},{b:.4f},{c:.0f}." for a, b, c in att.tolist()))
+    _attitude_csv(src, rng.normal(0, 10, (n, 3)), "{!r},{:.4f},{:.0f}.", last_newline=False)
     out = [rng.uniform(500, 700, n)]
     fast, slow = _both_paths(monkeypatch, src)
     assert fast._buf is not None and slow._buf is None
@@ -407,8 +410,7 @@ def test_fast_path_memory_is_the_file_and_its_numbers(tmp_path, monkeypatch, com
     n = 200_000
     path = tmp_path / "big.csv"
     att = rng.normal(0, 10, (n, 3))
-    path.write_text("alpha_deg,beta_deg,gamma_deg\n" +
-                    "".join(f"{a:.10f},{b:.10f},{c:.10f}\n" for a, b, c in att.tolist()))
+    _attitude_csv(path, att, "{:.10f},{:.10f},{:.10f}")
     size = path.stat().st_size
     calls = []
     parse = csvio._parse_compiled

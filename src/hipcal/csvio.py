@@ -60,19 +60,16 @@ class Table:
     header: tuple[str, ...]
     _rows: tuple[tuple[str, ...], ...] | None = field(default=None, repr=False)
     line_rows: tuple[int, ...] | None = field(default=None, repr=False)
-    # Numeric fast path (:func:`_read_numeric`): the file's ASCII bytes, where data line k
-    # is _buf[_starts[k]:_starts[k + 1] - 1] (int64, N + 1 offsets; the last line's '\n'
-    # may be missing at the end of the buffer), and all cells parsed, shape
-    # (N, len(header)), already checked as column() checks. No str per line is made
-    # unless a caller asks for text.
+    # Numeric fast path (:func:`_read_numeric`): the file's ASCII bytes, data line k being
+    # _buf[_starts[k]:_starts[k + 1] - 1] (N + 1 int64 offsets; the last '\n' may be
+    # missing), and all cells parsed, (N, len(header)), checked as column() checks them.
     _buf: bytes | None = field(default=None, repr=False)
     _starts: np.ndarray | None = field(default=None, repr=False)
     _values: np.ndarray | None = field(default=None, repr=False)
 
     @cached_property
     def _lines(self) -> list[str]:
-        """Every data row's text as in the file (decoded from the buffer on first use),
-        or the cells joined by ',' for a table read by the general path."""
+        """Each data row's text: as in the file (fast path), else its cells joined by ','."""
         if self._buf is None:
             return [",".join(r) for r in self.rows]
         lo, hi = int(self._starts[0]), int(self._starts[-1]) - 1
@@ -102,7 +99,7 @@ class Table:
 
     def row_block(self, start: int, stop: int) -> bytes:
         """The rows ``start:stop`` of :meth:`row_texts` as one UTF-8 text, each row ended by
-        '\n': what :func:`format_rows` takes as ``prefix`` (for a table read by the
+        '\\n': what :func:`format_rows` takes as ``prefix`` (for a table read by the
         numeric fast path, a slice of the file's bytes: no str per row). Meaningful only
         where :meth:`carries_text` (the caller asks once, not per block)."""
         if self._buf is None:
@@ -180,8 +177,7 @@ class Table:
             k0 = idx[0] if idx else 0
             if idx == list(range(k0, k0 + len(idx))):
                 return self._values[:, k0:k0 + len(idx)].copy()   # one memcpy
-            # (fancy indexing along axis 1 would give an F-ordered array: another copy
-            # where the kernels take C-ordered ones)
+            # (fancy indexing on axis 1 gives F order: the kernels would copy it again)
             out = np.empty((len(self._values), len(idx)))
             for j, k in enumerate(idx):
                 out[:, j] = self._values[:, k]
@@ -353,9 +349,8 @@ def _check_header(header: list[str], name: str) -> None:
 
 @dataclass(frozen=True, eq=False)
 class _Numeric:
-    """What :func:`_read_numeric` read: the header cells, the text's ASCII bytes ``buf``,
-    the N + 1 offsets ``starts`` (int64) of the data lines in it (line k is
-    ``buf[starts[k]:starts[k + 1] - 1]``) and the values, shape (N, W)."""
+    """What :func:`_read_numeric` read: header cells, the text's ASCII bytes, the N + 1
+    offsets (int64) of its data lines (as :class:`Table` keeps them), values (N, W)."""
 
     header: list[str]
     buf: bytes
@@ -371,7 +366,7 @@ _NOT_FAST = (b'"', b" ", b"\t", b"\x0b", b"\x0c", b"\r", b"\x00")
 
 
 def _line_starts(buf: bytes, lo: int, hi: int) -> np.ndarray:
-    """Offsets (int64) of the lines of ``buf[lo:hi]`` (separated by '\n'), then hi + 1."""
+    """Offsets (int64) of the lines of ``buf[lo:hi]`` (separated by '\\n'), then hi + 1."""
     a = np.frombuffer(buf, dtype=np.uint8)
     parts = [np.array([lo], dtype=np.int64)]
     for k in range(lo, hi, _SCAN_CHUNK):
@@ -381,15 +376,15 @@ def _line_starts(buf: bytes, lo: int, hi: int) -> np.ndarray:
 
 
 #: From this many rows on, the fast path parses by :func:`hipcal.csvio_numba.parse_rows`
-#: (the same doubles, 4x faster than np.loadtxt): a command on a table this large runs
-#: its kinematics compiled anyway (hipcal.backend: numba from 15,000 poses), so loading
-#: numba here costs nothing more, and smaller tables never load it.
+#: (the same doubles, 4x faster than np.loadtxt): a command on so many rows runs its
+#: kinematics compiled anyway (hipcal.backend), smaller tables never load numba.
 _COMPILED_PARSE_MIN_ROWS = 65_536
 
 
 def _parse_compiled(data: bytes, starts: np.ndarray, width: int) -> np.ndarray | None:
-    """The values (N, width) of the lines by the compiled parser, or None where it does
-    not apply (a small table, no numba, a cell it does not read): np.loadtxt then."""
+    """The values (N, width) of the lines by the compiled parser (on the read-only bytes:
+    the signature jit.warm() compiles), or None where it does not apply (a small table,
+    no numba, a cell it does not read): np.loadtxt then."""
     from hipcal import jit
 
     n = len(starts) - 1
@@ -398,7 +393,6 @@ def _parse_compiled(data: bytes, starts: np.ndarray, width: int) -> np.ndarray |
     from hipcal import csvio_numba
 
     out = np.empty((n, width))
-    # (read-only bytes: the one signature jit.warm() compiles)
     ok = csvio_numba.parse_rows(np.frombuffer(data, dtype=np.uint8), starts, out) == 0
     return out if ok else None
 
@@ -413,7 +407,7 @@ def _read_numeric(data: bytes | str) -> _Numeric | None:
     within :data:`MAX_MAGNITUDE` (numpy's parser accepts a subset of what ``float``
     does and gives the same doubles). Anything else -- including every error -- goes
     through the general path, which says what is wrong and where. No str is made per
-    line: the line ends are found on the bytes and numpy parses them as a stream.
+    line: the line ends are found on the bytes, parsed compiled or by numpy as a stream.
     """
     if isinstance(data, str):
         if not data.isascii():
@@ -433,7 +427,6 @@ def _read_numeric(data: bytes | str) -> _Numeric | None:
     length = np.diff(starts)        # of each line, its '\n' included
     if length.min() == 1 or length.max() > MAX_CELL_CHARS + 1:   # a blank or long line
         return None
-    del length
     header = data[:head].decode("ascii").split(",")
     values = _parse_compiled(data, starts, len(header))
     if values is None:
@@ -568,7 +561,8 @@ def _format_compiled(columns: Sequence[Sequence[object]], digits: int,
         return None
     n = len(columns[0])
     if n < _COMPILED_MIN_ROWS or any(len(c) != n for c in columns) or \
-            (isinstance(prefix, list | tuple) and len(prefix) != n) or not jit.available():
+            (not isinstance(prefix, bytes | None) and len(prefix) != n) or \
+            not jit.available():
         return None
     from hipcal import csvio_numba
 
