@@ -521,3 +521,32 @@ def test_reading_a_small_table_does_not_import_numba(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout
     assert out.strip() == "False"
+
+
+def test_compiled_parser_is_float_on_any_decimal():
+    """The same property on cells hypothesis spells: digits before and after the point
+    (up to 22 decimals), a sign; parse_rows gives float's double or refuses the table."""
+    pytest.importorskip("numba")
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    cell = st.tuples(st.sampled_from(["", "-", "+"]), st.text("0123456789", max_size=17),
+                     st.sampled_from(["", "."]), st.text("0123456789", max_size=23)).map(
+        lambda t: t[0] + t[1] + (t[2] or ("." if t[3] else "")) + t[3])
+
+    @settings(max_examples=300, deadline=None)
+    @given(st.lists(cell, min_size=2, max_size=40))
+    def check(cells: list[str]) -> None:
+        cells = cells[: len(cells) // 2 * 2]
+        text = "".join(f"{a},{b}\n" for a, b in zip(cells[::2], cells[1::2], strict=True))
+        status, got, want = _parse(text)
+        if status == 0:
+            assert got.ravel().tolist() == [float(c) for c in cells]
+            assert (got.view(np.int64) == want.view(np.int64)).all()
+        else:                          # refused: a cell without digits or beyond the case
+            assert any(not any(ch.isdigit() for ch in c) or
+                       len(c.split(".")[1] if "." in c else "") > 22 or
+                       int("".join(ch for ch in c if ch.isdigit())) >= 2 ** 53
+                       for c in cells)
+
+    check()
