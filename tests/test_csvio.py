@@ -101,6 +101,24 @@ def _same_table(a, b) -> None:
     assert a.rows == b.rows
     assert [a.row_number(k) for k in range(len(a))] == [b.row_number(k) for k in range(len(b))]
     assert a.row_texts() == b.row_texts()
+    assert a.carries_text() == b.carries_text() == (b.row_texts() is not None)
+    n = len(b)
+    if b.carries_text():
+        for lo, hi in ((0, n), (0, 1), (n - 1, n), (n // 3, 2 * n // 3 + 1), (n, n + 5)):
+            assert a.row_block(lo, hi) == b.row_block(lo, hi) == \
+                "".join(ln + "\n" for ln in b.row_texts()[lo:hi]).encode()
+    for k in (0, n // 2, n - 1):
+        assert [a.cell(k, h) for h in a.header] == list(b.rows[k])
+    try:
+        want = b.columns(b.header)
+    except InputError as exc:
+        with pytest.raises(InputError) as got:
+            a.columns(a.header)
+        assert str(got.value) == str(exc)
+    else:
+        got = a.columns(a.header[::-1])
+        np.testing.assert_array_equal(got, want[:, ::-1])
+        assert got.flags.c_contiguous and got.flags.writeable
     for h in a.header:
         assert a.text(h) == b.text(h)
         try:
@@ -126,8 +144,10 @@ def test_fast_path_reads_numbers_as_float_does(tmp_path, monkeypatch):
                                          for k in range(0, 3000, 3)) + "\n")
     fast, slow = _both_paths(monkeypatch, path)
     assert fast._values is not None and slow._values is None     # the two paths taken
+    assert fast._buf is not None and len(fast._starts) == len(fast) + 1
     _same_table(fast, slow)
     assert csvio._read_numeric(path.read_text()) is not None
+    assert csvio._read_numeric(path.read_bytes()) is not None
 
 
 @pytest.mark.parametrize("body", [
@@ -146,6 +166,14 @@ def test_fast_path_reads_numbers_as_float_does(tmp_path, monkeypatch):
     "1,#2\n3,4\n",                 # not a comment
     "1," + "1" * 1200 + "\n3,4\n",  # a cell over MAX_CELL_CHARS
     "1,-0.0000000000\n3,4\n",      # a cell the writer rewrites
+    "1,2\n3,4\n\n\n",              # trailing blank lines: fast path
+    "1,2\n3,4\n\n\n5,6",             # blank lines before a last line without '\n'
+    "1,2\n\n",                     # one row
+    "1,2\r3,4\r",                   # CR only
+    "1,2\n3,4\x00\n",               # a NUL byte
+    "1,2\n3,4\u00e9\n",             # not ASCII
+    "\n",                           # header only
+    "1,2\n" * 20 + "1.5e3,-.5\n",  # more rows, exponents, a leading '.'
 ])
 def test_fast_and_general_paths_agree_on_every_kind_of_text(tmp_path, monkeypatch, body):
     path = tmp_path / "t.csv"
@@ -218,6 +246,13 @@ def test_compiled_format_is_the_python_format(monkeypatch):
     assert csvio._format_compiled([c[:100] for c in cols], 10, None) is None  # small
 
 
+def _attitude_csv(path, att: np.ndarray, spell: str = "{!r},{!r},{!r}",
+                  last_newline: bool = True) -> None:
+    """Write the attitudes (N, 3) deg under the ik header, each row as ``spell``."""
+    text = "\n".join(spell.format(*r) for r in att.tolist())
+    path.write_text("alpha_deg,beta_deg,gamma_deg\n" + text + ("\n" if last_newline else ""))
+
+
 def test_large_tables_are_written_the_same_either_way(tmp_path, monkeypatch):
     """write_table and the ik/fk writer (format_rows in blocks, bytes) give the same
     file whether the compiled formatter runs or not."""
@@ -227,10 +262,8 @@ def test_large_tables_are_written_the_same_either_way(tmp_path, monkeypatch):
 
     rng = np.random.default_rng(8)
     n = 40_000
-    att = rng.normal(0, 10, (n, 3))
     src = tmp_path / "in.csv"
-    src.write_text("alpha_deg,beta_deg,gamma_deg\n" + "".join(
-        f"{a!r},{b!r},{c!r}\n" for a, b, c in att.tolist()))
+    _attitude_csv(src, rng.normal(0, 10, (n, 3)))
     table = read_table(src)
     out = [rng.uniform(500, 700, n) for _ in range(3)] + [np.full(n, -1e-12)]
     written = {}
@@ -267,5 +300,253 @@ def test_compiled_format_is_the_python_format_on_any_float(monkeypatch):
             assert fast.decode("ascii") == csvio._format_rows_text(cols, 10, None)
         else:
             assert (np.abs(x) >= 1e7).any()
+
+    check()
+
+
+# ----------------------------------------------------------------------------------------
+# the fast path's table is the file's bytes (issue 13, ik on 10^6 rows)
+
+
+def test_text_and_stdin_take_the_fast_path_as_a_file_does(tmp_path, monkeypatch):
+    import io
+
+    body = "a,b\n1,2.5\n-3,4e-3\n"
+    path = tmp_path / "t.csv"
+    path.write_bytes(("\ufeff" + body).encode("utf-8"))        # a BOM: decoded, then fast
+    monkeypatch.setattr("sys.stdin", io.StringIO(body.replace("\n", "\r\n")))
+    tables = [read_table(path), read_table("x.csv", text=body), read_table("-")]
+    assert all(t._buf is not None for t in tables)
+    for t in tables[1:]:
+        assert (t.rows, t.row_block(0, 2)) == (tables[0].rows, tables[0].row_block(0, 2))
+    assert tables[2].path == "<stdin>"
+
+
+def test_prefix_as_bytes_is_the_prefix_as_lines(monkeypatch):
+    """format_rows takes the carried rows as one text of '\\n'-ended lines (a slice of
+    the input's bytes) and writes the bytes of the list of lines, compiled or not; a
+    prefix that does not hold one line per row is refused, never read past its end."""
+    pytest.importorskip("numba")
+    from hipcal import csvio
+
+    monkeypatch.setattr(csvio, "_COMPILED_MIN_ROWS", 100)
+    rng = np.random.default_rng(3)
+    cols = [rng.normal(0, 100, 500), rng.normal(0, 1e-3, 500)]
+    lines = [f"{k},{k * 0.25}" for k in range(500)]
+    block = "".join(ln + "\n" for ln in lines).encode("ascii")
+    want = csvio._format_rows_text(cols, 10, lines)
+    assert csvio._format_rows_text(cols, 10, block) == want
+    assert csvio._format_compiled(cols, 10, block).decode("ascii") == want
+    assert csvio.format_rows(cols, prefix=block, as_bytes=True) == want.encode("ascii")
+    for bad in (block[:-1], block[:-8], block + b"9,9\n"):       # no last '\n', 499, 501 lines
+        assert csvio._format_compiled(cols, 10, bad) is None
+        with pytest.raises(ValueError):
+            csvio.format_rows(cols, prefix=bad)
+    label = [f"é{k}" for k in range(500)]                       # not ASCII: Python path
+    utf8 = "".join(ln + "\n" for ln in label).encode("utf-8")
+    assert csvio._format_compiled(cols, 10, utf8) is None
+    assert csvio.format_rows(cols, prefix=utf8) == csvio._format_rows_text(cols, 10, label)
+
+
+def test_writer_copies_the_input_lines_of_either_path(tmp_path, monkeypatch):
+    """write_input_and_columns writes the same bytes from a table of the fast path (its
+    lines sliced from the file, a file without a last '\\n' too) and of the general path."""
+    import hipcal.csvio as csvio
+    from hipcal.cli.common import write_input_and_columns
+
+    rng = np.random.default_rng(4)
+    n = 1000
+    src = tmp_path / "in.csv"
+    _attitude_csv(src, rng.normal(0, 10, (n, 3)), "{!r},{:.4f},{:.0f}.", last_newline=False)
+    out = [rng.uniform(500, 700, n)]
+    fast, slow = _both_paths(monkeypatch, src)
+    assert fast._buf is not None and slow._buf is None
+    for threshold in (100, 10**9):                             # compiled (if numba) or not
+        monkeypatch.setattr(csvio, "_COMPILED_MIN_ROWS", threshold)
+        for name, table in (("fast", fast), ("slow", slow)):
+            write_input_and_columns(str(tmp_path / f"{name}.csv"), table, ["L1_mm"], out,
+                                    block=300)
+        got = (tmp_path / "fast.csv").read_bytes()
+        assert got == (tmp_path / "slow.csv").read_bytes()
+        assert got.splitlines()[1:] == [
+            ln.encode() + b"," + format_number(v).encode()
+            for ln, v in zip(src.read_text().split("\n")[1:], out[0], strict=True)]
+
+
+def test_attitudes_from_table_one_copy_and_the_row_of_a_bad_beta(tmp_path):
+    from hipcal.cli.common import ATTITUDE_COLUMNS, attitudes_from_table
+
+    path = tmp_path / "a.csv"
+    path.write_text("gamma_deg,beta_deg,alpha_deg\n1,2,3\n-4.5,89.9,0.25\n")
+    table = read_table(path)
+    rad = attitudes_from_table(table, ATTITUDE_COLUMNS)
+    np.testing.assert_array_equal(rad, np.deg2rad([[3, 2, 1], [0.25, 89.9, -4.5]]))
+    assert not np.shares_memory(rad, table._values)
+    rad[:] = 0.0                                                  # the caller's own copy
+    assert table.column("beta_deg")[1] == 89.9
+    # |beta| >= 90: the cell's text and its row as a spreadsheet counts it (blank lines)
+    for text, row in (("a,b\n1,2\n3,4\n", 2), ("a,b\n\n1,2\n\n3,4\n", 4)):
+        path.write_text(text.replace("a,b", "alpha_deg,beta_deg,gamma_deg")
+                        .replace("3,4", "3,-90.00,4").replace("1,2", "1,0,2"))
+        with pytest.raises(InputError, match=rf"row {row}.*beta_deg.*got -90\.00"):
+            attitudes_from_table(read_table(path), ATTITUDE_COLUMNS)
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_fast_path_memory_is_the_file_and_its_numbers(tmp_path, monkeypatch, compiled):
+    """tracemalloc peak of read_table on 200k rows, by np.loadtxt or the compiled parser:
+    the file's bytes (1x), the values (24 bytes a row), the line offsets (8 bytes a row,
+    and as much again while they are joined) and one 4 MB scan chunk -- no str per line
+    (the list of lines cost ~5x the file). The bound allows 25 % over that sum."""
+    import tracemalloc
+
+    import hipcal.csvio as csvio
+
+    if compiled:
+        pytest.importorskip("numba")
+    monkeypatch.setattr(csvio, "_COMPILED_PARSE_MIN_ROWS", 1 if compiled else 10**9)
+    read_table("w.csv", text="a\n1\n")          # numba and the kernel loaded before
+    rng = np.random.default_rng(6)
+    n = 200_000
+    path = tmp_path / "big.csv"
+    att = rng.normal(0, 10, (n, 3))
+    _attitude_csv(path, att, "{:.10f},{:.10f},{:.10f}")
+    size = path.stat().st_size
+    calls = []
+    parse = csvio._parse_compiled
+    monkeypatch.setattr(csvio, "_parse_compiled",
+                        lambda *a: calls.append(parse(*a)) or calls[-1])
+    tracemalloc.start()
+    try:
+        table = read_table(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert table._buf is not None and len(table) == n
+    assert (calls[0] is not None) == compiled
+    np.testing.assert_array_equal(table.columns(["alpha_deg", "beta_deg", "gamma_deg"]),
+                                  np.array([[float(f"{v:.10f}") for v in r] for r in att]))
+    bound = 1.25 * (size + 24 * n + 16 * n + (1 << 22))
+    assert peak < bound, (peak, bound, size)
+
+
+# the compiled parser of large tables (csvio_numba.parse_rows): the doubles np.loadtxt reads
+
+
+def _parse(text: str) -> tuple[int, np.ndarray, np.ndarray | None]:
+    """(parse_rows' status, its values, np.loadtxt's where it took them) for the lines
+    of ``text``."""
+    from hipcal import csvio, csvio_numba
+
+    data = text.encode("ascii")
+    starts = csvio._line_starts(data, 0, len(data.rstrip(b"\n")))
+    width = text.split("\n")[0].count(",") + 1
+    out = np.empty((len(starts) - 1, width))
+    status = csvio_numba.parse_rows(np.frombuffer(data, np.uint8), starts, out)
+    if status != 0:
+        return status, out, None
+    return status, out, np.loadtxt(text.split("\n"), delimiter=",", comments=None, ndmin=2)
+
+
+def test_compiled_parser_gives_the_doubles_of_float():
+    """Plain decimals of up to 15-16 digits and 22 decimals (every spelling float reads:
+    signs, '1.', '.5', leading zeros, -0) are parsed bit for bit as np.loadtxt and float
+    parse them; the rest (exponents, 2^53 or more in the digits, 23 decimals, empty or
+    malformed cells, a wrong cell count) is refused, never misread."""
+    pytest.importorskip("numba")
+    rng = np.random.default_rng(11)
+    x = rng.normal(size=6000) * 10.0 ** rng.integers(-8, 5, 6000)       # |x| < 1e5
+    spell = ["{:.10f}".format, "{:.4f}".format, "{:+.6f}".format, "{:.0f}.".format,
+             lambda v: f"{v:.7f}".replace("0.", "."), lambda v: f"{abs(v) % 1:.15f}",
+             lambda v: f"{abs(v) % 1 * 1e-7:.22f}", lambda v: f"{v:.3f}".replace("-", "-000")]
+    cells = [f(v) for v, f in zip(x.tolist(), spell * 750, strict=True)]
+    cells[:6] = ["-0", "-0.000", "+0.", "9007199254740991", "0.9007199254740991",
+                 "-450359962737.0496"]
+    text = "\n".join(",".join(cells[k:k + 3]) for k in range(0, 6000, 3)) + "\n"
+    status, got, want = _parse(text)
+    assert status == 0
+    assert (got.view(np.int64) == want.view(np.int64)).all()           # signed zeros too
+    assert [float(c) for c in cells[:6]] == got[:2].ravel().tolist()
+    for bad in ("1e5", "9007199254740992", "0." + "0" * 22 + "1", "", ".", "-", "+-1",
+                "1.2.3", "0x10", "1 ", "nan", "1_0"):
+        assert _parse(f"1,{bad}\n2,3\n")[0] == -1, bad
+    assert _parse("1,2\n3\n")[0] == -1 and _parse("1,2\n3,4,5\n")[0] == -1
+
+
+def test_large_tables_read_the_same_compiled_or_not(tmp_path, monkeypatch):
+    """read_table of a large table (the compiled parser) is the general path's table; a
+    cell the compiled parser does not take (an exponent) leaves it to np.loadtxt."""
+    pytest.importorskip("numba")
+    import hipcal.csvio as csvio
+
+    monkeypatch.setattr(csvio, "_COMPILED_PARSE_MIN_ROWS", 1000)
+    rng = np.random.default_rng(12)
+    att = rng.normal(0, 30, (3000, 3))
+    lines = [f"{a:.10f},{b:.6f},{c:.0f}." for a, b, c in att.tolist()]
+    path = tmp_path / "a.csv"
+    parse = csvio._parse_compiled
+    for last in ("1.5,2.5,3.5", "1.5e1,2.5,3.5"):
+        path.write_text("a,b,c\n" + "\n".join(lines) + "\n" + last + "\n")
+        calls = []
+        monkeypatch.setattr(csvio, "_parse_compiled",
+                            lambda *a, c=calls, f=parse: c.append(f(*a)) or c[-1])
+        fast, slow = _both_paths(monkeypatch, path)
+        assert fast._values is not None and (calls[0] is None) == ("e" in last)
+        _same_table(fast, slow)
+
+
+def test_warm_compiles_the_parser_with_the_type_read_table_passes(tmp_path, monkeypatch):
+    pytest.importorskip("numba")
+    import hipcal.csvio as csvio
+    from hipcal import csvio_numba, jit
+
+    jit.warm()
+    monkeypatch.setattr(csvio, "_COMPILED_PARSE_MIN_ROWS", 2)
+    path = tmp_path / "a.csv"
+    path.write_text("a,b\n1.5,2\n3,4\n")
+    assert csvio._parse_compiled(path.read_bytes(), np.array([4, 10, 14]), 2) is not None
+    assert read_table(path).column("a").tolist() == [1.5, 3.0]
+    assert len(csvio_numba.parse_rows.signatures) == 1
+
+
+def test_reading_a_small_table_does_not_import_numba(tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "a.csv"
+    path.write_text("a,b\n" + "1.5,2\n" * 5000)
+    code = ("import sys; from hipcal.csvio import read_table; "
+            f"t = read_table({str(path)!r}); assert t._values is not None; "
+            "print('numba' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "False"
+
+
+def test_compiled_parser_is_float_on_any_decimal():
+    """The same property on cells hypothesis spells: digits before and after the point
+    (up to 22 decimals), a sign; parse_rows gives float's double or refuses the table."""
+    pytest.importorskip("numba")
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    cell = st.tuples(st.sampled_from(["", "-", "+"]), st.text("0123456789", max_size=17),
+                     st.sampled_from(["", "."]), st.text("0123456789", max_size=23)).map(
+        lambda t: t[0] + t[1] + (t[2] or ("." if t[3] else "")) + t[3])
+
+    @settings(max_examples=300, deadline=None)
+    @given(st.lists(cell, min_size=2, max_size=40))
+    def check(cells: list[str]) -> None:
+        cells = cells[: len(cells) // 2 * 2]
+        text = "".join(f"{a},{b}\n" for a, b in zip(cells[::2], cells[1::2], strict=True))
+        status, got, want = _parse(text)
+        if status == 0:
+            assert got.ravel().tolist() == [float(c) for c in cells]
+            assert (got.view(np.int64) == want.view(np.int64)).all()
+        else:                          # refused: a cell without digits or beyond the case
+            assert any(not any(ch.isdigit() for ch in c) or
+                       len(c.split(".")[1] if "." in c else "") > 22 or
+                       int("".join(ch for ch in c if ch.isdigit())) >= 2 ** 53
+                       for c in cells)
 
     check()
