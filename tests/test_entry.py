@@ -105,3 +105,35 @@ def test_run_flushes_its_output_and_keeps_the_exit_code(tmp_path):
                         "nope.csv"], cwd=tmp_path, env=env, capture_output=True, text=True,
                        timeout=60)
     assert p.returncode == 2 and "no such file" in p.stderr
+
+
+def test_numpy_huge_page_advice_is_off_unless_the_user_set_it(tmp_path):
+    """The console script turns numpy's transparent-huge-page advice off before numpy is
+    imported (their first touch cost this VM 0.2-0.7 s a large command); a user's own
+    setting stands."""
+    from hipcal.entry import _numpy_environment
+
+    env: dict[str, str] = {}
+    _numpy_environment(env)
+    assert env == {"NUMPY_MADVISE_HUGEPAGE": "0"}
+    mine = {"NUMPY_MADVISE_HUGEPAGE": "1"}
+    _numpy_environment(mine)
+    assert mine == {"NUMPY_MADVISE_HUGEPAGE": "1"}
+    # in the console script's process: set before numpy's import, so numpy reads it
+    # (numpy's private setter answers the state numpy read from the environment)
+    code = ("from hipcal import entry; entry._numpy_environment(); import importlib; "
+            "import numpy as np; m = importlib.import_module('numpy._core.multiarray' if "
+            "hasattr(np, '_core') else 'numpy.core.multiarray'); "
+            "print(m._set_madvise_hugepage(False))")
+    for given, expect in ((None, "False"), ("1", "True")):
+        env = dict(os.environ, PYTHONPATH=SRC)
+        env.pop("NUMPY_MADVISE_HUGEPAGE", None)
+        if given is not None:
+            env["NUMPY_MADVISE_HUGEPAGE"] = given
+        p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                           text=True, timeout=60, check=True)
+        assert p.stdout.split("\n")[0] == expect
+    p = subprocess.run([sys.executable, "-c", "import sys; import hipcal.entry; "
+                        "print('numpy' in sys.modules)"], env=dict(os.environ, PYTHONPATH=SRC),
+                       capture_output=True, text=True, timeout=60, check=True)
+    assert p.stdout.strip() == "False"            # the entry imports no numpy before run()

@@ -52,6 +52,19 @@ def main(argv: list[str] | None = None) -> int:
     return code
 
 
+def _numpy_environment(environ: dict[str, str] | None = None) -> None:
+    """Settings numpy reads at its import, unless the user set them.
+
+    ``NUMPY_MADVISE_HUGEPAGE=0``: numpy asks for transparent huge pages for every array
+    of 4 MB or more; on the 2-core VM the benchmarks run on, their first touch cost
+    0.2-0.7 s of kernel time per large ``ik`` / ``fk`` (sys time 0.65-0.75 s against 0.2 s
+    on 10^6 poses, 0.16-0.47 s against 0.09-0.13 s for ``fk`` on 10^5 rows) for nothing
+    measurable in return. A lab whose machine gains from them sets it to 1.
+    """
+    env = os.environ if environ is None else environ
+    env.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
+
+
 def run() -> None:
     """Console-script entry point.
 
@@ -61,6 +74,7 @@ def run() -> None:
     handlers are closed first. A flush that fails (a closed pipe) takes the ordinary
     exit, which reports it; an exception (a bug) its traceback, as before.
     """
+    _numpy_environment()                     # before anything imports numpy
     code = main()
     try:
         sys.stdout.flush()
