@@ -253,7 +253,8 @@ def test_warm_compiles_every_kinematics_kernel():
     the other platform's FK start compiled (or loaded from the cache) for the signatures
     the commands use."""
     jit.warm()
-    for name in ("_ik_numba", "_fk_joint_numba", "_fk_numba", "_other_start_numba"):
+    for name in ("_ik_numba", "_fk_joint_numba", "_fk_numba", "_other_start_numba",
+                 "_predicted_start_numba"):
         assert getattr(kinematics, name).signatures, name
 
 
@@ -425,7 +426,8 @@ with compiled_kernels():
     far[0] += (60.0, -60.0, 0.0)                          # the nested scheme's poses
     kinematics.forward_kinematics(m, e, far, platform=2, guess=att)
 for k in (kinematics._ik_numba, kinematics._fk_joint_numba, kinematics._fk_numba,
-          kinematics._other_start_numba, limits_numba.leg_usage):
+          kinematics._other_start_numba, kinematics._predicted_start_numba,
+          limits_numba.leg_usage):
     print(k.__name__ if hasattr(k, "__name__") else k, len(k.signatures))
 """
 
@@ -439,4 +441,5 @@ def test_the_library_calls_the_kernels_with_the_signatures_warm_compiles():
                          text=True, check=True).stdout.split("\n")
     counts = dict(line.split() for line in out if line)
     assert counts == {"_ik_numba": "1", "_fk_joint_numba": "1", "_fk_numba": "1",
-                      "_other_start_numba": "1", "leg_usage": "1"}, counts
+                      "_other_start_numba": "1", "_predicted_start_numba": "1",
+                      "leg_usage": "1"}, counts

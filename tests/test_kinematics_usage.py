@@ -149,7 +149,9 @@ def test_fk_from_the_second_order_start_needs_fewer_iterations(model, backend):
     modules = inverse_kinematics(m, e, att, platform=1).modules
     sliders = modules - m.slider_offset(1)
     home = _home(leg_constants(m, e, 1), backend)
-    start = _predicted_start(home, sliders)
+    start = _predicted_start(home, sliders, backend)
+    np.testing.assert_allclose(start, _predicted_start(home, sliders, "numpy"), rtol=0,
+                               atol=1e-12)                  # the twins
     first = np.linalg.solve(home.jac, (sliders - home.sliders).T).T
     assert np.median(np.abs(start - att).max(axis=1)) < \
         0.1 * np.median(np.abs(first - att).max(axis=1))
@@ -161,10 +163,11 @@ def test_fk_from_the_second_order_start_needs_fewer_iterations(model, backend):
     np.testing.assert_allclose(by_default.attitudes, att, rtol=0, atol=1e-10)
 
 
-def test_predicted_start_is_the_model_root_or_home(monkeypatch):
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_predicted_start_is_the_model_root_or_home(monkeypatch, backend):
     """On a model with a known root, the start is that root; where the model has no
     root near the first step (Newton does not settle), or the root is beyond 0.5 rad,
-    the start is home."""
+    the start is home (the numpy steps and the compiled kernel alike)."""
     from hipcal import kinematics
 
     # L = theta + (alpha^2, 0, 0): alpha + alpha^2 = d has the root (-1 + sqrt(1 + 4 d)) / 2
@@ -174,7 +177,7 @@ def test_predicted_start_is_the_model_root_or_home(monkeypatch):
     monkeypatch.setattr(kinematics, "_home_quadratic", lambda home, backend: quadratic)
     home = kinematics._Home(1.0, np.zeros(3), np.eye(3), np.zeros((3, 1)))
     d = np.array([[0.1, 0.2, -0.1], [-0.2, 0.0, 0.3], [-1.0, 0.1, 0.1], [0.1, 0.6, 0.0]])
-    start = kinematics._predicted_start(home, d)
+    start = kinematics._predicted_start(home, d, backend)
     np.testing.assert_allclose(start[:2, 0], (-1 + np.sqrt(1 + 4 * d[:2, 0])) / 2,
                                rtol=0, atol=1e-6)
     np.testing.assert_allclose(start[:2, 1:], d[:2, 1:], rtol=0, atol=1e-15)

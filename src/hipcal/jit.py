@@ -261,8 +261,8 @@ def note_if_cold(dispatcher: Any) -> bool:
 
 def warm() -> None:
     """Compile (or load) the kernels the large-batch commands run: IK and both FK schemes,
-    the other platform's FK start, the limit check's per-pose pass and the CSV number
-    formatter and parser."""
+    FK's start from home's model and the other platform's, the limit check's per-pose
+    pass and the CSV number formatter and parser."""
     import numpy as np
 
     from hipcal import kinematics
@@ -279,7 +279,7 @@ def warm() -> None:
     att = np.zeros((1, 3))
     kinematics.inverse_kinematics(m, errors, att, backend="numba")
     ik = kinematics.inverse_kinematics(m, errors, att, backend="numba", jacobian=True)
-    kinematics.forward_kinematics(m, errors, ik.modules, backend="numba")
+    kinematics.forward_kinematics(m, errors, ik.modules, backend="numba")   # its start too
     kinematics.other_platform_guess(m, errors, att, ik.legs, backend="numba")
     # The nested FK scheme runs only for poses the joint scheme misses: compile it too.
     sliders = ik.modules - m.slider_offset(1)

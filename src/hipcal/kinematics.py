@@ -528,6 +528,44 @@ if jit.available():
             else:
                 _nan_pose(q_out, legs, n)
 
+    @_inline
+    def _model_row(cj, p, a, b, g, rest, i0, i1, i2):
+        # one row of home's second-order model: F_j (rest = theta_j - t_j) and dF_j/dtheta
+        f = (rest + cj[0] * p[0] + cj[1] * p[1] + cj[2] * p[2] + cj[3] * p[3] + cj[4] * p[4]
+             + cj[5] * p[5])
+        return f, (i0 + 2.0 * cj[0] * a + cj[3] * b + cj[4] * g,
+                   i1 + 2.0 * cj[1] * b + cj[3] * a + cj[5] * g,
+                   i2 + 2.0 * cj[2] * g + cj[4] * a + cj[5] * b)
+
+    @_njit
+    def _predicted_start_numba(sliders, home_sliders, jinv, c, steps, settled, max_rad,
+                               out):
+        """:func:`_predicted_start`'s Newton steps pose by pose (the same numbers to
+        rounding; c (3, 6): C = J^-1 Q)."""
+        for n in range(sliders.shape[0]):
+            d0 = sliders[n, 0] - home_sliders[0]
+            d1 = sliders[n, 1] - home_sliders[1]
+            d2 = sliders[n, 2] - home_sliders[2]
+            t0 = jinv[0, 0] * d0 + jinv[0, 1] * d1 + jinv[0, 2] * d2
+            t1 = jinv[1, 0] * d0 + jinv[1, 1] * d1 + jinv[1, 2] * d2
+            t2 = jinv[2, 0] * d0 + jinv[2, 1] * d1 + jinv[2, 2] * d2
+            a, b, g = t0, t1, t2
+            step = np.inf
+            for _ in range(steps):
+                p = (a * a, b * b, g * g, a * b, a * g, b * g)
+                # F_j = theta_j + C_j . P - t_j and its row I_j + C_j dP/dtheta
+                f0, r0 = _model_row(c[0], p, a, b, g, a - t0, 1.0, 0.0, 0.0)
+                f1, r1 = _model_row(c[1], p, a, b, g, b - t1, 0.0, 1.0, 0.0)
+                f2, r2 = _model_row(c[2], p, a, b, g, g - t2, 0.0, 0.0, 1.0)
+                x = _solve3(r0, r1, r2, (f0, f1, f2))
+                a, b, g = a - x[0], b - x[1], g - x[2]
+                step = max(abs(x[0]), abs(x[1]), abs(x[2]))
+            if (abs(a) <= max_rad and abs(b) <= max_rad and abs(g) <= max_rad
+                    and step <= settled):
+                out[n, 0], out[n, 1], out[n, 2] = a, b, g
+            else:
+                out[n, 0], out[n, 1], out[n, 2] = 0.0, 0.0, 0.0
+
     @_njit
     def _other_start_numba(att, legs, model, out):
         """:func:`_other_start_numpy` pose by pose (the same numbers to rounding)."""
@@ -735,15 +773,23 @@ def _predicted_start(home: _Home, sliders: np.ndarray, backend: str = "numpy") -
 
     Solves F(theta) = theta + C P(theta) - t1 = 0, with t1 = J^-1 (L - L_home) Newton's
     first step from home and C = J^-1 Q (:func:`_home_quadratic`), by Newton's method
-    from t1, all poses at once (a few array operations each). Poses whose prediction
-    does not settle or lies beyond :data:`_MAX_PREDICTION_RAD` start at home.
+    from t1, all poses at once (a few array operations each; pose by pose in a compiled
+    kernel for ``backend="numba"``). Poses whose prediction does not settle or lies
+    beyond :data:`_MAX_PREDICTION_RAD` start at home.
 
     Fixed-point steps theta <- t1 - C P(theta) cost less but do not contract on the
     edge of the 45 deg machine's workspace: they oscillated there between two far
     points, and FK from one of them converged to another solution of the same sliders.
     """
     jinv = np.linalg.inv(home.jac)
-    c = (_home_quadratic(home, backend) @ jinv.T).T.tolist()     # c[j][k]: rad per P_k
+    cm = np.ascontiguousarray((_home_quadratic(home, backend) @ jinv.T).T)   # rad per P_k
+    if backend == "numba":
+        out = np.empty((sliders.shape[0], 3))
+        _predicted_start_numba(jit.kernel_array(sliders), jit.kernel_array(home.sliders),
+                               jinv, cm, _PREDICTION_STEPS, _PREDICTION_SETTLED_RAD,
+                               _MAX_PREDICTION_RAD, out)
+        return out
+    c = cm.tolist()                                              # c[j][k]
     d = (sliders - home.sliders).T
     # per component, no matrix product: (N, 6) @ (6, 3) through BLAS costs more than
     # the arithmetic on this machine, and threads would contend with nothing to gain
