@@ -37,8 +37,31 @@ STATUS_MESSAGES = {
 }
 
 
+class _LegsAndStatus:
+    """What IKResult and FKResult share: views of their ``legs`` and the status test."""
+
+    legs: np.ndarray | None
+    status: np.ndarray
+
+    @property
+    def dl_dtheta(self) -> np.ndarray | None:
+        """d(slider i)/d(alpha, beta, gamma) at the solution, (N, 3, 3) mm/rad, from the
+        legs' slider wrenches there (SPEC §5); None where the result has no legs."""
+        return None if self.legs is None else self.legs[..., :3]
+
+    @property
+    def levers(self) -> np.ndarray | None:
+        """Lever directions at the solution, unit vectors from the U-joint to the S-joint
+        centre, base frame, (N, 3, 3); None where the result has no legs."""
+        return None if self.legs is None else self.legs[..., 3:]
+
+    @property
+    def success(self) -> bool:
+        return bool(np.all(self.status == OK))
+
+
 @dataclass(frozen=True)
-class IKResult:
+class IKResult(_LegsAndStatus):
     """Result of :func:`inverse_kinematics`.
 
     Attributes
@@ -70,22 +93,6 @@ class IKResult:
     platform: int
     legs: np.ndarray | None = None
 
-    @property
-    def dl_dtheta(self) -> np.ndarray | None:
-        """d(slider i)/d(alpha, beta, gamma) at the solution, (N, 3, 3) mm/rad, from the
-        legs' slider wrenches there (SPEC §5); None unless asked."""
-        return None if self.legs is None else self.legs[..., :3]
-
-    @property
-    def levers(self) -> np.ndarray | None:
-        """Lever directions at the solution, unit vectors from the U-joint to the S-joint
-        centre, base frame, (N, 3, 3); None unless asked."""
-        return None if self.legs is None else self.legs[..., 3:]
-
-    @property
-    def success(self) -> bool:
-        return bool(np.all(self.status == OK))
-
     def failures(self) -> list[tuple[int, int, str]]:
         """(pose index, leg number 1..3, message) for every failed leg."""
         out = []
@@ -103,7 +110,7 @@ class IKResult:
 
 
 @dataclass(frozen=True)
-class FKResult:
+class FKResult(_LegsAndStatus):
     """Result of :func:`forward_kinematics`.
 
     Attributes
@@ -129,21 +136,6 @@ class FKResult:
     q: np.ndarray
     platform: int
     legs: np.ndarray | None = None
-
-    @property
-    def dl_dtheta(self) -> np.ndarray | None:
-        """d(slider i)/d(alpha, beta, gamma) at the solution, (N, 3, 3) mm/rad."""
-        return None if self.legs is None else self.legs[..., :3]
-
-    @property
-    def levers(self) -> np.ndarray | None:
-        """Lever directions at the solution, unit vectors from the U-joint to the S-joint
-        centre, base frame, (N, 3, 3)."""
-        return None if self.legs is None else self.legs[..., 3:]
-
-    @property
-    def success(self) -> bool:
-        return bool(np.all(self.status == OK))
 
     def raise_on_failure(self, what: str = "pose") -> None:
         bad = np.flatnonzero(self.status != OK)
