@@ -568,18 +568,15 @@ def _format_compiled(columns: Sequence[Sequence[object]], digits: int,
 
     if digits != csvio_numba.DIGITS:
         return None
+    if prefix is not None and not isinstance(prefix, bytes):
+        prefix = ("\n".join(prefix) + "\n").encode("utf-8")      # as Table.row_block
     if prefix is None:
         pre = np.empty(0, dtype=np.uint8)
-    elif isinstance(prefix, bytes):
-        # (the kernel checks that it holds n lines; a copy: it takes writeable arrays)
-        if not prefix.isascii():
-            return None
-        pre = np.frombuffer(prefix, dtype=np.uint8).copy()
+    elif not prefix.isascii():
+        return None
     else:
-        text = "\n".join(prefix) + "\n"
-        if not text.isascii():
-            return None
-        pre = np.frombuffer(text.encode("ascii"), dtype=np.uint8).copy()
+        # (the kernel checks that it holds n lines; a copy: it takes writeable arrays)
+        pre = np.frombuffer(prefix, dtype=np.uint8).copy()
     values = np.ascontiguousarray(np.column_stack(columns), dtype=np.float64)
     out = np.empty(csvio_numba.upper_bound(pre.size, n, values.shape[1]), dtype=np.uint8)
     size = csvio_numba.format_block(pre, values, out)
