@@ -277,7 +277,6 @@ def warm() -> None:
     # (kinematics' cached home constants), the rest C-ordered and writeable.
     K3_read_only = kinematics._home(K3, "numba").constants
     att = np.zeros((1, 3))
-    kinematics.inverse_kinematics(m, errors, att, backend="numba")
     ik = kinematics.inverse_kinematics(m, errors, att, backend="numba", jacobian=True)
     kinematics.forward_kinematics(m, errors, ik.modules, backend="numba")   # its start too
     kinematics.other_platform_guess(m, errors, att, ik.legs, backend="numba")
