@@ -566,18 +566,22 @@ if jit.available():
             else:
                 out[n, 0], out[n, 1], out[n, 2] = 0.0, 0.0, 0.0
 
+    @_inline
+    def _d_model(m, a, b, g, p):
+        # one leg's D(att): constant, linear and quadratic terms (_other_start_numpy)
+        return (m[0] + m[1] * a + m[2] * b + m[3] * g + m[4] * p[0] + m[5] * p[1]
+                + m[6] * p[2] + m[7] * p[3] + m[8] * p[4] + m[9] * p[5])
+
     @_njit
     def _other_start_numba(att, legs, model, out):
         """:func:`_other_start_numpy` pose by pose (the same numbers to rounding)."""
         for n in range(att.shape[0]):
             a, b, g = att[n, 0], att[n, 1], att[n, 2]
             p = (a * a, b * b, g * g, a * b, a * g, b * g)
-            d = [0.0, 0.0, 0.0]
-            for i in range(3):
-                m = model[i]
-                d[i] = (m[0] + m[1] * a + m[2] * b + m[3] * g + m[4] * p[0] + m[5] * p[1]
-                        + m[6] * p[2] + m[7] * p[3] + m[8] * p[4] + m[9] * p[5])
-            x = _solve3(legs[n, 0], legs[n, 1], legs[n, 2], (d[0], d[1], d[2]))
+            # (a tuple, not a list: a list is an allocation per pose)
+            d = (_d_model(model[0], a, b, g, p), _d_model(model[1], a, b, g, p),
+                 _d_model(model[2], a, b, g, p))
+            x = _solve3(legs[n, 0], legs[n, 1], legs[n, 2], d)
             if math.isfinite(x[0] + x[1] + x[2]):
                 out[n, 0], out[n, 1], out[n, 2] = a - x[0], b - x[1], g - x[2]
             else:
@@ -938,12 +942,12 @@ def _solve_fk(K3: np.ndarray, sliders: np.ndarray, theta0: np.ndarray, backend: 
     rows and levers) at the solution; a solution past a singularity from home gets
     :data:`OTHER_ASSEMBLY`. ``out``: the (q, legs) arrays to fill (:func:`_joint_arrays`)."""
     n = sliders.shape[0]
+    q, legs = _joint_arrays(out, n)             # every pose written, NaN where not OK
     if backend == "numba":
         K3, sliders = _kernel_constants(K3), jit.kernel_array(sliders)
         theta = np.array(theta0, dtype=float)
         status = np.zeros(n, dtype=np.int64)
         iters = np.zeros(n, dtype=np.int64)
-        q, legs = _joint_arrays(out, n)         # every pose written, NaN where not OK
         det = np.zeros(n)
         _fk_joint_numba(K3, sliders, theta, status, iters, q, det, max_iter, legs)
         again = np.flatnonzero(status != OK)
@@ -962,15 +966,13 @@ def _solve_fk(K3: np.ndarray, sliders: np.ndarray, theta0: np.ndarray, backend: 
             legs[again] = ll
     else:
         # The numba scheme in numpy, the nested one for the poses it misses, as above.
-        theta, status, iters, q, det, legs = _fk_joint_numpy(K3, sliders, theta0, max_iter)
+        # (numpy: small batches; its arrays are copied into q and legs)
+        theta, status, iters, q[...], det, legs[...] = _fk_joint_numpy(K3, sliders, theta0,
+                                                                       max_iter)
         again = np.flatnonzero(status != OK)
         if again.size:
             (theta[again], status[again], iters[again], q[again], det[again],
              legs[again]) = _fk_numpy(K3, sliders[again], theta0[again], max_iter)
-        if out is not None:                     # (numpy: small batches)
-            oq, ol = _joint_arrays(out, n)
-            oq[...], ol[...] = q, legs
-            q, legs = oq, ol
     # An attitude with |beta| >= 90 deg is not one of this machine's (SPEC §2).
     status[(status == OK) & (np.abs(theta[:, 1]) >= 0.5 * np.pi)] = WRONG_BRANCH
     status[(status == OK) & (np.sign(det) != home_sign) & (home_sign != 0)] = OTHER_ASSEMBLY
