@@ -11,6 +11,7 @@ from hipcal import kinematics as kin
 from hipcal.chain import (
     K_START_CS,
     K_START_OFFSET,
+    atan2,
     euler_matrix,
     factor_joint_jacobian,
     ideal_start,
@@ -136,3 +137,56 @@ def test_start_offsets_shift_the_start_onto_home_and_closer_everywhere(machine) 
     two_shifted = kin._solve_ik(shifted, att, "numba", 2).leg_status
     # (measured: 94 % of the legs against none)
     assert (two_shifted == kin.OK).mean() > 0.9 and (two_plain == kin.OK).mean() < 0.1
+
+
+def _atan2_kernels():
+    # chain.atan2 in two compiled loops: with the kinematics kernels' fastmath flags
+    # (contraction, reciprocals) and without any (hipcal.limits_numba's)
+    from hipcal import jit
+
+    jit._register_jitables()
+    import numba
+
+    def loop(y, x, out):
+        for i in range(x.shape[0]):
+            out[i] = atan2(y[i], x[i])
+
+    return (numba.njit(fastmath={"contract", "nsz", "arcp"}, error_model="numpy")(loop),
+            numba.njit(error_model="numpy")(loop))
+
+
+def _atan2_cases() -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(8)
+    n = 200_000
+    t8 = math.tan(math.pi / 8)
+    xs = [rng.normal(size=n),                                          # all quadrants
+          rng.normal(size=n) * 10.0 ** rng.uniform(-12, 12, n),        # all scales
+          np.ones(n), np.ones(n), -np.ones(n), rng.normal(size=n)]
+    ys = [rng.normal(size=n), rng.normal(size=n) * 10.0 ** rng.uniform(-12, 12, n),
+          t8 * (1.0 + rng.normal(size=n) * 1e-9),                      # either reduction
+          1.0 + rng.normal(size=n) * 1e-9,                             # |y| ~ |x|: swap
+          rng.normal(size=n) * 1e-6,                                   # near +-pi
+          np.zeros(n)]                                                 # the x axis
+    return np.concatenate(ys), np.concatenate(xs)
+
+
+@pytest.mark.skipif(not kin.jit.available(), reason="numba not installed")
+def test_compiled_atan2_is_within_2_ulp_of_numpys() -> None:
+    """The compiled twin of chain.atan2 (a rational approximation, ~3x faster than
+    libm's) agrees with np.arctan2 to 2 ulp wherever the kernels call it, under both
+    sets of compile flags; NaN stays NaN and atan2(0, 0) is 0."""
+    y, x = _atan2_cases()
+    ref = np.arctan2(y, x)
+    np.testing.assert_array_equal(atan2(y, x), ref)           # numpy runs numpy's
+    for kernel in _atan2_kernels():
+        out = np.empty_like(x)
+        kernel(y, x, out)
+        ulp = np.abs(out - ref) / np.spacing(np.abs(ref))
+        assert ulp.max() <= 2.0, ulp.max()
+        assert ulp.mean() < 0.5
+        special = np.array([np.nan, 1.0, np.nan, 0.0, 0.0, 1.0, -1.0, 0.0])
+        against = np.array([1.0, np.nan, np.nan, 0.0, 1.0, 0.0, 0.0, -1.0])
+        got = np.empty(8)
+        kernel(special, against, got)
+        assert np.isnan(got[:3]).all()
+        np.testing.assert_array_equal(got[3:], [0.0, 0.0, math.pi / 2, -math.pi / 2, math.pi])

@@ -443,3 +443,56 @@ def test_the_library_calls_the_kernels_with_the_signatures_warm_compiles():
     assert counts == {"_ik_numba": "1", "_fk_joint_numba": "1", "_fk_numba": "1",
                       "_other_start_numba": "1", "_predicted_start_numba": "1",
                       "leg_usage": "1"}, counts
+
+
+_DEPENDENT_KERNEL = """
+import sys
+from hipcal import jit
+import helper_kernel
+
+_njit = jit.Kernels(globals(), depends=("helper_kernel",), cache=True)
+
+@_njit
+def run(x):
+    return helper_kernel.shift(x)
+
+cached = jit.is_cached(_njit.load("run"))      # before the first call compiles or loads
+print(cached, run(1.0))
+"""
+
+
+@needs_numba
+def test_a_changed_dependency_makes_the_cache_stale(tmp_path):
+    """numba keys its cache on the kernel's own file: the ``depends`` modules' source
+    joins the key, so that an edit (or an upgrade) of chain.py alone is compiled, never
+    loaded stale from the cache."""
+    (tmp_path / "user_kernels.py").write_text(_DEPENDENT_KERNEL)
+    # (no .pyc: the helper is rewritten within a second, at the same size)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), SRC]),
+               PYTHONDONTWRITEBYTECODE="1")
+
+    def run(shift: str) -> list[str]:
+        (tmp_path / "helper_kernel.py").write_text(
+            f"from hipcal.jit import kernel\n\n@kernel\ndef shift(x):\n    return x + {shift}\n")
+        return subprocess.run([sys.executable, str(tmp_path / "user_kernels.py")],
+                              capture_output=True, text=True, env=env,
+                              check=True).stdout.split()
+
+    assert run("1.0") == ["False", "2.0"]         # compiled
+    assert run("1.0") == ["True", "2.0"]          # loaded from the cache
+    assert run("2.0") == ["False", "3.0"]         # the helper changed: compiled again
+    assert list(tmp_path.glob("__pycache__/user_kernels.run-*.nbi"))
+
+
+def test_sources_digest_is_that_of_the_files_in_order():
+    import hashlib
+
+    chain_src = Path(sys.modules["hipcal.chain"].__file__).read_bytes()
+    jit_src = Path(jit.__file__).read_bytes()
+    assert jit._sources_digest(("hipcal.chain",)) == hashlib.sha256(chain_src).digest()
+    assert (jit._sources_digest(("hipcal.jit", "hipcal.chain"))
+            == hashlib.sha256(jit_src + chain_src).digest())
+    d = SimpleNamespace(_cache=SimpleNamespace(_cache_file=SimpleNamespace(_source_stamp=b"s")))
+    jit._key_with_sources(d, b"digest")
+    assert d._cache._cache_file._source_stamp == (b"s", b"digest")
+    jit._key_with_sources(SimpleNamespace(), b"digest")       # no cache: nothing to do

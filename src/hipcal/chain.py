@@ -25,8 +25,9 @@ __all__ = ["N_CONST", "leg_constants", "leg_constants_batch", "platform_centres"
            "leg_frames_cs",
            "loop_residual", "joint_blocks", "solve_newton_step", "slider_wrench", "ideal_start",
            "factor_joint_jacobian", "solve_factored", "wrench_factored",
-           "ideal_start_cs", "add_angle", "dl_row", "lever_direction",
-           "euler_matrix", "euler_rates", "LEG_INDEX", "K_FRAME0_ORIGIN", "K_FRAME0_ROTATION",
+           "ideal_start_cs", "add_angle", "atan2", "dl_row", "lever_direction",
+           "euler_matrix", "euler_rates", "euler_matrix_cs", "euler_rates_cs", "LEG_INDEX",
+           "K_FRAME0_ORIGIN", "K_FRAME0_ROTATION",
            "K_COS_TWIST", "K_SIN_TWIST", "K_DH_OFFSETS", "K_LEVER", "K_END_ROTATION",
            "K_END_TRANSLATION", "K_PLATFORM_CENTRE", "K_S_JOINT", "K_SIGN", "K_START_OFFSET",
            "K_START_CS", "with_start_offsets"]
@@ -263,12 +264,70 @@ def _inv_rows(c1, c2, c3):
             (n3[0] * inv_det, n3[1] * inv_det, n3[2] * inv_det))
 
 
+# Cephes' atan (S. L. Moshier; the coefficients of Go's math.Atan): atan t = t + t z P/Q,
+# z = t^2, for |t| <= 0.66; here |t| <= tan(pi/8) after the reductions below.
+_ATAN_P = (-8.750608600031904122785e-01, -1.615753718733365076637e+01,
+           -7.500855792314704667340e+01, -1.228866684490136173410e+02,
+           -6.485021904942025371773e+01)
+_ATAN_Q = (2.485846490142306297962e+01, 1.650270098316988542046e+02,
+           4.328810604912902668951e+02, 4.853903996359136964868e+02,
+           1.945506571482613964425e+02)
+_TAN_PI_8 = 0.41421356237309503
+_PI_2_LOW = 6.123233995736765886130e-17        # pi/2 - float(pi/2)
+
+
+def _atan2_compiled(y, x):
+    # atan2 for the compiled kernels (atan2's twin): reduced to t = min/max of |x|, |y|
+    # in [0, 1], then to [-tan(pi/8), tan(pi/8)] by atan t = pi/4 + atan((t-1)/(t+1)),
+    # with one division for the reduction and one for the rational function
+    p0, p1, p2, p3, p4 = _ATAN_P
+    q0, q1, q2, q3, q4 = _ATAN_Q
+    ax, ay = abs(x), abs(y)
+    swap = ay > ax
+    num = ax if swap else ay
+    den = ay if swap else ax
+    big = num > _TAN_PI_8 * den
+    a = num - den if big else num
+    b = num + den if big else den
+    t = a / b if b != 0.0 else 0.0                # x = y = 0: 0 (NaN stays NaN)
+    z = t * t
+    r = t + t * (z * ((((p0 * z + p1) * z + p2) * z + p3) * z + p4)
+                 / (((((z + q0) * z + q1) * z + q2) * z + q3) * z + q4))
+    if big:
+        r = 0.25 * math.pi + (r + 0.5 * _PI_2_LOW)
+    if swap:
+        r = 0.5 * math.pi - r + _PI_2_LOW
+    if x < 0.0:
+        r = math.pi - r + 2.0 * _PI_2_LOW
+    return r if y >= 0.0 else -r
+
+
+@kernel(compiled=_atan2_compiled)
+def atan2(y, x):
+    """Angle of (x, y), rad: ``np.arctan2`` in numpy. *kernel*
+
+    The compiled kernels run a rational approximation instead (Cephes' atan after two
+    argument reductions): within 2 ulp of ``np.arctan2`` and ~3x faster than libm's
+    (7.6 against 21 ns here; the IK's closed-form start takes 15 a pose, issue 13).
+    Signed zeros are not told apart (the kernels are compiled with ``nsz``), and two
+    infinite arguments give NaN.
+    """
+    return np.arctan2(y, x)
+
+
 @kernel
 def euler_matrix(a, b, g):
     """R = Rz(g) Ry(b) Rx(a) (SPEC §2, Eq. 14) as a row-major 9-tuple. *kernel*"""
-    ca, sa = np.cos(a), np.sin(a)
-    cb, sb = np.cos(b), np.sin(b)
-    cg, sg = np.cos(g), np.sin(g)
+    return euler_matrix_cs(np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(g), np.sin(g))
+
+
+@kernel
+def euler_matrix_cs(ca, sa, cb, sb, cg, sg):
+    """:func:`euler_matrix` from the cosines and sines of (a, b, g). *kernel*
+
+    For compiled loops that have them already (:func:`euler_rates_cs` takes four of
+    them; FK updates them by angle addition).
+    """
     return (cg * cb, cg * sb * sa - sg * ca, cg * sb * ca + sg * sa,
             sg * cb, sg * sb * sa + cg * ca, sg * sb * ca - cg * sa,
             -sb, cb * sa, cb * ca)
@@ -280,8 +339,12 @@ def euler_rates(a, b, g):
 
     Returns the three columns Rz(g) Ry(b) X, Rz(g) Y, Z as 3-tuples (base frame).
     """
-    cb, sb = np.cos(b), np.sin(b)
-    cg, sg = np.cos(g), np.sin(g)
+    return euler_rates_cs(np.cos(b), np.sin(b), np.cos(g), np.sin(g))
+
+
+@kernel
+def euler_rates_cs(cb, sb, cg, sg):
+    """:func:`euler_rates` from the cosines and sines of b and g. *kernel*"""
     zero = 0.0 * cb
     return ((cg * cb, sg * cb, -sb), (-sg, cg, zero), (zero, zero, zero + 1.0))
 
@@ -543,8 +606,8 @@ def ideal_start_cs(K, rp):
          r0[2] * u[0] + r0[5] * u[1] + r0[8] * u[2])
     c1, s1, rho = _polar(v[0], v[1])
     c2, s2, _ = _polar(-v[2], -rho)
-    t1 = np.arctan2(v[1], v[0])
-    t2 = np.arctan2(-rho, -v[2])
+    t1 = atan2(v[1], v[0])
+    t2 = atan2(-rho, -v[2])
     r2 = _rz_right(_rx_right(_rz_right(r0, c1, s1), K[_CA], K[_SA]), c2, s2)
     r3 = _rx_right(_rx_right(r2, K[_CA + 1], K[_SA + 1]), K[_CA + 2], K[_SA + 2])
     # Frame 6 = platform frame @ RE^T; V = R3^T R6 Rx(-alpha_6) = Rz(t4)Rx(90)Rz(t5)Rx(90)Rz(t6)
@@ -556,9 +619,9 @@ def ideal_start_cs(K, rp):
     c4, s4, rho4 = _polar(v6[2], v6[5])
     c5, s5, _ = _polar(-v6[8], rho4)
     c6, s6, _ = _polar(v6[6], -v6[7])
-    t4 = np.arctan2(v6[5], v6[2])
-    t5 = np.arctan2(rho4, -v6[8])
-    t6 = np.arctan2(-v6[7], v6[6])
+    t4 = atan2(v6[5], v6[2])
+    t5 = atan2(rho4, -v6[8])
+    t6 = atan2(-v6[7], v6[6])
     # shifted by the start offsets, cos and sin by angle addition (exact for zero offsets)
     o = _DQ
     c = _DCS

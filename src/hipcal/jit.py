@@ -23,6 +23,7 @@ terminal, like every progress line of hipcal (logged at INFO otherwise).
 from __future__ import annotations
 
 import functools
+import hashlib
 import importlib.machinery
 import importlib.util
 import logging
@@ -39,8 +40,9 @@ log = logging.getLogger(__name__)
 #: Said before a kernel whose cache is cold is compiled.
 COMPILE_NOTE = "hipcal: compiling the kinematics kernels once, ~20 s"
 
-# Scalar kernels waiting for numba.extending.register_jitable (hipcal.chain's, in order).
-_JITABLE: list[tuple[Callable, bool]] = []
+# Scalar kernels waiting for numba.extending.register_jitable (hipcal.chain's, in order),
+# with the compiled twin that numba should run instead (None: the function itself).
+_JITABLE: list[tuple[Callable, bool, Callable | None]] = []
 
 
 @functools.cache
@@ -49,7 +51,8 @@ def available() -> bool:
     return importlib.util.find_spec("numba") is not None
 
 
-def kernel(f: Callable | None = None, *, inline: bool = False) -> Any:
+def kernel(f: Callable | None = None, *, inline: bool = False,
+           compiled: Callable | None = None) -> Any:
     """Mark ``f`` as a scalar kernel the compiled loops may call; ``f`` is returned as it
     is (numpy calls it on arrays) and registered with numba when numba is first loaded.
 
@@ -58,10 +61,14 @@ def kernel(f: Callable | None = None, *, inline: bool = False) -> Any:
     which otherwise go through memory at every call and cost more than their
     arithmetic. Small helpers stay calls: LLVM inlines those, and inlining them at IR
     level multiplies the compile time.
+
+    ``@kernel(compiled=g)``: the compiled loops run ``g`` (same signature, scalars)
+    where numpy runs ``f``: a scalar formula that beats the library call ``f`` wraps
+    (:func:`hipcal.chain.atan2`).
     """
     if f is None:
-        return functools.partial(kernel, inline=inline)
-    _JITABLE.append((f, inline))
+        return functools.partial(kernel, inline=inline, compiled=compiled)
+    _JITABLE.append((f, inline, compiled))
     return f
 
 
@@ -149,12 +156,48 @@ def _load_cached_without_refresh(dispatcher: Any) -> None:
     cache.load_overload = load_overload
 
 
+def _sources_digest(modules: tuple[str, ...]) -> bytes:
+    """sha256 of the source files of ``modules`` (imported module names), in order."""
+    h = hashlib.sha256()
+    for name in modules:
+        with open(sys.modules[name].__file__, "rb") as f:
+            h.update(f.read())
+    return h.digest()
+
+
+def _key_with_sources(dispatcher: Any, sources: bytes) -> None:
+    """Make ``dispatcher``'s cache stale when the ``sources`` digest changes.
+
+    numba keys a cached kernel on its own module's source file only (its content, or its
+    mtime and size before numba 0.68), not on the functions it inlines from other
+    modules: after an edit of chain.py alone, or an upgrade of hipcal that changes only
+    chain.py, the cache would load the old machine code. The digest joins the source
+    stamp numba compares with its index (numba's private layout; unchanged when it
+    differs, as numba's own behaviour).
+    """
+    cache_file = getattr(getattr(dispatcher, "_cache", None), "_cache_file", None)
+    if cache_file is not None and hasattr(cache_file, "_source_stamp"):
+        cache_file._source_stamp = (cache_file._source_stamp, sources)
+
+
 def _register_jitables() -> None:
-    from numba.extending import register_jitable
+    from numba.extending import overload, register_jitable
 
     while _JITABLE:
-        f, inline = _JITABLE.pop(0)
-        register_jitable(inline="always" if inline else "never")(f)
+        f, inline, compiled = _JITABLE.pop(0)
+        if compiled is None:
+            register_jitable(inline="always" if inline else "never")(f)
+        else:
+            # not inlined at numba-IR level: its branches would be (numba warns that
+            # its IR assumptions fail); LLVM inlines it, as fast (measured)
+            overload(f)(_typing_function(compiled))
+
+
+def _typing_function(compiled: Callable) -> Callable:
+    # numba's overload typer, returning the implementation ``compiled`` for any types;
+    # it must have compiled's signature: functools.wraps gives it (numba reads it with
+    # inspect.signature, which follows __wrapped__)
+    return functools.wraps(compiled)(lambda *args: compiled)
 
 
 def is_cached(dispatcher: Any) -> bool:
@@ -195,12 +238,18 @@ class Kernels:
     namespace : dict
         The module's ``globals()``: the decorated names are rebound there to the
         numba dispatchers when they are loaded.
+    depends : tuple of str
+        The (imported) modules whose code or constants the kernels compile in, e.g. the
+        :func:`kernel` functions of :mod:`hipcal.chain`: their source is part of the
+        cache's key (:func:`_key_with_sources`).
     **options
         Passed to ``numba.njit`` (``cache=True``, ``nogil=True``, ...).
     """
 
-    def __init__(self, namespace: dict[str, Any], **options: Any) -> None:
+    def __init__(self, namespace: dict[str, Any], *, depends: tuple[str, ...] = (),
+                 **options: Any) -> None:
         self.namespace = namespace
+        self.depends = depends
         self.options = options
         self._functions: list[tuple[Callable, dict[str, Any]]] = []
         self._dispatchers: dict[str, Any] = {}
@@ -230,8 +279,10 @@ class Kernels:
             import numba
 
             _register_jitables()
+            sources = _sources_digest((__name__, *self.depends))   # how they register too
             for f, extra in self._functions:
                 d = numba.njit(**{**self.options, **extra})(f)
+                _key_with_sources(d, sources)
                 _load_cached_without_refresh(d)
                 self._dispatchers[f.__name__] = d
             # The kernels find each other (and numba.prange) in the module's namespace

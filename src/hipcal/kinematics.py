@@ -43,7 +43,9 @@ from hipcal.chain import (
     add_angle,
     dl_row,
     euler_matrix,
+    euler_matrix_cs,
     euler_rates,
+    euler_rates_cs,
     factor_joint_jacobian,
     ideal_start,
     ideal_start_cs,
@@ -156,16 +158,15 @@ if jit.available():
     # Compiled at the first call, not at import (hipcal.jit). cache=True: compiled
     # once, then loaded from __pycache__ at every later run (a user's first large
     # command after install still compiles, ~20 s, unless `python -m hipcal.jit`
-    # ran). Caveat: numba keys its cache on THIS file (path, mtime, size) only; the
-    # chain.py kernels it inlines are not part of the key, so after an edit of chain.py
-    # alone, touch kinematics.py (or delete
-    # src/hipcal/__pycache__/kinematics.*.nbi/.nbc) or the old code is loaded.
+    # ran). numba keys its cache on this file; the chain.py kernels and the kinresult
+    # constants compiled in join the key (depends).
     # Floating-point contraction (FMA), no signed zeros, reciprocals: ~1.2x, results
     # within a few ulp. Not nnan/ninf: NaN must stay NaN so that a diverging Newton
     # iteration fails its convergence test instead of passing it. error_model="numpy":
     # a division by zero (a singular step) gives inf/NaN, which fails that test, instead
     # of raising out of the kernel, and divisions need no zero test.
-    _njit = jit.Kernels(globals(), cache=True, nogil=True, error_model="numpy",
+    _njit = jit.Kernels(globals(), depends=("hipcal.chain", "hipcal.kinresult"), cache=True,
+                        nogil=True, error_model="numpy",
                         fastmath={"contract", "nsz", "arcp"})
     # Helpers inlined into the kernels at numba-IR level: called through LLVM, their
     # nested-tuple results (frames: ~80 floats) go through memory and cost more than
@@ -187,6 +188,10 @@ if jit.available():
         sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)))
         cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0))
         return add_angle(c, s, cd, sd)
+
+    @_inline
+    def _cos_sin3(a, b, g):
+        return np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(g), np.sin(g)
 
     @_inline
     def _leg_cs(q):
@@ -320,9 +325,10 @@ if jit.available():
         # (_put_leg); NaN on failed poses.
         want_legs = legs.shape[0] > 0
         for n in range(att.shape[0]):
-            rp = euler_matrix(att[n, 0], att[n, 1], att[n, 2])
+            ca, sa, cb, sb, cg, sg = _cos_sin3(att[n, 0], att[n, 1], att[n, 2])
+            rp = euler_matrix_cs(ca, sa, cb, sb, cg, sg)
             if want_legs:
-                e = euler_rates(att[n, 0], att[n, 1], att[n, 2])
+                e = euler_rates_cs(cb, sb, cg, sg)
             y = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             worst = OK
             for i in range(3):
@@ -479,7 +485,8 @@ if jit.available():
         """
         for n in range(sliders.shape[0]):
             th0, th1, th2 = theta_out[n, 0], theta_out[n, 1], theta_out[n, 2]
-            rp = euler_matrix(th0, th1, th2)
+            ca, sa, cb, sb, cg, sg = _cos_sin3(th0, th1, th2)
+            rp = euler_matrix_cs(ca, sa, cb, sb, cg, sg)
             q0, cs0, d0 = ideal_start_cs(K3[0], rp)
             q1, cs1, d1 = ideal_start_cs(K3[1], rp)
             q2, cs2, d2 = ideal_start_cs(K3[2], rp)
@@ -488,7 +495,7 @@ if jit.available():
                 status[n] = UNREACHABLE
                 _nan_pose(q_out, legs, n)
                 continue
-            e = euler_rates(th0, th1, th2)
+            e = euler_rates_cs(cb, sb, cg, sg)
             for it in range(max_iter + 1):
                 r0, b0, bl0, dp0, do0, c0, o0 = _fk_leg_linearisation(K3[0], q0, cs0, rp, e,
                                                                   sliders[n, 0])
@@ -507,11 +514,15 @@ if jit.available():
                 q0, cs0 = _fk_leg_step(q0, cs0, bl0, dp0, do0, e, dt)
                 q1, cs1 = _fk_leg_step(q1, cs1, bl1, dp1, do1, e, dt)
                 q2, cs2 = _fk_leg_step(q2, cs2, bl2, dp2, do2, e, dt)
+                # the attitude's cos and sin by _turn (no trig call once steps are small)
+                ca, sa = _turn(ca, sa, th0, dt[0])
+                cb, sb = _turn(cb, sb, th1, dt[1])
+                cg, sg = _turn(cg, sg, th2, dt[2])
                 th0 += dt[0]
                 th1 += dt[1]
                 th2 += dt[2]
-                rp = euler_matrix(th0, th1, th2)
-                e = euler_rates(th0, th1, th2)
+                rp = euler_matrix_cs(ca, sa, cb, sb, cg, sg)
+                e = euler_rates_cs(cb, sb, cg, sg)
             if st == OK and abs(th1) >= 0.5 * np.pi:
                 st = NOT_CONVERGED        # |beta| < 90 deg always (SPEC §2): not this one
             if st == OK and (cs0[3] >= 0.0 or cs0[7] <= 0.0 or cs1[3] >= 0.0

@@ -11,8 +11,8 @@ value of the cofactor matrix (:func:`inverse_condition_3x3`), equal to the SVD t
 ~1e-12 x cond(J), i.e. to 1e-12 relative for any conditioning a machine is allowed
 (tests/test_limits.py checks the twins).
 
-Imported only for large batches, so that small commands never load numba. numba
-keys its cache on this file only: after editing chain.py alone, touch this file.
+Imported only for large batches, so that small commands never load numba. The
+chain.py kernels compiled in are part of the cache's key (``depends``).
 """
 
 from __future__ import annotations
@@ -27,7 +27,8 @@ from hipcal.chain import (
     K_LEVER,
     K_PLATFORM_CENTRE,
     K_S_JOINT,
-    euler_matrix,
+    atan2,
+    euler_matrix_cs,
     joint_blocks,
     leg_frames,
     lever_direction,
@@ -44,7 +45,8 @@ _D3 = K_LEVER
 
 # numba is imported, and the chain kernels registered with it, at the first call
 # (hipcal.jit), as for hipcal.kinematics.
-_njit = jit.Kernels(globals(), cache=True, nogil=True, error_model="numpy")
+_njit = jit.Kernels(globals(), depends=("hipcal.chain",), cache=True, nogil=True,
+                    error_model="numpy")
 
 
 @_njit
@@ -52,7 +54,7 @@ def _angle(u0, u1, u2, v0, v1, v2):  # pragma: no cover - compiled
     # 2 atan2(|u - v|, |u + v|): accurate at small angles (limits._angle_between)
     d = math.sqrt((u0 - v0) ** 2 + (u1 - v1) ** 2 + (u2 - v2) ** 2)
     s = math.sqrt((u0 + v0) ** 2 + (u1 + v1) ** 2 + (u2 + v2) ** 2)
-    return 2.0 * math.atan2(d, s)
+    return 2.0 * atan2(d, s)
 
 
 @_njit
@@ -132,9 +134,9 @@ def leg_usage(K3, att, q, leg_ok, sock, neutral, legs, s_angle, u_defl, theta1, 
     given = legs.shape[0] > 0
     for n in range(att.shape[0]):
         a, b, g = att[n, 0], att[n, 1], att[n, 2]
-        r = euler_matrix(a, b, g)
-        # euler_rates(a, b, g) from the cosines and sines euler_matrix took (same values)
         cb, sb, cg, sg = math.cos(b), math.sin(b), math.cos(g), math.sin(g)
+        r = euler_matrix_cs(math.cos(a), math.sin(a), cb, sb, cg, sg)
+        # the columns of euler_rates_cs(cb, sb, cg, sg)
         e0, e1 = (cg * cb, sg * cb, -sb), (-sg, cg)
         pose_ok = True
         finite = True
