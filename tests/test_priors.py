@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy import stats
 
 from hipcal.priors import fit_prior_scales, log_evidence, log_evidence_derivatives
 
 
 def test_log_evidence_matches_the_dense_marginal_likelihood() -> None:
+    # imported here, not at collection (~0.8 s in every test process)
+    from scipy import stats
+
     rng = np.random.default_rng(0)
     m, p = 40, 6
     jac = rng.standard_normal((m, p))

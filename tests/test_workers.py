@@ -23,10 +23,27 @@ pytestmark = pytest.mark.skipif(not hasattr(os, "fork"), reason="workers need os
 
 
 @pytest.fixture(scope="module")
-def cal():
+def handed():
+    """A calibration (with its --compare paper refit) and the figure jobs it handed over
+    before it ended, as hipcal calibrate gets them (calibrate(on_figures=...))."""
     m = default_machine()
-    sim = simulate(m, random_errors(m, 3), poses_from_spec("gait:6"), repeats=2)
-    return calibrate(m, sim.dataset, compare=())
+    sim = simulate(m, random_errors(m, 4), poses_from_spec("gait:6"), repeats=1)
+    got = []
+    cal = calibrate(m, sim.dataset, compare=("paper",), on_figures=got.append)
+    assert len(got) == 1
+    return cal, got[0]
+
+
+@pytest.fixture(scope="module")
+def cal(handed):
+    return handed[0]
+
+
+@pytest.fixture(scope="module")
+def serial(cal, tmp_path_factory):
+    """The report of ``cal`` written in process (no workers): the reference bytes."""
+    folder = tmp_path_factory.mktemp("serial")
+    return write_report(cal, folder), folder
 
 
 def _spectrum_job(k: int = 0) -> FigureJob:
@@ -43,11 +60,10 @@ def _gone(pid: int) -> bool:
     return False
 
 
-def test_workers_write_the_same_folder_as_in_process(cal, tmp_path):
-    serial, forked = tmp_path / "serial", tmp_path / "forked"
-    serial.mkdir()
+def test_workers_write_the_same_folder_as_in_process(cal, serial, tmp_path):
+    files, serial = serial
+    forked = tmp_path / "forked"
     forked.mkdir()
-    files = write_report(cal, serial)
     with FigureWorkers(2) as workers:
         assert workers.count == 2
         files2 = write_report(cal, forked, workers=workers)
@@ -57,7 +73,7 @@ def test_workers_write_the_same_folder_as_in_process(cal, tmp_path):
     assert {p.name for p in files} >= set(FIGURE_FILES.values())
 
 
-def test_jobs_are_shared_by_cost_and_returned_in_order(cal):
+def test_jobs_are_shared_by_cost_and_returned_in_order(cal, serial):
     _, _, jobs = figures(cal)
     with FigureWorkers(2) as workers:
         workers.submit(jobs)
@@ -67,7 +83,7 @@ def test_jobs_are_shared_by_cost_and_returned_in_order(cal):
     assert all(shares)                                   # both workers have work
     loads = [sum(jobs[i].cost for i in s) for s in shares]
     assert max(loads) <= sum(loads) / 2 + max(j.cost for j in jobs)
-    assert got == [render_png(j) for j in jobs]
+    assert got == [(serial[1] / j.file).read_bytes() for j in jobs]    # as in process
 
 
 def test_workers_leave_no_process_behind():
@@ -278,23 +294,19 @@ def test_a_hanging_worker_times_out(monkeypatch):
     assert time.perf_counter() - t0 < 30.0        # not the worker's 60 s
 
 
-def test_figures_handed_over_during_the_calibration_are_the_reports(tmp_path):
+def test_figures_handed_over_during_the_calibration_are_the_reports(handed, serial,
+                                                                    tmp_path):
     # hipcal calibrate submits the figures from calibrate(on_figures=...), before the
     # calibration ends: the same jobs as the report's, used as they are by write_report.
     import pickle
 
-    m = default_machine()
-    sim = simulate(m, random_errors(m, 4), poses_from_spec("gait:6"), repeats=1)
-    got = []
-    cal = calibrate(m, sim.dataset, compare=("paper",), on_figures=got.append)
-    assert len(got) == 1
-    assert got[0].gait is cal.gait and got[0].attitude_errors is cal.attitude_errors
-    early, final = figures(got[0])[2], figures(cal)[2]
+    cal, early_cal = handed
+    assert early_cal.gait is cal.gait and early_cal.attitude_errors is cal.attitude_errors
+    early, final = figures(early_cal)[2], figures(cal)[2]
     assert [pickle.dumps(j) for j in early] == [pickle.dumps(j) for j in final]
-    serial, forked = tmp_path / "serial", tmp_path / "forked"
-    serial.mkdir()
+    files, serial = serial
+    forked = tmp_path / "forked"
     forked.mkdir()
-    files = write_report(cal, serial)
     with FigureWorkers(2) as workers:
         workers.submit(early)
         assert workers.submitted(final) == [True] * len(final)

@@ -12,6 +12,7 @@ A leg is described by a row of :data:`N_CONST` constants (see
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -113,11 +114,25 @@ def platform_centres(machine: Machine, errors: ErrorParameters) -> np.ndarray:
 
 
 def leg_constants(machine: Machine, errors: ErrorParameters, platform: int) -> np.ndarray:
-    """Constants of the three legs of ``platform`` (1-based), shape (3, N_CONST).
+    """Constants of the three legs of ``platform`` (1-based), shape (3, N_CONST), read-only.
 
     Implements the constant factors of the chain of SPEC §3:
     T_Om (Eq. 10), T_h0 (Eq. 12), the D-H table (Table I) and T_6o (Eq. 13).
+    Cached per machine, error vector and platform: a command in blocks asks for the
+    same constants several times a block (IK, FK, the check; ~0.2 ms each).
     """
+    return _leg_constants_cached(machine, errors.names, errors.values.tobytes(), platform)
+
+
+@functools.lru_cache(maxsize=64)
+def _leg_constants_cached(machine: Machine, names: tuple[str, ...], values: bytes,
+                          platform: int) -> np.ndarray:
+    out = _leg_constants(machine, ErrorParameters(names, np.frombuffer(values)), platform)
+    out.setflags(write=False)
+    return out
+
+
+def _leg_constants(machine: Machine, errors: ErrorParameters, platform: int) -> np.ndarray:
     blocks = errors.leg_blocks()[platform - 1]
     dd = errors.module_angles()
     centre = platform_centres(machine, errors)[platform - 1]

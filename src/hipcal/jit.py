@@ -342,9 +342,9 @@ def warm() -> None:
     from hipcal import csvio_numba, limits_numba
 
     legs = [np.empty((1, 3)) for _ in range(5)]
-    limits_numba.leg_usage(K3, att, np.ascontiguousarray(ik.q), np.ones((1, 3), np.bool_),
-                           np.eye(3), np.eye(3), np.empty((0, 3, 6)), *legs, np.empty((1, 1)),
-                           0)
+    limits_numba.leg_usage(kernel_array(K3), att, np.ascontiguousarray(ik.q),
+                           np.ones((1, 3), np.bool_), np.eye(3), np.eye(3),
+                           np.empty((0, 3, 6)), *legs, np.empty((1, 1)), 0)
     csvio_numba.format_block(np.empty(0, np.uint8), np.zeros((1, 1)),
                              np.empty(csvio_numba.upper_bound(0, 1, 1), np.uint8))
     csvio_numba.parse_rows(np.frombuffer(b"0\n", np.uint8), np.array([0, 2]), np.empty((1, 1)))
