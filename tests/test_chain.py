@@ -190,3 +190,20 @@ def test_compiled_atan2_is_within_2_ulp_of_numpys() -> None:
         kernel(special, against, got)
         assert np.isnan(got[:3]).all()
         np.testing.assert_array_equal(got[3:], [0.0, 0.0, math.pi / 2, -math.pi / 2, math.pi])
+
+
+def test_leg_constants_are_cached_per_error_vector_and_read_only(machine) -> None:
+    """A command asks for the same constants several times a block: one read-only array
+    per (machine, error vector, platform), the numbers computed for that vector."""
+    from hipcal.chain import _leg_constants
+
+    a, b = _errors(11), _errors(12)
+    k = leg_constants(machine, a, 1)
+    assert not k.flags.writeable
+    assert leg_constants(machine, ErrorParameters(a.names, a.values.copy()), 1) is k
+    np.testing.assert_array_equal(k, _leg_constants(machine, a, 1))
+    for other in (leg_constants(machine, b, 1), leg_constants(machine, a, 2)):
+        assert other is not k and not np.array_equal(other, k)
+    np.testing.assert_array_equal(leg_constants(machine, b, 1), _leg_constants(machine, b, 1))
+    with pytest.raises(ValueError, match="read-only"):
+        k[0, 0] = 1.0
