@@ -188,7 +188,7 @@ def test_linear_leave_one_group_out_paper_and_modes(case):
     with pytest.raises(InputError, match="loo"):
         leave_one_group_out(machine, sub, paper, loo="fast")
     base = dataclasses.replace(paper, method="base")     # base folds are exact refits only
-    with pytest.raises(InputError, match="map or paper"):
+    with pytest.raises(InputError, match="map method, or paper"):
         leave_one_group_out(machine, sub, base, loo="linear")
 
 
@@ -214,3 +214,39 @@ def test_linear_folds_reuse_the_estimates_residuals(case):
                             loo="linear")
     # the solver's FK started from its previous prediction: the same solution to ~1e-12 rad
     np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)
+
+
+@pytest.fixture(scope="module")
+def imu_case():
+    """Two IMU runs with mount errors and home references; one group moved to a run of
+    its own (run 9), whose headings only that group's rows determine."""
+    machine = default_machine()
+    sim = simulate(machine, random_errors(machine, 5), poses_from_spec("random:12", seed=2),
+                   repeats=2, imu_mount_deg=0.5, runs=2, reference="home", seed=3)
+    ds = sim.dataset
+    alone = int(np.flatnonzero(~ds.reference)[3])
+    run = ds.run.copy()
+    run[alone] = 9
+    ds = dataclasses.replace(ds, run=run)
+    return machine, ds, estimate(machine, ds, "map", sensor="imu"), alone
+
+
+def test_linear_leave_one_group_out_with_imu_sensors_matches_exact_refits(imu_case):
+    """map with the IMU sensor model: the linearised folds (one step on the machine
+    errors and the sensor parameters) agree with exact refits as with ideal sensors; a
+    group alone in its run has no heading in its fold, NaN either way."""
+    machine, ds, est, alone = imu_case
+    assert "heading_p1_run9" in est.sensor.names
+    exact = leave_one_group_out(machine, ds, est, loo="exact")
+    linear = leave_one_group_out(machine, ds, est, loo="linear")
+    assert np.isnan(exact[alone]).all() and np.isnan(linear[alone]).all()
+    held = ~ds.reference
+    held[alone] = False
+    assert np.isfinite(linear[held]).all() and np.isfinite(exact[held]).all()
+    diff = np.rad2deg(np.abs(linear - exact))[held].max()
+    held_err = np.rad2deg(np.abs(exact - ds.attitudes))[held].max()
+    assert diff < 0.05 * held_err and diff < 5e-4, (diff, held_err)
+    np.testing.assert_allclose(attitude_metrics(linear, ds.attitudes).rms,
+                               attitude_metrics(exact, ds.attitudes).rms, rtol=0.05)
+    # auto (calibrate's default) is the linearised one for map with a sensor model too
+    np.testing.assert_array_equal(leave_one_group_out(machine, ds, est, loo="auto"), linear)

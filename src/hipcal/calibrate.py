@@ -327,7 +327,8 @@ def calibrate(machine: Machine, dataset: Dataset, *, method: str = "map",
         and the start, so a short verification run refines it.
     loo : str
         Leave-one-group-out mode (:data:`hipcal.validate.LOO_MODES`): ``auto`` (linearised
-        folds for map and paper with ideal sensors, else exact refits) or ``exact``.
+        folds for map, with any sensor model, and for paper with ideal sensors; else exact
+        refits) or ``exact``.
     on_figures : callable(FigureData), optional
         Called once, as soon as everything the report's figures show is known (after
         the chosen method's estimate and validation, before the comparison methods,

@@ -144,32 +144,33 @@ def predict_attitudes(machine: Machine, errors: ErrorParameters | None, dataset:
 
 
 def _linear_ok(full: Estimate) -> bool:
-    """Whether ``full``'s folds have a linearised form: ``map`` (the MAP normal equations)
-    and ``paper`` (its damped Gauss-Newton step), ideal sensors only."""
-    return full.method in ("map", "paper") and not (full.sensor is not None
-                                                    and full.sensor.size)
+    """Whether ``full``'s folds have a linearised form: ``map`` (the MAP normal equations,
+    with the sensor parameters of its sensor model) and ``paper`` (its damped
+    Gauss-Newton step, ideal sensors)."""
+    return full.method == "map" or (full.method == "paper" and not _sensor_size(full))
 
 
-def _linear_folds(machine: Machine, dataset: Dataset, full: Estimate, held: np.ndarray,
-                  options: dict) -> np.ndarray:
-    """Linearised leave-one-group-out (:func:`leave_one_group_out`, ``loo="linear"``).
+def _sensor_size(full: Estimate) -> int:
+    return full.sensor.size if full.sensor is not None else 0
 
-    At the full-data estimate x (prior-scaled), with whitened residuals r, data
-    Jacobian J and normal matrix N = J^T J + D (D = I for the MAP priors, lambda I
-    for the paper's damping), fold k drops the rows J_k, r_k of group k and takes one
-    Gauss-Newton step dx = -(N - J_k^T J_k)^-1 (g - J_k^T r_k), g = J^T r + (x for
-    MAP): by the Woodbury identity one (3 P_k x 3 P_k) solve per fold on N^-1. The
-    group is then predicted by FK of the fold model x + dx. For MAP the step is the
-    exact minimiser of the fold's quadratic model; the neglected curvature is second
-    order in dx (one group's pull on 123 parameters).
-    """
-    K, P = dataset.n_groups, dataset.n_platforms
-    out = np.full((K, P, 3), np.nan)
-    names = full.names
-    sp = prior_std(machine, names)
+
+def _fold_jacobian(machine: Machine, dataset: Dataset, full: Estimate,
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The estimation's scaled problem at ``full``: whitened residuals r (M,), Jacobian J
+    (M, n) in the variables x (n,) of :class:`hipcal.estimators.ScaledProblem` (free
+    machine errors / prior std, then the sensor parameters / their scale), the prior
+    weight of each variable (1, or 0 for a flat sensor prior) and the rows (M, 3)."""
+    sp = prior_std(machine, full.names)
     free = full.estimated
+    q = _sensor_size(full)
     res = full.residuals        # the solver's last evaluation, at the estimate
-    if res is None or res.jac is None or not residuals_match(res, dataset, full.noise):
+    if q:
+        # the solver's last evaluation may be a rejected trial: evaluated again here
+        res = attitude_residuals(machine, full.errors, dataset, noise=full.noise,
+                                 sensor=full.sensor, sensor_values=full.sensor_values,
+                                 guess=None if full.residuals is None
+                                 else full.residuals.predicted)
+    elif res is None or res.jac is None or not residuals_match(res, dataset, full.noise):
         try:
             res = attitude_residuals(machine, full.errors, dataset, noise=full.noise)
         except InputError:      # FK from measurements far from the model (e.g. a heading)
@@ -177,24 +178,73 @@ def _linear_folds(machine: Machine, dataset: Dataset, full: Estimate, held: np.n
                                      guess=np.zeros_like(dataset.attitudes))
     j = res.jac[:, free] * sp[free]
     x = full.errors.values[free] / sp[free]
+    weight = np.ones(x.size)
+    if q:
+        scale = full.sensor.scale
+        j = np.hstack([j, res.jac_sensor * scale])
+        x = np.concatenate([x, full.sensor_values / scale])
+        weight = np.concatenate([weight, np.isfinite(full.sensor.prior).astype(float)])
+    return res.r, j, x, weight, res.rows
+
+
+def _linear_folds(machine: Machine, dataset: Dataset, full: Estimate, held: np.ndarray,
+                  options: dict) -> np.ndarray:
+    """Linearised leave-one-group-out (:func:`leave_one_group_out`, ``loo="linear"``).
+
+    At the full-data estimate x (prior-scaled, :func:`_fold_jacobian`), with whitened
+    residuals r, data Jacobian J and normal matrix N = J^T J + D (D = the prior weights
+    for MAP, 1 on the machine errors and on the sensor parameters with a prior; lambda
+    I for the paper's damping), fold k drops the rows J_k, r_k of group k and takes one
+    Gauss-Newton step dx = -(N - J_k^T J_k)^-1 (g - J_k^T r_k), g = J^T r + D (x - mu)
+    for MAP: by the Woodbury identity one (3 P_k x 3 P_k) solve per fold on N^-1. The
+    group is then predicted by FK of the fold model x + dx (and the fold's sensor
+    parameters). For MAP the step is the exact minimiser of the fold's quadratic
+    model; the neglected curvature is second order in dx (one group's pull on 123
+    parameters). A flat-prior sensor parameter that only group k's rows determine (a
+    run measured in that group alone) does not exist in that fold, as in an exact refit:
+    the rows that use it are predicted NaN.
+    """
+    K, P = dataset.n_groups, dataset.n_platforms
+    out = np.full((K, P, 3), np.nan)
+    names = full.names
+    sp = prior_std(machine, names)
+    free = full.estimated
+    nf = int(free.sum())
+    r, j, x, weight, rows_of = _fold_jacobian(machine, dataset, full)
     n = j.shape[1]
     paper = full.method != "map"
     if paper:
-        damp, g = float(options.get("paper_lambda", 1.0)), j.T @ res.r
+        damp, g = float(options.get("paper_lambda", 1.0)), j.T @ r
         steps = int(options.get("paper_iterations", 7))
+        prior = damp * np.ones(n)
     else:
         # MAP: the prior pulls towards its mean (0, or the --prior-model errors)
         mean = options.get("prior_mean")
-        mu = (np.zeros(n) if mean is None
-              else np.asarray(mean.values, dtype=float)[free] / sp[free])
-        damp, g = 1.0, j.T @ res.r + (x - mu)
+        mu = np.zeros(n)
+        if mean is not None:
+            mu[:nf] = np.asarray(mean.values, dtype=float)[free] / sp[free]
+        prior = weight
+        g = j.T @ r + prior * (x - mu)
     nm = j.T @ j
-    a = np.linalg.inv(nm + damp * np.eye(n))
+    try:
+        a = np.linalg.inv(nm + np.diag(prior))
+    except np.linalg.LinAlgError:
+        raise InputError("the estimate's normal matrix is singular (a flat sensor parameter "
+                         "the data do not determine)", option="loo") from None
     # The rows of each group by one stable sort (in their original order), not a mask
     # over all M rows per fold: O(M log M) once instead of O(K M).
-    order = np.argsort(res.rows[:, 0], kind="stable")
-    bounds = np.searchsorted(res.rows[order, 0], np.arange(K + 1))
+    order = np.argsort(rows_of[:, 0], kind="stable")
+    bounds = np.searchsorted(rows_of[order, 0], np.arange(K + 1))
+    # Flat parameters and the groups whose rows move them: one that a single group
+    # determines is undetermined in that group's fold.
+    flat = np.flatnonzero(prior == 0.0)
+    lone = {}
+    for c in flat:
+        groups = np.unique(rows_of[np.flatnonzero(j[:, c]), 0])
+        if groups.size == 1:
+            lone.setdefault(int(groups[0]), []).append(int(c))
     base = full.errors.values.copy()
+    q = _sensor_size(full)
 
     def damped_path(jk: np.ndarray, rk: np.ndarray, w: np.ndarray, inner: np.ndarray,
                     ) -> np.ndarray:
@@ -213,20 +263,32 @@ def _linear_folds(machine: Machine, dataset: Dataset, full: Estimate, held: np.n
         rows = order[bounds[k]:bounds[k + 1]]
         if not rows.size:
             continue
-        jk, rk = j[rows], res.r[rows]
-        w = jk @ a                                             # (m_k, n)
-        inner = np.eye(jk.shape[0]) - w @ jk.T
+        jk, rk = j[rows], r[rows]
+        b = g - jk.T @ rk
+        dx = np.full(n, np.nan)
         try:
-            if paper:
-                dx = damped_path(jk, rk, w, inner) - x_lin
+            if k in lone:       # a dense solve without the parameters the fold lacks
+                keep = np.setdiff1d(np.arange(n), lone[k])
+                nk = (nm - jk.T @ jk + np.diag(prior))[np.ix_(keep, keep)]
+                dx[keep] = -np.linalg.solve(nk, b[keep])
             else:
-                b = g - jk.T @ rk
-                dx = -(a @ b + w.T @ np.linalg.solve(inner, w @ b))
+                w = jk @ a                                             # (m_k, n)
+                inner = np.eye(jk.shape[0]) - w @ jk.T
+                if paper:
+                    dx = damped_path(jk, rk, w, inner) - x_lin
+                else:
+                    dx = -(a @ b + w.T @ np.linalg.solve(inner, w @ b))
         except np.linalg.LinAlgError:      # the fold determines nothing without k
             continue
+        xk = x + dx
         eps = base.copy()
-        eps[free] = (x + dx) * sp[free]
+        eps[free] = xk[:nf] * sp[free]
+        sensor = None
+        if q:
+            sensor = dict(zip(full.sensor.names, map(float, xk[nf:] * full.sensor.scale),
+                              strict=True))
         out[k] = predict_attitudes(machine, ErrorParameters(names, eps), dataset.subset([k]),
+                                   sensor=full.sensor_model, sensor_values=sensor,
                                    on_failure="nan")[0]
     return out
 
@@ -240,8 +302,8 @@ def leave_one_group_out(machine: Machine, dataset: Dataset, full: Estimate, *,
     With ``loo="exact"`` each group is predicted by a model estimated on all other
     groups by the same method (:meth:`hipcal.estimators.Method.refit`: started from
     the full-data estimate unless the method restarts); a refit that fails or does
-    not converge leaves its group NaN. With ``loo="linear"`` (``map`` and ``paper``
-    with ideal sensors) each fold is one Gauss-Newton step from the full-data
+    not converge leaves its group NaN. With ``loo="linear"`` (``map`` with any sensor
+    model, ``paper`` with ideal sensors) each fold is one Gauss-Newton step from the full-data
     estimate on the downdated normal matrix (one small solve per fold instead of a
     refit: O(K) instead of O(K^2)); ``auto`` is linear where available, else exact.
     Reference rows are never held out (they stay NaN here): they fix the absolute
@@ -256,7 +318,7 @@ def leave_one_group_out(machine: Machine, dataset: Dataset, full: Estimate, *,
     # fold and are not held out themselves.
     held = np.flatnonzero(~dataset.reference)
     if loo == "linear" and not _linear_ok(full):
-        raise InputError(f"linearised leave-one-group-out needs the map or paper method with "
+        raise InputError(f"linearised leave-one-group-out needs the map method, or paper with "
                          f"ideal sensors (got {full.method}, {full.sensor_kind})", option="loo")
     if loo != "exact" and _linear_ok(full):
         try:

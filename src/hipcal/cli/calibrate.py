@@ -94,7 +94,8 @@ def _configure_calibrate(p: argparse.ArgumentParser) -> None:
                         "(default paper; 'none' for none)")
     p.add_argument("--loo", choices=("auto", "exact"), default="auto",
                    help="leave-one-group-out: auto = one linearised step per fold for map "
-                        "and paper with ideal sensors (fast), exact = a full refit per fold")
+                        "(any --sensor) and paper with ideal sensors (fast), exact = a full "
+                        "refit per fold")
     p.add_argument("--paper-iterations", type=count_type(1, 1000), default=7, metavar="N",
                    help="iterations of the paper method, 1 to 1000 (default 7, as the paper)")
     p.add_argument("--paper-lambda", metavar="X", type=float, default=1.0,
