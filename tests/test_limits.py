@@ -661,3 +661,26 @@ def test_rows_finite_is_isfinite_all():
         a[rng.integers(0, 500, 20), rng.integers(0, 3, 20), rng.integers(0, 6, 20)] = v
     np.testing.assert_array_equal(_rows_finite(a), np.isfinite(a).all(axis=(1, 2)))
     np.testing.assert_array_equal(_rows_finite(a[:, 0]), np.isfinite(a[:, 0]).all(axis=1))
+
+
+def test_inverse_condition_is_accurate_where_singular_values_nearly_coincide():
+    """Smith's closed form loses digits where two eigenvalues of J^T J (or of the cofactor
+    matrix's) nearly coincide (3e-9 relative, before): there the one-sided Jacobi SVD
+    answers, to 1e-12 of LAPACK's, and the Jacobi SVD alone agrees everywhere."""
+    pytest.importorskip("numba")
+    from hipcal.limits_numba import inverse_condition_3x3, jacobi_inverse_condition
+
+    rng = np.random.default_rng(5)
+    spectra = [[2.0, 2.0, 1.0], [2.0, 1.0, 1.0], [1.0, 1.0, 1e-3], [3.0, 3.0, 3.0],
+               [2.0, 2.0 * (1 - 1e-9), 1.0], [3.0, 1.0, 1.0 - 1e-7], [2.0, 2.0 * (1 - 1e-4), 1.0],
+               [5.0, 1.0 + 1e-6, 1.0]]
+    for s in spectra * 25 + [np.sort(10.0 ** rng.uniform(-2, 1, 3))[::-1] for _ in range(100)]:
+        u, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        v, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        j = (u * np.asarray(s)) @ v.T * 10.0 ** rng.uniform(-2, 2)
+        sv = np.linalg.svd(j, compute_uv=False)
+        ref = sv[-1] / sv[0]
+        assert inverse_condition_3x3(j) == pytest.approx(ref, rel=1e-12), s
+        assert jacobi_inverse_condition(j) == pytest.approx(ref, rel=1e-12), s
+    assert jacobi_inverse_condition(np.zeros((3, 3))) == 0.0
+    assert jacobi_inverse_condition(np.diag([1.0, 1.0, 0.0])) == 0.0

@@ -7,9 +7,10 @@ with no temporaries: the S-joint rotation, the U-joint deflection, the reach mar
 and 1/cond(dL/dtheta) (SPEC §5; definitions in :mod:`hipcal.limits`). The singular
 values come in closed form: sigma_max from the largest eigenvalue of J^T J,
 sigma_min = |det J| / (sigma_1 sigma_2) with sigma_1 sigma_2 the largest singular
-value of the cofactor matrix (:func:`inverse_condition_3x3`), equal to the SVD to
-~1e-12 x cond(J), i.e. to 1e-12 relative for any conditioning a machine is allowed
-(tests/test_limits.py checks the twins).
+value of the cofactor matrix (:func:`inverse_condition_3x3`), and by one-sided Jacobi
+where two singular values nearly coincide (the closed form lost 3e-9 there): equal to
+the SVD to ~1e-12 x cond(J), i.e. to 1e-12 relative for any conditioning a machine is
+allowed (tests/test_limits.py checks the twins).
 
 Imported only for large batches, so that small commands never load numba. The
 chain.py kernels compiled in are part of the cache's key (``depends``).
@@ -35,7 +36,7 @@ from hipcal.chain import (
     slider_wrench,
 )
 
-__all__ = ["leg_usage", "inverse_condition_3x3"]
+__all__ = ["leg_usage", "inverse_condition_3x3", "jacobi_inverse_condition"]
 
 _B0 = K_FRAME0_ORIGIN.start
 _OP = K_PLATFORM_CENTRE.start
@@ -57,25 +58,34 @@ def _angle(u0, u1, u2, v0, v1, v2):  # pragma: no cover - compiled
     return 2.0 * atan2(d, s)
 
 
+#: Largest |r| (the cosine of 3 phi in Smith's formula) at which the closed form is used:
+#: beyond it two eigenvalues are nearly equal (relative gap below ~3e-3), where acos
+#: turns the rounding of r into ~sqrt(eps) of the angle (3e-9 relative error seen); the
+#: error is 2 eps / sqrt(1 - r^2) relative, below 1e-13 up to this bound.
+_SMITH_R_MAX = 1.0 - 1e-5
+
+
 @_njit
 def _top_eigenvalue(a00, a11, a22, a01, a02, a12):  # pragma: no cover - compiled
-    """Largest eigenvalue of a symmetric 3x3 matrix, closed form (Smith 1961)."""
+    """Largest eigenvalue of a symmetric 3x3 matrix, closed form (Smith 1961), and whether
+    it is accurate to ~1e-13 (not where two eigenvalues nearly coincide: _SMITH_R_MAX)."""
     q = (a00 + a11 + a22) / 3.0
     p1 = a01 * a01 + a02 * a02 + a12 * a12
     p2 = (a00 - q) ** 2 + (a11 - q) ** 2 + (a22 - q) ** 2 + 2.0 * p1
     if p2 <= 0.0:
-        return q                                  # a multiple of the identity
+        return q, True                            # a multiple of the identity
     p = math.sqrt(p2 / 6.0)
     b00, b11, b22 = (a00 - q) / p, (a11 - q) / p, (a22 - q) / p
     b01, b02, b12 = a01 / p, a02 / p, a12 / p
     r = 0.5 * (b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02)
                + b02 * (b01 * b12 - b11 * b02))
-    return q + 2.0 * p * math.cos(math.acos(min(1.0, max(-1.0, r))) / 3.0)
+    r = min(1.0, max(-1.0, r))
+    return q + 2.0 * p * math.cos(math.acos(r) / 3.0), abs(r) <= _SMITH_R_MAX
 
 
 @_njit
 def _top_singular_squared(m):  # pragma: no cover - compiled
-    """sigma_max(m)^2: the largest eigenvalue of m^T m."""
+    """sigma_max(m)^2: the largest eigenvalue of m^T m (and whether it is accurate)."""
     return _top_eigenvalue(
         m[0][0] * m[0][0] + m[1][0] * m[1][0] + m[2][0] * m[2][0],
         m[0][1] * m[0][1] + m[1][1] * m[1][1] + m[2][1] * m[2][1],
@@ -86,18 +96,60 @@ def _top_singular_squared(m):  # pragma: no cover - compiled
 
 
 @_njit
+def _jacobi_rotation(c0, c1):  # pragma: no cover - compiled
+    """Columns c0, c1 turned in their plane to be orthogonal (one-sided Jacobi), and
+    whether they were not orthogonal to rounding already."""
+    a = c0[0] * c0[0] + c0[1] * c0[1] + c0[2] * c0[2]
+    b = c1[0] * c1[0] + c1[1] * c1[1] + c1[2] * c1[2]
+    g = c0[0] * c1[0] + c0[1] * c1[1] + c0[2] * c1[2]
+    if not abs(g) > 2e-16 * math.sqrt(a * b):
+        return c0, c1, False
+    z = (b - a) / (2.0 * g)
+    t = math.copysign(1.0, z) / (abs(z) + math.sqrt(1.0 + z * z))
+    cs = 1.0 / math.sqrt(1.0 + t * t)
+    sn = cs * t
+    return ((cs * c0[0] - sn * c1[0], cs * c0[1] - sn * c1[1], cs * c0[2] - sn * c1[2]),
+            (sn * c0[0] + cs * c1[0], sn * c0[1] + cs * c1[1], sn * c0[2] + cs * c1[2]), True)
+
+
+@_njit
+def jacobi_inverse_condition(j):  # pragma: no cover - compiled
+    """sigma_min / sigma_max of a 3x3 matrix by one-sided Jacobi (Demmel and Veselic
+    1992): the columns are rotated until orthogonal, their norms are the singular
+    values, each to a few ulp whatever their spacing. ~2x the closed form's time:
+    :func:`inverse_condition_3x3` uses it only where two singular values nearly
+    coincide."""
+    c0 = (j[0, 0], j[1, 0], j[2, 0])
+    c1 = (j[0, 1], j[1, 1], j[2, 1])
+    c2 = (j[0, 2], j[1, 2], j[2, 2])
+    for _ in range(30):                  # quadratic convergence: ~4 sweeps
+        c0, c1, m0 = _jacobi_rotation(c0, c1)
+        c0, c2, m1 = _jacobi_rotation(c0, c2)
+        c1, c2, m2 = _jacobi_rotation(c1, c2)
+        if not (m0 or m1 or m2):
+            break
+    s0 = math.sqrt(c0[0] * c0[0] + c0[1] * c0[1] + c0[2] * c0[2])
+    s1 = math.sqrt(c1[0] * c1[0] + c1[1] * c1[1] + c1[2] * c1[2])
+    s2 = math.sqrt(c2[0] * c2[0] + c2[1] * c2[1] + c2[2] * c2[2])
+    hi = max(s0, s1, s2)
+    return min(s0, s1, s2) / hi if hi > 0.0 else 0.0
+
+
+@_njit
 def inverse_condition_3x3(j):  # pragma: no cover - compiled
     """sigma_min / sigma_max of a 3x3 matrix ``j`` (0 for a singular one).
 
     sigma_min = |det j| / (sigma_1 sigma_2) and sigma_1 sigma_2 is the largest singular
     value of the cofactor matrix of j: only largest eigenvalues and a determinant are
     taken, each accurate to rounding, where the smallest eigenvalue of j^T j would lose
-    digits to cancellation.
+    digits to cancellation. Where two singular values nearly coincide (of j or of its
+    cofactor matrix) Smith's formula loses digits instead: then by
+    :func:`jacobi_inverse_condition`.
     """
     r0 = (j[0, 0], j[0, 1], j[0, 2])
     r1 = (j[1, 0], j[1, 1], j[1, 2])
     r2 = (j[2, 0], j[2, 1], j[2, 2])
-    s1 = _top_singular_squared((r0, r1, r2))
+    s1, ok1 = _top_singular_squared((r0, r1, r2))
     if not s1 > 0.0:
         return 0.0
     # cofactor rows: c_i = r_(i+1) x r_(i+2)
@@ -107,9 +159,11 @@ def inverse_condition_3x3(j):  # pragma: no cover - compiled
           r2[0] * r0[1] - r2[1] * r0[0])
     c2 = (r0[1] * r1[2] - r0[2] * r1[1], r0[2] * r1[0] - r0[0] * r1[2],
           r0[0] * r1[1] - r0[1] * r1[0])
-    s12 = _top_singular_squared((c0, c1, c2))
+    s12, ok2 = _top_singular_squared((c0, c1, c2))
     if not s12 > 0.0:
         return 0.0
+    if not (ok1 and ok2):
+        return jacobi_inverse_condition(j)
     det = r0[0] * c0[0] + r0[1] * c0[1] + r0[2] * c0[2]
     return abs(det) / math.sqrt(s1 * s12)
 
