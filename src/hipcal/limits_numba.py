@@ -65,28 +65,39 @@ def _angle(u0, u1, u2, v0, v1, v2):  # pragma: no cover - compiled
 _SMITH_R_MAX = 1.0 - 1e-5
 
 
+#: Largest sigma_1 / sigma_2 (squared: lambda_1 / lambda_2) at which the middle eigenvalue
+#: of J^T J, 3 q - lambda_1 - lambda_3, is used: its rounding is ~eps lambda_1, relative
+#: ~eps x this ratio (2e-14 at 100).
+_MIDDLE_RATIO_MAX = 100.0
+
+
 @_njit
-def _top_eigenvalue(a00, a11, a22, a01, a02, a12):  # pragma: no cover - compiled
-    """Largest eigenvalue of a symmetric 3x3 matrix, closed form (Smith 1961), and whether
-    it is accurate to ~1e-13 (not where two eigenvalues nearly coincide: _SMITH_R_MAX)."""
+def _top_eigenvalues(a00, a11, a22, a01, a02, a12):  # pragma: no cover - compiled
+    """The two largest eigenvalues of a symmetric 3x3 matrix, closed form (Smith 1961),
+    and whether they are accurate to ~1e-13 of the largest (not where two eigenvalues
+    nearly coincide: _SMITH_R_MAX)."""
     q = (a00 + a11 + a22) / 3.0
     p1 = a01 * a01 + a02 * a02 + a12 * a12
     p2 = (a00 - q) ** 2 + (a11 - q) ** 2 + (a22 - q) ** 2 + 2.0 * p1
     if p2 <= 0.0:
-        return q, True                            # a multiple of the identity
+        return q, q, True                         # a multiple of the identity
     p = math.sqrt(p2 / 6.0)
     b00, b11, b22 = (a00 - q) / p, (a11 - q) / p, (a22 - q) / p
     b01, b02, b12 = a01 / p, a02 / p, a12 / p
     r = 0.5 * (b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02)
                + b02 * (b01 * b12 - b11 * b02))
     r = min(1.0, max(-1.0, r))
-    return q + 2.0 * p * math.cos(math.acos(r) / 3.0), abs(r) <= _SMITH_R_MAX
+    phi = math.acos(r) / 3.0
+    top = q + 2.0 * p * math.cos(phi)
+    low = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    return top, 3.0 * q - top - low, abs(r) <= _SMITH_R_MAX
 
 
 @_njit
 def _top_singular_squared(m):  # pragma: no cover - compiled
-    """sigma_max(m)^2: the largest eigenvalue of m^T m (and whether it is accurate)."""
-    return _top_eigenvalue(
+    """sigma_1(m)^2 and sigma_2(m)^2: the two largest eigenvalues of m^T m (and whether
+    they are accurate, :func:`_top_eigenvalues`)."""
+    return _top_eigenvalues(
         m[0][0] * m[0][0] + m[1][0] * m[1][0] + m[2][0] * m[2][0],
         m[0][1] * m[0][1] + m[1][1] * m[1][1] + m[2][1] * m[2][1],
         m[0][2] * m[0][2] + m[1][2] * m[1][2] + m[2][2] * m[2][2],
@@ -139,17 +150,19 @@ def jacobi_inverse_condition(j):  # pragma: no cover - compiled
 def inverse_condition_3x3(j):  # pragma: no cover - compiled
     """sigma_min / sigma_max of a 3x3 matrix ``j`` (0 for a singular one).
 
-    sigma_min = |det j| / (sigma_1 sigma_2) and sigma_1 sigma_2 is the largest singular
-    value of the cofactor matrix of j: only largest eigenvalues and a determinant are
-    taken, each accurate to rounding, where the smallest eigenvalue of j^T j would lose
-    digits to cancellation. Where two singular values nearly coincide (of j or of its
-    cofactor matrix) Smith's formula loses digits instead: then by
+    sigma_min = |det j| / (sigma_1 sigma_2). Where sigma_1 / sigma_2 <= 10 (every
+    workspace pose: cond(dL/dtheta) is 1.1-3.9 along the gait) sigma_2 comes from the
+    same closed form as sigma_1, accurate there; else sigma_1 sigma_2 is the largest
+    singular value of the cofactor matrix of j: only largest eigenvalues and a
+    determinant are taken, each accurate to rounding, where the small eigenvalues of
+    j^T j would lose digits to cancellation. Where two singular values nearly coincide
+    (of j or of its cofactor matrix) Smith's formula loses digits instead: then by
     :func:`jacobi_inverse_condition`.
     """
     r0 = (j[0, 0], j[0, 1], j[0, 2])
     r1 = (j[1, 0], j[1, 1], j[1, 2])
     r2 = (j[2, 0], j[2, 1], j[2, 2])
-    s1, ok1 = _top_singular_squared((r0, r1, r2))
+    s1, s2, ok1 = _top_singular_squared((r0, r1, r2))
     if not s1 > 0.0:
         return 0.0
     # cofactor rows: c_i = r_(i+1) x r_(i+2)
@@ -159,12 +172,15 @@ def inverse_condition_3x3(j):  # pragma: no cover - compiled
           r2[0] * r0[1] - r2[1] * r0[0])
     c2 = (r0[1] * r1[2] - r0[2] * r1[1], r0[2] * r1[0] - r0[0] * r1[2],
           r0[0] * r1[1] - r0[1] * r1[0])
-    s12, ok2 = _top_singular_squared((c0, c1, c2))
+    det = r0[0] * c0[0] + r0[1] * c0[1] + r0[2] * c0[2]
+    if ok1 and s2 * _MIDDLE_RATIO_MAX >= s1:
+        # sigma_3 / sigma_1 = |det| / (sigma_1^2 sigma_2): one closed form (workspace poses)
+        return abs(det) / (s1 * math.sqrt(s2))
+    s12, _, ok2 = _top_singular_squared((c0, c1, c2))
     if not s12 > 0.0:
         return 0.0
     if not (ok1 and ok2):
         return jacobi_inverse_condition(j)
-    det = r0[0] * c0[0] + r0[1] * c0[1] + r0[2] * c0[2]
     return abs(det) / math.sqrt(s1 * s12)
 
 
