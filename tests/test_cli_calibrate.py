@@ -526,3 +526,36 @@ def test_calibrate_runs_every_blas_on_one_thread(tmp_path):
     assert p.returncode == 0, p.stderr
     seen = eval(p.stdout.strip().splitlines()[-1])       # noqa: S307 - a list of ints
     assert seen and all(n == 1 for n in seen), seen
+
+
+def test_progress_line_says_the_time_left_of_a_long_stage(monkeypatch):
+    """On a terminal the fold count, and after a few seconds the time left at the rate
+    so far (exact refits on many groups take minutes); nothing when not a terminal."""
+    import io
+
+    from hipcal.cli.calibrate import _Progress
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    now = [100.0]
+    out = Tty()
+    monkeypatch.setattr("sys.stderr", out)
+    p = _Progress(clock=lambda: now[0])
+    p("cross-validation (map)", 1, 1000)
+    now[0] += 2.0
+    p("cross-validation (map)", 3, 1000)                  # 2 s in: no estimate yet
+    now[0] += 8.0
+    p("cross-validation (map)", 11, 1000)                 # 1 fold/s: 989 s left
+    now[0] += 1.0
+    p("cross-validation (paper)", 1, 4)                   # a new stage starts afresh
+    p("cross-validation (paper)", 4, 4)
+    lines = out.getvalue().split("\r")[1:]
+    assert [ln.rstrip() for ln in lines[:2]] == ["cross-validation (map): 1/1000",
+                                                 "cross-validation (map): 3/1000"]
+    assert lines[2].rstrip() == "cross-validation (map): 11/1000, about 16 min left"
+    assert lines[3].rstrip() == "cross-validation (paper): 1/4"
+    assert lines[4].rstrip() == "cross-validation (paper): 4/4" and lines[4].endswith("\n")
+    monkeypatch.setattr("sys.stderr", io.StringIO())      # not a terminal: silent
+    p("cross-validation (map)", 12, 1000)

@@ -7,6 +7,7 @@ import contextlib
 import logging
 import math
 import sys
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -36,10 +37,37 @@ __all__ = ["CALIBRATE", "SIMULATE", "IDENTIFIABILITY"]
 log = logging.getLogger(__name__)
 
 
-def _progress(stage: str, done: int, total: int) -> None:
-    if sys.stderr.isatty():
+class _Progress:
+    """The progress line of a long stage on a terminal (``stage: done/total``), with the
+    time left once a stage has run a few seconds, from its rate so far: exact
+    leave-one-group-out refits take minutes on many groups (each fold a full fit)."""
+
+    #: Seconds a stage runs before its time left is shown.
+    AFTER_S = 3.0
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        self._clock = clock
+        self._first: dict[str, tuple[float, int]] = {}
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if not sys.stderr.isatty():
+            return
+        now = self._clock()
+        t0, d0 = self._first.setdefault(stage, (now, done))
+        line = f"{stage}: {done}/{total}"
+        if done < total and done > d0 and now - t0 >= self.AFTER_S:
+            left = (total - done) * (now - t0) / (done - d0)
+            line += f", about {_duration(left)} left"
         end = "\n" if done == total else ""
-        print(f"\r{stage}: {done}/{total}", end=end, file=sys.stderr, flush=True)
+        print(f"\r{line:<60}", end=end, file=sys.stderr, flush=True)
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 90:
+        return f"{max(1, round(seconds))} s"
+    if seconds < 5400:
+        return f"{round(seconds / 60)} min"
+    return f"{seconds / 3600:.1f} h"
 
 
 # ----------------------------------------------------------------------------------------
@@ -202,7 +230,7 @@ def _calibrate(args: argparse.Namespace, workers: FigureWorkers) -> int:
         cal = calibrate(machine, dataset, method=args.method, validation=validation,
                         target_deg=args.target_deg, prior_model=prior_model,
                         noise_deg=args.noise_deg, compare=_compare(args.compare, args.method),
-                        progress=_progress, paper_iterations=args.paper_iterations,
+                        progress=_Progress(), paper_iterations=args.paper_iterations,
                         paper_lambda=args.paper_lambda, sensor=args.sensor,
                         max_nfev=args.max_nfev, priors=args.priors, loo=args.loo,
                         on_figures=_submit_figures(workers))
