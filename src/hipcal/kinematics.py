@@ -856,9 +856,12 @@ def other_platform_guess(machine: Machine, errors: ErrorParameters | None,
     One Newton step from att: theta ~ att - J^-1 D(att), D = M_p - M_s from the two
     platforms' second-order models at home (:func:`_home_quadratic`; D is smooth and as
     small as the machine's errors, so its model is close), J = dL/dtheta of the source
-    at att standing for the platform's. On 10^5 workspace poses of a random model the
-    start is ~2e-4 rad from the answer (median; 1.5e-2 from att itself): FK takes ~2.5
-    attitude iterations instead of ~3.2.
+    at att standing for the platform's. On 10^5 workspace poses of two random models
+    (``simulate.random_errors`` seeds 1 and 3) the start is 1.6e-4 and 1.4e-3 rad from
+    the answer (median; 1.5e-2 from att itself on seed 1): FK takes 2.5 and 3.1 attitude
+    iterations (3.2 from att on seed 1). Where the platforms differ much, one step
+    leaves a part of it: a workspace fit of D (quadratic or cubic), or J_p = J_s + dD/dtheta
+    in the step, gained nothing measurable (measured, left out).
 
     Parameters
     ----------
