@@ -184,12 +184,12 @@ def test_compiled_atan2_is_within_2_ulp_of_numpys() -> None:
         ulp = np.abs(out - ref) / np.spacing(np.abs(ref))
         assert ulp.max() <= 2.0, ulp.max()
         assert ulp.mean() < 0.5
-        special = np.array([np.nan, 1.0, np.nan, 0.0, 0.0, 1.0, -1.0, 0.0])
-        against = np.array([1.0, np.nan, np.nan, 0.0, 1.0, 0.0, 0.0, -1.0])
-        got = np.empty(8)
+        special = np.array([np.nan, 1.0, np.nan, np.nan, 0.0, 0.0, 1.0, -1.0, 0.0])
+        against = np.array([1.0, np.nan, np.nan, 0.0, 0.0, 1.0, 0.0, 0.0, -1.0])
+        got = np.empty(9)
         kernel(special, against, got)
-        assert np.isnan(got[:3]).all()
-        np.testing.assert_array_equal(got[3:], [0.0, 0.0, math.pi / 2, -math.pi / 2, math.pi])
+        assert np.isnan(got[:4]).all()
+        np.testing.assert_array_equal(got[4:], [0.0, 0.0, math.pi / 2, -math.pi / 2, math.pi])
 
 
 def test_leg_constants_are_cached_per_error_vector_and_read_only(machine) -> None:

@@ -551,11 +551,25 @@ def test_progress_line_says_the_time_left_of_a_long_stage(monkeypatch):
     now[0] += 1.0
     p("cross-validation (paper)", 1, 4)                   # a new stage starts afresh
     p("cross-validation (paper)", 4, 4)
+    now[0] += 600.0
+    p("cross-validation (paper)", 1, 4)                   # and so does a stage run again
+    now[0] += 4.0
+    p("cross-validation (paper)", 3, 4)
     lines = out.getvalue().split("\r")[1:]
     assert [ln.rstrip() for ln in lines[:2]] == ["cross-validation (map): 1/1000",
                                                  "cross-validation (map): 3/1000"]
     assert lines[2].rstrip() == "cross-validation (map): 11/1000, about 16 min left"
     assert lines[3].rstrip() == "cross-validation (paper): 1/4"
     assert lines[4].rstrip() == "cross-validation (paper): 4/4" and lines[4].endswith("\n")
-    monkeypatch.setattr("sys.stderr", io.StringIO())      # not a terminal: silent
+    assert lines[6].rstrip() == "cross-validation (paper): 3/4, about 2 s left"
+    quiet = io.StringIO()
+    monkeypatch.setattr("sys.stderr", quiet)              # not a terminal: silent
     p("cross-validation (map)", 12, 1000)
+    assert quiet.getvalue() == ""
+
+
+def test_compare_names_each_method_once():
+    from hipcal.cli.calibrate import _compare
+
+    assert _compare("paper, paper,base,map", "map") == ("paper", "base")
+    assert _compare("none", "map") == ()

@@ -467,9 +467,11 @@ def test_a_changed_dependency_makes_the_cache_stale(tmp_path):
     joins the key, so that an edit (or an upgrade) of chain.py alone is compiled, never
     loaded stale from the cache."""
     (tmp_path / "user_kernels.py").write_text(_DEPENDENT_KERNEL)
-    # (no .pyc: the helper is rewritten within a second, at the same size)
+    # (no .pyc: the helper is rewritten within a second, at the same size; numba's cache
+    # beside the file, where the test looks)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), SRC]),
                PYTHONDONTWRITEBYTECODE="1")
+    env.pop("NUMBA_CACHE_DIR", None)
 
     def run(shift: str) -> list[str]:
         (tmp_path / "helper_kernel.py").write_text(
@@ -484,15 +486,32 @@ def test_a_changed_dependency_makes_the_cache_stale(tmp_path):
     assert list(tmp_path.glob("__pycache__/user_kernels.run-*.nbi"))
 
 
-def test_sources_digest_is_that_of_the_files_in_order():
+def test_sources_digest_is_that_of_the_sources_in_order(tmp_path, monkeypatch):
+    """The digest of the modules' sources, read through their loaders: files, a zip
+    import too; None (numba's key alone) where a module has no source."""
     import hashlib
+    import zipfile
 
     chain_src = Path(sys.modules["hipcal.chain"].__file__).read_bytes()
     jit_src = Path(jit.__file__).read_bytes()
     assert jit._sources_digest(("hipcal.chain",)) == hashlib.sha256(chain_src).digest()
     assert (jit._sources_digest(("hipcal.jit", "hipcal.chain"))
             == hashlib.sha256(jit_src + chain_src).digest())
+    source = "def shift(x):\n    return x + 1.0\n"
+    with zipfile.ZipFile(tmp_path / "kernels.zip", "w") as z:
+        z.writestr("zipped_helper.py", source)
+    monkeypatch.syspath_prepend(str(tmp_path / "kernels.zip"))
+    import zipped_helper  # noqa: F401 - imported from the zip
+
+    try:
+        assert (jit._sources_digest(("zipped_helper",))
+                == hashlib.sha256(source.encode()).digest())
+    finally:
+        sys.modules.pop("zipped_helper", None)
+    assert jit._sources_digest(("hipcal.chain", "sys")) is None      # a built-in: no source
     d = SimpleNamespace(_cache=SimpleNamespace(_cache_file=SimpleNamespace(_source_stamp=b"s")))
     jit._key_with_sources(d, b"digest")
     assert d._cache._cache_file._source_stamp == (b"s", b"digest")
     jit._key_with_sources(SimpleNamespace(), b"digest")       # no cache: nothing to do
+    jit._key_with_sources(d, None)                            # no digest: unchanged
+    assert d._cache._cache_file._source_stamp == (b"s", b"digest")

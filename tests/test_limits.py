@@ -684,3 +684,22 @@ def test_inverse_condition_is_accurate_where_singular_values_nearly_coincide():
         assert jacobi_inverse_condition(j) == pytest.approx(ref, rel=1e-12), s
     assert jacobi_inverse_condition(np.zeros((3, 3))) == 0.0
     assert jacobi_inverse_condition(np.diag([1.0, 1.0, 0.0])) == 0.0
+
+
+def test_inverse_condition_of_rank_deficient_and_nan_matrices():
+    """Rank 1 and 2 are singular (0 to rounding), NaN is 0 (not finite: not > 0), in the
+    closed form and the Jacobi SVD alike."""
+    pytest.importorskip("numba")
+    from hipcal.limits_numba import inverse_condition_3x3, jacobi_inverse_condition
+
+    rng = np.random.default_rng(9)
+    for rank in (1, 2):
+        for _ in range(50):
+            u, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+            v, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+            s = np.r_[10.0 ** rng.uniform(-1, 1, rank), np.zeros(3 - rank)]
+            j = (u * s) @ v.T
+            assert inverse_condition_3x3(j) <= 1e-15 and jacobi_inverse_condition(j) <= 1e-15
+    j = np.eye(3)
+    j[1, 2] = np.nan
+    assert inverse_condition_3x3(j) == 0.0

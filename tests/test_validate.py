@@ -216,18 +216,36 @@ def test_linear_folds_reuse_the_estimates_residuals(case):
     np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)
 
 
+def _imu_data(machine, moved: list[int], **extra):
+    """Two IMU runs with mount errors and home references (12 random poses); the
+    ``moved``-th measured groups moved to a run of their own (run 9): (dataset, their
+    indices)."""
+    sim = simulate(machine, random_errors(machine, 5), poses_from_spec("random:12", seed=2),
+                   repeats=2, imu_mount_deg=0.5, runs=2, reference="home", seed=3, **extra)
+    ds = sim.dataset
+    groups = np.flatnonzero(~ds.reference)[moved]
+    run = ds.run.copy()
+    run[groups] = 9
+    return dataclasses.replace(ds, run=run), groups
+
+
+def _both_folds(machine, ds, est, unpredicted):
+    """Linear and exact folds, NaN for the ``unpredicted`` groups and finite for every
+    other measured one (the mask of those returned third)."""
+    linear = leave_one_group_out(machine, ds, est, loo="linear")
+    exact = leave_one_group_out(machine, ds, est, loo="exact")
+    assert np.isnan(linear[unpredicted]).all() and np.isnan(exact[unpredicted]).all()
+    others = ~ds.reference
+    others[unpredicted] = False
+    assert np.isfinite(linear[others]).all() and np.isfinite(exact[others]).all()
+    return linear, exact, others
+
+
 @pytest.fixture(scope="module")
 def imu_case():
-    """Two IMU runs with mount errors and home references; one group moved to a run of
-    its own (run 9), whose headings only that group's rows determine."""
+    """One group alone in run 9, whose headings only that group's rows determine."""
     machine = default_machine()
-    sim = simulate(machine, random_errors(machine, 5), poses_from_spec("random:12", seed=2),
-                   repeats=2, imu_mount_deg=0.5, runs=2, reference="home", seed=3)
-    ds = sim.dataset
-    alone = int(np.flatnonzero(~ds.reference)[3])
-    run = ds.run.copy()
-    run[alone] = 9
-    ds = dataclasses.replace(ds, run=run)
+    ds, alone = _imu_data(machine, [3])
     return machine, ds, estimate(machine, ds, "map", sensor="imu"), alone
 
 
@@ -237,12 +255,7 @@ def test_linear_leave_one_group_out_with_imu_sensors_matches_exact_refits(imu_ca
     group alone in its run has no heading in its fold, NaN either way."""
     machine, ds, est, alone = imu_case
     assert "heading_p1_run9" in est.sensor.names
-    exact = leave_one_group_out(machine, ds, est, loo="exact")
-    linear = leave_one_group_out(machine, ds, est, loo="linear")
-    assert np.isnan(exact[alone]).all() and np.isnan(linear[alone]).all()
-    held = ~ds.reference
-    held[alone] = False
-    assert np.isfinite(linear[held]).all() and np.isfinite(exact[held]).all()
+    linear, exact, held = _both_folds(machine, ds, est, alone)
     diff = np.rad2deg(np.abs(linear - exact))[held].max()
     held_err = np.rad2deg(np.abs(exact - ds.attitudes))[held].max()
     assert diff < 0.05 * held_err and diff < 5e-4, (diff, held_err)
@@ -250,3 +263,16 @@ def test_linear_leave_one_group_out_with_imu_sensors_matches_exact_refits(imu_ca
                                attitude_metrics(exact, ds.attitudes).rms, rtol=0.05)
     # auto (calibrate's default) is the linearised one for map with a sensor model too
     np.testing.assert_array_equal(leave_one_group_out(machine, ds, est, loo="auto"), linear)
+
+
+def test_a_fold_that_loses_a_runs_heading_and_drift_predicts_nothing():
+    """Two groups alone in run 9 with the heading-and-drift model: without one of them the
+    other's single time cannot fix both (a combination, not one lone parameter). Neither
+    fold predicts it (NaN), linear or exact, where an exact refit used to return an
+    arbitrary split (-155 deg of yaw) and the linear step the group's own information."""
+    machine = default_machine()
+    ds, pair = _imu_data(machine, [3, 4], drift_deg_per_s=0.01)
+    est = estimate(machine, ds, "map", sensor="imu+drift")
+    assert {"heading_p1_run9", "drift_p1_run9"} <= set(est.sensor.names)
+    linear, exact, others = _both_folds(machine, ds, est, pair)
+    assert np.rad2deg(np.abs(linear - exact))[others].max() < 5e-4

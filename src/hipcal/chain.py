@@ -304,7 +304,7 @@ def _atan2_compiled(y, x):
     big = num > _TAN_PI_8 * den
     a = num - den if big else num
     b = num + den if big else den
-    t = a / b if b != 0.0 else 0.0                # x = y = 0: 0 (NaN stays NaN)
+    t = a / b if b != 0.0 else a                  # b = 0: a is 0 (x = y = 0) or NaN
     z = t * t
     r = t + t * (z * ((((p0 * z + p1) * z + p2) * z + p3) * z + p4)
                  / (((((z + q0) * z + q1) * z + q2) * z + q3) * z + q4))
@@ -324,8 +324,9 @@ def atan2(y, x):
     The compiled kernels run a rational approximation instead (Cephes' atan after two
     argument reductions): within 2 ulp of ``np.arctan2`` and ~3x faster than libm's
     (7.6 against 21 ns here; the IK's closed-form start takes 15 a pose, issue 13).
-    Signed zeros are not told apart (the kernels are compiled with ``nsz``), and two
-    infinite arguments give NaN.
+    Signed zeros are not told apart (the kernels are compiled with ``nsz``), two
+    infinite arguments give NaN, and the arguments must stay below 8.9e307 in magnitude
+    (the reduction adds them; geometry in mm is far inside).
     """
     return np.arctan2(y, x)
 

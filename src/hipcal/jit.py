@@ -156,16 +156,23 @@ def _load_cached_without_refresh(dispatcher: Any) -> None:
     cache.load_overload = load_overload
 
 
-def _sources_digest(modules: tuple[str, ...]) -> bytes:
-    """sha256 of the source files of ``modules`` (imported module names), in order."""
+def _sources_digest(modules: tuple[str, ...]) -> bytes | None:
+    """sha256 of the source of ``modules`` (imported module names), in order, read
+    through their loaders (a zip import too); None where a source cannot be read (a
+    frozen or source-less install): the cache keeps numba's own key."""
     h = hashlib.sha256()
     for name in modules:
-        with open(sys.modules[name].__file__, "rb") as f:
-            h.update(f.read())
+        try:
+            source = sys.modules[name].__loader__.get_source(name)
+        except Exception:  # noqa: BLE001 - no loader or no source: numba's key alone
+            return None
+        if source is None:
+            return None
+        h.update(source.encode("utf-8"))
     return h.digest()
 
 
-def _key_with_sources(dispatcher: Any, sources: bytes) -> None:
+def _key_with_sources(dispatcher: Any, sources: bytes | None) -> None:
     """Make ``dispatcher``'s cache stale when the ``sources`` digest changes.
 
     numba keys a cached kernel on its own module's source file only (its content, or its
@@ -176,7 +183,7 @@ def _key_with_sources(dispatcher: Any, sources: bytes) -> None:
     differs, as numba's own behaviour).
     """
     cache_file = getattr(getattr(dispatcher, "_cache", None), "_cache_file", None)
-    if cache_file is not None and hasattr(cache_file, "_source_stamp"):
+    if sources is not None and cache_file is not None and hasattr(cache_file, "_source_stamp"):
         cache_file._source_stamp = (cache_file._source_stamp, sources)
 
 
@@ -194,10 +201,16 @@ def _register_jitables() -> None:
 
 
 def _typing_function(compiled: Callable) -> Callable:
-    # numba's overload typer, returning the implementation ``compiled`` for any types;
-    # it must have compiled's signature: functools.wraps gives it (numba reads it with
-    # inspect.signature, which follows __wrapped__)
-    return functools.wraps(compiled)(lambda *args: compiled)
+    # numba's overload typer: the implementation ``compiled`` for scalar arguments (None,
+    # numba's "no match", for others: a typing error that names the call). It must have
+    # compiled's signature: functools.wraps gives it (numba reads it with
+    # inspect.signature, which follows __wrapped__).
+    from numba.core import types
+
+    def typer(*args: Any) -> Callable | None:
+        return compiled if all(isinstance(a, types.Number) for a in args) else None
+
+    return functools.wraps(compiled)(typer)
 
 
 def is_cached(dispatcher: Any) -> bool:

@@ -163,13 +163,12 @@ def _fold_jacobian(machine: Machine, dataset: Dataset, full: Estimate,
     sp = prior_std(machine, full.names)
     free = full.estimated
     q = _sensor_size(full)
-    res = full.residuals        # the solver's last evaluation, at the estimate
+    res = full.residuals        # evaluated at the estimate (FitSetup.result)
     if q:
-        # the solver's last evaluation may be a rejected trial: evaluated again here
-        res = attitude_residuals(machine, full.errors, dataset, noise=full.noise,
-                                 sensor=full.sensor, sensor_values=full.sensor_values,
-                                 guess=None if full.residuals is None
-                                 else full.residuals.predicted)
+        if res is None or res.jac is None or res.jac_sensor is None \
+                or res.jac_sensor.shape != (res.r.size, q):
+            res = attitude_residuals(machine, full.errors, dataset, noise=full.noise,
+                                     sensor=full.sensor, sensor_values=full.sensor_values)
     elif res is None or res.jac is None or not residuals_match(res, dataset, full.noise):
         try:
             res = attitude_residuals(machine, full.errors, dataset, noise=full.noise)
@@ -187,6 +186,50 @@ def _fold_jacobian(machine: Machine, dataset: Dataset, full: Estimate,
     return res.r, j, x, weight, res.rows
 
 
+#: Smallest eigenvalue of I - J_k N^-1 J_k^T below which fold k has lost a flat-prior
+#: sensor parameter its group's rows use (1e-8: measured 2e-10..1e-9 for a run's heading
+#: and drift left with one time; >= 0.04 for every determined fold).
+_FOLD_LOSS = 1e-8
+
+
+def _lost_parameters(jk: np.ndarray, inner: np.ndarray, flat: np.ndarray) -> np.ndarray:
+    """The flat-prior parameters (columns of ``flat``) that group k's rows ``jk`` use, if
+    the fold without them does not determine them, else none.
+
+    ``inner`` = I - J_k N^-1 J_k^T: its eigenvalues are in (0, 1], the share of N left
+    without group k in each direction of its rows; ~0 where the fold loses a flat
+    parameter, or a combination of them, that the group's rows use.
+    """
+    touched = flat[np.any(jk[:, flat] != 0.0, axis=0)] if flat.size else flat
+    if touched.size and np.linalg.eigvalsh(inner)[0] < _FOLD_LOSS:
+        return touched
+    return touched[:0]
+
+
+def _lost_folds(machine: Machine, dataset: Dataset, full: Estimate,
+                held: np.ndarray) -> set[int]:
+    """The held-out groups whose fold loses a flat-prior sensor parameter their rows use
+    (:func:`_lost_parameters`, at the full estimate): an exact refit there returns an
+    arbitrary split of it (seen: -155 deg of yaw), so those groups are not predicted."""
+    if not _sensor_size(full):
+        return set()
+    r, j, x, weight, rows_of = _fold_jacobian(machine, dataset, full)
+    nf = int(full.estimated.sum())
+    flat = nf + np.flatnonzero(weight[nf:] == 0.0)
+    if not flat.size:
+        return set()
+    try:
+        a = np.linalg.inv(j.T @ j + np.diag(weight))
+    except np.linalg.LinAlgError:
+        return set()
+    lost = set()
+    for k in held:
+        jk = j[rows_of[:, 0] == k]
+        if jk.size and _lost_parameters(jk, np.eye(jk.shape[0]) - jk @ a @ jk.T, flat).size:
+            lost.add(int(k))
+    return lost
+
+
 def _linear_folds(machine: Machine, dataset: Dataset, full: Estimate, held: np.ndarray,
                   options: dict) -> np.ndarray:
     """Linearised leave-one-group-out (:func:`leave_one_group_out`, ``loo="linear"``).
@@ -200,9 +243,10 @@ def _linear_folds(machine: Machine, dataset: Dataset, full: Estimate, held: np.n
     group is then predicted by FK of the fold model x + dx (and the fold's sensor
     parameters). For MAP the step is the exact minimiser of the fold's quadratic
     model; the neglected curvature is second order in dx (one group's pull on 123
-    parameters). A flat-prior sensor parameter that only group k's rows determine (a
-    run measured in that group alone) does not exist in that fold, as in an exact refit:
-    the rows that use it are predicted NaN.
+    parameters). Where the fold does not determine the flat-prior sensor parameters
+    group k's rows use (a run measured in that group alone: its heading; or jointly,
+    a run's heading and drift from a single other time), they do not exist in that
+    fold, and the rows that use them are predicted NaN, not an arbitrary split.
     """
     K, P = dataset.n_groups, dataset.n_platforms
     out = np.full((K, P, 3), np.nan)
@@ -229,20 +273,16 @@ def _linear_folds(machine: Machine, dataset: Dataset, full: Estimate, held: np.n
     try:
         a = np.linalg.inv(nm + np.diag(prior))
     except np.linalg.LinAlgError:
-        raise InputError("the estimate's normal matrix is singular (a flat sensor parameter "
-                         "the data do not determine)", option="loo") from None
+        raise InputError("the estimate's normal matrix is singular: the data do not "
+                         "determine every parameter of the linearised folds",
+                         option="loo") from None
     # The rows of each group by one stable sort (in their original order), not a mask
     # over all M rows per fold: O(M log M) once instead of O(K M).
     order = np.argsort(rows_of[:, 0], kind="stable")
     bounds = np.searchsorted(rows_of[order, 0], np.arange(K + 1))
-    # Flat parameters and the groups whose rows move them: one that a single group
-    # determines is undetermined in that group's fold.
-    flat = np.flatnonzero(prior == 0.0)
-    lone = {}
-    for c in flat:
-        groups = np.unique(rows_of[np.flatnonzero(j[:, c]), 0])
-        if groups.size == 1:
-            lone.setdefault(int(groups[0]), []).append(int(c))
+    # The flat-prior sensor parameters (MAP: no prior pulls them), whose determination a
+    # fold can lose.
+    flat = nf + np.flatnonzero(weight[nf:] == 0.0) if not paper else np.zeros(0, int)
     base = full.errors.values.copy()
     q = _sensor_size(full)
 
@@ -265,19 +305,20 @@ def _linear_folds(machine: Machine, dataset: Dataset, full: Estimate, held: np.n
             continue
         jk, rk = j[rows], r[rows]
         b = g - jk.T @ rk
-        dx = np.full(n, np.nan)
+        w = jk @ a                                                     # (m_k, n)
+        inner = np.eye(jk.shape[0]) - w @ jk.T
+        touched = _lost_parameters(jk, inner, flat)
         try:
-            if k in lone:       # a dense solve without the parameters the fold lacks
-                keep = np.setdiff1d(np.arange(n), lone[k])
+            if touched.size:
+                # a dense solve without them: the rows that use them get NaN
+                dx = np.full(n, np.nan)
+                keep = np.setdiff1d(np.arange(n), touched)
                 nk = (nm - jk.T @ jk + np.diag(prior))[np.ix_(keep, keep)]
                 dx[keep] = -np.linalg.solve(nk, b[keep])
+            elif paper:
+                dx = damped_path(jk, rk, w, inner) - x_lin
             else:
-                w = jk @ a                                             # (m_k, n)
-                inner = np.eye(jk.shape[0]) - w @ jk.T
-                if paper:
-                    dx = damped_path(jk, rk, w, inner) - x_lin
-                else:
-                    dx = -(a @ b + w.T @ np.linalg.solve(inner, w @ b))
+                dx = -(a @ b + w.T @ np.linalg.solve(inner, w @ b))
         except np.linalg.LinAlgError:      # the fold determines nothing without k
             continue
         xk = x + dx
@@ -333,7 +374,14 @@ def leave_one_group_out(machine: Machine, dataset: Dataset, full: Estimate, *,
                 progress(held.size, held.size)
             return out
     method = estimator(full.method)
+    lost = _lost_folds(machine, dataset, full, held) if full.method == "map" else set()
     for n_done, k in enumerate(held):
+        if k in lost:
+            log.info("leave-one-group-out: without group %s its sensor parameters are not "
+                     "determined; it is not predicted", dataset.group[k])
+            if progress is not None:
+                progress(n_done + 1, held.size)
+            continue
         keep = np.ones(K, dtype=bool)
         keep[k] = False
         train = dataset.subset(keep)

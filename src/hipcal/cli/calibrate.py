@@ -59,6 +59,8 @@ class _Progress:
             left = (total - done) * (now - t0) / (done - d0)
             line += f", about {_duration(left)} left"
         end = "\n" if done == total else ""
+        if done == total:
+            del self._first[stage]         # a later run of the stage starts its own clock
         print(f"\r{line:<60}", end=end, file=sys.stderr, flush=True)
 
 
@@ -164,7 +166,7 @@ def _compare(text: str, method: str) -> tuple[str, ...]:
     if bad:
         raise InputError(f"--compare: unknown method(s) {', '.join(bad)}; known: "
                          f"{', '.join(METHODS)}")
-    return tuple(m for m in out if m != method)
+    return tuple(dict.fromkeys(m for m in out if m != method))       # each method once
 
 
 def _run_calibrate(args: argparse.Namespace) -> int:
