@@ -16,7 +16,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from hipcal import backend, jit, kinematics
+from hipcal import backend, jit, kinematics, kinematics_numba
 from hipcal.chain import leg_constants
 from hipcal.kinematics import (
     NOT_CONVERGED,
@@ -213,7 +213,8 @@ def test_fk_joint_numpy_is_the_numba_scheme(machine, errors, platform):
         theta, status = guess.copy(), np.zeros(n, dtype=np.int64)
         iters, q = np.zeros(n, dtype=np.int64), np.full((n, 3, 6), np.nan)
         det, legs = np.zeros(n), np.full((n, 3, 6), np.nan)
-        kinematics._fk_joint_numba(K3, sliders, theta, status, iters, q, det, max_iter, legs)
+        kinematics_numba._fk_joint_numba(K3, sliders, theta, status, iters, q, det,
+                                         max_iter, legs)
         t2, s2, i2, q2, d2, legs2 = kinematics._fk_joint_numpy(K3, sliders, guess, max_iter)
         ok = status == OK
         # dL/dtheta rows (mm/rad) and levers at the solution, NaN where not OK, both
@@ -255,7 +256,7 @@ def test_warm_compiles_every_kinematics_kernel():
     jit.warm()
     for name in ("_ik_numba", "_fk_joint_numba", "_fk_numba", "_other_start_numba",
                  "_predicted_start_numba"):
-        assert getattr(kinematics, name).signatures, name
+        assert getattr(kinematics_numba, name).signatures, name
 
 
 @needs_numba
@@ -403,7 +404,7 @@ def test_warm_compiles_the_check_and_csv_kernels_with_the_commands_types(monkeyp
 
 _ONE_SIGNATURE_CODE = """
 import numpy as np
-from hipcal import jit, kinematics, limits_numba
+from hipcal import jit, kinematics, kinematics_numba, limits_numba
 from hipcal.backend import compiled_kernels
 from hipcal.compensate import command_modules
 from hipcal.limits import check_poses
@@ -425,8 +426,9 @@ with compiled_kernels():
     far = cmd.modules.copy()
     far[0] += (60.0, -60.0, 0.0)                          # the nested scheme's poses
     kinematics.forward_kinematics(m, e, far, platform=2, guess=att)
-for k in (kinematics._ik_numba, kinematics._fk_joint_numba, kinematics._fk_numba,
-          kinematics._other_start_numba, kinematics._predicted_start_numba,
+for k in (kinematics_numba._ik_numba, kinematics_numba._fk_joint_numba,
+          kinematics_numba._fk_numba, kinematics_numba._other_start_numba,
+          kinematics_numba._predicted_start_numba,
           limits_numba.leg_usage):
     print(k.__name__ if hasattr(k, "__name__") else k, len(k.signatures))
 """

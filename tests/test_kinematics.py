@@ -597,7 +597,8 @@ def test_fk_joint_newton_agrees_with_the_nested_scheme():
     """The default numba FK (one Newton step per leg per attitude step) and its fallback,
     the nested scheme (every leg closed at every attitude step), find the same attitudes."""
     from hipcal.chain import leg_constants
-    from hipcal.kinematics import OK, _fk_numba
+    from hipcal.kinematics import OK
+    from hipcal.kinematics_numba import _fk_numba
 
     m = default_machine()
     rng = np.random.default_rng(41)
@@ -631,10 +632,10 @@ def test_fk_joint_newton_agrees_with_the_nested_scheme():
 def test_fk_closed_form_3x3_solve_matches_lapack() -> None:
     # The FK kernels' attitude step (Gaussian elimination with partial pivoting, inline
     # in numba) against LAPACK, on random, pivot-requiring and ill-conditioned systems.
-    from hipcal import kinematics
+    from hipcal import kinematics_numba
 
-    kinematics._njit.load()
-    solve3 = kinematics._solve3
+    kinematics_numba._njit.load()
+    solve3 = kinematics_numba._solve3
     rng = np.random.default_rng(0)
     mats = list(rng.standard_normal((200, 3, 3)))
     mats.append(np.array([[0.0, 1.0, 2.0], [3.0, 0.0, 1.0], [1.0, 4.0, 0.0]]))  # pivots

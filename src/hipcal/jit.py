@@ -329,7 +329,7 @@ def warm() -> None:
     pass and the CSV number formatter and parser."""
     import numpy as np
 
-    from hipcal import kinematics
+    from hipcal import kinematics, kinematics_numba
     from hipcal.chain import leg_constants
     from hipcal.machine import default_machine
     from hipcal.params import ErrorParameters
@@ -347,7 +347,7 @@ def warm() -> None:
     # The nested FK scheme runs only for poses the joint scheme misses: compile it too.
     sliders = ik.modules - m.slider_offset(1)
     theta = np.zeros((1, 3))
-    kinematics._fk_numba(K3_read_only, np.ascontiguousarray(sliders), theta,
+    kinematics_numba._fk_numba(K3_read_only, np.ascontiguousarray(sliders), theta,
                          np.zeros(1, np.int64),
                          np.zeros(1, np.int64), np.full((1, 3, 6), np.nan), np.zeros(1),
                          kinematics.MAX_ITER_FK, np.empty((1, 3, 6)))
