@@ -61,6 +61,7 @@ _njit = jit.Kernels(globals(), depends=("hipcal.chain", "hipcal.kinresult"), cac
 # the arithmetic.
 _inline = _njit.with_options(inline="always")
 
+
 @_inline
 def _turn(c, s, t, d):
     """cos and sin of t + d from those (c, s) of t.
@@ -77,15 +78,18 @@ def _turn(c, s, t, d):
     cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0))
     return add_angle(c, s, cd, sd)
 
+
 @_inline
 def _cos_sin3(a, b, g):
     return np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(g), np.sin(g)
+
 
 @_inline
 def _leg_cs(q):
     # (cos, sin) of the passive angles t1, t2, t4, t5, t6 of joint values q
     return (np.cos(q[1]), np.sin(q[1]), np.cos(q[2]), np.sin(q[2]), np.cos(q[3]),
             np.sin(q[3]), np.cos(q[4]), np.sin(q[4]), np.cos(q[5]), np.sin(q[5]))
+
 
 @_inline
 def _step_leg(q, cs, s):
@@ -98,16 +102,19 @@ def _step_leg(q, cs, s):
     return ((q[0] + s[0], q[1] + s[1], q[2] + s[2], q[3] + s[3], q[4] + s[4], q[5] + s[5]),
             (c1, s1, c2, s2, c4, s4, c5, s5, c6, s6))
 
+
 @_inline
 def _frames_cs(k, q, cs):
     return leg_frames_cs(k, q[0], cs[0], cs[1], cs[2], cs[3], cs[4], cs[5], cs[6], cs[7],
                          cs[8], cs[9])
+
 
 @_inline
 def _closed(dp, do):
     # the loop-closure test of a leg's residual (SPEC §3, Eq. 15)
     return (dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2] < TOL_POSITION_MM**2
             and do[0] * do[0] + do[1] * do[1] + do[2] * do[2] < TOL_ORIENTATION_RAD**2)
+
 
 @_inline
 def _newton_leg(k, rp, q, cs, max_iter):
@@ -139,11 +146,13 @@ def _newton_leg(k, rp, q, cs, max_iter):
             f = factor_joint_jacobian(a, b, c, d)
     return q, NOT_CONVERGED, zero3, (origins, rots, p_end), False
 
+
 @_inline
 def _wrench_yo(frames):
     # y_o of the Jacobian at the joints of these frames (origins, rots, p_end)
     a, b, c, d = joint_blocks(frames[0], frames[1], frames[2])
     return wrench_factored(factor_joint_jacobian(a, b, c, d), b)[1]
+
 
 @_inline
 def _put_leg(legs, n, i, row, origins):
@@ -154,6 +163,7 @@ def _put_leg(legs, n, i, row, origins):
         legs[n, i, m] = row[m]
         legs[n, i, 3 + m] = lever[m]
 
+
 @_inline
 def _nan_row(a, n):
     # a[n] = NaN for an (N, 3, 6) array: all three legs of pose n
@@ -161,17 +171,20 @@ def _nan_row(a, n):
         for m in range(6):
             a[n, i, m] = np.nan
 
+
 @_inline
 def _nan_pose(q_out, legs, n):
     # a pose without a solution: NaN joint values and legs (the arrays come unfilled)
     _nan_row(q_out, n)
     _nan_row(legs, n)
 
+
 @_inline
 def _det3(y0, y1, y2):
     # det of the matrix with rows y0, y1, y2: y0 . (y1 x y2)
     return (y0[0] * (y1[1] * y2[2] - y1[2] * y2[1]) + y0[1] * (y1[2] * y2[0] - y1[0] * y2[2])
             + y0[2] * (y1[0] * y2[1] - y1[1] * y2[0]))
+
 
 @_inline
 def _solve3(r0, r1, r2, b):
@@ -199,6 +212,7 @@ def _solve3(r0, r1, r2, b):
     x2 = b2 / a22
     x1 = (b1 - a12 * x2) / a11
     return (b0 - a01 * x1 - a02 * x2) / a00, x1, x2
+
 
 @_njit
 def _ik_numba(K3, att, q_out, leg_status, det, status, sliders, modules, home_sign,
@@ -259,6 +273,7 @@ def _ik_numba(K3, att, q_out, leg_status, det, status, sliders, modules, home_si
         if want_legs and worst != OK:
             _nan_row(legs, n)
 
+
 @_inline
 def _legs_at(K3, q_out, n, e, legs):
     # legs[n] (_put_leg) from the joint values q_out[n] (frames and wrench anew)
@@ -267,6 +282,7 @@ def _legs_at(K3, q_out, n, e, legs):
                                              q_out[n, i, 2], q_out[n, i, 3],
                                              q_out[n, i, 4], q_out[n, i, 5])
         _put_leg(legs, n, i, dl_row(_wrench_yo((origins, rots, p_end)), e), origins)
+
 
 @_njit
 def _fk_numba(K3, sliders, theta_out, status, iters, q_out, det, max_iter, legs):
@@ -349,6 +365,7 @@ def _fk_leg_linearisation(k, q, cs, rp, e, target):
     closed = _closed(dp, do) and abs(q[0] - target) < TOL_SLIDER_MM
     return row, rhs, (f, b), dp, do, closed, origins
 
+
 @_inline
 def _fk_leg_step(q, cs, blocks, dp, do, e, dth):
     # J dq = -(r + dr/dtheta dtheta), dr/dtheta = (0, -E): orientation part do - E dth
@@ -358,6 +375,7 @@ def _fk_leg_step(q, cs, blocks, dp, do, e, dth):
     f, b = blocks
     s = solve_factored(f, b, dp, (do[0] - w[0], do[1] - w[1], do[2] - w[2]))
     return _step_leg(q, cs, s)
+
 
 @_njit
 def _fk_joint_numba(K3, sliders, theta_out, status, iters, q_out, det, max_iter, legs):
@@ -427,6 +445,7 @@ def _fk_joint_numba(K3, sliders, theta_out, status, iters, q_out, det, max_iter,
         else:
             _nan_pose(q_out, legs, n)
 
+
 @_inline
 def _model_row(cj, p, a, b, g, rest, i0, i1, i2):
     # one row of home's second-order model: F_j (rest = theta_j - t_j) and dF_j/dtheta
@@ -435,6 +454,7 @@ def _model_row(cj, p, a, b, g, rest, i0, i1, i2):
     return f, (i0 + 2.0 * cj[0] * a + cj[3] * b + cj[4] * g,
                i1 + 2.0 * cj[1] * b + cj[3] * a + cj[5] * g,
                i2 + 2.0 * cj[2] * g + cj[4] * a + cj[5] * b)
+
 
 @_njit
 def _predicted_start_numba(sliders, home_sliders, jinv, c, steps, settled, max_rad,
@@ -465,11 +485,13 @@ def _predicted_start_numba(sliders, home_sliders, jinv, c, steps, settled, max_r
         else:
             out[n, 0], out[n, 1], out[n, 2] = 0.0, 0.0, 0.0
 
+
 @_inline
 def _d_model(m, a, b, g, p):
     # one leg's D(att): constant, linear and quadratic terms (_other_start_numpy)
     return (m[0] + m[1] * a + m[2] * b + m[3] * g + m[4] * p[0] + m[5] * p[1]
             + m[6] * p[2] + m[7] * p[3] + m[8] * p[4] + m[9] * p[5])
+
 
 @_njit
 def _other_start_numba(att, legs, model, out):
