@@ -348,9 +348,9 @@ def warm() -> None:
     sliders = ik.modules - m.slider_offset(1)
     theta = np.zeros((1, 3))
     kinematics_numba._fk_numba(K3_read_only, np.ascontiguousarray(sliders), theta,
-                         np.zeros(1, np.int64),
-                         np.zeros(1, np.int64), np.full((1, 3, 6), np.nan), np.zeros(1),
-                         kinematics.MAX_ITER_FK, np.empty((1, 3, 6)))
+                                   np.zeros(1, np.int64),
+                                   np.zeros(1, np.int64), np.full((1, 3, 6), np.nan), np.zeros(1),
+                                   kinematics.MAX_ITER_FK, np.empty((1, 3, 6)))
     # The types hipcal.limits._usage and hipcal.csvio._format_compiled pass.
     from hipcal import csvio_numba, limits_numba
 

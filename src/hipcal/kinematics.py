@@ -199,8 +199,8 @@ def _solve_ik(K3: np.ndarray, att: np.ndarray, backend: str, max_iter: int,
                           np.empty(n, dtype=np.int64), np.empty(n), np.empty((n, 3)),
                           np.empty((n, 3)), legs)
         _nb._ik_numba(K3, att, res.q, res.leg_status, res.det, res.status, res.sliders,
-                  res.modules, float(home_sign), np.full(3, float(offset)), max_iter,
-                  res.legs)
+                      res.modules, float(home_sign), np.full(3, float(offset)), max_iter,
+                      res.legs)
         return res if jacobian else res._replace(legs=None)
     qn, leg_status, det, legs_n = _ik_numpy(K3, att, max_iter, jacobian)
     res = _ik_finish(np.ascontiguousarray(qn), leg_status, det, home_sign, offset, legs_n)
@@ -339,8 +339,8 @@ def _predicted_start(home: _Home, sliders: np.ndarray, backend: str = "numpy") -
     if backend == "numba":
         out = np.empty((sliders.shape[0], 3))
         _nb._predicted_start_numba(jit.kernel_array(sliders), jit.kernel_array(home.sliders),
-                               jinv, cm, _PREDICTION_STEPS, _PREDICTION_SETTLED_RAD,
-                               _MAX_PREDICTION_RAD, out)
+                                   jinv, cm, _PREDICTION_STEPS, _PREDICTION_SETTLED_RAD,
+                                   _MAX_PREDICTION_RAD, out)
         return out
     c = cm.tolist()                                              # c[j][k]
     d = (sliders - home.sliders).T
@@ -513,7 +513,7 @@ def _solve_fk(K3: np.ndarray, sliders: np.ndarray, theta0: np.ndarray, backend: 
             dd = np.zeros(again.size)
             ll = np.empty((again.size, 3, 6))
             _nb._fk_numba(K3, np.ascontiguousarray(sliders[again]), th, st, it, qq, dd, max_iter,
-                      ll)
+                          ll)
             theta[again], status[again], iters[again], q[again], det[again] = th, st, it, qq, dd
             legs[again] = ll
     else:

@@ -29,7 +29,9 @@ from hipcal.chain import (
     K_PLATFORM_CENTRE,
     K_S_JOINT,
     atan2,
+    dl_row,
     euler_matrix_cs,
+    euler_rates_cs,
     joint_blocks,
     leg_frames,
     lever_direction,
@@ -206,8 +208,7 @@ def leg_usage(K3, att, q, leg_ok, sock, neutral, legs, s_angle, u_defl, theta1, 
         a, b, g = att[n, 0], att[n, 1], att[n, 2]
         cb, sb, cg, sg = math.cos(b), math.sin(b), math.cos(g), math.sin(g)
         r = euler_matrix_cs(math.cos(a), math.sin(a), cb, sb, cg, sg)
-        # the columns of euler_rates_cs(cb, sb, cg, sg)
-        e0, e1 = (cg * cb, sg * cb, -sb), (-sg, cg)
+        e = euler_rates_cs(cb, sb, cg, sg)
         pose_ok = True
         finite = True
         known = given and math.isfinite(legs[n, 0, 0] + legs[n, 1, 0] + legs[n, 2, 0])
@@ -238,10 +239,7 @@ def leg_usage(K3, att, q, leg_ok, sock, neutral, legs, s_angle, u_defl, theta1, 
                 if pose_ok:
                     bl_a, bl_b, bl_c, bl_d = joint_blocks(origins, rots, p_end)
                     _, yo = slider_wrench(bl_a, bl_b, bl_c, bl_d)
-                    # dL/dtheta row: y_o . (E columns Rz Ry X, Rz Y, Z), euler_rates
-                    jac[i, 0] = yo[0] * e0[0] + yo[1] * e0[1] + yo[2] * e0[2]
-                    jac[i, 1] = yo[0] * e1[0] + yo[1] * e1[1] + yo[2] * 0.0
-                    jac[i, 2] = yo[0] * 0.0 + yo[1] * 0.0 + yo[2] * 1.0
+                    jac[i, 0], jac[i, 1], jac[i, 2] = dl_row(yo, e)
             # lever S -> U in platform coordinates: -R^T v
             w0 = -(r[0] * v0 + r[3] * v1 + r[6] * v2)
             w1 = -(r[1] * v0 + r[4] * v1 + r[7] * v2)

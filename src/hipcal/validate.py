@@ -206,6 +206,58 @@ def _lost_parameters(jk: np.ndarray, inner: np.ndarray, flat: np.ndarray) -> np.
     return touched[:0]
 
 
+@dataclass(frozen=True)
+class _Folds:
+    """The estimation's problem linearised at the full estimate, as every fold shares it
+    (:func:`_folds`): whitened residuals r, Jacobian j, variables x (:func:`_fold_jacobian`),
+    the diagonal ``prior`` D of the normal matrix, nm = J^T J, a = (nm + D)^-1, the
+    ``flat`` columns a fold can lose, and each group's rows by one stable sort (``order``,
+    ``bounds``: O(M log M) once, not a mask over all M rows per fold)."""
+
+    r: np.ndarray
+    j: np.ndarray
+    x: np.ndarray
+    prior: np.ndarray
+    nm: np.ndarray
+    a: np.ndarray
+    flat: np.ndarray
+    order: np.ndarray
+    bounds: np.ndarray
+
+    def fold(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                    np.ndarray]:
+        """Group k's rows, their Jacobian J_k, w = J_k a, inner = I - w J_k^T and the
+        flat parameters the fold without them loses (:func:`_lost_parameters`)."""
+        rows = self.order[self.bounds[k]:self.bounds[k + 1]]
+        jk = self.j[rows]
+        w = jk @ self.a                                                # (m_k, n)
+        inner = np.eye(jk.shape[0]) - w @ jk.T
+        return rows, jk, w, inner, _lost_parameters(jk, inner, self.flat)
+
+
+def _folds(machine: Machine, dataset: Dataset, full: Estimate,
+           damp: float | None = None) -> _Folds:
+    """:class:`_Folds` of ``full``: D = the MAP prior weights (``damp`` None; the flat
+    sensor parameters are the columns a fold can lose), or ``damp`` I (the paper's
+    damping). Raises :class:`InputError` where nm + D is singular."""
+    r, j, x, weight, rows_of = _fold_jacobian(machine, dataset, full)
+    nf = int(full.estimated.sum())
+    if damp is None:
+        prior, flat = weight, nf + np.flatnonzero(weight[nf:] == 0.0)
+    else:
+        prior, flat = damp * np.ones(x.size), np.zeros(0, int)
+    nm = j.T @ j
+    try:
+        a = np.linalg.inv(nm + np.diag(prior))
+    except np.linalg.LinAlgError:
+        raise InputError("the estimate's normal matrix is singular: the data do not "
+                         "determine every parameter of the linearised folds",
+                         option="loo") from None
+    order = np.argsort(rows_of[:, 0], kind="stable")
+    bounds = np.searchsorted(rows_of[order, 0], np.arange(dataset.n_groups + 1))
+    return _Folds(r, j, x, prior, nm, a, flat, order, bounds)
+
+
 def _lost_folds(machine: Machine, dataset: Dataset, full: Estimate,
                 held: np.ndarray) -> set[int]:
     """The held-out groups whose fold loses a flat-prior sensor parameter their rows use
@@ -213,21 +265,13 @@ def _lost_folds(machine: Machine, dataset: Dataset, full: Estimate,
     arbitrary split of it (seen: -155 deg of yaw), so those groups are not predicted."""
     if not _sensor_size(full):
         return set()
-    r, j, x, weight, rows_of = _fold_jacobian(machine, dataset, full)
-    nf = int(full.estimated.sum())
-    flat = nf + np.flatnonzero(weight[nf:] == 0.0)
-    if not flat.size:
-        return set()
     try:
-        a = np.linalg.inv(j.T @ j + np.diag(weight))
-    except np.linalg.LinAlgError:
+        folds = _folds(machine, dataset, full)
+    except InputError:
         return set()
-    lost = set()
-    for k in held:
-        jk = j[rows_of[:, 0] == k]
-        if jk.size and _lost_parameters(jk, np.eye(jk.shape[0]) - jk @ a @ jk.T, flat).size:
-            lost.add(int(k))
-    return lost
+    if not folds.flat.size:
+        return set()
+    return {int(k) for k in held if folds.fold(k)[4].size}
 
 
 def _linear_folds(machine: Machine, dataset: Dataset, full: Estimate, held: np.ndarray,
@@ -254,35 +298,21 @@ def _linear_folds(machine: Machine, dataset: Dataset, full: Estimate, held: np.n
     sp = prior_std(machine, names)
     free = full.estimated
     nf = int(free.sum())
-    r, j, x, weight, rows_of = _fold_jacobian(machine, dataset, full)
-    n = j.shape[1]
     paper = full.method != "map"
+    folds = _folds(machine, dataset, full,
+                   float(options.get("paper_lambda", 1.0)) if paper else None)
+    r, j, x, nm, a, prior = folds.r, folds.j, folds.x, folds.nm, folds.a, folds.prior
+    n = j.shape[1]
     if paper:
-        damp, g = float(options.get("paper_lambda", 1.0)), j.T @ r
+        g = j.T @ r
         steps = int(options.get("paper_iterations", 7))
-        prior = damp * np.ones(n)
     else:
         # MAP: the prior pulls towards its mean (0, or the --prior-model errors)
         mean = options.get("prior_mean")
         mu = np.zeros(n)
         if mean is not None:
             mu[:nf] = np.asarray(mean.values, dtype=float)[free] / sp[free]
-        prior = weight
         g = j.T @ r + prior * (x - mu)
-    nm = j.T @ j
-    try:
-        a = np.linalg.inv(nm + np.diag(prior))
-    except np.linalg.LinAlgError:
-        raise InputError("the estimate's normal matrix is singular: the data do not "
-                         "determine every parameter of the linearised folds",
-                         option="loo") from None
-    # The rows of each group by one stable sort (in their original order), not a mask
-    # over all M rows per fold: O(M log M) once instead of O(K M).
-    order = np.argsort(rows_of[:, 0], kind="stable")
-    bounds = np.searchsorted(rows_of[order, 0], np.arange(K + 1))
-    # The flat-prior sensor parameters (MAP: no prior pulls them), whose determination a
-    # fold can lose.
-    flat = nf + np.flatnonzero(weight[nf:] == 0.0) if not paper else np.zeros(0, int)
     base = full.errors.values.copy()
     q = _sensor_size(full)
 
@@ -300,14 +330,11 @@ def _linear_folds(machine: Machine, dataset: Dataset, full: Estimate, held: np.n
         e0 = np.zeros((0, n))
         x_lin = damped_path(e0, np.zeros(0), e0, np.eye(0))
     for k in held:
-        rows = order[bounds[k]:bounds[k + 1]]
+        rows, jk, w, inner, touched = folds.fold(k)
         if not rows.size:
             continue
-        jk, rk = j[rows], r[rows]
+        rk = r[rows]
         b = g - jk.T @ rk
-        w = jk @ a                                                     # (m_k, n)
-        inner = np.eye(jk.shape[0]) - w @ jk.T
-        touched = _lost_parameters(jk, inner, flat)
         try:
             if touched.size:
                 # a dense solve without them: the rows that use them get NaN
